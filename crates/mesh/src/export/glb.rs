@@ -1,0 +1,277 @@
+//! Binary glTF 2.0 writer: one mesh node, one primitive per material, textures embedded as PNG.
+//!
+//! Output is checked by the Khronos glTF validator in the test suite; the rules it enforces
+//! (unit normals and tangents, exact POSITION bounds, 4-byte alignment, padded chunks) are
+//! kept here by construction.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use rayon::prelude::*;
+use serde_json::{Value, json};
+
+use super::{ExportOptions, ExportReport, Staged};
+use crate::error::{MeshError, Result};
+use crate::image_io::encode_png;
+use crate::mesh::{AlphaMode, Mesh, TextureRef};
+use crate::normals::normalized;
+
+const FLOAT: u32 = 5126;
+const UNSIGNED_SHORT: u32 = 5123;
+const UNSIGNED_INT: u32 = 5125;
+const ARRAY_BUFFER: u32 = 34962;
+const ELEMENT_ARRAY_BUFFER: u32 = 34963;
+
+#[derive(Default)]
+struct Builder {
+    bin: Vec<u8>,
+    views: Vec<Value>,
+    accessors: Vec<Value>,
+}
+
+impl Builder {
+    fn view(&mut self, bytes: &[u8], target: Option<u32>) -> usize {
+        while self.bin.len() % 4 != 0 {
+            self.bin.push(0);
+        }
+        let offset = self.bin.len();
+        self.bin.extend_from_slice(bytes);
+        let mut v = json!({ "buffer": 0, "byteOffset": offset, "byteLength": bytes.len() });
+        if let Some(t) = target {
+            v["target"] = json!(t);
+        }
+        self.views.push(v);
+        self.views.len() - 1
+    }
+
+    fn floats<const N: usize>(&mut self, data: &[[f32; N]], kind: &str, bounds: bool) -> usize {
+        let bytes: Vec<u8> = data.iter().flatten().flat_map(|f| f.to_le_bytes()).collect();
+        let view = self.view(&bytes, Some(ARRAY_BUFFER));
+        let mut a = json!({ "bufferView": view, "componentType": FLOAT, "count": data.len(), "type": kind });
+        if bounds {
+            let mut lo = [f32::INFINITY; N];
+            let mut hi = [f32::NEG_INFINITY; N];
+            for p in data {
+                for k in 0..N {
+                    lo[k] = lo[k].min(p[k]);
+                    hi[k] = hi[k].max(p[k]);
+                }
+            }
+            a["min"] = json!(lo.to_vec());
+            a["max"] = json!(hi.to_vec());
+        }
+        self.accessors.push(a);
+        self.accessors.len() - 1
+    }
+
+    fn indices(&mut self, data: &[u32], vertex_count: usize) -> usize {
+        let (bytes, ty): (Vec<u8>, u32) = if vertex_count <= u16::MAX as usize {
+            (data.iter().flat_map(|&i| (i as u16).to_le_bytes()).collect(), UNSIGNED_SHORT)
+        } else {
+            (data.iter().flat_map(|i| i.to_le_bytes()).collect(), UNSIGNED_INT)
+        };
+        let view = self.view(&bytes, Some(ELEMENT_ARRAY_BUFFER));
+        self.accessors.push(json!({ "bufferView": view, "componentType": ty, "count": data.len(), "type": "SCALAR" }));
+        self.accessors.len() - 1
+    }
+}
+
+/// Serializes `mesh` as GLB bytes.
+pub fn glb_bytes(mesh: &Mesh, options: &ExportOptions, path_for_errors: &Path) -> Result<(Vec<u8>, Vec<String>)> {
+    mesh.check().map_err(|m| MeshError::Unusable { path: path_for_errors.to_path_buf(), message: m })?;
+    let mut warnings = Vec::new();
+    let mut b = Builder::default();
+
+    // Textures actually referenced, PNG-encoded in parallel.
+    let mut used_textures: Vec<usize> = Vec::new();
+    let mut slot = |r: Option<TextureRef>| {
+        if let Some(r) = r {
+            if !used_textures.contains(&r.texture) {
+                used_textures.push(r.texture);
+            }
+        }
+    };
+    let used_materials: Vec<usize> = {
+        let mut seen = vec![false; mesh.materials.len()];
+        for &m in &mesh.material_ids {
+            seen[m as usize] = true;
+        }
+        (0..mesh.materials.len()).filter(|&m| seen[m]).collect()
+    };
+    for &m in &used_materials {
+        let mat = &mesh.materials[m];
+        slot(mat.base_color_texture);
+        slot(mat.metallic_roughness_texture);
+        slot(mat.normal_texture);
+        if options.occlusion {
+            slot(mat.occlusion_texture);
+        }
+        slot(mat.emissive_texture);
+    }
+    let pngs: Vec<Vec<u8>> = used_textures
+        .par_iter()
+        .map(|&t| encode_png(&mesh.textures[t].image, path_for_errors))
+        .collect::<Result<_>>()?;
+    let mut images = Vec::new();
+    let mut textures = Vec::new();
+    let mut texture_index: HashMap<usize, usize> = HashMap::new();
+    for (k, (&t, png)) in used_textures.iter().zip(&pngs).enumerate() {
+        let view = b.view(png, None);
+        images.push(json!({ "bufferView": view, "mimeType": "image/png", "name": mesh.textures[t].name }));
+        textures.push(json!({ "source": k, "sampler": 0 }));
+        texture_index.insert(t, k);
+    }
+    let info = |r: TextureRef| json!({ "index": texture_index[&r.texture], "texCoord": r.tex_coord });
+
+    let mut materials = Vec::new();
+    let mut material_index = HashMap::new();
+    for &m in &used_materials {
+        let mat = &mesh.materials[m];
+        let mut pbr = json!({
+            "baseColorFactor": mat.base_color_factor.map(|c| c.clamp(0.0, 1.0)),
+            "metallicFactor": mat.metallic_factor.clamp(0.0, 1.0),
+            "roughnessFactor": mat.roughness_factor.clamp(0.0, 1.0),
+        });
+        if let Some(r) = mat.base_color_texture {
+            pbr["baseColorTexture"] = info(r);
+        }
+        if let Some(r) = mat.metallic_roughness_texture {
+            pbr["metallicRoughnessTexture"] = info(r);
+        }
+        let mut j = json!({ "name": mat.name, "pbrMetallicRoughness": pbr, "doubleSided": mat.double_sided });
+        if let Some(r) = mat.normal_texture {
+            let mut n = info(r);
+            n["scale"] = json!(mat.normal_scale);
+            j["normalTexture"] = n;
+        }
+        if let (Some(r), true) = (mat.occlusion_texture, options.occlusion) {
+            let mut o = info(r);
+            o["strength"] = json!(mat.occlusion_strength.clamp(0.0, 1.0));
+            j["occlusionTexture"] = o;
+        }
+        if mat.emissive_factor.iter().any(|&c| c > 0.0) {
+            j["emissiveFactor"] = json!(mat.emissive_factor.map(|c| c.clamp(0.0, 1.0)));
+        }
+        if let Some(r) = mat.emissive_texture {
+            j["emissiveTexture"] = info(r);
+            if mat.emissive_factor.iter().all(|&c| c <= 0.0) {
+                warnings.push(format!("material {:?} has an emissive texture with a zero factor", mat.name));
+            }
+        }
+        match mat.alpha_mode {
+            AlphaMode::Opaque => {}
+            AlphaMode::Blend => j["alphaMode"] = json!("BLEND"),
+            AlphaMode::Mask => {
+                j["alphaMode"] = json!("MASK");
+                j["alphaCutoff"] = json!(mat.alpha_cutoff.max(0.0));
+            }
+        }
+        material_index.insert(m, materials.len());
+        materials.push(j);
+    }
+
+    // One primitive per material, each with only the vertices it uses.
+    let mut primitives = Vec::new();
+    let mut by_material: Vec<Vec<usize>> = vec![Vec::new(); mesh.materials.len()];
+    for (t, &m) in mesh.material_ids.iter().enumerate() {
+        by_material[m as usize].push(t);
+    }
+    for &m in &used_materials {
+        let tris = &by_material[m];
+        let mut remap = vec![u32::MAX; mesh.positions.len()];
+        let mut order = Vec::new();
+        let mut indices = Vec::with_capacity(tris.len() * 3);
+        for &t in tris {
+            for &v in &mesh.triangles[t] {
+                if remap[v as usize] == u32::MAX {
+                    remap[v as usize] = order.len() as u32;
+                    order.push(v as usize);
+                }
+                indices.push(remap[v as usize]);
+            }
+        }
+        let positions: Vec<[f32; 3]> = order.iter().map(|&v| mesh.positions[v]).collect();
+        let mut attributes = json!({ "POSITION": b.floats(&positions, "VEC3", true) });
+        if !mesh.normals.is_empty() {
+            let n: Vec<[f32; 3]> = order.iter().map(|&v| normalized(mesh.normals[v]).unwrap_or([0.0, 1.0, 0.0])).collect();
+            attributes["NORMAL"] = json!(b.floats(&n, "VEC3", false));
+        }
+        if !mesh.tangents.is_empty() {
+            let t: Vec<[f32; 4]> = order
+                .iter()
+                .map(|&v| {
+                    let t = mesh.tangents[v];
+                    let xyz = normalized([t[0], t[1], t[2]]).unwrap_or([1.0, 0.0, 0.0]);
+                    [xyz[0], xyz[1], xyz[2], if t[3] < 0.0 { -1.0 } else { 1.0 }]
+                })
+                .collect();
+            attributes["TANGENT"] = json!(b.floats(&t, "VEC4", false));
+        }
+        for (i, set) in mesh.uv_sets.iter().enumerate() {
+            let uv: Vec<[f32; 2]> = order.iter().map(|&v| set[v]).collect();
+            attributes[format!("TEXCOORD_{i}")] = json!(b.floats(&uv, "VEC2", false));
+        }
+        if !mesh.colors.is_empty() {
+            let c: Vec<[f32; 4]> = order.iter().map(|&v| mesh.colors[v].map(|x| x.clamp(0.0, 1.0))).collect();
+            attributes["COLOR_0"] = json!(b.floats(&c, "VEC4", false));
+        }
+        let ix = b.indices(&indices, order.len());
+        primitives.push(json!({ "attributes": attributes, "indices": ix, "material": material_index[&m], "mode": 4 }));
+    }
+
+    let placement = options.transform(mesh);
+    let mut node = json!({ "mesh": 0, "name": "matany" });
+    if !placement.is_identity() {
+        node["scale"] = json!(vec![placement.scale; 3]);
+        node["translation"] = json!(placement.translation);
+    }
+    let mut doc = json!({
+        "asset": { "version": "2.0", "generator": options.generator },
+        "scene": 0,
+        "scenes": [{ "nodes": [0] }],
+        "nodes": [node],
+        "meshes": [{ "primitives": primitives }],
+        "materials": materials,
+        "accessors": b.accessors,
+        "bufferViews": b.views,
+        "buffers": [{ "byteLength": b.bin.len() }],
+    });
+    if !textures.is_empty() {
+        doc["textures"] = json!(textures);
+        doc["images"] = json!(images);
+        // Trilinear filtering with repeat: what engines default to.
+        doc["samplers"] = json!([{ "magFilter": 9729, "minFilter": 9987, "wrapS": 10497, "wrapT": 10497 }]);
+    }
+    let mut json_bytes = serde_json::to_vec(&doc).map_err(|e| MeshError::Unusable { path: path_for_errors.to_path_buf(), message: e.to_string() })?;
+    while json_bytes.len() % 4 != 0 {
+        json_bytes.push(b' ');
+    }
+    let mut bin = b.bin;
+    while bin.len() % 4 != 0 {
+        bin.push(0);
+    }
+    let total = 12 + 8 + json_bytes.len() + 8 + bin.len();
+    if total > u32::MAX as usize {
+        return Err(MeshError::Unusable { path: path_for_errors.to_path_buf(), message: format!("GLB would be {total} bytes, over the format's 4 GiB limit") });
+    }
+    let mut out = Vec::with_capacity(total);
+    out.extend_from_slice(b"glTF");
+    out.extend_from_slice(&2u32.to_le_bytes());
+    out.extend_from_slice(&(total as u32).to_le_bytes());
+    out.extend_from_slice(&(json_bytes.len() as u32).to_le_bytes());
+    out.extend_from_slice(b"JSON");
+    out.extend_from_slice(&json_bytes);
+    out.extend_from_slice(&(bin.len() as u32).to_le_bytes());
+    out.extend_from_slice(b"BIN\0");
+    out.extend_from_slice(&bin);
+    Ok((out, warnings))
+}
+
+/// Writes `mesh` as a GLB file at `dest`, atomically.
+pub fn write_glb(mesh: &Mesh, dest: &Path, options: &ExportOptions) -> Result<ExportReport> {
+    let (bytes, warnings) = glb_bytes(mesh, options, dest)?;
+    let mut staged = Staged::new();
+    staged.add(dest, &bytes)?;
+    let files = staged.commit()?;
+    Ok(ExportReport { files, bytes: bytes.len() as u64, warnings })
+}

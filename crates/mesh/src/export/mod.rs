@@ -1,0 +1,148 @@
+//! Writing meshes: binary glTF with embedded PNG textures, and OBJ + MTL + PNGs.
+//!
+//! Every file is written under a temporary name beside its destination and renamed into place
+//! only once everything is written, so a failure or an interrupted run never leaves a partial
+//! output behind.
+
+mod glb;
+mod obj;
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use crate::error::{MeshError, Result};
+use crate::mesh::{Mesh, Similarity};
+
+pub use glb::{glb_bytes, write_glb};
+pub use obj::write_obj;
+
+/// Where exported geometry is placed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Placement {
+    /// Back in the user's original frame (undoing [`Mesh::normalize`]).
+    #[default]
+    Original,
+    /// In the normalized unit box the pipeline works in.
+    Normalized,
+}
+
+/// Settings for the exporters.
+#[derive(Clone, Debug)]
+pub struct ExportOptions {
+    /// Where to put the geometry.
+    pub placement: Placement,
+    /// Whether to write occlusion textures (glTF only; OBJ has no standard slot).
+    pub occlusion: bool,
+    /// Value of glTF's `asset.generator`.
+    pub generator: String,
+}
+
+impl Default for ExportOptions {
+    fn default() -> Self {
+        ExportOptions {
+            placement: Placement::Original,
+            occlusion: true,
+            generator: format!("matany {}", env!("CARGO_PKG_VERSION")),
+        }
+    }
+}
+
+impl ExportOptions {
+    /// The transform from the mesh's coordinates to the exported ones.
+    pub(crate) fn transform(&self, mesh: &Mesh) -> Similarity {
+        match self.placement {
+            Placement::Original => mesh.to_world,
+            Placement::Normalized => Similarity::IDENTITY,
+        }
+    }
+}
+
+/// What an export wrote and noticed.
+#[derive(Clone, Debug, Default)]
+pub struct ExportReport {
+    /// Files written, final names.
+    pub files: Vec<PathBuf>,
+    /// Bytes written in total.
+    pub bytes: u64,
+    /// Things the format could not represent.
+    pub warnings: Vec<String>,
+}
+
+/// A set of files that appear together or not at all.
+pub(crate) struct Staged {
+    entries: Vec<(PathBuf, PathBuf)>,
+}
+
+impl Staged {
+    pub(crate) fn new() -> Self {
+        Staged { entries: Vec::new() }
+    }
+
+    /// Writes `bytes` to a temporary file beside `dest`.
+    pub(crate) fn add(&mut self, dest: &Path, bytes: &[u8]) -> Result<()> {
+        let name = dest.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let tmp = dest.with_file_name(format!(".{name}.partial-{}", std::process::id()));
+        let write = || -> std::io::Result<()> {
+            let mut f = std::fs::File::create(&tmp)?;
+            f.write_all(bytes)?;
+            f.sync_all()
+        };
+        if let Err(e) = write() {
+            let _ = std::fs::remove_file(&tmp);
+            return Err(MeshError::io(dest, e));
+        }
+        self.entries.push((tmp, dest.to_path_buf()));
+        Ok(())
+    }
+
+    /// Renames every staged file into place.
+    pub(crate) fn commit(mut self) -> Result<Vec<PathBuf>> {
+        let entries = std::mem::take(&mut self.entries);
+        let mut done = Vec::new();
+        for (i, (tmp, dest)) in entries.iter().enumerate() {
+            if let Err(e) = std::fs::rename(tmp, dest) {
+                for (t, _) in &entries[i..] {
+                    let _ = std::fs::remove_file(t);
+                }
+                return Err(MeshError::io(dest, e));
+            }
+            done.push(dest.clone());
+        }
+        Ok(done)
+    }
+}
+
+impl Drop for Staged {
+    /// Anything not committed is removed.
+    fn drop(&mut self) {
+        for (tmp, _) in &self.entries {
+            let _ = std::fs::remove_file(tmp);
+        }
+    }
+}
+
+/// Writes `bytes` to `dest` atomically (temporary name, then rename).
+pub fn write_atomic(dest: &Path, bytes: &[u8]) -> Result<()> {
+    let mut s = Staged::new();
+    s.add(dest, bytes)?;
+    s.commit().map(|_| ())
+}
+
+/// Writes `mesh` in the format `dest`'s extension names (`.glb` or `.obj`).
+pub fn write(mesh: &Mesh, dest: &Path, options: &ExportOptions) -> Result<ExportReport> {
+    match dest.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
+        Some("glb") => write_glb(mesh, dest, options),
+        Some("obj") => write_obj(mesh, dest, options),
+        _ => Err(MeshError::unsupported(
+            dest,
+            crate::error::Location::File,
+            "output format (write .glb or .obj)".to_string(),
+        )),
+    }
+}
+
+/// A file-name-safe version of `s` (ASCII letters, digits, `-` and `_`).
+pub(crate) fn sanitize(s: &str) -> String {
+    let out: String = s.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '_' }).collect();
+    if out.is_empty() { "material".into() } else { out }
+}

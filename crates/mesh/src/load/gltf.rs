@@ -1,0 +1,529 @@
+//! glTF 2.0: `.gltf` with external or `data:` buffers and images, and `.glb`.
+//!
+//! The `gltf` crate parses and validates the JSON; buffers and images are resolved here rather
+//! than with `gltf::import`, because every URI must pass [`super::resolve_resource`] (assets
+//! come from strangers) and accessor byte ranges must be checked before the crate's reader
+//! indexes into them.
+
+use std::collections::HashMap;
+use std::path::Path;
+use std::sync::Arc;
+
+use base64::Engine as _;
+use gltf::Gltf;
+
+use crate::error::{Location, MeshError, Result};
+use crate::image_io::decode_image;
+use crate::limits::Limits;
+use crate::mesh::{AlphaMode, Material, Mesh, Texture, TextureRef};
+
+type Mat4 = [[f32; 4]; 4];
+
+const IDENTITY: Mat4 = [[1., 0., 0., 0.], [0., 1., 0., 0.], [0., 0., 1., 0.], [0., 0., 0., 1.]];
+
+/// `a · b` for column-major matrices.
+fn mul(a: &Mat4, b: &Mat4) -> Mat4 {
+    let mut out = [[0.0; 4]; 4];
+    for (c, col) in out.iter_mut().enumerate() {
+        for (r, v) in col.iter_mut().enumerate() {
+            *v = (0..4).map(|k| a[k][r] * b[c][k]).sum();
+        }
+    }
+    out
+}
+
+fn transform_point(m: &Mat4, p: [f32; 3]) -> [f32; 3] {
+    std::array::from_fn(|r| m[0][r] * p[0] + m[1][r] * p[1] + m[2][r] * p[2] + m[3][r])
+}
+
+fn transform_vector(m: &Mat4, v: [f32; 3]) -> [f32; 3] {
+    std::array::from_fn(|r| m[0][r] * v[0] + m[1][r] * v[1] + m[2][r] * v[2])
+}
+
+fn det3(m: &Mat4) -> f32 {
+    m[0][0] * (m[1][1] * m[2][2] - m[2][1] * m[1][2]) - m[1][0] * (m[0][1] * m[2][2] - m[2][1] * m[0][2])
+        + m[2][0] * (m[0][1] * m[1][2] - m[1][1] * m[0][2])
+}
+
+/// The inverse transpose of the upper 3×3 (the matrix that carries normals), as a Mat4.
+fn normal_matrix(m: &Mat4) -> Mat4 {
+    let d = det3(m);
+    let a = |c: usize, r: usize| m[c][r];
+    // Cofactor matrix of the 3×3 block equals det · inverse-transpose.
+    let cof = |c: usize, r: usize| {
+        let (c1, c2) = ((c + 1) % 3, (c + 2) % 3);
+        let (r1, r2) = ((r + 1) % 3, (r + 2) % 3);
+        a(c1, r1) * a(c2, r2) - a(c2, r1) * a(c1, r2)
+    };
+    let s = if d.abs() > 0.0 { 1.0 / d } else { 1.0 };
+    let mut out = IDENTITY;
+    for c in 0..3 {
+        for r in 0..3 {
+            out[c][r] = cof(c, r) * s;
+        }
+    }
+    out
+}
+
+fn json_loc(p: impl Into<String>) -> Location {
+    Location::Json(p.into())
+}
+
+/// Decodes a `data:` URI's payload (base64 only, as glTF requires).
+fn decode_data_uri(uri: &str, path: &Path, loc: &Location) -> Result<Vec<u8>> {
+    let Some((header, payload)) = uri.split_once(',') else {
+        return Err(MeshError::invalid(path, loc.clone(), "data URI has no ',' separator"));
+    };
+    if !header.ends_with(";base64") {
+        return Err(MeshError::unsupported(path, loc.clone(), "data URI encoding (glTF data URIs must be base64)".to_string()));
+    }
+    base64::engine::general_purpose::STANDARD
+        .decode(payload.trim())
+        .map_err(|e| MeshError::invalid(path, loc.clone(), format!("data URI is not valid base64: {e}")))
+}
+
+/// Reads what a URI names: a data URI or a file inside the asset's folder.
+fn read_uri(uri: &str, path: &Path, loc: &Location, limits: &Limits) -> Result<Option<Vec<u8>>> {
+    if uri.starts_with("data:") {
+        return decode_data_uri(uri, path, loc).map(Some);
+    }
+    let decoded = percent_encoding::percent_decode_str(uri).decode_utf8_lossy();
+    let file = super::resolve_resource(path, &decoded, loc)?;
+    if !file.is_file() {
+        return Ok(None);
+    }
+    super::read_file(&file, limits).map(Some)
+}
+
+fn validation_error(path: &Path, err: gltf::Error) -> MeshError {
+    match err {
+        gltf::Error::Validation(errors) => {
+            let (json_path, first) = &errors[0];
+            let p = json_path.to_string();
+            if matches!(first, gltf::json::validation::Error::Unsupported) {
+                // The only unsupported-value check in the crate is a required extension.
+                return MeshError::unsupported(path, json_loc(p), "required extension (matany reads core glTF 2.0; decompress or re-export the asset without it)".to_string());
+            }
+            let more = if errors.len() > 1 { format!(" (and {} more problems)", errors.len() - 1) } else { String::new() };
+            MeshError::invalid(path, json_loc(p), format!("{first}{more}"))
+        }
+        gltf::Error::Deserialize(e) => {
+            MeshError::invalid(path, Location::File, format!("not valid glTF JSON (line {}, column {}): {e}", e.line(), e.column()))
+        }
+        gltf::Error::Binary(e) => MeshError::invalid(path, Location::File, format!("malformed GLB container: {e}")),
+        gltf::Error::Io(e) => MeshError::io(path, e),
+    }
+}
+
+/// Checks that an accessor's bytes lie inside its buffer view and buffer, with overflow-safe
+/// arithmetic, before the `gltf` reader slices them.
+fn check_accessor(accessor: &gltf::Accessor<'_>, buffers: &[Vec<u8>]) -> std::result::Result<(), String> {
+    let count = accessor.count();
+    if count == 0 {
+        return Err("accessor count is 0".into());
+    }
+    let elem = accessor.size();
+    if let Some(view) = accessor.view() {
+        let stride = view.stride().unwrap_or(elem);
+        if stride < elem {
+            return Err(format!("byteStride {stride} is smaller than the element size {elem}"));
+        }
+        let end = (count - 1)
+            .checked_mul(stride)
+            .and_then(|x| x.checked_add(elem))
+            .and_then(|x| x.checked_add(accessor.offset()))
+            .ok_or("accessor extent overflows")?;
+        if end > view.length() {
+            return Err(format!("accessor needs {end} bytes but its buffer view has {}", view.length()));
+        }
+        check_view(&view, buffers)?;
+    }
+    if let Some(sparse) = accessor.sparse() {
+        if sparse.count() == 0 {
+            return Err("sparse count is 0".into());
+        }
+        for (view, offset, size) in [
+            (sparse.indices().view(), sparse.indices().offset(), sparse.indices().index_type().size()),
+            (sparse.values().view(), sparse.values().offset(), elem),
+        ] {
+            let end = sparse
+                .count()
+                .checked_mul(size)
+                .and_then(|x| x.checked_add(offset))
+                .ok_or("sparse extent overflows")?;
+            if end > view.length() {
+                return Err(format!("sparse data needs {end} bytes but its buffer view has {}", view.length()));
+            }
+            check_view(&view, buffers)?;
+        }
+    }
+    Ok(())
+}
+
+fn check_view(view: &gltf::buffer::View<'_>, buffers: &[Vec<u8>]) -> std::result::Result<(), String> {
+    let end = view.offset().checked_add(view.length()).ok_or("buffer view extent overflows")?;
+    let have = buffers.get(view.buffer().index()).map_or(0, Vec::len);
+    if end > have {
+        return Err(format!("buffer view {} ends at byte {end}, past the buffer's {have} bytes", view.index()));
+    }
+    Ok(())
+}
+
+struct Loader<'a> {
+    path: &'a Path,
+    limits: &'a Limits,
+    doc: &'a gltf::Document,
+    buffers: Vec<Vec<u8>>,
+    /// glTF image index → matany texture index (None: missing, warned about once).
+    image_textures: HashMap<usize, Option<usize>>,
+    mesh: Mesh,
+}
+
+impl Loader<'_> {
+    fn texture(&mut self, texture: gltf::Texture<'_>, warnings: &mut Vec<String>) -> Result<Option<usize>> {
+        let image_index = texture.source().index();
+        if let Some(&t) = self.image_textures.get(&image_index) {
+            return Ok(t);
+        }
+        if self.mesh.textures.len() as u64 >= self.limits.max_textures {
+            return Err(MeshError::Limit {
+                path: self.path.to_path_buf(),
+                what: "texture count",
+                actual: self.mesh.textures.len() as u64 + 1,
+                limit: self.limits.max_textures,
+            });
+        }
+        let json = &self.doc.as_json().images[image_index];
+        let loc = json_loc(format!("images[{image_index}]"));
+        let name = json.name.clone().unwrap_or_else(|| format!("image{image_index}"));
+        let (bytes, source) = if let Some(view) = json.buffer_view {
+            let view = self.doc.views().nth(view.value()).ok_or_else(|| {
+                MeshError::invalid(self.path, loc.clone(), "bufferView does not exist")
+            })?;
+            check_view(&view, &self.buffers).map_err(|m| MeshError::invalid(self.path, loc.clone(), m))?;
+            let data = &self.buffers[view.buffer().index()][view.offset()..view.offset() + view.length()];
+            (Some(data.to_vec()), None)
+        } else if let Some(uri) = &json.uri {
+            let uri_loc = json_loc(format!("images[{image_index}].uri"));
+            let bytes = read_uri(uri, self.path, &uri_loc, self.limits)?;
+            if bytes.is_none() {
+                warnings.push(format!(
+                    "{} at images[{image_index}].uri: image {uri:?} not found; using the material's factors instead",
+                    self.path.display()
+                ));
+            }
+            let source = (!uri.starts_with("data:")).then(|| {
+                let decoded = percent_encoding::percent_decode_str(uri).decode_utf8_lossy().into_owned();
+                self.path.parent().unwrap_or(Path::new(".")).join(decoded)
+            });
+            (bytes, source)
+        } else {
+            return Err(MeshError::invalid(self.path, loc, "image has neither a uri nor a bufferView"));
+        };
+        let result = match bytes {
+            Some(bytes) => {
+                let image = decode_image(&bytes, self.path, &loc, self.limits)?;
+                let i = self.mesh.textures.len();
+                self.mesh.textures.push(Texture { name, image: Arc::new(image), source });
+                Some(i)
+            }
+            None => None,
+        };
+        self.image_textures.insert(image_index, result);
+        Ok(result)
+    }
+
+    fn material(&mut self, m: gltf::Material<'_>, warnings: &mut Vec<String>) -> Result<Material> {
+        let pbr = m.pbr_metallic_roughness();
+        let mut out = Material {
+            name: m.name().unwrap_or("").to_string(),
+            base_color_factor: pbr.base_color_factor(),
+            metallic_factor: pbr.metallic_factor(),
+            roughness_factor: pbr.roughness_factor(),
+            emissive_factor: m.emissive_factor(),
+            alpha_mode: match m.alpha_mode() {
+                gltf::material::AlphaMode::Opaque => AlphaMode::Opaque,
+                gltf::material::AlphaMode::Mask => AlphaMode::Mask,
+                gltf::material::AlphaMode::Blend => AlphaMode::Blend,
+            },
+            alpha_cutoff: m.alpha_cutoff().unwrap_or(0.5),
+            double_sided: m.double_sided(),
+            ..Material::default()
+        };
+        let reference = |t: Option<usize>, tex_coord: u32| t.map(|texture| TextureRef { texture, tex_coord });
+        if let Some(info) = pbr.base_color_texture() {
+            out.base_color_texture = reference(self.texture(info.texture(), warnings)?, info.tex_coord());
+        }
+        if let Some(info) = pbr.metallic_roughness_texture() {
+            out.metallic_roughness_texture = reference(self.texture(info.texture(), warnings)?, info.tex_coord());
+        }
+        if let Some(info) = m.normal_texture() {
+            out.normal_texture = reference(self.texture(info.texture(), warnings)?, info.tex_coord());
+            out.normal_scale = info.scale();
+        }
+        if let Some(info) = m.occlusion_texture() {
+            out.occlusion_texture = reference(self.texture(info.texture(), warnings)?, info.tex_coord());
+            out.occlusion_strength = info.strength();
+        }
+        if let Some(info) = m.emissive_texture() {
+            out.emissive_texture = reference(self.texture(info.texture(), warnings)?, info.tex_coord());
+        }
+        Ok(out)
+    }
+
+    fn read_primitive(
+        &mut self,
+        mesh_index: usize,
+        prim: gltf::Primitive<'_>,
+        world: &Mat4,
+        material: u32,
+        warnings: &mut Vec<String>,
+    ) -> Result<()> {
+        let loc = format!("meshes[{mesh_index}].primitives[{}]", prim.index());
+        use gltf::mesh::Mode;
+        let mode = prim.mode();
+        if matches!(mode, Mode::Points | Mode::Lines | Mode::LineLoop | Mode::LineStrip) {
+            warnings.push(format!("{} at {loc}: {mode:?} primitive skipped (only triangles carry surfaces)", self.path.display()));
+            return Ok(());
+        }
+        for (semantic, accessor) in prim.attributes() {
+            check_accessor(&accessor, &self.buffers)
+                .map_err(|m| MeshError::invalid(self.path, json_loc(format!("{loc}.attributes.{}", semantic.to_string())), m))?;
+        }
+        if let Some(acc) = prim.indices() {
+            check_accessor(&acc, &self.buffers).map_err(|m| MeshError::invalid(self.path, json_loc(format!("{loc}.indices")), m))?;
+        }
+        let buffers = &self.buffers;
+        let reader = prim.reader(|b| buffers.get(b.index()).map(Vec::as_slice));
+        let Some(positions) = reader.read_positions() else {
+            warnings.push(format!("{} at {loc}: primitive without POSITION skipped", self.path.display()));
+            return Ok(());
+        };
+        let positions: Vec<[f32; 3]> = positions.collect();
+        let n = positions.len();
+        let base = self.mesh.positions.len() as u64;
+        if base + n as u64 > self.limits.max_vertices {
+            return Err(MeshError::Limit { path: self.path.to_path_buf(), what: "vertex count", actual: base + n as u64, limit: self.limits.max_vertices });
+        }
+        let bad_len = |attr: &str, len: usize| {
+            MeshError::invalid(self.path, json_loc(format!("{loc}.attributes.{attr}")), format!("has {len} elements but POSITION has {n}"))
+        };
+        let normals: Option<Vec<[f32; 3]>> = reader.read_normals().map(Iterator::collect);
+        let tangents: Option<Vec<[f32; 4]>> = reader.read_tangents().map(Iterator::collect);
+        let colors: Option<Vec<[f32; 4]>> = reader.read_colors(0).map(|c| c.into_rgba_f32().collect());
+        let mut uv_sets: Vec<Vec<[f32; 2]>> = Vec::new();
+        while let Some(set) = reader.read_tex_coords(uv_sets.len() as u32) {
+            uv_sets.push(set.into_f32().collect());
+        }
+        for (name, len) in [
+            ("NORMAL", normals.as_ref().map(Vec::len)),
+            ("TANGENT", tangents.as_ref().map(Vec::len)),
+            ("COLOR_0", colors.as_ref().map(Vec::len)),
+        ] {
+            if let Some(len) = len {
+                if len != n {
+                    return Err(bad_len(name, len));
+                }
+            }
+        }
+        for (i, set) in uv_sets.iter().enumerate() {
+            if set.len() != n {
+                return Err(bad_len(&format!("TEXCOORD_{i}"), set.len()));
+            }
+        }
+
+        let indices: Vec<u32> = match reader.read_indices() {
+            Some(ix) => ix.into_u32().collect(),
+            None => (0..n as u32).collect(),
+        };
+        if let Some(bad) = indices.iter().find(|&&i| i as usize >= n) {
+            return Err(MeshError::invalid(self.path, json_loc(format!("{loc}.indices")), format!("index {bad} is out of range for {n} vertices")));
+        }
+        let mut tris: Vec<[u32; 3]> = match mode {
+            Mode::Triangles => indices.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
+            // Strips alternate winding so that every triangle keeps the first one's orientation.
+            Mode::TriangleStrip => (0..indices.len().saturating_sub(2))
+                .map(|i| if i % 2 == 0 { [indices[i], indices[i + 1], indices[i + 2]] } else { [indices[i + 1], indices[i], indices[i + 2]] })
+                .collect(),
+            Mode::TriangleFan => (1..indices.len().saturating_sub(1)).map(|i| [indices[0], indices[i], indices[i + 1]]).collect(),
+            _ => Vec::new(),
+        };
+        // Degenerate index triples (repeated vertices, common in strips) carry no surface.
+        tris.retain(|t| t[0] != t[1] && t[1] != t[2] && t[0] != t[2]);
+        let total = self.mesh.triangles.len() as u64 + tris.len() as u64;
+        if total > self.limits.max_triangles {
+            return Err(MeshError::Limit { path: self.path.to_path_buf(), what: "triangle count", actual: total, limit: self.limits.max_triangles });
+        }
+
+        // Mirroring transforms flip winding; undo that so front faces stay counter-clockwise.
+        let flip = det3(world) < 0.0;
+        let nm = normal_matrix(world);
+        let m = &mut self.mesh;
+        m.positions.extend(positions.iter().map(|&p| transform_point(world, p)));
+        // Attributes absent from this primitive but present in others are filled so that
+        // every attribute keeps one entry per vertex (zeros mark missing normals for repair).
+        let had_vertices = base as usize;
+        let fill_normals = |m: &mut Mesh, v: Option<Vec<[f32; 3]>>| match v {
+            Some(v) => {
+                if m.normals.len() < had_vertices {
+                    m.normals.resize(had_vertices, [0.0; 3]);
+                }
+                m.normals.extend(v.iter().map(|&v| transform_vector(&nm, v)));
+            }
+            None => {
+                if !m.normals.is_empty() {
+                    m.normals.resize(had_vertices + n, [0.0; 3]);
+                }
+            }
+        };
+        fill_normals(m, normals);
+        match tangents {
+            Some(t) if m.tangents.len() == had_vertices => {
+                m.tangents.extend(t.iter().map(|&t| {
+                    let v = transform_vector(world, [t[0], t[1], t[2]]);
+                    [v[0], v[1], v[2], if flip { -t[3] } else { t[3] }]
+                }));
+            }
+            // Tangents on only some primitives are useless for a merged mesh: drop them all.
+            _ => m.tangents.clear(),
+        }
+        match colors {
+            Some(c) => {
+                m.colors.resize(had_vertices, [1.0; 4]);
+                m.colors.extend(c);
+            }
+            None if !m.colors.is_empty() => m.colors.resize(had_vertices + n, [1.0; 4]),
+            None => {}
+        }
+        if m.uv_sets.len() < uv_sets.len() {
+            m.uv_sets.resize(uv_sets.len(), vec![[0.0, 0.0]; had_vertices]);
+        }
+        for (i, set) in m.uv_sets.iter_mut().enumerate() {
+            match uv_sets.get(i) {
+                Some(uv) => set.extend_from_slice(uv),
+                None => set.resize(had_vertices + n, [0.0, 0.0]),
+            }
+        }
+        let b = base as u32;
+        m.triangles.extend(tris.iter().map(|t| if flip { [t[0] + b, t[2] + b, t[1] + b] } else { t.map(|i| i + b) }));
+        m.material_ids.extend(std::iter::repeat_n(material, tris.len()));
+        Ok(())
+    }
+}
+
+pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> Result<Mesh> {
+    let bytes = super::read_file(path, limits)?;
+    let Gltf { document: doc, blob } = Gltf::from_slice(&bytes).map_err(|e| validation_error(path, e))?;
+    drop(bytes);
+
+    for ext in doc.extensions_used() {
+        if ext.starts_with("KHR_materials_") {
+            warnings.push(format!("{}: material extension {ext} ignored (matany uses core metallic-roughness)", path.display()));
+        } else if ext == "KHR_texture_transform" {
+            warnings.push(format!("{}: KHR_texture_transform ignored; textures are sampled untransformed", path.display()));
+        }
+    }
+
+    // Buffers, in index order.
+    let mut buffers = Vec::new();
+    for buffer in doc.buffers() {
+        let loc = json_loc(format!("buffers[{}]", buffer.index()));
+        let data = match buffer.source() {
+            gltf::buffer::Source::Bin => blob.clone().ok_or_else(|| MeshError::invalid(path, loc.clone(), "refers to the GLB binary chunk, which is missing"))?,
+            gltf::buffer::Source::Uri(uri) => {
+                let uri_loc = json_loc(format!("buffers[{}].uri", buffer.index()));
+                read_uri(uri, path, &uri_loc, limits)?.ok_or_else(|| {
+                    MeshError::invalid(path, uri_loc.clone(), format!("buffer file {uri:?} not found"))
+                })?
+            }
+        };
+        if data.len() < buffer.length() {
+            return Err(MeshError::invalid(path, loc, format!("buffer has {} bytes but byteLength says {} (truncated file?)", data.len(), buffer.length())));
+        }
+        buffers.push(data);
+    }
+
+    let mut loader = Loader { path, limits, doc: &doc, buffers, image_textures: HashMap::new(), mesh: Mesh::default() };
+    let mut materials: Vec<Option<u32>> = vec![None; doc.materials().len()];
+    let mut default_material: Option<u32> = None;
+
+    // Walk the default scene (or, without scenes, every root node) with world transforms.
+    let roots: Vec<gltf::Node<'_>> = match doc.default_scene().or_else(|| doc.scenes().next()) {
+        Some(scene) => scene.nodes().collect(),
+        None => {
+            let mut is_child = vec![false; doc.nodes().len()];
+            for n in doc.nodes() {
+                for c in n.children() {
+                    is_child[c.index()] = true;
+                }
+            }
+            doc.nodes().filter(|n| !is_child[n.index()]).collect()
+        }
+    };
+    let mut visited = vec![false; doc.nodes().len()];
+    let mut stack: Vec<(gltf::Node<'_>, Mat4)> = roots.into_iter().rev().map(|n| (n, IDENTITY)).collect();
+    while let Some((node, parent)) = stack.pop() {
+        if std::mem::replace(&mut visited[node.index()], true) {
+            return Err(MeshError::invalid(path, json_loc(format!("nodes[{}]", node.index())), "node is reached twice: the node graph has a cycle or a shared child"));
+        }
+        let world = mul(&parent, &node.transform().matrix());
+        if world.iter().flatten().any(|v| !v.is_finite()) {
+            return Err(MeshError::invalid(path, json_loc(format!("nodes[{}]", node.index())), "node transform is not finite"));
+        }
+        if let Some(mesh) = node.mesh() {
+            // Skinned meshes are taken in bind pose: glTF ignores the skinned node's own
+            // transform, and with joints at rest the skin matrices cancel out.
+            let transform = if node.skin().is_some() { IDENTITY } else { world };
+            for prim in mesh.primitives() {
+                let material = match prim.material().index() {
+                    Some(i) => match materials[i] {
+                        Some(m) => m,
+                        None => {
+                            let m = loader.material(prim.material(), warnings)?;
+                            let id = loader.mesh.materials.len() as u32;
+                            loader.mesh.materials.push(m);
+                            materials[i] = Some(id);
+                            id
+                        }
+                    },
+                    None => *default_material.get_or_insert_with(|| {
+                        loader.mesh.materials.push(Material { name: "default".into(), ..Material::default() });
+                        loader.mesh.materials.len() as u32 - 1
+                    }),
+                };
+                loader.read_primitive(mesh.index(), prim, &transform, material, warnings)?;
+            }
+        }
+        for child in node.children().collect::<Vec<_>>().into_iter().rev() {
+            stack.push((child, world));
+        }
+    }
+    let mut mesh = loader.mesh;
+    // Normals for primitives that had none are computed per missing vertex.
+    if !mesh.normals.is_empty() && mesh.normals.len() < mesh.positions.len() {
+        mesh.normals.resize(mesh.positions.len(), [0.0; 3]);
+    }
+    if !mesh.colors.is_empty() {
+        mesh.colors.resize(mesh.positions.len(), [1.0; 4]);
+    }
+    if !mesh.tangents.is_empty() && mesh.tangents.len() != mesh.positions.len() {
+        mesh.tangents.clear();
+    }
+    Ok(mesh)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn normal_matrix_of_a_nonuniform_scale_is_its_inverse() {
+        let mut m = IDENTITY;
+        m[0][0] = 2.0;
+        m[1][1] = 4.0;
+        m[3] = [5.0, 6.0, 7.0, 1.0];
+        let n = normal_matrix(&m);
+        assert!((n[0][0] - 0.5).abs() < 1e-7 && (n[1][1] - 0.25).abs() < 1e-7 && (n[2][2] - 1.0).abs() < 1e-7);
+        assert_eq!(transform_point(&m, [1.0, 1.0, 1.0]), [7.0, 10.0, 8.0]);
+    }
+}

@@ -1,0 +1,465 @@
+//! Wavefront OBJ.
+//!
+//! Written by hand rather than with `tobj`: users need the line of a broken face or number in
+//! every message (tobj reports only an error kind), positive indices may refer to vertices
+//! defined later in the file, n-gons must be triangulated by ear clipping (a fan breaks concave
+//! polygons), and the PBR MTL extensions need their own semantics (see `mtl.rs`).
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use super::mtl;
+use crate::error::{Location, MeshError, Result};
+use crate::limits::Limits;
+use crate::mesh::{Material, Mesh};
+use crate::normals::{compute_vertex_normals, cross, dot, normalized, sub};
+
+/// One corner of a face as written: 1-based position, texcoord and normal indices after
+/// negative indices were made absolute (0 = absent).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+struct Corner {
+    v: u64,
+    vt: u64,
+    vn: u64,
+}
+
+#[derive(Debug)]
+struct Face {
+    corners: std::ops::Range<usize>,
+    material: u32,
+    line: usize,
+}
+
+#[derive(Default, Debug)]
+struct Parsed {
+    positions: Vec<[f64; 3]>,
+    colors: Vec<[f32; 4]>,
+    texcoords: Vec<[f32; 2]>,
+    normals: Vec<[f32; 3]>,
+    corners: Vec<Corner>,
+    faces: Vec<Face>,
+    material_names: Vec<String>,
+    mtllibs: Vec<(String, usize)>,
+}
+
+fn parse_f64(tok: &str, path: &Path, line: usize, what: &str) -> Result<f64> {
+    let v: f64 = tok
+        .parse()
+        .map_err(|_| MeshError::invalid(path, Location::Line(line), format!("{what}: expected a number, found {tok:?}")))?;
+    if !v.is_finite() {
+        return Err(MeshError::invalid(path, Location::Line(line), format!("{what}: {tok} is not a finite number")));
+    }
+    Ok(v)
+}
+
+/// Makes a 1-based or negative (relative) OBJ index absolute; 0 is not a valid index.
+fn absolute_index(tok: &str, defined: usize, path: &Path, line: usize, what: &str) -> Result<u64> {
+    let i: i64 = tok
+        .parse()
+        .map_err(|_| MeshError::invalid(path, Location::Line(line), format!("face {what} index {tok:?} is not an integer")))?;
+    if i > 0 {
+        Ok(i as u64)
+    } else if i < 0 && (i.unsigned_abs() as usize) <= defined {
+        Ok(defined as u64 - i.unsigned_abs() + 1)
+    } else if i == 0 {
+        Err(MeshError::invalid(path, Location::Line(line), format!("face {what} index 0 (OBJ indices start at 1)")))
+    } else {
+        Err(MeshError::invalid(
+            path,
+            Location::Line(line),
+            format!("relative face {what} index {i} reaches before the first of the {defined} defined so far"),
+        ))
+    }
+}
+
+fn parse(text: &str, path: &Path, limits: &Limits) -> Result<Parsed> {
+    let mut p = Parsed::default();
+    let mut current_material: Option<u32> = None;
+    let mut material_index: HashMap<String, u32> = HashMap::new();
+    let mut triangles: u64 = 0;
+    let mut pending = String::new();
+    let mut pending_line = 0;
+    for (i, raw) in text.lines().enumerate() {
+        let line_no = i + 1;
+        // A trailing backslash continues the statement on the next line.
+        if let Some(stripped) = raw.strip_suffix('\\') {
+            if pending.is_empty() {
+                pending_line = line_no;
+            }
+            pending.push_str(stripped);
+            pending.push(' ');
+            continue;
+        }
+        let (stmt, line) = if pending.is_empty() {
+            (raw, line_no)
+        } else {
+            pending.push_str(raw);
+            (pending.as_str(), pending_line)
+        };
+        let stmt = stmt.split('#').next().unwrap_or("").trim();
+        let mut toks = stmt.split_ascii_whitespace();
+        let Some(keyword) = toks.next() else {
+            pending.clear();
+            continue;
+        };
+        match keyword {
+            "v" => {
+                let vals: Vec<&str> = toks.collect();
+                let num = |k: usize| parse_f64(vals[k], path, line, "vertex");
+                let (xyz, color) = match vals.len() {
+                    3 => ([num(0)?, num(1)?, num(2)?], None),
+                    4 => {
+                        let w = num(3)?;
+                        if w == 0.0 {
+                            return Err(MeshError::invalid(path, Location::Line(line), "vertex weight w is 0"));
+                        }
+                        ([num(0)? / w, num(1)? / w, num(2)? / w], None)
+                    }
+                    6 | 7 => {
+                        let a = if vals.len() == 7 { num(6)? as f32 } else { 1.0 };
+                        ([num(0)?, num(1)?, num(2)?], Some([num(3)? as f32, num(4)? as f32, num(5)? as f32, a]))
+                    }
+                    n => {
+                        return Err(MeshError::invalid(
+                            path,
+                            Location::Line(line),
+                            format!("vertex has {n} values; expected x y z, x y z w, or x y z r g b"),
+                        ));
+                    }
+                };
+                if p.positions.len() as u64 >= limits.max_vertices {
+                    return Err(MeshError::Limit {
+                        path: path.to_path_buf(),
+                        what: "vertex count",
+                        actual: p.positions.len() as u64 + 1,
+                        limit: limits.max_vertices,
+                    });
+                }
+                if let Some(c) = color {
+                    // Colours may start after some plain vertices; those are white.
+                    p.colors.resize(p.positions.len(), [1.0; 4]);
+                    p.colors.push(c);
+                } else if !p.colors.is_empty() {
+                    p.colors.push([1.0; 4]);
+                }
+                p.positions.push(xyz);
+            }
+            "vt" => {
+                let vals: Vec<&str> = toks.collect();
+                if vals.is_empty() || vals.len() > 3 {
+                    return Err(MeshError::invalid(path, Location::Line(line), "texture coordinate needs 1 to 3 values"));
+                }
+                let u = parse_f64(vals[0], path, line, "texture coordinate")? as f32;
+                let v = match vals.get(1) {
+                    Some(t) => parse_f64(t, path, line, "texture coordinate")? as f32,
+                    None => 0.0,
+                };
+                // OBJ's v points up; inside matany it points down (glTF).
+                p.texcoords.push([u, 1.0 - v]);
+            }
+            "vn" => {
+                let vals: Vec<&str> = toks.collect();
+                if vals.len() != 3 {
+                    return Err(MeshError::invalid(path, Location::Line(line), "normal needs 3 values"));
+                }
+                let n = [
+                    parse_f64(vals[0], path, line, "normal")? as f32,
+                    parse_f64(vals[1], path, line, "normal")? as f32,
+                    parse_f64(vals[2], path, line, "normal")? as f32,
+                ];
+                p.normals.push(n);
+            }
+            "f" | "fo" => {
+                let start = p.corners.len();
+                for tok in toks {
+                    let mut parts = tok.split('/');
+                    let v = parts.next().unwrap_or("");
+                    let vt = parts.next().unwrap_or("");
+                    let vn = parts.next().unwrap_or("");
+                    if parts.next().is_some() {
+                        return Err(MeshError::invalid(path, Location::Line(line), format!("malformed face corner {tok:?}")));
+                    }
+                    let corner = Corner {
+                        v: absolute_index(v, p.positions.len(), path, line, "vertex")?,
+                        vt: if vt.is_empty() { 0 } else { absolute_index(vt, p.texcoords.len(), path, line, "texture coordinate")? },
+                        vn: if vn.is_empty() { 0 } else { absolute_index(vn, p.normals.len(), path, line, "normal")? },
+                    };
+                    p.corners.push(corner);
+                }
+                let n = p.corners.len() - start;
+                if n < 3 {
+                    return Err(MeshError::invalid(path, Location::Line(line), format!("face has {n} corners; at least 3 are needed")));
+                }
+                triangles += n as u64 - 2;
+                if triangles > limits.max_triangles {
+                    return Err(MeshError::Limit {
+                        path: path.to_path_buf(),
+                        what: "triangle count",
+                        actual: triangles,
+                        limit: limits.max_triangles,
+                    });
+                }
+                let material = *current_material.get_or_insert_with(|| {
+                    intern(&mut material_index, &mut p.material_names, "default")
+                });
+                p.faces.push(Face { corners: start..p.corners.len(), material, line });
+            }
+            "usemtl" => {
+                let name = stmt[keyword.len()..].trim();
+                current_material = Some(intern(&mut material_index, &mut p.material_names, name));
+            }
+            "mtllib" => {
+                let rest = stmt[keyword.len()..].trim();
+                if !rest.is_empty() {
+                    p.mtllibs.push((rest.to_string(), line));
+                }
+            }
+            // Groups, objects, smoothing groups, lines, points and free-form geometry carry
+            // nothing a surface material needs.
+            _ => {}
+        }
+        pending.clear();
+    }
+    Ok(p)
+}
+
+fn intern(index: &mut HashMap<String, u32>, names: &mut Vec<String>, name: &str) -> u32 {
+    if let Some(&i) = index.get(name) {
+        return i;
+    }
+    let i = names.len() as u32;
+    names.push(name.to_string());
+    index.insert(name.to_string(), i);
+    i
+}
+
+/// Ear-clipping triangulation of a planar-ish polygon given by its 3D corners; returns index
+/// triples into `pts`. Falls back to a fan when no ear can be found (self-intersecting input).
+pub(crate) fn triangulate_polygon(pts: &[[f64; 3]]) -> Vec<[usize; 3]> {
+    let n = pts.len();
+    if n == 3 {
+        return vec![[0, 1, 2]];
+    }
+    let fan = || (1..n - 1).map(|i| [0, i, i + 1]).collect::<Vec<_>>();
+    // Newell's normal gives the polygon's orientation even when it is concave.
+    let mut normal = [0.0f64; 3];
+    for i in 0..n {
+        let (a, b) = (pts[i], pts[(i + 1) % n]);
+        normal[0] += (a[1] - b[1]) * (a[2] + b[2]);
+        normal[1] += (a[2] - b[2]) * (a[0] + b[0]);
+        normal[2] += (a[0] - b[0]) * (a[1] + b[1]);
+    }
+    let len = (normal[0] * normal[0] + normal[1] * normal[1] + normal[2] * normal[2]).sqrt();
+    if !(len > 0.0) {
+        return fan();
+    }
+    // Project onto the plane: drop the dominant axis of the normal.
+    let axis = (0..3).max_by(|&a, &b| normal[a].abs().total_cmp(&normal[b].abs())).unwrap_or(2);
+    let (u, v) = match axis {
+        0 => (1, 2),
+        1 => (2, 0),
+        _ => (0, 1),
+    };
+    let sign = if normal[axis] >= 0.0 { 1.0 } else { -1.0 };
+    let p2: Vec<[f64; 2]> = pts.iter().map(|p| [p[u], p[v] * sign]).collect();
+    let cross2 = |a: [f64; 2], b: [f64; 2], c: [f64; 2]| (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
+    let mut remaining: Vec<usize> = (0..n).collect();
+    let mut out = Vec::with_capacity(n - 2);
+    while remaining.len() > 3 {
+        let m = remaining.len();
+        let ear = (0..m).find(|&i| {
+            let (a, b, c) = (remaining[(i + m - 1) % m], remaining[i], remaining[(i + 1) % m]);
+            if cross2(p2[a], p2[b], p2[c]) <= 0.0 {
+                return false;
+            }
+            remaining.iter().all(|&k| {
+                if k == a || k == b || k == c {
+                    return true;
+                }
+                let q = p2[k];
+                !(cross2(p2[a], p2[b], q) >= 0.0 && cross2(p2[b], p2[c], q) >= 0.0 && cross2(p2[c], p2[a], q) >= 0.0)
+            })
+        });
+        let Some(i) = ear else { return fan() };
+        let m = remaining.len();
+        out.push([remaining[(i + m - 1) % m], remaining[i], remaining[(i + 1) % m]]);
+        remaining.remove(i);
+    }
+    out.push([remaining[0], remaining[1], remaining[2]]);
+    out
+}
+
+pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> Result<Mesh> {
+    let bytes = super::read_file(path, limits)?;
+    let text = String::from_utf8_lossy(&bytes);
+    let parsed = parse(&text, path, limits)?;
+
+    // Materials: every MTL library in order; later definitions of a name win.
+    let mut library = mtl::Library::default();
+    for (name, line) in &parsed.mtllibs {
+        library.load_reference(path, name, *line, limits, warnings)?;
+    }
+    let mut mesh = Mesh::default();
+    let mut textures = mtl::TextureCache::default();
+    for name in &parsed.material_names {
+        let material = match library.get(name) {
+            Some(def) => def.to_material(&mut textures, limits, warnings)?,
+            None => {
+                if name != "default" || !parsed.mtllibs.is_empty() {
+                    warnings.push(format!(
+                        "{}: material {name:?} is not defined in any MTL library; using a plain grey material",
+                        path.display()
+                    ));
+                }
+                Material { name: name.clone(), base_color_factor: [0.8, 0.8, 0.8, 1.0], metallic_factor: 0.0, roughness_factor: 0.8, ..Material::default() }
+            }
+        };
+        mesh.materials.push(material);
+    }
+    mesh.textures = textures.into_textures();
+
+    // Positive indices may point forward, so they are checked once everything is read.
+    let any_uv = parsed.corners.iter().any(|c| c.vt != 0);
+    let any_normal = parsed.corners.iter().any(|c| c.vn != 0);
+    let check = |c: &Corner, line: usize| -> Result<()> {
+        let bad = |what: &str, i: u64, n: usize| {
+            MeshError::invalid(path, Location::Line(line), format!("face refers to {what} {i}, but the file defines {n}"))
+        };
+        if c.v as usize > parsed.positions.len() {
+            return Err(bad("vertex", c.v, parsed.positions.len()));
+        }
+        if c.vt as usize > parsed.texcoords.len() {
+            return Err(bad("texture coordinate", c.vt, parsed.texcoords.len()));
+        }
+        if c.vn as usize > parsed.normals.len() {
+            return Err(bad("normal", c.vn, parsed.normals.len()));
+        }
+        Ok(())
+    };
+
+    let mut vertex_of: HashMap<Corner, u32> = HashMap::with_capacity(parsed.positions.len());
+    let mut uv = Vec::new();
+    let mut has_normal = Vec::new();
+    let mut missing_uv = 0usize;
+    let mut polygon = Vec::new();
+    for face in &parsed.faces {
+        let corners = &parsed.corners[face.corners.clone()];
+        polygon.clear();
+        for c in corners {
+            check(c, face.line)?;
+            let next = mesh.positions.len() as u32;
+            let id = *vertex_of.entry(*c).or_insert_with(|| {
+                let p = parsed.positions[c.v as usize - 1];
+                mesh.positions.push([p[0] as f32, p[1] as f32, p[2] as f32]);
+                if !parsed.colors.is_empty() {
+                    mesh.colors.push(srgb_to_linear4(parsed.colors[c.v as usize - 1]));
+                }
+                if any_uv {
+                    if c.vt == 0 {
+                        missing_uv += 1;
+                    }
+                    uv.push(if c.vt == 0 { [0.0, 0.0] } else { parsed.texcoords[c.vt as usize - 1] });
+                }
+                if any_normal {
+                    mesh.normals.push(if c.vn == 0 { [0.0; 3] } else { parsed.normals[c.vn as usize - 1] });
+                    has_normal.push(c.vn != 0);
+                }
+                next
+            });
+            polygon.push(id);
+        }
+        let pts: Vec<[f64; 3]> = corners.iter().map(|c| parsed.positions[c.v as usize - 1]).collect();
+        for [a, b, c] in triangulate_polygon(&pts) {
+            mesh.triangles.push([polygon[a], polygon[b], polygon[c]]);
+            mesh.material_ids.push(face.material);
+        }
+    }
+    if any_uv {
+        if missing_uv > 0 {
+            warnings.push(format!("{}: {missing_uv} face corners have no texture coordinate", path.display()));
+        }
+        mesh.uv_sets.push(uv);
+    }
+    if any_normal && has_normal.iter().any(|h| !h) {
+        // Fill only the corners the file left without a normal.
+        let computed = compute_vertex_normals(&mesh.positions, &mesh.triangles);
+        for (i, h) in has_normal.iter().enumerate() {
+            if !h {
+                mesh.normals[i] = computed[i];
+            }
+        }
+    }
+    if !any_normal {
+        mesh.recompute_normals();
+    }
+    // Faces wound against their own normals would render inside out; OBJ's convention is
+    // counter-clockwise, so only report it.
+    if any_normal {
+        let flipped = mesh
+            .triangles
+            .iter()
+            .filter(|t| {
+                let [a, b, c] = t.map(|i| mesh.positions[i as usize]);
+                let n = cross(sub(b, a), sub(c, a));
+                let vn = mesh.normals[t[0] as usize];
+                normalized(n).is_some() && dot(n, vn) < 0.0
+            })
+            .count();
+        if flipped * 2 > mesh.triangles.len() {
+            warnings.push(format!(
+                "{}: most faces are wound clockwise relative to their normals",
+                path.display()
+            ));
+        }
+    }
+    Ok(mesh)
+}
+
+/// OBJ vertex colours come from scanners and paint tools as display (sRGB) values.
+fn srgb_to_linear4(c: [f32; 4]) -> [f32; 4] {
+    [crate::color::srgb_to_linear(c[0]), crate::color::srgb_to_linear(c[1]), crate::color::srgb_to_linear(c[2]), c[3]]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn concave_polygon_triangulates_inside() {
+        // An L-shaped hexagon: a fan from corner 0 would put a triangle outside it.
+        let pts = [[0., 0., 0.], [2., 0., 0.], [2., 1., 0.], [1., 1., 0.], [1., 2., 0.], [0., 2., 0.]];
+        let tris = triangulate_polygon(&pts);
+        assert_eq!(tris.len(), 4);
+        let area: f64 = tris
+            .iter()
+            .map(|t| {
+                let [a, b, c] = t.map(|i| pts[i]);
+                0.5 * ((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]))
+            })
+            .sum();
+        // The L has area 3, and every triangle keeps the polygon's (counter-clockwise) winding.
+        assert!((area - 3.0).abs() < 1e-12, "{area}");
+        for t in &tris {
+            let [a, b, c] = t.map(|i| pts[i]);
+            assert!((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]) > 0.0);
+        }
+    }
+
+    #[test]
+    fn negative_indices_are_relative() {
+        let text = "v 0 0 0\nv 1 0 0\nv 0 1 0\nf -3 -2 -1\nv 1 1 0\nf 2 4 -2\n";
+        let p = parse(text, Path::new("a.obj"), &Limits::default()).unwrap();
+        let vs: Vec<u64> = p.corners.iter().map(|c| c.v).collect();
+        assert_eq!(vs, [1, 2, 3, 2, 4, 3]);
+    }
+
+    #[test]
+    fn errors_name_the_line() {
+        let err = parse("v 0 0 0\nv 1 0 x\n", Path::new("bad.obj"), &Limits::default()).unwrap_err();
+        assert_eq!(err.to_string(), "bad.obj:2: vertex: expected a number, found \"x\"");
+        let err = parse("v 0 0 nan\n", Path::new("bad.obj"), &Limits::default()).unwrap_err();
+        assert!(err.to_string().contains("bad.obj:1") && err.to_string().contains("not a finite"), "{err}");
+        let err = parse("v 0 0 0\nf 1 -5 1\n", Path::new("bad.obj"), &Limits::default()).unwrap_err();
+        assert!(err.to_string().starts_with("bad.obj:2:"), "{err}");
+    }
+}

@@ -1,0 +1,10 @@
+//! UV space: measuring whether UVs are usable, rasterizing triangles into texels, unwrapping a
+//! fresh atlas and carrying textures over to it.
+
+pub mod analysis;
+pub mod dilate;
+pub mod raster;
+mod unwrap;
+
+pub use analysis::{OverlapScope, UvProblem, UvReport, UvThresholds};
+pub use unwrap::{UnwrapOptions, UnwrapPolicy, UnwrapStats, needs_unwrap, unwrap};

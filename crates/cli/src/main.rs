@@ -1,1 +1,31 @@
-fn main(){}
+//! The `matany` command line: physically based materials for any 3D mesh.
+
+mod cmd;
+mod common;
+
+use clap::{Parser, Subcommand};
+
+/// Physically based materials (albedo, roughness, metallic, normal maps) for any 3D mesh.
+#[derive(Parser)]
+#[command(name = "matany", version, about, long_about = None, propagate_version = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Describe a mesh: geometry, UVs, materials, textures, bounds.
+    Info(cmd::info::Args),
+    /// Convert a mesh to GLB or OBJ, unwrapping UVs when needed.
+    Convert(cmd::convert::Args),
+}
+
+fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Info(args) => cmd::info::run(args),
+        Command::Convert(args) => cmd::convert::run(args),
+    };
+    common::exit(result)
+}

@@ -15,6 +15,7 @@ pub mod load;
 mod mesh;
 mod normalize;
 pub mod normals;
+mod tangents;
 pub mod uv;
 
 pub use error::{Location, MeshError, Result};

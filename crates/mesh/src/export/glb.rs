@@ -79,6 +79,18 @@ impl Builder {
 /// Serializes `mesh` as GLB bytes.
 pub fn glb_bytes(mesh: &Mesh, options: &ExportOptions, path_for_errors: &Path) -> Result<(Vec<u8>, Vec<String>)> {
     mesh.check().map_err(|m| MeshError::Unusable { path: path_for_errors.to_path_buf(), message: m })?;
+    // Normal maps need a tangent frame; shipping MikkTSpace tangents means every viewer
+    // decodes them the same way instead of generating its own.
+    let with_tangents;
+    let mesh = match mesh.materials.iter().find_map(|m| m.normal_texture) {
+        Some(r) if options.tangents && mesh.tangents.is_empty() => {
+            let mut m = mesh.clone();
+            m.generate_tangents(r.tex_coord as usize);
+            with_tangents = m;
+            &with_tangents
+        }
+        _ => mesh,
+    };
     let mut warnings = Vec::new();
     let mut b = Builder::default();
 

@@ -33,6 +33,8 @@ pub struct ExportOptions {
     pub placement: Placement,
     /// Whether to write occlusion textures (glTF only; OBJ has no standard slot).
     pub occlusion: bool,
+    /// Whether to generate MikkTSpace tangents for normal-mapped meshes that have none.
+    pub tangents: bool,
     /// Value of glTF's `asset.generator`.
     pub generator: String,
 }
@@ -42,6 +44,7 @@ impl Default for ExportOptions {
         ExportOptions {
             placement: Placement::Original,
             occlusion: true,
+            tangents: true,
             generator: format!("matany {}", env!("CARGO_PKG_VERSION")),
         }
     }

@@ -195,7 +195,15 @@ impl Loader<'_> {
         }
         let json = &self.doc.as_json().images[image_index];
         let loc = json_loc(format!("images[{image_index}]"));
-        let name = json.name.clone().unwrap_or_else(|| format!("image{image_index}"));
+        let name = json
+            .name
+            .clone()
+            .or_else(|| {
+                let uri = json.uri.as_deref().filter(|u| !u.starts_with("data:"))?;
+                let stem = Path::new(uri).file_stem()?.to_string_lossy();
+                Some(percent_encoding::percent_decode_str(&stem).decode_utf8_lossy().into_owned())
+            })
+            .unwrap_or_else(|| format!("image{image_index}"));
         let (bytes, source) = if let Some(view) = json.buffer_view {
             let view = self.doc.views().nth(view.value()).ok_or_else(|| {
                 MeshError::invalid(self.path, loc.clone(), "bufferView does not exist")

@@ -72,14 +72,16 @@ impl std::fmt::Display for UvProblem {
     }
 }
 
-/// Which overlaps count.
+/// What the UVs are for, which decides how strict the test is.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum OverlapScope {
-    /// Only overlaps within one material (enough for format conversion: each material has its
-    /// own textures).
-    WithinMaterial,
-    /// Any overlap (painting needs one atlas for the whole mesh).
-    WholeMesh,
+pub enum UvPurpose {
+    /// Carrying the mesh's existing textures (format conversion): the layout belongs to those
+    /// textures, so mirrored or overlapping charts, tiling and a few collapsed triangles are
+    /// the artist's choice. Only missing or mostly collapsed UVs are a problem.
+    KeepTextures,
+    /// Holding one baked atlas for the whole mesh (painting): every surface point needs its
+    /// own texels, across materials too.
+    Bake,
 }
 
 impl UvReport {
@@ -127,25 +129,26 @@ impl UvReport {
         }
     }
 
-    /// The first reason the UVs are unusable for baking in `scope`, or None if they are fine.
-    pub fn problem(&self, scope: OverlapScope, th: &UvThresholds) -> Option<UvProblem> {
+    /// The first reason the UVs are unusable for `purpose`, or None if they are fine.
+    pub fn problem(&self, purpose: UvPurpose, th: &UvThresholds) -> Option<UvProblem> {
         if !self.present {
             return Some(UvProblem::Missing);
         }
-        if self.degenerate_triangles as f64 > th.max_degenerate_fraction * self.triangles as f64 {
-            return Some(UvProblem::Degenerate);
+        let degenerate = self.degenerate_triangles as f64 / self.triangles.max(1) as f64;
+        match purpose {
+            UvPurpose::KeepTextures => (degenerate > 0.5).then_some(UvProblem::Degenerate),
+            UvPurpose::Bake => {
+                if degenerate > th.max_degenerate_fraction {
+                    Some(UvProblem::Degenerate)
+                } else if self.out_of_range_vertices > 0 {
+                    Some(UvProblem::OutOfRange)
+                } else if self.overlap_fraction > th.max_overlap_fraction {
+                    Some(UvProblem::Overlapping)
+                } else {
+                    None
+                }
+            }
         }
-        if self.out_of_range_vertices > 0 {
-            return Some(UvProblem::OutOfRange);
-        }
-        let overlap = match scope {
-            OverlapScope::WithinMaterial => self.overlap_within_material_fraction,
-            OverlapScope::WholeMesh => self.overlap_fraction,
-        };
-        if overlap > th.max_overlap_fraction {
-            return Some(UvProblem::Overlapping);
-        }
-        None
     }
 }
 
@@ -166,32 +169,36 @@ mod tests {
     #[test]
     fn verdicts() {
         let th = UvThresholds::default();
+        let bake = |m: &Mesh| UvReport::of(m).problem(UvPurpose::Bake, &th);
+        let keep = |m: &Mesh| UvReport::of(m).problem(UvPurpose::KeepTextures, &th);
         let good = quad(vec![[0., 0.], [1., 0.], [1., 1.], [0., 1.]]);
-        let r = UvReport::of(&good);
-        assert_eq!(r.problem(OverlapScope::WholeMesh, &th), None);
-        assert!((r.coverage - 1.0).abs() < 1e-9);
+        assert_eq!(bake(&good), None);
+        assert!((UvReport::of(&good).coverage - 1.0).abs() < 1e-9);
 
         let zero = quad(vec![[0.5, 0.5]; 4]);
-        assert_eq!(UvReport::of(&zero).problem(OverlapScope::WholeMesh, &th), Some(UvProblem::Degenerate));
+        assert_eq!(bake(&zero), Some(UvProblem::Degenerate));
+        assert_eq!(keep(&zero), Some(UvProblem::Degenerate));
 
+        // Tiling is fine for the textures it was made for, not for one baked atlas.
         let tiled = quad(vec![[0., 0.], [4., 0.], [4., 4.], [0., 4.]]);
-        assert_eq!(UvReport::of(&tiled).problem(OverlapScope::WholeMesh, &th), Some(UvProblem::OutOfRange));
+        assert_eq!(bake(&tiled), Some(UvProblem::OutOfRange));
+        assert_eq!(keep(&tiled), None);
 
-        // Both triangles on the same half of the square: 100 % of their texels overlap.
+        // Both triangles on the same half of the square: every texel they cover overlaps.
         let folded = quad(vec![[0., 0.], [1., 0.], [1., 1.], [1., 0.]]);
         let r = UvReport::of(&folded);
-        assert!(r.overlap_fraction > 0.9, "{r:?}");
-        assert_eq!(r.problem(OverlapScope::WithinMaterial, &th), Some(UvProblem::Overlapping));
+        assert!(r.overlap_fraction > 0.99 && r.overlap_within_material_fraction > 0.99, "{r:?}");
+        assert_eq!(bake(&folded), Some(UvProblem::Overlapping));
+        assert_eq!(keep(&folded), None);
 
-        // Across two materials the same overlap is legitimate for conversion, not for painting.
+        // Across two materials only the whole-mesh measure sees the overlap.
         let mut two = folded.clone();
         two.material_ids = vec![0, 1];
         let r = UvReport::of(&two);
-        assert_eq!(r.problem(OverlapScope::WithinMaterial, &th), None);
-        assert_eq!(r.problem(OverlapScope::WholeMesh, &th), Some(UvProblem::Overlapping));
+        assert!(r.overlap_fraction > 0.99 && r.overlap_within_material_fraction == 0.0, "{r:?}");
 
         let mut none = good;
         none.uv_sets.clear();
-        assert_eq!(UvReport::of(&none).problem(OverlapScope::WithinMaterial, &th), Some(UvProblem::Missing));
+        assert_eq!(keep(&none), Some(UvProblem::Missing));
     }
 }

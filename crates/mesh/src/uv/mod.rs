@@ -6,5 +6,5 @@ pub mod dilate;
 pub mod raster;
 mod unwrap;
 
-pub use analysis::{OverlapScope, UvProblem, UvReport, UvThresholds};
+pub use analysis::{UvProblem, UvPurpose, UvReport, UvThresholds};
 pub use unwrap::{UnwrapOptions, UnwrapPolicy, UnwrapStats, needs_unwrap, unwrap};

@@ -13,13 +13,13 @@ use crate::color::{linear_to_srgb, srgb_to_linear};
 use crate::error::{MeshError, Result};
 use crate::mesh::{Mesh, Texture, TextureRef, TextureRole};
 use crate::normals::{dot, normalized, sub};
-use crate::uv::analysis::{OverlapScope, UvProblem, UvReport, UvThresholds};
+use crate::uv::analysis::{UvProblem, UvPurpose, UvReport, UvThresholds};
 use crate::uv::raster::{EMPTY, rasterize};
 
 /// When to replace UV0 with a fresh atlas.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum UnwrapPolicy {
-    /// When UV0 is missing, degenerate, out of range, or overlapping (within `scope`).
+    /// When UV0 is unusable for its purpose (see [`UvPurpose`]).
     #[default]
     Auto,
     /// Always.
@@ -67,21 +67,16 @@ pub struct UnwrapStats {
     pub textures_rebaked: usize,
 }
 
-/// Decides whether `mesh` needs a new atlas under `policy`; returns the reason if so.
-pub fn needs_unwrap(mesh: &Mesh, policy: UnwrapPolicy, scope: OverlapScope) -> Option<String> {
+/// Decides whether `mesh` needs a new atlas under `policy` for `purpose`; returns the reason
+/// if so.
+pub fn needs_unwrap(mesh: &Mesh, policy: UnwrapPolicy, purpose: UvPurpose) -> Option<String> {
     match policy {
         UnwrapPolicy::Never => None,
         UnwrapPolicy::Always => Some("unwrapping was requested".into()),
         UnwrapPolicy::Auto => {
             let report = UvReport::of(mesh);
-            report.problem(scope, &UvThresholds::default()).map(|p| match p {
-                UvProblem::Overlapping => format!(
-                    "{p} ({:.1} % of texels claimed twice)",
-                    100.0 * match scope {
-                        OverlapScope::WholeMesh => report.overlap_fraction,
-                        OverlapScope::WithinMaterial => report.overlap_within_material_fraction,
-                    }
-                ),
+            report.problem(purpose, &UvThresholds::default()).map(|p| match p {
+                UvProblem::Overlapping => format!("{p} ({:.1} % of texels claimed twice)", 100.0 * report.overlap_fraction),
                 UvProblem::Degenerate => format!("{p} ({} of {})", report.degenerate_triangles, report.triangles),
                 p => p.to_string(),
             })

@@ -190,18 +190,20 @@ pub fn glb_bytes(mesh: &Mesh, options: &ExportOptions, path_for_errors: &Path) -
     }
     for &m in &used_materials {
         let tris = &by_material[m];
-        let mut remap = vec![u32::MAX; mesh.positions.len()];
-        let mut order = Vec::new();
-        let mut indices = Vec::with_capacity(tris.len() * 3);
+        // The vertices this primitive uses, in their original order (a single-material mesh
+        // comes back vertex for vertex).
+        let mut used = vec![false; mesh.positions.len()];
         for &t in tris {
             for &v in &mesh.triangles[t] {
-                if remap[v as usize] == u32::MAX {
-                    remap[v as usize] = order.len() as u32;
-                    order.push(v as usize);
-                }
-                indices.push(remap[v as usize]);
+                used[v as usize] = true;
             }
         }
+        let order: Vec<usize> = (0..mesh.positions.len()).filter(|&v| used[v]).collect();
+        let mut remap = vec![u32::MAX; mesh.positions.len()];
+        for (new, &old) in order.iter().enumerate() {
+            remap[old] = new as u32;
+        }
+        let indices: Vec<u32> = tris.iter().flat_map(|&t| mesh.triangles[t].map(|v| remap[v as usize])).collect();
         let positions: Vec<[f32; 3]> = order.iter().map(|&v| mesh.positions[v]).collect();
         let mut attributes = json!({ "POSITION": b.floats(&positions, "VEC3", true) });
         if !mesh.normals.is_empty() {

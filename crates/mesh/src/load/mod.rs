@@ -103,6 +103,29 @@ fn finish(mesh: &mut Mesh, path: &Path, warnings: &mut Vec<String>) -> Result<()
     if mesh.triangles.is_empty() {
         return Err(MeshError::Unusable { path: path.to_path_buf(), message: "the file contains no triangles".into() });
     }
+    // A texture sampled through a UV set the geometry lacks cannot be applied.
+    let sets = mesh.uv_sets.len() as u32;
+    for mat in &mut mesh.materials {
+        for slot in [
+            &mut mat.base_color_texture,
+            &mut mat.metallic_roughness_texture,
+            &mut mat.normal_texture,
+            &mut mat.occlusion_texture,
+            &mut mat.emissive_texture,
+        ] {
+            if let Some(t) = *slot {
+                if t.tex_coord >= sets {
+                    warnings.push(format!(
+                        "{}: material {:?} samples a texture with TEXCOORD_{}, which the mesh lacks; texture ignored",
+                        path.display(),
+                        mat.name,
+                        t.tex_coord
+                    ));
+                    *slot = None;
+                }
+            }
+        }
+    }
     mesh.check().map_err(|m| MeshError::invalid(path, Location::File, m))?;
     if mesh.normals.is_empty() {
         mesh.recompute_normals();

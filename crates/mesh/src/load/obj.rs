@@ -42,14 +42,16 @@ struct Parsed {
     mtllibs: Vec<(String, usize)>,
 }
 
+/// Parses a number as f32 (what the mesh stores: parsing straight to f32 makes a written
+/// shortest-form float come back bit for bit), widened for the triangulation's arithmetic.
 fn parse_f64(tok: &str, path: &Path, line: usize, what: &str) -> Result<f64> {
-    let v: f64 = tok
+    let v: f32 = tok
         .parse()
         .map_err(|_| MeshError::invalid(path, Location::Line(line), format!("{what}: expected a number, found {tok:?}")))?;
     if !v.is_finite() {
         return Err(MeshError::invalid(path, Location::Line(line), format!("{what}: {tok} is not a finite number")));
     }
-    Ok(v)
+    Ok(v as f64)
 }
 
 /// Makes a 1-based or negative (relative) OBJ index absolute; 0 is not a valid index.

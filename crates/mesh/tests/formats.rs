@@ -1,0 +1,266 @@
+//! Format features the loaders must honour, on files the tests write: OBJ polygons, negative
+//! indices and PBR MTL; PLY ASCII and binary with colours; glTF node transforms, strips and
+//! fans, data URIs, texCoord sets, mirrored nodes, skins and ignored extensions.
+#![allow(clippy::unwrap_used, missing_docs)]
+
+mod common;
+
+use std::path::Path;
+
+use common::{f32_bytes, u16_bytes, write_gltf};
+use matany_mesh::{LoadOptions, Loaded, load};
+use serde_json::json;
+
+fn load_ok(p: &Path) -> Loaded {
+    load(p, &LoadOptions::default()).unwrap_or_else(|e| panic!("{e}"))
+}
+
+#[test]
+fn obj_quads_ngons_negative_indices_and_pbr_mtl() {
+    let dir = tempfile::tempdir().unwrap();
+    common::pattern(8, 8, 3).save(dir.path().join("albedo.png")).unwrap();
+    image::GrayImage::from_fn(4, 4, |x, _| image::Luma([x as u8 * 60])).save(dir.path().join("rough.png")).unwrap();
+    image::GrayImage::from_fn(4, 4, |_, y| image::Luma([y as u8 * 60])).save(dir.path().join("metal.png")).unwrap();
+    common::flat_normal_map(4, 4).save(dir.path().join("normal map.png")).unwrap();
+    std::fs::write(
+        dir.path().join("m.mtl"),
+        "newmtl wood\nKd 0.5 0.5 0.5\nmap_Kd albedo.png\nPr 0.3\nmap_Pr rough.png\nPm 0.0\nmap_Pm metal.png\nnorm -bm 0.5 normal map.png\n\
+         newmtl steel\nKd 0.6 0.6 0.65\nPr 0.2\nPm 1\n",
+    )
+    .unwrap();
+    std::fs::write(
+        dir.path().join("m.obj"),
+        "mtllib m.mtl\n\
+         v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\n\
+         vt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\n\
+         usemtl wood\n\
+         f 1/1 2/2 3/3 4/4\n\
+         v 2 0 0\nv 3 0 0\nv 3 1 0\nv 2.5 1.5 0\nv 2 1 0\n\
+         usemtl steel\n\
+         f -5 -4 -3 -2 -1\n",
+    )
+    .unwrap();
+    let l = load_ok(&dir.path().join("m.obj"));
+    let m = &l.mesh;
+    assert_eq!(m.triangle_count(), 2 + 3, "a quad and a pentagon");
+    assert_eq!(m.materials.len(), 2);
+    assert_eq!(m.material_ids, [0, 0, 1, 1, 1]);
+    let wood = &m.materials[0];
+    // map_Kd replaces Kd; maps replace Pr/Pm.
+    assert_eq!(wood.base_color_factor, [1.0; 4]);
+    assert_eq!((wood.roughness_factor, wood.metallic_factor), (1.0, 1.0));
+    assert_eq!(wood.normal_scale, 0.5);
+    let mr = m.textures[wood.metallic_roughness_texture.unwrap().texture].image.to_rgb8();
+    assert_eq!(*mr.get_pixel(3, 1), image::Rgb([255, 180, 60]));
+    let steel = &m.materials[1];
+    assert_eq!(steel.base_color_factor, [0.6, 0.6, 0.65, 1.0]);
+    assert_eq!((steel.roughness_factor, steel.metallic_factor), (0.2, 1.0));
+    // OBJ v up becomes glTF v down.
+    let uv = m.uv0().unwrap();
+    let v0 = m.positions.iter().position(|p| *p == [0.0, 0.0, 0.0]).unwrap();
+    assert_eq!(uv[v0], [0.0, 1.0]);
+    // No normals in the file: computed, facing +Z for this planar mesh.
+    assert!(m.normals_computed && m.normals.iter().all(|n| common::approx(*n, [0.0, 0.0, 1.0], 1e-6)));
+}
+
+#[test]
+fn obj_missing_texture_warns_and_falls_back_to_factors() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("a.mtl"), "newmtl red\nKd 1 0 0\nmap_Kd gone.png\n").unwrap();
+    std::fs::write(dir.path().join("a.obj"), "mtllib a.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nusemtl red\nf 1 2 3\n").unwrap();
+    let l = load_ok(&dir.path().join("a.obj"));
+    assert!(l.warnings.iter().any(|w| w.contains("gone.png") && w.contains("not found")), "{:?}", l.warnings);
+    let mat = &l.mesh.materials[0];
+    assert!(mat.base_color_texture.is_none());
+    assert_eq!(mat.base_color_factor, [1.0, 0.0, 0.0, 1.0]);
+}
+
+fn ply_header(format: &str, n_vertices: usize, n_faces: usize) -> String {
+    format!(
+        "ply\nformat {format} 1.0\ncomment made by a test\nelement vertex {n_vertices}\nproperty float x\nproperty float y\nproperty float z\n\
+         property uchar red\nproperty uchar green\nproperty uchar blue\nelement face {n_faces}\nproperty list uchar int vertex_indices\nend_header\n"
+    )
+}
+
+#[test]
+fn ply_ascii_and_binary_with_vertex_colours() {
+    let dir = tempfile::tempdir().unwrap();
+    let verts = [([0.0f32, 0.0, 0.0], [255u8, 0, 0]), ([1.0, 0.0, 0.0], [0, 255, 0]), ([1.0, 1.0, 0.0], [0, 0, 255]), ([0.0, 1.0, 0.0], [128, 128, 128])];
+    let mut ascii = ply_header("ascii", 4, 1);
+    for (p, c) in &verts {
+        ascii += &format!("{} {} {} {} {} {}\n", p[0], p[1], p[2], c[0], c[1], c[2]);
+    }
+    ascii += "4 0 1 2 3\n";
+    std::fs::write(dir.path().join("a.ply"), ascii).unwrap();
+    for (name, le) in [("le.ply", true), ("be.ply", false)] {
+        let mut b = ply_header(if le { "binary_little_endian" } else { "binary_big_endian" }, 4, 1).into_bytes();
+        for (p, c) in &verts {
+            for x in p {
+                b.extend(if le { x.to_le_bytes() } else { x.to_be_bytes() });
+            }
+            b.extend(c);
+        }
+        b.push(4);
+        for i in [0i32, 1, 2, 3] {
+            b.extend(if le { i.to_le_bytes() } else { i.to_be_bytes() });
+        }
+        std::fs::write(dir.path().join(name), b).unwrap();
+    }
+    for f in ["a.ply", "le.ply", "be.ply"] {
+        let m = load_ok(&dir.path().join(f)).mesh;
+        assert_eq!(m.triangle_count(), 2, "{f}");
+        assert_eq!(m.positions[2], [1.0, 1.0, 0.0], "{f}");
+        // Colours are stored linear: sRGB 128 is about 0.216.
+        assert_eq!(m.colors[0], [1.0, 0.0, 0.0, 1.0], "{f}");
+        assert!((m.colors[3][0] - 0.2158605).abs() < 1e-5, "{f}: {:?}", m.colors[3]);
+        assert!(m.uv0().is_none());
+    }
+}
+
+/// A unit right triangle in XY, indices [0, 1, 2], as a glTF buffer: positions at 0, normals
+/// at 36, two UV sets at 72 and 96, indices at 120.
+fn triangle_buffer() -> Vec<u8> {
+    let mut b = f32_bytes(&[0., 0., 0., 1., 0., 0., 0., 1., 0.]);
+    b.extend(f32_bytes(&[0., 0., 1., 0., 0., 1., 0., 0., 1.]));
+    b.extend(f32_bytes(&[0., 0., 1., 0., 0., 1.]));
+    b.extend(f32_bytes(&[0.5, 0.5, 0.75, 0.5, 0.5, 0.75]));
+    b.extend(u16_bytes(&[0, 1, 2]));
+    b
+}
+
+fn triangle_views() -> serde_json::Value {
+    json!([
+        { "buffer": 0, "byteOffset": 0, "byteLength": 36 },
+        { "buffer": 0, "byteOffset": 36, "byteLength": 36 },
+        { "buffer": 0, "byteOffset": 72, "byteLength": 24 },
+        { "buffer": 0, "byteOffset": 96, "byteLength": 24 },
+        { "buffer": 0, "byteOffset": 120, "byteLength": 6 }
+    ])
+}
+
+fn triangle_accessors() -> serde_json::Value {
+    json!([
+        { "bufferView": 0, "componentType": 5126, "count": 3, "type": "VEC3", "min": [0, 0, 0], "max": [1, 1, 0] },
+        { "bufferView": 1, "componentType": 5126, "count": 3, "type": "VEC3" },
+        { "bufferView": 2, "componentType": 5126, "count": 3, "type": "VEC2" },
+        { "bufferView": 3, "componentType": 5126, "count": 3, "type": "VEC2" },
+        { "bufferView": 4, "componentType": 5123, "count": 3, "type": "SCALAR" }
+    ])
+}
+
+#[test]
+fn gltf_nodes_are_flattened_with_world_transforms() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("nodes.gltf");
+    write_gltf(
+        &path,
+        &triangle_buffer(),
+        json!({
+            "bufferViews": triangle_views(),
+            "accessors": triangle_accessors(),
+            "meshes": [{ "primitives": [{ "attributes": { "POSITION": 0, "NORMAL": 1 }, "indices": 4 }] }],
+            // Parent translates by (10, 0, 0) and scales by 2; child rotates 90° about Z; a
+            // second root instance is mirrored in X.
+            "nodes": [
+                { "children": [1], "translation": [10, 0, 0], "scale": [2, 2, 2] },
+                { "mesh": 0, "rotation": [0, 0, 0.70710678, 0.70710678] },
+                { "mesh": 0, "scale": [-1, 1, 1] }
+            ],
+            "scenes": [{ "nodes": [0, 2] }],
+            "scene": 0
+        }),
+    );
+    let m = load_ok(&path).mesh;
+    assert_eq!(m.triangle_count(), 2);
+    // Rotated: (1,0,0) → (0,1,0); scaled ×2, moved +10 in x.
+    assert!(common::approx(m.positions[1], [10.0, 2.0, 0.0], 1e-6), "{:?}", m.positions[1]);
+    assert!(common::approx(m.positions[2], [8.0, 0.0, 0.0], 1e-6), "{:?}", m.positions[2]);
+    // The mirrored copy keeps facing +Z: its winding was flipped along with the geometry.
+    let t = m.triangles[1];
+    let [a, b, c] = t.map(|i| m.positions[i as usize]);
+    let n = matany_mesh::normals::area_weighted_face_normal(a, b, c);
+    assert!(n[2] > 0.0, "{n:?}");
+    assert!(common::approx(m.normals[t[0] as usize], [0.0, 0.0, 1.0], 1e-6));
+}
+
+#[test]
+fn gltf_strips_fans_and_texcoord_sets() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("modes.gltf");
+    // A quad as a 4-vertex strip and as a 4-vertex fan.
+    let mut bin = f32_bytes(&[0., 0., 0., 1., 0., 0., 0., 1., 0., 1., 1., 0.]);
+    bin.extend(f32_bytes(&[0., 0., 0., 1., 0., 0., 1., 1., 0., 0., 1., 0.]));
+    bin.extend(f32_bytes(&[0., 0., 1., 0., 0., 1., 1., 1.]));
+    bin.extend(f32_bytes(&[0.5, 0.5, 0.6, 0.5, 0.5, 0.6, 0.6, 0.6]));
+    write_gltf(
+        &path,
+        &bin,
+        json!({
+            "bufferViews": [
+                { "buffer": 0, "byteOffset": 0, "byteLength": 48 },
+                { "buffer": 0, "byteOffset": 48, "byteLength": 48 },
+                { "buffer": 0, "byteOffset": 96, "byteLength": 32 },
+                { "buffer": 0, "byteOffset": 128, "byteLength": 32 }
+            ],
+            "accessors": [
+                { "bufferView": 0, "componentType": 5126, "count": 4, "type": "VEC3", "min": [0, 0, 0], "max": [1, 1, 0] },
+                { "bufferView": 1, "componentType": 5126, "count": 4, "type": "VEC3", "min": [0, 0, 0], "max": [1, 1, 0] },
+                { "bufferView": 2, "componentType": 5126, "count": 4, "type": "VEC2" },
+                { "bufferView": 3, "componentType": 5126, "count": 4, "type": "VEC2" }
+            ],
+            "materials": [{ "pbrMetallicRoughness": { "baseColorTexture": { "index": 0, "texCoord": 1 } } }],
+            "textures": [{ "source": 0 }],
+            "images": [{ "uri": "tex.png" }],
+            "meshes": [{ "primitives": [
+                { "attributes": { "POSITION": 0 }, "mode": 5 },
+                { "attributes": { "POSITION": 1, "TEXCOORD_0": 2, "TEXCOORD_1": 3 }, "mode": 6, "material": 0 }
+            ] }],
+            "nodes": [{ "mesh": 0 }],
+            "scenes": [{ "nodes": [0] }]
+        }),
+    );
+    common::pattern(4, 4, 0).save(dir.path().join("tex.png")).unwrap();
+    let m = load_ok(&path).mesh;
+    assert_eq!(m.triangle_count(), 4);
+    // Every triangle, strip and fan alike, faces +Z (consistent winding).
+    for t in 0..4 {
+        let [a, b, c] = m.corners(t);
+        assert!(matany_mesh::normals::area_weighted_face_normal(a, b, c)[2] > 0.0, "triangle {t}");
+    }
+    assert_eq!(m.uv_sets.len(), 2);
+    assert_eq!(m.materials.len(), 2, "the strip has no material: a default one is added");
+    let textured = m.materials.iter().find(|x| x.base_color_texture.is_some()).unwrap();
+    assert_eq!(textured.base_color_texture.unwrap().tex_coord, 1);
+    assert_eq!(m.uv_sets[1][4..], [[0.5, 0.5], [0.6, 0.5], [0.5, 0.6], [0.6, 0.6]]);
+}
+
+#[test]
+fn gltf_skins_load_in_bind_pose_and_material_extensions_warn() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("skin.gltf");
+    let mut bin = triangle_buffer();
+    // One inverse bind matrix (identity) at byte 128.
+    bin.extend(f32_bytes(&[1., 0., 0., 0., 0., 1., 0., 0., 0., 0., 1., 0., 0., 0., 0., 1.]));
+    let mut views = triangle_views();
+    views.as_array_mut().unwrap().push(json!({ "buffer": 0, "byteOffset": 128, "byteLength": 64 }));
+    let mut accessors = triangle_accessors();
+    accessors.as_array_mut().unwrap().push(json!({ "bufferView": 5, "componentType": 5126, "count": 1, "type": "MAT4" }));
+    write_gltf(
+        &path,
+        &bin,
+        json!({
+            "extensionsUsed": ["KHR_materials_clearcoat"],
+            "bufferViews": views,
+            "accessors": accessors,
+            "materials": [{ "extensions": { "KHR_materials_clearcoat": { "clearcoatFactor": 1 } } }],
+            "meshes": [{ "primitives": [{ "attributes": { "POSITION": 0 }, "indices": 4, "material": 0 }] }],
+            "skins": [{ "joints": [1], "inverseBindMatrices": 5 }],
+            // The skinned node's own transform must be ignored (glTF 2.0 §3.7.3).
+            "nodes": [{ "mesh": 0, "skin": 0, "translation": [100, 0, 0] }, { "name": "joint" }],
+            "scenes": [{ "nodes": [0, 1] }]
+        }),
+    );
+    let l = load_ok(&path);
+    assert_eq!(l.mesh.positions[1], [1.0, 0.0, 0.0]);
+    assert!(l.warnings.iter().any(|w| w.contains("KHR_materials_clearcoat")), "{:?}", l.warnings);
+}

@@ -19,6 +19,8 @@ enum Command {
     Info(cmd::info::Args),
     /// Convert a mesh to GLB or OBJ, unwrapping UVs when needed.
     Convert(cmd::convert::Args),
+    /// Write an example mesh that matany generates itself (no downloads needed).
+    Example(cmd::example::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -26,6 +28,7 @@ fn main() -> std::process::ExitCode {
     let result = match cli.command {
         Command::Info(args) => cmd::info::run(args),
         Command::Convert(args) => cmd::convert::run(args),
+        Command::Example(args) => cmd::example::run(args),
     };
     common::exit(result)
 }

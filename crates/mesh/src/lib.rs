@@ -14,6 +14,7 @@ mod limits;
 pub mod load;
 mod mesh;
 mod normalize;
+pub mod procedural;
 pub mod normals;
 mod tangents;
 pub mod uv;

@@ -1,0 +1,108 @@
+//! The `matany` binary end to end: `info`, `convert`, and exit code 2 with no output for bad
+//! input.
+#![allow(clippy::unwrap_used, clippy::print_stderr, missing_docs)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn matany(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_matany")).args(args).output().unwrap()
+}
+
+fn text(o: &Output) -> String {
+    format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+}
+
+/// A closed octahedron without UVs or normals, as OBJ.
+fn octahedron(dir: &Path) -> PathBuf {
+    let p = dir.join("octa.obj");
+    std::fs::write(
+        &p,
+        "v 1 0 0\nv -1 0 0\nv 0 1 0\nv 0 -1 0\nv 0 0 1\nv 0 0 -1\n\
+         f 1 3 5\nf 3 2 5\nf 2 4 5\nf 4 1 5\nf 3 1 6\nf 2 3 6\nf 4 2 6\nf 1 4 6\n",
+    )
+    .unwrap();
+    p
+}
+
+fn validator_errors(file: &Path) -> Option<u64> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tools/gltf-validator");
+    if !root.join("node_modules/gltf-validator").is_dir() {
+        assert!(std::env::var_os("MATANY_REQUIRE_VALIDATOR").is_none(), "validator required but not installed");
+        eprintln!("skipping validation: run `npm ci --prefix tools/gltf-validator`");
+        return None;
+    }
+    let out = Command::new("node").arg(root.join("validate.mjs")).arg(file).output().unwrap();
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    Some(v["errors"].as_u64().unwrap())
+}
+
+#[test]
+fn info_reports_geometry_and_uv_status_as_json() {
+    let d = tempfile::tempdir().unwrap();
+    let obj = octahedron(d.path());
+    let o = matany(&["info", "--json", obj.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["triangles"], 8);
+    assert_eq!(v["vertices"], 6);
+    assert_eq!(v["uv"]["present"], false);
+    assert_eq!(v["uv_problem_for_painting"], "the mesh has no UVs");
+    assert_eq!(v["size"], serde_json::json!([2.0, 2.0, 2.0]));
+    let o = matany(&["info", obj.to_str().unwrap()]);
+    assert!(o.status.success() && text(&o).contains("triangles  8"), "{}", text(&o));
+}
+
+#[test]
+fn convert_unwraps_and_writes_a_valid_glb_in_the_original_placement() {
+    let d = tempfile::tempdir().unwrap();
+    let obj = octahedron(d.path());
+    let glb = d.path().join("out/octa.glb");
+    let o = matany(&["convert", obj.to_str().unwrap(), glb.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("unwrapping UVs: the mesh has no UVs"), "{}", text(&o));
+    let info = matany(&["info", "--json", glb.to_str().unwrap()]);
+    let v: serde_json::Value = serde_json::from_slice(&info.stdout).unwrap();
+    assert_eq!(v["triangles"], 8);
+    assert_eq!(v["uv"]["present"], true);
+    assert_eq!(v["uv_problem_for_painting"], serde_json::Value::Null);
+    assert_eq!(v["bounds_min"], serde_json::json!([-1.0, -1.0, -1.0]));
+    if let Some(errors) = validator_errors(&glb) {
+        assert_eq!(errors, 0);
+    }
+    // And to OBJ, normalized.
+    let out_obj = d.path().join("octa_unit.obj");
+    let o = matany(&["convert", "--normalized", obj.to_str().unwrap(), out_obj.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    let info = matany(&["info", "--json", out_obj.to_str().unwrap()]);
+    let v: serde_json::Value = serde_json::from_slice(&info.stdout).unwrap();
+    assert_eq!(v["size"], serde_json::json!([1.0, 1.0, 1.0]));
+    assert!(d.path().join("octa_unit.mtl").is_file());
+}
+
+#[test]
+fn bad_input_exits_with_2_and_writes_nothing() {
+    let d = tempfile::tempdir().unwrap();
+    let broken = d.path().join("broken.obj");
+    std::fs::write(&broken, "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 4\n").unwrap();
+    let http = d.path().join("net.gltf");
+    std::fs::write(&http, r#"{"asset":{"version":"2.0"},"buffers":[{"byteLength":4,"uri":"https://example.com/x.bin"}]}"#).unwrap();
+    let out = d.path().join("out.glb");
+    for (input, expect) in [
+        (broken.to_str().unwrap(), "broken.obj:4"),
+        (http.to_str().unwrap(), "refused URI"),
+        ("/nonexistent/model.obj", "model.obj"),
+    ] {
+        let o = matany(&["convert", input, out.to_str().unwrap()]);
+        assert_eq!(o.status.code(), Some(2), "{input}: {}", text(&o));
+        assert!(text(&o).contains(expect), "{input}: {}", text(&o));
+        let o = matany(&["info", input]);
+        assert_eq!(o.status.code(), Some(2), "{input}: {}", text(&o));
+    }
+    let o = matany(&["convert", octahedron(d.path()).to_str().unwrap(), d.path().join("x.fbx").to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    // Nothing but the inputs is left, not even temporary files.
+    let mut names: Vec<String> = std::fs::read_dir(d.path()).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    names.sort();
+    assert_eq!(names, ["broken.obj", "net.gltf", "octa.obj"]);
+}

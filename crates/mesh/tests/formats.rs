@@ -163,7 +163,7 @@ fn gltf_nodes_are_flattened_with_world_transforms() {
             // second root instance is mirrored in X.
             "nodes": [
                 { "children": [1], "translation": [10, 0, 0], "scale": [2, 2, 2] },
-                { "mesh": 0, "rotation": [0, 0, 0.70710678, 0.70710678] },
+                { "mesh": 0, "rotation": [0, 0, std::f64::consts::FRAC_1_SQRT_2, std::f64::consts::FRAC_1_SQRT_2] },
                 { "mesh": 0, "scale": [-1, 1, 1] }
             ],
             "scenes": [{ "nodes": [0, 2] }],

@@ -85,7 +85,7 @@ fn textures_are_rebaked_so_surface_colours_stay_put() {
     // A smooth texture (the atlas resamples it, so detail finer than a texel cannot survive).
     let smooth = image::RgbaImage::from_fn(128, 128, |x, y| {
         let (u, v) = (x as f32 / 127.0, y as f32 / 127.0);
-        image::Rgba([(u * 255.0) as u8, (v * 255.0) as u8, (((u * 6.28).sin() * 0.5 + 0.5) * 255.0) as u8, 255])
+        image::Rgba([(u * 255.0) as u8, (v * 255.0) as u8, (((u * std::f32::consts::TAU).sin() * 0.5 + 0.5) * 255.0) as u8, 255])
     });
     let mut m = common::uv_sphere(0.5, 16, 32);
     m.textures.push(Texture { name: "smooth".into(), image: Arc::new(DynamicImage::ImageRgba8(smooth.clone())), source: None });

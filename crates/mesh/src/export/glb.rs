@@ -31,7 +31,7 @@ struct Builder {
 
 impl Builder {
     fn view(&mut self, bytes: &[u8], target: Option<u32>) -> usize {
-        while self.bin.len() % 4 != 0 {
+        while !self.bin.len().is_multiple_of(4) {
             self.bin.push(0);
         }
         let offset = self.bin.len();
@@ -97,11 +97,10 @@ pub fn glb_bytes(mesh: &Mesh, options: &ExportOptions, path_for_errors: &Path) -
     // Textures actually referenced, PNG-encoded in parallel.
     let mut used_textures: Vec<usize> = Vec::new();
     let mut slot = |r: Option<TextureRef>| {
-        if let Some(r) = r {
-            if !used_textures.contains(&r.texture) {
+        if let Some(r) = r
+            && !used_textures.contains(&r.texture) {
                 used_textures.push(r.texture);
             }
-        }
     };
     let used_materials: Vec<usize> = {
         let mut seen = vec![false; mesh.materials.len()];

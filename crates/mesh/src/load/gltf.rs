@@ -328,11 +328,10 @@ impl Loader<'_> {
             ("TANGENT", tangents.as_ref().map(Vec::len)),
             ("COLOR_0", colors.as_ref().map(Vec::len)),
         ] {
-            if let Some(len) = len {
-                if len != n {
+            if let Some(len) = len
+                && len != n {
                     return Err(bad_len(name, len));
                 }
-            }
         }
         for (i, set) in uv_sets.iter().enumerate() {
             if set.len() != n {

@@ -113,8 +113,8 @@ fn finish(mesh: &mut Mesh, path: &Path, warnings: &mut Vec<String>) -> Result<()
             &mut mat.occlusion_texture,
             &mut mat.emissive_texture,
         ] {
-            if let Some(t) = *slot {
-                if t.tex_coord >= sets {
+            if let Some(t) = *slot
+                && t.tex_coord >= sets {
                     warnings.push(format!(
                         "{}: material {:?} samples a texture with TEXCOORD_{}, which the mesh lacks; texture ignored",
                         path.display(),
@@ -123,7 +123,6 @@ fn finish(mesh: &mut Mesh, path: &Path, warnings: &mut Vec<String>) -> Result<()
                     ));
                     *slot = None;
                 }
-            }
         }
     }
     mesh.check().map_err(|m| MeshError::invalid(path, Location::File, m))?;
@@ -218,11 +217,10 @@ pub fn resolve_resource(file: &Path, reference: &str, location: &Location) -> Re
     let base = if base.as_os_str().is_empty() { Path::new(".") } else { base };
     let candidate = base.join(&clean);
     // Symbolic links may still lead out; compare canonical forms when the target exists.
-    if let (Ok(real_base), Ok(real)) = (base.canonicalize(), candidate.canonicalize()) {
-        if !real.starts_with(&real_base) {
+    if let (Ok(real_base), Ok(real)) = (base.canonicalize(), candidate.canonicalize())
+        && !real.starts_with(&real_base) {
             return Err(refuse("it resolves (through a link) outside the asset's folder"));
         }
-    }
     Ok(candidate)
 }
 

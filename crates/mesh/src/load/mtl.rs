@@ -176,12 +176,11 @@ impl Library {
                 "map_Ke" => def.map_ke = Some(parse_map(rest, mtl, line)?),
                 "map_Pr" => def.map_pr = Some(parse_map(rest, mtl, line)?),
                 "map_Pm" => def.map_pm = Some(parse_map(rest, mtl, line)?),
-                "norm" | "map_Bump" | "map_bump" | "bump" => {
+                "norm" | "map_Bump" | "map_bump" | "bump"
                     // `norm` is explicit; keep it over a bump statement in the same block.
-                    if key == "norm" || def.normal.is_none() {
+                    if (key == "norm" || def.normal.is_none()) => {
                         def.normal = Some(parse_map(rest, mtl, line)?);
                     }
-                }
                 "map_d" | "map_Ns" | "map_Ks" | "map_Ka" | "disp" | "map_Ps" | "map_Pc" | "map_Pcr" | "refl" => {
                     unsupported.push(key)
                 }
@@ -300,20 +299,18 @@ impl MaterialDef {
             alpha_mode: if alpha < 1.0 { AlphaMode::Blend } else { AlphaMode::Opaque },
             ..Material::default()
         };
-        if let Some(spec) = &self.map_kd {
-            if let Some(i) = self.simple_texture(spec, "map_Kd", cache, limits, warnings)? {
+        if let Some(spec) = &self.map_kd
+            && let Some(i) = self.simple_texture(spec, "map_Kd", cache, limits, warnings)? {
                 m.base_color_texture = Some(TextureRef::uv0(i));
                 m.base_color_factor = [1.0, 1.0, 1.0, alpha];
             }
-        }
-        if let Some(spec) = &self.map_ke {
-            if let Some(i) = self.simple_texture(spec, "map_Ke", cache, limits, warnings)? {
+        if let Some(spec) = &self.map_ke
+            && let Some(i) = self.simple_texture(spec, "map_Ke", cache, limits, warnings)? {
                 m.emissive_texture = Some(TextureRef::uv0(i));
                 if self.ke.is_none() {
                     m.emissive_factor = [1.0; 3];
                 }
             }
-        }
         if let Some(spec) = &self.normal {
             let key = format!("normal:{}:{}:{}", spec.mtl.display(), spec.file, spec.bump_multiplier);
             let index = match cache.index.get(&key) {

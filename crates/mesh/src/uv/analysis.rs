@@ -8,7 +8,7 @@ use crate::uv::raster::rasterize;
 /// to take milliseconds.
 const TEST_GRID: u32 = 512;
 
-/// Thresholds for [`UvReport::verdict`].
+/// Thresholds for [`UvReport::problem`].
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct UvThresholds {
     /// Largest tolerated fraction of triangles with zero UV area.

@@ -153,7 +153,7 @@ pub fn f32_bytes(v: &[f32]) -> Vec<u8> {
 /// Little-endian bytes of u16s, padded to 4 bytes.
 pub fn u16_bytes(v: &[u16]) -> Vec<u8> {
     let mut b: Vec<u8> = v.iter().flat_map(|f| f.to_le_bytes()).collect();
-    while b.len() % 4 != 0 {
+    while !b.len().is_multiple_of(4) {
         b.push(0);
     }
     b

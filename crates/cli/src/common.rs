@@ -47,6 +47,11 @@ pub fn mesh_error(e: MeshError) -> anyhow::Error {
     if e.is_bad_input() { anyhow::Error::new(BadInput(e.to_string())) } else { anyhow::Error::new(e) }
 }
 
+/// Converts a renderer error, keeping the bad-input classification.
+pub fn render_error(e: matany_render::RenderError) -> anyhow::Error {
+    if e.is_bad_input() { anyhow::Error::new(BadInput(e.to_string())) } else { anyhow::Error::new(e) }
+}
+
 /// Prints warnings to stderr.
 #[allow(clippy::print_stderr)]
 pub fn warn_all(warnings: &[String]) {

@@ -2,6 +2,7 @@
 
 mod cmd;
 mod common;
+mod lighting;
 
 use clap::{Parser, Subcommand};
 
@@ -19,6 +20,10 @@ enum Command {
     Info(cmd::info::Args),
     /// Convert a mesh to GLB or OBJ, unwrapping UVs when needed.
     Convert(cmd::convert::Args),
+    /// Render material, geometry and lit passes from the reference views.
+    Render(cmd::render::Args),
+    /// A relit turntable: contact sheet PNG and animated GIF.
+    Preview(cmd::preview::Args),
     /// Write an example mesh that matany generates itself (no downloads needed).
     Example(cmd::example::Args),
 }
@@ -29,6 +34,8 @@ fn main() -> std::process::ExitCode {
         Command::Info(args) => cmd::info::run(args),
         Command::Convert(args) => cmd::convert::run(args),
         Command::Example(args) => cmd::example::run(args),
+        Command::Render(args) => cmd::render::run(args),
+        Command::Preview(args) => cmd::preview::run(args),
     };
     common::exit(result)
 }

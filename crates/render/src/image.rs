@@ -73,6 +73,18 @@ impl Image {
         out
     }
 
+    /// Divides colour by alpha where alpha is positive (premultiplied → straight alpha), as
+    /// PNG expects.
+    pub fn unpremultiply(&mut self) {
+        for p in &mut self.pixels {
+            if p[3] > 0.0 && p[3] < 1.0 {
+                for c in 0..3 {
+                    p[c] /= p[3];
+                }
+            }
+        }
+    }
+
     /// The image as 8-bit RGBA, RGB through the sRGB curve when `srgb`.
     pub fn to_rgba8(&self, srgb: bool) -> image::RgbaImage {
         let q = |v: f32| (v.clamp(0.0, 1.0) * 255.0).round() as u8;

@@ -176,7 +176,11 @@ pub fn render_view(
                 Pass::Lit => {
                     let radiance = shade(mesh, materials, &g, lighting, bvh, options.lit_background, options.seed);
                     // Tone-map per sample, then average: edges blend in display space.
-                    tonemap(&radiance, options.exposure, options.tone_map).downsample(ss)
+                    let mut img = tonemap(&radiance, options.exposure, options.tone_map).downsample(ss);
+                    if options.lit_background == Background::Transparent {
+                        img.unpremultiply();
+                    }
+                    img
                 }
                 _ => unlit_pass(pass, materials, &g, options.background).downsample(ss),
             };

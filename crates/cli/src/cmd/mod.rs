@@ -3,3 +3,5 @@
 pub mod convert;
 pub mod example;
 pub mod info;
+pub mod preview;
+pub mod render;

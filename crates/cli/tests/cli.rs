@@ -106,3 +106,53 @@ fn bad_input_exits_with_2_and_writes_nothing() {
     names.sort();
     assert_eq!(names, ["broken.obj", "net.gltf", "octa.obj"]);
 }
+
+#[test]
+fn render_writes_every_pass_of_every_view_and_preview_writes_a_turntable() {
+    let d = tempfile::tempdir().unwrap();
+    let obj = octahedron(d.path());
+    let out = d.path().join("views");
+    let o = matany(&["render", obj.to_str().unwrap(), "--views", "default6", "--passes", "albedo,normal,depth,lit", "--size", "32", "-o", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    for v in 0..6 {
+        for p in ["albedo", "normal", "depth", "lit"] {
+            let f = out.join(format!("{v:02}_{p}.png"));
+            let img = image::open(&f).unwrap_or_else(|e| panic!("{}: {e}", f.display())).to_rgba8();
+            assert_eq!(img.dimensions(), (32, 32));
+        }
+    }
+    // The front view's normal pass: the centre of the octahedron faces the camera (+z → blue).
+    let n = image::open(out.join("00_normal.png")).unwrap().to_rgba8();
+    let c = n.get_pixel(16, 16);
+    assert!(c[2] > 200 && c[3] == 255, "{c:?}");
+    let exr = matany(&["render", obj.to_str().unwrap(), "--views", "0,0", "--passes", "position", "--linear", "exr", "--size", "16", "-o", out.to_str().unwrap()]);
+    assert!(exr.status.success() && out.join("00_position.exr").is_file(), "{}", text(&exr));
+
+    let sheet = d.path().join("turn.png");
+    let o = matany(&["preview", obj.to_str().unwrap(), "--frames", "4", "--size", "32", "-o", sheet.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert_eq!(image::open(&sheet).unwrap().to_rgba8().dimensions(), (64, 64));
+    assert!(d.path().join("turn.gif").is_file());
+}
+
+#[test]
+fn render_rejects_bad_passes_lights_and_environments_with_exit_2() {
+    let d = tempfile::tempdir().unwrap();
+    let obj = octahedron(d.path());
+    let not_hdr = d.path().join("sky.png");
+    image::RgbImage::new(8, 4).save(&not_hdr).unwrap();
+    let out = d.path().join("out");
+    for args in [
+        vec!["--passes", "albedo,sparkle"],
+        vec!["--light", "laser:1,2,3"],
+        vec!["--light", "point:1,2:100"],
+        vec!["--views", "0,0;banana"],
+        vec!["--env", not_hdr.to_str().unwrap()],
+    ] {
+        let mut all = vec!["render", obj.to_str().unwrap(), "-o", out.to_str().unwrap(), "--size", "16"];
+        all.extend(args.iter().copied());
+        let o = matany(&all);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", text(&o));
+    }
+    assert!(!out.join("00_albedo.png").exists());
+}

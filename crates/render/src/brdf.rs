@@ -51,26 +51,52 @@ pub fn alpha(roughness: f32) -> f32 {
     r * r
 }
 
-/// The BRDF times n·l for one light direction: f(v, l) (n·l), with `n`, `v`, `l` unit and
-/// pointing away from the surface. Diffuse is Lambertian; specular is compensated for the
-/// energy single scattering loses at high roughness.
-pub fn eval(base: Vec3, metallic: f32, roughness: f32, n: Vec3, v: Vec3, l: Vec3) -> Vec3 {
-    let n_dot_l = dot(n, l);
-    let n_dot_v = dot(n, v).max(1e-4);
-    if n_dot_l <= 0.0 {
-        return [0.0; 3];
+/// The BRDF at one shading point, with everything that does not depend on the light
+/// direction computed once.
+#[derive(Clone, Copy, Debug)]
+pub struct ShadingPoint {
+    diffuse: Vec3,
+    f0: Vec3,
+    alpha: f32,
+    n: Vec3,
+    v: Vec3,
+    n_dot_v: f32,
+    /// Filament §4.7.2 energy compensation: 1 + F0 (1/E_ss − 1).
+    comp: Vec3,
+}
+
+impl ShadingPoint {
+    /// Prepares the BRDF for base colour, metalness and roughness at a point with unit normal
+    /// `n` seen from unit direction `v`.
+    pub fn new(base: Vec3, metallic: f32, roughness: f32, n: Vec3, v: Vec3) -> ShadingPoint {
+        let n_dot_v = dot(n, v).max(1e-4);
+        let (diffuse, f0) = split_base_color(base, metallic);
+        let [a_dfg, b_dfg] = dfg(n_dot_v, roughness);
+        let e_ss = (a_dfg + b_dfg).max(1e-3);
+        let comp = f0.map(|c| 1.0 + c * (1.0 / e_ss - 1.0));
+        ShadingPoint { diffuse, f0, alpha: alpha(roughness), n, v, n_dot_v, comp }
     }
-    let h = normalize(add(v, l));
-    let (n_dot_h, v_dot_h) = (dot(n, h).max(0.0), dot(v, h).max(0.0));
-    let a = alpha(roughness);
-    let (diffuse, f0) = split_base_color(base, metallic);
-    let f = f_schlick(v_dot_h, f0);
-    let spec = d_ggx(n_dot_h, a) * v_smith_ggx_correlated(n_dot_v, n_dot_l, a);
-    let [a_dfg, b_dfg] = dfg(n_dot_v, roughness);
-    let e_ss = a_dfg + b_dfg;
-    // Filament §4.7.2: scale specular by 1 + F0 (1/E_ss − 1).
-    let comp = f0.map(|c| 1.0 + c * (1.0 / e_ss.max(1e-3) - 1.0));
-    std::array::from_fn(|k| (diffuse[k] / PI + spec * f[k] * comp[k]) * n_dot_l)
+
+    /// f(v, l) (n·l) for unit light direction `l`: Lambertian diffuse plus energy-compensated
+    /// GGX specular.
+    #[inline]
+    pub fn eval(&self, l: Vec3) -> Vec3 {
+        let n_dot_l = dot(self.n, l);
+        if n_dot_l <= 0.0 {
+            return [0.0; 3];
+        }
+        let h = normalize(add(self.v, l));
+        let (n_dot_h, v_dot_h) = (dot(self.n, h).max(0.0), dot(self.v, h).max(0.0));
+        let f = f_schlick(v_dot_h, self.f0);
+        let spec = d_ggx(n_dot_h, self.alpha) * v_smith_ggx_correlated(self.n_dot_v, n_dot_l, self.alpha);
+        std::array::from_fn(|k| (self.diffuse[k] / PI + spec * f[k] * self.comp[k]) * n_dot_l)
+    }
+}
+
+/// The BRDF times n·l for one light direction: f(v, l) (n·l), with `n`, `v`, `l` unit and
+/// pointing away from the surface (see [`ShadingPoint`] to evaluate many directions).
+pub fn eval(base: Vec3, metallic: f32, roughness: f32, n: Vec3, v: Vec3, l: Vec3) -> Vec3 {
+    ShadingPoint::new(base, metallic, roughness, n, v).eval(l)
 }
 
 const LUT: usize = 32;
@@ -187,6 +213,28 @@ mod tests {
         // last row sits at roughness 0.984.
         let [a, b] = dfg(1.0, 1.0);
         assert!((a + b - (1.0 - std::f32::consts::LN_2)).abs() < 0.03, "{a} {b}");
+    }
+
+    #[test]
+    fn direct_brdf_of_white_metal_reflects_almost_everything() {
+        // ∫ f(v, l) (n·l) dω over the hemisphere for F0 = 1: with Filament's energy
+        // compensation close to 1 at every roughness, never above it by more than the table's
+        // error; without compensation it would drop to about 0.3 at roughness 1.
+        for roughness in [0.2f32, 0.5, 1.0] {
+            let v = normalize([0.6, 0.0, 0.8]);
+            let (nt, np) = (256, 512);
+            let mut e = 0.0f64;
+            for i in 0..nt {
+                let theta = (i as f32 + 0.5) / nt as f32 * PI / 2.0;
+                for j in 0..np {
+                    let phi = (j as f32 + 0.5) / np as f32 * 2.0 * PI;
+                    let l = [theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos()];
+                    let f = eval([1.0; 3], 1.0, roughness, [0.0, 0.0, 1.0], v, l)[0];
+                    e += (f * theta.sin()) as f64 * (PI as f64 / 2.0 / nt as f64) * (2.0 * PI as f64 / np as f64);
+                }
+            }
+            assert!(e > 0.93 && e < 1.03, "roughness {roughness}: {e}");
+        }
     }
 
     #[test]

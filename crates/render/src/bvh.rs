@@ -93,11 +93,10 @@ impl Bvh {
             }
             if node.count > 0 {
                 for t in &self.tris[node.start as usize..(node.start + node.count) as usize] {
-                    if let Some(d) = intersect(origin, dir, t) {
-                        if d < t_max {
+                    if let Some(d) = intersect(origin, dir, t)
+                        && d < t_max {
                             return true;
                         }
-                    }
                 }
             } else if sp + 2 <= stack.len() {
                 // The left child follows its parent; `start` is the right child.
@@ -113,11 +112,10 @@ impl Bvh {
     pub fn first_hit_brute_force(&self, origin: Vec3, dir: Vec3) -> Option<f32> {
         let mut best: Option<f32> = None;
         for t in &self.tris {
-            if let Some(d) = intersect(origin, dir, t) {
-                if best.is_none_or(|b| d < b) {
+            if let Some(d) = intersect(origin, dir, t)
+                && best.is_none_or(|b| d < b) {
                     best = Some(d);
                 }
-            }
         }
         best
     }

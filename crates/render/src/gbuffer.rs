@@ -47,7 +47,9 @@ impl GBuffer {
         let vis = rasterize(&mesh.positions, &mesh.triangles, camera, width, height);
         let n = vis.triangle.len();
         let uv0 = mesh.uv0();
-        let per_pixel: Vec<(f32, Vec3, Vec3, Vec3, Vec3, [f32; 2], f32)> = (0..n)
+        // (mask, position, normal, face normal, camera-space normal, uv, similarity)
+        type Pixel = (f32, Vec3, Vec3, Vec3, Vec3, [f32; 2], f32);
+        let per_pixel: Vec<Pixel> = (0..n)
             .into_par_iter()
             .map(|i| {
                 let t = vis.triangle[i];

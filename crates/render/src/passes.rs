@@ -2,13 +2,14 @@
 //! reference's emission passes), geometry passes, and the lit image.
 
 use matany_mesh::Mesh;
+use rayon::prelude::*;
 
 use crate::bvh::Bvh;
 use crate::camera::Camera;
 use crate::gbuffer::GBuffer;
 use crate::image::{Encoding, Image};
 use crate::light::Lighting;
-use crate::material::Materials;
+use crate::material::{Materials, Surface};
 use crate::shade::{Background, shade};
 use crate::tonemap::{ToneMap, tonemap};
 
@@ -115,8 +116,17 @@ impl Default for ViewOptions {
     }
 }
 
-/// One unlit pass from a G-buffer (at the G-buffer's resolution).
-pub fn unlit_pass(pass: Pass, materials: &Materials<'_>, g: &GBuffer, background: [f32; 4]) -> Image {
+/// The material at every covered pixel of `g` (None where empty), for the unlit passes.
+pub fn surfaces(materials: &Materials<'_>, g: &GBuffer) -> Vec<Option<Surface>> {
+    (0..g.len())
+        .into_par_iter()
+        .map(|i| (g.mask[i] > 0.0).then(|| materials.surface(g.triangle[i], g.bary[i], g.normal[i])))
+        .collect()
+}
+
+/// One unlit pass from a G-buffer (at the G-buffer's resolution). `surfaces` (from
+/// [`surfaces`]) is required for albedo, rm and bump.
+pub fn unlit_pass(pass: Pass, surfaces: Option<&[Option<Surface>]>, g: &GBuffer, background: [f32; 4]) -> Image {
     let mut img = Image::new(g.width, g.height, background);
     let (mut dmin, mut dmax) = (f32::INFINITY, f32::NEG_INFINITY);
     if pass == Pass::Depth {
@@ -128,13 +138,13 @@ pub fn unlit_pass(pass: Pass, materials: &Materials<'_>, g: &GBuffer, background
         }
         img.pixels.iter_mut().for_each(|p| *p = [10.0 / 255.0, 10.0 / 255.0, 10.0 / 255.0, 1.0]);
     }
-    for i in 0..g.len() {
+    img.pixels.par_iter_mut().enumerate().for_each(|(i, px)| {
         if g.mask[i] == 0.0 {
-            continue;
+            return;
         }
         let rgb: [f32; 3] = match pass {
             Pass::Albedo | Pass::RoughnessMetallic | Pass::Bump => {
-                let s = materials.surface(g.triangle[i], g.bary[i], g.normal[i]);
+                let Some(Some(s)) = surfaces.map(|s| s[i]) else { return };
                 match pass {
                     Pass::Albedo => s.base_color,
                     Pass::RoughnessMetallic => [1.0, s.roughness, s.metallic],
@@ -152,8 +162,8 @@ pub fn unlit_pass(pass: Pass, materials: &Materials<'_>, g: &GBuffer, background
             Pass::Uv => [g.uv[i][0], g.uv[i][1], 0.0],
             Pass::Lit => [0.0; 3],
         };
-        img.pixels[i] = [rgb[0], rgb[1], rgb[2], 1.0];
-    }
+        *px = [rgb[0], rgb[1], rgb[2], 1.0];
+    });
     img
 }
 
@@ -169,6 +179,8 @@ pub fn render_view(
 ) -> Vec<(Pass, Image)> {
     let ss = options.supersample.max(1);
     let g = GBuffer::render(mesh, camera, options.size * ss, options.size * ss);
+    let needs_material = passes.iter().any(|p| matches!(p, Pass::Albedo | Pass::RoughnessMetallic | Pass::Bump));
+    let surf = needs_material.then(|| surfaces(materials, &g));
     passes
         .iter()
         .map(|&pass| {
@@ -182,7 +194,7 @@ pub fn render_view(
                     }
                     img
                 }
-                _ => unlit_pass(pass, materials, &g, options.background).downsample(ss),
+                _ => unlit_pass(pass, surf.as_deref(), &g, options.background).downsample(ss),
             };
             (pass, img)
         })

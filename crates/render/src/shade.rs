@@ -8,7 +8,7 @@ use rayon::prelude::*;
 
 use matany_mesh::Mesh;
 
-use crate::brdf::{eval, ibl_weights};
+use crate::brdf::{ShadingPoint, ibl_weights};
 use crate::bvh::Bvh;
 use crate::gbuffer::GBuffer;
 use crate::image::Image;
@@ -61,6 +61,7 @@ pub fn shade(mesh: &Mesh, materials: &Materials<'_>, g: &GBuffer, lighting: &Lig
             let s = materials.surface(t, g.bary[i], n_interp);
             let n = s.normal;
             let origin = add(p, scale(n_face, eps));
+            let brdf = ShadingPoint::new(s.base_color, s.metallic, s.roughness, n, v);
             let mut radiance = s.emissive;
             let pixel_seed = hash(i as u32 ^ hash(seed));
             for (li, light) in lighting.lights.iter().enumerate() {
@@ -88,7 +89,7 @@ pub fn shade(mesh: &Mesh, materials: &Materials<'_>, g: &GBuffer, lighting: &Lig
                             if lighting.shadows && bvh.is_some_and(|b| b.occluded(origin, l, d - 2.0 * eps)) {
                                 continue;
                             }
-                            let f = eval(s.base_color, s.metallic, s.roughness, n, v, l);
+                            let f = brdf.eval(l);
                             let e = intensity / (d * d) / count as f32;
                             radiance = add(radiance, scale(mul(f, *color), e));
                         }
@@ -109,7 +110,7 @@ pub fn shade(mesh: &Mesh, materials: &Materials<'_>, g: &GBuffer, lighting: &Lig
                             if lighting.shadows && bvh.is_some_and(|b| b.occluded(origin, l, d - 2.0 * eps)) {
                                 continue;
                             }
-                            let f = eval(s.base_color, s.metallic, s.roughness, n, v, l);
+                            let f = brdf.eval(l);
                             // Solid-angle conversion: dω = cos_light dA / d².
                             let weight = le * cos_light * area / (d * d * samples as f32);
                             radiance = add(radiance, scale(mul(f, *color), weight));

@@ -130,6 +130,25 @@ fn white_furnace_conserves_energy() {
 }
 
 #[test]
+fn white_furnace_through_the_hdr_prefiltering_path() {
+    // The same test through an equirectangular map: SH projection and GGX prefiltering of a
+    // constant map must give back the constant.
+    let map = matany_render::env::EquirectMap::new(128, 64, vec![[1.0; 3]; 128 * 64]).unwrap();
+    let lighting = Lighting { environment: Some(Environment::from_map(map, 1.0)), ..Lighting::default() };
+    let cam = Camera::orbit(0.0, 0.0, 1.2, reference_fov());
+    for (metallic, roughness) in [(1.0, 0.2), (1.0, 0.8), (0.0, 0.5)] {
+        let mesh = sphere(0.4, 32, 64, Material { base_color_factor: [1.0; 4], metallic_factor: metallic, roughness_factor: roughness, ..Material::default() });
+        let g = GBuffer::render(&mesh, &cam, 48, 48);
+        let img = shade(&mesh, &Materials::new(&mesh), &g, &lighting, None, Background::Transparent, 0);
+        for (p, m) in img.pixels.iter().zip(&g.mask) {
+            if *m > 0.0 {
+                assert!((p[0] - 1.0).abs() < 0.02, "metallic {metallic} roughness {roughness}: {}", p[0]);
+            }
+        }
+    }
+}
+
+#[test]
 fn cube_triangles_and_uvs_land_where_expected() {
     // A unit cube whose +Z face (triangles 0 and 1) maps UV (0,0) at its top-left corner and
     // (1,1) at its bottom-right, seen head-on.

@@ -11,5 +11,5 @@ pub mod project;
 pub use atlas::UvAtlas;
 pub use bake::{BakeOptions, BakeView, Baked, bake};
 pub use fill::{FillStats, fill_all, fill_all_maps};
-pub use masks::{MaskOptions, RegionMasks, best_views, erode, region_masks};
+pub use masks::{MaskOptions, RegionMasks, best_views, blend_mask, erode, region_masks};
 pub use project::project;

@@ -48,6 +48,14 @@ fn morph(mask: &[bool], width: u32, height: u32, kernel: u32, iterations: u32, e
     cur
 }
 
+/// The reference's known-region blend mask (official-pipeline.md §2): 1 where materials are
+/// known or the pixel is background — `1 − new` — eroded by a 5×5 square four times (at 768²)
+/// so that generated content overlaps the known region's rim.
+pub fn blend_mask(new: &[bool], width: u32, height: u32) -> Vec<bool> {
+    let known_or_background: Vec<bool> = new.iter().map(|&n| !n).collect();
+    erode(&known_or_background, width, height, 5, 4)
+}
+
 /// For every chart texel, the view (among all planned views) that sees it at the highest
 /// |cos|: Text2Tex's similarity cache. `u16::MAX` where no view sees it.
 pub fn best_views(atlas: &UvAtlas, views: &[&GBuffer], depth_tolerance: f32) -> Vec<u16> {
@@ -136,5 +144,9 @@ mod tests {
         // The image border does not erode (cv2's default border).
         let full = vec![true; (w * h) as usize];
         assert!(erode(&full, w, h, 5, 4).iter().all(|&b| b));
+        // The blend mask shrinks the known region by 4 × 2 = 8 pixels around a new region.
+        let new: Vec<bool> = (0..w * h).map(|i| i % w == 10 && i / w == 10).collect();
+        let b = blend_mask(&new, w, h);
+        assert!(!b[(10 * w + 18) as usize] && b[(10 * w + 19) as usize]);
     }
 }

@@ -1,0 +1,162 @@
+//! Configs read from diffusers' `config.json`, with the JSON's own field names.
+
+use std::path::Path;
+
+use serde::Deserialize;
+
+use crate::error::{ModelsError, Result};
+
+/// An integer or one per block (diffusers accepts both for head counts).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(untagged)]
+pub enum PerBlock {
+    /// The same for every block.
+    One(usize),
+    /// One entry per block.
+    Each(Vec<usize>),
+}
+
+impl PerBlock {
+    /// The value for block `i`.
+    pub fn get(&self, i: usize) -> usize {
+        match self {
+            PerBlock::One(v) => *v,
+            PerBlock::Each(v) => v.get(i).copied().unwrap_or_else(|| v.last().copied().unwrap_or(1)),
+        }
+    }
+}
+
+fn d_true() -> bool {
+    true
+}
+fn d_one() -> usize {
+    1
+}
+fn d_two() -> usize {
+    2
+}
+fn d_four() -> usize {
+    4
+}
+fn d_groups() -> usize {
+    32
+}
+fn d_eps() -> f64 {
+    1e-5
+}
+fn d_scale() -> f64 {
+    1.0
+}
+
+/// `unet/config.json` of `UNet2DConditionModel` / the reference's `UNet2DConditionModelPBR`.
+#[derive(Debug, Clone, Deserialize)]
+pub struct UNetConfig {
+    /// Class name, e.g. "UNet2DConditionModelPBR".
+    #[serde(rename = "_class_name", default)]
+    pub class_name: String,
+    /// Input channels of each head's `conv_in` (13 estimator, 12 refiner).
+    pub in_channels: usize,
+    /// Output channels per head (4 for latent models, 3 for pixel-space models).
+    #[serde(default = "d_four")]
+    pub out_channels: usize,
+    /// Channels per resolution level.
+    pub block_out_channels: Vec<usize>,
+    /// Down block types (CrossAttnDownBlock2D / DownBlock2D).
+    pub down_block_types: Vec<String>,
+    /// Up block types (UpBlock2D / CrossAttnUpBlock2D).
+    pub up_block_types: Vec<String>,
+    /// Resnets per down block.
+    #[serde(default = "d_two")]
+    pub layers_per_block: usize,
+    /// diffusers' quirk: in SD configs this is the number of heads, not their width.
+    #[serde(default)]
+    pub attention_head_dim: Option<PerBlock>,
+    /// Number of heads, when given explicitly (takes precedence).
+    #[serde(default)]
+    pub num_attention_heads: Option<PerBlock>,
+    /// Width of the text embedding.
+    pub cross_attention_dim: usize,
+    /// Linear (SD 2.x) or convolutional transformer projections.
+    #[serde(default)]
+    pub use_linear_projection: bool,
+    /// Softmax in f32 (always done here).
+    #[serde(default)]
+    pub upcast_attention: bool,
+    /// GroupNorm groups.
+    #[serde(default = "d_groups")]
+    pub norm_num_groups: usize,
+    /// GroupNorm epsilon.
+    #[serde(default = "d_eps")]
+    pub norm_eps: f64,
+    /// Timestep features as [cos, sin].
+    #[serde(default = "d_true")]
+    pub flip_sin_to_cos: bool,
+    /// Timestep frequency shift.
+    #[serde(default)]
+    pub freq_shift: f64,
+    /// Downsampler padding.
+    #[serde(default = "d_one")]
+    pub downsample_padding: usize,
+    /// Mid block output scale.
+    #[serde(default = "d_scale")]
+    pub mid_block_scale_factor: f64,
+    /// Transformer depth per attention.
+    #[serde(default = "d_one")]
+    pub transformer_layers_per_block: usize,
+    /// The reference forces 12 here: the latent channels of the three heads.
+    #[serde(default)]
+    pub in_channels_no_cond: Option<usize>,
+    /// Must be null (see official-pipeline.md §1).
+    #[serde(default)]
+    pub addition_embed_type: Option<String>,
+    /// Must be null.
+    #[serde(default)]
+    pub class_embed_type: Option<String>,
+}
+
+impl UNetConfig {
+    /// Reads and validates a config file.
+    pub fn from_file(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|source| ModelsError::Io { path: path.to_path_buf(), source })?;
+        let cfg: UNetConfig = serde_json::from_str(&text).map_err(|e| ModelsError::Config { path: path.to_path_buf(), message: e.to_string() })?;
+        cfg.validate().map_err(|message| ModelsError::Config { path: path.to_path_buf(), message })?;
+        Ok(cfg)
+    }
+
+    /// Checks what the implementation relies on.
+    pub fn validate(&self) -> std::result::Result<(), String> {
+        let n = self.block_out_channels.len();
+        if n < 2 {
+            return Err("block_out_channels needs at least two levels".into());
+        }
+        if self.down_block_types.len() != n || self.up_block_types.len() != n {
+            return Err(format!("{n} block_out_channels but {} down and {} up block types", self.down_block_types.len(), self.up_block_types.len()));
+        }
+        for t in self.down_block_types.iter().chain(&self.up_block_types) {
+            if !matches!(t.as_str(), "CrossAttnDownBlock2D" | "DownBlock2D" | "CrossAttnUpBlock2D" | "UpBlock2D") {
+                return Err(format!("unsupported block type {t}"));
+            }
+        }
+        if self.down_block_types[0] != "CrossAttnDownBlock2D" || self.up_block_types[n - 1] != "CrossAttnUpBlock2D" {
+            return Err("the triple-head U-Net needs cross-attention in the first down and last up block".into());
+        }
+        if self.addition_embed_type.is_some() || self.class_embed_type.is_some() {
+            return Err("class and added embeddings are not supported (the reference's released config must have them null)".into());
+        }
+        if self.block_out_channels.iter().any(|c| c % self.norm_num_groups != 0) {
+            return Err(format!("block_out_channels {:?} must be multiples of norm_num_groups {}", self.block_out_channels, self.norm_num_groups));
+        }
+        for i in 0..n {
+            let heads = self.heads(i);
+            if heads == 0 || self.block_out_channels[i] % heads != 0 {
+                return Err(format!("block {i}: {} channels cannot be split into {heads} heads", self.block_out_channels[i]));
+            }
+        }
+        Ok(())
+    }
+
+    /// Attention heads at level `i` (diffusers: num_attention_heads or attention_head_dim).
+    pub fn heads(&self, i: usize) -> usize {
+        self.num_attention_heads.as_ref().or(self.attention_head_dim.as_ref()).map_or(8, |h| h.get(i))
+    }
+}

@@ -1,0 +1,14 @@
+//! The diffusion runtime on candle: Material Anything's triple-head U-Net, the SD VAE, the CLIP
+//! text encoder, the depth ControlNet and the schedulers, loading the released weights from
+//! diffusers-layout folders (or the Hugging Face cache) with the reference's exact semantics.
+//!
+//! Parity with the reference is pinned by golden tensors (`../shared/fixtures/official`).
+
+pub mod config;
+mod error;
+pub mod nn;
+pub mod unet;
+pub mod weights;
+
+pub use error::{ModelsError, Result};
+pub use unet::{Head, InputLayout, TripleHeadUNet};

@@ -1,0 +1,214 @@
+//! Attention, BasicTransformerBlock and Transformer2DModel as diffusers 0.28 defines them
+//! (`attention_processor.py` with AttnProcessor2_0, `attention.py`, `transformer_2d.py`).
+//!
+//! Attention is memory-efficient: queries are processed in chunks so that at most
+//! `max_score_elements` scores exist at once, and softmax always runs in f32 (diffusers'
+//! `upcast_attention`/`upcast_softmax`). At 768² an SD-2.1 self-attention over 9216 tokens
+//! would otherwise hold 9216² scores per head and batch.
+
+use candle_core::{D, DType, Module, Result, Tensor};
+use candle_nn::{GroupNorm, LayerNorm, Linear, VarBuilder, group_norm, layer_norm, linear, linear_no_bias};
+
+/// Most attention scores held at once (elements, f32): 2²⁴ = 64 MiB.
+pub const DEFAULT_MAX_SCORE_ELEMENTS: usize = 1 << 24;
+
+/// Multi-head attention (`to_q`, `to_k`, `to_v`, `to_out.0`).
+#[derive(Debug, Clone)]
+pub struct Attention {
+    to_q: Linear,
+    to_k: Linear,
+    to_v: Linear,
+    to_out: Linear,
+    heads: usize,
+    scale: f64,
+    max_score_elements: usize,
+}
+
+impl Attention {
+    /// `query_dim` → `heads × dim_head`, keys and values from `context_dim` (self-attention
+    /// when None).
+    pub fn new(vb: VarBuilder, query_dim: usize, context_dim: Option<usize>, heads: usize, dim_head: usize) -> Result<Self> {
+        let inner = heads * dim_head;
+        let ctx = context_dim.unwrap_or(query_dim);
+        Ok(Self {
+            to_q: linear_no_bias(query_dim, inner, vb.pp("to_q"))?,
+            to_k: linear_no_bias(ctx, inner, vb.pp("to_k"))?,
+            to_v: linear_no_bias(ctx, inner, vb.pp("to_v"))?,
+            to_out: linear(inner, query_dim, vb.pp("to_out").pp("0"))?,
+            heads,
+            scale: 1.0 / (dim_head as f64).sqrt(),
+            max_score_elements: DEFAULT_MAX_SCORE_ELEMENTS,
+        })
+    }
+
+    /// Caps the number of scores materialised at once.
+    pub fn set_max_score_elements(&mut self, n: usize) {
+        self.max_score_elements = n.max(1);
+    }
+
+    /// `xs` [B, L, C]; `context` [B, Lk, Ck].
+    pub fn forward(&self, xs: &Tensor, context: Option<&Tensor>) -> Result<Tensor> {
+        let (b, l, _) = xs.dims3()?;
+        let ctx = context.unwrap_or(xs);
+        let lk = ctx.dim(1)?;
+        let split = |t: Tensor, n: usize| -> Result<Tensor> {
+            let c = t.dim(2)?;
+            t.reshape((b, n, self.heads, c / self.heads))?.transpose(1, 2)?.contiguous()
+        };
+        let q = split(self.to_q.forward(xs)?, l)?;
+        let k = split(self.to_k.forward(ctx)?, lk)?;
+        let v = split(self.to_v.forward(ctx)?, lk)?;
+        let in_dtype = q.dtype();
+        let (q, k, v) = (q.to_dtype(DType::F32)?, k.to_dtype(DType::F32)?, v.to_dtype(DType::F32)?);
+        let kt = (k.transpose(2, 3)?.contiguous()? * self.scale)?;
+        // Chunk over queries: scores per chunk are b · heads · chunk · lk.
+        let per_query = b * self.heads * lk;
+        let chunk = (self.max_score_elements / per_query.max(1)).clamp(1, l);
+        let out = if chunk >= l {
+            candle_nn::ops::softmax_last_dim(&q.matmul(&kt)?)?.matmul(&v)?
+        } else {
+            let mut parts = Vec::with_capacity(l.div_ceil(chunk));
+            let mut start = 0;
+            while start < l {
+                let n = chunk.min(l - start);
+                let qc = q.narrow(2, start, n)?;
+                parts.push(candle_nn::ops::softmax_last_dim(&qc.matmul(&kt)?)?.matmul(&v)?);
+                start += n;
+            }
+            Tensor::cat(&parts, 2)?
+        };
+        let out = out.to_dtype(in_dtype)?.transpose(1, 2)?.reshape((b, l, ()))?;
+        self.to_out.forward(&out)
+    }
+}
+
+/// GEGLU feed-forward: `net.2(h · gelu(g))` with `[h, g] = net.0.proj(x)`.
+#[derive(Debug, Clone)]
+struct FeedForward {
+    proj: Linear,
+    out: Linear,
+}
+
+impl FeedForward {
+    fn new(vb: VarBuilder, dim: usize) -> Result<Self> {
+        let inner = 4 * dim;
+        Ok(Self { proj: linear(dim, 2 * inner, vb.pp("net").pp("0").pp("proj"))?, out: linear(inner, dim, vb.pp("net").pp("2"))? })
+    }
+
+    fn forward(&self, xs: &Tensor) -> Result<Tensor> {
+        let hg = self.proj.forward(xs)?;
+        let parts = hg.chunk(2, D::Minus1)?;
+        // diffusers' GEGLU uses the exact (erf) GELU.
+        self.out.forward(&(&parts[0] * parts[1].gelu_erf()?)?)
+    }
+}
+
+/// Self-attention, cross-attention and feed-forward, each pre-normed and residual.
+#[derive(Debug, Clone)]
+pub struct BasicTransformerBlock {
+    norm1: LayerNorm,
+    attn1: Attention,
+    norm2: LayerNorm,
+    attn2: Attention,
+    norm3: LayerNorm,
+    ff: FeedForward,
+}
+
+impl BasicTransformerBlock {
+    fn new(vb: VarBuilder, dim: usize, heads: usize, context_dim: usize) -> Result<Self> {
+        let dim_head = dim / heads;
+        Ok(Self {
+            norm1: layer_norm(dim, 1e-5, vb.pp("norm1"))?,
+            attn1: Attention::new(vb.pp("attn1"), dim, None, heads, dim_head)?,
+            norm2: layer_norm(dim, 1e-5, vb.pp("norm2"))?,
+            attn2: Attention::new(vb.pp("attn2"), dim, Some(context_dim), heads, dim_head)?,
+            norm3: layer_norm(dim, 1e-5, vb.pp("norm3"))?,
+            ff: FeedForward::new(vb.pp("ff"), dim)?,
+        })
+    }
+
+    fn forward(&self, xs: &Tensor, context: &Tensor) -> Result<Tensor> {
+        let xs = (self.attn1.forward(&self.norm1.forward(xs)?, None)? + xs)?;
+        let xs = (self.attn2.forward(&self.norm2.forward(&xs)?, Some(context))? + xs)?;
+        self.ff.forward(&self.norm3.forward(&xs)?)? + xs
+    }
+}
+
+/// Projection in and out of a token sequence: linear (SD 2.x) or 1×1 convolution (SD 1.x).
+#[derive(Debug, Clone)]
+enum Proj {
+    Linear(Linear),
+    Conv(candle_nn::Conv2d),
+}
+
+/// The spatial transformer (`Transformer2DModel`): GroupNorm, project to tokens, transformer
+/// blocks, project back, residual.
+#[derive(Debug, Clone)]
+pub struct Transformer2D {
+    norm: GroupNorm,
+    proj_in: Proj,
+    blocks: Vec<BasicTransformerBlock>,
+    proj_out: Proj,
+}
+
+/// Settings for [`Transformer2D`].
+#[derive(Debug, Clone, Copy)]
+pub struct TransformerConfig {
+    /// Attention heads.
+    pub heads: usize,
+    /// Width of the text context.
+    pub context_dim: usize,
+    /// GroupNorm groups.
+    pub groups: usize,
+    /// Linear (true, SD 2.x) or 1×1 convolution projections.
+    pub linear_projection: bool,
+    /// Number of transformer blocks.
+    pub depth: usize,
+}
+
+impl Transformer2D {
+    /// A spatial transformer over `channels` channels.
+    pub fn new(vb: VarBuilder, channels: usize, cfg: TransformerConfig) -> Result<Self> {
+        let proj = |name: &str| -> Result<Proj> {
+            if cfg.linear_projection {
+                Ok(Proj::Linear(linear(channels, channels, vb.pp(name))?))
+            } else {
+                Ok(Proj::Conv(candle_nn::conv2d(channels, channels, 1, Default::default(), vb.pp(name))?))
+            }
+        };
+        let blocks = (0..cfg.depth)
+            .map(|i| BasicTransformerBlock::new(vb.pp("transformer_blocks").pp(i.to_string()), channels, cfg.heads, cfg.context_dim))
+            .collect::<Result<Vec<_>>>()?;
+        // diffusers builds this GroupNorm with eps 1e-6.
+        Ok(Self { norm: group_norm(cfg.groups, channels, 1e-6, vb.pp("norm"))?, proj_in: proj("proj_in")?, blocks, proj_out: proj("proj_out")? })
+    }
+
+    /// Caps attention memory in every block.
+    pub fn set_max_score_elements(&mut self, n: usize) {
+        for b in &mut self.blocks {
+            b.attn1.set_max_score_elements(n);
+            b.attn2.set_max_score_elements(n);
+        }
+    }
+
+    /// `xs` [B, C, H, W], `context` [B, L, D].
+    pub fn forward(&self, xs: &Tensor, context: &Tensor) -> Result<Tensor> {
+        let (b, c, h, w) = xs.dims4()?;
+        let residual = xs;
+        let x = self.norm.forward(xs)?;
+        let to_tokens = |x: Tensor| x.permute((0, 2, 3, 1))?.reshape((b, h * w, c));
+        let mut x = match &self.proj_in {
+            Proj::Linear(l) => l.forward(&to_tokens(x)?)?,
+            Proj::Conv(cv) => to_tokens(cv.forward(&x)?)?,
+        };
+        for block in &self.blocks {
+            x = block.forward(&x, context)?;
+        }
+        let to_image = |x: Tensor| x.reshape((b, h, w, c))?.permute((0, 3, 1, 2))?.contiguous();
+        let x = match &self.proj_out {
+            Proj::Linear(l) => to_image(l.forward(&x)?)?,
+            Proj::Conv(cv) => cv.forward(&to_image(x)?)?,
+        };
+        x + residual
+    }
+}

@@ -1,0 +1,5 @@
+//! Building blocks with diffusers' semantics and key names.
+
+pub mod attention;
+pub mod blocks;
+pub mod resnet;

@@ -1,0 +1,119 @@
+//! Loading safetensors weights memory-mapped, with every missing, unexpected or mis-shaped
+//! tensor reported by name. Pickle checkpoints are refused: they can run arbitrary code.
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+use candle_core::safetensors::MmapedSafetensors;
+use candle_core::{DType, Device, Shape, Tensor};
+use candle_nn::var_builder::SimpleBackend;
+use candle_nn::{Init, VarBuilder};
+
+use crate::error::{ModelsError, Result};
+
+/// Weight files in a diffusers model folder, in order of preference.
+const CANDIDATES: [&str; 4] = ["diffusion_pytorch_model.safetensors", "model.safetensors", "diffusion_pytorch_model.fp16.safetensors", "model.fp16.safetensors"];
+
+/// Finds the safetensors weights in a model folder; a folder holding only pickle weights gets
+/// a message saying how to convert them.
+pub fn find_weights(dir: &Path) -> Result<PathBuf> {
+    for c in CANDIDATES {
+        let p = dir.join(c);
+        if p.is_file() {
+            return Ok(p);
+        }
+    }
+    for pickle in ["diffusion_pytorch_model.bin", "pytorch_model.bin", "model.ckpt", "model.pt"] {
+        if dir.join(pickle).is_file() {
+            return Err(ModelsError::Weights {
+                path: dir.join(pickle),
+                message: "pickle weights are not loaded (unpickling can run arbitrary code); convert them once with \
+                          `python -c \"import torch, safetensors.torch as s; s.save_file(torch.load('IN.bin', map_location='cpu'), 'diffusion_pytorch_model.safetensors')\"` \
+                          or `diffusers`' `save_pretrained(..., safe_serialization=True)`"
+                    .into(),
+            });
+        }
+    }
+    Err(ModelsError::NotFound(format!("{}: no safetensors weights (expected one of {})", dir.display(), CANDIDATES.join(", "))))
+}
+
+/// A safetensors backend that remembers which tensors the model asked for.
+struct Recording {
+    st: MmapedSafetensors,
+    path: PathBuf,
+    used: Arc<Mutex<BTreeSet<String>>>,
+    problems: Arc<Mutex<Vec<String>>>,
+}
+
+impl SimpleBackend for Recording {
+    fn get(&self, s: Shape, name: &str, _: Init, dtype: DType, dev: &Device) -> candle_core::Result<Tensor> {
+        if let Ok(mut u) = self.used.lock() {
+            u.insert(name.to_string());
+        }
+        let t = match self.st.load(name, dev) {
+            Ok(t) => t,
+            Err(_) => {
+                if let Ok(mut p) = self.problems.lock() {
+                    p.push(format!("missing tensor {name} (expected shape {s:?})"));
+                }
+                // Keep building so that every problem is reported at once.
+                return Tensor::zeros(s, dtype, dev);
+            }
+        };
+        if t.shape() != &s {
+            if let Ok(mut p) = self.problems.lock() {
+                p.push(format!("tensor {name} has shape {:?}, expected {s:?}", t.shape()));
+            }
+            return Tensor::zeros(s, dtype, dev);
+        }
+        t.to_dtype(dtype)
+    }
+
+    fn get_unchecked(&self, name: &str, dtype: DType, dev: &Device) -> candle_core::Result<Tensor> {
+        if let Ok(mut u) = self.used.lock() {
+            u.insert(name.to_string());
+        }
+        self.st.load(name, dev)?.to_dtype(dtype)
+    }
+
+    fn contains_tensor(&self, name: &str) -> bool {
+        self.st.get(name).is_ok()
+    }
+}
+
+/// Builds a model from a safetensors file with `build`, then checks that every tensor it
+/// asked for existed with the right shape and that the file holds nothing it did not use.
+pub fn load_checked<T>(path: &Path, dtype: DType, device: &Device, build: impl FnOnce(VarBuilder) -> candle_core::Result<T>) -> Result<T> {
+    // Memory-mapped: weights are paged in as they are used, never copied whole.
+    #[allow(unsafe_code)]
+    let st = unsafe { MmapedSafetensors::new(path) }.map_err(|e| ModelsError::Weights { path: path.to_path_buf(), message: format!("not a readable safetensors file: {e}") })?;
+    let all: BTreeSet<String> = st.tensors().into_iter().map(|(n, _)| n).collect();
+    let used = Arc::new(Mutex::new(BTreeSet::new()));
+    let problems = Arc::new(Mutex::new(Vec::new()));
+    let backend = Recording { st, path: path.to_path_buf(), used: used.clone(), problems: problems.clone() };
+    let _ = &backend.path;
+    let vb = VarBuilder::from_backend(Box::new(backend), dtype, device.clone());
+    let model = build(vb)?;
+    let mut problems = problems.lock().map(|p| p.clone()).unwrap_or_default();
+    let used = used.lock().map(|u| u.clone()).unwrap_or_default();
+    let unexpected: Vec<&String> = all.difference(&used).collect();
+    if !unexpected.is_empty() {
+        let shown: Vec<&str> = unexpected.iter().take(10).map(|s| s.as_str()).collect();
+        problems.push(format!(
+            "{} unexpected tensor(s): {}{}",
+            unexpected.len(),
+            shown.join(", "),
+            if unexpected.len() > 10 { ", …" } else { "" }
+        ));
+    }
+    if !problems.is_empty() {
+        let n = problems.len();
+        let shown: Vec<String> = problems.into_iter().take(20).collect();
+        return Err(ModelsError::Weights {
+            path: path.to_path_buf(),
+            message: format!("weights do not match the config ({n} problem(s)): {}", shown.join("; ")),
+        });
+    }
+    Ok(model)
+}

@@ -63,7 +63,8 @@ pub struct UNetConfig {
     pub block_out_channels: Vec<usize>,
     /// Down block types (CrossAttnDownBlock2D / DownBlock2D).
     pub down_block_types: Vec<String>,
-    /// Up block types (UpBlock2D / CrossAttnUpBlock2D).
+    /// Up block types (UpBlock2D / CrossAttnUpBlock2D); absent in ControlNet configs.
+    #[serde(default)]
     pub up_block_types: Vec<String>,
     /// Resnets per down block.
     #[serde(default = "d_two")]

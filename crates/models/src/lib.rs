@@ -4,11 +4,17 @@
 //!
 //! Parity with the reference is pinned by golden tensors (`../shared/fixtures/official`).
 
+pub mod clip;
 pub mod config;
+pub mod controlnet;
 mod error;
 pub mod nn;
 pub mod unet;
+pub mod vae;
 pub mod weights;
 
 pub use error::{ModelsError, Result};
+pub use clip::ClipTextModel;
+pub use controlnet::{ControlNet, ControlResiduals};
 pub use unet::{Head, InputLayout, TripleHeadUNet};
+pub use vae::Vae;

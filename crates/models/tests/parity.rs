@@ -48,3 +48,49 @@ fn estimator_unet_matches_the_reference() {
 fn refiner_unet_matches_the_reference() {
     unet_parity("tiny_refiner_unet");
 }
+
+#[test]
+fn vae_encode_mean_and_decode_match_the_reference() {
+    let Some(dir) = fixtures() else { return };
+    let d = dir.join("tiny_vae");
+    let vae = matany_models::Vae::load(&d, DType::F32, &Device::Cpu).unwrap_or_else(|e| panic!("{e}"));
+    let t = io(&d.join("io.safetensors"));
+    let mean = vae.encode_mean(&t["image"]).unwrap();
+    let e1 = max_abs_diff(&mean, &t["latent_mode"]);
+    let decoded = vae.decode(&t["latent_mode"]).unwrap();
+    let e2 = max_abs_diff(&decoded, &t["decoded"]);
+    eprintln!("vae: encode {e1:e}, decode {e2:e}");
+    assert!(e1 <= 1e-4 && e2 <= 1e-4, "{e1} {e2}");
+    // The conditioning latents are the mean times the scaling factor.
+    let scaled = vae.encode(&t["image"]).unwrap();
+    assert!(max_abs_diff(&scaled, &(&t["latent_mode"] * 0.18215).unwrap()) <= 1e-4);
+}
+
+#[test]
+fn text_encoder_matches_the_reference() {
+    let Some(dir) = fixtures() else { return };
+    let d = dir.join("tiny_text_encoder");
+    let clip = matany_models::ClipTextModel::load(&d, DType::F32, &Device::Cpu).unwrap_or_else(|e| panic!("{e}"));
+    let t = io(&d.join("io.safetensors"));
+    let out = clip.forward(&t["input_ids"]).unwrap();
+    let err = max_abs_diff(&out, &t["last_hidden_state"]);
+    eprintln!("clip: {err:e}");
+    assert!(err <= 1e-4, "{err}");
+}
+
+#[test]
+fn controlnet_residuals_match_the_reference() {
+    let Some(dir) = fixtures() else { return };
+    let d = dir.join("tiny_controlnet");
+    let cn = matany_models::ControlNet::load(&d, DType::F32, &Device::Cpu).unwrap_or_else(|e| panic!("{e}"));
+    let t = io(&d.join("io.safetensors"));
+    let ts = Tensor::new(&[500f32], &Device::Cpu).unwrap();
+    let r = cn.forward(&t["sample"], &ts, &t["encoder_hidden_states"], &t["controlnet_cond"], 1.0).unwrap();
+    assert_eq!(r.down.len(), 12);
+    let mut worst = max_abs_diff(&r.mid, &t["mid"]);
+    for (k, res) in r.down.iter().enumerate() {
+        worst = worst.max(max_abs_diff(res, &t[&format!("down_{k}")]));
+    }
+    eprintln!("controlnet: {worst:e}");
+    assert!(worst <= 1e-4, "{worst}");
+}

@@ -9,6 +9,7 @@ pub mod config;
 pub mod controlnet;
 mod error;
 pub mod nn;
+pub mod scheduler;
 pub mod unet;
 pub mod vae;
 pub mod weights;

@@ -94,3 +94,46 @@ fn controlnet_residuals_match_the_reference() {
     eprintln!("controlnet: {worst:e}");
     assert!(worst <= 1e-4, "{worst}");
 }
+
+fn scalar_t(t: &Tensor) -> usize {
+    t.flatten_all().unwrap().to_vec1::<f32>().unwrap()[0] as usize
+}
+
+#[test]
+fn ddpm_x0_blend_steps_match_the_reference() {
+    use matany_models::scheduler::{Ddpm, SchedulerConfig};
+    let Some(dir) = fixtures() else { return };
+    let cfg = SchedulerConfig::from_file(&dir.join("ddpm_x0_blend.scheduler_config.json")).unwrap();
+    let s = Ddpm::new(&cfg, 50).unwrap();
+    let t = io(&dir.join("ddpm_x0_blend.safetensors"));
+    let expect: Vec<usize> = t["timesteps"].to_vec1::<f32>().unwrap().iter().map(|&v| v as usize).collect();
+    assert_eq!(s.timesteps, expect);
+    for k in 0..4 {
+        let out = s
+            .step(&t[&format!("s{k}_model_output")], scalar_t(&t[&format!("s{k}_t")]), &t[&format!("s{k}_sample")], Some(&t[&format!("s{k}_noise")]), Some((&t["init_latents"], &t["masks"])))
+            .unwrap();
+        let err = max_abs_diff(&out, &t[&format!("s{k}_prev")]);
+        eprintln!("ddpm step {k}: {err:e}");
+        assert!(err <= 1e-4, "step {k}: {err}");
+    }
+}
+
+#[test]
+fn ddim_vpred_steps_match_the_reference() {
+    use matany_models::scheduler::{Ddim, SchedulerConfig};
+    let Some(dir) = fixtures() else { return };
+    let cfg = SchedulerConfig::from_file(&dir.join("ddim_vpred.scheduler_config.json")).unwrap();
+    let s = Ddim::new(&cfg, 20).unwrap();
+    let t = io(&dir.join("ddim_vpred.safetensors"));
+    let expect: Vec<usize> = t["timesteps"].to_vec1::<f32>().unwrap().iter().map(|&v| v as usize).collect();
+    assert_eq!(s.timesteps, expect);
+    let mut x = t["sample0"].clone();
+    for k in 0..3 {
+        let step_t = scalar_t(&t[&format!("s{k}_t")]);
+        let out = s.step(&t[&format!("s{k}_model_output")], step_t, &x).unwrap();
+        let err = max_abs_diff(&out, &t[&format!("s{k}_prev")]);
+        eprintln!("ddim step {k}: {err:e}");
+        assert!(err <= 1e-4, "step {k}: {err}");
+        x = t[&format!("s{k}_prev")].clone();
+    }
+}

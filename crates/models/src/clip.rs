@@ -102,7 +102,7 @@ impl ClipTextModel {
         let path = dir.join("config.json");
         let text = std::fs::read_to_string(&path).map_err(|source| ModelsError::Io { path: path.clone(), source })?;
         let cfg: ClipConfig = serde_json::from_str(&text).map_err(|e| ModelsError::Config { path: path.clone(), message: e.to_string() })?;
-        if cfg.hidden_size % cfg.num_attention_heads.max(1) != 0 || !matches!(cfg.hidden_act.as_str(), "gelu" | "quick_gelu") {
+        if !cfg.hidden_size.is_multiple_of(cfg.num_attention_heads.max(1)) || !matches!(cfg.hidden_act.as_str(), "gelu" | "quick_gelu") {
             return Err(ModelsError::Config { path, message: format!("unsupported text encoder (hidden {} with {} heads, act {})", cfg.hidden_size, cfg.num_attention_heads, cfg.hidden_act) });
         }
         let weights = crate::weights::find_weights(dir)?;

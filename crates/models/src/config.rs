@@ -149,7 +149,7 @@ impl UNetConfig {
         }
         for i in 0..n {
             let heads = self.heads(i);
-            if heads == 0 || self.block_out_channels[i] % heads != 0 {
+            if heads == 0 || !self.block_out_channels[i].is_multiple_of(heads) {
                 return Err(format!("block {i}: {} channels cannot be split into {heads} heads", self.block_out_channels[i]));
             }
         }

@@ -7,9 +7,11 @@
 pub mod clip;
 pub mod config;
 pub mod controlnet;
+pub mod folder;
 mod error;
 pub mod nn;
 pub mod scheduler;
+pub mod tokenizer;
 pub mod unet;
 pub mod vae;
 pub mod weights;

@@ -137,3 +137,65 @@ fn ddim_vpred_steps_match_the_reference() {
         x = t[&format!("s{k}_prev")].clone();
     }
 }
+
+/// Copies every file of `from` into `to`.
+fn copy_dir(from: &std::path::Path, to: &std::path::Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
+    }
+}
+
+#[test]
+fn a_pipeline_folder_in_the_hub_cache_loads_offline() {
+    use matany_models::folder::{DiffusionModel, ModelFolder, resolve};
+    let Some(dir) = fixtures() else { return };
+    let cache = tempfile::tempdir().unwrap();
+    let repo = cache.path().join("models--xanderhuang--material_estimator");
+    let snap = repo.join("snapshots/0123abcd");
+    copy_dir(&dir.join("tiny_estimator_unet"), &snap.join("unet"));
+    copy_dir(&dir.join("tiny_vae"), &snap.join("vae"));
+    copy_dir(&dir.join("tiny_text_encoder"), &snap.join("text_encoder"));
+    std::fs::create_dir_all(snap.join("scheduler")).unwrap();
+    std::fs::copy(dir.join("ddpm_x0_blend.scheduler_config.json"), snap.join("scheduler/scheduler_config.json")).unwrap();
+    std::fs::write(snap.join("model_index.json"), r#"{"_class_name": "StableDiffusionPipelineSwitcher", "unet": ["unet_2d_condition_share", "UNet2DConditionModelPBR"], "vae": ["diffusers", "AutoencoderKL"]}"#).unwrap();
+    std::fs::create_dir_all(repo.join("refs")).unwrap();
+    std::fs::write(repo.join("refs/main"), "0123abcd").unwrap();
+
+    let root = resolve("xanderhuang/material_estimator", Some(cache.path())).unwrap();
+    assert_eq!(root, snap);
+    let folder = ModelFolder::open(&root).unwrap();
+    assert_eq!(folder.components["unet"].1, "UNet2DConditionModelPBR");
+    let m = DiffusionModel::load(&folder, DType::F32, &Device::Cpu).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(m.unet.sample_channels(), 21);
+    assert!(m.text_encoder.is_some() && m.tokenizer.is_none());
+    // Unknown ids and missing downloads say what to do.
+    let e = resolve("someone/else", Some(cache.path())).unwrap_err().to_string();
+    assert!(e.contains("huggingface-cli download someone/else"), "{e}");
+}
+
+#[test]
+fn bad_weights_are_reported_by_name_and_pickles_refused() {
+    use std::collections::HashMap;
+    let Some(dir) = fixtures() else { return };
+    let work = tempfile::tempdir().unwrap();
+    let unet = work.path().join("unet");
+    copy_dir(&dir.join("tiny_estimator_unet"), &unet);
+    let weights = unet.join("diffusion_pytorch_model.safetensors");
+    let mut t: HashMap<String, Tensor> = candle_core::safetensors::load(&weights, &Device::Cpu).unwrap();
+    // One tensor renamed (missing + unexpected), one mis-shaped.
+    let w = t.remove("conv_down.weight").unwrap();
+    t.insert("conv_down.wieght".into(), w);
+    t.insert("conv_out.1.bias".into(), Tensor::zeros(5, DType::F32, &Device::Cpu).unwrap());
+    candle_core::safetensors::save(&t, &weights).unwrap();
+    let e = TripleHeadUNet::load(&unet, DType::F32, &Device::Cpu).unwrap_err().to_string();
+    assert!(e.contains("missing tensor conv_down.weight"), "{e}");
+    assert!(e.contains("conv_out.1.bias has shape [5]"), "{e}");
+    assert!(e.contains("unexpected tensor(s): conv_down.wieght"), "{e}");
+
+    std::fs::remove_file(&weights).unwrap();
+    std::fs::write(unet.join("diffusion_pytorch_model.bin"), b"PK\x03\x04 not really").unwrap();
+    let e = TripleHeadUNet::load(&unet, DType::F32, &Device::Cpu).unwrap_err().to_string();
+    assert!(e.contains("pickle") && e.contains("safetensors"), "{e}");
+}

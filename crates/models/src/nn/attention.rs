@@ -212,3 +212,27 @@ impl Transformer2D {
         x + residual
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{DType, Device};
+    use candle_nn::VarBuilder;
+
+    #[test]
+    fn chunked_attention_equals_full_attention() {
+        // Random weights from a seeded map; 257 queries so chunks are uneven.
+        let dev = Device::Cpu;
+        let varmap = candle_nn::VarMap::new();
+        let vb = VarBuilder::from_varmap(&varmap, DType::F32, &dev);
+        let mut attn = Attention::new(vb, 32, Some(24), 4, 8).unwrap();
+        let xs = Tensor::randn(0f32, 1.0, (2, 257, 32), &dev).unwrap();
+        let ctx = Tensor::randn(0f32, 1.0, (2, 77, 24), &dev).unwrap();
+        let full = attn.forward(&xs, Some(&ctx)).unwrap();
+        // At most 2 · 4 · 10 · 77 scores at once: chunks of 10 queries.
+        attn.set_max_score_elements(2 * 4 * 10 * 77);
+        let chunked = attn.forward(&xs, Some(&ctx)).unwrap();
+        let err = (full - chunked).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap();
+        assert!(err < 1e-5, "{err}");
+    }
+}

@@ -165,7 +165,7 @@ impl SchedulerConfig {
 /// x₀ predicted from the model output at ᾱ_t.
 pub(crate) fn predict_x0(pred: Prediction, model_output: &Tensor, sample: &Tensor, abar: f64) -> candle_core::Result<Tensor> {
     match pred {
-        Prediction::Epsilon => ((sample - (model_output * (1.0 - abar).sqrt())?)? / abar.sqrt()),
+        Prediction::Epsilon => (sample - (model_output * (1.0 - abar).sqrt())?)? / abar.sqrt(),
         Prediction::V => (sample * abar.sqrt())? - (model_output * (1.0 - abar).sqrt())?,
         Prediction::Sample => Ok(model_output.clone()),
     }

@@ -138,9 +138,6 @@ impl UNetConfig {
                 return Err(format!("unsupported block type {t}"));
             }
         }
-        if self.down_block_types[0] != "CrossAttnDownBlock2D" || self.up_block_types[n - 1] != "CrossAttnUpBlock2D" {
-            return Err("the triple-head U-Net needs cross-attention in the first down and last up block".into());
-        }
         if self.addition_embed_type.is_some() || self.class_embed_type.is_some() {
             return Err("class and added embeddings are not supported (the reference's released config must have them null)".into());
         }

@@ -117,3 +117,27 @@ pub fn load_checked<T>(path: &Path, dtype: DType, device: &Device, build: impl F
     }
     Ok(model)
 }
+
+/// A backend that makes freshly initialised weights (candle's default initialisers) as plain
+/// tensors rather than trainable variables: inference on them records no autograd graph, so
+/// intermediate activations are freed as soon as they are used. For benchmarks and tests.
+struct RandomInit;
+
+impl SimpleBackend for RandomInit {
+    fn get(&self, s: Shape, _name: &str, h: Init, dtype: DType, dev: &Device) -> candle_core::Result<Tensor> {
+        Ok(h.var(s, dtype, dev)?.as_detached_tensor())
+    }
+
+    fn get_unchecked(&self, name: &str, _dtype: DType, _dev: &Device) -> candle_core::Result<Tensor> {
+        candle_core::bail!("random weights have no shape for {name}")
+    }
+
+    fn contains_tensor(&self, _name: &str) -> bool {
+        true
+    }
+}
+
+/// A `VarBuilder` of freshly initialised, non-trainable weights (see [`RandomInit`]).
+pub fn random_weights(dtype: DType, device: &Device) -> VarBuilder<'static> {
+    VarBuilder::from_backend(Box::new(RandomInit), dtype, device.clone())
+}

@@ -5,7 +5,9 @@
 use std::path::Path;
 
 use candle_core::{DType, Device, Module, Result as CResult, Tensor};
-use candle_nn::{Conv2d, Conv2dConfig, VarBuilder, conv2d};
+use candle_nn::VarBuilder;
+
+use crate::nn::conv::{Conv2d, ConvConfig, conv2d};
 use serde::Deserialize;
 
 use crate::error::{ModelsError, Result};
@@ -34,7 +36,7 @@ pub struct ControlNetConfig {
     pub conditioning_embedding_out_channels: Vec<usize>,
 }
 
-const PAD1: Conv2dConfig = Conv2dConfig { padding: 1, stride: 1, dilation: 1, groups: 1, cudnn_fwd_algo: None };
+const PAD1: ConvConfig = ConvConfig { padding: 1, stride: 1 };
 
 /// The ControlNet.
 #[derive(Debug, Clone)]
@@ -74,7 +76,7 @@ impl ControlNet {
         let mut cond_blocks = Vec::new();
         for i in 0..cc.len() - 1 {
             cond_blocks.push(conv2d(cc[i], cc[i], 3, PAD1, ce.pp("blocks").pp((2 * i).to_string()))?);
-            let s2 = Conv2dConfig { padding: 1, stride: 2, ..Default::default() };
+            let s2 = ConvConfig { padding: 1, stride: 2 };
             cond_blocks.push(conv2d(cc[i], cc[i + 1], 3, s2, ce.pp("blocks").pp((2 * i + 1).to_string()))?);
         }
         let mut down_blocks = Vec::new();

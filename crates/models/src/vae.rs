@@ -6,7 +6,11 @@
 use std::path::Path;
 
 use candle_core::{DType, Device, Module, Result as CResult, Tensor};
-use candle_nn::{Conv2d, Conv2dConfig, GroupNorm, Linear, VarBuilder, conv2d, group_norm, linear};
+use candle_nn::{Linear, VarBuilder, linear};
+
+use crate::nn::norm::{GroupNorm, group_norm};
+
+use crate::nn::conv::{Conv2d, ConvConfig, conv2d};
 use serde::Deserialize;
 
 use crate::error::{ModelsError, Result};
@@ -53,7 +57,7 @@ pub struct VaeConfig {
     pub scaling_factor: f64,
 }
 
-const PAD1: Conv2dConfig = Conv2dConfig { padding: 1, stride: 1, dilation: 1, groups: 1, cudnn_fwd_algo: None };
+const PAD1: ConvConfig = ConvConfig { padding: 1, stride: 1 };
 const EPS: f64 = 1e-6;
 
 /// The VAE's single-head self-attention with a GroupNorm and a residual (diffusers'
@@ -174,7 +178,7 @@ impl Vae {
                 .map(|j| ResnetBlock2D::new(b.pp("resnets").pp(j.to_string()), if j == 0 { input } else { ch[i] }, ch[i], rcfg))
                 .collect::<CResult<Vec<_>>>()?;
             let down = if i + 1 < n {
-                let c = Conv2dConfig { stride: 2, ..Default::default() };
+                let c = ConvConfig { padding: 0, stride: 2 };
                 Some(AsymmetricDownsample { conv: conv2d(ch[i], ch[i], 3, c, b.pp("downsamplers").pp("0").pp("conv"))? })
             } else {
                 None
@@ -230,7 +234,7 @@ impl Vae {
             }
         }
         x = self.enc_mid.forward(&x)?;
-        x = self.enc_conv_out.forward(&self.enc_norm_out.forward(&x)?.silu()?)?;
+        x = self.enc_conv_out.forward(&self.enc_norm_out.forward_silu(&x)?)?;
         let moments = self.quant_conv.forward(&x)?;
         Ok(moments.narrow(1, 0, self.config.latent_channels)?)
     }
@@ -252,6 +256,6 @@ impl Vae {
                 x = u.forward(&x, None)?;
             }
         }
-        Ok(self.dec_conv_out.forward(&self.dec_norm_out.forward(&x)?.silu()?)?)
+        Ok(self.dec_conv_out.forward(&self.dec_norm_out.forward_silu(&x)?)?)
     }
 }

@@ -7,7 +7,9 @@
 //! would otherwise hold 9216² scores per head and batch.
 
 use candle_core::{D, DType, Module, Result, Tensor};
-use candle_nn::{GroupNorm, LayerNorm, Linear, VarBuilder, group_norm, layer_norm, linear, linear_no_bias};
+use candle_nn::{LayerNorm, Linear, VarBuilder, layer_norm, linear, linear_no_bias};
+
+use crate::nn::norm::{GroupNorm, group_norm};
 
 /// Most attention scores held at once (elements, f32): 2²⁴ = 64 MiB.
 pub const DEFAULT_MAX_SCORE_ELEMENTS: usize = 1 << 24;
@@ -138,7 +140,7 @@ impl BasicTransformerBlock {
 #[derive(Debug, Clone)]
 enum Proj {
     Linear(Linear),
-    Conv(candle_nn::Conv2d),
+    Conv(crate::nn::conv::Conv2d),
 }
 
 /// The spatial transformer (`Transformer2DModel`): GroupNorm, project to tokens, transformer
@@ -173,7 +175,7 @@ impl Transformer2D {
             if cfg.linear_projection {
                 Ok(Proj::Linear(linear(channels, channels, vb.pp(name))?))
             } else {
-                Ok(Proj::Conv(candle_nn::conv2d(channels, channels, 1, Default::default(), vb.pp(name))?))
+                Ok(Proj::Conv(crate::nn::conv::conv2d(channels, channels, 1, Default::default(), vb.pp(name))?))
             }
         };
         let blocks = (0..cfg.depth)

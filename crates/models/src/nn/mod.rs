@@ -2,4 +2,6 @@
 
 pub mod attention;
 pub mod blocks;
+pub mod conv;
+pub mod norm;
 pub mod resnet;

@@ -3,7 +3,11 @@
 //! checkpoint's keys.
 
 use candle_core::{Module, Result, Tensor};
-use candle_nn::{Conv2d, Conv2dConfig, GroupNorm, Linear, VarBuilder, conv2d, group_norm, linear};
+use candle_nn::{Linear, VarBuilder, linear};
+
+use crate::nn::norm::{GroupNorm, group_norm};
+
+use crate::nn::conv::{Conv2d, ConvConfig, conv2d};
 
 /// `h = conv2(silu(norm2(conv1(silu(norm1(x))) + proj(silu(temb))))); out = (shortcut(x) + h) / s`.
 #[derive(Debug, Clone)]
@@ -30,7 +34,7 @@ pub struct ResnetConfig {
     pub output_scale_factor: f64,
 }
 
-const PAD1: Conv2dConfig = Conv2dConfig { padding: 1, stride: 1, dilation: 1, groups: 1, cudnn_fwd_algo: None };
+const PAD1: ConvConfig = ConvConfig { padding: 1, stride: 1 };
 
 impl ResnetBlock2D {
     /// A resnet from `in_channels` to `out_channels`.
@@ -45,7 +49,7 @@ impl ResnetBlock2D {
         let conv2 = conv2d(out_channels, out_channels, 3, PAD1, vb.pp("conv2"))?;
         // diffusers: use_in_shortcut = in_channels != out_channels, a 1×1 convolution.
         let conv_shortcut = if in_channels != out_channels {
-            Some(conv2d(in_channels, out_channels, 1, Conv2dConfig::default(), vb.pp("conv_shortcut"))?)
+            Some(conv2d(in_channels, out_channels, 1, ConvConfig::default(), vb.pp("conv_shortcut"))?)
         } else {
             None
         };
@@ -54,12 +58,12 @@ impl ResnetBlock2D {
 
     /// Applies the block; `temb` is [B, T].
     pub fn forward(&self, xs: &Tensor, temb: Option<&Tensor>) -> Result<Tensor> {
-        let h = self.conv1.forward(&self.norm1.forward(xs)?.silu()?)?;
+        let h = self.conv1.forward(&self.norm1.forward_silu(xs)?)?;
         let h = match (temb, &self.time_emb_proj) {
             (Some(t), Some(proj)) => h.broadcast_add(&proj.forward(&t.silu()?)?.unsqueeze(2)?.unsqueeze(3)?)?,
             _ => h,
         };
-        let h = self.conv2.forward(&self.norm2.forward(&h)?.silu()?)?;
+        let h = self.conv2.forward(&self.norm2.forward_silu(&h)?)?;
         let shortcut = match &self.conv_shortcut {
             Some(c) => c.forward(xs)?,
             None => xs.clone(),
@@ -78,7 +82,7 @@ pub struct Downsample2D {
 impl Downsample2D {
     /// `padding` is the block's `downsample_padding` (1 in SD).
     pub fn new(vb: VarBuilder, channels: usize, padding: usize) -> Result<Self> {
-        let cfg = Conv2dConfig { padding, stride: 2, ..Default::default() };
+        let cfg = ConvConfig { padding, stride: 2 };
         Ok(Self { conv: conv2d(channels, channels, 3, cfg, vb.pp("conv"))? })
     }
 

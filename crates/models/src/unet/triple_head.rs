@@ -5,7 +5,11 @@
 use std::path::Path;
 
 use candle_core::{DType, Device, Module, Result as CResult, Tensor};
-use candle_nn::{Conv2d, Conv2dConfig, GroupNorm, VarBuilder, conv2d, group_norm};
+use candle_nn::VarBuilder;
+
+use crate::nn::norm::{GroupNorm, group_norm};
+
+use crate::nn::conv::{Conv2d, ConvConfig, conv2d};
 
 use crate::config::UNetConfig;
 use crate::error::{ModelsError, Result};
@@ -34,7 +38,7 @@ pub enum InputLayout {
     Refiner,
 }
 
-const PAD1: Conv2dConfig = Conv2dConfig { padding: 1, stride: 1, dilation: 1, groups: 1, cudnn_fwd_algo: None };
+const PAD1: ConvConfig = ConvConfig { padding: 1, stride: 1 };
 
 /// The model.
 #[derive(Debug, Clone)]
@@ -234,7 +238,7 @@ impl TripleHeadUNet {
         for i in 0..3 {
             let skips = &stack[per_head * i..per_head * (i + 1)];
             let y = self.up_blocks_outer[i].forward(&x, skips, &temb, context, None)?;
-            let y = self.conv_out[i].forward(&self.conv_norm_out[i].forward(&y)?.silu()?)?;
+            let y = self.conv_out[i].forward(&self.conv_norm_out[i].forward_silu(&y)?)?;
             outs.push(y);
         }
         Ok(Tensor::cat(&outs, 1)?)

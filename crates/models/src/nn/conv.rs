@@ -1,0 +1,273 @@
+//! 2D convolution as im2col + matrix multiplication, forward and backward.
+//!
+//! Written here because candle's CPU backward for `conv2d` runs a naive transposed convolution
+//! (a dot product per output element) and treats the whole gradient map as a kernel for the
+//! weight gradient — it dominated training time. Here the convolution is `W · im2col(x)`, so
+//! autograd sees a matrix product (gemm, multi-threaded) plus two index shuffles, each the
+//! other's adjoint: the gradient of im2col is col2im and vice versa.
+
+use candle_core::{CpuStorage, CustomOp1, DType, Layout, Module, Result, Shape, Tensor};
+use candle_nn::VarBuilder;
+use rayon::prelude::*;
+
+/// Geometry of one convolution.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Geometry {
+    c: usize,
+    h: usize,
+    w: usize,
+    k: usize,
+    stride: usize,
+    pad: usize,
+}
+
+impl Geometry {
+    fn out_h(&self) -> usize {
+        (self.h + 2 * self.pad - self.k) / self.stride + 1
+    }
+    fn out_w(&self) -> usize {
+        (self.w + 2 * self.pad - self.k) / self.stride + 1
+    }
+}
+
+/// [B, C, H, W] → [B, C·k·k, H_out·W_out].
+struct Im2Col(Geometry);
+/// [B, C·k·k, H_out·W_out] → [B, C, H, W], summing overlapping patches.
+struct Col2Im(Geometry);
+
+fn contiguous_f32<'a>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [f32]> {
+    match (s, l.contiguous_offsets()) {
+        (CpuStorage::F32(v), Some((a, b))) => Ok(&v[a..b]),
+        (CpuStorage::F32(_), None) => candle_core::bail!("im2col/col2im need contiguous input"),
+        _ => candle_core::bail!("im2col/col2im support f32 only"),
+    }
+}
+
+impl CustomOp1 for Im2Col {
+    fn name(&self) -> &'static str {
+        "im2col"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let g = self.0;
+        let x = contiguous_f32(s, l)?;
+        let b = l.dims()[0];
+        let (oh, ow) = (g.out_h(), g.out_w());
+        let plane = oh * ow;
+        let rows = g.c * g.k * g.k;
+        let mut out = vec![0f32; b * rows * plane];
+        // One task per (batch, channel): it writes its k·k rows of the column matrix.
+        out.par_chunks_mut(g.k * g.k * plane).enumerate().for_each(|(bc, dst)| {
+            let src = &x[bc * g.h * g.w..(bc + 1) * g.h * g.w];
+            for ki in 0..g.k {
+                for kj in 0..g.k {
+                    let row = &mut dst[(ki * g.k + kj) * plane..(ki * g.k + kj + 1) * plane];
+                    for oy in 0..oh {
+                        let iy = (oy * g.stride + ki) as isize - g.pad as isize;
+                        let line = &mut row[oy * ow..(oy + 1) * ow];
+                        if iy < 0 || iy >= g.h as isize {
+                            continue;
+                        }
+                        let srow = &src[iy as usize * g.w..(iy as usize + 1) * g.w];
+                        for (ox, d) in line.iter_mut().enumerate() {
+                            let ix = (ox * g.stride + kj) as isize - g.pad as isize;
+                            if ix >= 0 && (ix as usize) < g.w {
+                                *d = srow[ix as usize];
+                            }
+                        }
+                    }
+                }
+            }
+        });
+        Ok((CpuStorage::F32(out), Shape::from((b, rows, plane))))
+    }
+
+    fn bwd(&self, _arg: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+        Ok(Some(grad.contiguous()?.apply_op1_no_bwd(&Col2Im(self.0))?))
+    }
+}
+
+impl CustomOp1 for Col2Im {
+    fn name(&self) -> &'static str {
+        "col2im"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let g = self.0;
+        let cols = contiguous_f32(s, l)?;
+        let b = l.dims()[0];
+        let (oh, ow) = (g.out_h(), g.out_w());
+        let plane = oh * ow;
+        let mut out = vec![0f32; b * g.c * g.h * g.w];
+        out.par_chunks_mut(g.h * g.w).enumerate().for_each(|(bc, dst)| {
+            let src = &cols[bc * g.k * g.k * plane..(bc + 1) * g.k * g.k * plane];
+            for ki in 0..g.k {
+                for kj in 0..g.k {
+                    let row = &src[(ki * g.k + kj) * plane..(ki * g.k + kj + 1) * plane];
+                    for oy in 0..oh {
+                        let iy = (oy * g.stride + ki) as isize - g.pad as isize;
+                        if iy < 0 || iy >= g.h as isize {
+                            continue;
+                        }
+                        let drow = &mut dst[iy as usize * g.w..(iy as usize + 1) * g.w];
+                        for (ox, v) in row[oy * ow..(oy + 1) * ow].iter().enumerate() {
+                            let ix = (ox * g.stride + kj) as isize - g.pad as isize;
+                            if ix >= 0 && (ix as usize) < g.w {
+                                drow[ix as usize] += v;
+                            }
+                        }
+                    }
+                }
+            }
+        });
+        Ok((CpuStorage::F32(out), Shape::from((b, g.c, g.h, g.w))))
+    }
+
+    fn bwd(&self, _arg: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+        Ok(Some(grad.contiguous()?.apply_op1_no_bwd(&Im2Col(self.0))?))
+    }
+}
+
+/// Settings of a [`Conv2d`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ConvConfig {
+    /// Zero padding on every side.
+    pub padding: usize,
+    /// Stride.
+    pub stride: usize,
+}
+
+impl Default for ConvConfig {
+    fn default() -> Self {
+        ConvConfig { padding: 0, stride: 1 }
+    }
+}
+
+/// A square-kernel 2D convolution with bias (keys `weight` [C_out, C_in, k, k], `bias`).
+#[derive(Debug, Clone)]
+pub struct Conv2d {
+    weight: Tensor,
+    bias: Option<Tensor>,
+    k: usize,
+    cfg: ConvConfig,
+}
+
+impl Conv2d {
+    /// Wraps existing weights.
+    pub fn from_weights(weight: Tensor, bias: Option<Tensor>, cfg: ConvConfig) -> Result<Self> {
+        let (_, _, k, k2) = weight.dims4()?;
+        if k != k2 {
+            candle_core::bail!("only square kernels are supported, got {k}×{k2}");
+        }
+        Ok(Self { weight, bias, k, cfg })
+    }
+
+    /// The weights.
+    pub fn weight(&self) -> &Tensor {
+        &self.weight
+    }
+
+    fn forward_im2col(&self, x: &Tensor) -> Result<Tensor> {
+        let (b, c, h, w) = x.dims4()?;
+        let (co, _, k, _) = self.weight.dims4()?;
+        let g = Geometry { c, h, w, k, stride: self.cfg.stride, pad: self.cfg.padding };
+        let (oh, ow) = (g.out_h(), g.out_w());
+        let cols = if k == 1 && self.cfg.stride == 1 && self.cfg.padding == 0 {
+            x.reshape((b, c, h * w))?
+        } else {
+            x.contiguous()?.apply_op1(Im2Col(g))?
+        };
+        let wm = self.weight.reshape((co, c * k * k))?;
+        let y = wm.broadcast_matmul(&cols)?;
+        let y = match &self.bias {
+            Some(bias) => y.broadcast_add(&bias.reshape((co, 1))?)?,
+            None => y,
+        };
+        y.reshape((b, co, oh, ow))
+    }
+}
+
+impl Module for Conv2d {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        if x.device().is_cpu() && x.dtype() == DType::F32 {
+            return self.forward_im2col(x);
+        }
+        // Accelerators and other dtypes: the backend's own convolution.
+        let y = x.conv2d(&self.weight, self.cfg.padding, self.cfg.stride, 1, 1)?;
+        match &self.bias {
+            Some(b) => y.broadcast_add(&b.reshape((1, (), 1, 1))?),
+            None => Ok(y),
+        }
+    }
+}
+
+/// A convolution from `vb` (`weight`, `bias`).
+pub fn conv2d(c_in: usize, c_out: usize, k: usize, cfg: ConvConfig, vb: VarBuilder) -> Result<Conv2d> {
+    let init = candle_nn::init::DEFAULT_KAIMING_NORMAL;
+    let weight = vb.get_with_hints((c_out, c_in, k, k), "weight", init)?;
+    let bound = 1.0 / ((c_in * k * k) as f64).sqrt();
+    let bias = vb.get_with_hints(c_out, "bias", candle_nn::Init::Uniform { lo: -bound, up: bound })?;
+    Conv2d::from_weights(weight, Some(bias), cfg)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{Device, Var};
+
+    fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
+        (a - b).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap()
+    }
+
+    #[test]
+    fn forward_and_gradients_match_candle_s_convolution() {
+        let dev = Device::Cpu;
+        for (k, stride, pad) in [(3, 1, 1), (3, 2, 1), (1, 1, 0), (3, 2, 0), (5, 1, 2)] {
+            let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (2, 3, 9, 8), &dev).unwrap()).unwrap();
+            let w = Var::from_tensor(&Tensor::randn(0f32, 1.0, (4, 3, k, k), &dev).unwrap()).unwrap();
+            let b = Var::from_tensor(&Tensor::randn(0f32, 1.0, 4, &dev).unwrap()).unwrap();
+            let ours = Conv2d::from_weights(w.as_tensor().clone(), Some(b.as_tensor().clone()), ConvConfig { padding: pad, stride }).unwrap();
+            let y = ours.forward(x.as_tensor()).unwrap();
+            let reference = x.as_tensor().conv2d(w.as_tensor(), pad, stride, 1, 1).unwrap().broadcast_add(&b.as_tensor().reshape((1, 4, 1, 1)).unwrap()).unwrap();
+            assert!(max_diff(&y, &reference) < 1e-4, "forward k{k} s{stride} p{pad}");
+            // candle's own conv2d backward mis-sizes the input gradient for strided
+            // convolutions of odd-sized inputs; strided gradients are checked against finite
+            // differences below instead.
+            if stride != 1 {
+                continue;
+            }
+            // A loss that weights every output differently.
+            let wts = Tensor::randn(0f32, 1.0, y.dims(), &dev).unwrap();
+            let g1 = (y * &wts).unwrap().sum_all().unwrap().backward().unwrap();
+            let g2 = (reference * &wts).unwrap().sum_all().unwrap().backward().unwrap();
+            for v in [&x, &w, &b] {
+                let (a, c) = (g1.get(v.as_tensor()).unwrap(), g2.get(v.as_tensor()).unwrap());
+                assert!(max_diff(a, c) < 1e-3, "gradient k{k} s{stride} p{pad}: {}", max_diff(a, c));
+            }
+        }
+    }
+
+    #[test]
+    fn gradient_matches_finite_differences() {
+        let dev = Device::Cpu;
+        let x0 = Tensor::randn(0f64, 1.0, (1, 2, 5, 5), &dev).unwrap().to_dtype(DType::F32).unwrap();
+        let w = Tensor::randn(0f32, 1.0, (3, 2, 3, 3), &dev).unwrap();
+        let conv = Conv2d::from_weights(w, None, ConvConfig { padding: 1, stride: 2 }).unwrap();
+        let xv = Var::from_tensor(&x0).unwrap();
+        let f = |x: &Tensor| conv.forward(x).unwrap().sqr().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap() as f64;
+        let grads = conv.forward(xv.as_tensor()).unwrap().sqr().unwrap().sum_all().unwrap().backward().unwrap();
+        let g = grads.get(xv.as_tensor()).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let base = x0.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        for i in [0usize, 7, 12, 24, 33, 49] {
+            let h = 1e-2f32;
+            let mut plus = base.clone();
+            plus[i] += h;
+            let mut minus = base.clone();
+            minus[i] -= h;
+            let tp = Tensor::from_vec(plus, (1, 2, 5, 5), &dev).unwrap();
+            let tm = Tensor::from_vec(minus, (1, 2, 5, 5), &dev).unwrap();
+            let fd = (f(&tp) - f(&tm)) / (2.0 * h as f64);
+            assert!((fd - g[i] as f64).abs() < 1e-2 * (1.0 + fd.abs()), "element {i}: {fd} vs {}", g[i]);
+        }
+    }
+}

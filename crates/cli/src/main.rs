@@ -6,6 +6,16 @@ mod lighting;
 
 use clap::{Parser, Subcommand};
 
+/// mimalloc instead of glibc's allocator: the neural stages allocate and free large tensors
+/// constantly, and glibc hands that memory back to the OS and faults it in again each time
+/// (a third of a training step went to zeroing fresh pages).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+/// mimalloc's `purge_delay` option (`mi_option_e` value 15): −1 keeps freed memory mapped for
+/// reuse instead of returning it to the OS.
+const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
+
 /// Physically based materials (albedo, roughness, metallic, normal maps) for any 3D mesh.
 #[derive(Parser)]
 #[command(name = "matany", version, about, long_about = None, propagate_version = true)]
@@ -24,16 +34,36 @@ enum Command {
     Render(cmd::render::Args),
     /// A relit turntable: contact sheet PNG and animated GIF.
     Preview(cmd::preview::Args),
+    /// Render synthetic Material3D-style training data.
+    Dataset(cmd::dataset::Args),
+    /// Train the compact estimator or refiner.
+    Train(cmd::train::Args),
     /// Write an example mesh that matany generates itself (no downloads needed).
     Example(cmd::example::Args),
 }
 
+#[allow(unsafe_code)]
+fn configure_runtime() {
+    // SAFETY: sets a documented mimalloc option; called before any other thread exists.
+    unsafe { libmimalloc_sys::mi_option_set(MI_OPTION_PURGE_DELAY, -1) };
+    // candle asks for the thread count on every matrix product; without RAYON_NUM_THREADS it
+    // re-reads the CPU mask from /proc each time (thousands of file opens per training step).
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        let n = std::thread::available_parallelism().map_or(1, |n| n.get());
+        // SAFETY: still single-threaded; nothing reads the environment concurrently.
+        unsafe { std::env::set_var("RAYON_NUM_THREADS", n.to_string()) };
+    }
+}
+
 fn main() -> std::process::ExitCode {
+    configure_runtime();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Info(args) => cmd::info::run(args),
         Command::Convert(args) => cmd::convert::run(args),
         Command::Example(args) => cmd::example::run(args),
+        Command::Dataset(args) => cmd::dataset::run(args),
+        Command::Train(args) => cmd::train::run(args),
         Command::Render(args) => cmd::render::run(args),
         Command::Preview(args) => cmd::preview::run(args),
     };

@@ -1,7 +1,9 @@
 //! One module per subcommand.
 
 pub mod convert;
+pub mod dataset;
 pub mod example;
 pub mod info;
 pub mod preview;
 pub mod render;
+pub mod train;

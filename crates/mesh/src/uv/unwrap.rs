@@ -53,7 +53,7 @@ impl UnwrapOptions {
 }
 
 /// What [`unwrap`] did.
-#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
 pub struct UnwrapStats {
     /// Charts in the atlas.
     pub charts: u32,

@@ -148,7 +148,6 @@ impl Default for ConvConfig {
 pub struct Conv2d {
     weight: Tensor,
     bias: Option<Tensor>,
-    k: usize,
     cfg: ConvConfig,
 }
 
@@ -159,7 +158,7 @@ impl Conv2d {
         if k != k2 {
             candle_core::bail!("only square kernels are supported, got {k}×{k2}");
         }
-        Ok(Self { weight, bias, k, cfg })
+        Ok(Self { weight, bias, cfg })
     }
 
     /// The weights.

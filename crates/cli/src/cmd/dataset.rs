@@ -1,0 +1,56 @@
+//! `matany dataset`: synthetic Material3D-style training data.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::Result;
+use matany_train::dataset::{DatasetOptions, write_dataset};
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Output folder.
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Number of objects.
+    #[arg(long, default_value_t = 100)]
+    objects: usize,
+    /// Seed of every random choice (same seed, same bytes).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// View image size.
+    #[arg(long, default_value_t = 64, value_parser = clap::value_parser!(u32).range(16..=1024))]
+    view_size: u32,
+    /// UV map size for the refiner samples.
+    #[arg(long, default_value_t = 128, value_parser = clap::value_parser!(u32).range(16..=2048))]
+    uv_size: u32,
+    /// Objects per shard.
+    #[arg(long, default_value_t = 25)]
+    shard_objects: usize,
+    /// HDR environment maps to light with (repeatable); default: the ones in ../shared/assets
+    /// when present.
+    #[arg(long = "env")]
+    envs: Vec<PathBuf>,
+    /// Real textured assets to include with their own maps as ground truth (repeatable).
+    #[arg(long = "asset")]
+    assets: Vec<PathBuf>,
+    /// Random rotations per asset.
+    #[arg(long, default_value_t = 4)]
+    asset_repeats: usize,
+}
+
+#[allow(clippy::print_stderr)]
+pub fn run(args: Args) -> Result<()> {
+    let envs = if args.envs.is_empty() { crate::common::default_environments() } else { args.envs };
+    let opts = DatasetOptions { objects: args.objects, seed: args.seed, view_size: args.view_size, uv_size: args.uv_size, shard_objects: args.shard_objects.max(1), environments: envs, assets: args.assets, asset_repeats: args.asset_repeats };
+    let bar = indicatif::ProgressBar::new(args.objects as u64).with_message("objects");
+    bar.set_style(indicatif::ProgressStyle::with_template("{msg} {bar:30} {pos}/{len} [{elapsed} / ~{duration}]").unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()));
+    let start = Instant::now();
+    write_dataset(&args.output, &opts, &|done, _| {
+        bar.set_position(done as u64);
+        true
+    })
+    .map_err(|e| anyhow::anyhow!("{e}"))?;
+    bar.finish_and_clear();
+    eprintln!("wrote {} objects × 10 views into {} in {:.1} s", args.objects, args.output.display(), start.elapsed().as_secs_f64());
+    Ok(())
+}

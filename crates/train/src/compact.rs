@@ -1,0 +1,148 @@
+//! The compact models: pixel-space triple-head U-Nets (3-channel heads) with a word-level text
+//! encoder, sized to train and run on a laptop CPU, and their sampler.
+
+use std::path::Path;
+
+use candle_core::{D, DType, Device, Module, Result, Tensor};
+use candle_nn::{Embedding, LayerNorm, VarBuilder, embedding, layer_norm};
+use matany_models::TripleHeadUNet;
+use matany_models::config::UNetConfig;
+use matany_models::scheduler::{Ddim, SchedulerConfig};
+
+use crate::text::{MAX_WORDS, Vocabulary};
+
+/// Which compact model.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Role {
+    /// Per view: (image, normal, confidence) → (albedo, rm, bump).
+    Estimator,
+    /// In UV space: (coarse maps, CCM) → refined maps.
+    Refiner,
+}
+
+/// Width of the text context.
+pub const CONTEXT_DIM: usize = 64;
+
+/// The U-Net config of a compact model (diffusers-style JSON, so the same loader reads it).
+pub fn unet_config(role: Role) -> serde_json::Value {
+    let in_channels = match role {
+        // noisy_i (3) + image (3) + normal (3) + confidence (1)
+        Role::Estimator => 10,
+        // noisy_i (3) + material_i (3) + ccm (3)
+        Role::Refiner => 9,
+    };
+    serde_json::json!({
+        "_class_name": "UNet2DConditionModelPBR",
+        "in_channels": in_channels,
+        "out_channels": 3,
+        "block_out_channels": [32, 64, 96, 128],
+        "layers_per_block": 1,
+        "attention_head_dim": [1, 2, 4, 4],
+        "cross_attention_dim": CONTEXT_DIM,
+        "use_linear_projection": true,
+        "down_block_types": ["DownBlock2D", "DownBlock2D", "CrossAttnDownBlock2D", "DownBlock2D"],
+        "up_block_types": ["UpBlock2D", "CrossAttnUpBlock2D", "UpBlock2D", "UpBlock2D"]
+    })
+}
+
+/// The noise schedule (pixel space: DDPM's linear β, v-prediction as the paper).
+pub fn scheduler_config() -> serde_json::Value {
+    serde_json::json!({
+        "num_train_timesteps": 1000, "beta_start": 0.0001, "beta_end": 0.02, "beta_schedule": "linear",
+        "prediction_type": "v_prediction", "clip_sample": false, "set_alpha_to_one": true,
+        "steps_offset": 0, "timestep_spacing": "trailing"
+    })
+}
+
+/// The word-level text encoder trained jointly with the U-Net: word and position embeddings
+/// followed by a layer norm, giving a [B, 8, 64] context for cross-attention.
+#[derive(Debug, Clone)]
+pub struct WordEncoder {
+    words: Embedding,
+    positions: Embedding,
+    norm: LayerNorm,
+}
+
+impl WordEncoder {
+    /// Builds the encoder under `text.`.
+    pub fn new(vb: VarBuilder, vocab: usize) -> Result<Self> {
+        Ok(Self {
+            words: embedding(vocab, CONTEXT_DIM, vb.pp("words"))?,
+            positions: embedding(MAX_WORDS, CONTEXT_DIM, vb.pp("positions"))?,
+            norm: layer_norm(CONTEXT_DIM, 1e-5, vb.pp("norm"))?,
+        })
+    }
+
+    /// Token ids [B, 8] (u32) → context [B, 8, 64].
+    pub fn forward(&self, ids: &Tensor) -> Result<Tensor> {
+        let pos = Tensor::arange(0u32, MAX_WORDS as u32, ids.device())?;
+        let x = self.words.forward(ids)?.broadcast_add(&self.positions.forward(&pos)?)?;
+        self.norm.forward(&x)
+    }
+}
+
+/// A compact model: U-Net + text encoder + its schedule.
+pub struct CompactModel {
+    /// Which one.
+    pub role: Role,
+    /// The denoiser.
+    pub unet: TripleHeadUNet,
+    /// The prompt encoder.
+    pub text: WordEncoder,
+    /// The schedule.
+    pub scheduler: SchedulerConfig,
+    /// The prompt vocabulary.
+    pub vocab: Vocabulary,
+}
+
+impl CompactModel {
+    /// Builds the model from `vb` (a VarMap for training, safetensors for inference).
+    pub fn new(role: Role, vb: VarBuilder) -> Result<Self> {
+        let cfg: UNetConfig = serde_json::from_value(unet_config(role)).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+        let scheduler: SchedulerConfig = serde_json::from_value(scheduler_config()).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+        let vocab = Vocabulary::default();
+        Ok(Self { role, unet: TripleHeadUNet::new(vb.pp("unet"), &cfg)?, text: WordEncoder::new(vb.pp("text"), vocab.len())?, scheduler, vocab })
+    }
+
+    /// Loads weights saved by the trainer.
+    pub fn load(role: Role, path: &Path, device: &Device) -> std::result::Result<Self, matany_models::ModelsError> {
+        matany_models::weights::load_checked(path, DType::F32, device, |vb| CompactModel::new(role, vb))
+    }
+
+    /// The context for `prompts`.
+    pub fn encode_prompts(&self, prompts: &[&str], device: &Device) -> Result<Tensor> {
+        let ids: Vec<u32> = prompts.iter().flat_map(|p| self.vocab.encode(p)).collect();
+        self.text.forward(&Tensor::from_vec(ids, (prompts.len(), MAX_WORDS), device)?)
+    }
+
+    /// Deterministic DDIM sampling: `cond` [B, C, H, W] (the conditioning channels after the
+    /// 9 noisy ones), `noise` [B, 9, H, W] from the caller's seeded generator, `steps` steps.
+    /// `known` = (x₀ of known regions, mask) replaces x₀ where the mask is 1 at every step, as
+    /// the reference's progressive estimator does. Returns x₀ in [−1, 1].
+    pub fn sample(&self, cond: &Tensor, context: &Tensor, noise: &Tensor, steps: usize, known: Option<(&Tensor, &Tensor)>) -> Result<Tensor> {
+        let ddim = Ddim::new(&self.scheduler, steps.max(1)).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+        let mut x = noise.clone();
+        let n = ddim.timesteps.len();
+        let mut x0 = x.zeros_like()?;
+        for (k, &t) in ddim.timesteps.iter().enumerate() {
+            let input = Tensor::cat(&[&x, cond], 1)?;
+            let tt = Tensor::new(&[t as f32], x.device())?;
+            let v = self.unet.forward(&input, &tt, context).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+            let abar = ddim.alpha_cumprod(t);
+            x0 = ((&x * abar.sqrt())? - (&v * (1.0 - abar).sqrt())?)?.clamp(-1.0, 1.0)?;
+            if let Some((init, mask)) = known {
+                x0 = (x0.broadcast_mul(&mask.affine(-1.0, 1.0)?)? + init.broadcast_mul(mask)?)?;
+            }
+            if k + 1 == n {
+                break;
+            }
+            // DDIM (η = 0) from the (possibly blended) x₀.
+            let eps = ((&x - (&x0 * abar.sqrt())?)? / (1.0 - abar).sqrt().max(1e-6))?;
+            let abar_prev = ddim.alpha_cumprod(ddim.timesteps[k + 1]);
+            x = ((&x0 * abar_prev.sqrt())? + (eps * (1.0 - abar_prev).sqrt())?)?;
+        }
+        let _ = D::Minus1;
+        Ok(x0)
+    }
+}

@@ -1,0 +1,142 @@
+//! Deterministic 3D value noise and fractal sums, the raw material of procedural textures.
+//! Hash-based (no tables, no global state): the same seed and point give the same value on
+//! every machine.
+
+/// A 32-bit integer hash (PCG-style output permutation).
+#[inline]
+pub fn hash(mut x: u32) -> u32 {
+    x = x.wrapping_mul(747_796_405).wrapping_add(2_891_336_453);
+    let w = ((x >> ((x >> 28) + 4)) ^ x).wrapping_mul(277_803_737);
+    (w >> 22) ^ w
+}
+
+#[inline]
+fn lattice(seed: u32, x: i32, y: i32, z: i32) -> f32 {
+    let h = hash(seed ^ hash((x as u32).wrapping_mul(73_856_093) ^ hash((y as u32).wrapping_mul(19_349_663) ^ hash((z as u32).wrapping_mul(83_492_791)))));
+    (h >> 8) as f32 * (1.0 / 16_777_216.0)
+}
+
+#[inline]
+fn smooth(t: f32) -> f32 {
+    t * t * t * (t * (t * 6.0 - 15.0) + 10.0)
+}
+
+/// Value noise in [0, 1] with quintic interpolation.
+pub fn value(seed: u32, p: [f32; 3]) -> f32 {
+    let f = p.map(f32::floor);
+    let i = f.map(|v| v as i32);
+    let t = [smooth(p[0] - f[0]), smooth(p[1] - f[1]), smooth(p[2] - f[2])];
+    let mut acc = 0.0;
+    for dz in 0..2 {
+        for dy in 0..2 {
+            for dx in 0..2 {
+                let w = (if dx == 1 { t[0] } else { 1.0 - t[0] }) * (if dy == 1 { t[1] } else { 1.0 - t[1] }) * (if dz == 1 { t[2] } else { 1.0 - t[2] });
+                acc += w * lattice(seed, i[0] + dx, i[1] + dy, i[2] + dz);
+            }
+        }
+    }
+    acc
+}
+
+/// Fractal sum of `octaves` octaves (gain ½, lacunarity 2), normalized to [0, 1].
+pub fn fbm(seed: u32, p: [f32; 3], octaves: u32) -> f32 {
+    let (mut sum, mut amp, mut norm, mut freq) = (0.0, 1.0, 0.0, 1.0);
+    for o in 0..octaves {
+        sum += amp * value(seed.wrapping_add(o * 1013), p.map(|c| c * freq));
+        norm += amp;
+        amp *= 0.5;
+        freq *= 2.0;
+    }
+    sum / norm
+}
+
+/// Distance to the nearest feature point of a jittered cubic grid (Worley noise), for
+/// cellular textures such as leather and stone.
+pub fn cellular(seed: u32, p: [f32; 3]) -> f32 {
+    let f = p.map(f32::floor);
+    let mut best = f32::MAX;
+    for dz in -1..=1 {
+        for dy in -1..=1 {
+            for dx in -1..=1 {
+                let c = [f[0] as i32 + dx, f[1] as i32 + dy, f[2] as i32 + dz];
+                let j = [lattice(seed, c[0], c[1], c[2]), lattice(seed ^ 0x51ed, c[0], c[1], c[2]), lattice(seed ^ 0xa3c5, c[0], c[1], c[2])];
+                let q = [c[0] as f32 + j[0], c[1] as f32 + j[1], c[2] as f32 + j[2]];
+                let d = (q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2);
+                best = best.min(d);
+            }
+        }
+    }
+    best.sqrt()
+}
+
+/// A small seeded generator (SplitMix64) for every random choice in data generation.
+#[derive(Clone, Debug)]
+pub struct Rng(u64);
+
+impl Rng {
+    /// A generator for `seed`.
+    pub fn new(seed: u64) -> Rng {
+        Rng(seed ^ 0x9E37_79B9_7F4A_7C15)
+    }
+
+    /// A child stream for item `index`, independent of how many numbers the parent drew.
+    pub fn child(seed: u64, index: u64) -> Rng {
+        let mut r = Rng::new(seed);
+        r.0 ^= index.wrapping_mul(0xD1B5_4A32_D192_ED03);
+        r.next_u64();
+        r
+    }
+
+    /// The next 64 random bits.
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in [0, 1).
+    pub fn unit(&mut self) -> f32 {
+        (self.next_u64() >> 40) as f32 * (1.0 / 16_777_216.0)
+    }
+
+    /// Uniform in [a, b).
+    pub fn range(&mut self, a: f32, b: f32) -> f32 {
+        a + (b - a) * self.unit()
+    }
+
+    /// Uniform integer in [0, n).
+    pub fn below(&mut self, n: usize) -> usize {
+        (self.next_u64() % n.max(1) as u64) as usize
+    }
+
+    /// A standard normal (Box–Muller).
+    pub fn normal(&mut self) -> f32 {
+        let u1 = self.unit().max(1e-7);
+        let u2 = self.unit();
+        (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn noise_is_deterministic_bounded_and_continuous() {
+        for i in 0..200 {
+            let p = [i as f32 * 0.137, i as f32 * 0.071, 1.3];
+            let v = value(7, p);
+            assert!((0.0..=1.0).contains(&v));
+            assert_eq!(v, value(7, p));
+            let near = value(7, [p[0] + 1e-4, p[1], p[2]]);
+            assert!((v - near).abs() < 1e-2);
+        }
+        assert_ne!(value(1, [0.5, 0.5, 0.5]), value(2, [0.5, 0.5, 0.5]));
+        let mut a = Rng::child(3, 5);
+        let mut b = Rng::child(3, 5);
+        assert_eq!(a.next_u64(), b.next_u64());
+        assert_ne!(Rng::child(3, 6).next_u64(), Rng::child(3, 5).next_u64());
+    }
+}

@@ -1,0 +1,348 @@
+//! `matany train`: the paper's recipe at laptop scale — v-prediction, an L2 loss on each
+//! predicted map, and a rendering loss (predicted maps shaded by a differentiable GGX under a
+//! random light, compared with the ground truth shaded the same way) — with AdamW,
+//! checkpoints that resume exactly (weights, optimizer moments, step, RNG), a loss log, and a
+//! PNG of sample predictions every N steps.
+
+use std::collections::HashMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use candle_core::{DType, Device, Tensor, Var};
+use candle_nn::{VarBuilder, VarMap};
+
+use crate::compact::{CompactModel, Role};
+use crate::dataset::DatasetError;
+use crate::noise::Rng;
+
+/// Settings for [`train`].
+#[derive(Clone, Debug)]
+pub struct TrainOptions {
+    /// Which model.
+    pub role: Role,
+    /// Dataset folder (from `matany dataset`).
+    pub data: PathBuf,
+    /// Output folder: `model.safetensors`, `checkpoint.safetensors`, `state.json`, `loss.csv`,
+    /// `samples-NNNNNN.png`.
+    pub out: PathBuf,
+    /// Total optimizer steps.
+    pub steps: usize,
+    /// Samples per step.
+    pub batch: usize,
+    /// AdamW learning rate.
+    pub lr: f64,
+    /// Seed of batch order, timesteps and noise.
+    pub seed: u64,
+    /// Steps between checkpoints.
+    pub checkpoint_every: usize,
+    /// Steps between sample images (0: never).
+    pub sample_every: usize,
+    /// Weight of the rendering loss.
+    pub render_weight: f64,
+    /// Weight of the x₀ L2 loss.
+    pub x0_weight: f64,
+}
+
+/// One training example in [−1, 1] (channels first), for either model.
+struct Examples {
+    /// Targets [N, 9, H, W] (albedo | rm | bump).
+    target: Tensor,
+    /// Conditioning [N, C, H, W].
+    cond: Tensor,
+    /// Loss weights [N, 1, H, W] (object / chart coverage).
+    weight: Tensor,
+    /// Camera-space normals [N, 3, H, W] in [−1, 1] (estimator; zeros for the refiner).
+    normal: Tensor,
+    /// Prompt ids [N, 8].
+    tokens: Tensor,
+}
+
+fn u8_to_unit(t: &Tensor) -> candle_core::Result<Tensor> {
+    t.to_dtype(DType::F32)? / 255.0
+}
+
+fn to_signed(t: &Tensor) -> candle_core::Result<Tensor> {
+    t.to_dtype(DType::F32)?.affine(2.0 / 255.0, -1.0)
+}
+
+fn load_examples(role: Role, data: &Path) -> Result<Examples, DatasetError> {
+    let mut parts: Vec<Examples> = Vec::new();
+    let prefix = match role {
+        Role::Estimator => "views-",
+        Role::Refiner => "uv-",
+    };
+    let mut files: Vec<PathBuf> = std::fs::read_dir(data)
+        .map_err(|source| DatasetError::Io { path: data.to_path_buf(), source })?
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with(prefix) && n.ends_with(".safetensors")))
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        return Err(DatasetError::Invalid(format!("{}: no {prefix}*.safetensors shards (run `matany dataset` first)", data.display())));
+    }
+    for f in &files {
+        let t = candle_core::safetensors::load(f, &Device::Cpu)?;
+        let get = |k: &str| t.get(k).cloned().ok_or_else(|| DatasetError::Invalid(format!("{}: missing tensor {k}", f.display())));
+        let ex = match role {
+            Role::Estimator => {
+                let target = Tensor::cat(&[to_signed(&get("albedo")?)?, to_signed(&get("rm")?)?, to_signed(&get("bump")?)?], 1)?;
+                let cond = Tensor::cat(&[to_signed(&get("image")?)?, to_signed(&get("normal")?)?, to_signed(&get("confidence")?)?], 1)?;
+                let weight = (u8_to_unit(&get("mask")?)? * 0.9)?.affine(1.0, 0.1)?;
+                let n = get("tokens")?;
+                Examples { target, cond, weight, normal: to_signed(&get("normal")?)?, tokens: n }
+            }
+            Role::Refiner => {
+                let target = Tensor::cat(&[to_signed(&get("truth_albedo")?)?, to_signed(&get("truth_rm")?)?, to_signed(&get("truth_bump")?)?], 1)?;
+                // Sample layout [noisy ×3 | ccm | albedo | rm | bump]: the condition is the last 4 groups.
+                let cond = Tensor::cat(&[to_signed(&get("ccm")?)?, to_signed(&get("coarse_albedo")?)?, to_signed(&get("coarse_rm")?)?, to_signed(&get("coarse_bump")?)?], 1)?;
+                let weight = (u8_to_unit(&get("chart")?)? * 0.9)?.affine(1.0, 0.1)?;
+                let b = target.dim(0)?;
+                let (h, w) = (target.dim(2)?, target.dim(3)?);
+                Examples { target, cond, weight, normal: Tensor::zeros((b, 3, h, w), DType::F32, &Device::Cpu)?, tokens: Tensor::zeros((b, crate::text::MAX_WORDS), DType::U32, &Device::Cpu)? }
+            }
+        };
+        parts.push(ex);
+    }
+    let cat = |f: &dyn Fn(&Examples) -> &Tensor| -> candle_core::Result<Tensor> { Tensor::cat(&parts.iter().map(f).collect::<Vec<_>>(), 0) };
+    Ok(Examples { target: cat(&|e| &e.target)?, cond: cat(&|e| &e.cond)?, weight: cat(&|e| &e.weight)?, normal: cat(&|e| &e.normal)?, tokens: cat(&|e| &e.tokens)? })
+}
+
+/// AdamW (Loshchilov & Hutter 2019) with its moments kept as tensors that checkpoints save.
+struct AdamW {
+    vars: Vec<(String, Var)>,
+    m: Vec<Tensor>,
+    v: Vec<Tensor>,
+    step: usize,
+    lr: f64,
+    beta1: f64,
+    beta2: f64,
+    eps: f64,
+    weight_decay: f64,
+}
+
+impl AdamW {
+    fn new(vars: Vec<(String, Var)>, lr: f64) -> candle_core::Result<Self> {
+        let m = vars.iter().map(|(_, v)| v.zeros_like()).collect::<candle_core::Result<Vec<_>>>()?;
+        let v = vars.iter().map(|(_, v)| v.zeros_like()).collect::<candle_core::Result<Vec<_>>>()?;
+        Ok(Self { vars, m, v, step: 0, lr, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 0.01 })
+    }
+
+    fn step(&mut self, grads: &candle_core::backprop::GradStore) -> candle_core::Result<()> {
+        self.step += 1;
+        let (b1, b2) = (self.beta1, self.beta2);
+        let c1 = 1.0 - b1.powi(self.step as i32);
+        let c2 = 1.0 - b2.powi(self.step as i32);
+        for (i, (_, var)) in self.vars.iter().enumerate() {
+            let Some(g) = grads.get(var.as_tensor()) else { continue };
+            self.m[i] = ((&self.m[i] * b1)? + (g * (1.0 - b1))?)?;
+            self.v[i] = ((&self.v[i] * b2)? + (g.sqr()? * (1.0 - b2))?)?;
+            let update = ((&self.m[i] / c1)? / ((&self.v[i] / c2)?.sqrt()? + self.eps)?)?;
+            let decayed = (var.as_tensor() * (1.0 - self.lr * self.weight_decay))?;
+            var.set(&(decayed - (update * self.lr)?)?)?;
+        }
+        Ok(())
+    }
+}
+
+/// A simplified differentiable GGX shading of maps [B, 9, H, W] (in [−1, 1]) with
+/// camera-space normals [B, 3, H, W] under one directional light `l` (camera space) seen
+/// from +z: Lambert diffuse plus D·V·F specular, times n·l. Returns [B, 3, H, W].
+fn shade(maps: &Tensor, normal: &Tensor, l: [f32; 3]) -> candle_core::Result<Tensor> {
+    let unit = |t: Tensor| t.affine(0.5, 0.5);
+    let albedo = unit(maps.narrow(1, 0, 3)?)?;
+    let rough = unit(maps.narrow(1, 4, 1)?)?.clamp(0.05, 1.0)?;
+    let metal = unit(maps.narrow(1, 5, 1)?)?.clamp(0.0, 1.0)?;
+    let n = normal.clone();
+    let dev = maps.device();
+    let lt = Tensor::new(&l, dev)?.reshape((1, 3, 1, 1))?;
+    let h = {
+        let hv = [l[0], l[1], l[2] + 1.0];
+        let len = (hv[0] * hv[0] + hv[1] * hv[1] + hv[2] * hv[2]).sqrt();
+        Tensor::new(&hv.map(|c| c / len), dev)?.reshape((1, 3, 1, 1))?
+    };
+    let n_dot_l = n.broadcast_mul(&lt)?.sum_keepdim(1)?.clamp(0.0, 1.0)?;
+    let n_dot_h = n.broadcast_mul(&h)?.sum_keepdim(1)?.clamp(0.0, 1.0)?;
+    let n_dot_v = n.narrow(1, 2, 1)?.clamp(1e-3, 1.0)?;
+    let a = rough.sqr()?;
+    let a2 = a.sqr()?;
+    let denom = ((n_dot_h.sqr()? * (&a2 - 1.0)?)? + 1.0)?;
+    let d = (&a2 / (denom.sqr()? * std::f64::consts::PI)?)?;
+    let k = (&a / 2.0)?;
+    let g1 = |x: &Tensor| -> candle_core::Result<Tensor> { x / ((x * (1.0 - &k)?)? + &k)? };
+    let vis = ((g1(&n_dot_l.clamp(1e-3, 1.0)?)? * g1(&n_dot_v)?)? / ((&n_dot_l.clamp(1e-3, 1.0)? * &n_dot_v)? * 4.0)?)?;
+    let f0 = ((albedo.broadcast_mul(&metal)?) + (metal.affine(-0.04, 0.04)?).broadcast_as(albedo.shape())?)?;
+    let diffuse = (albedo.broadcast_mul(&metal.affine(-1.0, 1.0)?)? / std::f64::consts::PI)?;
+    let spec = f0.broadcast_mul(&(d * vis)?)?;
+    (diffuse + spec)?.broadcast_mul(&n_dot_l)? * std::f64::consts::PI
+}
+
+fn save_png(path: &Path, rows: &[Vec<Tensor>]) -> Result<(), DatasetError> {
+    // Each tensor [3, H, W] in [−1, 1]; rows of equal-size tiles.
+    let (h, w) = (rows[0][0].dim(1)?, rows[0][0].dim(2)?);
+    let cols = rows.iter().map(Vec::len).max().unwrap_or(1);
+    let mut img = image::RgbImage::new((w * cols) as u32, (h * rows.len()) as u32);
+    for (r, row) in rows.iter().enumerate() {
+        for (c, t) in row.iter().enumerate() {
+            let v = t.affine(0.5, 0.5)?.clamp(0.0, 1.0)?.to_vec3::<f32>()?;
+            for y in 0..h {
+                for x in 0..w {
+                    let px = std::array::from_fn(|k| (v[k][y][x] * 255.0).round() as u8);
+                    img.put_pixel((c * w + x) as u32, (r * h + y) as u32, image::Rgb(px));
+                }
+            }
+        }
+    }
+    img.save(path).map_err(|e| DatasetError::Invalid(format!("{}: {e}", path.display())))
+}
+
+/// Saves every variable of `varmap` (and, for checkpoints, the optimizer moments).
+fn save_weights(varmap: &VarMap, opt: Option<&AdamW>, path: &Path) -> Result<(), DatasetError> {
+    let mut t: HashMap<String, Tensor> = varmap.data().lock().map_err(|_| DatasetError::Invalid("poisoned".into()))?.iter().map(|(k, v)| (k.clone(), v.as_tensor().clone())).collect();
+    if let Some(o) = opt {
+        for (i, (name, _)) in o.vars.iter().enumerate() {
+            t.insert(format!("adam.m.{name}"), o.m[i].clone());
+            t.insert(format!("adam.v.{name}"), o.v[i].clone());
+        }
+    }
+    let tmp = path.with_extension("partial");
+    candle_core::safetensors::save(&t, &tmp)?;
+    std::fs::rename(&tmp, path).map_err(|source| DatasetError::Io { path: path.to_path_buf(), source })
+}
+
+/// Training progress reported to the caller.
+pub struct StepReport {
+    /// Step just finished (1-based).
+    pub step: usize,
+    /// Total loss.
+    pub loss: f32,
+    /// Seconds per step (this step).
+    pub seconds: f64,
+}
+
+/// Trains `opts.role`; resumes from `out/checkpoint.safetensors` when present.
+/// `progress` may return false to stop (a checkpoint is written first).
+pub fn train(opts: &TrainOptions, progress: &mut dyn FnMut(&StepReport) -> bool) -> Result<(), DatasetError> {
+    let dev = Device::Cpu;
+    std::fs::create_dir_all(&opts.out).map_err(|source| DatasetError::Io { path: opts.out.clone(), source })?;
+    let data = load_examples(opts.role, &opts.data)?;
+    let n = data.target.dim(0)?;
+    let varmap = VarMap::new();
+    let model = CompactModel::new(opts.role, VarBuilder::from_varmap(&varmap, DType::F32, &dev))?;
+    let ckpt = opts.out.join("checkpoint.safetensors");
+    let state_path = opts.out.join("state.json");
+    let mut vars: Vec<(String, Var)> = varmap.data().lock().map_err(|_| DatasetError::Invalid("poisoned".into()))?.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    let mut opt = AdamW::new(vars, opts.lr)?;
+    let mut start = 0usize;
+    if ckpt.is_file() {
+        let t = candle_core::safetensors::load(&ckpt, &dev)?;
+        for (i, (name, var)) in opt.vars.iter().enumerate() {
+            if let Some(w) = t.get(name) {
+                var.set(w)?;
+            }
+            if let (Some(m), Some(v)) = (t.get(&format!("adam.m.{name}")), t.get(&format!("adam.v.{name}"))) {
+                opt.m[i] = m.clone();
+                opt.v[i] = v.clone();
+            }
+        }
+        let state: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&state_path).unwrap_or_default()).unwrap_or_default();
+        start = state["step"].as_u64().unwrap_or(0) as usize;
+        opt.step = start;
+    }
+    let sched = &model.scheduler;
+    let abar = sched.alphas_cumprod().map_err(DatasetError::Invalid)?;
+    let mut log = std::fs::OpenOptions::new().create(true).append(true).open(opts.out.join("loss.csv")).map_err(|source| DatasetError::Io { path: opts.out.join("loss.csv"), source })?;
+    if start == 0 {
+        let _ = writeln!(log, "step,loss,v,x0,render,seconds");
+    }
+    // A fixed validation batch for sample images: the first examples.
+    let fixed: Vec<u32> = (0..4.min(n) as u32).collect();
+    for step in start..opts.steps {
+        let t0 = std::time::Instant::now();
+        // Every choice of this step comes from (seed, step): resuming replays the same stream.
+        let mut rng = Rng::child(opts.seed, step as u64);
+        let idx: Vec<u32> = (0..opts.batch).map(|_| rng.below(n) as u32).collect();
+        let it = Tensor::from_vec(idx.clone(), idx.len(), &dev)?;
+        let x0 = data.target.index_select(&it, 0)?;
+        let cond = data.cond.index_select(&it, 0)?;
+        let weight = data.weight.index_select(&it, 0)?;
+        let normal = data.normal.index_select(&it, 0)?;
+        let tokens = data.tokens.index_select(&it, 0)?;
+        let b = idx.len();
+        let ts: Vec<usize> = (0..b).map(|_| rng.below(1000)).collect();
+        let noise_v: Vec<f32> = (0..x0.elem_count()).map(|_| rng.normal()).collect();
+        let noise = Tensor::from_vec(noise_v, x0.shape(), &dev)?;
+        let sa: Vec<f32> = ts.iter().map(|&t| abar[t].sqrt() as f32).collect();
+        let sb: Vec<f32> = ts.iter().map(|&t| (1.0 - abar[t]).sqrt() as f32).collect();
+        let sa = Tensor::from_vec(sa, (b, 1, 1, 1), &dev)?;
+        let sb = Tensor::from_vec(sb, (b, 1, 1, 1), &dev)?;
+        let xt = (x0.broadcast_mul(&sa)? + noise.broadcast_mul(&sb)?)?;
+        let v_target = (noise.broadcast_mul(&sa)? - x0.broadcast_mul(&sb)?)?;
+        // Classifier-free-guidance-style prompt dropout keeps the unconditioned mode working.
+        let drop = rng.unit() < 0.2;
+        let context = model.text.forward(&if drop { tokens.zeros_like()? } else { tokens })?;
+        let input = Tensor::cat(&[&xt, &cond], 1)?;
+        let tt = Tensor::from_vec(ts.iter().map(|&t| t as f32).collect::<Vec<_>>(), b, &dev)?;
+        let v = model.unet.forward(&input, &tt, &context).map_err(|e| DatasetError::Invalid(e.to_string()))?;
+        // Mean over channels and pixels, weighted by coverage.
+        let wmean = |e: &Tensor| -> candle_core::Result<Tensor> { e.broadcast_mul(&weight)?.sum_all()? / (weight.sum_all()? * e.dim(1)? as f64)? };
+        let loss_v = wmean(&(&v - &v_target)?.sqr()?)?;
+        let x0_pred = (xt.broadcast_mul(&sa)? - v.broadcast_mul(&sb)?)?;
+        let loss_x0 = wmean(&(&x0_pred - &x0)?.sqr()?)?;
+        let mut loss = (&loss_v + (&loss_x0 * opts.x0_weight)?)?;
+        let mut loss_r = 0.0f32;
+        if opts.role == Role::Estimator && opts.render_weight > 0.0 {
+            let l = {
+                let v = [rng.range(-0.8, 0.8), rng.range(-0.8, 0.8), rng.range(0.4, 1.0)];
+                let len = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+                v.map(|c| c / len)
+            };
+            // Compared after a Reinhard curve x/(1+x): highlights of glossy pixels are
+            // unbounded in radiance and would dominate the loss.
+            let tm = |r: Tensor| -> candle_core::Result<Tensor> { &r / (&r + 1.0)? };
+            let r_pred = tm(shade(&x0_pred, &normal, l)?)?;
+            let r_true = tm(shade(&x0, &normal, l)?)?;
+            let lr = wmean(&(r_pred - r_true)?.abs()?)?;
+            loss_r = lr.to_scalar::<f32>()?;
+            loss = (loss + (lr * opts.render_weight)?)?;
+        }
+        let grads = loss.backward()?;
+        opt.step(&grads)?;
+        let (lv, lx) = (loss_v.to_scalar::<f32>()?, loss_x0.to_scalar::<f32>()?);
+        let total = loss.to_scalar::<f32>()?;
+        let secs = t0.elapsed().as_secs_f64();
+        let _ = writeln!(log, "{},{total:.5},{lv:.5},{lx:.5},{loss_r:.5},{secs:.2}", step + 1);
+        let report = StepReport { step: step + 1, loss: total, seconds: secs };
+        let keep_going = progress(&report);
+        let last = step + 1 == opts.steps || !keep_going;
+        if (step + 1) % opts.checkpoint_every.max(1) == 0 || last {
+            save_weights(&varmap, Some(&opt), &ckpt)?;
+            save_weights(&varmap, None, &opts.out.join("model.safetensors"))?;
+            let state = serde_json::json!({ "step": step + 1, "seed": opts.seed, "batch": opts.batch, "lr": opts.lr, "role": opts.role, "examples": n });
+            matany_mesh::export::write_atomic(&state_path, state.to_string().as_bytes()).map_err(|e| DatasetError::Invalid(e.to_string()))?;
+        }
+        if opts.sample_every > 0 && ((step + 1) % opts.sample_every == 0 || last) {
+            let it = Tensor::from_vec(fixed.clone(), fixed.len(), &dev)?;
+            let c = data.cond.index_select(&it, 0)?;
+            let tok = data.tokens.index_select(&it, 0)?;
+            let ctx = model.text.forward(&tok)?;
+            let mut nrng = Rng::child(opts.seed ^ 0xFEED, 0);
+            let nz: Vec<f32> = (0..fixed.len() * 9 * c.dim(2)? * c.dim(3)?).map(|_| nrng.normal()).collect();
+            let nz = Tensor::from_vec(nz, (fixed.len(), 9, c.dim(2)?, c.dim(3)?), &dev)?;
+            let pred = model.sample(&c.detach(), &ctx.detach(), &nz, 8, None)?;
+            let gt = data.target.index_select(&it, 0)?;
+            let rows: Vec<Vec<Tensor>> = (0..fixed.len())
+                .map(|i| -> candle_core::Result<Vec<Tensor>> {
+                    let first = c.get(i)?.narrow(0, if opts.role == Role::Refiner { 3 } else { 0 }, 3)?;
+                    Ok(vec![first, gt.get(i)?.narrow(0, 0, 3)?, pred.get(i)?.narrow(0, 0, 3)?, gt.get(i)?.narrow(0, 3, 3)?, pred.get(i)?.narrow(0, 3, 3)?, gt.get(i)?.narrow(0, 6, 3)?, pred.get(i)?.narrow(0, 6, 3)?])
+                })
+                .collect::<candle_core::Result<_>>()?;
+            save_png(&opts.out.join(format!("samples-{:06}.png", step + 1)), &rows)?;
+        }
+        if !keep_going {
+            return Err(DatasetError::Cancelled);
+        }
+    }
+    Ok(())
+}

@@ -5,6 +5,7 @@
 //! Parity with the reference is pinned by golden tensors (`../shared/fixtures/official`).
 
 pub mod clip;
+pub mod compact;
 pub mod config;
 pub mod controlnet;
 pub mod folder;

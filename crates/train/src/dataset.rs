@@ -4,10 +4,11 @@
 //! truth maps), unwrapped; its maps baked from the solid textures into UV space; the 10
 //! reference training cameras (official-pipeline.md §5) rendered as albedo, roughness-
 //! metallic, bump, normal and mask passes and as lit images under the supplement's lighting
-//! (point, area, white world, HDR, none); one estimator sample per view, of one of three input
-//! kinds — realistic lighting (confidence 1), light-less albedo (confidence 0), or the
+//! (point, area, white world, HDR, none); one estimator sample per view, of one of four input
+//! kinds — realistic lighting (confidence 1), light-less albedo (confidence 0), the
 //! inconsistent-lighting simulation (two lightings stitched, one part degraded, confidence 0
-//! there) — and one refiner sample per object (masked, degraded UV maps with the CCM).
+//! there), or texture-less clay shading (confidence 0: the caption decides) — and one refiner
+//! sample per object (masked, degraded UV maps with the CCM).
 //! Written as safetensors shards of u8 tensors, deterministic per seed.
 
 use std::collections::HashMap;
@@ -27,7 +28,7 @@ use rayon::prelude::*;
 
 use crate::noise::Rng;
 use crate::shapes::generate;
-use crate::text::Vocabulary;
+use matany_models::compact::Vocabulary;
 
 /// Settings for [`write_dataset`].
 #[derive(Clone, Debug)]
@@ -67,6 +68,21 @@ pub enum InputKind {
     Realistic = 1,
     /// Inconsistent lighting: stitched and partly degraded (confidence 1 on the clean part).
     Unrealistic = 2,
+    /// A texture-less mesh: grey clay shading only (confidence 0), so the caption alone
+    /// decides the materials.
+    TextureLess = 3,
+}
+
+/// A texture-less view's input image ([`matany_models::compact::clay_shade`]) from u8 passes.
+pub fn clay_image(normal: &[[u8; 3]], mask: &[u8], l: [f32; 3]) -> Vec<[u8; 3]> {
+    normal.iter().zip(mask).map(|(n, &m)| [to_u8(matany_models::compact::clay_shade(n.map(|c| c as f32 / 255.0), m as f32 / 255.0, l)); 3]).collect()
+}
+
+/// A light direction for [`clay_image`]: upper front, slightly to one side.
+pub fn clay_light(rng: &mut Rng) -> [f32; 3] {
+    let v = [rng.range(-0.6, 0.6), rng.range(0.1, 0.7), 1.0];
+    let len = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    v.map(|c| c / len)
 }
 
 /// Errors from dataset writing and reading.
@@ -393,9 +409,12 @@ pub fn object_samples(opts: &DatasetOptions, index: u64, envs: &[Arc<Environment
             img.pixels.iter().map(|p| std::array::from_fn::<f32, 3, _>(|k| matany_mesh::color::linear_to_srgb((p[k] * p[3] + (1.0 - p[3])).clamp(0.0, 1.0)))).collect::<Vec<[f32; 3]>>()
         };
         let roll = rng.unit();
-        let (image, confidence, kind) = if roll < 0.2 {
+        let (image, confidence, kind) = if roll < 0.15 {
             (albedo.clone(), vec![0u8; n], InputKind::LightLess)
-        } else if roll < 0.6 {
+        } else if roll < 0.3 {
+            let l = clay_light(&mut rng);
+            (clay_image(&normal, &mask, l), vec![0u8; n], InputKind::TextureLess)
+        } else if roll < 0.65 {
             let img = lit(&mut rng);
             (img.iter().map(|c| c.map(to_u8)).collect(), vec![255u8; n], InputKind::Realistic)
         } else {
@@ -522,7 +541,7 @@ pub fn write_dataset(dir: &Path, opts: &DatasetOptions, progress: &(dyn Fn(usize
         t.insert("mask".into(), plane1(&views.iter().map(|v| v.mask.clone()).collect::<Vec<_>>(), s)?);
         t.insert("kind".into(), Tensor::from_vec(views.iter().map(|v| v.kind as u8).collect::<Vec<u8>>(), views.len(), &Device::Cpu)?);
         let tokens: Vec<u32> = objects.iter().flat_map(|o| std::iter::repeat_n(vocab.encode(&o.caption), o.views.len()).flatten()).collect();
-        t.insert("tokens".into(), Tensor::from_vec(tokens, (views.len(), crate::text::MAX_WORDS), &Device::Cpu)?);
+        t.insert("tokens".into(), Tensor::from_vec(tokens, (views.len(), matany_models::compact::MAX_WORDS), &Device::Cpu)?);
         let path = dir.join(format!("views-{shard:05}.safetensors"));
         save_atomic(&t, &path)?;
         let u = opts.uv_size;

@@ -1,10 +1,8 @@
 //! Synthetic training data like the paper's Material3D, training of matany's compact
 //! estimator and refiner, and their evaluation against ground truth.
 
-pub mod compact;
 pub mod dataset;
 pub mod materials;
 pub mod noise;
-pub mod text;
 pub mod train;
 pub mod shapes;

@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{VarBuilder, VarMap};
 
-use crate::compact::{CompactModel, Role};
+use matany_models::compact::{CompactModel, Role};
 use crate::dataset::DatasetError;
 use crate::noise::Rng;
 
@@ -41,6 +41,25 @@ pub struct TrainOptions {
     pub render_weight: f64,
     /// Weight of the x₀ L2 loss.
     pub x0_weight: f64,
+    /// Train on random square crops of this size (0: whole images). The U-Net is fully
+    /// convolutional apart from its low-resolution attention, so the refiner learns from
+    /// 64² crops of its 128² maps at a quarter of the cost and still runs on whole maps.
+    pub crop: usize,
+}
+
+/// Crops each sample of every tensor in `ts` ([B, C, H, W]) at its own random offset.
+fn random_crops(ts: &[&Tensor], size: usize, rng: &mut Rng) -> candle_core::Result<Vec<Tensor>> {
+    let (b, h, w) = (ts[0].dim(0)?, ts[0].dim(2)?, ts[0].dim(3)?);
+    if size == 0 || (size >= h && size >= w) {
+        return Ok(ts.iter().map(|t| (*t).clone()).collect());
+    }
+    let offsets: Vec<(usize, usize)> = (0..b).map(|_| (rng.below(h - size + 1), rng.below(w - size + 1))).collect();
+    ts.iter()
+        .map(|t| {
+            let parts = offsets.iter().enumerate().map(|(i, &(y, x))| t.narrow(0, i, 1)?.narrow(2, y, size)?.narrow(3, x, size)).collect::<candle_core::Result<Vec<_>>>()?;
+            Tensor::cat(&parts, 0)
+        })
+        .collect()
 }
 
 /// One training example in [−1, 1] (channels first), for either model.
@@ -99,7 +118,7 @@ fn load_examples(role: Role, data: &Path) -> Result<Examples, DatasetError> {
                 let weight = (u8_to_unit(&get("chart")?)? * 0.9)?.affine(1.0, 0.1)?;
                 let b = target.dim(0)?;
                 let (h, w) = (target.dim(2)?, target.dim(3)?);
-                Examples { target, cond, weight, normal: Tensor::zeros((b, 3, h, w), DType::F32, &Device::Cpu)?, tokens: Tensor::zeros((b, crate::text::MAX_WORDS), DType::U32, &Device::Cpu)? }
+                Examples { target, cond, weight, normal: Tensor::zeros((b, 3, h, w), DType::F32, &Device::Cpu)?, tokens: Tensor::zeros((b, matany_models::compact::MAX_WORDS), DType::U32, &Device::Cpu)? }
             }
         };
         parts.push(ex);
@@ -196,13 +215,19 @@ fn save_png(path: &Path, rows: &[Vec<Tensor>]) -> Result<(), DatasetError> {
     img.save(path).map_err(|e| DatasetError::Invalid(format!("{}: {e}", path.display())))
 }
 
-/// Saves every variable of `varmap` (and, for checkpoints, the optimizer moments).
+/// Saves every variable of `varmap`: with the optimizer moments in f32 for a checkpoint,
+/// alone in f16 for the model file.
 fn save_weights(varmap: &VarMap, opt: Option<&AdamW>, path: &Path) -> Result<(), DatasetError> {
     let mut t: HashMap<String, Tensor> = varmap.data().lock().map_err(|_| DatasetError::Invalid("poisoned".into()))?.iter().map(|(k, v)| (k.clone(), v.as_tensor().clone())).collect();
     if let Some(o) = opt {
         for (i, (name, _)) in o.vars.iter().enumerate() {
             t.insert(format!("adam.m.{name}"), o.m[i].clone());
             t.insert(format!("adam.v.{name}"), o.v[i].clone());
+        }
+    } else {
+        // The shipped model: half precision halves the download; loading converts back to f32.
+        for v in t.values_mut() {
+            *v = v.to_dtype(DType::F16)?;
         }
     }
     let tmp = path.with_extension("partial");
@@ -264,10 +289,11 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn FnMut(&StepReport) -> bool)
         let mut rng = Rng::child(opts.seed, step as u64);
         let idx: Vec<u32> = (0..opts.batch).map(|_| rng.below(n) as u32).collect();
         let it = Tensor::from_vec(idx.clone(), idx.len(), &dev)?;
-        let x0 = data.target.index_select(&it, 0)?;
-        let cond = data.cond.index_select(&it, 0)?;
-        let weight = data.weight.index_select(&it, 0)?;
-        let normal = data.normal.index_select(&it, 0)?;
+        let picked = [&data.target, &data.cond, &data.weight, &data.normal].map(|t| t.index_select(&it, 0));
+        let [x0, cond, weight, normal] = picked;
+        let mut cropped = random_crops(&[&x0?, &cond?, &weight?, &normal?], opts.crop, &mut rng)?.into_iter();
+        let mut next = || cropped.next().ok_or_else(|| DatasetError::Invalid("crop".into()));
+        let (x0, cond, weight, normal) = (next()?, next()?, next()?, next()?);
         let tokens = data.tokens.index_select(&it, 0)?;
         let b = idx.len();
         let ts: Vec<usize> = (0..b).map(|_| rng.below(1000)).collect();

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use matany_train::compact::Role;
+use matany_models::compact::Role;
 use matany_train::train::{TrainOptions, train};
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
@@ -43,6 +43,10 @@ pub struct Args {
     /// Steps between sample images.
     #[arg(long, default_value_t = 200)]
     sample_every: usize,
+    /// Train on random square crops of this size (0: whole images); default 64 for the
+    /// refiner, whole images for the estimator.
+    #[arg(long)]
+    crop: Option<usize>,
 }
 
 #[allow(clippy::print_stderr)]
@@ -62,6 +66,10 @@ pub fn run(args: Args) -> Result<()> {
         sample_every: args.sample_every,
         render_weight: 0.5,
         x0_weight: 1.0,
+        crop: args.crop.unwrap_or(match args.which {
+            Which::Estimator => 0,
+            Which::Refiner => 64,
+        }),
     };
     let bar = indicatif::ProgressBar::new(opts.steps as u64).with_message("training");
     bar.set_style(indicatif::ProgressStyle::with_template("{msg} {bar:30} {pos}/{len} loss {prefix} [{elapsed} / ~{duration}]").unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()));

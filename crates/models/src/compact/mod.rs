@@ -3,13 +3,15 @@
 
 use std::path::Path;
 
-use candle_core::{D, DType, Device, Module, Result, Tensor};
+use candle_core::{DType, Device, Module, Result, Tensor};
 use candle_nn::{Embedding, LayerNorm, VarBuilder, embedding, layer_norm};
-use matany_models::TripleHeadUNet;
-use matany_models::config::UNetConfig;
-use matany_models::scheduler::{Ddim, SchedulerConfig};
+use crate::TripleHeadUNet;
+use crate::config::UNetConfig;
+use crate::scheduler::{Ddim, SchedulerConfig};
 
-use crate::text::{MAX_WORDS, Vocabulary};
+pub mod vocab;
+
+pub use vocab::{MAX_WORDS, Vocabulary};
 
 /// Which compact model.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -106,8 +108,8 @@ impl CompactModel {
     }
 
     /// Loads weights saved by the trainer.
-    pub fn load(role: Role, path: &Path, device: &Device) -> std::result::Result<Self, matany_models::ModelsError> {
-        matany_models::weights::load_checked(path, DType::F32, device, |vb| CompactModel::new(role, vb))
+    pub fn load(role: Role, path: &Path, device: &Device) -> crate::Result<Self> {
+        crate::weights::load_checked(path, DType::F32, device, |vb| CompactModel::new(role, vb))
     }
 
     /// The context for `prompts`.
@@ -142,7 +144,17 @@ impl CompactModel {
             let abar_prev = ddim.alpha_cumprod(ddim.timesteps[k + 1]);
             x = ((&x0 * abar_prev.sqrt())? + (eps * (1.0 - abar_prev).sqrt())?)?;
         }
-        let _ = D::Minus1;
         Ok(x0)
     }
+}
+
+/// The input image of a texture-less view: grey clay shaded from the camera-space normal
+/// pass (encoded n·0.5+0.5, values in [0, 1]) under a directional light `l` (camera space),
+/// composited over white by `mask` (in [0, 1]); sRGB-encoded grey in [0, 1]. Training data
+/// and `matany paint` make texture-less inputs with this same function.
+pub fn clay_shade(normal: [f32; 3], mask: f32, l: [f32; 3]) -> f32 {
+    let n = normal.map(|c| c * 2.0 - 1.0);
+    let shade = 0.15 + 0.75 * (n[0] * l[0] + n[1] * l[1] + n[2] * l[2]).max(0.0);
+    let srgb = |c: f32| if c <= 0.003_130_8 { 12.92 * c } else { 1.055 * c.powf(1.0 / 2.4) - 0.055 };
+    srgb(0.6 * shade) * mask + (1.0 - mask)
 }

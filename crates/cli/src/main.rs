@@ -26,6 +26,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Give a mesh PBR materials: GLB, maps, relit preview and report in one folder.
+    Paint(cmd::paint::Args),
     /// Describe a mesh: geometry, UVs, materials, textures, bounds.
     Info(cmd::info::Args),
     /// Convert a mesh to GLB or OBJ, unwrapping UVs when needed.
@@ -59,6 +61,7 @@ fn main() -> std::process::ExitCode {
     configure_runtime();
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Paint(args) => cmd::paint::run(args),
         Command::Info(args) => cmd::info::run(args),
         Command::Convert(args) => cmd::convert::run(args),
         Command::Example(args) => cmd::example::run(args),

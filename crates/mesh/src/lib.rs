@@ -15,6 +15,7 @@ pub mod load;
 mod mesh;
 mod normalize;
 pub mod procedural;
+pub mod rng;
 pub mod normals;
 mod tangents;
 pub mod uv;

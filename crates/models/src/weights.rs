@@ -5,7 +5,7 @@ use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
-use candle_core::safetensors::MmapedSafetensors;
+use candle_core::safetensors::{BufferedSafetensors, MmapedSafetensors};
 use candle_core::{DType, Device, Shape, Tensor};
 use candle_nn::var_builder::SimpleBackend;
 use candle_nn::{Init, VarBuilder};
@@ -38,9 +38,39 @@ pub fn find_weights(dir: &Path) -> Result<PathBuf> {
     Err(ModelsError::NotFound(format!("{}: no safetensors weights (expected one of {})", dir.display(), CANDIDATES.join(", "))))
 }
 
+/// Where the tensors come from: a memory-mapped file or bytes already in memory (weights
+/// compiled into the binary).
+enum Source {
+    Mapped(MmapedSafetensors),
+    Buffered(BufferedSafetensors),
+}
+
+impl Source {
+    fn load(&self, name: &str, dev: &Device) -> candle_core::Result<Tensor> {
+        match self {
+            Source::Mapped(s) => s.load(name, dev),
+            Source::Buffered(s) => s.load(name, dev),
+        }
+    }
+
+    fn names(&self) -> BTreeSet<String> {
+        match self {
+            Source::Mapped(s) => s.tensors().into_iter().map(|(n, _)| n).collect(),
+            Source::Buffered(s) => s.tensors().into_iter().map(|(n, _)| n).collect(),
+        }
+    }
+
+    fn has(&self, name: &str) -> bool {
+        match self {
+            Source::Mapped(s) => s.get(name).is_ok(),
+            Source::Buffered(s) => s.get(name).is_ok(),
+        }
+    }
+}
+
 /// A safetensors backend that remembers which tensors the model asked for.
 struct Recording {
-    st: MmapedSafetensors,
+    st: Source,
     path: PathBuf,
     used: Arc<Mutex<BTreeSet<String>>>,
     problems: Arc<Mutex<Vec<String>>>,
@@ -78,7 +108,7 @@ impl SimpleBackend for Recording {
     }
 
     fn contains_tensor(&self, name: &str) -> bool {
-        self.st.get(name).is_ok()
+        self.st.has(name)
     }
 }
 
@@ -88,7 +118,17 @@ pub fn load_checked<T>(path: &Path, dtype: DType, device: &Device, build: impl F
     // Memory-mapped: weights are paged in as they are used, never copied whole.
     #[allow(unsafe_code)]
     let st = unsafe { MmapedSafetensors::new(path) }.map_err(|e| ModelsError::Weights { path: path.to_path_buf(), message: format!("not a readable safetensors file: {e}") })?;
-    let all: BTreeSet<String> = st.tensors().into_iter().map(|(n, _)| n).collect();
+    build_checked(Source::Mapped(st), path, dtype, device, build)
+}
+
+/// [`load_checked`] for safetensors bytes in memory; `name` stands for the path in messages.
+pub fn load_checked_bytes<T>(bytes: Vec<u8>, name: &Path, dtype: DType, device: &Device, build: impl FnOnce(VarBuilder) -> candle_core::Result<T>) -> Result<T> {
+    let st = BufferedSafetensors::new(bytes).map_err(|e| ModelsError::Weights { path: name.to_path_buf(), message: format!("not a readable safetensors buffer: {e}") })?;
+    build_checked(Source::Buffered(st), name, dtype, device, build)
+}
+
+fn build_checked<T>(st: Source, path: &Path, dtype: DType, device: &Device, build: impl FnOnce(VarBuilder) -> candle_core::Result<T>) -> Result<T> {
+    let all = st.names();
     let used = Arc::new(Mutex::new(BTreeSet::new()));
     let problems = Arc::new(Mutex::new(Vec::new()));
     let backend = Recording { st, path: path.to_path_buf(), used: used.clone(), problems: problems.clone() };

@@ -127,6 +127,9 @@ fn load_examples(role: Role, data: &Path) -> Result<Examples, DatasetError> {
     Ok(Examples { target: cat(&|e| &e.target)?, cond: cat(&|e| &e.cond)?, weight: cat(&|e| &e.weight)?, normal: cat(&|e| &e.normal)?, tokens: cat(&|e| &e.tokens)? })
 }
 
+/// Steps of linear learning-rate warm-up.
+const WARMUP_STEPS: usize = 200;
+
 /// AdamW (Loshchilov & Hutter 2019) with its moments kept as tensors that checkpoints save.
 struct AdamW {
     vars: Vec<(String, Var)>,
@@ -147,20 +150,37 @@ impl AdamW {
         Ok(Self { vars, m, v, step: 0, lr, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 0.01 })
     }
 
-    fn step(&mut self, grads: &candle_core::backprop::GradStore) -> candle_core::Result<()> {
+    /// One update with the gradients clipped to a global L2 norm of `max_norm` (a single
+    /// glossy highlight in the rendering loss can otherwise throw a small-batch run off).
+    /// Returns the norm before clipping.
+    fn step(&mut self, grads: &candle_core::backprop::GradStore, lr: f64, max_norm: f64) -> candle_core::Result<f64> {
+        let mut sq = 0.0f64;
+        for (_, var) in &self.vars {
+            if let Some(g) = grads.get(var.as_tensor()) {
+                sq += g.sqr()?.sum_all()?.to_scalar::<f32>()? as f64;
+            }
+        }
+        let norm = sq.sqrt();
+        let clip = if norm.is_finite() && norm > max_norm { max_norm / norm } else { 1.0 };
+        if !norm.is_finite() {
+            // A non-finite gradient would poison the moments: skip the update.
+            return Ok(norm);
+        }
+        self.lr = lr;
         self.step += 1;
         let (b1, b2) = (self.beta1, self.beta2);
         let c1 = 1.0 - b1.powi(self.step as i32);
         let c2 = 1.0 - b2.powi(self.step as i32);
         for (i, (_, var)) in self.vars.iter().enumerate() {
             let Some(g) = grads.get(var.as_tensor()) else { continue };
+            let g = &(g * clip)?;
             self.m[i] = ((&self.m[i] * b1)? + (g * (1.0 - b1))?)?;
             self.v[i] = ((&self.v[i] * b2)? + (g.sqr()? * (1.0 - b2))?)?;
             let update = ((&self.m[i] / c1)? / ((&self.v[i] / c2)?.sqrt()? + self.eps)?)?;
             let decayed = (var.as_tensor() * (1.0 - self.lr * self.weight_decay))?;
             var.set(&(decayed - (update * self.lr)?)?)?;
         }
-        Ok(())
+        Ok(norm)
     }
 }
 
@@ -279,7 +299,7 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn FnMut(&StepReport) -> bool)
     let abar = sched.alphas_cumprod().map_err(DatasetError::Invalid)?;
     let mut log = std::fs::OpenOptions::new().create(true).append(true).open(opts.out.join("loss.csv")).map_err(|source| DatasetError::Io { path: opts.out.join("loss.csv"), source })?;
     if start == 0 {
-        let _ = writeln!(log, "step,loss,v,x0,render,seconds");
+        let _ = writeln!(log, "step,loss,v,x0,render,grad_norm,seconds");
     }
     // A fixed validation batch for sample images: the first examples.
     let fixed: Vec<u32> = (0..4.min(n) as u32).collect();
@@ -334,11 +354,13 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn FnMut(&StepReport) -> bool)
             loss = (loss + (lr * opts.render_weight)?)?;
         }
         let grads = loss.backward()?;
-        opt.step(&grads)?;
+        // Linear warm-up over the first steps: Adam's early moments are unreliable.
+        let lr = opts.lr * ((step + 1) as f64 / WARMUP_STEPS as f64).min(1.0);
+        let grad_norm = opt.step(&grads, lr, 1.0)?;
         let (lv, lx) = (loss_v.to_scalar::<f32>()?, loss_x0.to_scalar::<f32>()?);
         let total = loss.to_scalar::<f32>()?;
         let secs = t0.elapsed().as_secs_f64();
-        let _ = writeln!(log, "{},{total:.5},{lv:.5},{lx:.5},{loss_r:.5},{secs:.2}", step + 1);
+        let _ = writeln!(log, "{},{total:.5},{lv:.5},{lx:.5},{loss_r:.5},{grad_norm:.4},{secs:.2}", step + 1);
         let report = StepReport { step: step + 1, loss: total, seconds: secs };
         let keep_going = progress(&report);
         let last = step + 1 == opts.steps || !keep_going;

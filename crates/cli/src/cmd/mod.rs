@@ -4,6 +4,7 @@ pub mod convert;
 pub mod dataset;
 pub mod example;
 pub mod info;
+pub mod paint;
 pub mod preview;
 pub mod render;
 pub mod train;

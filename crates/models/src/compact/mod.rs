@@ -112,6 +112,11 @@ impl CompactModel {
         crate::weights::load_checked(path, DType::F32, device, |vb| CompactModel::new(role, vb))
     }
 
+    /// Loads weights from safetensors bytes (the models compiled into the binary).
+    pub fn from_bytes(role: Role, bytes: Vec<u8>, name: &str, device: &Device) -> crate::Result<Self> {
+        crate::weights::load_checked_bytes(bytes, Path::new(name), DType::F32, device, |vb| CompactModel::new(role, vb))
+    }
+
     /// The context for `prompts`.
     pub fn encode_prompts(&self, prompts: &[&str], device: &Device) -> Result<Tensor> {
         let ids: Vec<u32> = prompts.iter().flat_map(|p| self.vocab.encode(p)).collect();

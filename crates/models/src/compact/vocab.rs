@@ -62,11 +62,15 @@ mod tests {
     #[test]
     fn captions_encode_to_known_ids() {
         let v = Vocabulary::default();
-        let ids = v.encode("A Wooden barrel, with RUSTY iron bands and sparkles");
+        let ids = v.encode("A Wooden barrel, RUSTY iron bands; sparkles");
         assert_eq!(ids.len(), MAX_WORDS);
         assert_eq!(v.words()[ids[1] as usize], "wooden");
-        assert_eq!(v.words()[ids[4] as usize], "rusty");
-        assert_eq!(ids[7], 1, "'sparkles' is unknown");
-        assert_eq!(v.encode("")[0], 0);
+        assert_eq!(v.words()[ids[3] as usize], "rusty");
+        assert_eq!(ids[6], 1, "'sparkles' is unknown");
+        assert_eq!(ids[7], 0, "short prompts are padded");
+        let long = v.encode("a b c d e f g h i j gold");
+        assert_eq!(long.len(), MAX_WORDS, "long prompts keep their first words");
+        assert!(!long.contains(&(v.words().iter().position(|w| w == "gold").unwrap() as u32)));
+        assert_eq!(v.encode(""), vec![0; MAX_WORDS]);
     }
 }

@@ -1,0 +1,264 @@
+//! `matany paint`: the full pipeline — PBR maps for a mesh, written as a folder with a GLB,
+//! the maps, a relit preview and a report.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use anyhow::Result;
+use matany_mesh::LoadOptions;
+use matany_models::compact::{CompactModel, Role};
+use matany_pipeline::output::{PreviewEnvironment, builtin_environments, preview_sheet, write_outputs};
+use matany_pipeline::{CompactEstimator, CompactRefiner, InputKind, MaterialEstimator, PaintOptions, PipelineError, Progress, UvRefiner, paint};
+use matany_render::ViewSet;
+use matany_render::camera::View;
+
+use crate::common::{BadInput, LimitArgs, mesh_error, warn_all};
+
+/// The compact models, compiled in so that the binary needs no files beside it.
+const ESTIMATOR: &[u8] = include_bytes!("../../../../models/compact/estimator.safetensors");
+const REFINER: &[u8] = include_bytes!("../../../../models/compact/refiner.safetensors");
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum KindArg {
+    /// Detect from the textures.
+    Auto,
+    /// No texture: materials from the prompt.
+    Textureless,
+    /// An albedo texture without lighting.
+    Albedo,
+    /// Real baked lighting (scans).
+    Scanned,
+    /// Generated, possibly inconsistent lighting.
+    Generated,
+}
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// The mesh (.obj, .gltf, .glb, .ply).
+    mesh: PathBuf,
+    /// Output folder (model.glb, albedo/roughness/metallic/bump/rm PNGs, preview.png, report.json).
+    #[arg(short, long)]
+    output: PathBuf,
+    /// What the object is made of, e.g. "a wooden barrel with rusty iron bands".
+    #[arg(long, default_value = "")]
+    prompt: String,
+    /// What the input carries.
+    #[arg(long, value_enum, default_value = "auto")]
+    input_kind: KindArg,
+    /// "compact" (built in), or a folder holding estimator.safetensors and refiner.safetensors
+    /// from `matany train`.
+    #[arg(long, default_value = "compact")]
+    model: String,
+    /// Views: 6, 10 (the reference's sets) or a list of azimuth:elevation pairs in degrees,
+    /// e.g. "0:0,90:0,180:0,270:0,0:90,0:-90".
+    #[arg(long, default_value = "6")]
+    views: String,
+    /// Size of the output maps in texels.
+    #[arg(long, default_value_t = 1024, value_parser = clap::value_parser!(u32).range(64..=8192))]
+    uv_size: u32,
+    /// Denoising steps per view.
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..=1000))]
+    steps: u64,
+    /// Size the UV refiner works at (0 turns refinement off).
+    #[arg(long, default_value_t = 256)]
+    refine_size: u32,
+    /// Denoising steps of the refiner.
+    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u64).range(1..=1000))]
+    refine_steps: u64,
+    /// Seed of every random choice (same seed, same files).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// HDR environments for the preview (repeatable); default: three built-in ones.
+    #[arg(long = "env")]
+    envs: Vec<PathBuf>,
+    #[command(flatten)]
+    limits: LimitArgs,
+}
+
+fn parse_views(s: &str) -> Result<Vec<View>> {
+    if let Some(set) = ViewSet::parse(s) {
+        return Ok(set.views());
+    }
+    s.split(',')
+        .map(|pair| {
+            let (a, e) = pair.split_once(':').ok_or_else(|| anyhow::Error::new(BadInput(format!("--views: '{pair}' is not azimuth:elevation"))))?;
+            let parse = |v: &str| v.trim().parse::<f32>().ok().filter(|x| x.is_finite());
+            match (parse(a), parse(e)) {
+                (Some(azim), Some(elev)) if (-90.0..=90.0).contains(&elev) => Ok(View { azim, elev }),
+                _ => Err(anyhow::Error::new(BadInput(format!("--views: '{pair}' needs numbers, elevation within ±90°")))),
+            }
+        })
+        .collect()
+}
+
+/// The estimator and refiner `spec` names.
+fn load_models(spec: &str) -> Result<(Box<dyn MaterialEstimator>, Box<dyn UvRefiner>, String)> {
+    let model_err = |e: matany_models::ModelsError| anyhow::Error::new(BadInput(e.to_string()));
+    if spec == "compact" {
+        let version = env!("CARGO_PKG_VERSION");
+        let e = CompactModel::from_bytes(Role::Estimator, ESTIMATOR.to_vec(), "built-in compact estimator", &candle_core::Device::Cpu).map_err(model_err)?;
+        let r = CompactModel::from_bytes(Role::Refiner, REFINER.to_vec(), "built-in compact refiner", &candle_core::Device::Cpu).map_err(model_err)?;
+        let pe = |e: PipelineError| anyhow::anyhow!("{e}");
+        return Ok((
+            Box::new(CompactEstimator::new(e, format!("matany-compact-estimator {version}")).map_err(pe)?),
+            Box::new(CompactRefiner::new(r, format!("matany-compact-refiner {version}")).map_err(pe)?),
+            "compact".into(),
+        ));
+    }
+    let dir = Path::new(spec);
+    let (est, refi) = (dir.join("estimator.safetensors"), dir.join("refiner.safetensors"));
+    if est.is_file() && refi.is_file() {
+        let e = CompactModel::load(Role::Estimator, &est, &candle_core::Device::Cpu).map_err(model_err)?;
+        let r = CompactModel::load(Role::Refiner, &refi, &candle_core::Device::Cpu).map_err(model_err)?;
+        let pe = |e: PipelineError| anyhow::anyhow!("{e}");
+        return Ok((
+            Box::new(CompactEstimator::new(e, est.display().to_string()).map_err(pe)?),
+            Box::new(CompactRefiner::new(r, refi.display().to_string()).map_err(pe)?),
+            spec.into(),
+        ));
+    }
+    Err(anyhow::Error::new(BadInput(format!("--model {spec}: not \"compact\" and not a folder with estimator.safetensors and refiner.safetensors"))))
+}
+
+/// Progress bars per stage; Ctrl-C sets the flag the pipeline polls.
+struct Bars {
+    bar: Option<indicatif::ProgressBar>,
+    stop: Arc<AtomicBool>,
+}
+
+impl Progress for Bars {
+    fn stage(&mut self, name: &str, total: usize) {
+        if let Some(b) = self.bar.take() {
+            b.finish_and_clear();
+        }
+        let bar = if total > 0 {
+            let b = indicatif::ProgressBar::new(total as u64);
+            b.set_style(indicatif::ProgressStyle::with_template("{msg:14} {bar:30} {pos}/{len} [{elapsed}]").unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()));
+            b
+        } else {
+            let b = indicatif::ProgressBar::new_spinner();
+            b.enable_steady_tick(std::time::Duration::from_millis(120));
+            b
+        };
+        bar.set_message(name.to_string());
+        self.bar = Some(bar);
+    }
+
+    fn advance(&mut self, done: usize) {
+        if let Some(b) = &self.bar {
+            b.set_position(done as u64);
+        }
+    }
+
+    fn cancelled(&self) -> bool {
+        self.stop.load(Ordering::Relaxed)
+    }
+}
+
+fn pipeline_error(e: PipelineError) -> anyhow::Error {
+    match e {
+        PipelineError::Mesh(m) => mesh_error(m),
+        PipelineError::Invalid(m) => anyhow::Error::new(BadInput(m)),
+        other => anyhow::Error::new(other),
+    }
+}
+
+#[allow(clippy::print_stderr)]
+pub fn run(args: Args) -> Result<()> {
+    let start = Instant::now();
+    let views = parse_views(&args.views)?;
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        // A second Ctrl-C while the first is being honoured still ends the process.
+        let _ = ctrlc::set_handler(move || {
+            if stop.swap(true, Ordering::Relaxed) {
+                std::process::exit(130);
+            }
+        });
+    }
+    let loaded = matany_mesh::load(&args.mesh, &LoadOptions { limits: args.limits.limits() }).map_err(mesh_error)?;
+    warn_all(&loaded.warnings);
+    let mut mesh = loaded.mesh;
+    mesh.normalize();
+    let environments: Vec<PreviewEnvironment> = if args.envs.is_empty() {
+        builtin_environments().map_err(pipeline_error)?
+    } else {
+        args.envs
+            .iter()
+            .map(|p| -> Result<PreviewEnvironment> {
+                let map = matany_render::env::EquirectMap::open(p, args.limits.limits().max_texture_pixels).map_err(crate::common::render_error)?;
+                Ok(PreviewEnvironment { name: p.display().to_string(), environment: matany_render::env::Environment::from_map(map, 1.0) })
+            })
+            .collect::<Result<_>>()?
+    };
+    let (estimator, refiner, model_name) = load_models(&args.model)?;
+    let options = PaintOptions {
+        prompt: args.prompt.clone(),
+        kind: match args.input_kind {
+            KindArg::Auto => None,
+            KindArg::Textureless => Some(InputKind::TextureLess),
+            KindArg::Albedo => Some(InputKind::Albedo),
+            KindArg::Scanned => Some(InputKind::Scanned),
+            KindArg::Generated => Some(InputKind::Generated),
+        },
+        views,
+        uv_size: args.uv_size,
+        refine_size: args.refine_size,
+        steps: args.steps as usize,
+        refine_steps: args.refine_steps as usize,
+        seed: args.seed,
+        ..PaintOptions::default()
+    };
+    let mut bars = Bars { bar: None, stop: stop.clone() };
+    let painted = paint(&mesh, estimator.as_ref(), Some(refiner.as_ref()), &options, &mut bars).map_err(pipeline_error)?;
+    eprintln!("input kind: {} — {}", painted.detection.kind.name(), painted.detection.reason);
+    if let Some(r) = &painted.unwrapped {
+        eprintln!("unwrapped UVs: {r}");
+    }
+    bars.stage("preview", 0);
+    let t = Instant::now();
+    let preview = preview_sheet(&painted.mesh, &environments, 4, 192).map_err(pipeline_error)?;
+    let preview_s = t.elapsed().as_secs_f64();
+    if let Some(b) = bars.bar.take() {
+        b.finish_and_clear();
+    }
+    if stop.load(Ordering::Relaxed) {
+        return Err(anyhow::anyhow!("cancelled; nothing was written"));
+    }
+    let mut timings: serde_json::Map<String, serde_json::Value> = painted.timings.iter().map(|(k, v)| (k.clone(), serde_json::json!(v))).collect();
+    timings.insert("preview".into(), serde_json::json!(preview_s));
+    timings.insert("total".into(), serde_json::json!(start.elapsed().as_secs_f64()));
+    let report = serde_json::json!({
+        "matany": env!("CARGO_PKG_VERSION"),
+        "input": args.mesh.display().to_string(),
+        "triangles": mesh.triangle_count(),
+        "input_kind": painted.detection.kind,
+        "input_kind_reason": painted.detection.reason,
+        "lighting_r2": painted.detection.lighting_r2,
+        "unwrapped": painted.unwrapped,
+        "prompt": args.prompt,
+        "model": model_name,
+        "estimator": estimator.id(),
+        "refiner": refiner.id(),
+        "seed": args.seed,
+        "steps": args.steps,
+        "refine_steps": args.refine_steps,
+        "refine_size": args.refine_size,
+        "uv_size": args.uv_size,
+        "view_size": estimator.view_size(),
+        "views": painted.views,
+        "unseen_texels": painted.unseen_texels,
+        "preview_environments": environments.iter().map(|e| e.name.clone()).collect::<Vec<_>>(),
+        "seconds": timings,
+        "peak_memory_bytes": matany_pipeline::peak_memory(),
+    });
+    if stop.load(Ordering::Relaxed) {
+        return Err(anyhow::anyhow!("cancelled; nothing was written"));
+    }
+    let files = write_outputs(&painted, &args.output, &preview, &report).map_err(pipeline_error)?;
+    eprintln!("wrote {} files into {} in {:.1} s", files.len(), args.output.display(), start.elapsed().as_secs_f64());
+    Ok(())
+}

@@ -1,0 +1,157 @@
+//! The output folder: `model.glb`, the maps as PNGs, `preview.png` and `report.json`, written
+//! together or not at all (staged in a hidden sibling folder, then renamed into place).
+
+use std::f32::consts::PI;
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
+
+use matany_mesh::Mesh;
+use matany_mesh::export::{ExportOptions, write_glb};
+use matany_render::env::{EquirectMap, Environment, uv_to_direction};
+use matany_render::image::contact_sheet;
+use matany_render::math::{Vec3, dot, normalize};
+use matany_render::preview::{Turntable, turntable};
+use matany_render::{Background, Encoding, Image, Lighting, ViewOptions};
+
+use crate::{Painted, PipelineError};
+
+/// A named lighting environment for previews.
+pub struct PreviewEnvironment {
+    /// Name shown in reports.
+    pub name: String,
+    /// The prefiltered environment.
+    pub environment: Environment,
+}
+
+/// Angular falloff of a soft disc light of angular radius `radius` (radians) around `dir`.
+fn disc(d: Vec3, dir: Vec3, radius: f32) -> f32 {
+    let angle = dot(d, normalize(dir)).clamp(-1.0, 1.0).acos();
+    (1.0 - ((angle - radius) / (0.35 * radius)).max(0.0)).clamp(0.0, 1.0)
+}
+
+fn procedural(name: &str, radiance: impl Fn(Vec3) -> Vec3) -> Result<PreviewEnvironment, PipelineError> {
+    let (w, h) = (256u32, 128u32);
+    let texels = (0..w * h).map(|i| radiance(uv_to_direction(((i % w) as f32 + 0.5) / w as f32, ((i / w) as f32 + 0.5) / h as f32))).collect();
+    Ok(PreviewEnvironment { name: name.into(), environment: Environment::from_map(EquirectMap::new(w, h, texels)?, 1.0) })
+}
+
+/// Three built-in HDR environments — a studio with a key and a fill soft box, a clear sky
+/// with a sun, and a low warm sunset — so previews need no downloads.
+pub fn builtin_environments() -> Result<Vec<PreviewEnvironment>, PipelineError> {
+    let studio = procedural("studio", |d| {
+        let key = 9.0 * disc(d, [0.6, 0.6, 0.55], 0.35);
+        let fill = 2.5 * disc(d, [-0.8, 0.25, 0.45], 0.45);
+        let rim = 4.0 * disc(d, [0.0, 0.5, -0.9], 0.25);
+        let base = if d[1] < 0.0 { 0.06 } else { 0.12 };
+        [base + key + fill + rim; 3]
+    })?;
+    let sky = procedural("sky", |d| {
+        let up = d[1].max(0.0);
+        let sky = [0.85 - 0.5 * up, 0.9 - 0.35 * up, 1.0 - 0.1 * up];
+        let sun = 60.0 * disc(d, [0.4, 0.75, 0.5], 0.05);
+        if d[1] < 0.0 { [0.22, 0.2, 0.17] } else { [sky[0] + sun, sky[1] + sun * 0.95, sky[2] + sun * 0.85] }
+    })?;
+    let sunset = procedural("sunset", |d| {
+        let h = (1.0 - d[1].abs()).powi(4);
+        let sun = 40.0 * disc(d, [-0.9, 0.12, 0.3], 0.06);
+        if d[1] < 0.0 { [0.12, 0.08, 0.06] } else { [0.15 + 1.2 * h + sun, 0.18 + 0.55 * h + 0.55 * sun, 0.35 + 0.2 * h + 0.25 * sun] }
+    })?;
+    let _ = PI;
+    Ok(vec![studio, sky, sunset])
+}
+
+/// A contact sheet of `mesh` turning under each environment: one row per environment,
+/// `frames` azimuths per row, `size`² frames.
+pub fn preview_sheet(mesh: &Mesh, environments: &[PreviewEnvironment], frames: u32, size: u32) -> Result<Image, PipelineError> {
+    let grey = [0.18, 0.18, 0.18, 1.0];
+    let options = Turntable {
+        frames,
+        elevation: 20.0,
+        view: ViewOptions { size, supersample: 2, lit_background: Background::Color(grey), ..ViewOptions::default() },
+        ..Turntable::default()
+    };
+    let mut all = Vec::new();
+    for env in environments {
+        let lighting = Lighting { environment: Some(env.environment.clone()), ..Lighting::default() };
+        all.extend(turntable(mesh, &lighting, &options, &mut |_, _| ControlFlow::Continue(()))?);
+    }
+    Ok(contact_sheet(&all, frames, grey))
+}
+
+/// One channel of `img` as a grey image.
+fn channel(img: &Image, c: usize) -> Image {
+    let mut out = img.clone();
+    for p in &mut out.pixels {
+        *p = [p[c], p[c], p[c], 1.0];
+    }
+    out
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> PipelineError + '_ {
+    move |source| PipelineError::Io { path: path.to_path_buf(), source }
+}
+
+/// Writes the output folder `dir`: every file lands in a staging folder first and the folder
+/// is renamed into place at the end, so an interrupted run leaves nothing half-written. An
+/// existing `dir` is replaced only if it is empty or an earlier matany output (has
+/// `report.json`). Returns the final paths.
+pub fn write_outputs(painted: &Painted, dir: &Path, preview: &Image, report: &serde_json::Value) -> Result<Vec<PathBuf>, PipelineError> {
+    if dir.exists() {
+        let empty = std::fs::read_dir(dir).map_err(io(dir))?.next().is_none();
+        if !dir.is_dir() || (!empty && !dir.join("report.json").is_file()) {
+            return Err(PipelineError::Invalid(format!("{}: exists and is not a matany output folder; choose another -o", dir.display())));
+        }
+    }
+    let name = dir.file_name().and_then(|n| n.to_str()).unwrap_or("out").to_string();
+    let parent = dir.parent().filter(|p| !p.as_os_str().is_empty()).map_or_else(|| PathBuf::from("."), Path::to_path_buf);
+    std::fs::create_dir_all(&parent).map_err(io(&parent))?;
+    let staging = parent.join(format!(".{name}.partial-{}", std::process::id()));
+    if staging.exists() {
+        std::fs::remove_dir_all(&staging).map_err(io(&staging))?;
+    }
+    std::fs::create_dir(&staging).map_err(io(&staging))?;
+    let result = (|| -> Result<Vec<String>, PipelineError> {
+        let mut files = vec!["model.glb".to_string()];
+        write_glb(&painted.mesh, &staging.join("model.glb"), &ExportOptions::default())?;
+        // Albedo is already sRGB-encoded; the other maps are linear: none goes through a curve.
+        let maps: [(&str, Image); 6] = [
+            ("albedo.png", painted.albedo.clone()),
+            ("roughness.png", channel(&painted.rm, 1)),
+            ("metallic.png", channel(&painted.rm, 2)),
+            ("bump.png", painted.bump.clone()),
+            ("rm.png", painted.rm.clone()),
+            ("preview.png", preview.clone()),
+        ];
+        for (file, img) in maps {
+            let encoding = if file == "preview.png" { Encoding::Srgb8 } else { Encoding::Linear8 };
+            let mut img = img;
+            if file != "preview.png" {
+                for p in &mut img.pixels {
+                    p[3] = 1.0;
+                }
+            }
+            img.save(&staging.join(file), encoding)?;
+            files.push(file.to_string());
+        }
+        let text = serde_json::to_string_pretty(report).map_err(|e| PipelineError::Invalid(e.to_string()))?;
+        std::fs::write(staging.join("report.json"), text).map_err(io(&staging))?;
+        files.push("report.json".into());
+        Ok(files)
+    })();
+    let files = match result {
+        Ok(f) => f,
+        Err(e) => {
+            let _ = std::fs::remove_dir_all(&staging);
+            return Err(e);
+        }
+    };
+    if dir.exists() {
+        let old = parent.join(format!(".{name}.old-{}", std::process::id()));
+        std::fs::rename(dir, &old).map_err(io(dir))?;
+        std::fs::rename(&staging, dir).map_err(io(dir))?;
+        let _ = std::fs::remove_dir_all(&old);
+    } else {
+        std::fs::rename(&staging, dir).map_err(io(dir))?;
+    }
+    Ok(files.into_iter().map(|f| dir.join(f)).collect())
+}

@@ -1,0 +1,413 @@
+//! `paint`: the whole Material Anything pipeline for one normalized mesh (DESIGN.md's data
+//! flow): UVs, input kind, per-view G-buffers and inputs, progressive estimation with known
+//! regions blended in, baking, UV refinement, detail transfer, seam padding and hole filling.
+
+use std::time::Instant;
+
+use matany_mesh::rng::Rng;
+use matany_mesh::uv::{UnwrapOptions, UnwrapPolicy, UvPurpose, needs_unwrap, unwrap};
+use matany_mesh::{Mesh, color};
+use matany_render::camera::{REFERENCE_DISTANCE, View, reference_fov};
+use matany_render::{Camera, GBuffer, Image, Lighting, Materials, Pass, ViewOptions, render_view};
+use matany_texture::project::{project, sample_uv};
+use matany_texture::{BakeOptions, BakeView, MaskOptions, UvAtlas, bake, best_views, erode, fill_all_maps, region_masks};
+use rayon::prelude::*;
+
+use crate::kind::{Detection, InputKind, detect};
+use crate::model::{MaterialEstimator, MaterialMaps, UvRefiner, ViewCondition};
+use crate::{PipelineError, Progress};
+
+/// Settings for [`paint`].
+#[derive(Clone, Debug)]
+pub struct PaintOptions {
+    /// Text prompt (steers texture-less inputs; recorded for all).
+    pub prompt: String,
+    /// The input kind, or None to detect it.
+    pub kind: Option<InputKind>,
+    /// Views in processing order.
+    pub views: Vec<View>,
+    /// Output map size in texels (square).
+    pub uv_size: u32,
+    /// Size the refiner works at (0: no refinement).
+    pub refine_size: u32,
+    /// Denoising steps per view.
+    pub steps: usize,
+    /// Denoising steps of the refiner.
+    pub refine_steps: usize,
+    /// Seed of every random choice.
+    pub seed: u64,
+    /// Gutter texels padded around charts.
+    pub padding: u32,
+}
+
+impl Default for PaintOptions {
+    fn default() -> Self {
+        PaintOptions {
+            prompt: String::new(),
+            kind: None,
+            views: matany_render::ViewSet::Default6.views(),
+            uv_size: 1024,
+            refine_size: 256,
+            steps: 10,
+            refine_steps: 4,
+            seed: 0,
+            padding: 8,
+        }
+    }
+}
+
+/// What happened to one view.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct ViewReport {
+    /// Azimuth in degrees.
+    pub azim: f32,
+    /// Elevation in degrees.
+    pub elev: f32,
+    /// Object pixels generated fresh.
+    pub new_pixels: usize,
+    /// Object pixels initialised from earlier views.
+    pub known_pixels: usize,
+    /// Seconds spent on the view.
+    pub seconds: f64,
+}
+
+/// The result of [`paint`].
+pub struct Painted {
+    /// The mesh (normalized, `to_world` kept) with one new material using the maps.
+    pub mesh: Mesh,
+    /// sRGB albedo at `uv_size`².
+    pub albedo: Image,
+    /// R = 1, G = roughness, B = metallic (the reference's packing).
+    pub rm: Image,
+    /// Tangent-space normal map.
+    pub bump: Image,
+    /// The input kind used and why.
+    pub detection: Detection,
+    /// Why the mesh was unwrapped, if it was.
+    pub unwrapped: Option<String>,
+    /// Per view.
+    pub views: Vec<ViewReport>,
+    /// Seconds per stage, in order.
+    pub timings: Vec<(String, f64)>,
+    /// Chart texels no view saw (filled by the refiner or from 3D neighbours).
+    pub unseen_texels: usize,
+}
+
+/// The texture-less input's light: upper left, toward the camera.
+const CLAY_LIGHT: [f32; 3] = [-0.35, 0.45, 0.82];
+
+/// Progressive estimation keeps its UV state at most this large: views are small, so a
+/// bigger state would only cost time.
+const STATE_SIZE: u32 = 512;
+
+fn cancelled(progress: &dyn Progress) -> Result<(), PipelineError> {
+    if progress.cancelled() { Err(PipelineError::Cancelled) } else { Ok(()) }
+}
+
+/// One view's fixed inputs.
+struct ViewInputs {
+    g: GBuffer,
+    /// What the textures look like (sRGB over white), or clay for texture-less meshes.
+    image: Image,
+    normal: Image,
+    mask: Vec<f32>,
+}
+
+/// `value` rounded to 8 bits, as the training data stores every image.
+fn q8(v: f32) -> f32 {
+    (v.clamp(0.0, 1.0) * 255.0).round() / 255.0
+}
+
+/// A pass composited over white (straight alpha), optionally through the sRGB curve, in 8-bit
+/// steps: exactly the encoding `matany dataset` trains on.
+fn over_white(img: &Image, srgb: bool) -> Image {
+    let mut out = img.clone();
+    for p in &mut out.pixels {
+        let a = p[3];
+        for k in 0..3 {
+            let c = p[k] * a + (1.0 - a);
+            p[k] = q8(if srgb { color::linear_to_srgb(c.clamp(0.0, 1.0)) } else { c });
+        }
+        p[3] = 1.0;
+    }
+    out
+}
+
+fn view_inputs(mesh: &Mesh, materials: &Materials<'_>, camera: &Camera, size: u32, kind: InputKind) -> ViewInputs {
+    let opts = ViewOptions { size, supersample: 2, background: [1.0, 1.0, 1.0, 0.0], ..ViewOptions::default() };
+    let passes = render_view(mesh, materials, camera, &[Pass::Albedo, Pass::Normal, Pass::Mask], &Lighting::default(), None, &opts);
+    let get = |p: Pass| passes.iter().find(|(q, _)| *q == p).map(|(_, i)| i.clone()).unwrap_or_else(|| Image::new(size, size, [0.0; 4]));
+    let mask: Vec<f32> = get(Pass::Mask).pixels.iter().map(|p| q8(p[3])).collect();
+    let normal = over_white(&get(Pass::Normal), false);
+    let image = if kind == InputKind::TextureLess {
+        let mut img = Image::new(size, size, [1.0; 4]);
+        for (i, p) in img.pixels.iter_mut().enumerate() {
+            let n = normal.pixels[i];
+            let c = q8(matany_models::compact::clay_shade([n[0], n[1], n[2]], mask[i], CLAY_LIGHT));
+            *p = [c, c, c, 1.0];
+        }
+        img
+    } else {
+        over_white(&get(Pass::Albedo), true)
+    };
+    ViewInputs { g: GBuffer::render(mesh, camera, size, size), image, normal, mask }
+}
+
+/// Resamples `maps` (with their `known` texels) onto the texel centres of another atlas size.
+/// Texels with no known source stay `None`.
+fn resample(maps: &[&Image], known: &[bool], size: u32) -> Vec<Option<Vec<[f32; 4]>>> {
+    (0..(size * size) as usize)
+        .into_par_iter()
+        .map(|i| {
+            let uv = [((i as u32 % size) as f32 + 0.5) / size as f32, ((i as u32 / size) as f32 + 0.5) / size as f32];
+            let first = sample_uv(maps[0], known, uv)?;
+            let mut v = vec![first];
+            v.extend(maps[1..].iter().map(|m| sample_uv(m, known, uv).unwrap_or(first)));
+            Some(v)
+        })
+        .collect()
+}
+
+/// Paints `mesh` (normalized: centred, longest side 1).
+pub fn paint(
+    mesh: &Mesh,
+    estimator: &dyn MaterialEstimator,
+    refiner: Option<&dyn UvRefiner>,
+    options: &PaintOptions,
+    progress: &mut dyn Progress,
+) -> Result<Painted, PipelineError> {
+    if options.views.is_empty() {
+        return Err(PipelineError::Invalid("no views to paint from".into()));
+    }
+    let mut timings = Vec::new();
+    let mut clock = Instant::now();
+    let mut lap = |name: &str, timings: &mut Vec<(String, f64)>| {
+        timings.push((name.to_string(), clock.elapsed().as_secs_f64()));
+        clock = Instant::now();
+    };
+    let mut rng = Rng::new(options.seed);
+    let uv_size = options.uv_size.max(16);
+
+    // UVs: the output needs one unique atlas; textured inputs are re-baked into it.
+    let reason = needs_unwrap(mesh, UnwrapPolicy::Auto, UvPurpose::Bake);
+    let mesh = match &reason {
+        Some(_) => {
+            progress.stage("unwrap", 0);
+            unwrap(mesh, &UnwrapOptions::for_size(uv_size), &|_, _, _| true)?.0
+        }
+        None => mesh.clone(),
+    };
+    lap("unwrap", &mut timings);
+    let detection = match options.kind {
+        Some(kind) => Detection { kind, reason: "chosen with --input-kind".into(), lighting_r2: None },
+        None => detect(&mesh),
+    };
+    let kind = detection.kind;
+    let materials = Materials::new(&mesh);
+    let atlas = UvAtlas::new(&mesh, uv_size);
+    let state_size = uv_size.min(STATE_SIZE);
+    let state_atlas = if state_size == uv_size { atlas.clone() } else { UvAtlas::new(&mesh, state_size) };
+    lap("detect", &mut timings);
+
+    // Views: G-buffers and inputs, and which view sees each texel best.
+    let size = estimator.view_size();
+    let cameras: Vec<Camera> = options.views.iter().map(|v| Camera::orbit(v.azim, v.elev, REFERENCE_DISTANCE, reference_fov())).collect();
+    progress.stage("render views", cameras.len());
+    let inputs: Vec<ViewInputs> = cameras.iter().map(|c| view_inputs(&mesh, &materials, c, size, kind)).collect();
+    let gbuffers: Vec<&GBuffer> = inputs.iter().map(|v| &v.g).collect();
+    let best = best_views(&state_atlas, &gbuffers, 2.5);
+    lap("render views", &mut timings);
+    cancelled(progress)?;
+
+    // Progressive estimation, view by view.
+    progress.stage("estimate", inputs.len());
+    let white = [1.0f32; 4];
+    let mut outputs: Vec<MaterialMaps> = Vec::new();
+    let mut state = MaterialMaps { albedo: Image::new(state_size, state_size, white), rm: Image::new(state_size, state_size, white), bump: Image::new(state_size, state_size, white) };
+    let mut known_uv = vec![false; (state_size * state_size) as usize];
+    let mut reports = Vec::new();
+    let erosion = ((4 * size) as f32 / 768.0).round().max(1.0) as u32;
+    for (k, view) in inputs.iter().enumerate() {
+        let t0 = Instant::now();
+        let n = view.g.len();
+        let (projected, known_px) = project(&state.as_array(), &known_uv, &view.g, white);
+        let regions = region_masks(&view.g, &known_px, &best, state_size, k as u16, &MaskOptions::default());
+        let covered: Vec<bool> = view.mask.iter().map(|&m| m > 0.0).collect();
+        // Keep (x₀-blend) the background and known pixels, eroded so new content overlaps
+        // the known region's rim; generate the rest.
+        let keep: Vec<bool> = (0..n).map(|i| !covered[i] || known_px[i]).collect();
+        let keep = erode(&keep, size, size, 3, erosion);
+        let keep_mask: Vec<f32> = keep.iter().map(|&b| if b { 1.0 } else { 0.0 }).collect();
+        let confidence: Vec<f32> = match kind {
+            InputKind::Scanned => vec![1.0; n],
+            InputKind::Albedo | InputKind::TextureLess => vec![0.0; n],
+            InputKind::Generated => (0..n).map(|i| if covered[i] && !known_px[i] { 0.0 } else { 1.0 }).collect(),
+        };
+        let known_maps = MaterialMaps { albedo: projected[0].clone(), rm: projected[1].clone(), bump: projected[2].clone() };
+        let cond = ViewCondition { image: &view.image, normal: &view.normal, confidence: &confidence, known: Some((&known_maps, &keep_mask)), prompt: &options.prompt };
+        let mut view_rng = Rng::child(rng.next_u64(), k as u64);
+        let maps = estimator.estimate(&cond, options.steps, &mut view_rng)?;
+        outputs.push(maps);
+        // Bake every view so far into the state: later views see all earlier materials.
+        let images: Vec<[&Image; 3]> = outputs.iter().map(|m| m.as_array()).collect();
+        let bake_views: Vec<BakeView<'_>> = images.iter().zip(&inputs).map(|(im, v)| BakeView { gbuffer: &v.g, images: im }).collect();
+        let baked = bake(&state_atlas, &bake_views, &BakeOptions::materials());
+        known_uv = baked.known_mask();
+        let mut it = baked.maps.into_iter();
+        state = MaterialMaps { albedo: it.next().unwrap_or_else(|| Image::new(1, 1, white)), rm: it.next().unwrap_or_else(|| Image::new(1, 1, white)), bump: it.next().unwrap_or_else(|| Image::new(1, 1, white)) };
+        let new_pixels = regions.new.iter().filter(|&&b| b).count();
+        let known_pixels = (0..n).filter(|&i| covered[i] && known_px[i]).count();
+        reports.push(ViewReport { azim: options.views[k].azim, elev: options.views[k].elev, new_pixels, known_pixels, seconds: t0.elapsed().as_secs_f64() });
+        progress.advance(k + 1);
+        cancelled(progress)?;
+    }
+    lap("estimate", &mut timings);
+
+    // Final bake at the output size, with the input image for detail transfer.
+    progress.stage("bake", 0);
+    let images: Vec<[&Image; 4]> = outputs.iter().zip(&inputs).map(|(m, v)| [&m.albedo, &m.rm, &m.bump, &v.image]).collect();
+    let bake_views: Vec<BakeView<'_>> = images.iter().zip(&inputs).map(|(im, v)| BakeView { gbuffer: &v.g, images: im }).collect();
+    let baked = bake(&atlas, &bake_views, &BakeOptions { exponents: vec![1.0, 1.0, 6.0, 1.0], ..BakeOptions::default() });
+    let seen = baked.known_mask();
+    let mut known = seen.clone();
+    let mut maps = baked.maps;
+    let chart = atlas.chart_mask();
+    let unseen_texels = (0..known.len()).filter(|&i| chart[i] && !known[i]).count();
+    lap("bake", &mut timings);
+    cancelled(progress)?;
+
+    // UV refinement: the refiner's change is applied as a low-frequency correction to seen
+    // texels and fills unseen ones outright.
+    if let Some(refiner) = refiner.filter(|_| options.refine_size >= 16) {
+        progress.stage("refine", 0);
+        let r = options.refine_size.div_ceil(8) * 8;
+        let r_atlas = UvAtlas::new(&mesh, r);
+        let ccm = r_atlas.ccm(5);
+        let coarse_values = resample(&[&maps[0], &maps[1], &maps[2]], &known, r);
+        let defaults = [[1.0, 1.0, 1.0, 1.0], [1.0, 1.0, 0.0, 1.0], [0.5, 0.5, 1.0, 1.0]];
+        let mut coarse = [0, 1, 2].map(|_| Image::new(r, r, [0.0, 0.0, 0.0, 1.0]));
+        let mut coarse_known = vec![false; (r * r) as usize];
+        for i in 0..(r * r) as usize {
+            match (&coarse_values[i], r_atlas.in_chart(i)) {
+                (Some(v), _) => {
+                    for c in 0..3 {
+                        coarse[c].pixels[i] = v[c];
+                    }
+                    coarse_known[i] = true;
+                }
+                // Outside charts the training data holds each map's neutral value.
+                (None, false) => {
+                    for c in 0..3 {
+                        coarse[c].pixels[i] = defaults[c];
+                    }
+                }
+                (None, true) => {}
+            }
+        }
+        let [ca, cr, cb] = coarse;
+        let coarse = MaterialMaps { albedo: ca, rm: cr, bump: cb };
+        let mut refine_rng = Rng::child(rng.next_u64(), 0xF1);
+        let refined = refiner.refine(&coarse, &ccm, options.refine_steps, &mut refine_rng)?;
+        let all = vec![true; (r * r) as usize];
+        let refined_arr = refined.as_array();
+        let coarse_arr = coarse.as_array();
+        let updates: Vec<Option<[[f32; 4]; 3]>> = (0..known.len())
+            .into_par_iter()
+            .map(|i| {
+                if !chart[i] {
+                    return None;
+                }
+                let uv = [((i as u32 % uv_size) as f32 + 0.5) / uv_size as f32, ((i as u32 / uv_size) as f32 + 0.5) / uv_size as f32];
+                let mut out = [[0.0f32; 4]; 3];
+                for c in 0..3 {
+                    let rv = sample_uv(refined_arr[c], &all, uv)?;
+                    let cv = sample_uv(coarse_arr[c], &coarse_known, uv);
+                    out[c] = match (known[i], cv) {
+                        (true, Some(cv)) => std::array::from_fn(|k| if k == 3 { 1.0 } else { (maps[c].pixels[i][k] + rv[k] - cv[k]).clamp(0.0, 1.0) }),
+                        _ => [rv[0], rv[1], rv[2], 1.0],
+                    };
+                }
+                Some(out)
+            })
+            .collect();
+        for (i, u) in updates.into_iter().enumerate() {
+            if let Some(u) = u {
+                for c in 0..3 {
+                    maps[c].pixels[i] = u[c];
+                }
+                known[i] = true;
+            }
+        }
+        lap("refine", &mut timings);
+        cancelled(progress)?;
+    }
+
+    // Detail transfer: the views are small, so for textured inputs the albedo's fine detail
+    // comes from the input texture itself — lit = albedo × shading with shading smooth, so
+    // albedo_hi = input_hi × (albedo / input) at the views' resolution.
+    if kind != InputKind::TextureLess {
+        progress.stage("detail", 0);
+        let input_hi: Vec<Option<[f32; 3]>> = (0..atlas.len())
+            .into_par_iter()
+            .map(|i| atlas.in_chart(i).then(|| materials.surface(atlas.triangle[i], atlas.bary[i], atlas.normal[i]).base_color))
+            .collect();
+        let (albedo, rest) = maps.split_at_mut(1);
+        let input_low = &rest[2];
+        for i in 0..atlas.len() {
+            let (Some(hi), true) = (input_hi[i], seen[i]) else { continue };
+            let p = &mut albedo[0].pixels[i];
+            for k in 0..3 {
+                let est = color::srgb_to_linear(p[k]);
+                let low = color::srgb_to_linear(input_low.pixels[i][k]).max(0.02);
+                let ratio = (est / low).clamp(0.0, 8.0);
+                p[k] = color::linear_to_srgb((hi[k].clamp(0.0, 1.0) * ratio).clamp(0.0, 1.0));
+            }
+        }
+        lap("detail", &mut timings);
+    }
+
+    // Seam padding and hole filling: every texel ends up with a value.
+    progress.stage("fill", 0);
+    maps.truncate(3);
+    let [mut albedo, mut rm, mut bump]: [Image; 3] = maps.try_into().map_err(|_| PipelineError::Invalid("bake returned too few maps".into()))?;
+    fill_all_maps(&mut [&mut albedo, &mut rm, &mut bump], &mut known, &atlas, options.padding);
+    for img in [&mut albedo, &mut rm, &mut bump] {
+        for p in &mut img.pixels {
+            p[3] = 1.0;
+        }
+    }
+    for p in &mut rm.pixels {
+        p[0] = 1.0;
+    }
+    lap("fill", &mut timings);
+    let out_mesh = with_maps(&mesh, &albedo, &rm, &bump);
+    Ok(Painted { mesh: out_mesh, albedo, rm, bump, detection, unwrapped: reason, views: reports, timings, unseen_texels })
+}
+
+/// `mesh` with its materials replaced by one that uses the maps (glTF packing for
+/// metallic-roughness; MikkTSpace tangents are made at export).
+pub fn with_maps(mesh: &Mesh, albedo: &Image, rm: &Image, bump: &Image) -> Mesh {
+    use std::sync::Arc;
+    let tex = |name: &str, img: image::RgbaImage| matany_mesh::Texture { name: name.into(), image: Arc::new(image::DynamicImage::ImageRgb8(image::DynamicImage::ImageRgba8(img).to_rgb8())), source: None };
+    let mut gltf_mr = rm.clone();
+    for p in &mut gltf_mr.pixels {
+        p[0] = 0.0;
+    }
+    let mut out = mesh.clone();
+    out.textures = vec![tex("albedo", albedo.to_rgba8(false)), tex("metallicRoughness", gltf_mr.to_rgba8(false)), tex("normal", bump.to_rgba8(false))];
+    out.materials = vec![matany_mesh::Material {
+        name: "matany".into(),
+        base_color_factor: [1.0; 4],
+        base_color_texture: Some(matany_mesh::TextureRef::uv0(0)),
+        metallic_factor: 1.0,
+        roughness_factor: 1.0,
+        metallic_roughness_texture: Some(matany_mesh::TextureRef::uv0(1)),
+        normal_texture: Some(matany_mesh::TextureRef::uv0(2)),
+        ..matany_mesh::Material::default()
+    }];
+    out.material_ids = vec![0; out.triangles.len()];
+    out.colors.clear();
+    out.tangents.clear();
+    out.uv_sets.truncate(1);
+    out
+}

@@ -40,6 +40,8 @@ enum Command {
     Dataset(cmd::dataset::Args),
     /// Train the compact estimator or refiner.
     Train(cmd::train::Args),
+    /// Measure the compact models against ground truth on held-out data, beside baselines.
+    Eval(cmd::eval::Args),
     /// Write an example mesh that matany generates itself (no downloads needed).
     Example(cmd::example::Args),
 }
@@ -67,6 +69,7 @@ fn main() -> std::process::ExitCode {
         Command::Example(args) => cmd::example::run(args),
         Command::Dataset(args) => cmd::dataset::run(args),
         Command::Train(args) => cmd::train::run(args),
+        Command::Eval(args) => cmd::eval::run(args),
         Command::Render(args) => cmd::render::run(args),
         Command::Preview(args) => cmd::preview::run(args),
     };

@@ -156,3 +156,62 @@ fn render_rejects_bad_passes_lights_and_environments_with_exit_2() {
     }
     assert!(!out.join("00_albedo.png").exists());
 }
+
+#[test]
+fn paint_writes_every_output_deterministically_and_a_valid_glb() {
+    let d = tempfile::tempdir().unwrap();
+    let obj = d.path().join("barrel.obj");
+    let o = matany(&["example", "barrel", obj.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    let run = |out: &Path| {
+        let o = matany(&[
+            "paint", obj.to_str().unwrap(), "-o", out.to_str().unwrap(), "--prompt", "a wooden barrel with rusty iron bands",
+            "--views", "0:0,180:0", "--steps", "2", "--uv-size", "128", "--refine-size", "32", "--refine-steps", "1", "--seed", "5",
+        ]);
+        assert!(o.status.success(), "{}", text(&o));
+        text(&o)
+    };
+    let (a, b) = (d.path().join("a"), d.path().join("b"));
+    let log = run(&a);
+    assert!(log.contains("input kind: textureless"), "the detected kind and its reason are printed: {log}");
+    run(&b);
+    for f in ["model.glb", "albedo.png", "roughness.png", "metallic.png", "bump.png", "rm.png", "preview.png"] {
+        let (x, y) = (std::fs::read(a.join(f)).unwrap(), std::fs::read(b.join(f)).unwrap());
+        assert!(!x.is_empty());
+        assert!(x == y, "{f} differs between two runs with the same seed");
+    }
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(a.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["input_kind"], "textureless");
+    assert_eq!(report["seed"], 5);
+    assert_eq!(report["views"].as_array().unwrap().len(), 2);
+    assert!(report["seconds"]["total"].as_f64().unwrap() > 0.0);
+    let albedo = image::open(a.join("albedo.png")).unwrap();
+    assert_eq!((albedo.width(), albedo.height()), (128, 128));
+    if let Some(errors) = validator_errors(&a.join("model.glb")) {
+        assert_eq!(errors, 0);
+    }
+    // The GLB is back in the user's placement: the barrel stands on y = 0, 1 unit tall.
+    let o = matany(&["info", "--json", a.join("model.glb").to_str().unwrap()]);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let (min, size) = (v["bounds_min"][1].as_f64().unwrap(), v["size"][1].as_f64().unwrap());
+    assert!(min.abs() < 1e-4 && (size - 1.0).abs() < 1e-4, "{v}");
+    assert_eq!(v["uv_problem_for_painting"], serde_json::Value::Null, "the painted UVs are a valid atlas");
+    // No staging folders are left behind.
+    assert_eq!(std::fs::read_dir(d.path()).unwrap().filter(|e| e.as_ref().unwrap().file_name().to_string_lossy().starts_with('.')).count(), 0);
+}
+
+#[test]
+fn paint_rejects_bad_input_with_exit_2_and_writes_nothing() {
+    let d = tempfile::tempdir().unwrap();
+    let obj = octahedron(d.path());
+    let out = d.path().join("out");
+    for args in [
+        vec!["paint", "missing.obj", "-o", out.to_str().unwrap()],
+        vec!["paint", obj.to_str().unwrap(), "-o", out.to_str().unwrap(), "--views", "0:0,abc"],
+        vec!["paint", obj.to_str().unwrap(), "-o", out.to_str().unwrap(), "--model", "/nonexistent/folder"],
+    ] {
+        let o = matany(&args);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", text(&o));
+        assert!(!out.exists(), "{args:?} wrote output");
+    }
+}

@@ -91,6 +91,8 @@ pub struct Painted {
     pub timings: Vec<(String, f64)>,
     /// Chart texels no view saw (filled by the refiner or from 3D neighbours).
     pub unseen_texels: usize,
+    /// Per texel of the maps: whether some view saw it.
+    pub seen: Vec<bool>,
 }
 
 /// The texture-less input's light: upper left, toward the camera.
@@ -381,7 +383,7 @@ pub fn paint(
     }
     lap("fill", &mut timings);
     let out_mesh = with_maps(&mesh, &albedo, &rm, &bump);
-    Ok(Painted { mesh: out_mesh, albedo, rm, bump, detection, unwrapped: reason, views: reports, timings, unseen_texels })
+    Ok(Painted { mesh: out_mesh, albedo, rm, bump, detection, unwrapped: reason, views: reports, timings, unseen_texels, seen })
 }
 
 /// `mesh` with its materials replaced by one that uses the maps (glTF packing for

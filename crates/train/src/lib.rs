@@ -2,6 +2,7 @@
 //! estimator and refiner, and their evaluation against ground truth.
 
 pub mod dataset;
+pub mod eval;
 pub mod materials;
 pub mod noise;
 pub mod train;

@@ -297,7 +297,17 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn FnMut(&StepReport) -> bool)
     }
     let sched = &model.scheduler;
     let abar = sched.alphas_cumprod().map_err(DatasetError::Invalid)?;
-    let mut log = std::fs::OpenOptions::new().create(true).append(true).open(opts.out.join("loss.csv")).map_err(|source| DatasetError::Io { path: opts.out.join("loss.csv"), source })?;
+    let log_path = opts.out.join("loss.csv");
+    let log_err = |source| DatasetError::Io { path: log_path.clone(), source };
+    // Rows logged after the checkpoint were lost with the run that wrote them: drop them, so
+    // a resumed log reads as one run.
+    if start > 0
+        && let Ok(text) = std::fs::read_to_string(&log_path)
+    {
+        let kept: String = text.lines().filter(|l| l.split(',').next().and_then(|s| s.parse::<usize>().ok()).is_none_or(|s| s <= start)).map(|l| format!("{l}\n")).collect();
+        std::fs::write(&log_path, kept).map_err(log_err)?;
+    }
+    let mut log = std::fs::OpenOptions::new().create(true).append(true).open(&log_path).map_err(log_err)?;
     if start == 0 {
         let _ = writeln!(log, "step,loss,v,x0,render,grad_norm,seconds");
     }

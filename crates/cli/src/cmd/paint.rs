@@ -93,33 +93,34 @@ fn parse_views(s: &str) -> Result<Vec<View>> {
         .collect()
 }
 
-/// The estimator and refiner `spec` names.
-fn load_models(spec: &str) -> Result<(Box<dyn MaterialEstimator>, Box<dyn UvRefiner>, String)> {
+/// The compact estimator and refiner `spec` names ("compact" = the built-in ones, or a
+/// folder holding estimator.safetensors and refiner.safetensors), with their ids.
+pub fn compact_models(spec: &str) -> Result<[(CompactModel, String); 2]> {
     let model_err = |e: matany_models::ModelsError| anyhow::Error::new(BadInput(e.to_string()));
+    let cpu = candle_core::Device::Cpu;
     if spec == "compact" {
         let version = env!("CARGO_PKG_VERSION");
-        let e = CompactModel::from_bytes(Role::Estimator, ESTIMATOR.to_vec(), "built-in compact estimator", &candle_core::Device::Cpu).map_err(model_err)?;
-        let r = CompactModel::from_bytes(Role::Refiner, REFINER.to_vec(), "built-in compact refiner", &candle_core::Device::Cpu).map_err(model_err)?;
-        let pe = |e: PipelineError| anyhow::anyhow!("{e}");
-        return Ok((
-            Box::new(CompactEstimator::new(e, format!("matany-compact-estimator {version}")).map_err(pe)?),
-            Box::new(CompactRefiner::new(r, format!("matany-compact-refiner {version}")).map_err(pe)?),
-            "compact".into(),
-        ));
+        let e = CompactModel::from_bytes(Role::Estimator, ESTIMATOR.to_vec(), "built-in compact estimator", &cpu).map_err(model_err)?;
+        let r = CompactModel::from_bytes(Role::Refiner, REFINER.to_vec(), "built-in compact refiner", &cpu).map_err(model_err)?;
+        return Ok([(e, format!("matany-compact-estimator {version}")), (r, format!("matany-compact-refiner {version}"))]);
     }
     let dir = Path::new(spec);
     let (est, refi) = (dir.join("estimator.safetensors"), dir.join("refiner.safetensors"));
     if est.is_file() && refi.is_file() {
-        let e = CompactModel::load(Role::Estimator, &est, &candle_core::Device::Cpu).map_err(model_err)?;
-        let r = CompactModel::load(Role::Refiner, &refi, &candle_core::Device::Cpu).map_err(model_err)?;
-        let pe = |e: PipelineError| anyhow::anyhow!("{e}");
-        return Ok((
-            Box::new(CompactEstimator::new(e, est.display().to_string()).map_err(pe)?),
-            Box::new(CompactRefiner::new(r, refi.display().to_string()).map_err(pe)?),
-            spec.into(),
-        ));
+        let e = CompactModel::load(Role::Estimator, &est, &cpu).map_err(model_err)?;
+        let r = CompactModel::load(Role::Refiner, &refi, &cpu).map_err(model_err)?;
+        return Ok([(e, est.display().to_string()), (r, refi.display().to_string())]);
     }
     Err(anyhow::Error::new(BadInput(format!("--model {spec}: not \"compact\" and not a folder with estimator.safetensors and refiner.safetensors"))))
+}
+
+/// The estimator and refiner `spec` names.
+type Models = (Box<dyn MaterialEstimator>, Box<dyn UvRefiner>, String);
+
+fn load_models(spec: &str) -> Result<Models> {
+    let [(e, eid), (r, rid)] = compact_models(spec)?;
+    let pe = |e: PipelineError| anyhow::anyhow!("{e}");
+    Ok((Box::new(CompactEstimator::new(e, eid).map_err(pe)?), Box::new(CompactRefiner::new(r, rid).map_err(pe)?), spec.into()))
 }
 
 /// Progress bars per stage; Ctrl-C sets the flag the pipeline polls.

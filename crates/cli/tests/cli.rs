@@ -215,3 +215,57 @@ fn paint_rejects_bad_input_with_exit_2_and_writes_nothing() {
         assert!(!out.exists(), "{args:?} wrote output");
     }
 }
+
+/// The reference's tiny random-weight models, when ../shared is beside the checkout.
+fn fixtures() -> Option<PathBuf> {
+    let dir = std::env::var_os("MATANY_FIXTURES")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/fixtures/official"));
+    if dir.is_dir() {
+        Some(dir)
+    } else {
+        eprintln!("skipping: reference fixtures not found at {} (set MATANY_FIXTURES)", dir.display());
+        None
+    }
+}
+
+#[test]
+fn paint_runs_the_released_pipeline_layout_from_diffusers_folders() {
+    let Some(fx) = fixtures() else { return };
+    let d = tempfile::tempdir().unwrap();
+    // Folders laid out like xanderhuang/material_estimator and material_refiner.
+    let folder = |unet: &str| {
+        let root = d.path().join(unet);
+        for sub in ["tokenizer", "scheduler"] {
+            std::fs::create_dir_all(root.join(sub)).unwrap();
+        }
+        for (name, src) in [("unet", unet), ("vae", "tiny_vae"), ("text_encoder", "tiny_text_encoder")] {
+            std::os::unix::fs::symlink(fx.join(src), root.join(name)).unwrap();
+        }
+        std::fs::copy(fx.join("ddpm_x0_blend.scheduler_config.json"), root.join("scheduler/scheduler_config.json")).unwrap();
+        std::fs::write(root.join("tokenizer/vocab.json"), r#"{"<|startoftext|>": 998, "<|endoftext|>": 999}"#).unwrap();
+        std::fs::write(root.join("tokenizer/merges.txt"), "#version: 0.2\n").unwrap();
+        std::fs::write(root.join("model_index.json"), r#"{"unet": ["diffusers", "UNet2DConditionModel"], "vae": ["diffusers", "AutoencoderKL"]}"#).unwrap();
+        root
+    };
+    let (est, refi) = (folder("tiny_estimator_unet"), folder("tiny_refiner_unet"));
+    let obj = d.path().join("barrel.obj");
+    assert!(matany(&["example", "barrel", obj.to_str().unwrap()]).status.success());
+    let out = d.path().join("out");
+    let o = matany(&[
+        "paint", obj.to_str().unwrap(), "-o", out.to_str().unwrap(), "--model", est.to_str().unwrap(), "--refiner", refi.to_str().unwrap(),
+        "--view-size", "32", "--views", "0:0,180:0", "--steps", "2", "--uv-size", "64", "--refine-size", "32", "--refine-steps", "2",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["estimator"], est.display().to_string());
+    assert_eq!(report["refiner"], refi.display().to_string());
+    assert_eq!(report["view_size"], 32);
+    if let Some(errors) = validator_errors(&out.join("model.glb")) {
+        assert_eq!(errors, 0);
+    }
+    // A refiner folder given as the estimator is refused with exit code 2.
+    let o = matany(&["paint", obj.to_str().unwrap(), "-o", d.path().join("bad").to_str().unwrap(), "--model", refi.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("an estimator takes 21"), "{}", text(&o));
+}

@@ -10,10 +10,12 @@ pub mod kind;
 pub mod model;
 pub mod output;
 pub mod paint;
+pub mod released;
 
 pub use kind::{Detection, InputKind, detect};
 pub use model::{CompactEstimator, CompactRefiner, MaterialEstimator, MaterialMaps, UvRefiner, ViewCondition};
 pub use paint::{PaintOptions, Painted, paint};
+pub use released::{LatentEstimator, LatentRefiner};
 
 /// Errors of the pipeline.
 #[derive(Debug, thiserror::Error)]

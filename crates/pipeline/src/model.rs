@@ -64,12 +64,12 @@ pub trait UvRefiner {
     fn refine(&self, coarse: &MaterialMaps, ccm: &Image, steps: usize, rng: &mut Rng) -> Result<MaterialMaps, PipelineError>;
 }
 
-fn ml(e: impl std::fmt::Display) -> PipelineError {
+pub(crate) fn ml(e: impl std::fmt::Display) -> PipelineError {
     PipelineError::Model(e.to_string())
 }
 
 /// Planes of `images` (RGB each) as a signed [1, 3·n, H, W] tensor.
-fn signed_planes(images: &[&Image], device: &Device) -> Result<Tensor, PipelineError> {
+pub(crate) fn signed_planes(images: &[&Image], device: &Device) -> Result<Tensor, PipelineError> {
     let (w, h) = (images[0].width as usize, images[0].height as usize);
     let mut v = Vec::with_capacity(images.len() * 3 * w * h);
     for img in images {
@@ -85,7 +85,7 @@ fn signed_plane(values: &[f32], w: usize, h: usize, device: &Device) -> Result<T
 }
 
 /// x₀ [1, 9, H, W] in [−1, 1] → three maps (alpha 1).
-fn maps_from(x0: &Tensor) -> Result<MaterialMaps, PipelineError> {
+pub(crate) fn maps_from(x0: &Tensor) -> Result<MaterialMaps, PipelineError> {
     let v = x0.squeeze(0).map_err(ml)?.to_vec3::<f32>().map_err(ml)?;
     let (h, w) = (v[0].len(), v[0][0].len());
     let map = |c: usize| {

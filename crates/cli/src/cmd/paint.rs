@@ -10,7 +10,8 @@ use anyhow::Result;
 use matany_mesh::LoadOptions;
 use matany_models::compact::{CompactModel, Role};
 use matany_pipeline::output::{PreviewEnvironment, builtin_environments, preview_sheet, write_outputs};
-use matany_pipeline::{CompactEstimator, CompactRefiner, InputKind, MaterialEstimator, PaintOptions, PipelineError, Progress, UvRefiner, paint};
+use candle_core::DType;
+use matany_pipeline::{CompactEstimator, CompactRefiner, InputKind, LatentEstimator, LatentRefiner, MaterialEstimator, PaintOptions, PipelineError, Progress, UvRefiner, paint};
 use matany_render::ViewSet;
 use matany_render::camera::View;
 
@@ -47,10 +48,19 @@ pub struct Args {
     /// What the input carries.
     #[arg(long, value_enum, default_value = "auto")]
     input_kind: KindArg,
-    /// "compact" (built in), or a folder holding estimator.safetensors and refiner.safetensors
-    /// from `matany train`.
+    /// "compact" (built in); a folder holding estimator.safetensors and refiner.safetensors
+    /// from `matany train`; or the released estimator: a diffusers folder or a Hugging Face
+    /// id such as xanderhuang/material_estimator, read offline from the local cache.
     #[arg(long, default_value = "compact")]
     model: String,
+    /// The UV refiner: "auto" (the compact one with compact models; for the released
+    /// estimator, the matching material_refiner when it is downloaded), "none", "compact",
+    /// or a diffusers folder / Hugging Face id.
+    #[arg(long, default_value = "auto")]
+    refiner: String,
+    /// View size for the released estimator (the reference renders 768²; smaller is faster).
+    #[arg(long, value_parser = clap::value_parser!(u32).range(16..=2048))]
+    view_size: Option<u32>,
     /// Views: 6, 10 (the reference's sets) or a list of azimuth:elevation pairs in degrees,
     /// e.g. "0:0,90:0,180:0,270:0,0:90,0:-90".
     #[arg(long, default_value = "6")]
@@ -115,12 +125,53 @@ pub fn compact_models(spec: &str) -> Result<[(CompactModel, String); 2]> {
 }
 
 /// The estimator and refiner `spec` names.
-type Models = (Box<dyn MaterialEstimator>, Box<dyn UvRefiner>, String);
+/// The models a run uses.
+struct Models {
+    estimator: Box<dyn MaterialEstimator>,
+    refiner: Option<Box<dyn UvRefiner>>,
+    name: String,
+}
 
-fn load_models(spec: &str) -> Result<Models> {
-    let [(e, eid), (r, rid)] = compact_models(spec)?;
-    let pe = |e: PipelineError| anyhow::anyhow!("{e}");
-    Ok((Box::new(CompactEstimator::new(e, eid).map_err(pe)?), Box::new(CompactRefiner::new(r, rid).map_err(pe)?), spec.into()))
+/// A diffusers folder or Hugging Face id → its folder.
+fn released_folder(spec: &str) -> Result<PathBuf> {
+    matany_models::folder::resolve(spec, matany_models::folder::hub_cache_dir().as_deref()).map_err(|e| anyhow::Error::new(BadInput(format!("--model {spec}: {e}"))))
+}
+
+#[allow(clippy::print_stderr)]
+fn load_models(spec: &str, refiner: &str, view_size: Option<u32>) -> Result<Models> {
+    let pe = |e: PipelineError| anyhow::Error::new(BadInput(e.to_string()));
+    let cpu = candle_core::Device::Cpu;
+    let is_compact = spec == "compact" || Path::new(spec).join("estimator.safetensors").is_file();
+    if is_compact {
+        let [(e, eid), (r, rid)] = compact_models(spec)?;
+        let refiner: Option<Box<dyn UvRefiner>> = match refiner {
+            "auto" | "compact" => Some(Box::new(CompactRefiner::new(r, rid).map_err(pe)?)),
+            "none" => None,
+            other => Some(Box::new(LatentRefiner::load(&released_folder(other)?, DType::F32, &cpu).map_err(pe)?)),
+        };
+        return Ok(Models { estimator: Box::new(CompactEstimator::new(e, eid).map_err(pe)?), refiner, name: spec.into() });
+    }
+    let root = released_folder(spec)?;
+    let estimator = LatentEstimator::load(&root, view_size.unwrap_or(768), DType::F32, &cpu).map_err(pe)?;
+    let refiner: Option<Box<dyn UvRefiner>> = match refiner {
+        "none" => None,
+        "compact" => {
+            let [_, (r, rid)] = compact_models("compact")?;
+            Some(Box::new(CompactRefiner::new(r, rid).map_err(pe)?))
+        }
+        "auto" => {
+            let sibling = spec.replace("material_estimator", "material_refiner");
+            match (sibling != spec).then(|| matany_models::folder::resolve(&sibling, matany_models::folder::hub_cache_dir().as_deref())) {
+                Some(Ok(dir)) => Some(Box::new(LatentRefiner::load(&dir, DType::F32, &cpu).map_err(pe)?)),
+                _ => {
+                    eprintln!("note: no released refiner found next to {spec}; painting without UV refinement (see --refiner)");
+                    None
+                }
+            }
+        }
+        other => Some(Box::new(LatentRefiner::load(&released_folder(other)?, DType::F32, &cpu).map_err(pe)?)),
+    };
+    Ok(Models { estimator: Box::new(estimator), refiner, name: spec.into() })
 }
 
 /// Progress bars per stage; Ctrl-C sets the flag the pipeline polls.
@@ -195,7 +246,7 @@ pub fn run(args: Args) -> Result<()> {
             })
             .collect::<Result<_>>()?
     };
-    let (estimator, refiner, model_name) = load_models(&args.model)?;
+    let Models { estimator, refiner, name: model_name } = load_models(&args.model, &args.refiner, args.view_size)?;
     let options = PaintOptions {
         prompt: args.prompt.clone(),
         kind: match args.input_kind {
@@ -214,7 +265,7 @@ pub fn run(args: Args) -> Result<()> {
         ..PaintOptions::default()
     };
     let mut bars = Bars { bar: None, stop: stop.clone() };
-    let painted = paint(&mesh, estimator.as_ref(), Some(refiner.as_ref()), &options, &mut bars).map_err(pipeline_error)?;
+    let painted = paint(&mesh, estimator.as_ref(), refiner.as_deref(), &options, &mut bars).map_err(pipeline_error)?;
     eprintln!("input kind: {} — {}", painted.detection.kind.name(), painted.detection.reason);
     if let Some(r) = &painted.unwrapped {
         eprintln!("unwrapped UVs: {r}");
@@ -243,7 +294,7 @@ pub fn run(args: Args) -> Result<()> {
         "prompt": args.prompt,
         "model": model_name,
         "estimator": estimator.id(),
-        "refiner": refiner.id(),
+        "refiner": refiner.as_ref().map(|r| r.id()),
         "seed": args.seed,
         "steps": args.steps,
         "refine_steps": args.refine_steps,

@@ -1,0 +1,186 @@
+//! The released Material Anything weights (diffusers folders, SD-2.1-based latent models)
+//! behind the same traits as the compact models: the estimator and refiner pipelines of the
+//! reference (official-pipeline.md §2–§3) — VAE-encoded conditions, the DDPM sampler with
+//! x₀-space known-region blending, VAE decoding of the three heads.
+
+use std::path::Path;
+
+use candle_core::{DType, Device, Tensor};
+use matany_mesh::rng::Rng;
+use matany_models::folder::{DiffusionModel, ModelFolder};
+use matany_models::scheduler::{Ddim, Ddpm};
+use matany_render::Image;
+
+use crate::PipelineError;
+use crate::model::{MaterialEstimator, MaterialMaps, UvRefiner, ViewCondition, maps_from, ml, signed_planes};
+
+/// A loaded pipeline folder and what every call shares.
+struct Latent {
+    model: DiffusionModel,
+    /// The empty prompt's context (both reference pipelines run with `''`, guidance off).
+    context: Tensor,
+    /// Image pixels per latent pixel.
+    factor: usize,
+    device: Device,
+    id: String,
+}
+
+impl Latent {
+    fn load(root: &Path, dtype: DType, device: &Device) -> Result<Self, PipelineError> {
+        let folder = ModelFolder::open(root).map_err(ml)?;
+        let model = DiffusionModel::load(&folder, dtype, device).map_err(ml)?;
+        let (Some(text), Some(tokenizer)) = (&model.text_encoder, &model.tokenizer) else {
+            return Err(PipelineError::Model(format!("{}: needs text_encoder/ and tokenizer/", root.display())));
+        };
+        let ids = tokenizer.encode("").map_err(ml)?;
+        let n = ids.len();
+        let context = text.forward(&Tensor::from_vec(ids, (1, n), device).map_err(ml)?).map_err(ml)?;
+        let factor = 1 << model.vae.config.block_out_channels.len().saturating_sub(1);
+        Ok(Latent { model, context, factor, device: device.clone(), id: root.display().to_string() })
+    }
+
+    /// Images in [0, 1] → their latents (posterior mean × scaling factor), concatenated
+    /// along channels: [1, 4·n, h, w].
+    fn encode(&self, images: &[&Image]) -> Result<Tensor, PipelineError> {
+        let (w, h) = (images[0].width as usize, images[0].height as usize);
+        if w % self.factor != 0 || h % self.factor != 0 {
+            return Err(PipelineError::Invalid(format!("{}: image size {w}×{h} is not a multiple of {}", self.id, self.factor)));
+        }
+        let batch = signed_planes(images, &self.device)?.reshape((images.len(), 3, h, w)).map_err(ml)?;
+        let lat = self.model.vae.encode(&batch).map_err(ml)?;
+        let (n, c, lh, lw) = lat.dims4().map_err(ml)?;
+        lat.reshape((1, n * c, lh, lw)).map_err(ml)
+    }
+
+    /// Latents [1, 12, h, w] → the three maps through the VAE decoder.
+    fn decode(&self, latents: &Tensor) -> Result<MaterialMaps, PipelineError> {
+        let (_, c, h, w) = latents.dims4().map_err(ml)?;
+        let scaled = (latents / self.model.vae.config.scaling_factor).map_err(ml)?.reshape((3, c / 3, h, w)).map_err(ml)?;
+        let images = self.model.vae.decode(&scaled).map_err(ml)?;
+        let (_, _, ih, iw) = images.dims4().map_err(ml)?;
+        maps_from(&images.reshape((1, 9, ih, iw)).map_err(ml)?)
+    }
+
+    /// A per-pixel mask → latent resolution, NEAREST as the reference's PIL resize.
+    fn mask_latent(&self, values: &[f32], w: usize, h: usize) -> Result<Tensor, PipelineError> {
+        let (lw, lh) = (w / self.factor, h / self.factor);
+        let v: Vec<f32> = (0..lh * lw).map(|i| values[((i / lw) * self.factor) * w + (i % lw) * self.factor]).collect();
+        Tensor::from_vec(v, (1, 1, lh, lw), &self.device).map_err(ml)
+    }
+
+    fn noise(&self, rng: &mut Rng, shape: (usize, usize, usize, usize)) -> Result<Tensor, PipelineError> {
+        let n = shape.0 * shape.1 * shape.2 * shape.3;
+        Tensor::from_vec((0..n).map(|_| rng.normal()).collect::<Vec<f32>>(), shape, &self.device).map_err(ml)
+    }
+
+    /// The reference's sampling loop: DDPM with optional x₀ blending (DDIM when the
+    /// folder's scheduler is not DDPM-compatible), `cond` appended at every step.
+    fn sample(&self, cond: &Tensor, steps: usize, blend: Option<(&Tensor, &Tensor)>, rng: &mut Rng) -> Result<Tensor, PipelineError> {
+        let (_, _, h, w) = cond.dims4().map_err(ml)?;
+        let mut x = self.noise(rng, (1, 12, h, w))?;
+        let scheduler = &self.model.scheduler;
+        let step = |x: &Tensor, t: usize, rng: &mut Rng, ddpm: Option<&Ddpm>, ddim: Option<&Ddim>| -> Result<Tensor, PipelineError> {
+            let input = Tensor::cat(&[x, cond], 1).map_err(ml)?;
+            let tt = Tensor::new(&[t as f32], &self.device).map_err(ml)?;
+            let out = self.model.unet.forward(&input, &tt, &self.context).map_err(ml)?;
+            match (ddpm, ddim) {
+                (Some(s), _) => {
+                    let z = self.noise(rng, (1, 12, h, w))?;
+                    s.step(&out, t, x, Some(&z), blend).map_err(ml)
+                }
+                (_, Some(s)) => s.step(&out, t, x).map_err(ml),
+                _ => Err(PipelineError::Model("no scheduler".into())),
+            }
+        };
+        if scheduler.variance_type == "fixed_small" {
+            let ddpm = Ddpm::new(scheduler, steps.max(1)).map_err(ml)?;
+            for &t in &ddpm.timesteps.clone() {
+                x = step(&x, t, rng, Some(&ddpm), None)?;
+            }
+        } else {
+            let ddim = Ddim::new(scheduler, steps.max(1)).map_err(ml)?;
+            for &t in &ddim.timesteps.clone() {
+                x = step(&x, t, rng, None, Some(&ddim))?;
+            }
+        }
+        Ok(x)
+    }
+}
+
+/// The released material estimator (`xanderhuang/material_estimator` or a folder like it).
+pub struct LatentEstimator {
+    latent: Latent,
+    size: u32,
+}
+
+impl LatentEstimator {
+    /// Loads a diffusers folder; views are rendered at `size`² (the reference: 768).
+    pub fn load(root: &Path, size: u32, dtype: DType, device: &Device) -> Result<Self, PipelineError> {
+        let latent = Latent::load(root, dtype, device)?;
+        if latent.model.unet.sample_channels() != 21 {
+            return Err(PipelineError::Model(format!("{}: the U-Net takes {} channels, an estimator takes 21 (12 noisy + image, normal, mask)", root.display(), latent.model.unet.sample_channels())));
+        }
+        let f = latent.factor as u32;
+        Ok(Self { size: size.div_ceil(f) * f, latent })
+    }
+}
+
+impl MaterialEstimator for LatentEstimator {
+    fn id(&self) -> String {
+        self.latent.id.clone()
+    }
+
+    fn view_size(&self) -> u32 {
+        self.size
+    }
+
+    fn estimate(&self, view: &ViewCondition<'_>, steps: usize, rng: &mut Rng) -> Result<MaterialMaps, PipelineError> {
+        let (w, h) = (view.image.width as usize, view.image.height as usize);
+        let l = &self.latent;
+        // The reference's mask channel: 1 where the lighting is trusted (known or realistic),
+        // 0 where the view is new, in [−1, 1].
+        let mask = l.mask_latent(view.confidence, w, h)?.affine(2.0, -1.0).map_err(ml)?;
+        let cond = Tensor::cat(&[&l.encode(&[view.image, view.normal])?, &mask], 1).map_err(ml)?;
+        let blend = match view.known {
+            Some((maps, keep)) => Some((l.encode(&maps.as_array())?, l.mask_latent(keep, w, h)?)),
+            None => None,
+        };
+        let x = l.sample(&cond, steps, blend.as_ref().map(|(a, b)| (a, b)), rng)?;
+        let mut maps = l.decode(&x)?;
+        for img in [&mut maps.albedo, &mut maps.rm, &mut maps.bump] {
+            if img.width as usize != w {
+                return Err(PipelineError::Model(format!("{}: decoded {}² for a {w}² view", l.id, img.width)));
+            }
+        }
+        Ok(maps)
+    }
+}
+
+/// The released UV refiner (`xanderhuang/material_refiner` or a folder like it).
+pub struct LatentRefiner {
+    latent: Latent,
+}
+
+impl LatentRefiner {
+    /// Loads a diffusers folder.
+    pub fn load(root: &Path, dtype: DType, device: &Device) -> Result<Self, PipelineError> {
+        let latent = Latent::load(root, dtype, device)?;
+        if latent.model.unet.sample_channels() != 28 {
+            return Err(PipelineError::Model(format!("{}: the U-Net takes {} channels, a refiner takes 28 (12 noisy + CCM and three maps)", root.display(), latent.model.unet.sample_channels())));
+        }
+        Ok(Self { latent })
+    }
+}
+
+impl UvRefiner for LatentRefiner {
+    fn id(&self) -> String {
+        self.latent.id.clone()
+    }
+
+    fn refine(&self, coarse: &MaterialMaps, ccm: &Image, steps: usize, rng: &mut Rng) -> Result<MaterialMaps, PipelineError> {
+        let l = &self.latent;
+        let cond = l.encode(&[ccm, &coarse.albedo, &coarse.rm, &coarse.bump])?;
+        let x = l.sample(&cond, steps, None, rng)?;
+        l.decode(&x)
+    }
+}

@@ -384,11 +384,15 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn FnMut(&StepReport) -> bool)
             let it = Tensor::from_vec(fixed.clone(), fixed.len(), &dev)?;
             let c = data.cond.index_select(&it, 0)?;
             let tok = data.tokens.index_select(&it, 0)?;
-            let ctx = model.text.forward(&tok)?;
+            // Sample from a frozen copy: the training model's Vars would record an autograd
+            // graph through every denoising step (gigabytes per sample sheet).
+            let frozen: HashMap<String, Tensor> = varmap.data().lock().map_err(|_| DatasetError::Invalid("poisoned".into()))?.iter().map(|(k, v)| (k.clone(), v.as_tensor().detach())).collect();
+            let infer = CompactModel::new(opts.role, candle_nn::VarBuilder::from_tensors(frozen, DType::F32, &dev))?;
+            let ctx = infer.text.forward(&tok)?;
             let mut nrng = Rng::child(opts.seed ^ 0xFEED, 0);
             let nz: Vec<f32> = (0..fixed.len() * 9 * c.dim(2)? * c.dim(3)?).map(|_| nrng.normal()).collect();
             let nz = Tensor::from_vec(nz, (fixed.len(), 9, c.dim(2)?, c.dim(3)?), &dev)?;
-            let pred = model.sample(&c.detach(), &ctx.detach(), &nz, 8, None)?;
+            let pred = infer.sample(&c, &ctx, &nz, 8, None)?;
             let gt = data.target.index_select(&it, 0)?;
             let rows: Vec<Vec<Tensor>> = (0..fixed.len())
                 .map(|i| -> candle_core::Result<Vec<Tensor>> {

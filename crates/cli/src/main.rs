@@ -28,6 +28,8 @@ struct Cli {
 enum Command {
     /// Give a mesh PBR materials: GLB, maps, relit preview and report in one folder.
     Paint(cmd::paint::Args),
+    /// Paint (or render datasets for) many items: resumable, shardable across machines.
+    Batch(cmd::batch::Args),
     /// Describe a mesh: geometry, UVs, materials, textures, bounds.
     Info(cmd::info::Args),
     /// Convert a mesh to GLB or OBJ, unwrapping UVs when needed.
@@ -64,6 +66,7 @@ fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Paint(args) => cmd::paint::run(args),
+        Command::Batch(args) => cmd::batch::run(args),
         Command::Info(args) => cmd::info::run(args),
         Command::Convert(args) => cmd::convert::run(args),
         Command::Example(args) => cmd::example::run(args),

@@ -38,19 +38,26 @@ pub struct Args {
     asset_repeats: usize,
 }
 
-#[allow(clippy::print_stderr)]
 pub fn run(args: Args) -> Result<()> {
+    run_with(args, &std::sync::atomic::AtomicBool::new(false), false)
+}
+
+/// Writes the dataset as `run` does, stopping when `stop` is set; `quiet` drops the bar.
+#[allow(clippy::print_stderr)]
+pub fn run_with(args: Args, stop: &std::sync::atomic::AtomicBool, quiet: bool) -> Result<()> {
     let envs = if args.envs.is_empty() { crate::common::default_environments() } else { args.envs };
     let opts = DatasetOptions { objects: args.objects, seed: args.seed, view_size: args.view_size, uv_size: args.uv_size, shard_objects: args.shard_objects.max(1), environments: envs, assets: args.assets, asset_repeats: args.asset_repeats };
-    let bar = indicatif::ProgressBar::new(args.objects as u64).with_message("objects");
+    let bar = if quiet { indicatif::ProgressBar::hidden() } else { indicatif::ProgressBar::new(args.objects as u64).with_message("objects") };
     bar.set_style(indicatif::ProgressStyle::with_template("{msg} {bar:30} {pos}/{len} [{elapsed} / ~{duration}]").unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()));
     let start = Instant::now();
     write_dataset(&args.output, &opts, &|done, _| {
         bar.set_position(done as u64);
-        true
+        !stop.load(std::sync::atomic::Ordering::Relaxed)
     })
     .map_err(|e| anyhow::anyhow!("{e}"))?;
     bar.finish_and_clear();
-    eprintln!("wrote {} objects × 10 views into {} in {:.1} s", args.objects, args.output.display(), start.elapsed().as_secs_f64());
+    if !quiet {
+        eprintln!("wrote {} objects × 10 views into {} in {:.1} s", args.objects, args.output.display(), start.elapsed().as_secs_f64());
+    }
     Ok(())
 }

@@ -174,16 +174,20 @@ fn load_models(spec: &str, refiner: &str, view_size: Option<u32>) -> Result<Mode
     Ok(Models { estimator: Box::new(estimator), refiner, name: spec.into() })
 }
 
-/// Progress bars per stage; Ctrl-C sets the flag the pipeline polls.
+/// Progress bars per stage (none when quiet); Ctrl-C sets the flag the pipeline polls.
 struct Bars {
     bar: Option<indicatif::ProgressBar>,
     stop: Arc<AtomicBool>,
+    quiet: bool,
 }
 
 impl Progress for Bars {
     fn stage(&mut self, name: &str, total: usize) {
         if let Some(b) = self.bar.take() {
             b.finish_and_clear();
+        }
+        if self.quiet {
+            return;
         }
         let bar = if total > 0 {
             let b = indicatif::ProgressBar::new(total as u64);
@@ -219,8 +223,6 @@ fn pipeline_error(e: PipelineError) -> anyhow::Error {
 
 #[allow(clippy::print_stderr)]
 pub fn run(args: Args) -> Result<()> {
-    let start = Instant::now();
-    let views = parse_views(&args.views)?;
     let stop = Arc::new(AtomicBool::new(false));
     {
         let stop = stop.clone();
@@ -231,6 +233,15 @@ pub fn run(args: Args) -> Result<()> {
             }
         });
     }
+    run_with(args, stop, false)
+}
+
+/// Paints as `run` does, stopping when `stop` is set; `quiet` drops bars and notes (batch
+/// runs many at once).
+#[allow(clippy::print_stderr)]
+pub fn run_with(args: Args, stop: Arc<AtomicBool>, quiet: bool) -> Result<()> {
+    let start = Instant::now();
+    let views = parse_views(&args.views)?;
     let loaded = matany_mesh::load(&args.mesh, &LoadOptions { limits: args.limits.limits() }).map_err(mesh_error)?;
     warn_all(&loaded.warnings);
     let mut mesh = loaded.mesh;
@@ -264,11 +275,13 @@ pub fn run(args: Args) -> Result<()> {
         seed: args.seed,
         ..PaintOptions::default()
     };
-    let mut bars = Bars { bar: None, stop: stop.clone() };
+    let mut bars = Bars { bar: None, stop: stop.clone(), quiet };
     let painted = paint(&mesh, estimator.as_ref(), refiner.as_deref(), &options, &mut bars).map_err(pipeline_error)?;
-    eprintln!("input kind: {} — {}", painted.detection.kind.name(), painted.detection.reason);
-    if let Some(r) = &painted.unwrapped {
-        eprintln!("unwrapped UVs: {r}");
+    if !quiet {
+        eprintln!("input kind: {} — {}", painted.detection.kind.name(), painted.detection.reason);
+        if let Some(r) = &painted.unwrapped {
+            eprintln!("unwrapped UVs: {r}");
+        }
     }
     bars.stage("preview", 0);
     let t = Instant::now();
@@ -311,6 +324,8 @@ pub fn run(args: Args) -> Result<()> {
         return Err(anyhow::anyhow!("cancelled; nothing was written"));
     }
     let files = write_outputs(&painted, &args.output, &preview, &report).map_err(pipeline_error)?;
-    eprintln!("wrote {} files into {} in {:.1} s", files.len(), args.output.display(), start.elapsed().as_secs_f64());
+    if !quiet {
+        eprintln!("wrote {} files into {} in {:.1} s", files.len(), args.output.display(), start.elapsed().as_secs_f64());
+    }
     Ok(())
 }

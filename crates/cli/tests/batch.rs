@@ -1,0 +1,138 @@
+//! `matany batch`: resumable, shardable runs over many items; a killed run loses nothing and
+//! repeats nothing; a corrupt item fails alone.
+#![allow(clippy::unwrap_used, clippy::print_stderr, missing_docs)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::time::{Duration, Instant};
+
+fn matany(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_matany")).args(args).output().unwrap()
+}
+
+fn text(o: &Output) -> String {
+    format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+}
+
+/// Quick paint settings for every item.
+const FAST: [&str; 9] = ["--", "--views", "0:0,180:0", "--steps", "1", "--uv-size", "64", "--refine-size", "0"];
+
+fn octahedron(path: &Path) {
+    std::fs::write(path, "v 1 0 0\nv -1 0 0\nv 0 1 0\nv 0 -1 0\nv 0 0 1\nv 0 0 -1\nf 1 3 5\nf 3 2 5\nf 2 4 5\nf 4 1 5\nf 3 1 6\nf 2 3 6\nf 4 2 6\nf 1 4 6\n").unwrap();
+}
+
+fn status(out: &Path, id: &str) -> Option<serde_json::Value> {
+    serde_json::from_str(&std::fs::read_to_string(out.join(".matany-batch").join(format!("{id}.json"))).ok()?).ok()
+}
+
+fn leftovers(out: &Path) -> Vec<String> {
+    std::fs::read_dir(out).unwrap().flatten().map(|e| e.file_name().to_string_lossy().to_string()).filter(|n| n.contains("partial")).collect()
+}
+
+#[test]
+fn a_folder_batch_records_each_item_skips_done_ones_and_a_corrupt_item_fails_alone() {
+    let d = tempfile::tempdir().unwrap();
+    let input = d.path().join("meshes");
+    std::fs::create_dir(&input).unwrap();
+    octahedron(&input.join("octa.obj"));
+    assert!(matany(&["example", "barrel", input.join("barrel.obj").to_str().unwrap()]).status.success());
+    std::fs::write(input.join("broken.obj"), "v 1 2\nf 1 2 3\n").unwrap();
+    let out = d.path().join("out");
+    let mut args = vec!["batch", input.to_str().unwrap(), "-o", out.to_str().unwrap()];
+    args.extend(FAST);
+    let o = matany(&args);
+    assert_eq!(o.status.code(), Some(1), "a failed item makes the batch fail: {}", text(&o));
+    for id in ["octa", "barrel"] {
+        assert_eq!(status(&out, id).unwrap()["state"], "done", "{}", text(&o));
+        assert!(out.join(id).join("model.glb").is_file());
+    }
+    let broken = status(&out, "broken").unwrap();
+    assert_eq!(broken["state"], "failed");
+    assert!(broken["error"].as_str().unwrap().contains("broken.obj"), "{broken}");
+    assert!(!out.join("broken").exists());
+    assert!(leftovers(&out).is_empty(), "{:?}", leftovers(&out));
+    // Re-run: nothing done is repeated, the failure is not retried…
+    let stamp = std::fs::metadata(out.join("octa/model.glb")).unwrap().modified().unwrap();
+    let o = matany(&args);
+    assert!(text(&o).contains("2 done already, 1 failed before (--retry-failed), 0 to run"), "{}", text(&o));
+    assert_eq!(std::fs::metadata(out.join("octa/model.glb")).unwrap().modified().unwrap(), stamp);
+    // …unless asked.
+    let mut retry = args.clone();
+    retry.insert(4, "--retry-failed");
+    let o = matany(&retry);
+    assert!(text(&o).contains("1 to run") && text(&o).contains("broken: failed"), "{}", text(&o));
+}
+
+fn manifest(dir: &Path, n: usize) -> PathBuf {
+    let mesh = dir.join("octa.obj");
+    octahedron(&mesh);
+    let lines: Vec<String> = (0..n).map(|i| format!("{{\"id\": \"item-{i}\", \"mesh\": \"octa.obj\", \"prompt\": \"a gold object\"}}")).collect();
+    let p = dir.join("manifest.jsonl");
+    std::fs::write(&p, lines.join("\n")).unwrap();
+    p
+}
+
+#[test]
+fn shards_run_in_parallel_cover_the_manifest_exactly_once() {
+    let d = tempfile::tempdir().unwrap();
+    let m = manifest(d.path(), 5);
+    let out = d.path().join("out");
+    let spawn = |shard: &str, env: &[(&str, &str)]| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_matany"));
+        c.args(["batch", m.to_str().unwrap(), "-o", out.to_str().unwrap(), "--shard", shard]).args(FAST);
+        for (k, v) in env {
+            c.env(k, v);
+        }
+        c.spawn().unwrap()
+    };
+    // Shard 0 by flag, shard 1 as a Slurm array task would see it.
+    let a = spawn("0/2", &[]);
+    let b = spawn("auto", &[("SLURM_ARRAY_TASK_ID", "1"), ("SLURM_ARRAY_TASK_COUNT", "2")]);
+    for mut c in [a, b] {
+        assert!(c.wait().unwrap().success());
+    }
+    let s0: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary-0-of-2.json")).unwrap()).unwrap();
+    let s1: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary-1-of-2.json")).unwrap()).unwrap();
+    assert_eq!((s0["ran"].as_u64(), s1["ran"].as_u64()), (Some(3), Some(2)));
+    for i in 0..5 {
+        assert_eq!(status(&out, &format!("item-{i}")).unwrap()["state"], "done");
+    }
+    // A Kubernetes Indexed Job must say how many completions there are.
+    let o = Command::new(env!("CARGO_BIN_EXE_matany")).args(["batch", m.to_str().unwrap(), "-o", out.to_str().unwrap()]).env("JOB_COMPLETION_INDEX", "0").output().unwrap();
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("--shards"));
+    // Bad manifests are refused with the line named.
+    std::fs::write(d.path().join("bad.jsonl"), "{\"id\": \"a\", \"mesh\": \"octa.obj\"}\n{\"id\": \"../x\", \"mesh\": \"octa.obj\"}\n").unwrap();
+    let o = matany(&["batch", d.path().join("bad.jsonl").to_str().unwrap(), "-o", d.path().join("o2").to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o).contains("bad.jsonl:2"), "{}", text(&o));
+}
+
+#[test]
+fn a_batch_killed_mid_item_finishes_every_item_exactly_once_when_rerun() {
+    let d = tempfile::tempdir().unwrap();
+    let m = manifest(d.path(), 3);
+    let out = d.path().join("out");
+    let args = ["batch", m.to_str().unwrap(), "-o", out.to_str().unwrap(), "--", "--views", "0:0,90:0,180:0,270:0", "--steps", "4", "--uv-size", "128", "--refine-size", "32"];
+    let mut child = Command::new(env!("CARGO_BIN_EXE_matany")).args(args).spawn().unwrap();
+    // Kill it while the second item runs.
+    let t0 = Instant::now();
+    while status(&out, "item-0").is_none() {
+        assert!(t0.elapsed() < Duration::from_secs(300), "the first item never finished");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    assert!(status(&out, "item-2").is_none(), "the kill came too late to interrupt the run");
+    let first = status(&out, "item-0").unwrap()["seconds"].clone();
+    let o = matany(&args);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("1 done already"), "the finished item is not repeated: {}", text(&o));
+    assert_eq!(status(&out, "item-0").unwrap()["seconds"], first);
+    for i in 0..3 {
+        assert_eq!(status(&out, &format!("item-{i}")).unwrap()["state"], "done");
+        assert!(out.join(format!("item-{i}/report.json")).is_file());
+    }
+    assert!(leftovers(&out).is_empty(), "{:?}", leftovers(&out));
+}

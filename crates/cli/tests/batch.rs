@@ -136,3 +136,80 @@ fn a_batch_killed_mid_item_finishes_every_item_exactly_once_when_rerun() {
     }
     assert!(leftovers(&out).is_empty(), "{:?}", leftovers(&out));
 }
+
+/// A PNG whose header claims 100000 × 100000 pixels (40 GB decoded) in a few bytes.
+fn png_bomb() -> Vec<u8> {
+    fn crc(data: &[u8]) -> u32 {
+        let mut c = 0xFFFF_FFFFu32;
+        for &b in data {
+            c ^= b as u32;
+            for _ in 0..8 {
+                c = if c & 1 != 0 { 0xEDB8_8320 ^ (c >> 1) } else { c >> 1 };
+            }
+        }
+        !c
+    }
+    let mut ihdr = b"IHDR".to_vec();
+    ihdr.extend(100_000u32.to_be_bytes());
+    ihdr.extend(100_000u32.to_be_bytes());
+    ihdr.extend([8, 2, 0, 0, 0]);
+    let mut png = b"\x89PNG\r\n\x1a\n".to_vec();
+    png.extend(13u32.to_be_bytes());
+    png.extend(&ihdr);
+    png.extend(crc(&ihdr).to_be_bytes());
+    png
+}
+
+fn gltf_with(dir: &Path, name: &str, extra: &str) -> PathBuf {
+    let p = dir.join(name);
+    let positions = "AAAAAAAAAAAAAAAAAACAPwAAAAAAAAAAAAAAAAAAgD8AAAAA"; // (0,0,0) (1,0,0) (0,1,0)
+    std::fs::write(&p, format!(
+        r#"{{"asset":{{"version":"2.0"}},"scene":0,"scenes":[{{"nodes":[0]}}],{extra},"meshes":[{{"primitives":[{{"attributes":{{"POSITION":0}}}}]}}],"buffers":[{{"byteLength":36,"uri":"data:application/octet-stream;base64,{positions}"}}],"bufferViews":[{{"buffer":0,"byteLength":36}}],"accessors":[{{"bufferView":0,"componentType":5126,"count":3,"type":"VEC3","min":[0,0,0],"max":[1,1,0]}}]}}"#
+    )).unwrap();
+    p
+}
+
+#[test]
+fn a_generated_bad_input_corpus_gets_exit_2_a_message_naming_the_file_and_no_output() {
+    use std::os::unix::ffi::OsStrExt;
+    let d = tempfile::tempdir().unwrap();
+    let dir = d.path().join("corpus");
+    std::fs::create_dir(&dir).unwrap();
+    let w = |name: &str, bytes: &[u8]| {
+        let p = dir.join(name);
+        std::fs::write(&p, bytes).unwrap();
+        p
+    };
+    let mut glb = std::fs::read(Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/seeds/glb/octa.glb")).unwrap();
+    glb.truncate(glb.len() / 2);
+    w("bomb.png", &png_bomb());
+    let corpus: Vec<PathBuf> = vec![
+        w("truncated.glb", &glb),
+        w("truncated.ply", b"ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n\0\0"),
+        w("absurd.ply", b"ply\nformat ascii 1.0\nelement vertex 99999999999\nproperty float x\nproperty float y\nproperty float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n"),
+        w("nan.obj", b"v 0 0 0\nv 1 0 0\nv nan 1 0\nf 1 2 3\n"),
+        w("zero-area.obj", b"v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n"),
+        w("no-triangles.obj", b"v 0 0 0\nv 1 0 0\n"),
+        w("empty.gltf", b""),
+        gltf_with(&dir, "cycle.gltf", r#""nodes":[{"mesh":0,"children":[1]},{"children":[0]}]"#),
+        w("dotdot.gltf", br#"{"asset":{"version":"2.0"},"buffers":[{"byteLength":4,"uri":"../secret.bin"}]}"#),
+        w("absolute.gltf", br#"{"asset":{"version":"2.0"},"buffers":[{"byteLength":4,"uri":"/etc/passwd"}]}"#),
+        w("http.gltf", br#"{"asset":{"version":"2.0"},"buffers":[{"byteLength":4,"uri":"http://example.com/x.bin"}]}"#),
+        w("bomb.obj", b"mtllib bomb.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nusemtl m\nf 1/1 2/2 3/3\n"),
+        w("no-extension", b"not a mesh"),
+    ];
+    std::fs::write(dir.join("bomb.mtl"), "newmtl m\nmap_Kd bomb.png\n").unwrap();
+    let non_utf8 = dir.join(std::ffi::OsStr::from_bytes(b"caf\xe9.obj"));
+    std::fs::write(&non_utf8, b"v 0 0 0\nv 1 0 0\nf 1 2 3\n").unwrap();
+    let out = d.path().join("out");
+    for input in corpus.iter().chain([&non_utf8]) {
+        let o = Command::new(env!("CARGO_BIN_EXE_matany")).arg("paint").arg(input).arg("-o").arg(&out).args(["--views", "0:0", "--steps", "1", "--uv-size", "64", "--refine-size", "0"]).output().unwrap();
+        let name = input.file_name().unwrap().to_string_lossy().to_string();
+        assert_eq!(o.status.code(), Some(2), "{name}: {}", text(&o));
+        let stem: String = name.chars().take(3).collect();
+        assert!(text(&o).contains(&stem), "{name}: the message names the file: {}", text(&o));
+        assert!(!out.exists(), "{name}: wrote output");
+        let strays: Vec<String> = std::fs::read_dir(d.path()).unwrap().flatten().map(|e| e.file_name().to_string_lossy().to_string()).filter(|n| n != "corpus").collect();
+        assert!(strays.is_empty(), "{name}: left {strays:?}");
+    }
+}

@@ -181,6 +181,18 @@ pub fn paint(
     if options.views.is_empty() {
         return Err(PipelineError::Invalid("no views to paint from".into()));
     }
+    // A mesh without area has no surface to give materials (and no UV atlas to hold them).
+    let area: f64 = (0..mesh.triangle_count())
+        .map(|t| {
+            let [a, b, c] = mesh.corners(t);
+            let (u, v) = ([b[0] - a[0], b[1] - a[1], b[2] - a[2]], [c[0] - a[0], c[1] - a[1], c[2] - a[2]]);
+            let n = [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]];
+            0.5 * ((n[0] * n[0] + n[1] * n[1] + n[2] * n[2]) as f64).sqrt()
+        })
+        .sum();
+    if !(area > 1e-12) {
+        return Err(PipelineError::Invalid(format!("the mesh has no surface to paint: its {} triangles all have zero area", mesh.triangle_count())));
+    }
     let mut timings = Vec::new();
     let mut clock = Instant::now();
     let mut lap = |name: &str, timings: &mut Vec<(String, f64)>| {

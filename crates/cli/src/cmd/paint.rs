@@ -276,7 +276,10 @@ pub fn run_with(args: Args, stop: Arc<AtomicBool>, quiet: bool) -> Result<()> {
         ..PaintOptions::default()
     };
     let mut bars = Bars { bar: None, stop: stop.clone(), quiet };
-    let painted = paint(&mesh, estimator.as_ref(), refiner.as_deref(), &options, &mut bars).map_err(pipeline_error)?;
+    let painted = paint(&mesh, estimator.as_ref(), refiner.as_deref(), &options, &mut bars).map_err(|e| match e {
+        PipelineError::Invalid(m) => anyhow::Error::new(BadInput(format!("{}: {m}", args.mesh.display()))),
+        other => pipeline_error(other),
+    })?;
     if !quiet {
         eprintln!("input kind: {} — {}", painted.detection.kind.name(), painted.detection.reason);
         if let Some(r) = &painted.unwrapped {

@@ -381,10 +381,10 @@ pub fn run(args: Args) -> Result<()> {
                             status.error = Some(format!("memory guard: resident memory passed {} MiB", args.max_memory_mib));
                         }
                         // Interrupted by Ctrl-C: no status, so the next run does it again.
-                        if !stop_all.load(Ordering::Relaxed) {
-                            if let Err(e) = write_status(&args.output, &item.id, &status) {
-                                eprintln!("{}: could not record its status: {e:#}", item.id);
-                            }
+                        if !stop_all.load(Ordering::Relaxed)
+                            && let Err(e) = write_status(&args.output, &item.id, &status)
+                        {
+                            eprintln!("{}: could not record its status: {e:#}", item.id);
                         }
                         let n = finished.fetch_add(1, Ordering::Relaxed) + 1;
                         match &status.error {

@@ -418,9 +418,31 @@ impl Loader<'_> {
     }
 }
 
+/// gltf-json 1.4's validator reads `accessors[POSITION]` unchecked; check those indices
+/// first so the error names the JSON path.
+fn precheck_positions(path: &Path, bytes: &[u8]) -> Result<()> {
+    let Ok(Gltf { document, .. }) = Gltf::from_slice_without_validation(bytes) else { return Ok(()) };
+    let root = document.as_json();
+    for (m, mesh) in root.meshes.iter().enumerate() {
+        for (p, prim) in mesh.primitives.iter().enumerate() {
+            if let Some(a) = prim.attributes.get(&gltf::json::validation::Checked::Valid(gltf::Semantic::Positions)) {
+                if a.value() >= root.accessors.len() {
+                    return Err(MeshError::invalid(path, json_loc(format!("meshes[{m}].primitives[{p}].attributes.POSITION")), format!("accessor {} does not exist ({} accessors)", a.value(), root.accessors.len())));
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
 pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> Result<Mesh> {
     let bytes = super::read_file(path, limits)?;
-    let Gltf { document: doc, blob } = Gltf::from_slice(&bytes).map_err(|e| validation_error(path, e))?;
+    precheck_positions(path, &bytes)?;
+    // The crate's validator indexes some references before checking them (found by fuzzing):
+    // a panic in it is a malformed file, not a crash.
+    let parsed = std::panic::catch_unwind(|| Gltf::from_slice(&bytes))
+        .map_err(|_| MeshError::invalid(path, Location::File, "malformed glTF: a reference points outside its array"))?;
+    let Gltf { document: doc, blob } = parsed.map_err(|e| validation_error(path, e))?;
     drop(bytes);
 
     for ext in doc.extensions_used() {

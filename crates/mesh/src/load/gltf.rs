@@ -425,10 +425,10 @@ fn precheck_positions(path: &Path, bytes: &[u8]) -> Result<()> {
     let root = document.as_json();
     for (m, mesh) in root.meshes.iter().enumerate() {
         for (p, prim) in mesh.primitives.iter().enumerate() {
-            if let Some(a) = prim.attributes.get(&gltf::json::validation::Checked::Valid(gltf::Semantic::Positions)) {
-                if a.value() >= root.accessors.len() {
-                    return Err(MeshError::invalid(path, json_loc(format!("meshes[{m}].primitives[{p}].attributes.POSITION")), format!("accessor {} does not exist ({} accessors)", a.value(), root.accessors.len())));
-                }
+            if let Some(a) = prim.attributes.get(&gltf::json::validation::Checked::Valid(gltf::Semantic::Positions))
+                && a.value() >= root.accessors.len()
+            {
+                return Err(MeshError::invalid(path, json_loc(format!("meshes[{m}].primitives[{p}].attributes.POSITION")), format!("accessor {} does not exist ({} accessors)", a.value(), root.accessors.len())));
             }
         }
     }

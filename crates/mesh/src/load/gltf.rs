@@ -298,8 +298,15 @@ impl Loader<'_> {
             check_accessor(&accessor, &self.buffers)
                 .map_err(|m| MeshError::invalid(self.path, json_loc(format!("{loc}.attributes.{}", semantic.to_string())), m))?;
         }
+        for (semantic, accessor) in prim.attributes() {
+            allowed_layout(&semantic, &accessor).map_err(|m| MeshError::invalid(self.path, json_loc(format!("{loc}.attributes.{}", semantic.to_string())), m))?;
+        }
         if let Some(acc) = prim.indices() {
             check_accessor(&acc, &self.buffers).map_err(|m| MeshError::invalid(self.path, json_loc(format!("{loc}.indices")), m))?;
+            use gltf::accessor::{DataType as D, Dimensions};
+            if !matches!(acc.data_type(), D::U8 | D::U16 | D::U32) || acc.dimensions() != Dimensions::Scalar {
+                return Err(MeshError::invalid(self.path, json_loc(format!("{loc}.indices")), format!("indices must be unsigned scalars, not {:?} {:?}", acc.data_type(), acc.dimensions())));
+            }
         }
         let buffers = &self.buffers;
         let reader = prim.reader(|b| buffers.get(b.index()).map(Vec::as_slice));
@@ -416,6 +423,24 @@ impl Loader<'_> {
         m.material_ids.extend(std::iter::repeat_n(material, tris.len()));
         Ok(())
     }
+}
+
+/// The component types and shapes glTF 2.0 allows for each vertex attribute (§3.7.2.1). The
+/// gltf crate's readers treat anything else as unreachable (found by fuzzing), so it is
+/// refused here first.
+fn allowed_layout(semantic: &gltf::Semantic, acc: &gltf::Accessor<'_>) -> std::result::Result<(), String> {
+    use gltf::Semantic as S;
+    use gltf::accessor::{DataType as D, Dimensions as N};
+    let (t, n) = (acc.data_type(), acc.dimensions());
+    let ok = match semantic {
+        S::Positions | S::Normals => t == D::F32 && n == N::Vec3,
+        S::Tangents => t == D::F32 && n == N::Vec4,
+        S::TexCoords(_) => matches!(t, D::F32 | D::U8 | D::U16) && n == N::Vec2,
+        S::Colors(_) => matches!(t, D::F32 | D::U8 | D::U16) && matches!(n, N::Vec3 | N::Vec4),
+        S::Joints(_) => matches!(t, D::U8 | D::U16) && n == N::Vec4,
+        S::Weights(_) => matches!(t, D::F32 | D::U8 | D::U16) && n == N::Vec4,
+    };
+    if ok { Ok(()) } else { Err(format!("{t:?} {n:?} is not a layout glTF allows for this attribute")) }
 }
 
 /// gltf-json 1.4's validator reads `accessors[POSITION]` unchecked; check those indices

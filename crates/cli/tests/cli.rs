@@ -269,3 +269,28 @@ fn paint_runs_the_released_pipeline_layout_from_diffusers_folders() {
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     assert!(text(&o).contains("an estimator takes 21"), "{}", text(&o));
 }
+
+#[test]
+fn dataset_then_eval_reports_every_map_for_the_model_and_both_baselines() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    let o = matany(&["dataset", "-o", data.to_str().unwrap(), "--objects", "2", "--seed", "3", "--view-size", "32", "--uv-size", "32"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let json = d.path().join("eval.json");
+    let o = matany(&["eval", "--data", data.to_str().unwrap(), "--views", "4", "--steps", "1", "--refine-steps", "1", "--json", json.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    let rows = v["rows"].as_array().unwrap();
+    for space in ["image", "uv"] {
+        for method in ["matany", "train-mean", "input-as-albedo"] {
+            let row = rows.iter().find(|r| r["space"] == space && r["split"] == "all" && r["method"] == method).unwrap_or_else(|| panic!("no {space}/{method} row: {v}"));
+            let rmse = row["rmse"].as_array().unwrap();
+            assert_eq!(rmse.len(), 4);
+            assert!(rmse.iter().all(|x| x.as_f64().is_some_and(|x| (0.0..=1.0).contains(&x))), "{row}");
+        }
+    }
+    // Light-less views show the albedo itself: taking the input as albedo is exact there.
+    if let Some(r) = rows.iter().find(|r| r["space"] == "image" && r["split"] == "light-less" && r["method"] == "input-as-albedo") {
+        assert!(r["rmse"][0].as_f64().unwrap() < 1e-6, "{r}");
+    }
+}

@@ -213,3 +213,21 @@ fn a_generated_bad_input_corpus_gets_exit_2_a_message_naming_the_file_and_no_out
         assert!(strays.is_empty(), "{name}: left {strays:?}");
     }
 }
+
+#[test]
+fn dataset_batches_write_one_dataset_per_item() {
+    let d = tempfile::tempdir().unwrap();
+    let m = d.path().join("shards.jsonl");
+    std::fs::write(&m, "{\"id\": \"s1\", \"args\": [\"--objects\", \"1\", \"--seed\", \"1\", \"--view-size\", \"16\", \"--uv-size\", \"16\"]}\n{\"id\": \"s2\", \"args\": [\"--objects\", \"1\", \"--seed\", \"2\", \"--view-size\", \"16\", \"--uv-size\", \"16\"]}\n").unwrap();
+    let out = d.path().join("out");
+    let o = matany(&["batch", m.to_str().unwrap(), "-o", out.to_str().unwrap(), "--job", "dataset", "--jobs", "2"]);
+    assert!(o.status.success(), "{}", text(&o));
+    for id in ["s1", "s2"] {
+        assert_eq!(status(&out, id).unwrap()["state"], "done");
+        let meta: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join(id).join("dataset.json")).unwrap()).unwrap();
+        assert_eq!(meta["seed"], if id == "s1" { 1 } else { 2 });
+    }
+    // A folder of meshes is a paint batch only.
+    let o = matany(&["batch", d.path().to_str().unwrap(), "-o", out.to_str().unwrap(), "--job", "dataset"]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+}

@@ -105,8 +105,10 @@ pub(crate) fn maps_from(x0: &Tensor) -> Result<MaterialMaps, PipelineError> {
     Ok(MaterialMaps { albedo: map(0), rm, bump: map(6) })
 }
 
-fn noise(rng: &mut Rng, w: usize, h: usize, device: &Device) -> Result<Tensor, PipelineError> {
-    Tensor::from_vec((0..9 * w * h).map(|_| rng.normal()).collect::<Vec<f32>>(), (1, 9, h, w), device).map_err(ml)
+/// Standard normal noise of `shape` from the caller's generator.
+pub(crate) fn noise(rng: &mut Rng, shape: (usize, usize, usize, usize), device: &Device) -> Result<Tensor, PipelineError> {
+    let n = shape.0 * shape.1 * shape.2 * shape.3;
+    Tensor::from_vec((0..n).map(|_| rng.normal()).collect::<Vec<f32>>(), shape, device).map_err(ml)
 }
 
 /// The compact estimator: pixel space, (image, normal, confidence) conditioning, word prompts.
@@ -144,7 +146,7 @@ impl MaterialEstimator for CompactEstimator {
             Some((maps, mask)) => Some((signed_planes(&maps.as_array(), d)?, Tensor::from_vec(mask.to_vec(), (1, 1, h, w), d).map_err(ml)?)),
             None => None,
         };
-        let x0 = self.model.sample(&cond, &context, &noise(rng, w, h, d)?, steps, known.as_ref().map(|(a, b)| (a, b))).map_err(ml)?;
+        let x0 = self.model.sample(&cond, &context, &noise(rng, (1, 9, h, w), d)?, steps, known.as_ref().map(|(a, b)| (a, b))).map_err(ml)?;
         maps_from(&x0)
     }
 }
@@ -176,7 +178,7 @@ impl UvRefiner for CompactRefiner {
         let d = &self.device;
         let cond = signed_planes(&[ccm, &coarse.albedo, &coarse.rm, &coarse.bump], d)?;
         let context = self.model.encode_prompts(&[""], d).map_err(ml)?;
-        let x0 = self.model.sample(&cond, &context, &noise(rng, w, h, d)?, steps, None).map_err(ml)?;
+        let x0 = self.model.sample(&cond, &context, &noise(rng, (1, 9, h, w), d)?, steps, None).map_err(ml)?;
         maps_from(&x0)
     }
 }

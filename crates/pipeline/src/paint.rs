@@ -185,8 +185,7 @@ pub fn paint(
     let area: f64 = (0..mesh.triangle_count())
         .map(|t| {
             let [a, b, c] = mesh.corners(t);
-            let (u, v) = ([b[0] - a[0], b[1] - a[1], b[2] - a[2]], [c[0] - a[0], c[1] - a[1], c[2] - a[2]]);
-            let n = [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]];
+            let n = matany_mesh::normals::area_weighted_face_normal(a, b, c);
             0.5 * ((n[0] * n[0] + n[1] * n[1] + n[2] * n[2]) as f64).sqrt()
         })
         .sum();

@@ -12,7 +12,7 @@ use matany_models::scheduler::{Ddim, Ddpm};
 use matany_render::Image;
 
 use crate::PipelineError;
-use crate::model::{MaterialEstimator, MaterialMaps, UvRefiner, ViewCondition, maps_from, ml, signed_planes};
+use crate::model::{MaterialEstimator, MaterialMaps, UvRefiner, ViewCondition, maps_from, ml, noise, signed_planes};
 
 /// A loaded pipeline folder and what every call shares.
 struct Latent {
@@ -68,16 +68,11 @@ impl Latent {
         Tensor::from_vec(v, (1, 1, lh, lw), &self.device).map_err(ml)
     }
 
-    fn noise(&self, rng: &mut Rng, shape: (usize, usize, usize, usize)) -> Result<Tensor, PipelineError> {
-        let n = shape.0 * shape.1 * shape.2 * shape.3;
-        Tensor::from_vec((0..n).map(|_| rng.normal()).collect::<Vec<f32>>(), shape, &self.device).map_err(ml)
-    }
-
     /// The reference's sampling loop: DDPM with optional x₀ blending (DDIM when the
     /// folder's scheduler is not DDPM-compatible), `cond` appended at every step.
     fn sample(&self, cond: &Tensor, steps: usize, blend: Option<(&Tensor, &Tensor)>, rng: &mut Rng) -> Result<Tensor, PipelineError> {
         let (_, _, h, w) = cond.dims4().map_err(ml)?;
-        let mut x = self.noise(rng, (1, 12, h, w))?;
+        let mut x = noise(rng, (1, 12, h, w), &self.device)?;
         let scheduler = &self.model.scheduler;
         let step = |x: &Tensor, t: usize, rng: &mut Rng, ddpm: Option<&Ddpm>, ddim: Option<&Ddim>| -> Result<Tensor, PipelineError> {
             let input = Tensor::cat(&[x, cond], 1).map_err(ml)?;
@@ -85,7 +80,7 @@ impl Latent {
             let out = self.model.unet.forward(&input, &tt, &self.context).map_err(ml)?;
             match (ddpm, ddim) {
                 (Some(s), _) => {
-                    let z = self.noise(rng, (1, 12, h, w))?;
+                    let z = noise(rng, (1, 12, h, w), &self.device)?;
                     s.step(&out, t, x, Some(&z), blend).map_err(ml)
                 }
                 (_, Some(s)) => s.step(&out, t, x).map_err(ml),

@@ -489,11 +489,16 @@ fn plane1(data: &[Vec<u8>], size: u32) -> Result<Tensor, candle_core::Error> {
 
 /// Shard file names in a dataset folder, in order.
 pub fn shard_paths(dir: &Path) -> Result<Vec<PathBuf>, DatasetError> {
+    shards_named(dir, "views-")
+}
+
+/// The `PREFIX*.safetensors` shards of a dataset folder, sorted.
+pub fn shards_named(dir: &Path, prefix: &str) -> Result<Vec<PathBuf>, DatasetError> {
     let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
         .map_err(|source| DatasetError::Io { path: dir.to_path_buf(), source })?
         .flatten()
         .map(|e| e.path())
-        .filter(|p| p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with("views-") && n.ends_with(".safetensors")))
+        .filter(|p| p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with(prefix) && n.ends_with(".safetensors")))
         .collect();
     v.sort();
     Ok(v)

@@ -12,6 +12,7 @@ use matany_mesh::rng::Rng;
 use matany_models::compact::CompactModel;
 
 use crate::dataset::{DatasetError, InputKind};
+use crate::train::to_signed;
 
 /// The maps compared, in report order.
 pub const MAPS: [&str; 4] = ["albedo", "roughness", "metallic", "bump"];
@@ -84,13 +85,7 @@ fn io(path: &Path) -> impl Fn(std::io::Error) -> DatasetError + '_ {
 }
 
 fn shards(dir: &Path, prefix: &str) -> Result<Vec<PathBuf>, DatasetError> {
-    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
-        .map_err(io(dir))?
-        .flatten()
-        .map(|e| e.path())
-        .filter(|p| p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with(prefix) && n.ends_with(".safetensors")))
-        .collect();
-    files.sort();
+    let files = crate::dataset::shards_named(dir, prefix)?;
     if files.is_empty() {
         return Err(DatasetError::Invalid(format!("{}: no {prefix}*.safetensors shards (write them with `matany dataset`)", dir.display())));
     }
@@ -177,10 +172,6 @@ fn prediction_planes(x0: &Tensor) -> Result<Vec<Vec<Vec<f32>>>, DatasetError> {
     let (b, c, h, w) = x0.dims4()?;
     let v: Vec<f32> = x0.affine(0.5, 0.5)?.clamp(0.0, 1.0)?.flatten_all()?.to_vec1()?;
     Ok((0..b).map(|i| (0..c).map(|k| v[(i * c + k) * h * w..(i * c + k + 1) * h * w].to_vec()).collect()).collect())
-}
-
-fn to_signed(t: &Tensor) -> candle_core::Result<Tensor> {
-    t.to_dtype(DType::F32)?.affine(2.0 / 255.0, -1.0)
 }
 
 /// Accumulators keyed by (split, method).

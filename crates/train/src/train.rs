@@ -80,7 +80,8 @@ fn u8_to_unit(t: &Tensor) -> candle_core::Result<Tensor> {
     t.to_dtype(DType::F32)? / 255.0
 }
 
-fn to_signed(t: &Tensor) -> candle_core::Result<Tensor> {
+/// u8 planes → [−1, 1].
+pub(crate) fn to_signed(t: &Tensor) -> candle_core::Result<Tensor> {
     t.to_dtype(DType::F32)?.affine(2.0 / 255.0, -1.0)
 }
 
@@ -90,13 +91,7 @@ fn load_examples(role: Role, data: &Path) -> Result<Examples, DatasetError> {
         Role::Estimator => "views-",
         Role::Refiner => "uv-",
     };
-    let mut files: Vec<PathBuf> = std::fs::read_dir(data)
-        .map_err(|source| DatasetError::Io { path: data.to_path_buf(), source })?
-        .flatten()
-        .map(|e| e.path())
-        .filter(|p| p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with(prefix) && n.ends_with(".safetensors")))
-        .collect();
-    files.sort();
+    let files = crate::dataset::shards_named(data, prefix)?;
     if files.is_empty() {
         return Err(DatasetError::Invalid(format!("{}: no {prefix}*.safetensors shards (run `matany dataset` first)", data.display())));
     }

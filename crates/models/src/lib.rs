@@ -20,5 +20,5 @@ pub mod weights;
 pub use error::{ModelsError, Result};
 pub use clip::ClipTextModel;
 pub use controlnet::{ControlNet, ControlResiduals};
-pub use unet::{Head, InputLayout, TripleHeadUNet};
+pub use unet::{ConditionUNet, Head, InputLayout, TripleHeadUNet};
 pub use vae::Vae;

@@ -1,5 +1,7 @@
 //! U-Nets.
 
+pub mod plain;
 pub mod triple_head;
 
+pub use plain::ConditionUNet;
 pub use triple_head::{Head, InputLayout, TripleHeadUNet};

@@ -123,6 +123,12 @@ impl ControlNet {
         crate::weights::load_checked(&weights, dtype, device, |vb| ControlNet::new(vb, &cfg))
     }
 
+    /// Stride-2 stages of the conditioning embedding: the condition image is 2^this times
+    /// the latent size.
+    pub fn downsampling_steps(&self) -> usize {
+        self.cond_blocks.len() / 2
+    }
+
     /// `sample` [B, 4, h, w], `timestep` [B] or [1], `context` [B, L, D], `cond` [B, 3, 8h, 8w]
     /// in [0, 1]; residuals are multiplied by `scale`.
     pub fn forward(&self, sample: &Tensor, timestep: &Tensor, context: &Tensor, cond: &Tensor, scale: f64) -> Result<ControlResiduals> {

@@ -6,12 +6,14 @@
 //! The models are traits ([`model::MaterialEstimator`], [`model::UvRefiner`]): the compact
 //! models compiled into the binary implement them, and so can the released weights.
 
+pub mod coarse;
 pub mod kind;
 pub mod model;
 pub mod output;
 pub mod paint;
 pub mod released;
 
+pub use coarse::{CoarseTexturer, CoarseView, DepthControlTexturer};
 pub use kind::{Detection, InputKind, detect};
 pub use model::{CompactEstimator, CompactRefiner, MaterialEstimator, MaterialMaps, UvRefiner, ViewCondition};
 pub use paint::{PaintOptions, Painted, paint};

@@ -13,6 +13,7 @@ use matany_texture::project::{project, sample_uv};
 use matany_texture::{BakeOptions, BakeView, MaskOptions, UvAtlas, bake, best_views, erode, fill_all_maps, region_masks};
 use rayon::prelude::*;
 
+use crate::coarse::{CoarseTexturer, CoarseView, view_prompt};
 use crate::kind::{Detection, InputKind, detect};
 use crate::model::{MaterialEstimator, MaterialMaps, UvRefiner, ViewCondition};
 use crate::{PipelineError, Progress};
@@ -170,11 +171,15 @@ fn resample(maps: &[&Image], known: &[bool], size: u32) -> Vec<Option<Vec<[f32; 
         .collect()
 }
 
-/// Paints `mesh` (normalized: centred, longest side 1).
+/// Paints `mesh` (normalized: centred, longest side 1). Texture-less meshes get a coarse
+/// texture view by view from `texturer` when one is given (the released weights' path) and are
+/// then estimated as generated-lighting inputs; without one the estimator's own prompt mode
+/// paints them from clay shading.
 pub fn paint(
     mesh: &Mesh,
     estimator: &dyn MaterialEstimator,
     refiner: Option<&dyn UvRefiner>,
+    texturer: Option<&dyn CoarseTexturer>,
     options: &PaintOptions,
     progress: &mut dyn Progress,
 ) -> Result<Painted, PipelineError> {
@@ -226,9 +231,8 @@ pub fn paint(
     let size = estimator.view_size();
     let cameras: Vec<Camera> = options.views.iter().map(|v| Camera::orbit(v.azim, v.elev, REFERENCE_DISTANCE, reference_fov())).collect();
     progress.stage("render views", cameras.len());
-    let inputs: Vec<ViewInputs> = cameras.iter().map(|c| view_inputs(&mesh, &materials, c, size, kind)).collect();
-    let gbuffers: Vec<&GBuffer> = inputs.iter().map(|v| &v.g).collect();
-    let best = best_views(&state_atlas, &gbuffers, 2.5);
+    let mut inputs: Vec<ViewInputs> = cameras.iter().map(|c| view_inputs(&mesh, &materials, c, size, kind)).collect();
+    let best = best_views(&state_atlas, &inputs.iter().map(|v| &v.g).collect::<Vec<&GBuffer>>(), 2.5);
     lap("render views", &mut timings);
     cancelled(progress)?;
 
@@ -240,10 +244,31 @@ pub fn paint(
     let mut known_uv = vec![false; (state_size * state_size) as usize];
     let mut reports = Vec::new();
     let erosion = ((4 * size) as f32 / 768.0).round().max(1.0) as u32;
-    for (k, view) in inputs.iter().enumerate() {
+    let texturer = texturer.filter(|_| kind == InputKind::TextureLess);
+    // The coarse texture so far in UV space (texture-less meshes with a texturer).
+    let mut coarse_uv = Image::new(state_size, state_size, white);
+    for k in 0..inputs.len() {
         let t0 = Instant::now();
-        let n = view.g.len();
-        let (projected, known_px) = project(&state.as_array(), &known_uv, &view.g, white);
+        let n = inputs[k].g.len();
+        let (mut projected, known_px) = project(&[&state.albedo, &state.rm, &state.bump, &coarse_uv], &known_uv, &inputs[k].g, white);
+        if let Some(texturer) = texturer {
+            // Only pixels no earlier view textured are generated; the rest keep the coarse
+            // texture, eroded so new content overlaps their rim.
+            let keep: Vec<bool> = erode(&known_px, size, size, 3, erosion);
+            let keep: Vec<f32> = keep.iter().map(|&b| if b { 1.0 } else { 0.0 }).collect();
+            let known = projected.pop().unwrap_or_else(|| Image::new(size, size, white));
+            let prompt = view_prompt(&options.views[k], &options.prompt);
+            let cv = CoarseView { gbuffer: &inputs[k].g, known: &known, keep: &keep, prompt: &prompt };
+            let mut tex_rng = Rng::child(rng.next_u64(), 0xC0 + k as u64);
+            let generated = texturer.texture(&cv, options.steps, &mut tex_rng)?;
+            let view = &mut inputs[k];
+            for (i, p) in view.image.pixels.iter_mut().enumerate() {
+                let g = generated.pixels[i];
+                let m = view.mask[i];
+                *p = [0, 1, 2].map(|c| q8(g[c] * m + (1.0 - m))).into_iter().chain([1.0]).collect::<Vec<_>>().try_into().unwrap_or([1.0; 4]);
+            }
+        }
+        let view = &inputs[k];
         let regions = region_masks(&view.g, &known_px, &best, state_size, k as u16, &MaskOptions::default());
         let covered: Vec<bool> = view.mask.iter().map(|&m| m > 0.0).collect();
         // Keep (x₀-blend) the background and known pixels, eroded so new content overlaps
@@ -251,8 +276,10 @@ pub fn paint(
         let keep: Vec<bool> = (0..n).map(|i| !covered[i] || known_px[i]).collect();
         let keep = erode(&keep, size, size, 3, erosion);
         let keep_mask: Vec<f32> = keep.iter().map(|&b| if b { 1.0 } else { 0.0 }).collect();
+        // A coarse texture is generated content: it is read as generated lighting.
         let confidence: Vec<f32> = match kind {
             InputKind::Scanned => vec![1.0; n],
+            InputKind::TextureLess if texturer.is_some() => (0..n).map(|i| if covered[i] && !known_px[i] { 0.0 } else { 1.0 }).collect(),
             InputKind::Albedo | InputKind::TextureLess => vec![0.0; n],
             InputKind::Generated => (0..n).map(|i| if covered[i] && !known_px[i] { 0.0 } else { 1.0 }).collect(),
         };
@@ -262,12 +289,15 @@ pub fn paint(
         let maps = estimator.estimate(&cond, options.steps, &mut view_rng)?;
         outputs.push(maps);
         // Bake every view so far into the state: later views see all earlier materials.
-        let images: Vec<[&Image; 3]> = outputs.iter().map(|m| m.as_array()).collect();
+        // The coarse texture rides along as a fourth map when there is one.
+        let images: Vec<Vec<&Image>> = outputs.iter().zip(&inputs).map(|(m, v)| if texturer.is_some() { vec![&m.albedo, &m.rm, &m.bump, &v.image] } else { m.as_array().to_vec() }).collect();
         let bake_views: Vec<BakeView<'_>> = images.iter().zip(&inputs).map(|(im, v)| BakeView { gbuffer: &v.g, images: im }).collect();
-        let baked = bake(&state_atlas, &bake_views, &BakeOptions::materials());
+        let baked = bake(&state_atlas, &bake_views, &BakeOptions { exponents: vec![1.0, 1.0, 6.0, 1.0], ..BakeOptions::default() });
         known_uv = baked.known_mask();
         let mut it = baked.maps.into_iter();
-        state = MaterialMaps { albedo: it.next().unwrap_or_else(|| Image::new(1, 1, white)), rm: it.next().unwrap_or_else(|| Image::new(1, 1, white)), bump: it.next().unwrap_or_else(|| Image::new(1, 1, white)) };
+        let mut next = || it.next().unwrap_or_else(|| Image::new(state_size, state_size, white));
+        state = MaterialMaps { albedo: next(), rm: next(), bump: next() };
+        coarse_uv = next();
         let new_pixels = regions.new.iter().filter(|&&b| b).count();
         let known_pixels = (0..n).filter(|&i| covered[i] && known_px[i]).count();
         reports.push(ViewReport { azim: options.views[k].azim, elev: options.views[k].elev, new_pixels, known_pixels, seconds: t0.elapsed().as_secs_f64() });

@@ -41,7 +41,7 @@ fn a_gold_prompt_gives_a_more_metallic_barrel_than_a_wooden_one() {
     let run = |prompt: &str| {
         let views = [0.0, 90.0, 180.0, 270.0].map(|azim| matany_render::camera::View { azim, elev: 15.0 }).to_vec();
         let o = PaintOptions { prompt: prompt.into(), kind: Some(InputKind::TextureLess), views, uv_size: 256, refine_size: 64, ..PaintOptions::default() };
-        let p = paint(&barrel, &est, Some(&refiner), &o, &mut Silent).unwrap();
+        let p = paint(&barrel, &est, Some(&refiner), None, &o, &mut Silent).unwrap();
         mean_metallic(&p.rm, &UvAtlas::new(&p.mesh, 256))
     };
     let (gold, wooden) = (run("a gold barrel"), run("a wooden barrel"));
@@ -121,7 +121,7 @@ fn painting_a_scanned_style_texture_brings_the_albedo_closer_to_the_truth() {
     scan.material_ids = vec![0; scan.triangles.len()];
     let (est, refiner) = models();
     let o = PaintOptions { kind: Some(InputKind::Scanned), uv_size: size, ..PaintOptions::default() };
-    let painted = paint(&scan, &est, Some(&refiner), &o, &mut Silent).unwrap();
+    let painted = paint(&scan, &est, Some(&refiner), None, &o, &mut Silent).unwrap();
     let (t, s, p) = (albedo_views(&truth), albedo_views(&scan), albedo_views(&painted.mesh));
     let (lit_error, painted_error) = (albedo_rmse(&s, &t), albedo_rmse(&p, &t));
     assert!(painted_error < lit_error, "albedo RMSE vs the truth: painted {painted_error:.4}, lit input {lit_error:.4}");

@@ -87,7 +87,7 @@ fn painted_maps_reproduce_what_the_views_saw_and_known_regions_are_projected_bac
     let mesh = barrel();
     let echo = Echo::new(256);
     let six = [(0.0, 0.0), (90.0, 0.0), (270.0, 0.0), (0.0, 90.0), (180.0, 0.0), (0.0, -90.0)];
-    let painted = paint(&mesh, &echo, None, &options(InputKind::Albedo, &six), &mut matany_pipeline::Silent).unwrap();
+    let painted = paint(&mesh, &echo, None, None, &options(InputKind::Albedo, &six), &mut matany_pipeline::Silent).unwrap();
 
     // Every chart texel's roughness/metallic is its material's sRGB colour (R, G).
     let atlas = UvAtlas::new(&painted.mesh, 256);
@@ -130,7 +130,7 @@ fn confidence_follows_the_input_kind() {
     let views = [(0.0, 0.0), (60.0, 0.0)];
     let run = |kind| {
         let echo = Echo::new(64);
-        paint(&mesh, &echo, None, &options(kind, &views), &mut matany_pipeline::Silent).unwrap();
+        paint(&mesh, &echo, None, None, &options(kind, &views), &mut matany_pipeline::Silent).unwrap();
         echo.calls.into_inner()
     };
     // Real baked lighting is trusted everywhere.
@@ -150,10 +150,10 @@ fn same_seed_same_maps_and_no_views_is_an_error() {
     let mesh = barrel();
     let echo = Echo::new(64);
     let o = options(InputKind::Albedo, &[(0.0, 0.0), (180.0, 0.0)]);
-    let a = paint(&mesh, &echo, None, &o, &mut matany_pipeline::Silent).unwrap();
-    let b = paint(&mesh, &echo, None, &o, &mut matany_pipeline::Silent).unwrap();
+    let a = paint(&mesh, &echo, None, None, &o, &mut matany_pipeline::Silent).unwrap();
+    let b = paint(&mesh, &echo, None, None, &o, &mut matany_pipeline::Silent).unwrap();
     assert_eq!(a.albedo.pixels, b.albedo.pixels);
     assert_eq!(a.rm.pixels, b.rm.pixels);
     let none = PaintOptions { views: vec![], ..o };
-    assert!(matches!(paint(&mesh, &echo, None, &none, &mut matany_pipeline::Silent), Err(PipelineError::Invalid(_))));
+    assert!(matches!(paint(&mesh, &echo, None, None, &none, &mut matany_pipeline::Silent), Err(PipelineError::Invalid(_))));
 }

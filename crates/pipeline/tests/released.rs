@@ -7,8 +7,9 @@ use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, Tensor};
 use matany_mesh::rng::Rng;
-use matany_pipeline::{LatentEstimator, LatentRefiner, MaterialEstimator, MaterialMaps, UvRefiner, ViewCondition};
-use matany_render::Image;
+use matany_mesh::Mesh;
+use matany_pipeline::{CoarseTexturer, CoarseView, DepthControlTexturer, LatentEstimator, LatentRefiner, MaterialEstimator, MaterialMaps, UvRefiner, ViewCondition};
+use matany_render::{GBuffer, Image};
 
 fn fixtures() -> Option<PathBuf> {
     let dir = std::env::var_os("MATANY_FIXTURES")
@@ -25,13 +26,19 @@ fn fixtures() -> Option<PathBuf> {
 /// A diffusers folder around one of the tiny U-Nets: the tiny VAE and text encoder, a
 /// byte-level vocabulary with CLIP's special tokens, and the reference DDPM scheduler.
 pub fn pipeline_folder(fx: &Path, dir: &Path, unet: &str) -> PathBuf {
-    let root = dir.join(unet);
+    let scheduler = std::fs::read_to_string(fx.join("ddpm_x0_blend.scheduler_config.json")).unwrap();
+    folder_around(fx, &dir.join(unet), &fx.join(unet), &scheduler)
+}
+
+/// A diffusers folder at `root` around the U-Net folder `unet` with the tiny VAE and text
+/// encoder and the scheduler config `scheduler`.
+fn folder_around(fx: &Path, root: &Path, unet: &Path, scheduler: &str) -> PathBuf {
     std::fs::create_dir_all(root.join("tokenizer")).unwrap();
     std::fs::create_dir_all(root.join("scheduler")).unwrap();
-    for (name, src) in [("unet", unet), ("vae", "tiny_vae"), ("text_encoder", "tiny_text_encoder")] {
-        std::os::unix::fs::symlink(fx.join(src), root.join(name)).unwrap();
+    for (name, src) in [("unet", unet.to_path_buf()), ("vae", fx.join("tiny_vae")), ("text_encoder", fx.join("tiny_text_encoder"))] {
+        std::os::unix::fs::symlink(src, root.join(name)).unwrap();
     }
-    std::fs::copy(fx.join("ddpm_x0_blend.scheduler_config.json"), root.join("scheduler/scheduler_config.json")).unwrap();
+    std::fs::write(root.join("scheduler/scheduler_config.json"), scheduler).unwrap();
     std::fs::write(root.join("tokenizer/vocab.json"), r#"{"<|startoftext|>": 998, "<|endoftext|>": 999, "a</w>": 5}"#).unwrap();
     std::fs::write(root.join("tokenizer/merges.txt"), "#version: 0.2\n").unwrap();
     std::fs::write(
@@ -40,7 +47,7 @@ pub fn pipeline_folder(fx: &Path, dir: &Path, unet: &str) -> PathBuf {
             "text_encoder": ["transformers", "CLIPTextModel"], "tokenizer": ["transformers", "CLIPTokenizer"], "scheduler": ["diffusers", "DDPMScheduler"]}"#,
     )
     .unwrap();
-    root
+    root.to_path_buf()
 }
 
 fn pattern(size: u32, seed: u64) -> Image {
@@ -111,4 +118,111 @@ fn the_refiner_runs_and_wrong_folders_are_refused_by_name() {
     assert!(e.to_string().contains("a refiner takes 28"), "{e}");
     let e = LatentEstimator::load(&d.path().join("tiny_refiner_unet"), 32, DType::F32, &Device::Cpu).err().unwrap();
     assert!(e.to_string().contains("an estimator takes 21"), "{e}");
+}
+
+/// SD-1.5's own scheduler file (PNDM, ε-prediction), which the coarse texture runs as DDIM.
+const SD15_SCHEDULER: &str = r#"{"_class_name": "PNDMScheduler", "_diffusers_version": "0.6.0", "beta_end": 0.012, "beta_schedule": "scaled_linear",
+    "beta_start": 0.00085, "num_train_timesteps": 1000, "set_alpha_to_one": false, "skip_prk_steps": true, "steps_offset": 1, "trained_betas": null, "clip_sample": false}"#;
+
+/// The tiny SD-1.5-layout U-Net and depth ControlNet (crates/models/tests/fixtures) as an SD
+/// folder and a ControlNet folder.
+fn texturer(fx: &Path, dir: &Path) -> DepthControlTexturer {
+    let sd15 = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/tests/fixtures/sd15_tiny");
+    let root = folder_around(fx, &dir.join("sd15"), &sd15.join("unet"), SD15_SCHEDULER);
+    DepthControlTexturer::load(&root, &sd15.join("controlnet"), DType::F32, &Device::Cpu).unwrap_or_else(|e| panic!("{e}"))
+}
+
+fn barrel_view(azim: f32, size: u32) -> (Mesh, GBuffer) {
+    let mut mesh = matany_mesh::procedural::barrel();
+    mesh.normalize();
+    let camera = matany_render::Camera::orbit(azim, 0.0, matany_render::camera::REFERENCE_DISTANCE, matany_render::camera::reference_fov());
+    let g = GBuffer::render(&mesh, &camera, size, size);
+    (mesh, g)
+}
+
+#[test]
+fn the_coarse_texture_keeps_known_pixels_and_follows_seed_prompt_and_depth() {
+    let Some(fx) = fixtures() else { return };
+    let d = tempfile::tempdir().unwrap();
+    let tex = texturer(&fx, d.path());
+    let (_, g) = barrel_view(0.0, 32);
+    let known = pattern(32, 1);
+    // The left half is known, the right half new.
+    let keep: Vec<f32> = (0..32 * 32).map(|i| if i % 32 < 16 { 1.0 } else { 0.0 }).collect();
+    let prompt = matany_pipeline::coarse::view_prompt(&matany_render::camera::View { azim: 0.0, elev: 0.0 }, "a wooden barrel");
+    assert_eq!(prompt, "the front view of a wooden barrel, best quality, extremely detailed");
+    let view = CoarseView { gbuffer: &g, known: &known, keep: &keep, prompt: &prompt };
+    let a = tex.texture(&view, 3, &mut Rng::new(1)).unwrap();
+    let new = |img: &Image| -> Vec<[f32; 4]> { img.pixels.iter().enumerate().filter(|(i, _)| i % 32 >= 16).map(|(_, p)| *p).collect() };
+    for i in 0..32 * 32 {
+        if i % 32 < 16 {
+            assert_eq!(a.pixels[i], known.pixels[i], "kept pixel {i} changed");
+        }
+    }
+    assert_ne!(new(&a), new(&known), "new pixels were not generated");
+    assert_eq!(new(&a), new(&tex.texture(&view, 3, &mut Rng::new(1)).unwrap()), "same seed, same texture");
+    assert_ne!(new(&a), new(&tex.texture(&view, 3, &mut Rng::new(2)).unwrap()));
+    // The depth ControlNet and the prompt steer the result.
+    let (_, g2) = barrel_view(90.0, 32);
+    let (_, g3) = barrel_view(0.0, 32);
+    let mut flat = g3.clone();
+    flat.depth.iter_mut().for_each(|z| *z = 1.0);
+    assert_ne!(new(&a), new(&tex.texture(&CoarseView { gbuffer: &flat, ..view }, 3, &mut Rng::new(1)).unwrap()), "depth ignored");
+    let other = matany_pipeline::coarse::view_prompt(&matany_render::camera::View { azim: 180.0, elev: 0.0 }, "a wooden barrel");
+    assert!(other.starts_with("the back view"));
+    assert_ne!(new(&a), new(&tex.texture(&CoarseView { prompt: &other, ..view }, 3, &mut Rng::new(1)).unwrap()), "prompt ignored");
+    // All known: nothing is generated.
+    let all = vec![1.0f32; 32 * 32];
+    assert_eq!(tex.texture(&CoarseView { gbuffer: &g2, keep: &all, ..view }, 2, &mut Rng::new(3)).unwrap().pixels, known.pixels);
+}
+
+/// Records what the estimator is shown.
+struct Recorder {
+    seen: std::cell::RefCell<Vec<(Image, Vec<f32>)>>,
+}
+
+impl MaterialEstimator for Recorder {
+    fn id(&self) -> String {
+        "recorder".into()
+    }
+    fn view_size(&self) -> u32 {
+        32
+    }
+    fn estimate(&self, view: &ViewCondition<'_>, _: usize, _: &mut Rng) -> Result<MaterialMaps, matany_pipeline::PipelineError> {
+        self.seen.borrow_mut().push((view.image.clone(), view.confidence.to_vec()));
+        let grey = Image::new(32, 32, [0.5, 0.5, 0.5, 1.0]);
+        Ok(MaterialMaps { albedo: view.image.clone(), rm: grey.clone(), bump: grey })
+    }
+}
+
+#[test]
+fn texture_less_meshes_get_a_coarse_texture_and_are_estimated_as_generated_lighting() {
+    let Some(fx) = fixtures() else { return };
+    let d = tempfile::tempdir().unwrap();
+    let tex = texturer(&fx, d.path());
+    let (mesh, _) = barrel_view(0.0, 32);
+    let views: Vec<matany_render::camera::View> = [(0.0, 0.0), (90.0, 0.0)].iter().map(|&(azim, elev)| matany_render::camera::View { azim, elev }).collect();
+    let options = matany_pipeline::PaintOptions { kind: Some(matany_pipeline::InputKind::TextureLess), views, uv_size: 128, refine_size: 0, steps: 2, prompt: "a barrel".into(), ..Default::default() };
+    let rec = Recorder { seen: Default::default() };
+    let painted = matany_pipeline::paint(&mesh, &rec, None, Some(&tex), &options, &mut matany_pipeline::Silent).unwrap();
+    let seen = rec.seen.borrow();
+    assert_eq!(seen.len(), 2);
+    let (_, g0) = barrel_view(0.0, 32);
+    let object: Vec<usize> = (0..g0.len()).filter(|&i| g0.mask[i] > 0.99).collect();
+    // Not clay: clay is grey; the generated texture has colour.
+    let chroma = object.iter().map(|&i| (seen[0].0.pixels[i][0] - seen[0].0.pixels[i][2]).abs()).fold(0.0f32, f32::max);
+    assert!(chroma > 0.02, "view 0 looks like grey clay (max |R − B| {chroma})");
+    // The first view is all new (confidence 0 on the object); the second trusts what the
+    // first one painted and nothing else.
+    assert!(object.iter().all(|&i| seen[0].1[i] == 0.0));
+    let (_, g1) = barrel_view(90.0, 32);
+    let obj1: Vec<usize> = (0..g1.len()).filter(|&i| g1.mask[i] > 0.99).collect();
+    let trusted = obj1.iter().filter(|&&i| seen[1].1[i] == 1.0).count();
+    assert!(trusted > 0 && trusted < obj1.len(), "view 1 trusts {trusted} of {} object pixels", obj1.len());
+    // Without the texturer the same run shows the estimator clay.
+    let rec2 = Recorder { seen: Default::default() };
+    matany_pipeline::paint(&mesh, &rec2, None, None, &options, &mut matany_pipeline::Silent).unwrap();
+    let clay = &rec2.seen.borrow()[0].0;
+    assert!(object.iter().all(|&i| (clay.pixels[i][0] - clay.pixels[i][2]).abs() < 1e-6));
+    assert_eq!(painted.albedo.width, 128);
 }

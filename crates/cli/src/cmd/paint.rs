@@ -11,7 +11,7 @@ use matany_mesh::LoadOptions;
 use matany_models::compact::{CompactModel, Role};
 use matany_pipeline::output::{PreviewEnvironment, builtin_environments, preview_sheet, write_outputs};
 use candle_core::DType;
-use matany_pipeline::{CompactEstimator, CompactRefiner, InputKind, LatentEstimator, LatentRefiner, MaterialEstimator, PaintOptions, PipelineError, Progress, UvRefiner, paint};
+use matany_pipeline::{CoarseTexturer, DepthControlTexturer, CompactEstimator, CompactRefiner, InputKind, LatentEstimator, LatentRefiner, MaterialEstimator, PaintOptions, PipelineError, Progress, UvRefiner, paint};
 use matany_render::ViewSet;
 use matany_render::camera::View;
 
@@ -58,6 +58,14 @@ pub struct Args {
     /// or a diffusers folder / Hugging Face id.
     #[arg(long, default_value = "auto")]
     refiner: String,
+    /// The coarse texture of texture-less meshes (the reference's Text2Tex stage): an SD-1.5
+    /// diffusers folder or Hugging Face id; "auto" uses stable-diffusion-v1-5 from the local
+    /// cache when the estimator is the released one and it is downloaded, "none" never.
+    #[arg(long, default_value = "auto")]
+    texture_model: String,
+    /// The depth ControlNet for --texture-model (a diffusers ControlNetModel folder or id).
+    #[arg(long, default_value = "lllyasviel/sd-controlnet-depth")]
+    controlnet: String,
     /// View size for the released estimator (the reference renders 768²; smaller is faster).
     #[arg(long, value_parser = clap::value_parser!(u32).range(16..=2048))]
     view_size: Option<u32>,
@@ -124,7 +132,6 @@ pub fn compact_models(spec: &str) -> Result<[(CompactModel, String); 2]> {
     Err(anyhow::Error::new(BadInput(format!("--model {spec}: not \"compact\" and not a folder with estimator.safetensors and refiner.safetensors"))))
 }
 
-/// The estimator and refiner `spec` names.
 /// The models a run uses.
 struct Models {
     estimator: Box<dyn MaterialEstimator>,
@@ -172,6 +179,33 @@ fn load_models(spec: &str, refiner: &str, view_size: Option<u32>) -> Result<Mode
         other => Some(Box::new(LatentRefiner::load(&released_folder(other)?, DType::F32, &cpu).map_err(pe)?)),
     };
     Ok(Models { estimator: Box::new(estimator), refiner, name: spec.into() })
+}
+
+/// SD-1.5 ids tried, in order, when --texture-model is "auto".
+const SD15_IDS: [&str; 2] = ["stable-diffusion-v1-5/stable-diffusion-v1-5", "runwayml/stable-diffusion-v1-5"];
+
+/// The coarse texturer for a texture-less mesh, if one is asked for or found.
+#[allow(clippy::print_stderr)]
+fn load_texturer(spec: &str, controlnet: &str, released: bool, quiet: bool) -> Result<Option<DepthControlTexturer>> {
+    let pe = |e: PipelineError| anyhow::Error::new(BadInput(format!("--texture-model: {e}")));
+    let cache = matany_models::folder::hub_cache_dir();
+    let resolve = |s: &str| matany_models::folder::resolve(s, cache.as_deref());
+    let sd = match spec {
+        "none" => return Ok(None),
+        "auto" if !released => return Ok(None),
+        "auto" => match SD15_IDS.iter().find_map(|id| resolve(id).ok()) {
+            Some(dir) => dir,
+            None => {
+                if !quiet {
+                    eprintln!("note: SD-1.5 ({}) is not in the local cache; the texture-less mesh is estimated from clay shading (see --texture-model)", SD15_IDS[0]);
+                }
+                return Ok(None);
+            }
+        },
+        other => resolve(other).map_err(|e| anyhow::Error::new(BadInput(format!("--texture-model {other}: {e}"))))?,
+    };
+    let control = resolve(controlnet).map_err(|e| anyhow::Error::new(BadInput(format!("--controlnet {controlnet}: {e}"))))?;
+    Ok(Some(DepthControlTexturer::load(&sd, &control, DType::F32, &candle_core::Device::Cpu).map_err(pe)?))
 }
 
 /// Progress bars per stage (none when quiet); Ctrl-C sets the flag the pipeline polls.
@@ -275,8 +309,12 @@ pub fn run_with(args: Args, stop: Arc<AtomicBool>, quiet: bool) -> Result<()> {
         seed: args.seed,
         ..PaintOptions::default()
     };
+    // The coarse texturer is large: loaded only when the mesh will be painted as texture-less.
+    let textureless = options.kind.unwrap_or_else(|| matany_pipeline::detect(&mesh).kind) == InputKind::TextureLess;
+    let released = !(args.model == "compact" || Path::new(&args.model).join("estimator.safetensors").is_file());
+    let texturer = if textureless { load_texturer(&args.texture_model, &args.controlnet, released, quiet)? } else { None };
     let mut bars = Bars { bar: None, stop: stop.clone(), quiet };
-    let painted = paint(&mesh, estimator.as_ref(), refiner.as_deref(), &options, &mut bars).map_err(|e| match e {
+    let painted = paint(&mesh, estimator.as_ref(), refiner.as_deref(), texturer.as_ref().map(|t| t as &dyn CoarseTexturer), &options, &mut bars).map_err(|e| match e {
         PipelineError::Invalid(m) => anyhow::Error::new(BadInput(format!("{}: {m}", args.mesh.display()))),
         other => pipeline_error(other),
     })?;
@@ -311,6 +349,7 @@ pub fn run_with(args: Args, stop: Arc<AtomicBool>, quiet: bool) -> Result<()> {
         "model": model_name,
         "estimator": estimator.id(),
         "refiner": refiner.as_ref().map(|r| r.id()),
+        "coarse_texture": texturer.as_ref().map(|t| t.id()),
         "seed": args.seed,
         "steps": args.steps,
         "refine_steps": args.refine_steps,

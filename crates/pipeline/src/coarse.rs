@@ -1,0 +1,243 @@
+//! The coarse texture of texture-less meshes with the released weights (official-pipeline.md
+//! §4, "ControlNet (coarse texture)", after Text2Tex): per view, SD-1.5 guided by the depth
+//! ControlNet and the prompt in-paints the pixels no earlier view has textured, RePaint-style —
+//! at every DDIM step the known pixels' latents are replaced by the known image noised to the
+//! step's level. The estimator then reads the coarse texture as a generated-lighting input.
+
+use std::path::Path;
+
+use candle_core::{DType, Device, Tensor};
+use matany_mesh::rng::Rng;
+use matany_models::clip::ClipTextModel;
+use matany_models::folder::ModelFolder;
+use matany_models::scheduler::{Ddim, SchedulerConfig};
+use matany_models::tokenizer::ClipTokenizer;
+use matany_models::{ConditionUNet, ControlNet, Vae};
+use matany_render::camera::View;
+use matany_render::{GBuffer, Image};
+
+use crate::PipelineError;
+use crate::model::{ml, noise, signed_planes};
+
+/// One view's inputs to the coarse texture.
+pub struct CoarseView<'a> {
+    /// The view's G-buffer (depth and coverage).
+    pub gbuffer: &'a GBuffer,
+    /// The coarse texture so far, projected into the view (sRGB over white).
+    pub known: &'a Image,
+    /// Per pixel: 1 where `known` is kept, 0 where new content is generated.
+    pub keep: &'a [f32],
+    /// The full prompt for this view ([`view_prompt`]).
+    pub prompt: &'a str,
+}
+
+/// Makes a view's colours for a texture-less mesh.
+pub trait CoarseTexturer {
+    /// A stable identifier for reports.
+    fn id(&self) -> String;
+    /// The view's coarse texture (sRGB, the view's size): `known` where kept, generated
+    /// elsewhere; every random number comes from `rng`.
+    fn texture(&self, view: &CoarseView<'_>, steps: usize, rng: &mut Rng) -> Result<Image, PipelineError>;
+}
+
+/// The reference's per-view prompt: `the {front|side|back|top|bottom} view of {prompt}`, with
+/// the ControlNet demo's quality words.
+pub fn view_prompt(view: &View, prompt: &str) -> String {
+    let azim = view.azim.rem_euclid(360.0);
+    let sector = if view.elev >= 60.0 {
+        "top"
+    } else if view.elev <= -60.0 {
+        "bottom"
+    } else if !(45.0..=315.0).contains(&azim) {
+        "front"
+    } else if (135.0..=225.0).contains(&azim) {
+        "back"
+    } else {
+        "side"
+    };
+    format!("the {sector} view of {prompt}, best quality, extremely detailed")
+}
+
+/// The ControlNet demo's negative prompt (the reference runs its depth2image defaults).
+const NEGATIVE: &str = "longbody, lowres, bad anatomy, bad hands, missing fingers, extra digit, fewer digits, cropped, worst quality, low quality";
+
+/// The ControlNet depth image of a view, as the reference renders it: object depth reversed
+/// into 50..255 (near is bright), background 10, on three equal channels in [0, 1].
+pub fn depth_image(g: &GBuffer) -> Image {
+    let (mut near, mut far) = (f32::INFINITY, f32::NEG_INFINITY);
+    for (i, &d) in g.depth.iter().enumerate() {
+        if g.mask[i] > 0.0 && d.is_finite() {
+            near = near.min(d);
+            far = far.max(d);
+        }
+    }
+    let span = (far - near).max(1e-6);
+    let mut img = Image::new(g.width, g.height, [10.0 / 255.0, 10.0 / 255.0, 10.0 / 255.0, 1.0]);
+    for (i, p) in img.pixels.iter_mut().enumerate() {
+        if g.mask[i] > 0.0 && g.depth[i].is_finite() {
+            let v = (50.0 + 205.0 * (far - g.depth[i]) / span) / 255.0;
+            *p = [v, v, v, 1.0];
+        }
+    }
+    img
+}
+
+/// Bilinear resize of an image's RGB (the ControlNet takes its condition at 8× the latent
+/// size, which differs from the image size for VAEs that downsample less than 8×).
+fn resize(img: &Image, w: u32, h: u32) -> Image {
+    if img.width == w && img.height == h {
+        return img.clone();
+    }
+    let mut out = Image::new(w, h, [0.0, 0.0, 0.0, 1.0]);
+    for y in 0..h {
+        for x in 0..w {
+            let u = ((x as f32 + 0.5) * img.width as f32 / w as f32 - 0.5).clamp(0.0, img.width as f32 - 1.0);
+            let v = ((y as f32 + 0.5) * img.height as f32 / h as f32 - 0.5).clamp(0.0, img.height as f32 - 1.0);
+            let (x0, y0) = (u.floor() as u32, v.floor() as u32);
+            let (x1, y1) = ((x0 + 1).min(img.width - 1), (y0 + 1).min(img.height - 1));
+            let (fx, fy) = (u - x0 as f32, v - y0 as f32);
+            let at = |x: u32, y: u32| img.pixels[(y * img.width + x) as usize];
+            let p = &mut out.pixels[(y * w + x) as usize];
+            for k in 0..3 {
+                let top = at(x0, y0)[k] * (1.0 - fx) + at(x1, y0)[k] * fx;
+                let bottom = at(x0, y1)[k] * (1.0 - fx) + at(x1, y1)[k] * fx;
+                p[k] = top * (1.0 - fy) + bottom * fy;
+            }
+        }
+    }
+    out
+}
+
+/// SD-1.5 (a diffusers folder) with the depth ControlNet (a diffusers `ControlNetModel` folder,
+/// e.g. `lllyasviel/sd-controlnet-depth`).
+pub struct DepthControlTexturer {
+    unet: ConditionUNet,
+    controlnet: ControlNet,
+    vae: Vae,
+    text: ClipTextModel,
+    tokenizer: ClipTokenizer,
+    scheduler: SchedulerConfig,
+    /// Classifier-free guidance scale (the reference: 10).
+    pub guidance: f64,
+    /// ControlNet strength (the reference: 1 for new regions).
+    pub control_scale: f64,
+    factor: usize,
+    cond_factor: usize,
+    device: Device,
+    id: String,
+}
+
+impl DepthControlTexturer {
+    /// Loads the SD folder (`unet/`, `vae/`, `text_encoder/`, `tokenizer/`, `scheduler/`) and the
+    /// ControlNet folder.
+    pub fn load(sd: &Path, controlnet: &Path, dtype: DType, device: &Device) -> Result<Self, PipelineError> {
+        let folder = ModelFolder::open(sd).map_err(ml)?;
+        let unet = ConditionUNet::load(&folder.component("unet").map_err(ml)?, dtype, device).map_err(ml)?;
+        if unet.config.in_channels != 4 {
+            return Err(PipelineError::Model(format!("{}: the U-Net takes {} channels; the coarse texture needs a plain text-to-image U-Net (4)", sd.display(), unet.config.in_channels)));
+        }
+        let vae = Vae::load(&folder.component("vae").map_err(ml)?, dtype, device).map_err(ml)?;
+        let text = ClipTextModel::load(&folder.component("text_encoder").map_err(ml)?, dtype, device).map_err(ml)?;
+        let tokenizer = ClipTokenizer::load(&folder.component("tokenizer").map_err(ml)?).map_err(ml)?;
+        let scheduler = SchedulerConfig::from_file(&folder.component("scheduler").map_err(ml)?.join("scheduler_config.json")).map_err(ml)?;
+        let control_dir = controlnet.to_path_buf();
+        let controlnet = ControlNet::load(&control_dir, dtype, device).map_err(ml)?;
+        let factor = 1 << vae.config.block_out_channels.len().saturating_sub(1);
+        let cond_factor = 1 << controlnet.downsampling_steps();
+        Ok(Self {
+            unet,
+            controlnet,
+            vae,
+            text,
+            tokenizer,
+            scheduler,
+            guidance: 10.0,
+            control_scale: 1.0,
+            factor,
+            cond_factor,
+            device: device.clone(),
+            id: format!("{} + {}", sd.display(), control_dir.display()),
+        })
+    }
+
+    /// Pixels per latent pixel of the VAE.
+    pub fn factor(&self) -> usize {
+        self.factor
+    }
+
+    fn context(&self, prompts: &[&str]) -> Result<Tensor, PipelineError> {
+        let mut ids = Vec::new();
+        for p in prompts {
+            ids.extend(self.tokenizer.encode(p).map_err(ml)?);
+        }
+        let n = ids.len() / prompts.len();
+        self.text.forward(&Tensor::from_vec(ids, (prompts.len(), n), &self.device).map_err(ml)?).map_err(ml)
+    }
+
+    /// A per-pixel mask → latent resolution: a latent pixel is kept only if every pixel it
+    /// covers is (the reference dilates the unknown region).
+    fn keep_latent(&self, keep: &[f32], w: usize, h: usize) -> Result<Tensor, PipelineError> {
+        let f = self.factor;
+        let (lw, lh) = (w / f, h / f);
+        let v: Vec<f32> = (0..lh * lw)
+            .map(|i| {
+                let (lx, ly) = (i % lw, i / lw);
+                let all = (0..f * f).all(|k| keep[(ly * f + k / f) * w + lx * f + k % f] >= 0.5);
+                if all { 1.0 } else { 0.0 }
+            })
+            .collect();
+        Tensor::from_vec(v, (1, 1, lh, lw), &self.device).map_err(ml)
+    }
+}
+
+impl CoarseTexturer for DepthControlTexturer {
+    fn id(&self) -> String {
+        self.id.clone()
+    }
+
+    fn texture(&self, view: &CoarseView<'_>, steps: usize, rng: &mut Rng) -> Result<Image, PipelineError> {
+        let (w, h) = (view.known.width as usize, view.known.height as usize);
+        let f = self.factor;
+        if w % f != 0 || h % f != 0 {
+            return Err(PipelineError::Invalid(format!("{}: view size {w}×{h} is not a multiple of {f}", self.id)));
+        }
+        let (lw, lh) = (w / f, h / f);
+        let d = &self.device;
+        let context = self.context(&[NEGATIVE, view.prompt])?;
+        let depth = resize(&depth_image(view.gbuffer), (lw * self.cond_factor) as u32, (lh * self.cond_factor) as u32);
+        let control_image = signed_planes(&[&depth], d)?.affine(0.5, 0.5).map_err(ml)?.repeat((2, 1, 1, 1)).map_err(ml)?;
+        let known = self.vae.encode(&signed_planes(&[view.known], d)?).map_err(ml)?;
+        let keep = self.keep_latent(view.keep, w, h)?;
+        let fresh = keep.affine(-1.0, 1.0).map_err(ml)?;
+        let ddim = Ddim::new(&self.scheduler, steps.max(1)).map_err(ml)?;
+        let n = self.scheduler.num_train_timesteps;
+        let mut x = noise(rng, (1, 4, lh, lw), d)?;
+        for &t in &ddim.timesteps {
+            let tt = Tensor::new(&[t as f32], d).map_err(ml)?;
+            let pair = Tensor::cat(&[&x, &x], 0).map_err(ml)?;
+            let control = self.controlnet.forward(&pair, &tt, &context, &control_image, self.control_scale).map_err(ml)?;
+            let out = self.unet.forward(&pair, &tt, &context, Some(&control)).map_err(ml)?;
+            let (uncond, cond) = (out.narrow(0, 0, 1).map_err(ml)?, out.narrow(0, 1, 1).map_err(ml)?);
+            let guided = (&uncond + ((&cond - &uncond).map_err(ml)? * self.guidance).map_err(ml)?).map_err(ml)?;
+            x = ddim.step(&guided, t, &x).map_err(ml)?;
+            // RePaint: known latents noised to the level the step just reached.
+            let prev = t as i64 - (n / steps.max(1)) as i64;
+            let known_t = if prev >= 0 { ddim.add_noise(&known, &noise(rng, (1, 4, lh, lw), d)?, prev as usize).map_err(ml)? } else { known.clone() };
+            x = (x.broadcast_mul(&fresh).map_err(ml)? + known_t.broadcast_mul(&keep).map_err(ml)?).map_err(ml)?;
+        }
+        let decoded = self.vae.decode(&(x / self.vae.config.scaling_factor).map_err(ml)?).map_err(ml)?;
+        let v = decoded.squeeze(0).map_err(ml)?.to_vec3::<f32>().map_err(ml)?;
+        if v.len() < 3 || v[0].len() != h || v[0][0].len() != w {
+            return Err(PipelineError::Model(format!("{}: decoded an image of another size than the {w}×{h} view", self.id)));
+        }
+        // Known pixels are kept exactly; the VAE's round trip only touches the new ones.
+        let mut img = view.known.clone();
+        for (i, p) in img.pixels.iter_mut().enumerate() {
+            if view.keep[i] < 0.5 {
+                let (y, x) = (i / w, i % w);
+                *p = [0, 1, 2].map(|k| (v[k][y][x] * 0.5 + 0.5).clamp(0.0, 1.0)).into_iter().chain([1.0]).collect::<Vec<_>>().try_into().unwrap_or([1.0; 4]);
+            }
+        }
+        Ok(img)
+    }
+}

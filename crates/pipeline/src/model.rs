@@ -54,6 +54,12 @@ pub trait MaterialEstimator {
     /// Estimates the view's materials with `steps` denoising steps; every random number comes
     /// from `rng`.
     fn estimate(&self, view: &ViewCondition<'_>, steps: usize, rng: &mut Rng) -> Result<MaterialMaps, PipelineError>;
+    /// Steps when the caller does not choose: `from_prompt` when materials are generated
+    /// from the prompt alone (texture-less input without a coarse texture).
+    fn default_steps(&self, from_prompt: bool) -> usize {
+        let _ = from_prompt;
+        10
+    }
 }
 
 /// A UV-space refiner: coarse maps with holes (zero where unknown) and the CCM → full maps.
@@ -135,6 +141,10 @@ impl MaterialEstimator for CompactEstimator {
 
     fn view_size(&self) -> u32 {
         64
+    }
+
+    fn default_steps(&self, from_prompt: bool) -> usize {
+        if from_prompt { matany_models::compact::GENERATION_STEPS } else { matany_models::compact::ESTIMATION_STEPS }
     }
 
     fn estimate(&self, view: &ViewCondition<'_>, steps: usize, rng: &mut Rng) -> Result<MaterialMaps, PipelineError> {

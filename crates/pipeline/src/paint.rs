@@ -31,8 +31,9 @@ pub struct PaintOptions {
     pub uv_size: u32,
     /// Size the refiner works at (0: no refinement).
     pub refine_size: u32,
-    /// Denoising steps per view.
-    pub steps: usize,
+    /// Denoising steps per view; None: the estimator's default for the input
+    /// ([`MaterialEstimator::default_steps`]; the coarse texture then takes [`COARSE_STEPS`]).
+    pub steps: Option<usize>,
     /// Denoising steps of the refiner.
     pub refine_steps: usize,
     /// Seed of every random choice.
@@ -49,7 +50,7 @@ impl Default for PaintOptions {
             views: matany_render::ViewSet::Default6.views(),
             uv_size: 1024,
             refine_size: 256,
-            steps: 10,
+            steps: None,
             refine_steps: 4,
             seed: 0,
             padding: 8,
@@ -94,10 +95,15 @@ pub struct Painted {
     pub unseen_texels: usize,
     /// Per texel of the maps: whether some view saw it.
     pub seen: Vec<bool>,
+    /// Denoising steps the estimator ran per view.
+    pub steps: usize,
 }
 
 /// The texture-less input's light: upper left, toward the camera.
 const CLAY_LIGHT: [f32; 3] = [-0.35, 0.45, 0.82];
+
+/// DDIM steps of the coarse texture when not chosen (the ControlNet demo's default).
+pub const COARSE_STEPS: usize = 20;
 
 /// Progressive estimation keeps its UV state at most this large: views are small, so a
 /// bigger state would only cost time.
@@ -247,6 +253,7 @@ pub fn paint(
     let texturer = texturer.filter(|_| kind == InputKind::TextureLess);
     // The coarse texture so far in UV space (texture-less meshes with a texturer).
     let mut coarse_uv = Image::new(state_size, state_size, white);
+    let steps = options.steps.unwrap_or_else(|| estimator.default_steps(kind == InputKind::TextureLess && texturer.is_none()));
     for k in 0..inputs.len() {
         let t0 = Instant::now();
         let n = inputs[k].g.len();
@@ -260,7 +267,7 @@ pub fn paint(
             let prompt = view_prompt(&options.views[k], &options.prompt);
             let cv = CoarseView { gbuffer: &inputs[k].g, known: &known, keep: &keep, prompt: &prompt };
             let mut tex_rng = Rng::child(rng.next_u64(), 0xC0 + k as u64);
-            let generated = texturer.texture(&cv, options.steps, &mut tex_rng)?;
+            let generated = texturer.texture(&cv, options.steps.unwrap_or(COARSE_STEPS), &mut tex_rng)?;
             let view = &mut inputs[k];
             for (i, p) in view.image.pixels.iter_mut().enumerate() {
                 let g = generated.pixels[i];
@@ -286,7 +293,7 @@ pub fn paint(
         let known_maps = MaterialMaps { albedo: projected[0].clone(), rm: projected[1].clone(), bump: projected[2].clone() };
         let cond = ViewCondition { image: &view.image, normal: &view.normal, confidence: &confidence, known: Some((&known_maps, &keep_mask)), prompt: &options.prompt };
         let mut view_rng = Rng::child(rng.next_u64(), k as u64);
-        let maps = estimator.estimate(&cond, options.steps, &mut view_rng)?;
+        let maps = estimator.estimate(&cond, steps, &mut view_rng)?;
         outputs.push(maps);
         // Bake every view so far into the state: later views see all earlier materials.
         // The coarse texture rides along as a fourth map when there is one.
@@ -424,7 +431,7 @@ pub fn paint(
     }
     lap("fill", &mut timings);
     let out_mesh = with_maps(&mesh, &albedo, &rm, &bump);
-    Ok(Painted { mesh: out_mesh, albedo, rm, bump, detection, unwrapped: reason, views: reports, timings, unseen_texels, seen })
+    Ok(Painted { mesh: out_mesh, albedo, rm, bump, detection, unwrapped: reason, views: reports, timings, unseen_texels, seen, steps })
 }
 
 /// `mesh` with its materials replaced by one that uses the maps (glTF packing for

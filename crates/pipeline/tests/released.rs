@@ -202,7 +202,7 @@ fn texture_less_meshes_get_a_coarse_texture_and_are_estimated_as_generated_light
     let tex = texturer(&fx, d.path());
     let (mesh, _) = barrel_view(0.0, 32);
     let views: Vec<matany_render::camera::View> = [(0.0, 0.0), (90.0, 0.0)].iter().map(|&(azim, elev)| matany_render::camera::View { azim, elev }).collect();
-    let options = matany_pipeline::PaintOptions { kind: Some(matany_pipeline::InputKind::TextureLess), views, uv_size: 128, refine_size: 0, steps: 2, prompt: "a barrel".into(), ..Default::default() };
+    let options = matany_pipeline::PaintOptions { kind: Some(matany_pipeline::InputKind::TextureLess), views, uv_size: 128, refine_size: 0, steps: Some(2), prompt: "a barrel".into(), ..Default::default() };
     let rec = Recorder { seen: Default::default() };
     let painted = matany_pipeline::paint(&mesh, &rec, None, Some(&tex), &options, &mut matany_pipeline::Silent).unwrap();
     let seen = rec.seen.borrow();

@@ -72,6 +72,9 @@ pub struct EvalOptions {
     pub train: Option<PathBuf>,
     /// Denoising steps.
     pub steps: usize,
+    /// Denoising steps for texture-less examples (materials from the prompt), as `paint`
+    /// chooses them.
+    pub prompt_steps: usize,
     /// At most this many views (spread evenly over the data); 0 = all.
     pub max_views: usize,
     /// Examples per forward pass.
@@ -226,7 +229,16 @@ pub fn evaluate_estimator(model: &CompactModel, opts: &EvalOptions, progress: &m
         let cond = cond_all.index_select(&idx, 0)?;
         let context = model.text.forward(&tokens.index_select(&idx, 0)?)?;
         let x0 = model.sample(&cond, &context, &noise(&mut rng, (batch.len(), 9, h, w))?, opts.steps, None)?;
-        let preds = prediction_planes(&x0)?;
+        let mut preds = prediction_planes(&x0)?;
+        // Texture-less examples are generated with paint's generation steps instead.
+        let from_prompt: Vec<usize> = (0..batch.len()).filter(|&k| kinds[batch[k]] == InputKind::TextureLess as u8).collect();
+        if opts.prompt_steps != opts.steps && !from_prompt.is_empty() {
+            let sub = Tensor::from_vec(from_prompt.iter().map(|&k| k as u32).collect::<Vec<u32>>(), from_prompt.len(), &Device::Cpu)?;
+            let x0 = model.sample(&cond.index_select(&sub, 0)?, &context.index_select(&sub, 0)?, &noise(&mut rng, (from_prompt.len(), 9, h, w))?, opts.prompt_steps, None)?;
+            for (k, p) in from_prompt.iter().zip(prediction_planes(&x0)?) {
+                preds[*k] = p;
+            }
+        }
         for (pred, &i) in preds.iter().zip(batch) {
             let source = if i / views_per_object < procedural { "procedural" } else { "assets" };
             let splits = ["all", kind_name(kinds[i]), source];

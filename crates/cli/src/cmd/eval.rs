@@ -27,9 +27,10 @@ pub struct Args {
     /// "compact" or a folder with estimator.safetensors and refiner.safetensors.
     #[arg(long, default_value = "compact")]
     model: String,
-    /// Denoising steps (as `paint`).
-    #[arg(long, default_value_t = 10)]
-    steps: usize,
+    /// Denoising steps for every example; default as `paint`: 1 where a texture is estimated,
+    /// 10 where materials come from the prompt (texture-less examples).
+    #[arg(long)]
+    steps: Option<usize>,
     /// Refiner denoising steps (as `paint`).
     #[arg(long, default_value_t = 4)]
     refine_steps: usize,
@@ -64,7 +65,9 @@ pub fn run(args: Args) -> Result<()> {
         _ => return Err(anyhow::Error::new(BadInput("give either --data or --assets".into()))),
     };
     let bad = |e: matany_train::dataset::DatasetError| anyhow::Error::new(BadInput(e.to_string()));
-    let mut opts = EvalOptions { data, train: args.train.clone(), steps: args.steps, max_views: args.views, batch: args.batch, seed: args.seed };
+    use matany_models::compact::{ESTIMATION_STEPS, GENERATION_STEPS};
+    let (steps, prompt_steps) = args.steps.map_or((ESTIMATION_STEPS, GENERATION_STEPS), |s| (s, s));
+    let mut opts = EvalOptions { data, train: args.train.clone(), steps, prompt_steps, max_views: args.views, batch: args.batch, seed: args.seed };
     let bar = indicatif::ProgressBar::new(0).with_message("estimator views");
     let mut rows = evaluate_estimator(&estimator, &opts, &mut |done, total| {
         bar.set_length(total as u64);
@@ -74,6 +77,7 @@ pub fn run(args: Args) -> Result<()> {
     .map_err(bad)?;
     bar.finish_and_clear();
     opts.steps = args.refine_steps;
+    opts.prompt_steps = args.refine_steps;
     let bar = indicatif::ProgressBar::new(0).with_message("refiner objects");
     rows.extend(
         evaluate_refiner(&refiner, &opts, &mut |done, total| {
@@ -87,7 +91,7 @@ pub fn run(args: Args) -> Result<()> {
     println!("estimator: {eid}\nrefiner: {rid}\nRMSE on display-encoded values in [0, 1] (lower is better)\n");
     print!("{}", markdown(&rows));
     if let Some(path) = &args.json {
-        let v = serde_json::json!({ "estimator": eid, "refiner": rid, "steps": args.steps, "refine_steps": args.refine_steps, "seed": args.seed, "rows": rows });
+        let v = serde_json::json!({ "estimator": eid, "refiner": rid, "steps": steps, "prompt_steps": prompt_steps, "refine_steps": args.refine_steps, "seed": args.seed, "rows": rows });
         let tmp = path.with_extension("json.partial");
         std::fs::write(&tmp, serde_json::to_vec_pretty(&v)?).with_context(|| format!("writing {}", tmp.display()))?;
         std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;

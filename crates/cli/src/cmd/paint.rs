@@ -76,9 +76,11 @@ pub struct Args {
     /// Size of the output maps in texels.
     #[arg(long, default_value_t = 1024, value_parser = clap::value_parser!(u32).range(64..=8192))]
     uv_size: u32,
-    /// Denoising steps per view.
-    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..=1000))]
-    steps: u64,
+    /// Denoising steps per view. Default: for the compact estimator 1 when a texture is
+    /// estimated (its x₀ prediction, the least-error estimate) and 10 when materials come
+    /// from the prompt; 10 for the released estimator; 20 for the coarse texture.
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=1000))]
+    steps: Option<u64>,
     /// Size the UV refiner works at (0 turns refinement off).
     #[arg(long, default_value_t = 256)]
     refine_size: u32,
@@ -304,7 +306,7 @@ pub fn run_with(args: Args, stop: Arc<AtomicBool>, quiet: bool) -> Result<()> {
         views,
         uv_size: args.uv_size,
         refine_size: args.refine_size,
-        steps: args.steps as usize,
+        steps: args.steps.map(|s| s as usize),
         refine_steps: args.refine_steps as usize,
         seed: args.seed,
         ..PaintOptions::default()
@@ -351,7 +353,7 @@ pub fn run_with(args: Args, stop: Arc<AtomicBool>, quiet: bool) -> Result<()> {
         "refiner": refiner.as_ref().map(|r| r.id()),
         "coarse_texture": texturer.as_ref().map(|t| t.id()),
         "seed": args.seed,
-        "steps": args.steps,
+        "steps": painted.steps,
         "refine_steps": args.refine_steps,
         "refine_size": args.refine_size,
         "uv_size": args.uv_size,

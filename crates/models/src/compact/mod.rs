@@ -98,6 +98,16 @@ pub struct CompactModel {
     pub vocab: Vocabulary,
 }
 
+/// Denoising steps when a texture is given and its maps are estimated: one step from pure
+/// noise is the model's x₀ prediction, the conditional mean — the estimate with the least
+/// squared error, and ten times cheaper (measured in README → Models; single-step estimation
+/// is also what fine-tuned diffusion depth/normal estimators settle on).
+pub const ESTIMATION_STEPS: usize = 1;
+
+/// Denoising steps when materials are generated from a prompt (texture-less inputs): here one
+/// wants a sample, not the mean of every material the prompt allows.
+pub const GENERATION_STEPS: usize = 10;
+
 impl CompactModel {
     /// Builds the model from `vb` (a VarMap for training, safetensors for inference).
     pub fn new(role: Role, vb: VarBuilder) -> Result<Self> {

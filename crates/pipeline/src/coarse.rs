@@ -124,6 +124,7 @@ pub struct DepthControlTexturer {
     factor: usize,
     cond_factor: usize,
     device: Device,
+    dtype: DType,
     id: String,
 }
 
@@ -156,6 +157,7 @@ impl DepthControlTexturer {
             factor,
             cond_factor,
             device: device.clone(),
+            dtype,
             id: format!("{} + {}", sd.display(), control_dir.display()),
         })
     }
@@ -186,7 +188,7 @@ impl DepthControlTexturer {
                 if all { 1.0 } else { 0.0 }
             })
             .collect();
-        Tensor::from_vec(v, (1, 1, lh, lw), &self.device).map_err(ml)
+        Tensor::from_vec(v, (1, 1, lh, lw), &self.device).and_then(|t| t.to_dtype(self.dtype)).map_err(ml)
     }
 }
 
@@ -205,13 +207,15 @@ impl CoarseTexturer for DepthControlTexturer {
         let d = &self.device;
         let context = self.context(&[NEGATIVE, view.prompt])?;
         let depth = resize(&depth_image(view.gbuffer), (lw * self.cond_factor) as u32, (lh * self.cond_factor) as u32);
-        let control_image = signed_planes(&[&depth], d)?.affine(0.5, 0.5).map_err(ml)?.repeat((2, 1, 1, 1)).map_err(ml)?;
-        let known = self.vae.encode(&signed_planes(&[view.known], d)?).map_err(ml)?;
+        let dt = self.dtype;
+        let control_image = signed_planes(&[&depth], d)?.affine(0.5, 0.5).and_then(|t| t.repeat((2, 1, 1, 1))?.to_dtype(dt)).map_err(ml)?;
+        let known = self.vae.encode(&signed_planes(&[view.known], d)?.to_dtype(dt).map_err(ml)?).map_err(ml)?;
+        let noise = |rng: &mut Rng| noise(rng, (1, 4, lh, lw), d)?.to_dtype(dt).map_err(ml);
         let keep = self.keep_latent(view.keep, w, h)?;
         let fresh = keep.affine(-1.0, 1.0).map_err(ml)?;
         let ddim = Ddim::new(&self.scheduler, steps.max(1)).map_err(ml)?;
         let n = self.scheduler.num_train_timesteps;
-        let mut x = noise(rng, (1, 4, lh, lw), d)?;
+        let mut x = noise(rng)?;
         for &t in &ddim.timesteps {
             let tt = Tensor::new(&[t as f32], d).map_err(ml)?;
             let pair = Tensor::cat(&[&x, &x], 0).map_err(ml)?;
@@ -222,10 +226,10 @@ impl CoarseTexturer for DepthControlTexturer {
             x = ddim.step(&guided, t, &x).map_err(ml)?;
             // RePaint: known latents noised to the level the step just reached.
             let prev = t as i64 - (n / steps.max(1)) as i64;
-            let known_t = if prev >= 0 { ddim.add_noise(&known, &noise(rng, (1, 4, lh, lw), d)?, prev as usize).map_err(ml)? } else { known.clone() };
+            let known_t = if prev >= 0 { ddim.add_noise(&known, &noise(rng)?, prev as usize).map_err(ml)? } else { known.clone() };
             x = (x.broadcast_mul(&fresh).map_err(ml)? + known_t.broadcast_mul(&keep).map_err(ml)?).map_err(ml)?;
         }
-        let decoded = self.vae.decode(&(x / self.vae.config.scaling_factor).map_err(ml)?).map_err(ml)?;
+        let decoded = self.vae.decode(&(x / self.vae.config.scaling_factor).map_err(ml)?).and_then(|t| Ok(t.to_dtype(DType::F32)?)).map_err(ml)?;
         let v = decoded.squeeze(0).map_err(ml)?.to_vec3::<f32>().map_err(ml)?;
         if v.len() < 3 || v[0].len() != h || v[0][0].len() != w {
             return Err(PipelineError::Model(format!("{}: decoded an image of another size than the {w}×{h} view", self.id)));

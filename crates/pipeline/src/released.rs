@@ -22,6 +22,8 @@ struct Latent {
     /// Image pixels per latent pixel.
     factor: usize,
     device: Device,
+    /// The weights' dtype: inputs are cast to it, outputs back to f32.
+    dtype: DType,
     id: String,
 }
 
@@ -36,7 +38,7 @@ impl Latent {
         let n = ids.len();
         let context = text.forward(&Tensor::from_vec(ids, (1, n), device).map_err(ml)?).map_err(ml)?;
         let factor = 1 << model.vae.config.block_out_channels.len().saturating_sub(1);
-        Ok(Latent { model, context, factor, device: device.clone(), id: root.display().to_string() })
+        Ok(Latent { model, context, factor, device: device.clone(), dtype, id: root.display().to_string() })
     }
 
     /// Images in [0, 1] → their latents (posterior mean × scaling factor), concatenated
@@ -46,7 +48,7 @@ impl Latent {
         if w % self.factor != 0 || h % self.factor != 0 {
             return Err(PipelineError::Invalid(format!("{}: image size {w}×{h} is not a multiple of {}", self.id, self.factor)));
         }
-        let batch = signed_planes(images, &self.device)?.reshape((images.len(), 3, h, w)).map_err(ml)?;
+        let batch = signed_planes(images, &self.device)?.reshape((images.len(), 3, h, w)).and_then(|t| t.to_dtype(self.dtype)).map_err(ml)?;
         let lat = self.model.vae.encode(&batch).map_err(ml)?;
         let (n, c, lh, lw) = lat.dims4().map_err(ml)?;
         lat.reshape((1, n * c, lh, lw)).map_err(ml)
@@ -56,7 +58,7 @@ impl Latent {
     fn decode(&self, latents: &Tensor) -> Result<MaterialMaps, PipelineError> {
         let (_, c, h, w) = latents.dims4().map_err(ml)?;
         let scaled = (latents / self.model.vae.config.scaling_factor).map_err(ml)?.reshape((3, c / 3, h, w)).map_err(ml)?;
-        let images = self.model.vae.decode(&scaled).map_err(ml)?;
+        let images = self.model.vae.decode(&scaled).and_then(|t| Ok(t.to_dtype(DType::F32)?)).map_err(ml)?;
         let (_, _, ih, iw) = images.dims4().map_err(ml)?;
         maps_from(&images.reshape((1, 9, ih, iw)).map_err(ml)?)
     }
@@ -65,14 +67,15 @@ impl Latent {
     fn mask_latent(&self, values: &[f32], w: usize, h: usize) -> Result<Tensor, PipelineError> {
         let (lw, lh) = (w / self.factor, h / self.factor);
         let v: Vec<f32> = (0..lh * lw).map(|i| values[((i / lw) * self.factor) * w + (i % lw) * self.factor]).collect();
-        Tensor::from_vec(v, (1, 1, lh, lw), &self.device).map_err(ml)
+        Tensor::from_vec(v, (1, 1, lh, lw), &self.device).and_then(|t| t.to_dtype(self.dtype)).map_err(ml)
     }
 
     /// The reference's sampling loop: DDPM with optional x₀ blending (DDIM when the
     /// folder's scheduler is not DDPM-compatible), `cond` appended at every step.
     fn sample(&self, cond: &Tensor, steps: usize, blend: Option<(&Tensor, &Tensor)>, rng: &mut Rng) -> Result<Tensor, PipelineError> {
         let (_, _, h, w) = cond.dims4().map_err(ml)?;
-        let mut x = noise(rng, (1, 12, h, w), &self.device)?;
+        let noise = |rng: &mut Rng| noise(rng, (1, 12, h, w), &self.device)?.to_dtype(self.dtype).map_err(ml);
+        let mut x = noise(rng)?;
         let scheduler = &self.model.scheduler;
         let step = |x: &Tensor, t: usize, rng: &mut Rng, ddpm: Option<&Ddpm>, ddim: Option<&Ddim>| -> Result<Tensor, PipelineError> {
             let input = Tensor::cat(&[x, cond], 1).map_err(ml)?;
@@ -80,7 +83,7 @@ impl Latent {
             let out = self.model.unet.forward(&input, &tt, &self.context).map_err(ml)?;
             match (ddpm, ddim) {
                 (Some(s), _) => {
-                    let z = noise(rng, (1, 12, h, w), &self.device)?;
+                    let z = noise(rng)?;
                     s.step(&out, t, x, Some(&z), blend).map_err(ml)
                 }
                 (_, Some(s)) => s.step(&out, t, x).map_err(ml),

@@ -226,3 +226,35 @@ fn texture_less_meshes_get_a_coarse_texture_and_are_estimated_as_generated_light
     assert!(object.iter().all(|&i| (clay.pixels[i][0] - clay.pixels[i][2]).abs() < 1e-6));
     assert_eq!(painted.albedo.width, 128);
 }
+
+#[test]
+fn half_precision_weights_give_the_f32_results_to_half_precision() {
+    let Some(fx) = fixtures() else { return };
+    let d = tempfile::tempdir().unwrap();
+    let root = pipeline_folder(&fx, d.path(), "tiny_estimator_unet");
+    let known = MaterialMaps { albedo: pattern(32, 1), rm: pattern(32, 2), bump: pattern(32, 3) };
+    let keep = vec![1.0f32; 32 * 32];
+    let (image, normal) = (pattern(32, 4), pattern(32, 5));
+    let half_keep: Vec<f32> = (0..32 * 32).map(|i| if i % 32 < 16 { 1.0 } else { 0.0 }).collect();
+    let view = ViewCondition { image: &image, normal: &normal, confidence: &keep, known: Some((&known, &half_keep)), prompt: "" };
+    let run = |dtype| LatentEstimator::load(&root, 32, dtype, &Device::Cpu).unwrap().estimate(&view, 3, &mut Rng::new(4)).unwrap();
+    let (full, half) = (run(DType::F32), run(DType::F16));
+    for (a, b) in full.as_array().iter().zip(half.as_array()) {
+        let err = a.pixels.iter().zip(&b.pixels).flat_map(|(p, q)| (0..3).map(move |c| (p[c] - q[c]).abs())).fold(0.0f32, f32::max);
+        eprintln!("estimator f16 vs f32: max {err}");
+        assert!(err > 0.0 && err < 0.03, "f16 differs from f32 by {err}");
+    }
+    let tex = {
+        let sd15 = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/tests/fixtures/sd15_tiny");
+        let root = folder_around(&fx, &d.path().join("sd15-half"), &sd15.join("unet"), SD15_SCHEDULER);
+        DepthControlTexturer::load(&root, &sd15.join("controlnet"), DType::F16, &Device::Cpu).unwrap()
+    };
+    let (_, g) = barrel_view(0.0, 32);
+    let blank = Image::new(32, 32, [1.0; 4]);
+    let none = vec![0.0f32; 32 * 32];
+    let out = tex.texture(&CoarseView { gbuffer: &g, known: &blank, keep: &none, prompt: "a barrel" }, 2, &mut Rng::new(0)).unwrap();
+    let full = texturer(&fx, d.path()).texture(&CoarseView { gbuffer: &g, known: &blank, keep: &none, prompt: "a barrel" }, 2, &mut Rng::new(0)).unwrap();
+    let err = out.pixels.iter().zip(&full.pixels).flat_map(|(p, q)| (0..3).map(move |c| (p[c] - q[c]).abs())).fold(0.0f32, f32::max);
+    eprintln!("coarse texture f16 vs f32: max {err}");
+    assert!(err > 0.0 && err < 0.05, "f16 coarse texture differs from f32 by {err}");
+}

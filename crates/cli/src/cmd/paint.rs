@@ -35,6 +35,36 @@ enum KindArg {
     Generated,
 }
 
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum DTypeArg {
+    F32,
+    F16,
+    Bf16,
+}
+
+impl DTypeArg {
+    fn dtype(self) -> DType {
+        match self {
+            DTypeArg::F32 => DType::F32,
+            DTypeArg::F16 => DType::F16,
+            DTypeArg::Bf16 => DType::BF16,
+        }
+    }
+}
+
+/// `--device`: cpu, cuda, cuda:N or metal.
+fn parse_device(s: &str) -> Result<candle_core::Device> {
+    let bad = |m: String| anyhow::Error::new(BadInput(format!("--device {s}: {m}")));
+    let ordinal = |rest: Option<&str>| -> Result<usize> { rest.map_or(Ok(0), |n| n.parse().map_err(|_| bad("the device number is not an integer".into()))) };
+    let (name, rest) = s.split_once(':').map_or((s, None), |(a, b)| (a, Some(b)));
+    match name {
+        "cpu" if rest.is_none() => Ok(candle_core::Device::Cpu),
+        "cuda" => candle_core::Device::new_cuda(ordinal(rest)?).map_err(|e| bad(e.to_string())),
+        "metal" => candle_core::Device::new_metal(ordinal(rest)?).map_err(|e| bad(e.to_string())),
+        _ => Err(bad("expected cpu, cuda, cuda:N or metal".into())),
+    }
+}
+
 #[derive(clap::Args)]
 pub struct Args {
     /// The mesh (.obj, .gltf, .glb, .ply).
@@ -66,6 +96,14 @@ pub struct Args {
     /// The depth ControlNet for --texture-model (a diffusers ControlNetModel folder or id).
     #[arg(long, default_value = "lllyasviel/sd-controlnet-depth")]
     controlnet: String,
+    /// Where the released weights and the coarse texture run: "cpu", "cuda", "cuda:N" or
+    /// "metal" (accelerators need a build with `--features cuda` or `metal`).
+    #[arg(long, default_value = "cpu")]
+    device: String,
+    /// Precision of the released weights: f32, f16 (half the memory: the SD-2.1-size
+    /// estimator at 768² fits 12 GB of accelerator memory, BENCHMARKS.md) or bf16.
+    #[arg(long, value_enum, default_value = "f32")]
+    dtype: DTypeArg,
     /// View size for the released estimator (the reference renders 768²; smaller is faster).
     #[arg(long, value_parser = clap::value_parser!(u32).range(16..=2048))]
     view_size: Option<u32>,
@@ -147,21 +185,21 @@ fn released_folder(spec: &str) -> Result<PathBuf> {
 }
 
 #[allow(clippy::print_stderr)]
-fn load_models(spec: &str, refiner: &str, view_size: Option<u32>) -> Result<Models> {
+fn load_models(spec: &str, refiner: &str, view_size: Option<u32>, dtype: DType, device: &candle_core::Device) -> Result<Models> {
     let pe = |e: PipelineError| anyhow::Error::new(BadInput(e.to_string()));
-    let cpu = candle_core::Device::Cpu;
+    let cpu = device.clone();
     let is_compact = spec == "compact" || Path::new(spec).join("estimator.safetensors").is_file();
     if is_compact {
         let [(e, eid), (r, rid)] = compact_models(spec)?;
         let refiner: Option<Box<dyn UvRefiner>> = match refiner {
             "auto" | "compact" => Some(Box::new(CompactRefiner::new(r, rid).map_err(pe)?)),
             "none" => None,
-            other => Some(Box::new(LatentRefiner::load(&released_folder(other)?, DType::F32, &cpu).map_err(pe)?)),
+            other => Some(Box::new(LatentRefiner::load(&released_folder(other)?, dtype, &cpu).map_err(pe)?)),
         };
         return Ok(Models { estimator: Box::new(CompactEstimator::new(e, eid).map_err(pe)?), refiner, name: spec.into() });
     }
     let root = released_folder(spec)?;
-    let estimator = LatentEstimator::load(&root, view_size.unwrap_or(768), DType::F32, &cpu).map_err(pe)?;
+    let estimator = LatentEstimator::load(&root, view_size.unwrap_or(768), dtype, &cpu).map_err(pe)?;
     let refiner: Option<Box<dyn UvRefiner>> = match refiner {
         "none" => None,
         "compact" => {
@@ -171,14 +209,14 @@ fn load_models(spec: &str, refiner: &str, view_size: Option<u32>) -> Result<Mode
         "auto" => {
             let sibling = spec.replace("material_estimator", "material_refiner");
             match (sibling != spec).then(|| matany_models::folder::resolve(&sibling, matany_models::folder::hub_cache_dir().as_deref())) {
-                Some(Ok(dir)) => Some(Box::new(LatentRefiner::load(&dir, DType::F32, &cpu).map_err(pe)?)),
+                Some(Ok(dir)) => Some(Box::new(LatentRefiner::load(&dir, dtype, &cpu).map_err(pe)?)),
                 _ => {
                     eprintln!("note: no released refiner found next to {spec}; painting without UV refinement (see --refiner)");
                     None
                 }
             }
         }
-        other => Some(Box::new(LatentRefiner::load(&released_folder(other)?, DType::F32, &cpu).map_err(pe)?)),
+        other => Some(Box::new(LatentRefiner::load(&released_folder(other)?, dtype, &cpu).map_err(pe)?)),
     };
     Ok(Models { estimator: Box::new(estimator), refiner, name: spec.into() })
 }
@@ -188,7 +226,7 @@ const SD15_IDS: [&str; 2] = ["stable-diffusion-v1-5/stable-diffusion-v1-5", "run
 
 /// The coarse texturer for a texture-less mesh, if one is asked for or found.
 #[allow(clippy::print_stderr)]
-fn load_texturer(spec: &str, controlnet: &str, released: bool, quiet: bool) -> Result<Option<DepthControlTexturer>> {
+fn load_texturer(spec: &str, controlnet: &str, released: bool, quiet: bool, dtype: DType, device: &candle_core::Device) -> Result<Option<DepthControlTexturer>> {
     let pe = |e: PipelineError| anyhow::Error::new(BadInput(format!("--texture-model: {e}")));
     let cache = matany_models::folder::hub_cache_dir();
     let resolve = |s: &str| matany_models::folder::resolve(s, cache.as_deref());
@@ -207,7 +245,7 @@ fn load_texturer(spec: &str, controlnet: &str, released: bool, quiet: bool) -> R
         other => resolve(other).map_err(|e| anyhow::Error::new(BadInput(format!("--texture-model {other}: {e}"))))?,
     };
     let control = resolve(controlnet).map_err(|e| anyhow::Error::new(BadInput(format!("--controlnet {controlnet}: {e}"))))?;
-    Ok(Some(DepthControlTexturer::load(&sd, &control, DType::F32, &candle_core::Device::Cpu).map_err(pe)?))
+    Ok(Some(DepthControlTexturer::load(&sd, &control, dtype, device).map_err(pe)?))
 }
 
 /// Progress bars per stage (none when quiet); Ctrl-C sets the flag the pipeline polls.
@@ -293,7 +331,8 @@ pub fn run_with(args: Args, stop: Arc<AtomicBool>, quiet: bool) -> Result<()> {
             })
             .collect::<Result<_>>()?
     };
-    let Models { estimator, refiner, name: model_name } = load_models(&args.model, &args.refiner, args.view_size)?;
+    let device = parse_device(&args.device)?;
+    let Models { estimator, refiner, name: model_name } = load_models(&args.model, &args.refiner, args.view_size, args.dtype.dtype(), &device)?;
     let options = PaintOptions {
         prompt: args.prompt.clone(),
         kind: match args.input_kind {
@@ -314,7 +353,7 @@ pub fn run_with(args: Args, stop: Arc<AtomicBool>, quiet: bool) -> Result<()> {
     // The coarse texturer is large: loaded only when the mesh will be painted as texture-less.
     let textureless = options.kind.unwrap_or_else(|| matany_pipeline::detect(&mesh).kind) == InputKind::TextureLess;
     let released = !(args.model == "compact" || Path::new(&args.model).join("estimator.safetensors").is_file());
-    let texturer = if textureless { load_texturer(&args.texture_model, &args.controlnet, released, quiet)? } else { None };
+    let texturer = if textureless { load_texturer(&args.texture_model, &args.controlnet, released, quiet, args.dtype.dtype(), &device)? } else { None };
     let mut bars = Bars { bar: None, stop: stop.clone(), quiet };
     let painted = paint(&mesh, estimator.as_ref(), refiner.as_deref(), texturer.as_ref().map(|t| t as &dyn CoarseTexturer), &options, &mut bars).map_err(|e| match e {
         PipelineError::Invalid(m) => anyhow::Error::new(BadInput(format!("{}: {m}", args.mesh.display()))),
@@ -352,6 +391,8 @@ pub fn run_with(args: Args, stop: Arc<AtomicBool>, quiet: bool) -> Result<()> {
         "estimator": estimator.id(),
         "refiner": refiner.as_ref().map(|r| r.id()),
         "coarse_texture": texturer.as_ref().map(|t| t.id()),
+        "device": args.device,
+        "dtype": format!("{:?}", args.dtype).to_lowercase(),
         "seed": args.seed,
         "steps": painted.steps,
         "refine_steps": args.refine_steps,

@@ -234,20 +234,21 @@ fn paint_runs_the_released_pipeline_layout_from_diffusers_folders() {
     let Some(fx) = fixtures() else { return };
     let d = tempfile::tempdir().unwrap();
     // Folders laid out like xanderhuang/material_estimator and material_refiner.
-    let folder = |unet: &str| {
-        let root = d.path().join(unet);
+    let folder_around = |name: &str, unet: PathBuf, scheduler: PathBuf| {
+        let root = d.path().join(name);
         for sub in ["tokenizer", "scheduler"] {
             std::fs::create_dir_all(root.join(sub)).unwrap();
         }
-        for (name, src) in [("unet", unet), ("vae", "tiny_vae"), ("text_encoder", "tiny_text_encoder")] {
-            std::os::unix::fs::symlink(fx.join(src), root.join(name)).unwrap();
+        for (name, src) in [("unet", unet), ("vae", fx.join("tiny_vae")), ("text_encoder", fx.join("tiny_text_encoder"))] {
+            std::os::unix::fs::symlink(src, root.join(name)).unwrap();
         }
-        std::fs::copy(fx.join("ddpm_x0_blend.scheduler_config.json"), root.join("scheduler/scheduler_config.json")).unwrap();
+        std::fs::copy(scheduler, root.join("scheduler/scheduler_config.json")).unwrap();
         std::fs::write(root.join("tokenizer/vocab.json"), r#"{"<|startoftext|>": 998, "<|endoftext|>": 999}"#).unwrap();
         std::fs::write(root.join("tokenizer/merges.txt"), "#version: 0.2\n").unwrap();
         std::fs::write(root.join("model_index.json"), r#"{"unet": ["diffusers", "UNet2DConditionModel"], "vae": ["diffusers", "AutoencoderKL"]}"#).unwrap();
         root
     };
+    let folder = |unet: &str| folder_around(unet, fx.join(unet), fx.join("ddpm_x0_blend.scheduler_config.json"));
     let (est, refi) = (folder("tiny_estimator_unet"), folder("tiny_refiner_unet"));
     let obj = d.path().join("barrel.obj");
     assert!(matany(&["example", "barrel", obj.to_str().unwrap()]).status.success());
@@ -268,6 +269,34 @@ fn paint_runs_the_released_pipeline_layout_from_diffusers_folders() {
     let o = matany(&["paint", obj.to_str().unwrap(), "-o", d.path().join("bad").to_str().unwrap(), "--model", refi.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     assert!(text(&o).contains("an estimator takes 21"), "{}", text(&o));
+
+    // The texture-less barrel with a coarse texture from the tiny SD-1.5 layout and depth
+    // ControlNet (crates/models/tests/fixtures), in half precision.
+    let sd15 = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../models/tests/fixtures/sd15_tiny");
+    let sd = folder_around("sd15", sd15.join("unet"), fx.join("ddim_vpred.scheduler_config.json"));
+    let base = |out: &Path| -> Vec<String> {
+        ["paint", obj.to_str().unwrap(), "-o", out.to_str().unwrap(), "--model", est.to_str().unwrap(), "--refiner", "none", "--view-size", "32", "--views", "0:0,180:0", "--steps", "2", "--uv-size", "64"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect()
+    };
+    let out = d.path().join("coarse");
+    let mut args = base(&out);
+    args.extend(["--texture-model", sd.to_str().unwrap(), "--controlnet", sd15.join("controlnet").to_str().unwrap(), "--dtype", "f16"].map(String::from));
+    let o = matany(&args.iter().map(|s| s.as_str()).collect::<Vec<_>>());
+    assert!(o.status.success(), "{}", text(&o));
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    assert!(report["coarse_texture"].as_str().unwrap().contains("sd15"), "{report}");
+    assert_eq!(report["dtype"], "f16");
+    // Bad coarse-texture models and devices: exit 2, nothing written.
+    for extra in [vec!["--texture-model", "/nonexistent/sd15"], vec!["--texture-model", sd.to_str().unwrap(), "--controlnet", "/nonexistent/cn"], vec!["--device", "tpu"], vec!["--device", "cuda:x"]] {
+        let out = d.path().join("refused");
+        let mut args = base(&out);
+        args.extend(extra.iter().map(|s| s.to_string()));
+        let o = matany(&args.iter().map(|s| s.as_str()).collect::<Vec<_>>());
+        assert_eq!(o.status.code(), Some(2), "{extra:?}: {}", text(&o));
+        assert!(!out.exists());
+    }
 }
 
 #[test]

@@ -89,7 +89,6 @@ fn albedo_rmse(a: &[(Vec<[f32; 4]>, Vec<f32>)], b: &[(Vec<[f32; 4]>, Vec<f32>)])
 }
 
 #[test]
-#[ignore = "the shipped compact estimator does not yet remove baked light better than keeping the input (painted 0.229 vs lit 0.199 RMSE; README, Models)"]
 fn painting_a_scanned_style_texture_brings_the_albedo_closer_to_the_truth() {
     let Some(path) = shared_asset("WaterBottle/WaterBottle.gltf") else { return };
     let mut truth = matany_mesh::load(&path, &LoadOptions::default()).unwrap().mesh;
@@ -124,5 +123,6 @@ fn painting_a_scanned_style_texture_brings_the_albedo_closer_to_the_truth() {
     let painted = paint(&scan, &est, Some(&refiner), None, &o, &mut Silent).unwrap();
     let (t, s, p) = (albedo_views(&truth), albedo_views(&scan), albedo_views(&painted.mesh));
     let (lit_error, painted_error) = (albedo_rmse(&s, &t), albedo_rmse(&p, &t));
+    eprintln!("albedo RMSE vs the truth: painted {painted_error:.4}, lit input {lit_error:.4}");
     assert!(painted_error < lit_error, "albedo RMSE vs the truth: painted {painted_error:.4}, lit input {lit_error:.4}");
 }

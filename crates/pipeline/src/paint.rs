@@ -327,11 +327,14 @@ pub fn paint(
     cancelled(progress)?;
 
     // UV refinement: the refiner sees the whole atlas (coarse maps + CCM) and fills the texels
-    // no view saw. Seen texels keep the per-view estimates: adding the refiner's change there
-    // measured worse — on held-out UV data its roughness and bump are further from the truth
-    // than the coarse maps it was given (README → Models), and on the scanned-style WaterBottle
-    // test the albedo RMSE went from 0.151 without it to 0.202 with it.
-    if let Some(refiner) = refiner.filter(|_| options.refine_size >= 16 && unseen_texels > 0) {
+    // no view saw. Where a texture was given, seen texels keep the per-view estimates: adding
+    // the refiner's change there measured worse — on held-out UV data its roughness and bump
+    // are further from the truth than the coarse maps it was given (README → Models), and on
+    // the scanned-style WaterBottle test the albedo RMSE went from 0.151 without it to 0.202
+    // with it. Texture-less maps have no input to stay faithful to: there the refiner's change
+    // is added to seen texels too, which ties the views' generated content together.
+    let correct_seen = kind == InputKind::TextureLess;
+    if let Some(refiner) = refiner.filter(|_| options.refine_size >= 16 && (unseen_texels > 0 || correct_seen)) {
         progress.stage("refine", 0);
         let r = options.refine_size.div_ceil(8) * 8;
         let r_atlas = UvAtlas::new(&mesh, r);
@@ -339,12 +342,14 @@ pub fn paint(
         let coarse_values = resample(&[&maps[0], &maps[1], &maps[2]], &known, r);
         let defaults = [[1.0, 1.0, 1.0, 1.0], [1.0, 1.0, 0.0, 1.0], [0.5, 0.5, 1.0, 1.0]];
         let mut coarse = [0, 1, 2].map(|_| Image::new(r, r, [0.0, 0.0, 0.0, 1.0]));
+        let mut coarse_known = vec![false; (r * r) as usize];
         for i in 0..(r * r) as usize {
             match (&coarse_values[i], r_atlas.in_chart(i)) {
                 (Some(v), _) => {
                     for c in 0..3 {
                         coarse[c].pixels[i] = v[c];
                     }
+                    coarse_known[i] = true;
                 }
                 // Outside charts the training data holds each map's neutral value.
                 (None, false) => {
@@ -361,17 +366,22 @@ pub fn paint(
         let refined = refiner.refine(&coarse, &ccm, options.refine_steps, &mut refine_rng)?;
         let all = vec![true; (r * r) as usize];
         let refined_arr = refined.as_array();
+        let coarse_arr = coarse.as_array();
         let updates: Vec<Option<[[f32; 4]; 3]>> = (0..known.len())
             .into_par_iter()
             .map(|i| {
-                if !chart[i] || known[i] {
+                if !chart[i] || (known[i] && !correct_seen) {
                     return None;
                 }
                 let uv = [((i as u32 % uv_size) as f32 + 0.5) / uv_size as f32, ((i as u32 / uv_size) as f32 + 0.5) / uv_size as f32];
                 let mut out = [[0.0f32; 4]; 3];
                 for c in 0..3 {
                     let rv = sample_uv(refined_arr[c], &all, uv)?;
-                    out[c] = [rv[0], rv[1], rv[2], 1.0];
+                    // Seen texels: the estimate plus the refiner's change at its resolution.
+                    out[c] = match (known[i], sample_uv(coarse_arr[c], &coarse_known, uv)) {
+                        (true, Some(cv)) => std::array::from_fn(|k| if k == 3 { 1.0 } else { (maps[c].pixels[i][k] + rv[k] - cv[k]).clamp(0.0, 1.0) }),
+                        _ => [rv[0], rv[1], rv[2], 1.0],
+                    };
                 }
                 Some(out)
             })

@@ -43,6 +43,9 @@ pub struct ViewCondition<'a> {
     pub known: Option<(&'a MaterialMaps, &'a [f32])>,
     /// The text prompt.
     pub prompt: &'a str,
+    /// Whether the materials come from the prompt alone (texture-less input without a coarse
+    /// texture) rather than being estimated from the image.
+    pub from_prompt: bool,
 }
 
 /// A per-view material estimator.
@@ -121,6 +124,8 @@ pub(crate) fn noise(rng: &mut Rng, shape: (usize, usize, usize, usize), device: 
 pub struct CompactEstimator {
     model: CompactModel,
     id: String,
+    /// The weights for generating from a prompt, when they differ from the estimating ones.
+    prompt_model: Option<(CompactModel, String)>,
     device: Device,
 }
 
@@ -130,13 +135,25 @@ impl CompactEstimator {
         if model.role != Role::Estimator {
             return Err(PipelineError::Model(format!("{id}: not an estimator")));
         }
-        Ok(Self { model, id, device: Device::Cpu })
+        Ok(Self { model, id, prompt_model: None, device: Device::Cpu })
+    }
+
+    /// Generates from prompts with `model` (another checkpoint of the estimator) instead.
+    pub fn with_prompt_model(mut self, model: CompactModel, id: String) -> Result<Self, PipelineError> {
+        if model.role != Role::Estimator {
+            return Err(PipelineError::Model(format!("{id}: not an estimator")));
+        }
+        self.prompt_model = Some((model, id));
+        Ok(self)
     }
 }
 
 impl MaterialEstimator for CompactEstimator {
     fn id(&self) -> String {
-        self.id.clone()
+        match &self.prompt_model {
+            Some((_, p)) => format!("{} (prompt mode: {p})", self.id),
+            None => self.id.clone(),
+        }
     }
 
     fn view_size(&self) -> u32 {
@@ -151,12 +168,16 @@ impl MaterialEstimator for CompactEstimator {
         let (w, h) = (view.image.width as usize, view.image.height as usize);
         let d = &self.device;
         let cond = Tensor::cat(&[signed_planes(&[view.image, view.normal], d)?, signed_plane(view.confidence, w, h, d)?], 1).map_err(ml)?;
-        let context = self.model.encode_prompts(&[view.prompt], d).map_err(ml)?;
+        let model = match (&self.prompt_model, view.from_prompt) {
+            (Some((m, _)), true) => m,
+            _ => &self.model,
+        };
+        let context = model.encode_prompts(&[view.prompt], d).map_err(ml)?;
         let known = match view.known {
             Some((maps, mask)) => Some((signed_planes(&maps.as_array(), d)?, Tensor::from_vec(mask.to_vec(), (1, 1, h, w), d).map_err(ml)?)),
             None => None,
         };
-        let x0 = self.model.sample(&cond, &context, &noise(rng, (1, 9, h, w), d)?, steps, known.as_ref().map(|(a, b)| (a, b))).map_err(ml)?;
+        let x0 = model.sample(&cond, &context, &noise(rng, (1, 9, h, w), d)?, steps, known.as_ref().map(|(a, b)| (a, b))).map_err(ml)?;
         maps_from(&x0)
     }
 }

@@ -253,7 +253,8 @@ pub fn paint(
     let texturer = texturer.filter(|_| kind == InputKind::TextureLess);
     // The coarse texture so far in UV space (texture-less meshes with a texturer).
     let mut coarse_uv = Image::new(state_size, state_size, white);
-    let steps = options.steps.unwrap_or_else(|| estimator.default_steps(kind == InputKind::TextureLess && texturer.is_none()));
+    let from_prompt = kind == InputKind::TextureLess && texturer.is_none();
+    let steps = options.steps.unwrap_or_else(|| estimator.default_steps(from_prompt));
     for k in 0..inputs.len() {
         let t0 = Instant::now();
         let n = inputs[k].g.len();
@@ -291,7 +292,7 @@ pub fn paint(
             InputKind::Generated => (0..n).map(|i| if covered[i] && !known_px[i] { 0.0 } else { 1.0 }).collect(),
         };
         let known_maps = MaterialMaps { albedo: projected[0].clone(), rm: projected[1].clone(), bump: projected[2].clone() };
-        let cond = ViewCondition { image: &view.image, normal: &view.normal, confidence: &confidence, known: Some((&known_maps, &keep_mask)), prompt: &options.prompt };
+        let cond = ViewCondition { image: &view.image, normal: &view.normal, confidence: &confidence, known: Some((&known_maps, &keep_mask)), prompt: &options.prompt, from_prompt };
         let mut view_rng = Rng::child(rng.next_u64(), k as u64);
         let maps = estimator.estimate(&cond, steps, &mut view_rng)?;
         outputs.push(maps);
@@ -330,8 +331,8 @@ pub fn paint(
     // no view saw. Where a texture was given, seen texels keep the per-view estimates: adding
     // the refiner's change there measured worse — on held-out UV data its roughness and bump
     // are further from the truth than the coarse maps it was given (README → Models), and on
-    // the scanned-style WaterBottle test the albedo RMSE went from 0.151 without it to 0.202
-    // with it. Texture-less maps have no input to stay faithful to: there the refiner's change
+    // the scanned-style WaterBottle test (step-1,500 estimator) the albedo RMSE went from 0.151
+    // without it to 0.202 with it. Texture-less maps have no input to stay faithful to: there the refiner's change
     // is added to seen texels too, which ties the views' generated content together.
     let correct_seen = kind == InputKind::TextureLess;
     if let Some(refiner) = refiner.filter(|_| options.refine_size >= 16 && (unseen_texels > 0 || correct_seen)) {

@@ -17,8 +17,10 @@ use matany_texture::UvAtlas;
 fn models() -> (CompactEstimator, CompactRefiner) {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/compact");
     let e = CompactModel::load(Role::Estimator, &dir.join("estimator.safetensors"), &Device::Cpu).unwrap();
+    let p = CompactModel::load(Role::Estimator, &dir.join("estimator-prompt.safetensors"), &Device::Cpu).unwrap();
     let r = CompactModel::load(Role::Refiner, &dir.join("refiner.safetensors"), &Device::Cpu).unwrap();
-    (CompactEstimator::new(e, "estimator".into()).unwrap(), CompactRefiner::new(r, "refiner".into()).unwrap())
+    let est = CompactEstimator::new(e, "estimator".into()).unwrap().with_prompt_model(p, "prompt estimator".into()).unwrap();
+    (est, CompactRefiner::new(r, "refiner".into()).unwrap())
 }
 
 fn mean_metallic(rm: &matany_render::Image, atlas: &UvAtlas) -> f64 {
@@ -45,6 +47,7 @@ fn a_gold_prompt_gives_a_more_metallic_barrel_than_a_wooden_one() {
         mean_metallic(&p.rm, &UvAtlas::new(&p.mesh, 256))
     };
     let (gold, wooden) = (run("a gold barrel"), run("a wooden barrel"));
+    eprintln!("mean metallic: gold {gold:.3}, wooden {wooden:.3}");
     assert!(gold > wooden + 0.05, "mean metallic: gold {gold:.3}, wooden {wooden:.3}");
 }
 

@@ -85,7 +85,7 @@ fn a_fully_known_view_returns_the_known_maps_through_the_vae() {
     let known = MaterialMaps { albedo: pattern(32, 1), rm: pattern(32, 2), bump: pattern(32, 3) };
     let keep = vec![1.0f32; 32 * 32];
     let (image, normal) = (pattern(32, 4), pattern(32, 5));
-    let view = ViewCondition { image: &image, normal: &normal, confidence: &keep, known: Some((&known, &keep)), prompt: "" };
+    let view = ViewCondition { image: &image, normal: &normal, confidence: &keep, known: Some((&known, &keep)), prompt: "", from_prompt: false };
     // With the blend mask 1 everywhere, x₀ is the known latents at every step and the last
     // DDPM step (ᾱ_prev = 1, σ = 0) returns them exactly: the output is the VAE round trip.
     let out = est.estimate(&view, 3, &mut Rng::new(0)).unwrap();
@@ -236,7 +236,7 @@ fn half_precision_weights_give_the_f32_results_to_half_precision() {
     let keep = vec![1.0f32; 32 * 32];
     let (image, normal) = (pattern(32, 4), pattern(32, 5));
     let half_keep: Vec<f32> = (0..32 * 32).map(|i| if i % 32 < 16 { 1.0 } else { 0.0 }).collect();
-    let view = ViewCondition { image: &image, normal: &normal, confidence: &keep, known: Some((&known, &half_keep)), prompt: "" };
+    let view = ViewCondition { image: &image, normal: &normal, confidence: &keep, known: Some((&known, &half_keep)), prompt: "", from_prompt: false };
     let run = |dtype| LatentEstimator::load(&root, 32, dtype, &Device::Cpu).unwrap().estimate(&view, 3, &mut Rng::new(4)).unwrap();
     let (full, half) = (run(DType::F32), run(DType::F16));
     for (a, b) in full.as_array().iter().zip(half.as_array()) {

@@ -198,7 +198,8 @@ fn constant(means: &[f32; 9], n: usize) -> Vec<Vec<f32>> {
 
 /// The estimator on held-out views (one view at a time, no known regions), beside the
 /// baselines. `progress(done, total)` returns false to stop.
-pub fn evaluate_estimator(model: &CompactModel, opts: &EvalOptions, progress: &mut dyn FnMut(usize, usize) -> bool) -> Result<Vec<Row>, DatasetError> {
+/// `prompt_model`, when given, generates the texture-less examples (as `paint` does).
+pub fn evaluate_estimator(model: &CompactModel, prompt_model: Option<&CompactModel>, opts: &EvalOptions, progress: &mut dyn FnMut(usize, usize) -> bool) -> Result<Vec<Row>, DatasetError> {
     let dir = &opts.data;
     let t = load_all(dir, "views-")?;
     let truth = targets(&t, dir, ["albedo", "rm", "bump"])?;
@@ -232,9 +233,11 @@ pub fn evaluate_estimator(model: &CompactModel, opts: &EvalOptions, progress: &m
         let mut preds = prediction_planes(&x0)?;
         // Texture-less examples are generated with paint's generation steps instead.
         let from_prompt: Vec<usize> = (0..batch.len()).filter(|&k| kinds[batch[k]] == InputKind::TextureLess as u8).collect();
-        if opts.prompt_steps != opts.steps && !from_prompt.is_empty() {
-            let sub = Tensor::from_vec(from_prompt.iter().map(|&k| k as u32).collect::<Vec<u32>>(), from_prompt.len(), &Device::Cpu)?;
-            let x0 = model.sample(&cond.index_select(&sub, 0)?, &context.index_select(&sub, 0)?, &noise(&mut rng, (from_prompt.len(), 9, h, w))?, opts.prompt_steps, None)?;
+        if (opts.prompt_steps != opts.steps || prompt_model.is_some()) && !from_prompt.is_empty() {
+            let generator = prompt_model.unwrap_or(model);
+            let sub = Tensor::from_vec(from_prompt.iter().map(|&k| batch[k] as u32).collect::<Vec<u32>>(), from_prompt.len(), &Device::Cpu)?;
+            let context = generator.text.forward(&tokens.index_select(&sub, 0)?)?;
+            let x0 = generator.sample(&cond_all.index_select(&sub, 0)?, &context, &noise(&mut rng, (from_prompt.len(), 9, h, w))?, opts.prompt_steps, None)?;
             for (k, p) in from_prompt.iter().zip(prediction_planes(&x0)?) {
                 preds[*k] = p;
             }

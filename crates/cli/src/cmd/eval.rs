@@ -50,7 +50,12 @@ pub struct Args {
 
 #[allow(clippy::print_stderr, clippy::print_stdout)]
 pub fn run(args: Args) -> Result<()> {
-    let [(estimator, eid), (refiner, rid)] = crate::cmd::paint::compact_models(&args.model)?;
+    let models = crate::cmd::paint::compact_models(&args.model)?;
+    let ((estimator, eid), (refiner, rid)) = (models.estimator, models.refiner);
+    let prompt_model = models.prompt.map(|(m, id)| {
+        eprintln!("texture-less examples: {id}");
+        m
+    });
     let staged;
     let data = match (&args.data, args.assets.is_empty()) {
         (Some(d), true) => d.clone(),
@@ -69,7 +74,7 @@ pub fn run(args: Args) -> Result<()> {
     let (steps, prompt_steps) = args.steps.map_or((ESTIMATION_STEPS, GENERATION_STEPS), |s| (s, s));
     let mut opts = EvalOptions { data, train: args.train.clone(), steps, prompt_steps, max_views: args.views, batch: args.batch, seed: args.seed };
     let bar = indicatif::ProgressBar::new(0).with_message("estimator views");
-    let mut rows = evaluate_estimator(&estimator, &opts, &mut |done, total| {
+    let mut rows = evaluate_estimator(&estimator, prompt_model.as_ref(), &opts, &mut |done, total| {
         bar.set_length(total as u64);
         bar.set_position(done as u64);
         true

@@ -19,6 +19,8 @@ use crate::common::{BadInput, LimitArgs, mesh_error, warn_all};
 
 /// The compact models, compiled in so that the binary needs no files beside it.
 const ESTIMATOR: &[u8] = include_bytes!("../../../../models/compact/estimator.safetensors");
+/// The estimator's earlier checkpoint that generates from prompts (README → Models).
+const ESTIMATOR_PROMPT: &[u8] = include_bytes!("../../../../models/compact/estimator-prompt.safetensors");
 const REFINER: &[u8] = include_bytes!("../../../../models/compact/refiner.safetensors");
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
@@ -151,23 +153,52 @@ fn parse_views(s: &str) -> Result<Vec<View>> {
         .collect()
 }
 
-/// The compact estimator and refiner `spec` names ("compact" = the built-in ones, or a
-/// folder holding estimator.safetensors and refiner.safetensors), with their ids.
-pub fn compact_models(spec: &str) -> Result<[(CompactModel, String); 2]> {
+/// The compact models of one `--model`, with their ids.
+pub struct CompactModels {
+    /// The estimator.
+    pub estimator: (CompactModel, String),
+    /// The estimator weights that generate from prompts, when they are another checkpoint.
+    pub prompt: Option<(CompactModel, String)>,
+    /// The refiner.
+    pub refiner: (CompactModel, String),
+}
+
+impl CompactModels {
+    /// The estimator for `paint`.
+    pub fn paint_estimator(self) -> std::result::Result<(CompactEstimator, (CompactModel, String)), PipelineError> {
+        let (e, eid) = self.estimator;
+        let mut est = CompactEstimator::new(e, eid)?;
+        if let Some((p, pid)) = self.prompt {
+            est = est.with_prompt_model(p, pid)?;
+        }
+        Ok((est, self.refiner))
+    }
+}
+
+/// The compact models `spec` names: "compact" (built in) or a folder holding
+/// estimator.safetensors and refiner.safetensors (and optionally estimator-prompt.safetensors,
+/// the checkpoint that generates from prompts).
+pub fn compact_models(spec: &str) -> Result<CompactModels> {
     let model_err = |e: matany_models::ModelsError| anyhow::Error::new(BadInput(e.to_string()));
     let cpu = candle_core::Device::Cpu;
     if spec == "compact" {
         let version = env!("CARGO_PKG_VERSION");
         let e = CompactModel::from_bytes(Role::Estimator, ESTIMATOR.to_vec(), "built-in compact estimator", &cpu).map_err(model_err)?;
+        let p = CompactModel::from_bytes(Role::Estimator, ESTIMATOR_PROMPT.to_vec(), "built-in compact prompt estimator", &cpu).map_err(model_err)?;
         let r = CompactModel::from_bytes(Role::Refiner, REFINER.to_vec(), "built-in compact refiner", &cpu).map_err(model_err)?;
-        return Ok([(e, format!("matany-compact-estimator {version}")), (r, format!("matany-compact-refiner {version}"))]);
+        return Ok(CompactModels {
+            estimator: (e, format!("matany-compact-estimator {version}")),
+            prompt: Some((p, format!("matany-compact-estimator-prompt {version}"))),
+            refiner: (r, format!("matany-compact-refiner {version}")),
+        });
     }
     let dir = Path::new(spec);
-    let (est, refi) = (dir.join("estimator.safetensors"), dir.join("refiner.safetensors"));
+    let (est, refi, prompt) = (dir.join("estimator.safetensors"), dir.join("refiner.safetensors"), dir.join("estimator-prompt.safetensors"));
     if est.is_file() && refi.is_file() {
         let e = CompactModel::load(Role::Estimator, &est, &cpu).map_err(model_err)?;
         let r = CompactModel::load(Role::Refiner, &refi, &cpu).map_err(model_err)?;
-        return Ok([(e, est.display().to_string()), (r, refi.display().to_string())]);
+        let p = if prompt.is_file() { Some((CompactModel::load(Role::Estimator, &prompt, &cpu).map_err(model_err)?, prompt.display().to_string())) } else { None };
+        return Ok(CompactModels { estimator: (e, est.display().to_string()), prompt: p, refiner: (r, refi.display().to_string()) });
     }
     Err(anyhow::Error::new(BadInput(format!("--model {spec}: not \"compact\" and not a folder with estimator.safetensors and refiner.safetensors"))))
 }
@@ -190,20 +221,20 @@ fn load_models(spec: &str, refiner: &str, view_size: Option<u32>, dtype: DType, 
     let cpu = device.clone();
     let is_compact = spec == "compact" || Path::new(spec).join("estimator.safetensors").is_file();
     if is_compact {
-        let [(e, eid), (r, rid)] = compact_models(spec)?;
+        let (estimator, (r, rid)) = compact_models(spec)?.paint_estimator().map_err(pe)?;
         let refiner: Option<Box<dyn UvRefiner>> = match refiner {
             "auto" | "compact" => Some(Box::new(CompactRefiner::new(r, rid).map_err(pe)?)),
             "none" => None,
             other => Some(Box::new(LatentRefiner::load(&released_folder(other)?, dtype, &cpu).map_err(pe)?)),
         };
-        return Ok(Models { estimator: Box::new(CompactEstimator::new(e, eid).map_err(pe)?), refiner, name: spec.into() });
+        return Ok(Models { estimator: Box::new(estimator), refiner, name: spec.into() });
     }
     let root = released_folder(spec)?;
     let estimator = LatentEstimator::load(&root, view_size.unwrap_or(768), dtype, &cpu).map_err(pe)?;
     let refiner: Option<Box<dyn UvRefiner>> = match refiner {
         "none" => None,
         "compact" => {
-            let [_, (r, rid)] = compact_models("compact")?;
+            let (r, rid) = compact_models("compact")?.refiner;
             Some(Box::new(CompactRefiner::new(r, rid).map_err(pe)?))
         }
         "auto" => {

@@ -11,9 +11,8 @@ use crate::nn::conv::{Conv2d, ConvConfig, conv2d};
 use serde::Deserialize;
 
 use crate::error::{ModelsError, Result};
-use crate::nn::attention::TransformerConfig;
-use crate::nn::blocks::{BlockConfig, DownBlock, MidBlock, TimestepEmbedding, Timesteps};
-use crate::nn::resnet::ResnetConfig;
+use crate::nn::blocks::{DownBlock, MidBlock, TimestepEmbedding, Timesteps};
+use crate::unet::layout;
 
 fn d_cond() -> Vec<usize> {
     vec![16, 32, 96, 256]
@@ -69,8 +68,6 @@ impl ControlNet {
         let ch = &u.block_out_channels;
         let n = ch.len();
         let temb = ch[0] * 4;
-        let resnet = ResnetConfig { groups: u.norm_num_groups, eps: u.norm_eps, temb_channels: Some(temb), output_scale_factor: 1.0 };
-        let attn = |l: usize| TransformerConfig { heads: u.heads(l), context_dim: u.cross_attention_dim, groups: u.norm_num_groups, linear_projection: u.use_linear_projection, depth: u.transformer_layers_per_block };
         let ce = vb.pp("controlnet_cond_embedding");
         let cc = &cfg.conditioning_embedding_out_channels;
         let mut cond_blocks = Vec::new();
@@ -82,21 +79,14 @@ impl ControlNet {
         let mut down_blocks = Vec::new();
         let mut zero_convs = vec![conv2d(ch[0], ch[0], 1, Default::default(), vb.pp("controlnet_down_blocks").pp("0"))?];
         for l in 0..n {
-            let bc = BlockConfig {
-                layers: u.layers_per_block,
-                resnet,
-                attention: (u.down_block_types[l] == "CrossAttnDownBlock2D").then(|| attn(l)),
-                resample: l + 1 < n,
-                downsample_padding: u.downsample_padding,
-            };
-            down_blocks.push(DownBlock::new(vb.pp("down_blocks").pp(l.to_string()), if l == 0 { ch[0] } else { ch[l - 1] }, ch[l], bc)?);
+            down_blocks.push(DownBlock::new(vb.pp("down_blocks").pp(l.to_string()), if l == 0 { ch[0] } else { ch[l - 1] }, ch[l], layout::down_block(u, l))?);
             let outs = u.layers_per_block + usize::from(l + 1 < n);
             for _ in 0..outs {
                 let k = zero_convs.len();
                 zero_convs.push(conv2d(ch[l], ch[l], 1, Default::default(), vb.pp("controlnet_down_blocks").pp(k.to_string()))?);
             }
         }
-        let mid_block = MidBlock::new(vb.pp("mid_block"), ch[n - 1], ResnetConfig { output_scale_factor: u.mid_block_scale_factor, ..resnet }, attn(n - 1))?;
+        let mid_block = MidBlock::new(vb.pp("mid_block"), ch[n - 1], layout::mid_resnet(u), layout::transformer(u, n - 1))?;
         Ok(Self {
             conv_in: conv2d(u.in_channels, ch[0], 3, PAD1, vb.pp("conv_in"))?,
             time_proj: Timesteps::new(ch[0], u.flip_sin_to_cos, u.freq_shift),
@@ -133,7 +123,7 @@ impl ControlNet {
     /// in [0, 1]; residuals are multiplied by `scale`.
     pub fn forward(&self, sample: &Tensor, timestep: &Tensor, context: &Tensor, cond: &Tensor, scale: f64) -> Result<ControlResiduals> {
         let b = sample.dim(0)?;
-        let t = if timestep.dims() == [1] && b > 1 { timestep.repeat(b)? } else if timestep.dims().is_empty() { timestep.reshape(1)?.repeat(b)? } else { timestep.clone() };
+        let t = layout::per_example(timestep, b)?;
         let temb = self.time_embedding.forward(&self.time_proj.forward(&t)?.to_dtype(sample.dtype())?)?;
         let mut c = self.cond_in.forward(cond)?.silu()?;
         for blk in &self.cond_blocks {

@@ -1,5 +1,6 @@
 //! U-Nets.
 
+pub(crate) mod layout;
 pub mod plain;
 pub mod triple_head;
 

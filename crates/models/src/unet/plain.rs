@@ -10,11 +10,10 @@ use candle_nn::VarBuilder;
 use crate::config::UNetConfig;
 use crate::controlnet::ControlResiduals;
 use crate::error::{ModelsError, Result};
-use crate::nn::attention::TransformerConfig;
-use crate::nn::blocks::{BlockConfig, DownBlock, MidBlock, TimestepEmbedding, Timesteps, UpBlock};
+use crate::nn::blocks::{DownBlock, MidBlock, TimestepEmbedding, Timesteps, UpBlock};
 use crate::nn::conv::{Conv2d, ConvConfig, conv2d};
 use crate::nn::norm::{GroupNorm, group_norm};
-use crate::nn::resnet::ResnetConfig;
+use crate::unet::layout;
 
 const PAD1: ConvConfig = ConvConfig { padding: 1, stride: 1 };
 
@@ -39,43 +38,14 @@ impl ConditionUNet {
         let ch = &cfg.block_out_channels;
         let n = ch.len();
         let temb = ch[0] * 4;
-        let resnet = ResnetConfig { groups: cfg.norm_num_groups, eps: cfg.norm_eps, temb_channels: Some(temb), output_scale_factor: 1.0 };
-        let attn = |level: usize| TransformerConfig {
-            heads: cfg.heads(level),
-            context_dim: cfg.cross_attention_dim,
-            groups: cfg.norm_num_groups,
-            linear_projection: cfg.use_linear_projection,
-            depth: cfg.transformer_layers_per_block,
-        };
         let down_blocks = (0..n)
-            .map(|l| {
-                let bc = BlockConfig {
-                    layers: cfg.layers_per_block,
-                    resnet,
-                    attention: (cfg.down_block_types[l] == "CrossAttnDownBlock2D").then(|| attn(l)),
-                    resample: l + 1 < n,
-                    downsample_padding: cfg.downsample_padding,
-                };
-                DownBlock::new(vb.pp("down_blocks").pp(l.to_string()), if l == 0 { ch[0] } else { ch[l - 1] }, ch[l], bc)
-            })
+            .map(|l| DownBlock::new(vb.pp("down_blocks").pp(l.to_string()), if l == 0 { ch[0] } else { ch[l - 1] }, ch[l], layout::down_block(cfg, l)))
             .collect::<CResult<Vec<_>>>()?;
-        let mid_block = MidBlock::new(vb.pp("mid_block"), ch[n - 1], ResnetConfig { output_scale_factor: cfg.mid_block_scale_factor, ..resnet }, attn(n - 1))?;
-        // diffusers' up block i works at level n−1−i: its skips come from that level, its
-        // first resnet takes the previous up block's width.
+        let mid_block = MidBlock::new(vb.pp("mid_block"), ch[n - 1], layout::mid_resnet(cfg), layout::transformer(cfg, n - 1))?;
         let up_blocks = (0..n)
             .map(|i| {
-                let level = n - 1 - i;
-                let out = ch[level];
-                let prev = ch[(level + 1).min(n - 1)];
-                let input = ch[level.saturating_sub(1)];
-                let bc = BlockConfig {
-                    layers: cfg.layers_per_block + 1,
-                    resnet,
-                    attention: (cfg.up_block_types[i] == "CrossAttnUpBlock2D").then(|| attn(level)),
-                    resample: i + 1 < n,
-                    downsample_padding: 0,
-                };
-                UpBlock::new(vb.pp("up_blocks").pp(i.to_string()), input, prev, out, bc)
+                let (input, prev, out) = layout::up_channels(cfg, i);
+                UpBlock::new(vb.pp("up_blocks").pp(i.to_string()), input, prev, out, layout::up_block(cfg, i))
             })
             .collect::<CResult<Vec<_>>>()?;
         Ok(Self {
@@ -120,11 +90,7 @@ impl ConditionUNet {
         if c != self.config.in_channels {
             return Err(ModelsError::Invalid(format!("U-Net input has {c} channels, the model expects {}", self.config.in_channels)));
         }
-        let t = match timestep.dims() {
-            [1] if b > 1 => timestep.repeat(b)?,
-            [] => timestep.reshape(1)?.repeat(b)?,
-            _ => timestep.clone(),
-        };
+        let t = layout::per_example(timestep, b)?;
         let temb = self.time_embedding.forward(&self.time_proj.forward(&t)?.to_dtype(sample.dtype())?)?;
         let mut x = self.conv_in.forward(sample)?;
         let mut stack = vec![x.clone()];

@@ -13,9 +13,8 @@ use crate::nn::conv::{Conv2d, ConvConfig, conv2d};
 
 use crate::config::UNetConfig;
 use crate::error::{ModelsError, Result};
-use crate::nn::attention::TransformerConfig;
-use crate::nn::blocks::{BlockConfig, DownBlock, MidBlock, TimestepEmbedding, Timesteps, UpBlock};
-use crate::nn::resnet::ResnetConfig;
+use crate::nn::blocks::{DownBlock, MidBlock, TimestepEmbedding, Timesteps, UpBlock};
+use crate::unet::layout;
 
 /// The three heads, in channel order.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -72,21 +71,7 @@ impl TripleHeadUNet {
         let temb = c0 * 4;
         let hc = cfg.out_channels;
         let layout = if cfg.in_channels == 3 * hc { InputLayout::Refiner } else { InputLayout::Estimator };
-        let resnet = ResnetConfig { groups: cfg.norm_num_groups, eps: cfg.norm_eps, temb_channels: Some(temb), output_scale_factor: 1.0 };
-        let attn = |level: usize| TransformerConfig {
-            heads: cfg.heads(level),
-            context_dim: cfg.cross_attention_dim,
-            groups: cfg.norm_num_groups,
-            linear_projection: cfg.use_linear_projection,
-            depth: cfg.transformer_layers_per_block,
-        };
-        let down_cfg = |level: usize| BlockConfig {
-            layers: cfg.layers_per_block,
-            resnet,
-            attention: (cfg.down_block_types[level] == "CrossAttnDownBlock2D").then(|| attn(level)),
-            resample: level + 1 < n,
-            downsample_padding: cfg.downsample_padding,
-        };
+        let down_cfg = |level: usize| layout::down_block(cfg, level);
         let heads3 = |name: &str, f: &dyn Fn(VarBuilder) -> CResult<Conv2d>| -> CResult<Vec<Conv2d>> { (0..3).map(|i| f(vb.pp(name).pp(i.to_string()))).collect() };
         let conv_in = heads3("conv_in", &|v| conv2d(cfg.in_channels, c0, 3, PAD1, v))?;
         let down_blocks_outer = (0..3).map(|i| DownBlock::new(vb.pp("down_blocks_outer").pp(i.to_string()), c0, c0, down_cfg(0))).collect::<CResult<Vec<_>>>()?;
@@ -94,24 +79,10 @@ impl TripleHeadUNet {
         let conv_down_res = conv2d(3 * c0, c0, 3, PAD1, vb.pp("conv_down_res"))?;
         // Shared down blocks are SD's levels 1..n, stored as down_blocks.0..n−1.
         let down_blocks = (1..n).map(|l| DownBlock::new(vb.pp("down_blocks").pp((l - 1).to_string()), ch[l - 1], ch[l], down_cfg(l))).collect::<CResult<Vec<_>>>()?;
-        let mid_block = MidBlock::new(vb.pp("mid_block"), ch[n - 1], ResnetConfig { output_scale_factor: cfg.mid_block_scale_factor, ..resnet }, attn(n - 1))?;
+        let mid_block = MidBlock::new(vb.pp("mid_block"), ch[n - 1], layout::mid_resnet(cfg), layout::transformer(cfg, n - 1))?;
         // Up blocks follow diffusers' reversed bookkeeping; SD's up block i (level n−1−i).
-        let up_cfg = |i: usize| {
-            let level = n - 1 - i;
-            BlockConfig {
-                layers: cfg.layers_per_block + 1,
-                resnet,
-                attention: (cfg.up_block_types[i] == "CrossAttnUpBlock2D").then(|| attn(level)),
-                resample: i + 1 < n,
-                downsample_padding: 0,
-            }
-        };
-        let up_channels = |i: usize| {
-            let out = ch[n - 1 - i];
-            let prev = if i == 0 { ch[n - 1] } else { ch[n - i] };
-            let input = ch[if i == n - 1 { 0 } else { n - i - 2 }];
-            (input, prev, out)
-        };
+        let up_cfg = |i: usize| layout::up_block(cfg, i);
+        let up_channels = |i: usize| layout::up_channels(cfg, i);
         let up_blocks = (0..n - 1)
             .map(|i| {
                 let (input, prev, out) = up_channels(i);
@@ -196,11 +167,7 @@ impl TripleHeadUNet {
         if c != self.sample_channels() {
             return Err(ModelsError::Invalid(format!("U-Net input has {c} channels, the model expects {}", self.sample_channels())));
         }
-        let t = match timestep.dims() {
-            [1] if b > 1 => timestep.repeat(b)?,
-            [] => timestep.reshape(1)?.repeat(b)?,
-            _ => timestep.clone(),
-        };
+        let t = layout::per_example(timestep, b)?;
         let dtype = sample.dtype();
         let temb = self.time_embedding.forward(&self.time_proj.forward(&t)?.to_dtype(dtype)?)?;
         // Per head: conv_in and the first down block; the skip stack gets

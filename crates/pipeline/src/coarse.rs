@@ -82,28 +82,17 @@ pub fn depth_image(g: &GBuffer) -> Image {
     img
 }
 
-/// Bilinear resize of an image's RGB (the ControlNet takes its condition at 8× the latent
-/// size, which differs from the image size for VAEs that downsample less than 8×).
+/// An image resized bilinearly (the ControlNet takes its condition at 8× the latent size,
+/// which differs from the image size for VAEs that downsample less than 8×).
 fn resize(img: &Image, w: u32, h: u32) -> Image {
     if img.width == w && img.height == h {
         return img.clone();
     }
-    let mut out = Image::new(w, h, [0.0, 0.0, 0.0, 1.0]);
-    for y in 0..h {
-        for x in 0..w {
-            let u = ((x as f32 + 0.5) * img.width as f32 / w as f32 - 0.5).clamp(0.0, img.width as f32 - 1.0);
-            let v = ((y as f32 + 0.5) * img.height as f32 / h as f32 - 0.5).clamp(0.0, img.height as f32 - 1.0);
-            let (x0, y0) = (u.floor() as u32, v.floor() as u32);
-            let (x1, y1) = ((x0 + 1).min(img.width - 1), (y0 + 1).min(img.height - 1));
-            let (fx, fy) = (u - x0 as f32, v - y0 as f32);
-            let at = |x: u32, y: u32| img.pixels[(y * img.width + x) as usize];
-            let p = &mut out.pixels[(y * w + x) as usize];
-            for k in 0..3 {
-                let top = at(x0, y0)[k] * (1.0 - fx) + at(x1, y0)[k] * fx;
-                let bottom = at(x0, y1)[k] * (1.0 - fx) + at(x1, y1)[k] * fx;
-                p[k] = top * (1.0 - fy) + bottom * fy;
-            }
-        }
+    let src = image::Rgba32FImage::from_fn(img.width, img.height, |x, y| image::Rgba(img.get(x, y)));
+    let scaled = image::imageops::resize(&src, w, h, image::imageops::FilterType::Triangle);
+    let mut out = Image::new(w, h, [0.0; 4]);
+    for (x, y, p) in scaled.enumerate_pixels() {
+        out.set(x, y, p.0);
     }
     out
 }

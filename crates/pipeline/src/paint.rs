@@ -258,7 +258,9 @@ pub fn paint(
     for k in 0..inputs.len() {
         let t0 = Instant::now();
         let n = inputs[k].g.len();
-        let (mut projected, known_px) = project(&[&state.albedo, &state.rm, &state.bump, &coarse_uv], &known_uv, &inputs[k].g, white);
+        // The coarse texture rides along as a fourth map when there is one.
+        let uv_maps: Vec<&Image> = if texturer.is_some() { vec![&state.albedo, &state.rm, &state.bump, &coarse_uv] } else { state.as_array().to_vec() };
+        let (mut projected, known_px) = project(&uv_maps, &known_uv, &inputs[k].g, white);
         if let Some(texturer) = texturer {
             // Only pixels no earlier view textured are generated; the rest keep the coarse
             // texture, eroded so new content overlaps their rim.
@@ -297,7 +299,6 @@ pub fn paint(
         let maps = estimator.estimate(&cond, steps, &mut view_rng)?;
         outputs.push(maps);
         // Bake every view so far into the state: later views see all earlier materials.
-        // The coarse texture rides along as a fourth map when there is one.
         let images: Vec<Vec<&Image>> = outputs.iter().zip(&inputs).map(|(m, v)| if texturer.is_some() { vec![&m.albedo, &m.rm, &m.bump, &v.image] } else { m.as_array().to_vec() }).collect();
         let bake_views: Vec<BakeView<'_>> = images.iter().zip(&inputs).map(|(im, v)| BakeView { gbuffer: &v.g, images: im }).collect();
         let baked = bake(&state_atlas, &bake_views, &BakeOptions { exponents: vec![1.0, 1.0, 6.0, 1.0], ..BakeOptions::default() });

@@ -8,6 +8,21 @@
 //! sizes; MATANY_BENCH_NO_PEER=1 skips PyTorch).
 #![allow(clippy::unwrap_used, clippy::print_stdout, clippy::print_stderr, missing_docs)]
 
+/// The allocator and settings the `matany` binary runs with (see `crates/cli/src/main.rs`).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+#[allow(unsafe_code)]
+fn configure_runtime() {
+    // SAFETY: mimalloc's documented `purge_delay` option (15), set before other threads exist.
+    unsafe { libmimalloc_sys::mi_option_set(15, -1) };
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        let n = std::thread::available_parallelism().map_or(1, |n| n.get());
+        // SAFETY: still single-threaded.
+        unsafe { std::env::set_var("RAYON_NUM_THREADS", n.to_string()) };
+    }
+}
+
 use std::process::Command;
 use std::time::Instant;
 
@@ -98,6 +113,7 @@ fn bench(name: &str, json: serde_json::Value, sizes: &[usize], rows: &mut Vec<Ro
 }
 
 fn main() {
+    configure_runtime();
     let sizes: Vec<usize> = std::env::var("MATANY_BENCH_SIZES").ok().map(|s| s.split_whitespace().filter_map(|v| v.parse().ok()).collect()).unwrap_or_else(|| vec![32, 64]);
     let sd21 = serde_json::json!({
         "_class_name": "UNet2DConditionModelPBR", "in_channels": 13, "out_channels": 4,

@@ -97,7 +97,7 @@ impl VaeAttention {
         let mut start = 0;
         while start < l {
             let n = chunk.min(l - start);
-            parts.push(candle_nn::ops::softmax_last_dim(&q.narrow(1, start, n)?.matmul(&kt)?)?.matmul(&v)?);
+            parts.push(crate::nn::attention::softmax_last_dim(&q.narrow(1, start, n)?.matmul(&kt)?)?.matmul(&v)?);
             start += n;
         }
         let out = Tensor::cat(&parts, 1)?.to_dtype(xs.dtype())?;

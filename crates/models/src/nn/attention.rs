@@ -6,10 +6,95 @@
 //! `upcast_attention`/`upcast_softmax`). At 768² an SD-2.1 self-attention over 9216 tokens
 //! would otherwise hold 9216² scores per head and batch.
 
-use candle_core::{D, DType, Module, Result, Tensor};
+use candle_core::{CpuStorage, CustomOp1, D, DType, Layout, Module, Result, Shape, Tensor};
 use candle_nn::{LayerNorm, Linear, VarBuilder, layer_norm, linear, linear_no_bias};
+use rayon::prelude::*;
 
 use crate::nn::norm::{GroupNorm, group_norm};
+use crate::nn::simd;
+
+/// Whether `t` can go through this module's CPU kernels (f32 on the CPU); anything else takes
+/// candle's own operations.
+fn on_cpu_kernels(t: &Tensor) -> bool {
+    t.device().is_cpu() && t.dtype() == DType::F32
+}
+
+fn contiguous_f32<'a>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [f32]> {
+    match (s, l.contiguous_offsets()) {
+        (CpuStorage::F32(v), Some((a, b))) => Ok(&v[a..b]),
+        _ => candle_core::bail!("attention kernels need contiguous f32"),
+    }
+}
+
+/// Rows handed to one rayon task: enough work (≥ 64K elements) to amortize the hand-off.
+fn rows_per_task(row_len: usize) -> usize {
+    (65_536 / row_len.max(1)).max(1)
+}
+
+/// Softmax over the last dimension in one vectorized pass per row (see [`simd`]); backward
+/// is the closed form dx = y ⊙ (g − Σ g ⊙ y).
+struct SoftmaxLastDim;
+
+impl CustomOp1 for SoftmaxLastDim {
+    fn name(&self) -> &'static str {
+        "softmax-last-dim"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let x = contiguous_f32(s, l)?;
+        let n = l.dims().last().copied().unwrap_or(1).max(1);
+        let mut out = vec![0f32; x.len()];
+        let task = rows_per_task(n) * n;
+        out.par_chunks_mut(task).zip(x.par_chunks(task)).for_each(|(dst, src)| simd::softmax_rows(src, dst, n));
+        Ok((CpuStorage::F32(out), l.shape().clone()))
+    }
+
+    fn bwd(&self, _x: &Tensor, y: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+        let gy = (grad * y)?.sum_keepdim(D::Minus1)?;
+        Ok(Some((y * grad.broadcast_sub(&gy)?)?))
+    }
+}
+
+/// Softmax over the last dimension.
+pub fn softmax_last_dim(x: &Tensor) -> Result<Tensor> {
+    if on_cpu_kernels(x) { x.contiguous()?.apply_op1(SoftmaxLastDim) } else { candle_nn::ops::softmax_last_dim(x) }
+}
+
+/// GEGLU's gate, `h ⊙ gelu(g)` for `[h, g]` split along the last dimension, in one pass;
+/// backward in one pass too.
+struct Geglu;
+
+impl CustomOp1 for Geglu {
+    fn name(&self) -> &'static str {
+        "geglu"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let x = contiguous_f32(s, l)?;
+        let mut dims = l.dims().to_vec();
+        let two = dims.pop().unwrap_or(0);
+        let n = two / 2;
+        if n == 0 || two % 2 != 0 {
+            candle_core::bail!("geglu needs an even, non-empty last dimension, got {two}");
+        }
+        dims.push(n);
+        let mut out = vec![0f32; x.len() / 2];
+        let rows = rows_per_task(n);
+        out.par_chunks_mut(rows * n).zip(x.par_chunks(rows * two)).for_each(|(dst, src)| simd::geglu_rows(src, dst, n));
+        Ok((CpuStorage::F32(out), Shape::from(dims)))
+    }
+
+    fn bwd(&self, x: &Tensor, _y: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+        let xs = x.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
+        let gs = grad.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
+        let two = x.dim(D::Minus1)?;
+        let n = two / 2;
+        let mut dx = vec![0f32; xs.len()];
+        let rows = rows_per_task(n);
+        dx.par_chunks_mut(rows * two).zip(xs.par_chunks(rows * two)).zip(gs.par_chunks(rows * n)).for_each(|((dst, src), gr)| simd::geglu_grad_rows(src, gr, dst, n));
+        Ok(Some(Tensor::from_vec(dx, x.shape(), x.device())?))
+    }
+}
 
 /// Most attention scores held at once (elements, f32): 2²⁴ = 64 MiB.
 pub const DEFAULT_MAX_SCORE_ELEMENTS: usize = 1 << 24;
@@ -67,14 +152,14 @@ impl Attention {
         let per_query = b * self.heads * lk;
         let chunk = (self.max_score_elements / per_query.max(1)).clamp(1, l);
         let out = if chunk >= l {
-            candle_nn::ops::softmax_last_dim(&q.matmul(&kt)?)?.matmul(&v)?
+            softmax_last_dim(&q.matmul(&kt)?)?.matmul(&v)?
         } else {
             let mut parts = Vec::with_capacity(l.div_ceil(chunk));
             let mut start = 0;
             while start < l {
                 let n = chunk.min(l - start);
                 let qc = q.narrow(2, start, n)?;
-                parts.push(candle_nn::ops::softmax_last_dim(&qc.matmul(&kt)?)?.matmul(&v)?);
+                parts.push(softmax_last_dim(&qc.matmul(&kt)?)?.matmul(&v)?);
                 start += n;
             }
             Tensor::cat(&parts, 2)?
@@ -99,9 +184,14 @@ impl FeedForward {
 
     fn forward(&self, xs: &Tensor) -> Result<Tensor> {
         let hg = self.proj.forward(xs)?;
-        let parts = hg.chunk(2, D::Minus1)?;
         // diffusers' GEGLU uses the exact (erf) GELU.
-        self.out.forward(&(&parts[0] * parts[1].gelu_erf()?)?)
+        let gated = if on_cpu_kernels(&hg) {
+            hg.contiguous()?.apply_op1(Geglu)?
+        } else {
+            let parts = hg.chunk(2, D::Minus1)?;
+            (&parts[0] * parts[1].gelu_erf()?)?
+        };
+        self.out.forward(&gated)
     }
 }
 
@@ -220,6 +310,56 @@ mod tests {
     use super::*;
     use candle_core::{DType, Device};
     use candle_nn::VarBuilder;
+
+    fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
+        (a - b).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap()
+    }
+
+    #[test]
+    fn softmax_kernel_matches_candle_forward_and_backward() {
+        let dev = Device::Cpu;
+        // 37 columns: a vector body plus a tail; scaled so exp sees a wide range.
+        let x = candle_core::Var::from_tensor(&(Tensor::randn(0f32, 1.0, (3, 5, 37), &dev).unwrap() * 12.0).unwrap()).unwrap();
+        let w = Tensor::randn(0f32, 1.0, (3, 5, 37), &dev).unwrap();
+        let ours = softmax_last_dim(x.as_tensor()).unwrap();
+        // candle's fused softmax has no backward; its composed one does.
+        let theirs = candle_nn::ops::softmax(x.as_tensor(), D::Minus1).unwrap();
+        assert!(max_diff(&ours, &theirs) < 1e-6);
+        let g1 = (ours * &w).unwrap().sum_all().unwrap().backward().unwrap();
+        let g2 = (theirs * &w).unwrap().sum_all().unwrap().backward().unwrap();
+        let d = max_diff(g1.get(&x).unwrap(), g2.get(&x).unwrap());
+        assert!(d < 1e-5, "gradient {d}");
+    }
+
+    #[test]
+    fn geglu_kernel_matches_candle_forward_and_backward() {
+        let dev = Device::Cpu;
+        let x = candle_core::Var::from_tensor(&(Tensor::randn(0f32, 1.0, (2, 7, 2 * 21), &dev).unwrap() * 3.0).unwrap()).unwrap();
+        let w = Tensor::randn(0f32, 1.0, (2, 7, 21), &dev).unwrap();
+        let ours = x.as_tensor().apply_op1(Geglu).unwrap();
+        let parts = x.as_tensor().chunk(2, D::Minus1).unwrap();
+        let theirs = (&parts[0] * parts[1].gelu_erf().unwrap()).unwrap();
+        assert!(max_diff(&ours, &theirs) < 1e-5);
+        let g1 = (ours * &w).unwrap().sum_all().unwrap().backward().unwrap();
+        let g2 = (theirs * &w).unwrap().sum_all().unwrap().backward().unwrap();
+        let d = max_diff(g1.get(&x).unwrap(), g2.get(&x).unwrap());
+        assert!(d < 1e-4, "gradient {d}");
+        // And against finite differences of the forward, at a few inputs.
+        let base = x.as_tensor().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let grad = g1.get(&x).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let loss = |v: &[f32]| -> f64 {
+            let t = Tensor::from_slice(v, (2, 7, 42), &dev).unwrap().apply_op1(Geglu).unwrap();
+            (t * &w).unwrap().sum_all().unwrap().to_dtype(DType::F64).unwrap().to_scalar::<f64>().unwrap()
+        };
+        for i in [0usize, 5, 20, 21, 30, 41, 100, 587] {
+            let h = 1e-2f32;
+            let (mut p, mut m) = (base.clone(), base.clone());
+            p[i] += h;
+            m[i] -= h;
+            let fd = (loss(&p) - loss(&m)) / (2.0 * h as f64);
+            assert!((fd - grad[i] as f64).abs() < 2e-2 * (1.0 + fd.abs()), "element {i}: {fd} vs {}", grad[i]);
+        }
+    }
 
     #[test]
     fn chunked_attention_equals_full_attention() {

@@ -5,3 +5,4 @@ pub mod blocks;
 pub mod conv;
 pub mod norm;
 pub mod resnet;
+pub mod simd;

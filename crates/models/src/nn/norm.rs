@@ -25,10 +25,7 @@ fn slice<'a>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [f32]> {
     }
 }
 
-#[inline]
-fn sigmoid(z: f32) -> f32 {
-    1.0 / (1.0 + (-z).exp())
-}
+use crate::nn::simd::{self, sigmoid};
 
 impl GroupNormOp {
     /// Per (batch, group): mean and 1/std.
@@ -66,10 +63,7 @@ impl CustomOp3 for GroupNormOp {
             let (g, be) = (gamma[ch] * rstd, beta[ch] - mean * rstd * gamma[ch]);
             let src = &x[bc * hw..(bc + 1) * hw];
             if self.silu {
-                for (d, &v) in dst.iter_mut().zip(src) {
-                    let z = v * g + be;
-                    *d = z * sigmoid(z);
-                }
+                simd::affine_silu(src, dst, g, be);
             } else {
                 for (d, &v) in dst.iter_mut().zip(src) {
                     *d = v * g + be;

@@ -11,7 +11,7 @@ use candle_nn::{LayerNorm, Linear, VarBuilder, layer_norm, linear, linear_no_bia
 use rayon::prelude::*;
 
 use crate::nn::norm::{GroupNorm, group_norm};
-use crate::nn::simd;
+use crate::nn::{fused_attention, simd};
 
 /// Whether `t` can go through this module's CPU kernels (f32 on the CPU); anything else takes
 /// candle's own operations.
@@ -145,6 +145,13 @@ impl Attention {
         let q = split(self.to_q.forward(xs)?, l)?;
         let k = split(self.to_k.forward(ctx)?, lk)?;
         let v = split(self.to_v.forward(ctx)?, lk)?;
+        if on_cpu_kernels(&q) {
+            let dh = q.dim(3)?;
+            let flat = |t: &Tensor, n: usize| t.reshape((b * self.heads, n, dh));
+            let out = fused_attention::attention(&flat(&q, l)?, &flat(&k, lk)?, &flat(&v, lk)?, self.scale, self.max_score_elements)?;
+            let out = out.reshape((b, self.heads, l, dh))?.transpose(1, 2)?.reshape((b, l, ()))?;
+            return self.to_out.forward(&out);
+        }
         let in_dtype = q.dtype();
         let (q, k, v) = (q.to_dtype(DType::F32)?, k.to_dtype(DType::F32)?, v.to_dtype(DType::F32)?);
         let kt = (k.transpose(2, 3)?.contiguous()? * self.scale)?;

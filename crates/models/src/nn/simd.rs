@@ -4,13 +4,14 @@
 //! attention over thousands of tokens that scalar `expf` was the largest single cost of a
 //! forward pass. Here `exp` and `erf` are branch-free polynomials that LLVM vectorizes, and
 //! every loop runs inside `pulp`'s runtime dispatch (AVX-512, AVX2+FMA or scalar), so one
-//! binary uses what the machine it runs on offers.
+//! binary uses what the machine it runs on offers. Products that accumulate are written as
+//! `mul_add`: Rust never contracts `a * b + c` itself, and under AVX2/AVX-512 `mul_add` is one
+//! FMA instruction (on a CPU without FMA it is a slow libm call, but such CPUs predate 2013).
 //!
 //! Accuracy: `exp` has a relative error below 5e-7 on [-87, 88] (saturating outside), `erf`
 //! an absolute error below 5e-7 (Abramowitz & Stegun 7.1.26 evaluated in f32) — both far below the 1e-4 the
 //! fixture parity tests allow.
 
-use pulp::{Arch, Simd, WithSimd};
 
 /// e^x for x in [-87.3, 88.3] (clamped outside, so the result stays finite and normal).
 #[inline(always)]
@@ -22,17 +23,20 @@ pub fn exp(x: f32) -> f32 {
     // Adding and subtracting 1.5·2²³ rounds to the nearest integer without a branch.
     const ROUND: f32 = 12_582_912.0;
     let x = x.clamp(-87.3, 88.3);
-    let n = (x * LOG2E + ROUND) - ROUND;
-    let r = (x - n * LN2_HI) - n * LN2_LO;
-    // e^r on |r| ≤ ln2/2: Taylor to degree 6 (truncation error < 1e-7 relative).
-    let p = 1.0 / 720.0;
-    let p = p * r + 1.0 / 120.0;
-    let p = p * r + 1.0 / 24.0;
-    let p = p * r + 1.0 / 6.0;
-    let p = p * r + 0.5;
-    let p = p * r + 1.0;
-    let p = p * r + 1.0;
-    let scale = f32::from_bits(((n as i32 + 127) as u32) << 23);
+    // t = 1.5·2²³ + n exactly, so n sits in t's low mantissa bits: the exponent field of 2ⁿ
+    // comes from integer arithmetic on them (a float → int `as` cast would be scalarized).
+    let t = x.mul_add(LOG2E, ROUND);
+    let n = t - ROUND;
+    let r = n.mul_add(-LN2_LO, n.mul_add(-LN2_HI, x));
+    // e^r on |r| ≤ ln2/2: Taylor to degree 6 (truncation error < 1e-7 relative), by Horner
+    // in fused multiply-adds.
+    let p = r.mul_add(1.0 / 720.0, 1.0 / 120.0);
+    let p = p.mul_add(r, 1.0 / 24.0);
+    let p = p.mul_add(r, 1.0 / 6.0);
+    let p = p.mul_add(r, 0.5);
+    let p = p.mul_add(r, 1.0);
+    let p = p.mul_add(r, 1.0);
+    let scale = f32::from_bits(t.to_bits().wrapping_sub(ROUND.to_bits() - 127) << 23);
     p * scale
 }
 
@@ -75,18 +79,20 @@ macro_rules! kernel {
         $(#[$m])*
         pub fn $name<$lt>($($a: $t),*) {
             struct Op<$lt> { $($a: $t),* }
-            impl<$lt> WithSimd for Op<$lt> {
+            impl<$lt> ::pulp::WithSimd for Op<$lt> {
                 type Output = ();
                 #[inline(always)]
-                fn with_simd<S: Simd>(self, _: S) {
+                fn with_simd<S: ::pulp::Simd>(self, _: S) {
                     let Op { $($a),* } = self;
                     $body
                 }
             }
-            Arch::new().dispatch(Op { $($a),* })
+            ::pulp::Arch::new().dispatch(Op { $($a),* })
         }
     };
 }
+
+pub(crate) use kernel;
 
 kernel! {
     /// Softmax of each row of `n` values of `src` into `dst`.

@@ -1,0 +1,305 @@
+//! Scaled dot-product attention as one CPU kernel: softmax(q·kᵀ·s)·v without materialising
+//! the score matrix.
+//!
+//! Through candle ops, attention writes every score to memory three times (the product, the
+//! softmax, the zeroed buffer behind each) — at 4096 tokens that is 64 MiB per head and pass,
+//! far outside the caches, and with the compact model's 16-wide heads the product itself is a
+//! thin matrix multiplication that gemm runs at a fraction of its speed. Here each task takes
+//! a block of queries, computes its scores against all keys into a buffer that stays in L2,
+//! applies the softmax there and multiplies by v, so the scores never reach main memory.
+//! Backward recomputes the probabilities per query chunk (as flash attention does) with candle
+//! ops, so training memory stays bounded too.
+
+use candle_core::{CpuStorage, CustomOp3, D, Layout, Result, Shape, Tensor};
+use rayon::prelude::*;
+
+use crate::nn::attention::softmax_last_dim;
+use crate::nn::simd::{self, kernel};
+
+/// Queries per task: the block's scores (`block × keys` f32) fit in about 1 MiB of L2.
+fn query_block(keys: usize) -> usize {
+    ((1usize << 18) / keys.max(1)).clamp(4, 64) / 4 * 4
+}
+
+/// Register tile of scores: 4 queries × 64 keys (16 AVX-512 accumulators), so every loaded
+/// vector feeds four FMAs.
+const TILE_KEYS: usize = 64;
+const TILE_QUERIES: usize = 4;
+
+kernel! {
+    /// `scores[i][j] = s · Σ_d q[i][d] · kt[d][j]` for the queries in `q` (row-major, `dim`
+    /// wide) against `keys` keys (`kt` is [dim, keys]).
+    pub fn block_scores<'a>(q: &'a [f32], kt: &'a [f32], scores: &'a mut [f32], dim: usize, keys: usize, scale: f32) {
+        let rows = q.len() / dim;
+        let full = keys / TILE_KEYS * TILE_KEYS;
+        let mut i0 = 0;
+        while i0 < rows {
+            let nr = TILE_QUERIES.min(rows - i0);
+            let mut start = 0;
+            if nr == TILE_QUERIES {
+                let qs: [&[f32]; TILE_QUERIES] = std::array::from_fn(|r| &q[(i0 + r) * dim..(i0 + r + 1) * dim]);
+                for j0 in (0..full).step_by(TILE_KEYS) {
+                    let mut acc = [[0f32; TILE_KEYS]; TILE_QUERIES];
+                    for d in 0..dim {
+                        let kr = &kt[d * keys + j0..d * keys + j0 + TILE_KEYS];
+                        for r in 0..TILE_QUERIES {
+                            let qv = qs[r][d];
+                            for c in 0..TILE_KEYS {
+                                acc[r][c] = qv.mul_add(kr[c], acc[r][c]);
+                            }
+                        }
+                    }
+                    for r in 0..TILE_QUERIES {
+                        let dst = &mut scores[(i0 + r) * keys + j0..(i0 + r) * keys + j0 + TILE_KEYS];
+                        for c in 0..TILE_KEYS {
+                            dst[c] = acc[r][c] * scale;
+                        }
+                    }
+                }
+                start = full;
+            }
+            // Rows left over from the tiles, and the last keys of every row: a row at a time.
+            for i in i0..i0 + nr {
+                let dst = &mut scores[i * keys + start..(i + 1) * keys];
+                dst.fill(0.0);
+                for d in 0..dim {
+                    let qv = q[i * dim + d] * scale;
+                    for (o, &k) in dst.iter_mut().zip(&kt[d * keys + start..(d + 1) * keys]) {
+                        *o = qv.mul_add(k, *o);
+                    }
+                }
+            }
+            i0 += nr;
+        }
+    }
+}
+
+kernel! {
+    /// `out[i] = softmax(scores[i]) · v` for each `keys`-wide row of `scores` (overwritten by
+    /// the unnormalised exponentials); `v` is [keys, dim].
+    pub fn block_softmax_times_v<'a>(scores: &'a mut [f32], v: &'a [f32], out: &'a mut [f32], dim: usize, keys: usize) {
+        let rows = scores.len() / keys;
+        // Exponentials and their sums; the division is applied to the (narrower) output.
+        let mut inv = [0f32; 64];
+        for (i, row) in scores.chunks_mut(keys).enumerate() {
+            let m = simd::max(row);
+            for x in row.iter_mut() {
+                *x = simd::exp(*x - m);
+            }
+            inv[i] = 1.0 / simd::sum(row);
+        }
+        // Tiles of 8 queries × 16 channels, or 4 × 32 where the width allows: eight independent
+        // accumulators hide the FMA latency.
+        let mut done = [0usize; 64];
+        let mut i0 = 0;
+        while i0 + 8 <= rows {
+            if dim % 32 == 0 {
+                done[i0..i0 + 4].fill(pv_tiles::<4, 32>(scores, v, out, dim, keys, i0, &inv));
+                done[i0 + 4..i0 + 8].fill(pv_tiles::<4, 32>(scores, v, out, dim, keys, i0 + 4, &inv));
+            } else {
+                done[i0..i0 + 8].fill(pv_tiles::<8, 16>(scores, v, out, dim, keys, i0, &inv));
+            }
+            i0 += 8;
+        }
+        // Whatever the tiles left: the last rows, and the last channels of every row.
+        for i in 0..rows {
+            let start = if i < i0 { done[i] } else { 0 };
+            if start == dim {
+                continue;
+            }
+            let o = &mut out[i * dim + start..(i + 1) * dim];
+            o.fill(0.0);
+            for j in 0..keys {
+                let p = scores[i * keys + j];
+                for (o, &vv) in o.iter_mut().zip(&v[j * dim + start..(j + 1) * dim]) {
+                    *o = p.mul_add(vv, *o);
+                }
+            }
+            for x in o.iter_mut() {
+                *x *= inv[i];
+            }
+        }
+    }
+}
+
+/// `out[i0..i0 + R][c..c + C] = inv ⊙ (p · v)` for every full `C`-wide channel block; returns
+/// the first channel not covered.
+#[inline(always)]
+fn pv_tiles<const R: usize, const C: usize>(p: &[f32], v: &[f32], out: &mut [f32], dim: usize, keys: usize, i0: usize, inv: &[f32; 64]) -> usize {
+    let full = dim / C * C;
+    let rows: [&[f32]; R] = std::array::from_fn(|r| &p[(i0 + r) * keys..(i0 + r + 1) * keys]);
+    for c0 in (0..full).step_by(C) {
+        let mut acc = [[0f32; C]; R];
+        for j in 0..keys {
+            let vj = &v[j * dim + c0..j * dim + c0 + C];
+            for r in 0..R {
+                let pr = rows[r][j];
+                for c in 0..C {
+                    acc[r][c] = pr.mul_add(vj[c], acc[r][c]);
+                }
+            }
+        }
+        for r in 0..R {
+            let o = &mut out[(i0 + r) * dim + c0..(i0 + r) * dim + c0 + C];
+            for c in 0..C {
+                o[c] = acc[r][c] * inv[i0 + r];
+            }
+        }
+    }
+    full
+}
+
+/// softmax(q · kᵀ · scale) · v for q [N, L, D], kᵀ [N, D, Lk], v [N, Lk, D] (f32, contiguous).
+struct Attention {
+    scale: f32,
+    /// Query rows per chunk in the backward pass.
+    backward_chunk: usize,
+}
+
+fn contiguous_f32<'a>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [f32]> {
+    match (s, l.contiguous_offsets()) {
+        (CpuStorage::F32(v), Some((a, b))) => Ok(&v[a..b]),
+        _ => candle_core::bail!("fused attention needs contiguous f32"),
+    }
+}
+
+impl CustomOp3 for Attention {
+    fn name(&self) -> &'static str {
+        "fused-attention"
+    }
+
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout, s3: &CpuStorage, l3: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (q, kt, v) = (contiguous_f32(s1, l1)?, contiguous_f32(s2, l2)?, contiguous_f32(s3, l3)?);
+        let (n, l, dim) = l1.shape().dims3()?;
+        let (n2, dim2, keys) = l2.shape().dims3()?;
+        let (n3, keys3, dim3) = l3.shape().dims3()?;
+        if n2 != n || n3 != n || dim2 != dim || dim3 != dim || keys3 != keys || keys == 0 || dim == 0 {
+            candle_core::bail!("fused attention: q {:?}, kᵀ {:?}, v {:?} do not fit", l1.dims(), l2.dims(), l3.dims());
+        }
+        let block = query_block(keys);
+        let blocks_per_head = l.div_ceil(block);
+        let mut out = vec![0f32; n * l * dim];
+        // One task per (head, query block); each writes its own rows of the output.
+        let tasks: Vec<(usize, &mut [f32])> = out.chunks_mut(l * dim).enumerate().flat_map(|(h, o)| o.chunks_mut(block * dim).map(move |c| (h, c))).collect();
+        debug_assert_eq!(tasks.len(), n * blocks_per_head);
+        tasks.into_par_iter().enumerate().for_each_init(Vec::new, |scores: &mut Vec<f32>, (t, (h, o))| {
+            let b = t % blocks_per_head;
+            let rows = o.len() / dim;
+            scores.resize(rows * keys, 0.0);
+            let qb = &q[(h * l + b * block) * dim..(h * l + b * block + rows) * dim];
+            block_scores(qb, &kt[h * dim * keys..(h + 1) * dim * keys], scores, dim, keys, self.scale);
+            block_softmax_times_v(scores, &v[h * keys * dim..(h + 1) * keys * dim], o, dim, keys);
+        });
+        Ok((CpuStorage::F32(out), Shape::from((n, l, dim))))
+    }
+
+    fn bwd(&self, q: &Tensor, kt: &Tensor, v: &Tensor, _out: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let l = q.dim(1)?;
+        let k = kt.transpose(1, 2)?.contiguous()?;
+        let vt = v.transpose(1, 2)?.contiguous()?;
+        let mut dq = Vec::new();
+        let mut dk: Option<Tensor> = None;
+        let mut dv: Option<Tensor> = None;
+        let mut start = 0;
+        while start < l {
+            let c = self.backward_chunk.min(l - start);
+            let (qc, gc) = (q.narrow(1, start, c)?.contiguous()?, grad.narrow(1, start, c)?.contiguous()?);
+            let p = softmax_last_dim(&(qc.matmul(kt)? * self.scale as f64)?)?;
+            let dv_c = p.transpose(1, 2)?.matmul(&gc)?;
+            let dp = gc.matmul(&vt)?;
+            let ds = (&p * dp.broadcast_sub(&(&dp * &p)?.sum_keepdim(D::Minus1)?)?)?;
+            let ds = (ds * self.scale as f64)?;
+            dq.push(ds.matmul(&k)?);
+            let dk_c = ds.transpose(1, 2)?.matmul(&qc)?;
+            dk = Some(match dk {
+                Some(a) => (a + dk_c)?,
+                None => dk_c,
+            });
+            dv = Some(match dv {
+                Some(a) => (a + dv_c)?,
+                None => dv_c,
+            });
+            start += c;
+        }
+        let dkt = match dk {
+            Some(dk) => Some(dk.transpose(1, 2)?.contiguous()?),
+            None => None,
+        };
+        Ok((Some(Tensor::cat(&dq, 1)?), dkt, dv))
+    }
+}
+
+/// softmax(q · kᵀ · scale) · v for q [N, L, D], k and v [N, Lk, D], f32 on the CPU; the
+/// backward pass holds at most `max_score_elements` probabilities at once.
+pub fn attention(q: &Tensor, k: &Tensor, v: &Tensor, scale: f64, max_score_elements: usize) -> Result<Tensor> {
+    let (n, _, _) = q.dims3()?;
+    let keys = k.dim(1)?;
+    let kt = k.transpose(1, 2)?.contiguous()?;
+    let backward_chunk = (max_score_elements / (n * keys).max(1)).max(1);
+    q.contiguous()?.apply_op3(&kt, &v.contiguous()?, Attention { scale: scale as f32, backward_chunk })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{DType, Device, Var};
+
+    fn reference(q: &Tensor, k: &Tensor, v: &Tensor, scale: f64) -> Tensor {
+        let s = (q.matmul(&k.t().unwrap()).unwrap() * scale).unwrap();
+        candle_nn::ops::softmax(&s, D::Minus1).unwrap().matmul(v).unwrap()
+    }
+
+    fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
+        (a - b).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap()
+    }
+
+    #[test]
+    fn matches_softmax_of_scores_times_values() {
+        let dev = Device::Cpu;
+        // Query counts off the 4-row tile, key counts off the 64-key tile (77 = text tokens),
+        // head widths of the compact (16) and SD (64) models and an odd one.
+        for &(n, l, keys, dim) in &[(2, 37, 77, 16), (3, 130, 200, 64), (1, 8, 128, 40), (2, 5, 3, 7), (1, 1100, 300, 16)] {
+            let q = (Tensor::randn(0f32, 1.0, (n, l, dim), &dev).unwrap() * 2.0).unwrap();
+            let k = Tensor::randn(0f32, 1.0, (n, keys, dim), &dev).unwrap();
+            let v = Tensor::randn(0f32, 1.0, (n, keys, dim), &dev).unwrap();
+            let scale = 1.0 / (dim as f64).sqrt();
+            let got = attention(&q, &k, &v, scale, 1 << 20).unwrap();
+            let want = reference(&q, &k, &v, scale);
+            let d = max_diff(&got, &want);
+            assert!(d < 2e-5, "n {n} l {l} keys {keys} dim {dim}: {d}");
+        }
+    }
+
+    #[test]
+    fn gradients_match_candle_s_autograd_in_chunks() {
+        let dev = Device::Cpu;
+        let (n, l, keys, dim) = (2, 45, 70, 16);
+        let q = Var::from_tensor(&Tensor::randn(0f32, 1.0, (n, l, dim), &dev).unwrap()).unwrap();
+        let k = Var::from_tensor(&Tensor::randn(0f32, 1.0, (n, keys, dim), &dev).unwrap()).unwrap();
+        let v = Var::from_tensor(&Tensor::randn(0f32, 1.0, (n, keys, dim), &dev).unwrap()).unwrap();
+        let w = Tensor::randn(0f32, 1.0, (n, l, dim), &dev).unwrap();
+        // A score budget of 7 query rows per chunk: the backward runs in uneven chunks.
+        let got = attention(&q, &k, &v, 0.25, 7 * n * keys).unwrap();
+        let want = reference(&q, &k, &v, 0.25);
+        let g1 = (got * &w).unwrap().sum_all().unwrap().backward().unwrap();
+        let g2 = (want * &w).unwrap().sum_all().unwrap().backward().unwrap();
+        for (name, var) in [("q", &q), ("k", &k), ("v", &v)] {
+            let d = max_diff(g1.get(var).unwrap(), g2.get(var).unwrap());
+            assert!(d < 1e-4, "d{name}: {d}");
+        }
+        // And one finite difference per input, in f64 on the reference.
+        let loss = |q: &Tensor, k: &Tensor, v: &Tensor| -> f64 {
+            (attention(q, k, v, 0.25, 1 << 20).unwrap() * &w).unwrap().sum_all().unwrap().to_dtype(DType::F64).unwrap().to_scalar::<f64>().unwrap()
+        };
+        let bump = |t: &Tensor, i: usize, h: f32| -> Tensor {
+            let mut x = t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            x[i] += h;
+            Tensor::from_vec(x, t.shape(), &dev).unwrap()
+        };
+        let i = 123;
+        let h = 1e-2;
+        let fd = (loss(&bump(&q, i, h), &k, &v) - loss(&bump(&q, i, -h), &k, &v)) / (2.0 * h as f64);
+        let an = g1.get(&q).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap()[i] as f64;
+        assert!((fd - an).abs() < 1e-2 * (1.0 + fd.abs()), "dq[{i}]: {fd} vs {an}");
+    }
+}

@@ -87,20 +87,8 @@ impl VaeAttention {
     fn forward(&self, xs: &Tensor) -> CResult<Tensor> {
         let (b, c, h, w) = xs.dims4()?;
         let x = self.group_norm.forward(xs)?.reshape((b, c, h * w))?.transpose(1, 2)?.contiguous()?;
-        let q = self.to_q.forward(&x)?.to_dtype(DType::F32)?;
-        let k = self.to_k.forward(&x)?.to_dtype(DType::F32)?;
-        let v = self.to_v.forward(&x)?.to_dtype(DType::F32)?;
-        let kt = (k.transpose(1, 2)?.contiguous()? / (c as f64).sqrt())?;
-        let l = h * w;
-        let chunk = (self.max_score_elements / (b * l).max(1)).clamp(1, l);
-        let mut parts = Vec::new();
-        let mut start = 0;
-        while start < l {
-            let n = chunk.min(l - start);
-            parts.push(crate::nn::attention::softmax_last_dim(&q.narrow(1, start, n)?.matmul(&kt)?)?.matmul(&v)?);
-            start += n;
-        }
-        let out = Tensor::cat(&parts, 1)?.to_dtype(xs.dtype())?;
+        let (q, k, v) = (self.to_q.forward(&x)?, self.to_k.forward(&x)?, self.to_v.forward(&x)?);
+        let out = crate::nn::attention::scaled_dot_product_attention(&q, &k, &v, 1.0 / (c as f64).sqrt(), self.max_score_elements)?;
         let out = self.to_out.forward(&out)?.transpose(1, 2)?.reshape((b, c, h, w))?;
         out + xs
     }

@@ -138,42 +138,45 @@ impl Attention {
         let (b, l, _) = xs.dims3()?;
         let ctx = context.unwrap_or(xs);
         let lk = ctx.dim(1)?;
+        // [B, n, heads·d] → [B·heads, n, d].
         let split = |t: Tensor, n: usize| -> Result<Tensor> {
             let c = t.dim(2)?;
-            t.reshape((b, n, self.heads, c / self.heads))?.transpose(1, 2)?.contiguous()
+            t.reshape((b, n, self.heads, c / self.heads))?.transpose(1, 2)?.contiguous()?.reshape((b * self.heads, n, c / self.heads))
         };
         let q = split(self.to_q.forward(xs)?, l)?;
         let k = split(self.to_k.forward(ctx)?, lk)?;
         let v = split(self.to_v.forward(ctx)?, lk)?;
-        if on_cpu_kernels(&q) {
-            let dh = q.dim(3)?;
-            let flat = |t: &Tensor, n: usize| t.reshape((b * self.heads, n, dh));
-            let out = fused_attention::attention(&flat(&q, l)?, &flat(&k, lk)?, &flat(&v, lk)?, self.scale, self.max_score_elements)?;
-            let out = out.reshape((b, self.heads, l, dh))?.transpose(1, 2)?.reshape((b, l, ()))?;
-            return self.to_out.forward(&out);
-        }
-        let in_dtype = q.dtype();
-        let (q, k, v) = (q.to_dtype(DType::F32)?, k.to_dtype(DType::F32)?, v.to_dtype(DType::F32)?);
-        let kt = (k.transpose(2, 3)?.contiguous()? * self.scale)?;
-        // Chunk over queries: scores per chunk are b · heads · chunk · lk.
-        let per_query = b * self.heads * lk;
-        let chunk = (self.max_score_elements / per_query.max(1)).clamp(1, l);
-        let out = if chunk >= l {
-            softmax_last_dim(&q.matmul(&kt)?)?.matmul(&v)?
-        } else {
-            let mut parts = Vec::with_capacity(l.div_ceil(chunk));
-            let mut start = 0;
-            while start < l {
-                let n = chunk.min(l - start);
-                let qc = q.narrow(2, start, n)?;
-                parts.push(softmax_last_dim(&qc.matmul(&kt)?)?.matmul(&v)?);
-                start += n;
-            }
-            Tensor::cat(&parts, 2)?
-        };
-        let out = out.to_dtype(in_dtype)?.transpose(1, 2)?.reshape((b, l, ()))?;
+        let out = scaled_dot_product_attention(&q, &k, &v, self.scale, self.max_score_elements)?;
+        let out = out.reshape((b, self.heads, l, ()))?.transpose(1, 2)?.reshape((b, l, ()))?;
         self.to_out.forward(&out)
     }
+}
+
+/// softmax(q · kᵀ · scale) · v for q [N, L, D], k and v [N, Lk, D], the softmax in f32
+/// whatever the input dtype; at most `max_score_elements` scores exist at once. On the CPU
+/// this is [`fused_attention::attention`]; elsewhere candle's ops over query chunks.
+pub fn scaled_dot_product_attention(q: &Tensor, k: &Tensor, v: &Tensor, scale: f64, max_score_elements: usize) -> Result<Tensor> {
+    let in_dtype = q.dtype();
+    let (q, k, v) = (q.to_dtype(DType::F32)?, k.to_dtype(DType::F32)?, v.to_dtype(DType::F32)?);
+    let out = if q.device().is_cpu() { fused_attention::attention(&q, &k, &v, scale, max_score_elements)? } else { chunked_attention(&q, &k, &v, scale, max_score_elements)? };
+    out.to_dtype(in_dtype)
+}
+
+/// Attention through candle's ops, `max_score_elements` scores at a time (for devices other
+/// than the CPU).
+fn chunked_attention(q: &Tensor, k: &Tensor, v: &Tensor, scale: f64, max_score_elements: usize) -> Result<Tensor> {
+    let (n, l, _) = q.dims3()?;
+    let lk = k.dim(1)?;
+    let kt = (k.transpose(1, 2)?.contiguous()? * scale)?;
+    let chunk = (max_score_elements / (n * lk).max(1)).clamp(1, l);
+    let mut parts = Vec::with_capacity(l.div_ceil(chunk));
+    let mut start = 0;
+    while start < l {
+        let c = chunk.min(l - start);
+        parts.push(softmax_last_dim(&q.narrow(1, start, c)?.matmul(&kt)?)?.matmul(v)?);
+        start += c;
+    }
+    Tensor::cat(&parts, 1)
 }
 
 /// GEGLU feed-forward: `net.2(h · gelu(g))` with `[h, g] = net.0.proj(x)`.
@@ -316,7 +319,6 @@ impl Transformer2D {
 mod tests {
     use super::*;
     use candle_core::{DType, Device};
-    use candle_nn::VarBuilder;
 
     fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
         (a - b).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap()
@@ -369,19 +371,15 @@ mod tests {
     }
 
     #[test]
-    fn chunked_attention_equals_full_attention() {
-        // Random weights from a seeded map; 257 queries so chunks are uneven.
+    fn chunked_attention_equals_the_fused_kernel() {
+        // 257 queries so chunks are uneven; 77 keys as a text context.
         let dev = Device::Cpu;
-        let varmap = candle_nn::VarMap::new();
-        let vb = VarBuilder::from_varmap(&varmap, DType::F32, &dev);
-        let mut attn = Attention::new(vb, 32, Some(24), 4, 8).unwrap();
-        let xs = Tensor::randn(0f32, 1.0, (2, 257, 32), &dev).unwrap();
-        let ctx = Tensor::randn(0f32, 1.0, (2, 77, 24), &dev).unwrap();
-        let full = attn.forward(&xs, Some(&ctx)).unwrap();
-        // At most 2 · 4 · 10 · 77 scores at once: chunks of 10 queries.
-        attn.set_max_score_elements(2 * 4 * 10 * 77);
-        let chunked = attn.forward(&xs, Some(&ctx)).unwrap();
-        let err = (full - chunked).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap();
-        assert!(err < 1e-5, "{err}");
+        let q = Tensor::randn(0f32, 1.0, (8, 257, 8), &dev).unwrap();
+        let k = Tensor::randn(0f32, 1.0, (8, 77, 8), &dev).unwrap();
+        let v = Tensor::randn(0f32, 1.0, (8, 77, 8), &dev).unwrap();
+        let fused = scaled_dot_product_attention(&q, &k, &v, 0.35, DEFAULT_MAX_SCORE_ELEMENTS).unwrap();
+        // At most 8 · 10 · 77 scores at once: chunks of 10 queries.
+        let chunked = chunked_attention(&q, &k, &v, 0.35, 8 * 10 * 77).unwrap();
+        assert!(max_diff(&fused, &chunked) < 1e-5, "{}", max_diff(&fused, &chunked));
     }
 }

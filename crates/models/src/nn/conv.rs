@@ -28,6 +28,16 @@ impl Geometry {
     fn out_w(&self) -> usize {
         (self.w + 2 * self.pad - self.k) / self.stride + 1
     }
+
+    /// For kernel column `kj`: the output columns `lo..hi` whose input column
+    /// `ox·stride + kj − pad` lies inside the image (the others read padding).
+    fn valid_columns(&self, kj: usize) -> (usize, usize) {
+        let ow = self.out_w();
+        // ox·stride + kj ≥ pad  and  ox·stride + kj < w + pad.
+        let lo = self.pad.saturating_sub(kj).div_ceil(self.stride).min(ow);
+        let hi = if self.w + self.pad > kj { (self.w + self.pad - kj).div_ceil(self.stride).min(ow) } else { 0 };
+        (lo, hi.max(lo))
+    }
 }
 
 /// [B, C, H, W] → [B, C·k·k, H_out·W_out].
@@ -56,23 +66,26 @@ impl CustomOp1 for Im2Col {
         let plane = oh * ow;
         let rows = g.c * g.k * g.k;
         let mut out = vec![0f32; b * rows * plane];
-        // One task per (batch, channel): it writes its k·k rows of the column matrix.
+        // One task per (batch, channel): it writes its k·k rows of the column matrix, each
+        // output row as a zero margin, one contiguous (or strided) span of input, zero margin.
         out.par_chunks_mut(g.k * g.k * plane).enumerate().for_each(|(bc, dst)| {
             let src = &x[bc * g.h * g.w..(bc + 1) * g.h * g.w];
             for ki in 0..g.k {
                 for kj in 0..g.k {
+                    let (lo, hi) = g.valid_columns(kj);
                     let row = &mut dst[(ki * g.k + kj) * plane..(ki * g.k + kj + 1) * plane];
-                    for oy in 0..oh {
+                    for (oy, line) in row.chunks_exact_mut(ow).enumerate() {
                         let iy = (oy * g.stride + ki) as isize - g.pad as isize;
-                        let line = &mut row[oy * ow..(oy + 1) * ow];
-                        if iy < 0 || iy >= g.h as isize {
+                        if iy < 0 || iy >= g.h as isize || lo == hi {
                             continue;
                         }
                         let srow = &src[iy as usize * g.w..(iy as usize + 1) * g.w];
-                        for (ox, d) in line.iter_mut().enumerate() {
-                            let ix = (ox * g.stride + kj) as isize - g.pad as isize;
-                            if ix >= 0 && (ix as usize) < g.w {
-                                *d = srow[ix as usize];
+                        let first = lo * g.stride + kj - g.pad;
+                        if g.stride == 1 {
+                            line[lo..hi].copy_from_slice(&srow[first..first + hi - lo]);
+                        } else {
+                            for (d, &v) in line[lo..hi].iter_mut().zip(srow[first..].iter().step_by(g.stride)) {
+                                *d = v;
                             }
                         }
                     }
@@ -103,17 +116,22 @@ impl CustomOp1 for Col2Im {
             let src = &cols[bc * g.k * g.k * plane..(bc + 1) * g.k * g.k * plane];
             for ki in 0..g.k {
                 for kj in 0..g.k {
+                    let (lo, hi) = g.valid_columns(kj);
                     let row = &src[(ki * g.k + kj) * plane..(ki * g.k + kj + 1) * plane];
-                    for oy in 0..oh {
+                    for (oy, line) in row.chunks_exact(ow).enumerate() {
                         let iy = (oy * g.stride + ki) as isize - g.pad as isize;
-                        if iy < 0 || iy >= g.h as isize {
+                        if iy < 0 || iy >= g.h as isize || lo == hi {
                             continue;
                         }
                         let drow = &mut dst[iy as usize * g.w..(iy as usize + 1) * g.w];
-                        for (ox, v) in row[oy * ow..(oy + 1) * ow].iter().enumerate() {
-                            let ix = (ox * g.stride + kj) as isize - g.pad as isize;
-                            if ix >= 0 && (ix as usize) < g.w {
-                                drow[ix as usize] += v;
+                        let first = lo * g.stride + kj - g.pad;
+                        if g.stride == 1 {
+                            for (d, &v) in drow[first..first + hi - lo].iter_mut().zip(&line[lo..hi]) {
+                                *d += v;
+                            }
+                        } else {
+                            for (d, &v) in drow[first..].iter_mut().step_by(g.stride).zip(&line[lo..hi]) {
+                                *d += v;
                             }
                         }
                     }

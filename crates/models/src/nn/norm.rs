@@ -25,7 +25,7 @@ fn slice<'a>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [f32]> {
     }
 }
 
-use crate::nn::simd::{self, sigmoid};
+use crate::nn::simd;
 
 impl GroupNormOp {
     /// Per (batch, group): mean and 1/std.
@@ -95,23 +95,9 @@ impl CustomOp3 for GroupNormOp {
                 let mut gz = vec![0f32; cg * hw];
                 let mut xhat = vec![0f32; cg * hw];
                 let mut chan = vec![(0f32, 0f32); cg];
-                for j in 0..cg {
-                    let ch = g0 + j;
-                    for k in 0..hw {
-                        let i = j * hw + k;
-                        let xh = (xs[base + i] - mean) * rstd;
-                        let mut g = gr[base + i];
-                        if self.silu {
-                            let z = xh * gs[ch] + bs[ch];
-                            let s = sigmoid(z);
-                            g *= s * (1.0 + z * (1.0 - s));
-                        }
-                        chan[j].0 += g * xh;
-                        chan[j].1 += g;
-                        xhat[i] = xh;
-                        gz[i] = g * gs[ch];
-                    }
-                }
+                let src = (&xs[base..base + cg * hw], &gr[base..base + cg * hw]);
+                let affine = (&gs[g0..g0 + cg], &bs[g0..g0 + cg]);
+                simd::group_norm_grad(src, affine, (mean, rstd), self.silu, (&mut gz, &mut xhat), &mut chan);
                 let mean_g = gz.iter().map(|&v| v as f64).sum::<f64>() / n;
                 let mean_gx = gz.iter().zip(&xhat).map(|(&g, &xh)| (g * xh) as f64).sum::<f64>() / n;
                 let dx: Vec<f32> = gz.iter().zip(&xhat).map(|(&g, &xh)| rstd * (g - mean_g as f32 - xh * mean_gx as f32)).collect();

@@ -139,6 +139,42 @@ kernel! {
     }
 }
 
+kernel! {
+    /// GroupNorm backward for one group of `gamma.len()` channels: from the input `x` and the
+    /// output gradient `grad`, writes ĝ = γ·∂L/∂z (`gz`) and x̂ (`xhat`) and sums Σĝ/γ·x̂ and
+    /// Σĝ/γ per channel (`chan`: the contributions to ∂L/∂γ and ∂L/∂β); `silu` folds the SiLU
+    /// that followed the normalization into ∂L/∂z.
+    pub fn group_norm_grad<'a>(
+        src: (&'a [f32], &'a [f32]),
+        affine: (&'a [f32], &'a [f32]),
+        stats: (f32, f32),
+        silu: bool,
+        out: (&'a mut [f32], &'a mut [f32]),
+        chan: &'a mut [(f32, f32)],
+    ) {
+        let ((x, grad), (gamma, beta), (mean, rstd), (gz, xhat)) = (src, affine, stats, out);
+        let hw = x.len() / gamma.len().max(1);
+        for (j, ch) in chan.iter_mut().enumerate() {
+            let span = j * hw..(j + 1) * hw;
+            let (mut dg, mut db) = (0f32, 0f32);
+            for (((&xv, &gv), gzv), xhv) in x[span.clone()].iter().zip(&grad[span.clone()]).zip(&mut gz[span.clone()]).zip(&mut xhat[span]) {
+                let xh = (xv - mean) * rstd;
+                let mut g = gv;
+                if silu {
+                    let z = xh.mul_add(gamma[j], beta[j]);
+                    let s = sigmoid(z);
+                    g *= s * z.mul_add(1.0 - s, 1.0);
+                }
+                dg = g.mul_add(xh, dg);
+                db += g;
+                *xhv = xh;
+                *gzv = g * gamma[j];
+            }
+            *ch = (dg, db);
+        }
+    }
+}
+
 /// Lanes of the reductions below: wide enough for one AVX-512 register.
 const LANES: usize = 16;
 

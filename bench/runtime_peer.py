@@ -1,9 +1,13 @@
-"""Peer for the U-Net benchmark: the same triple-head U-Net (official-pipeline.md §1) built from
-diffusers 0.28 blocks in PyTorch, random weights, timed for one forward pass with the same
-thread count and shapes as the Rust side. Optional dependency:
+"""Peer for the neural-runtime benchmark (`cargo bench -p matany-models --bench runtime`): the
+same networks in PyTorch + diffusers, random weights, the same thread count and shapes as the
+Rust side, timed best of N after a warm-up. Also counts each job's floating-point operations
+with torch's FlopCounterMode (attention through the math backend so that its matrix products
+are counted too), which the Rust side uses for the fraction of peak.
+Optional dependency:
     pip install torch==2.4.1 diffusers==0.28.2
-Usage: python3 unet_peer.py THREADS CONFIG_JSON LATENT_SIZE [LATENT_SIZE...]; prints one JSON
-line per size, prefixed "MATANY_PEER ".
+Usage: python3 runtime_peer.py THREADS JOBS_JSON; JOBS_JSON holds a list of
+{"kind": "unet" | "train" | "vae", "config": {...}, "size": N, "batch": B, "reps": R};
+prints one line per job, prefixed "MATANY_PEER ".
 """
 import json
 import sys
@@ -101,27 +105,94 @@ class TripleHeadUNet(nn.Module):
         return torch.cat(outs, 1)
 
 
-def main():
-    threads, cfg_path, sizes = int(sys.argv[1]), sys.argv[2], [int(s) for s in sys.argv[3:]]
-    torch.set_num_threads(threads)
-    with open(cfg_path) as f:
-        cfg = json.load(f)
-    model = TripleHeadUNet(cfg).eval()
-    params = sum(p.numel() for p in model.parameters())
+def unet_inputs(cfg, size, batch):
     hc = cfg["out_channels"]
     cin = 7 * hc if cfg["in_channels"] == 3 * hc else 3 * hc + (cfg["in_channels"] - hc)
-    with torch.inference_mode():
-        for s in sizes:
-            x = torch.randn(1, cin, s, s)
-            t = torch.tensor([981.0])
-            ehs = torch.randn(1, 77, cfg["cross_attention_dim"])
-            model(x, t, ehs)  # warm-up
-            best = float("inf")
-            for _ in range(2):
-                t0 = time.perf_counter()
-                model(x, t, ehs)
-                best = min(best, time.perf_counter() - t0)
-            print("MATANY_PEER " + json.dumps({"size": s, "seconds": best, "params": params, "torch": torch.__version__}), flush=True)
+    x = torch.randn(batch, cin, size, size)
+    t = torch.full((batch,), 981.0)
+    ehs = torch.randn(batch, 77, cfg["cross_attention_dim"])
+    return x, t, ehs
+
+
+def build(job):
+    """(module, step function) for one job; the step runs what is timed."""
+    cfg, size, batch = job["config"], job["size"], job["batch"]
+    if job["kind"] == "vae":
+        from diffusers import AutoencoderKL
+        n = len(cfg["block_out_channels"])
+        vae = AutoencoderKL(in_channels=cfg.get("in_channels", 3), out_channels=cfg.get("out_channels", 3),
+                            down_block_types=("DownEncoderBlock2D",) * n, up_block_types=("UpDecoderBlock2D",) * n,
+                            block_out_channels=tuple(cfg["block_out_channels"]), layers_per_block=cfg.get("layers_per_block", 1),
+                            latent_channels=cfg.get("latent_channels", 4), norm_num_groups=cfg.get("norm_num_groups", 32)).eval()
+        z = torch.randn(batch, cfg.get("latent_channels", 4), size, size)
+
+        def step():
+            with torch.inference_mode():
+                return vae.decode(z).sample
+        return vae, step
+    model = TripleHeadUNet(cfg)
+    x, t, ehs = unet_inputs(cfg, size, batch)
+    if job["kind"] == "unet":
+        model.eval()
+
+        def step():
+            with torch.inference_mode():
+                return model(x, t, ehs)
+        return model, step
+    model.train()
+    target = torch.randn(batch, 3 * cfg["out_channels"], size, size)
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-4, betas=(0.9, 0.999), eps=1e-8, weight_decay=0.01)
+
+    def step():
+        opt.zero_grad(set_to_none=True)
+        loss = torch.nn.functional.mse_loss(model(x, t, ehs), target)
+        loss.backward()
+        opt.step()
+        return loss
+    return model, step
+
+
+def count_flops(job):
+    """Floating-point operations of one step (multiply-add = 2), attention included."""
+    from torch.nn.attention import SDPBackend, sdpa_kernel
+    from torch.utils.flop_counter import FlopCounterMode
+    model, step = build(job)
+    # Outside inference_mode (which hides operations from the counter).
+    counter = FlopCounterMode(display=False)
+    with sdpa_kernel(SDPBackend.MATH), counter:
+        if job["kind"] == "train":
+            step()
+        else:
+            with torch.no_grad():
+                forward(model, job)
+    return counter.get_total_flops()
+
+
+def forward(model, job):
+    cfg, size, batch = job["config"], job["size"], job["batch"]
+    if job["kind"] == "vae":
+        model.decode(torch.randn(batch, cfg.get("latent_channels", 4), size, size))
+    else:
+        model(*unet_inputs(cfg, size, batch))
+
+
+def main():
+    threads, jobs_path = int(sys.argv[1]), sys.argv[2]
+    torch.set_num_threads(threads)
+    with open(jobs_path) as f:
+        jobs = json.load(f)
+    for i, job in enumerate(jobs):
+        model, step = build(job)
+        params = sum(p.numel() for p in model.parameters())
+        step()  # warm-up
+        best = float("inf")
+        for _ in range(job.get("reps", 2)):
+            t0 = time.perf_counter()
+            step()
+            best = min(best, time.perf_counter() - t0)
+        del model, step
+        flops = count_flops(job)
+        print("MATANY_PEER " + json.dumps({"job": i, "seconds": best, "params": params, "flops": flops, "torch": torch.__version__}), flush=True)
 
 
 if __name__ == "__main__":

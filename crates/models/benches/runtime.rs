@@ -5,7 +5,8 @@
 //! and the SD VAE decoder at 512². Random weights, f32, batch as listed; each side takes the
 //! best of a few runs after a warm-up. Prints a Markdown table for BENCHMARKS.md with the
 //! speed ratio and the fraction of the CPU's peak FLOP/s each side reaches (operation counts
-//! from the peer's FlopCounterMode).
+//! from the peer's FlopCounterMode). Every row runs in a process of its own, so its peak RSS
+//! (weights + activations + allocator slack) is its own.
 //!
 //! Run: `cargo bench -p matany-models --bench runtime`. MATANY_BENCH_NO_PEER=1 skips PyTorch;
 //! MATANY_BENCH_ROWS="sd256 sd512 compact train vae" picks rows (all by default).
@@ -90,7 +91,9 @@ fn run(job: &Job) -> Measured {
             let model = TripleHeadUNet::new(matany_models::weights::random_weights(DType::F32, &dev), &cfg).unwrap();
             let (x, t, ctx) = unet_inputs(&model, &cfg, job.size, job.batch, &dev);
             let seconds = best_of(job.reps, || drop(std::hint::black_box(model.forward(&x, &t, &ctx).unwrap())));
-            Measured { seconds, params: count_unet_params(&cfg), peak_gb: peak_rss_gb() }
+            let peak_gb = peak_rss_gb();
+            drop(model);
+            Measured { seconds, params: count_unet_params(&cfg), peak_gb }
         }
         "train" => {
             let cfg = unet_config(&job.config);
@@ -112,10 +115,12 @@ fn run(job: &Job) -> Measured {
             let vae = Vae::new(matany_models::weights::random_weights(DType::F32, &dev), &cfg).unwrap();
             let z = Tensor::randn(0f32, 1.0, (job.batch, cfg.latent_channels, job.size, job.size), &dev).unwrap();
             let seconds = best_of(job.reps, || drop(std::hint::black_box(vae.decode(&z).unwrap())));
+            let peak_gb = peak_rss_gb();
+            drop(vae);
             let varmap = VarMap::new();
             drop(Vae::new(VarBuilder::from_varmap(&varmap, DType::F32, &dev), &cfg).unwrap());
             let params = varmap.all_vars().iter().map(|v| v.elem_count()).sum();
-            Measured { seconds, params, peak_gb: peak_rss_gb() }
+            Measured { seconds, params, peak_gb }
         }
         other => panic!("unknown job kind {other}"),
     }
@@ -183,16 +188,28 @@ fn main() {
     ];
     let rows: Option<Vec<String>> = std::env::var("MATANY_BENCH_ROWS").ok().map(|s| s.split_whitespace().map(String::from).collect());
     let jobs: Vec<Job> = all.into_iter().filter(|j| rows.as_ref().is_none_or(|r| r.iter().any(|id| id == j.id))).collect();
+    // A job given by MATANY_BENCH_JOB runs in this process and reports one line; otherwise
+    // every job runs in a child process of its own, so each peak RSS is that job's alone.
+    if let Ok(id) = std::env::var("MATANY_BENCH_JOB") {
+        let job = jobs.iter().find(|j| j.id == id).unwrap();
+        let m = run(job);
+        println!("MATANY_JOB {}", serde_json::json!({"seconds": m.seconds, "params": m.params, "peak_gb": m.peak_gb}));
+        return;
+    }
+    let exe = std::env::current_exe().unwrap();
     let mut measured = Vec::new();
     for job in &jobs {
-        let m = run(job);
-        eprintln!("{}: {:.3} s ({:.1} M parameters, peak RSS so far {:.2} GB)", job.label, m.seconds, m.params as f64 / 1e6, m.peak_gb);
+        let out = Command::new(&exe).env("MATANY_BENCH_JOB", job.id).output().unwrap();
+        let text = String::from_utf8_lossy(&out.stdout);
+        let v: serde_json::Value = text.lines().find_map(|l| l.strip_prefix("MATANY_JOB ")).and_then(|j| serde_json::from_str(j).ok()).unwrap_or_else(|| panic!("job {} failed: {}", job.id, String::from_utf8_lossy(&out.stderr)));
+        let m = Measured { seconds: v["seconds"].as_f64().unwrap(), params: v["params"].as_u64().unwrap() as usize, peak_gb: v["peak_gb"].as_f64().unwrap() };
+        eprintln!("{}: {:.3} s ({:.1} M parameters, peak RSS {:.2} GB)", job.label, m.seconds, m.params as f64 / 1e6, m.peak_gb);
         measured.push(m);
     }
     let peer = run_peer(&jobs, threads);
     let (peak, peak_how) = peak_flops(threads);
     println!("Neural runtime on the CPU, f32, random weights, {threads} threads, best of several runs each side\n");
-    println!("| row | parameters | GFLOP | matany s | PyTorch s | speed (PyTorch / matany) | matany % of peak | PyTorch % of peak | peak RSS so far |");
+    println!("| row | parameters | GFLOP | matany s | PyTorch s | speed (PyTorch / matany) | matany % of peak | PyTorch % of peak | matany peak RSS |");
     println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|");
     for ((job, m), p) in jobs.iter().zip(&measured).zip(&peer) {
         let (ps, ratio, gflop, ours_pct, peer_pct) = match p {

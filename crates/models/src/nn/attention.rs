@@ -74,7 +74,7 @@ impl CustomOp1 for Geglu {
         let mut dims = l.dims().to_vec();
         let two = dims.pop().unwrap_or(0);
         let n = two / 2;
-        if n == 0 || two % 2 != 0 {
+        if n == 0 || !two.is_multiple_of(2) {
             candle_core::bail!("geglu needs an even, non-empty last dimension, got {two}");
         }
         dims.push(n);

@@ -8,6 +8,8 @@
 //! from the peer's FlopCounterMode). Every row runs in a process of its own, so its peak RSS
 //! (weights + activations + allocator slack) is its own.
 //!
+//! Each row runs on matany's side, then on PyTorch's, before the next row starts.
+//!
 //! Run: `cargo bench -p matany-models --bench runtime`. MATANY_BENCH_NO_PEER=1 skips PyTorch;
 //! MATANY_BENCH_ROWS="sd256 sd512 compact train vae" picks rows (all by default).
 #![allow(clippy::unwrap_used, clippy::print_stdout, clippy::print_stderr, missing_docs)]
@@ -196,17 +198,21 @@ fn main() {
         println!("MATANY_JOB {}", serde_json::json!({"seconds": m.seconds, "params": m.params, "peak_gb": m.peak_gb}));
         return;
     }
+    // Each row on both sides before the next: this VM's speed drifts over minutes, and a ratio
+    // is only meaningful between runs made close together.
     let exe = std::env::current_exe().unwrap();
     let mut measured = Vec::new();
+    let mut peer = Vec::new();
     for job in &jobs {
         let out = Command::new(&exe).env("MATANY_BENCH_JOB", job.id).output().unwrap();
         let text = String::from_utf8_lossy(&out.stdout);
         let v: serde_json::Value = text.lines().find_map(|l| l.strip_prefix("MATANY_JOB ")).and_then(|j| serde_json::from_str(j).ok()).unwrap_or_else(|| panic!("job {} failed: {}", job.id, String::from_utf8_lossy(&out.stderr)));
         let m = Measured { seconds: v["seconds"].as_f64().unwrap(), params: v["params"].as_u64().unwrap() as usize, peak_gb: v["peak_gb"].as_f64().unwrap() };
-        eprintln!("{}: {:.3} s ({:.1} M parameters, peak RSS {:.2} GB)", job.label, m.seconds, m.params as f64 / 1e6, m.peak_gb);
+        let p = run_peer(std::slice::from_ref(job), threads).pop().flatten();
+        eprintln!("{}: {:.3} s ({:.1} M parameters, peak RSS {:.2} GB); PyTorch {}", job.label, m.seconds, m.params as f64 / 1e6, m.peak_gb, p.map_or("—".into(), |(s, _)| format!("{s:.3} s")));
         measured.push(m);
+        peer.push(p);
     }
-    let peer = run_peer(&jobs, threads);
     let (peak, peak_how) = peak_flops(threads);
     println!("Neural runtime on the CPU, f32, random weights, {threads} threads, best of several runs each side\n");
     println!("| row | parameters | GFLOP | matany s | PyTorch s | speed (PyTorch / matany) | matany % of peak | PyTorch % of peak | matany peak RSS |");

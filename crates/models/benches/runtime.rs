@@ -158,13 +158,18 @@ fn run_peer(jobs: &[Job], threads: usize) -> Vec<Option<(f64, f64)>> {
 }
 
 /// Peak f32 FLOP/s of the threads used: cores × clock × FLOPs per cycle, taking two FMA units
-/// per core (16 lanes with AVX-512, 8 with AVX2) as on the Xeons this is measured on.
+/// per core (16 lanes with AVX-512, 8 with AVX2, 4 with NEON) as on the Xeons this is measured
+/// on.
 fn peak_flops(threads: usize) -> (f64, String) {
     let mhz = std::fs::read_to_string("/proc/cpuinfo")
         .ok()
         .and_then(|s| s.lines().find(|l| l.starts_with("cpu MHz")).and_then(|l| l.split(':').nth(1)).and_then(|v| v.trim().parse::<f64>().ok()))
         .unwrap_or(2000.0);
+    #[cfg(target_arch = "x86_64")]
     let lanes = if std::arch::is_x86_feature_detected!("avx512f") { 16.0 } else { 8.0 };
+    // 128-bit vectors elsewhere (NEON).
+    #[cfg(not(target_arch = "x86_64"))]
+    let lanes = 4.0;
     let per_cycle = 2.0 * 2.0 * lanes;
     (threads as f64 * mhz * 1e6 * per_cycle, format!("{threads} threads × {mhz:.0} MHz × {per_cycle:.0} FLOP/cycle"))
 }

@@ -1,12 +1,12 @@
-//! 2D convolution as im2col + matrix multiplication, forward and backward.
+//! 2D convolution on the CPU as banded im2col + matrix multiplication, forward and backward.
 //!
-//! Written here because candle's CPU backward for `conv2d` runs a naive transposed convolution
-//! (a dot product per output element) and treats the whole gradient map as a kernel for the
-//! weight gradient — it dominated training time. Here the convolution is `W · im2col(x)`, so
-//! autograd sees a matrix product (gemm, multi-threaded) plus two index shuffles, each the
-//! other's adjoint: the gradient of im2col is col2im and vice versa.
+//! The output rows are taken in bands whose column matrix (im2col) stays within a few MiB;
+//! gemm multiplies each band straight into its place in the output, over the bias. The
+//! backward rebuilds each band's column matrix and gives ∂W = ∂y · colsᵀ, ∂x = col2im(Wᵀ · ∂y)
+//! and ∂b in the same pass, so no column matrix lives from the forward to the backward pass.
+//! Other devices and dtypes use candle's `conv2d`.
 
-use candle_core::{CpuStorage, CustomOp1, CustomOp2, DType, Layout, Module, Result, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp2, CustomOp3, DType, Layout, Module, Result, Shape, Tensor};
 use candle_nn::VarBuilder;
 use rayon::prelude::*;
 
@@ -74,98 +74,195 @@ impl Geometry {
     }
 }
 
-/// [B, C, H, W] → [B, C·k·k, H_out·W_out].
-struct Im2Col(Geometry);
-/// [B, C·k·k, H_out·W_out] → [B, C, H, W], summing overlapping patches.
-struct Col2Im(Geometry);
-
 fn contiguous_f32<'a>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [f32]> {
     match (s, l.contiguous_offsets()) {
         (CpuStorage::F32(v), Some((a, b))) => Ok(&v[a..b]),
-        (CpuStorage::F32(_), None) => candle_core::bail!("im2col/col2im need contiguous input"),
-        _ => candle_core::bail!("im2col/col2im support f32 only"),
+        (CpuStorage::F32(_), None) => candle_core::bail!("convolution kernels need contiguous input"),
+        _ => candle_core::bail!("convolution kernels support f32 only"),
     }
-}
-
-impl CustomOp1 for Im2Col {
-    fn name(&self) -> &'static str {
-        "im2col"
-    }
-
-    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
-        let g = self.0;
-        let x = contiguous_f32(s, l)?;
-        let b = l.dims()[0];
-        let (oh, ow) = (g.out_h(), g.out_w());
-        let plane = oh * ow;
-        let rows = g.c * g.k * g.k;
-        let mut out = vec![0f32; b * rows * plane];
-        // One task per (batch, channel): it writes its k·k rows of the column matrix.
-        out.par_chunks_mut(g.k * g.k * plane).enumerate().for_each(|(bc, dst)| g.im2col_band(&x[bc * g.h * g.w..(bc + 1) * g.h * g.w], 0..oh, dst));
-        Ok((CpuStorage::F32(out), Shape::from((b, rows, plane))))
-    }
-
-    fn bwd(&self, _arg: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
-        Ok(Some(grad.contiguous()?.apply_op1_no_bwd(&Col2Im(self.0))?))
-    }
-}
-
-impl CustomOp1 for Col2Im {
-    fn name(&self) -> &'static str {
-        "col2im"
-    }
-
-    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
-        let g = self.0;
-        let cols = contiguous_f32(s, l)?;
-        let b = l.dims()[0];
-        let (oh, ow) = (g.out_h(), g.out_w());
-        let plane = oh * ow;
-        let mut out = vec![0f32; b * g.c * g.h * g.w];
-        out.par_chunks_mut(g.h * g.w).enumerate().for_each(|(bc, dst)| {
-            let src = &cols[bc * g.k * g.k * plane..(bc + 1) * g.k * g.k * plane];
-            for ki in 0..g.k {
-                for kj in 0..g.k {
-                    let (lo, hi) = g.valid_columns(kj);
-                    let row = &src[(ki * g.k + kj) * plane..(ki * g.k + kj + 1) * plane];
-                    for (oy, line) in row.chunks_exact(ow).enumerate() {
-                        let iy = (oy * g.stride + ki) as isize - g.pad as isize;
-                        if iy < 0 || iy >= g.h as isize || lo == hi {
-                            continue;
-                        }
-                        let drow = &mut dst[iy as usize * g.w..(iy as usize + 1) * g.w];
-                        let first = lo * g.stride + kj - g.pad;
-                        if g.stride == 1 {
-                            for (d, &v) in drow[first..first + hi - lo].iter_mut().zip(&line[lo..hi]) {
-                                *d += v;
-                            }
-                        } else {
-                            for (d, &v) in drow[first..].iter_mut().step_by(g.stride).zip(&line[lo..hi]) {
-                                *d += v;
-                            }
-                        }
-                    }
-                }
-            }
-        });
-        Ok((CpuStorage::F32(out), Shape::from((b, g.c, g.h, g.w))))
-    }
-
-    fn bwd(&self, _arg: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
-        Ok(Some(grad.contiguous()?.apply_op1_no_bwd(&Im2Col(self.0))?))
-    }
-}
-
-/// Inference forward (no autograd): `y = W ⊛ x + b` without the full column matrix. Output
-/// rows are taken in bands whose column matrix stays within a few MiB, and each band's product
-/// is written by gemm straight into its place in the output, on top of the bias.
-struct ConvForward {
-    g: Geometry,
-    bias: Option<Vec<f32>>,
 }
 
 /// Floats of column matrix per band (8 MiB).
 const BAND_ELEMENTS: usize = 1 << 21;
+
+impl Geometry {
+    fn pointwise(&self) -> bool {
+        self.k == 1 && self.stride == 1 && self.pad == 0
+    }
+
+    /// Output rows per band: the band's column matrix stays within [`BAND_ELEMENTS`].
+    fn band_rows(&self) -> usize {
+        if self.pointwise() { self.out_h() } else { (BAND_ELEMENTS / (self.c * self.k * self.k * self.out_w()).max(1)).clamp(1, self.out_h()) }
+    }
+
+    /// The bands of output rows.
+    fn bands(&self) -> impl Iterator<Item = std::ops::Range<usize>> + '_ {
+        let (oh, rows) = (self.out_h(), self.band_rows());
+        (0..oh).step_by(rows).map(move |oy0| oy0..(oy0 + rows).min(oh))
+    }
+
+    /// The adjoint of [`Geometry::im2col_band`]: adds the k·k column rows `src` of one channel
+    /// (band `oys`) into that channel's input plane `dst`.
+    fn col2im_band(&self, src: &[f32], oys: std::ops::Range<usize>, dst: &mut [f32]) {
+        let ow = self.out_w();
+        let band = oys.len() * ow;
+        for ki in 0..self.k {
+            for kj in 0..self.k {
+                let (lo, hi) = self.valid_columns(kj);
+                let row = &src[(ki * self.k + kj) * band..(ki * self.k + kj + 1) * band];
+                for (oy, line) in oys.clone().zip(row.chunks_exact(ow)) {
+                    let iy = (oy * self.stride + ki) as isize - self.pad as isize;
+                    if iy < 0 || iy >= self.h as isize || lo == hi {
+                        continue;
+                    }
+                    let drow = &mut dst[iy as usize * self.w..(iy as usize + 1) * self.w];
+                    let first = lo * self.stride + kj - self.pad;
+                    for (d, &v) in drow[first..].iter_mut().step_by(self.stride).zip(&line[lo..hi]) {
+                        *d += v;
+                    }
+                }
+            }
+        }
+    }
+
+    /// The column matrix [C·k·k, pixels] of band `oys` of one image `xb` [C, H, W], in `cols`
+    /// (or `xb` itself for a pointwise convolution).
+    fn band_columns<'a>(&self, xb: &'a [f32], oys: std::ops::Range<usize>, cols: &'a mut Vec<f32>) -> Mat<'a> {
+        let plane = self.out_h() * self.out_w();
+        let pixels = oys.len() * self.out_w();
+        if self.pointwise() {
+            return Mat { data: &xb[oys.start * self.out_w()..], rows: self.c, cols: pixels, row_stride: plane, col_stride: 1 };
+        }
+        let kk = self.c * self.k * self.k;
+        cols.resize(kk * pixels, 0.0);
+        cols.par_chunks_mut(self.k * self.k * pixels).zip(xb.par_chunks(self.h * self.w)).for_each(|(dst, src)| self.im2col_band(src, oys.clone(), dst));
+        Mat::row_major(cols, kk, pixels)
+    }
+
+    /// `y = W ⊛ x + b` for x [B, C, H, W] and W [co, C, k, k]: band by band, gemm writing each
+    /// band's product straight into its place in the output, on top of the bias.
+    fn forward(&self, x: &[f32], w: &[f32], bias: Option<&[f32]>, co: usize) -> Vec<f32> {
+        let plane = self.out_h() * self.out_w();
+        let kk = self.c * self.k * self.k;
+        let mut out = vec![0f32; x.len() / (self.c * self.h * self.w) * co * plane];
+        if let Some(bias) = bias {
+            out.par_chunks_mut(plane).enumerate().for_each(|(i, p)| p.fill(bias[i % co]));
+        }
+        let threads = rayon::current_num_threads();
+        let weights = Mat::row_major(w, co, kk);
+        let mut cols = Vec::new();
+        for (xb, yb) in x.chunks_exact(self.c * self.h * self.w).zip(out.chunks_exact_mut(co * plane)) {
+            for oys in self.bands() {
+                let pixels = oys.len() * self.out_w();
+                let start = oys.start * self.out_w();
+                let rhs = self.band_columns(xb, oys, &mut cols);
+                let dst = MatMut { data: &mut yb[start..], rows: co, cols: pixels, row_stride: plane, col_stride: 1 };
+                matmul_into(dst, weights, rhs, bias.is_some(), threads);
+            }
+        }
+        out
+    }
+
+    /// Gradients of [`Geometry::forward`] for the output gradient `dy`: (∂x, ∂W, ∂b). Each
+    /// band's column matrix is rebuilt rather than kept from the forward pass, so training
+    /// holds no column matrices between the passes.
+    fn backward(&self, dy: &[f32], x: &[f32], w: &[f32], co: usize) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        let plane = self.out_h() * self.out_w();
+        let kk = self.c * self.k * self.k;
+        let image = self.c * self.h * self.w;
+        let threads = rayon::current_num_threads();
+        let mut dx = vec![0f32; x.len()];
+        let mut dw = vec![0f32; co * kk];
+        let mut db = vec![0f32; co];
+        for (i, p) in dy.chunks_exact(plane).enumerate() {
+            db[i % co] += p.iter().sum::<f32>();
+        }
+        // Wᵀ, [kk, co].
+        let wt = Mat { data: w, rows: kk, cols: co, row_stride: 1, col_stride: kk };
+        let (mut cols, mut dcols) = (Vec::new(), Vec::new());
+        for ((xb, dyb), dxb) in x.chunks_exact(image).zip(dy.chunks_exact(co * plane)).zip(dx.chunks_exact_mut(image)) {
+            for oys in self.bands() {
+                let pixels = oys.len() * self.out_w();
+                let start = oys.start * self.out_w();
+                let dyv = Mat { data: &dyb[start..], rows: co, cols: pixels, row_stride: plane, col_stride: 1 };
+                let c = self.band_columns(xb, oys.clone(), &mut cols);
+                // ∂W += ∂y · colsᵀ.
+                let ct = Mat { data: c.data, rows: pixels, cols: kk, row_stride: c.col_stride, col_stride: c.row_stride };
+                matmul_into(MatMut { data: &mut dw, rows: co, cols: kk, row_stride: kk, col_stride: 1 }, dyv, ct, true, threads);
+                // ∂cols = Wᵀ · ∂y, folded back onto the input.
+                if self.pointwise() {
+                    matmul_into(MatMut { data: &mut dxb[start..], rows: kk, cols: pixels, row_stride: plane, col_stride: 1 }, wt, dyv, false, threads);
+                } else {
+                    dcols.resize(kk * pixels, 0.0);
+                    matmul_into(MatMut { data: &mut dcols, rows: kk, cols: pixels, row_stride: pixels, col_stride: 1 }, wt, dyv, false, threads);
+                    dxb.par_chunks_mut(self.h * self.w).zip(dcols.par_chunks(self.k * self.k * pixels)).for_each(|(dst, src)| self.col2im_band(src, oys.clone(), dst));
+                }
+            }
+        }
+        (dx, dw, db)
+    }
+}
+
+/// The convolution as one operation (x, W, b) → y: the banded forward, and a backward that
+/// gives all three gradients from one pass over the bands ([`Geometry::backward`]).
+///
+/// Written here because candle's CPU backward for `conv2d` runs a naive transposed
+/// convolution (a dot product per output element) and treats the whole gradient map as a
+/// kernel for the weight gradient; an im2col + matmul graph instead keeps every layer's full
+/// column matrix alive until the backward pass (hundreds of MiB a step, zeroed afresh each
+/// time).
+struct Convolution {
+    g: Geometry,
+}
+
+impl CustomOp3 for Convolution {
+    fn name(&self) -> &'static str {
+        "conv2d"
+    }
+
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout, s3: &CpuStorage, l3: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (x, w, b) = (contiguous_f32(s1, l1)?, contiguous_f32(s2, l2)?, contiguous_f32(s3, l3)?);
+        let co = l2.dims()[0];
+        let out = self.g.forward(x, w, Some(b), co);
+        Ok((CpuStorage::F32(out), Shape::from((l1.dims()[0], co, self.g.out_h(), self.g.out_w()))))
+    }
+
+    fn bwd(&self, x: &Tensor, w: &Tensor, b: &Tensor, _y: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let packed = grad.contiguous()?.apply_op3_no_bwd(&x.contiguous()?, &w.contiguous()?, &ConvolutionGrad { g: self.g })?;
+        let (nx, nw) = (x.elem_count(), w.elem_count());
+        let dx = packed.narrow(0, 0, nx)?.reshape(x.shape())?;
+        let dw = packed.narrow(0, nx, nw)?.reshape(w.shape())?;
+        let db = packed.narrow(0, nx + nw, b.elem_count())?;
+        Ok((Some(dx), Some(dw), Some(db)))
+    }
+}
+
+/// (∂y, x, W) → [∂x | ∂W | ∂b] flattened into one tensor (a custom op has one output).
+struct ConvolutionGrad {
+    g: Geometry,
+}
+
+impl CustomOp3 for ConvolutionGrad {
+    fn name(&self) -> &'static str {
+        "conv2d-grad"
+    }
+
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout, s3: &CpuStorage, l3: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (dy, x, w) = (contiguous_f32(s1, l1)?, contiguous_f32(s2, l2)?, contiguous_f32(s3, l3)?);
+        let (dx, dw, db) = self.g.backward(dy, x, w, l3.dims()[0]);
+        let mut packed = dx;
+        packed.extend(dw);
+        packed.extend(db);
+        let n = packed.len();
+        Ok((CpuStorage::F32(packed), Shape::from(n)))
+    }
+}
+
+/// Inference forward (no autograd), without a bias tensor to differentiate.
+struct ConvForward {
+    g: Geometry,
+    bias: Option<Vec<f32>>,
+}
 
 impl CustomOp2 for ConvForward {
     fn name(&self) -> &'static str {
@@ -173,38 +270,10 @@ impl CustomOp2 for ConvForward {
     }
 
     fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
-        let g = self.g;
         let (x, w) = (contiguous_f32(s1, l1)?, contiguous_f32(s2, l2)?);
-        let b = l1.dims()[0];
         let co = l2.dims()[0];
-        let (oh, ow) = (g.out_h(), g.out_w());
-        let plane = oh * ow;
-        let kk = g.c * g.k * g.k;
-        let mut out = vec![0f32; b * co * plane];
-        if let Some(bias) = &self.bias {
-            out.par_chunks_mut(plane).enumerate().for_each(|(i, p)| p.fill(bias[i % co]));
-        }
-        let threads = rayon::current_num_threads();
-        let weights = Mat::row_major(w, co, kk);
-        let pointwise = g.k == 1 && g.stride == 1 && g.pad == 0;
-        let band_rows = if pointwise { oh } else { (BAND_ELEMENTS / (kk * ow).max(1)).clamp(1, oh) };
-        let mut cols = if pointwise { Vec::new() } else { vec![0f32; kk * band_rows * ow] };
-        for (xb, yb) in x.chunks_exact(g.c * g.h * g.w).zip(out.chunks_exact_mut(co * plane)) {
-            for oy0 in (0..oh).step_by(band_rows) {
-                let oys = oy0..(oy0 + band_rows).min(oh);
-                let pixels = oys.len() * ow;
-                let rhs = if pointwise {
-                    Mat::row_major(xb, g.c, plane)
-                } else {
-                    let cols = &mut cols[..kk * pixels];
-                    cols.par_chunks_mut(g.k * g.k * pixels).zip(xb.par_chunks(g.h * g.w)).for_each(|(dst, src)| g.im2col_band(src, oys.clone(), dst));
-                    Mat::row_major(cols, kk, pixels)
-                };
-                let dst = MatMut { data: &mut yb[oy0 * ow..], rows: co, cols: pixels, row_stride: plane, col_stride: 1 };
-                matmul_into(dst, weights, rhs, self.bias.is_some(), threads);
-            }
-        }
-        Ok((CpuStorage::F32(out), Shape::from((b, co, oh, ow))))
+        let out = self.g.forward(x, w, self.bias.as_deref(), co);
+        Ok((CpuStorage::F32(out), Shape::from((l1.dims()[0], co, self.g.out_h(), self.g.out_w()))))
     }
 }
 
@@ -246,7 +315,7 @@ impl Conv2d {
         &self.weight
     }
 
-    fn forward_banded(&self, x: &Tensor) -> Result<Tensor> {
+    fn geometry(&self, x: &Tensor) -> Result<Geometry> {
         let (_, c, h, w) = x.dims4()?;
         let (_, ci, k, _) = self.weight.dims4()?;
         if ci != c {
@@ -256,42 +325,33 @@ impl Conv2d {
         if h + 2 * g.pad < k || w + 2 * g.pad < k {
             candle_core::bail!("conv2d: a {h}×{w} input is smaller than the {k}×{k} kernel");
         }
+        Ok(g)
+    }
+
+    /// The CPU kernels: differentiable when anything tracks gradients, else the plain forward.
+    fn forward_cpu(&self, x: &Tensor) -> Result<Tensor> {
+        let g = self.geometry(x)?;
+        let (x, w) = (x.contiguous()?, self.weight.contiguous()?);
+        let training = x.track_op() || w.track_op() || self.bias.as_ref().is_some_and(|b| b.track_op());
+        if training {
+            let b = match &self.bias {
+                Some(b) => b.contiguous()?,
+                None => Tensor::zeros(w.dim(0)?, DType::F32, w.device())?,
+            };
+            return x.apply_op3(&w, &b, Convolution { g });
+        }
         let bias = match &self.bias {
             Some(b) => Some(b.to_dtype(DType::F32)?.to_vec1::<f32>()?),
             None => None,
         };
-        x.contiguous()?.apply_op2_no_bwd(&self.weight.contiguous()?, &ConvForward { g, bias })
-    }
-
-    fn forward_im2col(&self, x: &Tensor) -> Result<Tensor> {
-        let (b, c, h, w) = x.dims4()?;
-        let (co, _, k, _) = self.weight.dims4()?;
-        let g = Geometry { c, h, w, k, stride: self.cfg.stride, pad: self.cfg.padding };
-        let (oh, ow) = (g.out_h(), g.out_w());
-        let cols = if k == 1 && self.cfg.stride == 1 && self.cfg.padding == 0 {
-            x.reshape((b, c, h * w))?
-        } else {
-            x.contiguous()?.apply_op1(Im2Col(g))?
-        };
-        let wm = self.weight.reshape((co, c * k * k))?;
-        let y = wm.broadcast_matmul(&cols)?;
-        let y = match &self.bias {
-            Some(bias) => y.broadcast_add(&bias.reshape((co, 1))?)?,
-            None => y,
-        };
-        y.reshape((b, co, oh, ow))
+        x.apply_op2_no_bwd(&w, &ConvForward { g, bias })
     }
 }
 
 impl Module for Conv2d {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        if x.device().is_cpu() && x.dtype() == DType::F32 {
-            // Training differentiates through im2col and a matrix product; inference takes the
-            // banded kernel.
-            if x.track_op() || self.weight.track_op() || self.bias.as_ref().is_some_and(|b| b.track_op()) {
-                return self.forward_im2col(x);
-            }
-            return self.forward_banded(x);
+        if x.device().is_cpu() && x.dtype() == DType::F32 && self.weight.dtype() == DType::F32 {
+            return self.forward_cpu(x);
         }
         // Accelerators and other dtypes: the backend's own convolution.
         let y = x.conv2d(&self.weight, self.cfg.padding, self.cfg.stride, 1, 1)?;
@@ -365,6 +425,27 @@ mod tests {
             assert_eq!(ours.dims(), reference.dims());
             let d = max_diff(&ours, &reference);
             assert!(d < 1e-4, "b{b} c{c} {h}×{w} k{k} s{stride} p{pad}: {d}");
+        }
+    }
+
+    #[test]
+    fn gradients_over_several_bands_match_candle_s() {
+        // 64 channels × 9 taps × 64 columns per output row: two bands of rows.
+        let dev = Device::Cpu;
+        let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (1, 64, 64, 64), &dev).unwrap()).unwrap();
+        let w = Var::from_tensor(&(Tensor::randn(0f32, 1.0, (4, 64, 3, 3), &dev).unwrap() * 0.1).unwrap()).unwrap();
+        let b = Var::from_tensor(&Tensor::randn(0f32, 1.0, 4, &dev).unwrap()).unwrap();
+        let ours = Conv2d::from_weights(w.as_tensor().clone(), Some(b.as_tensor().clone()), ConvConfig { padding: 1, stride: 1 }).unwrap();
+        let y = ours.forward(x.as_tensor()).unwrap();
+        let reference = x.as_tensor().conv2d(w.as_tensor(), 1, 1, 1, 1).unwrap().broadcast_add(&b.as_tensor().reshape((1, 4, 1, 1)).unwrap()).unwrap();
+        assert!(max_diff(&y, &reference) < 1e-4);
+        let wts = Tensor::randn(0f32, 1.0, y.dims(), &dev).unwrap();
+        let g1 = (y * &wts).unwrap().sum_all().unwrap().backward().unwrap();
+        let g2 = (reference * &wts).unwrap().sum_all().unwrap().backward().unwrap();
+        for (name, v) in [("x", &x), ("w", &w), ("b", &b)] {
+            let (a, c) = (g1.get(v.as_tensor()).unwrap(), g2.get(v.as_tensor()).unwrap());
+            let scale = c.abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap().max(1.0);
+            assert!(max_diff(a, c) / scale < 1e-4, "∂{name}: {} (scale {scale})", max_diff(a, c));
         }
     }
 

@@ -6,24 +6,17 @@
 //! `upcast_attention`/`upcast_softmax`). At 768² an SD-2.1 self-attention over 9216 tokens
 //! would otherwise hold 9216² scores per head and batch.
 
-use candle_core::{CpuStorage, CustomOp1, D, DType, Layout, Module, Result, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp1, CustomOp2, D, DType, Layout, Module, Result, Shape, Tensor};
 use candle_nn::{LayerNorm, Linear, VarBuilder, layer_norm, linear, linear_no_bias};
 use rayon::prelude::*;
 
 use crate::nn::norm::{GroupNorm, group_norm};
-use crate::nn::{fused_attention, simd};
+use crate::nn::{contiguous_f32, fused_attention, simd};
 
 /// Whether `t` can go through this module's CPU kernels (f32 on the CPU); anything else takes
 /// candle's own operations.
 fn on_cpu_kernels(t: &Tensor) -> bool {
     t.device().is_cpu() && t.dtype() == DType::F32
-}
-
-fn contiguous_f32<'a>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [f32]> {
-    match (s, l.contiguous_offsets()) {
-        (CpuStorage::F32(v), Some((a, b))) => Ok(&v[a..b]),
-        _ => candle_core::bail!("attention kernels need contiguous f32"),
-    }
 }
 
 /// Rows handed to one rayon task: enough work (≥ 64K elements) to amortize the hand-off.
@@ -41,7 +34,7 @@ impl CustomOp1 for SoftmaxLastDim {
     }
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
-        let x = contiguous_f32(s, l)?;
+        let x = contiguous_f32(self.name(), s, l)?;
         let n = l.dims().last().copied().unwrap_or(1).max(1);
         let mut out = vec![0f32; x.len()];
         let task = rows_per_task(n) * n;
@@ -70,7 +63,7 @@ impl CustomOp1 for Geglu {
     }
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
-        let x = contiguous_f32(s, l)?;
+        let x = contiguous_f32(self.name(), s, l)?;
         let mut dims = l.dims().to_vec();
         let two = dims.pop().unwrap_or(0);
         let n = two / 2;
@@ -85,14 +78,29 @@ impl CustomOp1 for Geglu {
     }
 
     fn bwd(&self, x: &Tensor, _y: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
-        let xs = x.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
-        let gs = grad.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
-        let two = x.dim(D::Minus1)?;
+        Ok(Some(x.contiguous()?.apply_op2_no_bwd(&grad.contiguous()?, &GegluGrad)?))
+    }
+}
+
+/// (x, ∂y) → ∂x for [`Geglu`], on the tensors' storage.
+struct GegluGrad;
+
+impl CustomOp2 for GegluGrad {
+    fn name(&self) -> &'static str {
+        "geglu-grad"
+    }
+
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (xs, gs) = (contiguous_f32(self.name(), s1, l1)?, contiguous_f32(self.name(), s2, l2)?);
+        let two = l1.dims().last().copied().unwrap_or(0);
         let n = two / 2;
+        if n == 0 || gs.len() * 2 != xs.len() {
+            candle_core::bail!("geglu-grad: input {:?} and gradient {:?} do not fit", l1.dims(), l2.dims());
+        }
         let mut dx = vec![0f32; xs.len()];
         let rows = rows_per_task(n);
         dx.par_chunks_mut(rows * two).zip(xs.par_chunks(rows * two)).zip(gs.par_chunks(rows * n)).for_each(|((dst, src), gr)| simd::geglu_grad_rows(src, gr, dst, n));
-        Ok(Some(Tensor::from_vec(dx, x.shape(), x.device())?))
+        Ok((CpuStorage::F32(dx), l1.shape().clone()))
     }
 }
 

@@ -6,10 +6,11 @@
 //! and ∂b in the same pass, so no column matrix lives from the forward to the backward pass.
 //! Other devices and dtypes use candle's `conv2d`.
 
-use candle_core::{CpuStorage, CustomOp2, CustomOp3, DType, Layout, Module, Result, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp3, DType, Layout, Module, Result, Shape, Tensor};
 use candle_nn::VarBuilder;
 use rayon::prelude::*;
 
+use crate::nn::contiguous_f32;
 use crate::nn::matmul::{Mat, MatMut, matmul_into};
 
 /// Geometry of one convolution.
@@ -74,14 +75,6 @@ impl Geometry {
     }
 }
 
-fn contiguous_f32<'a>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [f32]> {
-    match (s, l.contiguous_offsets()) {
-        (CpuStorage::F32(v), Some((a, b))) => Ok(&v[a..b]),
-        (CpuStorage::F32(_), None) => candle_core::bail!("convolution kernels need contiguous input"),
-        _ => candle_core::bail!("convolution kernels support f32 only"),
-    }
-}
-
 /// Floats of column matrix per band (8 MiB).
 const BAND_ELEMENTS: usize = 1 << 21;
 
@@ -141,13 +134,11 @@ impl Geometry {
 
     /// `y = W ⊛ x + b` for x [B, C, H, W] and W [co, C, k, k]: band by band, gemm writing each
     /// band's product straight into its place in the output, on top of the bias.
-    fn forward(&self, x: &[f32], w: &[f32], bias: Option<&[f32]>, co: usize) -> Vec<f32> {
+    fn forward(&self, x: &[f32], w: &[f32], bias: &[f32], co: usize) -> Vec<f32> {
         let plane = self.out_h() * self.out_w();
         let kk = self.c * self.k * self.k;
         let mut out = vec![0f32; x.len() / (self.c * self.h * self.w) * co * plane];
-        if let Some(bias) = bias {
-            out.par_chunks_mut(plane).enumerate().for_each(|(i, p)| p.fill(bias[i % co]));
-        }
+        out.par_chunks_mut(plane).enumerate().for_each(|(i, p)| p.fill(bias[i % co]));
         let threads = rayon::current_num_threads();
         let weights = Mat::row_major(w, co, kk);
         let mut cols = Vec::new();
@@ -157,7 +148,7 @@ impl Geometry {
                 let start = oys.start * self.out_w();
                 let rhs = self.band_columns(xb, oys, &mut cols);
                 let dst = MatMut { data: &mut yb[start..], rows: co, cols: pixels, row_stride: plane, col_stride: 1 };
-                matmul_into(dst, weights, rhs, bias.is_some(), threads);
+                matmul_into(dst, weights, rhs, true, threads);
             }
         }
         out
@@ -221,9 +212,9 @@ impl CustomOp3 for Convolution {
     }
 
     fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout, s3: &CpuStorage, l3: &Layout) -> Result<(CpuStorage, Shape)> {
-        let (x, w, b) = (contiguous_f32(s1, l1)?, contiguous_f32(s2, l2)?, contiguous_f32(s3, l3)?);
+        let (x, w, b) = (contiguous_f32(self.name(), s1, l1)?, contiguous_f32(self.name(), s2, l2)?, contiguous_f32(self.name(), s3, l3)?);
         let co = l2.dims()[0];
-        let out = self.g.forward(x, w, Some(b), co);
+        let out = self.g.forward(x, w, b, co);
         Ok((CpuStorage::F32(out), Shape::from((l1.dims()[0], co, self.g.out_h(), self.g.out_w()))))
     }
 
@@ -248,32 +239,13 @@ impl CustomOp3 for ConvolutionGrad {
     }
 
     fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout, s3: &CpuStorage, l3: &Layout) -> Result<(CpuStorage, Shape)> {
-        let (dy, x, w) = (contiguous_f32(s1, l1)?, contiguous_f32(s2, l2)?, contiguous_f32(s3, l3)?);
+        let (dy, x, w) = (contiguous_f32(self.name(), s1, l1)?, contiguous_f32(self.name(), s2, l2)?, contiguous_f32(self.name(), s3, l3)?);
         let (dx, dw, db) = self.g.backward(dy, x, w, l3.dims()[0]);
         let mut packed = dx;
         packed.extend(dw);
         packed.extend(db);
         let n = packed.len();
         Ok((CpuStorage::F32(packed), Shape::from(n)))
-    }
-}
-
-/// Inference forward (no autograd), without a bias tensor to differentiate.
-struct ConvForward {
-    g: Geometry,
-    bias: Option<Vec<f32>>,
-}
-
-impl CustomOp2 for ConvForward {
-    fn name(&self) -> &'static str {
-        "conv2d-forward"
-    }
-
-    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
-        let (x, w) = (contiguous_f32(s1, l1)?, contiguous_f32(s2, l2)?);
-        let co = l2.dims()[0];
-        let out = self.g.forward(x, w, self.bias.as_deref(), co);
-        Ok((CpuStorage::F32(out), Shape::from((l1.dims()[0], co, self.g.out_h(), self.g.out_w()))))
     }
 }
 
@@ -328,23 +300,15 @@ impl Conv2d {
         Ok(g)
     }
 
-    /// The CPU kernels: differentiable when anything tracks gradients, else the plain forward.
+    /// The CPU kernel; candle records it for the backward pass only when an input tracks
+    /// gradients.
     fn forward_cpu(&self, x: &Tensor) -> Result<Tensor> {
         let g = self.geometry(x)?;
-        let (x, w) = (x.contiguous()?, self.weight.contiguous()?);
-        let training = x.track_op() || w.track_op() || self.bias.as_ref().is_some_and(|b| b.track_op());
-        if training {
-            let b = match &self.bias {
-                Some(b) => b.contiguous()?,
-                None => Tensor::zeros(w.dim(0)?, DType::F32, w.device())?,
-            };
-            return x.apply_op3(&w, &b, Convolution { g });
-        }
-        let bias = match &self.bias {
-            Some(b) => Some(b.to_dtype(DType::F32)?.to_vec1::<f32>()?),
-            None => None,
+        let b = match &self.bias {
+            Some(b) => b.to_dtype(DType::F32)?.contiguous()?,
+            None => Tensor::zeros(self.weight.dim(0)?, DType::F32, self.weight.device())?,
         };
-        x.apply_op2_no_bwd(&w, &ConvForward { g, bias })
+        x.contiguous()?.apply_op3(&self.weight.contiguous()?, &b, Convolution { g })
     }
 }
 

@@ -14,6 +14,7 @@ use candle_core::{CpuStorage, CustomOp3, D, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
 use crate::nn::attention::softmax_last_dim;
+use crate::nn::contiguous_f32;
 use crate::nn::simd::{self, kernel};
 
 /// Queries per task: the block's scores (`block × keys` f32) fit in about 1 MiB of L2.
@@ -82,11 +83,7 @@ kernel! {
         // Exponentials and their sums; the division is applied to the (narrower) output.
         let mut inv = [0f32; 64];
         for (i, row) in scores.chunks_mut(keys).enumerate() {
-            let m = simd::max(row);
-            for x in row.iter_mut() {
-                *x = simd::exp(*x - m);
-            }
-            inv[i] = 1.0 / simd::sum(row);
+            inv[i] = 1.0 / simd::exp_shifted(row);
         }
         // Tiles of 8 queries × 16 channels, or 4 × 32 where the width allows: eight independent
         // accumulators hide the FMA latency.
@@ -156,20 +153,13 @@ struct Attention {
     backward_chunk: usize,
 }
 
-fn contiguous_f32<'a>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [f32]> {
-    match (s, l.contiguous_offsets()) {
-        (CpuStorage::F32(v), Some((a, b))) => Ok(&v[a..b]),
-        _ => candle_core::bail!("fused attention needs contiguous f32"),
-    }
-}
-
 impl CustomOp3 for Attention {
     fn name(&self) -> &'static str {
         "fused-attention"
     }
 
     fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout, s3: &CpuStorage, l3: &Layout) -> Result<(CpuStorage, Shape)> {
-        let (q, kt, v) = (contiguous_f32(s1, l1)?, contiguous_f32(s2, l2)?, contiguous_f32(s3, l3)?);
+        let (q, kt, v) = (contiguous_f32(self.name(), s1, l1)?, contiguous_f32(self.name(), s2, l2)?, contiguous_f32(self.name(), s3, l3)?);
         let (n, l, dim) = l1.shape().dims3()?;
         let (n2, dim2, keys) = l2.shape().dims3()?;
         let (n3, keys3, dim3) = l3.shape().dims3()?;

@@ -18,14 +18,7 @@ struct GroupNormOp {
     silu: bool,
 }
 
-fn slice<'a>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [f32]> {
-    match (s, l.contiguous_offsets()) {
-        (CpuStorage::F32(v), Some((a, b))) => Ok(&v[a..b]),
-        _ => candle_core::bail!("group norm kernel needs contiguous f32"),
-    }
-}
-
-use crate::nn::simd;
+use crate::nn::{contiguous_f32, simd};
 
 impl GroupNormOp {
     /// Per (batch, group): mean and 1/std.
@@ -50,7 +43,7 @@ impl CustomOp3 for GroupNormOp {
     }
 
     fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout, s3: &CpuStorage, l3: &Layout) -> Result<(CpuStorage, Shape)> {
-        let (x, gamma, beta) = (slice(s1, l1)?, slice(s2, l2)?, slice(s3, l3)?);
+        let (x, gamma, beta) = (contiguous_f32(self.name(), s1, l1)?, contiguous_f32(self.name(), s2, l2)?, contiguous_f32(self.name(), s3, l3)?);
         let dims = l1.dims();
         let (b, c) = (dims[0], dims[1]);
         let hw: usize = dims[2..].iter().product();

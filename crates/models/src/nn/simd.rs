@@ -206,28 +206,22 @@ pub fn sum(x: &[f32]) -> f32 {
     acc.iter().sum::<f32>() + tail.iter().sum::<f32>()
 }
 
-/// Σ x·y, in vector lanes.
+/// `row ← e^(row − max row)` in place; returns the sum of the new values (the softmax's
+/// denominator).
 #[inline(always)]
-pub fn dot(x: &[f32], y: &[f32]) -> f32 {
-    let mut acc = [0f32; LANES];
-    let (cx, cy) = (x.chunks_exact(LANES), y.chunks_exact(LANES));
-    let tail: f32 = cx.remainder().iter().zip(cy.remainder()).map(|(a, b)| a * b).sum();
-    for (a, b) in cx.zip(cy) {
-        for i in 0..LANES {
-            acc[i] += a[i] * b[i];
-        }
+pub fn exp_shifted(row: &mut [f32]) -> f32 {
+    let m = max(row);
+    for v in row.iter_mut() {
+        *v = exp(*v - m);
     }
-    acc.iter().sum::<f32>() + tail
+    sum(row)
 }
 
 /// Softmax of `src` into `dst` (same length).
 #[inline(always)]
 pub fn softmax_row(src: &[f32], dst: &mut [f32]) {
-    let m = max(src);
-    for (d, &v) in dst.iter_mut().zip(src) {
-        *d = exp(v - m);
-    }
-    let inv = 1.0 / sum(dst);
+    dst.copy_from_slice(src);
+    let inv = 1.0 / exp_shifted(dst);
     for v in dst.iter_mut() {
         *v *= inv;
     }
@@ -318,8 +312,6 @@ mod tests {
             e.iter().map(|v| v / s).collect()
         };
         assert_eq!(max(&row), row.iter().cloned().fold(f32::MIN, f32::max));
-        let d = dot(&row, &row) as f64;
-        assert!((d - row.iter().map(|&v| (v * v) as f64).sum::<f64>()).abs() < 1e-3);
         let mut out = vec![0f32; row.len()];
         softmax_rows(&row, &mut out, row.len());
         for (g, w) in out.iter().zip(&want) {

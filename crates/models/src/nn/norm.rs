@@ -27,11 +27,9 @@ impl GroupNormOp {
         (0..b * self.groups)
             .into_par_iter()
             .map(|bg| {
-                let s = &x[bg * cg * hw..(bg + 1) * cg * hw];
-                let n = s.len() as f64;
-                let mean = s.iter().map(|&v| v as f64).sum::<f64>() / n;
-                let var = s.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / n;
-                (mean as f32, (1.0 / (var + self.eps as f64).sqrt()) as f32)
+                let mut m = (0.0, 0.0);
+                simd::moments(&x[bg * cg * hw..(bg + 1) * cg * hw], &mut m);
+                (m.0 as f32, (1.0 / (m.1 + self.eps as f64).sqrt()) as f32)
             })
             .collect()
     }
@@ -67,49 +65,66 @@ impl CustomOp3 for GroupNormOp {
     }
 
     fn bwd(&self, x: &Tensor, gamma: &Tensor, beta: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let dims = x.dims().to_vec();
+        let (n, c) = (x.elem_count(), gamma.elem_count());
+        let affine = Tensor::cat(&[gamma, beta], 0)?;
+        let all = x.contiguous()?.apply_op3_no_bwd(&grad.contiguous()?, &affine, &GroupNormGrad(*self))?;
+        Ok((Some(all.narrow(0, 0, n)?.reshape(x.shape())?), Some(all.narrow(0, n, c)?), Some(all.narrow(0, n + c, c)?)))
+    }
+}
+
+/// The backward of [`GroupNormOp`] on (x, ∂L/∂y, [γ, β]), as one flat tensor
+/// [∂L/∂x, ∂L/∂γ, ∂L/∂β]: two passes per group straight over candle's storage, with the
+/// group's means of ĝ and ĝx̂ taken from the per-channel sums (mean ĝ = Σ_c γ_c Σ ∂L/∂z, and
+/// likewise for ĝx̂), so nothing but the result is allocated.
+#[derive(Debug, Clone, Copy)]
+struct GroupNormGrad(GroupNormOp);
+
+impl CustomOp3 for GroupNormGrad {
+    fn name(&self) -> &'static str {
+        "group-norm-silu-grad"
+    }
+
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout, s3: &CpuStorage, l3: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (x, grad, affine) = (contiguous_f32(self.name(), s1, l1)?, contiguous_f32(self.name(), s2, l2)?, contiguous_f32(self.name(), s3, l3)?);
+        let dims = l1.dims();
         let (b, c) = (dims[0], dims[1]);
         let hw: usize = dims[2..].iter().product();
-        let cg = c / self.groups;
-        let xs = x.flatten_all()?.to_vec1::<f32>()?;
-        let gs = gamma.to_vec1::<f32>()?;
-        let bs = beta.to_vec1::<f32>()?;
-        let gr = grad.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
-        let stats = self.stats(&xs, b, c, hw);
-        // Per (batch, group): dx and the per-channel contributions to dγ, dβ.
-        type GroupGrads = (Vec<f32>, Vec<(f32, f32)>);
-        let per_group: Vec<GroupGrads> = (0..b * self.groups)
-            .into_par_iter()
-            .map(|bg| {
-                let (mean, rstd) = stats[bg];
-                let g0 = (bg % self.groups) * cg;
-                let base = bg * cg * hw;
-                let n = (cg * hw) as f64;
-                let mut gz = vec![0f32; cg * hw];
-                let mut xhat = vec![0f32; cg * hw];
+        let GroupNormGrad(op) = *self;
+        let cg = c / op.groups;
+        if grad.len() != x.len() || affine.len() != 2 * c {
+            candle_core::bail!("{}: gradient or affine parameters do not match the input", self.name());
+        }
+        let (gamma, beta) = affine.split_at(c);
+        let stats = op.stats(x, b, c, hw);
+        let n = x.len();
+        let mut out = vec![0f32; n + 2 * c];
+        let (dx, params) = out.split_at_mut(n);
+        let per_group: Vec<Vec<(f32, f32)>> = dx
+            .par_chunks_mut(cg * hw)
+            .enumerate()
+            .map(|(bg, dx)| {
+                let g0 = (bg % op.groups) * cg;
+                let span = bg * cg * hw..(bg + 1) * cg * hw;
+                let src = (&x[span.clone()], &grad[span]);
+                let aff = (&gamma[g0..g0 + cg], &beta[g0..g0 + cg]);
                 let mut chan = vec![(0f32, 0f32); cg];
-                let src = (&xs[base..base + cg * hw], &gr[base..base + cg * hw]);
-                let affine = (&gs[g0..g0 + cg], &bs[g0..g0 + cg]);
-                simd::group_norm_grad(src, affine, (mean, rstd), self.silu, (&mut gz, &mut xhat), &mut chan);
-                let mean_g = gz.iter().map(|&v| v as f64).sum::<f64>() / n;
-                let mean_gx = gz.iter().zip(&xhat).map(|(&g, &xh)| (g * xh) as f64).sum::<f64>() / n;
-                let dx: Vec<f32> = gz.iter().zip(&xhat).map(|(&g, &xh)| rstd * (g - mean_g as f32 - xh * mean_gx as f32)).collect();
-                (dx, chan)
+                simd::group_norm_grad_sums(src, aff, stats[bg], op.silu, &mut chan);
+                let count = (cg * hw) as f64;
+                let mean_g = chan.iter().zip(aff.0).map(|(&(_, db), &g)| (db * g) as f64).sum::<f64>() / count;
+                let mean_gx = chan.iter().zip(aff.0).map(|(&(dg, _), &g)| (dg * g) as f64).sum::<f64>() / count;
+                simd::group_norm_grad_input(src, aff, stats[bg], (mean_g as f32, mean_gx as f32), op.silu, dx);
+                chan
             })
             .collect();
-        let mut dx = Vec::with_capacity(xs.len());
-        let mut dgamma = vec![0f32; c];
-        let mut dbeta = vec![0f32; c];
-        for (bg, (d, chan)) in per_group.into_iter().enumerate() {
-            dx.extend(d);
-            let g0 = (bg % self.groups) * cg;
+        let (dgamma, dbeta) = params.split_at_mut(c);
+        for (bg, chan) in per_group.into_iter().enumerate() {
+            let g0 = (bg % op.groups) * cg;
             for (j, (dg, db)) in chan.into_iter().enumerate() {
                 dgamma[g0 + j] += dg;
                 dbeta[g0 + j] += db;
             }
         }
-        let dev = x.device();
-        Ok((Some(Tensor::from_vec(dx, dims, dev)?), Some(Tensor::from_vec(dgamma, c, dev)?), Some(Tensor::from_vec(dbeta, c, dev)?)))
+        Ok((CpuStorage::F32(out), Shape::from(n + 2 * c)))
     }
 }
 
@@ -174,8 +189,9 @@ mod tests {
     #[test]
     fn matches_candle_s_group_norm_and_its_gradients() {
         let dev = Device::Cpu;
-        for silu in [false, true] {
-            let x = Var::from_tensor(&(Tensor::randn(0f32, 2.0, (2, 8, 5, 3), &dev).unwrap() + 0.7).unwrap()).unwrap();
+        // 15 and 35 pixels per channel: all tail, and vector lanes plus a tail.
+        for (silu, w) in [(false, 3), (true, 3), (false, 7), (true, 7)] {
+            let x = Var::from_tensor(&(Tensor::randn(0f32, 2.0, (2, 8, 5, w), &dev).unwrap() + 0.7).unwrap()).unwrap();
             let g = Var::from_tensor(&Tensor::randn(1f32, 0.3, 8, &dev).unwrap()).unwrap();
             let b = Var::from_tensor(&Tensor::randn(0f32, 0.3, 8, &dev).unwrap()).unwrap();
             let ours = GroupNorm { weight: g.as_tensor().clone(), bias: b.as_tensor().clone(), groups: 4, eps: 1e-5 };

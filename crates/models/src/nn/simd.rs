@@ -139,38 +139,92 @@ kernel! {
     }
 }
 
+/// Elements per partial sum of [`moments`]: the f32 lane sums of one block stay exact to
+/// ~1e-6 relative; blocks are added in f64.
+const BLOCK: usize = 1024;
+
 kernel! {
-    /// GroupNorm backward for one group of `gamma.len()` channels: from the input `x` and the
-    /// output gradient `grad`, writes ĝ = γ·∂L/∂z (`gz`) and x̂ (`xhat`) and sums Σĝ/γ·x̂ and
-    /// Σĝ/γ per channel (`chan`: the contributions to ∂L/∂γ and ∂L/∂β); `silu` folds the SiLU
-    /// that followed the normalization into ∂L/∂z.
-    pub fn group_norm_grad<'a>(
+    /// Mean and (biased) variance of `x` into `out`, two passes (the variance of the
+    /// deviations, so no cancellation), each in f32 vector lanes per block of [`BLOCK`] and f64
+    /// across blocks.
+    pub fn moments<'a>(x: &'a [f32], out: &'a mut (f64, f64)) {
+        let n = x.len().max(1) as f64;
+        let mean = x.chunks(BLOCK).map(|b| sum(b) as f64).sum::<f64>() / n;
+        let m = mean as f32;
+        let var = x.chunks(BLOCK).map(|b| sum_sq_dev(b, m) as f64).sum::<f64>() / n;
+        *out = (mean, var);
+    }
+}
+
+/// The upstream gradient through the SiLU that followed the normalization (when `silu`), at
+/// the normalized value `xh` with affine `(γ, β)`.
+#[inline(always)]
+fn through_silu(g: f32, xh: f32, gamma: f32, beta: f32, silu: bool) -> f32 {
+    if !silu {
+        return g;
+    }
+    let z = xh.mul_add(gamma, beta);
+    let s = sigmoid(z);
+    g * s * z.mul_add(1.0 - s, 1.0)
+}
+
+kernel! {
+    /// GroupNorm backward, first pass over one group of `gamma.len()` channels: per channel,
+    /// Σ ∂L/∂z·x̂ and Σ ∂L/∂z (`chan`: the contributions to ∂L/∂γ and ∂L/∂β), where ∂L/∂z is
+    /// the output gradient `grad`, taken back through the SiLU when `silu`.
+    pub fn group_norm_grad_sums<'a>(
         src: (&'a [f32], &'a [f32]),
         affine: (&'a [f32], &'a [f32]),
         stats: (f32, f32),
         silu: bool,
-        out: (&'a mut [f32], &'a mut [f32]),
         chan: &'a mut [(f32, f32)],
     ) {
-        let ((x, grad), (gamma, beta), (mean, rstd), (gz, xhat)) = (src, affine, stats, out);
+        let ((x, grad), (gamma, beta), (mean, rstd)) = (src, affine, stats);
         let hw = x.len() / gamma.len().max(1);
         for (j, ch) in chan.iter_mut().enumerate() {
             let span = j * hw..(j + 1) * hw;
-            let (mut dg, mut db) = (0f32, 0f32);
-            for (((&xv, &gv), gzv), xhv) in x[span.clone()].iter().zip(&grad[span.clone()]).zip(&mut gz[span.clone()]).zip(&mut xhat[span]) {
+            let (mut dg, mut db) = ([0f32; LANES], [0f32; LANES]);
+            let (xs, gs) = (&x[span.clone()], &grad[span]);
+            let (xc, gc) = (xs.chunks_exact(LANES), gs.chunks_exact(LANES));
+            let mut tail = (0f32, 0f32);
+            for (&xv, &gv) in xc.remainder().iter().zip(gc.remainder()) {
                 let xh = (xv - mean) * rstd;
-                let mut g = gv;
-                if silu {
-                    let z = xh.mul_add(gamma[j], beta[j]);
-                    let s = sigmoid(z);
-                    g *= s * z.mul_add(1.0 - s, 1.0);
-                }
-                dg = g.mul_add(xh, dg);
-                db += g;
-                *xhv = xh;
-                *gzv = g * gamma[j];
+                let g = through_silu(gv, xh, gamma[j], beta[j], silu);
+                tail = (g.mul_add(xh, tail.0), tail.1 + g);
             }
-            *ch = (dg, db);
+            for (xb, gb) in xc.zip(gc) {
+                for l in 0..LANES {
+                    let xh = (xb[l] - mean) * rstd;
+                    let g = through_silu(gb[l], xh, gamma[j], beta[j], silu);
+                    dg[l] = g.mul_add(xh, dg[l]);
+                    db[l] += g;
+                }
+            }
+            *ch = (dg.iter().sum::<f32>() + tail.0, db.iter().sum::<f32>() + tail.1);
+        }
+    }
+}
+
+kernel! {
+    /// GroupNorm backward, second pass: ∂L/∂x = rstd·(ĝ − mean ĝ − x̂·mean(ĝ x̂)) with
+    /// ĝ = γ·∂L/∂z, given the group's two means (`means`).
+    pub fn group_norm_grad_input<'a>(
+        src: (&'a [f32], &'a [f32]),
+        affine: (&'a [f32], &'a [f32]),
+        stats: (f32, f32),
+        means: (f32, f32),
+        silu: bool,
+        dx: &'a mut [f32],
+    ) {
+        let ((x, grad), (gamma, beta), (mean, rstd), (mean_g, mean_gx)) = (src, affine, stats, means);
+        let hw = x.len() / gamma.len().max(1);
+        for j in 0..gamma.len() {
+            let span = j * hw..(j + 1) * hw;
+            for ((&xv, &gv), d) in x[span.clone()].iter().zip(&grad[span.clone()]).zip(&mut dx[span]) {
+                let xh = (xv - mean) * rstd;
+                let gz = through_silu(gv, xh, gamma[j], beta[j], silu) * gamma[j];
+                *d = rstd * xh.mul_add(-mean_gx, gz - mean_g);
+            }
         }
     }
 }
@@ -204,6 +258,21 @@ pub fn sum(x: &[f32]) -> f32 {
         }
     }
     acc.iter().sum::<f32>() + tail.iter().sum::<f32>()
+}
+
+/// Σ (x − m)², in vector lanes.
+#[inline(always)]
+pub fn sum_sq_dev(x: &[f32], m: f32) -> f32 {
+    let mut acc = [0f32; LANES];
+    let chunks = x.chunks_exact(LANES);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for i in 0..LANES {
+            let d = c[i] - m;
+            acc[i] = d.mul_add(d, acc[i]);
+        }
+    }
+    acc.iter().sum::<f32>() + tail.iter().map(|&v| (v - m) * (v - m)).sum::<f32>()
 }
 
 /// `row ← e^(row − max row)` in place; returns the sum of the new values (the softmax's
@@ -300,6 +369,18 @@ mod tests {
             let z = (0.5 * x - 0.25) as f64;
             assert!((*y as f64 - z / (1.0 + (-z).exp())).abs() < 1e-6);
         }
+    }
+
+    #[test]
+    fn moments_match_f64_on_an_offset_signal() {
+        // A large mean over a small spread is where a one-pass f32 variance would fail.
+        let x: Vec<f32> = (0..100_003).map(|i| 1000.0 + (i as f32 * 0.013).sin() * 0.5).collect();
+        let mean = x.iter().map(|&v| v as f64).sum::<f64>() / x.len() as f64;
+        let var = x.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / x.len() as f64;
+        let mut got = (0.0, 0.0);
+        moments(&x, &mut got);
+        assert!((got.0 - mean).abs() < 1e-4, "mean {} vs {mean}", got.0);
+        assert!((got.1 / var - 1.0).abs() < 1e-4, "variance {} vs {var}", got.1);
     }
 
     #[test]

@@ -110,8 +110,15 @@ impl Geometry {
                     }
                     let drow = &mut dst[iy as usize * self.w..(iy as usize + 1) * self.w];
                     let first = lo * self.stride + kj - self.pad;
-                    for (d, &v) in drow[first..].iter_mut().step_by(self.stride).zip(&line[lo..hi]) {
-                        *d += v;
+                    if self.stride == 1 {
+                        // A plain zip vectorizes; `step_by` keeps the loop scalar.
+                        for (d, &v) in drow[first..first + hi - lo].iter_mut().zip(&line[lo..hi]) {
+                            *d += v;
+                        }
+                    } else {
+                        for (d, &v) in drow[first..].iter_mut().step_by(self.stride).zip(&line[lo..hi]) {
+                            *d += v;
+                        }
                     }
                 }
             }
@@ -157,16 +164,18 @@ impl Geometry {
     /// Gradients of [`Geometry::forward`] for the output gradient `dy`: (∂x, ∂W, ∂b). Each
     /// band's column matrix is rebuilt rather than kept from the forward pass, so training
     /// holds no column matrices between the passes.
-    fn backward(&self, dy: &[f32], x: &[f32], w: &[f32], co: usize) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    ///
+    /// The three are written into one buffer, [∂x | ∂W | ∂b], the output of [`ConvolutionGrad`].
+    fn backward(&self, dy: &[f32], x: &[f32], w: &[f32], co: usize) -> Vec<f32> {
         let plane = self.out_h() * self.out_w();
         let kk = self.c * self.k * self.k;
         let image = self.c * self.h * self.w;
         let threads = rayon::current_num_threads();
-        let mut dx = vec![0f32; x.len()];
-        let mut dw = vec![0f32; co * kk];
-        let mut db = vec![0f32; co];
+        let mut packed = vec![0f32; x.len() + co * kk + co];
+        let (dx, rest) = packed.split_at_mut(x.len());
+        let (dw, db) = rest.split_at_mut(co * kk);
         for (i, p) in dy.chunks_exact(plane).enumerate() {
-            db[i % co] += p.iter().sum::<f32>();
+            db[i % co] += crate::nn::simd::sum(p);
         }
         // Wᵀ, [kk, co].
         let wt = Mat { data: w, rows: kk, cols: co, row_stride: 1, col_stride: kk };
@@ -179,7 +188,7 @@ impl Geometry {
                 let c = self.band_columns(xb, oys.clone(), &mut cols);
                 // ∂W += ∂y · colsᵀ.
                 let ct = Mat { data: c.data, rows: pixels, cols: kk, row_stride: c.col_stride, col_stride: c.row_stride };
-                matmul_into(MatMut { data: &mut dw, rows: co, cols: kk, row_stride: kk, col_stride: 1 }, dyv, ct, true, threads);
+                matmul_into(MatMut { data: &mut *dw, rows: co, cols: kk, row_stride: kk, col_stride: 1 }, dyv, ct, true, threads);
                 // ∂cols = Wᵀ · ∂y, folded back onto the input.
                 if self.pointwise() {
                     matmul_into(MatMut { data: &mut dxb[start..], rows: kk, cols: pixels, row_stride: plane, col_stride: 1 }, wt, dyv, false, threads);
@@ -190,7 +199,7 @@ impl Geometry {
                 }
             }
         }
-        (dx, dw, db)
+        packed
     }
 }
 
@@ -240,10 +249,7 @@ impl CustomOp3 for ConvolutionGrad {
 
     fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout, s3: &CpuStorage, l3: &Layout) -> Result<(CpuStorage, Shape)> {
         let (dy, x, w) = (contiguous_f32(self.name(), s1, l1)?, contiguous_f32(self.name(), s2, l2)?, contiguous_f32(self.name(), s3, l3)?);
-        let (dx, dw, db) = self.g.backward(dy, x, w, l3.dims()[0]);
-        let mut packed = dx;
-        packed.extend(dw);
-        packed.extend(db);
+        let packed = self.g.backward(dy, x, w, l3.dims()[0]);
         let n = packed.len();
         Ok((CpuStorage::F32(packed), Shape::from(n)))
     }

@@ -179,16 +179,23 @@ impl Geometry {
         }
         // Wᵀ, [kk, co].
         let wt = Mat { data: w, rows: kk, cols: co, row_stride: 1, col_stride: kk };
-        let (mut cols, mut dcols) = (Vec::new(), Vec::new());
+        // ∂W accumulates transposed, [kk, co] (see the band loop).
+        let mut dwt = vec![0f32; kk * co];
+        let (mut cols, mut dcols, mut dyt) = (Vec::new(), Vec::new(), Vec::new());
         for ((xb, dyb), dxb) in x.chunks_exact(image).zip(dy.chunks_exact(co * plane)).zip(dx.chunks_exact_mut(image)) {
             for oys in self.bands() {
                 let pixels = oys.len() * self.out_w();
                 let start = oys.start * self.out_w();
                 let dyv = Mat { data: &dyb[start..], rows: co, cols: pixels, row_stride: plane, col_stride: 1 };
                 let c = self.band_columns(xb, oys.clone(), &mut cols);
-                // ∂W += ∂y · colsᵀ.
+                // ∂W += ∂y · colsᵀ. Both factors are contiguous along the pixels the product
+                // sums over, and gemm wants its left factor contiguous along its rows, so
+                // one factor has to be transposed: ∂y (co × pixels) is 9× smaller than the
+                // column matrix, which gemm would otherwise transpose while packing it.
+                transpose_band(&dyb[start..], co, pixels, plane, &mut dyt);
+                let dyt_view = Mat { data: &dyt, rows: co, cols: pixels, row_stride: 1, col_stride: co };
                 let ct = Mat { data: c.data, rows: pixels, cols: kk, row_stride: c.col_stride, col_stride: c.row_stride };
-                matmul_into(MatMut { data: &mut *dw, rows: co, cols: kk, row_stride: kk, col_stride: 1 }, dyv, ct, true, threads);
+                matmul_into(MatMut { data: &mut dwt, rows: co, cols: kk, row_stride: 1, col_stride: co }, dyt_view, ct, true, threads);
                 // ∂cols = Wᵀ · ∂y, folded back onto the input.
                 if self.pointwise() {
                     matmul_into(MatMut { data: &mut dxb[start..], rows: kk, cols: pixels, row_stride: plane, col_stride: 1 }, wt, dyv, false, threads);
@@ -199,7 +206,29 @@ impl Geometry {
                 }
             }
         }
+        for (i, row) in dwt.chunks_exact(co).enumerate() {
+            for (o, &v) in row.iter().enumerate() {
+                dw[o * kk + i] = v;
+            }
+        }
         packed
+    }
+}
+
+/// `dst` [pixels, rows] ← the `rows` × `pixels` window of `src` whose rows start `stride`
+/// apart, in square tiles so that both sides stream through whole cache lines.
+fn transpose_band(src: &[f32], rows: usize, pixels: usize, stride: usize, dst: &mut Vec<f32>) {
+    const TILE: usize = 16;
+    dst.resize(rows * pixels, 0.0);
+    for r0 in (0..rows).step_by(TILE) {
+        for p0 in (0..pixels).step_by(TILE) {
+            for r in r0..(r0 + TILE).min(rows) {
+                let line = &src[r * stride + p0..r * stride + (p0 + TILE).min(pixels)];
+                for (j, &v) in line.iter().enumerate() {
+                    dst[(p0 + j) * rows + r] = v;
+                }
+            }
+        }
     }
 }
 

@@ -12,6 +12,7 @@ use rayon::prelude::*;
 
 use crate::nn::contiguous_f32;
 use crate::nn::matmul::{Mat, MatMut, matmul_into};
+use crate::nn::winograd;
 
 /// Geometry of one convolution.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -75,12 +76,27 @@ impl Geometry {
     }
 }
 
+/// Below this many input or output channels, im2col's one product over 9·C terms beats
+/// Winograd's 16 products over C terms each.
+const WINOGRAD_MIN_CHANNELS: usize = 128;
+/// Below this many output tiles per call, transforming the weights outweighs the saving.
+const WINOGRAD_MIN_TILES: usize = 256;
+
 /// Floats of column matrix per band (8 MiB).
 const BAND_ELEMENTS: usize = 1 << 21;
 
 impl Geometry {
     fn pointwise(&self) -> bool {
         self.k == 1 && self.stride == 1 && self.pad == 0
+    }
+
+    /// Whether [`winograd::conv3x3`] computes this convolution of `images` images to `co`
+    /// channels: a 3×3 "same" convolution wide enough that its 16 products (each summing over
+    /// only `c` input channels) stay efficient, with enough 2×2 output tiles that transforming
+    /// the weights (one pass over them per call) costs little beside the products.
+    fn winograd(&self, images: usize, co: usize) -> bool {
+        let tiles = images * self.h.div_ceil(2) * self.w.div_ceil(2);
+        self.k == 3 && self.stride == 1 && self.pad == 1 && self.c >= WINOGRAD_MIN_CHANNELS && co >= WINOGRAD_MIN_CHANNELS && tiles >= WINOGRAD_MIN_TILES
     }
 
     /// Output rows per band: the band's column matrix stays within [`BAND_ELEMENTS`].
@@ -142,6 +158,9 @@ impl Geometry {
     /// `y = W ⊛ x + b` for x [B, C, H, W] and W [co, C, k, k]: band by band, gemm writing each
     /// band's product straight into its place in the output, on top of the bias.
     fn forward(&self, x: &[f32], w: &[f32], bias: &[f32], co: usize) -> Vec<f32> {
+        if self.winograd(x.len() / (self.c * self.h * self.w), co) {
+            return winograd::conv3x3(x, w, bias, (self.c, self.h, self.w), co, winograd::BAND_ELEMENTS);
+        }
         let plane = self.out_h() * self.out_w();
         let kk = self.c * self.k * self.k;
         let mut out = vec![0f32; x.len() / (self.c * self.h * self.w) * co * plane];

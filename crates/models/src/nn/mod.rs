@@ -8,6 +8,7 @@ pub mod matmul;
 pub mod norm;
 pub mod resnet;
 pub mod simd;
+pub mod winograd;
 
 use candle_core::{CpuStorage, Layout, Result};
 

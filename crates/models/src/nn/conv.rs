@@ -4,7 +4,9 @@
 //! gemm multiplies each band straight into its place in the output, over the bias. The
 //! backward rebuilds each band's column matrix and gives ∂W = ∂y · colsᵀ, ∂x = col2im(Wᵀ · ∂y)
 //! and ∂b in the same pass, so no column matrix lives from the forward to the backward pass.
-//! Other devices and dtypes use candle's `conv2d`.
+//! 3×3 "same" layers of 128 or more channels take Winograd F(2×2, 3×3) forward instead
+//! (`nn/winograd.rs`); their backward is the same banded one. Other devices and dtypes use
+//! candle's `conv2d`.
 
 use candle_core::{CpuStorage, CustomOp3, DType, Layout, Module, Result, Shape, Tensor};
 use candle_nn::VarBuilder;
@@ -444,6 +446,23 @@ mod tests {
             let d = max_diff(&ours, &reference);
             assert!(d < 1e-4, "b{b} c{c} {h}×{w} k{k} s{stride} p{pad}: {d}");
         }
+    }
+
+    #[test]
+    fn wide_3x3_layers_take_winograd_and_match_candle_s_convolution() {
+        let dev = Device::Cpu;
+        // 128 → 128 channels over 32 × 31 pixels: 16 × 16 = 256 tiles, an odd width. Weights
+        // scaled by 1/√(9·C) keep outputs near 1, where 1e-4 is a relative bound too.
+        let (c, h, w) = (128, 32, 31);
+        let x = Tensor::randn(0f32, 1.0, (1, c, h, w), &dev).unwrap();
+        let wt = Tensor::randn(0f32, 1.0 / (9.0 * c as f32).sqrt(), (c, c, 3, 3), &dev).unwrap();
+        let bs = Tensor::randn(0f32, 1.0, c, &dev).unwrap();
+        let conv = Conv2d::from_weights(wt.clone(), Some(bs.clone()), ConvConfig { padding: 1, stride: 1 }).unwrap();
+        assert!(conv.geometry(&x).unwrap().winograd(1, c), "this layer should take the Winograd path");
+        let ours = conv.forward(&x).unwrap();
+        let reference = x.conv2d(&wt, 1, 1, 1, 1).unwrap().broadcast_add(&bs.reshape((1, c, 1, 1)).unwrap()).unwrap();
+        let d = max_diff(&ours, &reference);
+        assert!(d < 1e-4, "{d}");
     }
 
     #[test]

@@ -59,36 +59,41 @@ kernel! {
         let ((h, w), (ty0, rows)) = (dims, tile_rows);
         let tw = w.div_ceil(2);
         let t = rows * tw;
-        // Horizontal transforms of the 4 input rows of one tile row: hr[r][s][tx].
-        let mut hr = vec![0f32; 4 * 4 * tw];
+        // Horizontal transforms of every input row the band reads, once (neighbouring tile
+        // rows share two input rows): hr[l][s][tx] for input row 2·ty0 − 1 + l.
+        let band_lines = 2 * rows + 2;
+        let mut hr = vec![0f32; band_lines * 4 * tw];
         let (mut even, mut odd) = (vec![0f32; tw + 1], vec![0f32; tw + 1]);
-        for ty in 0..rows {
-            for r in 0..4 {
-                let iy = (2 * (ty0 + ty) + r) as isize - 1;
-                let line = &mut hr[r * 4 * tw..(r + 1) * 4 * tw];
-                if iy < 0 || iy >= h as isize {
-                    line.fill(0.0);
-                    continue;
-                }
-                let row = &src[iy as usize * w..(iy as usize + 1) * w];
-                // E[k] = x[2k], O[k] = x[2k − 1] (zero outside the row).
-                for k in 0..=tw {
-                    even[k] = if 2 * k < w { row[2 * k] } else { 0.0 };
-                    odd[k] = if k > 0 && 2 * k - 1 < w { row[2 * k - 1] } else { 0.0 };
-                }
-                let (h0, rest) = line.split_at_mut(tw);
-                let (h1, rest) = rest.split_at_mut(tw);
-                let (h2, h3) = rest.split_at_mut(tw);
-                for x in 0..tw {
-                    h0[x] = odd[x] - odd[x + 1];
-                    h1[x] = even[x] + odd[x + 1];
-                    h2[x] = odd[x + 1] - even[x];
-                    h3[x] = even[x] - even[x + 1];
-                }
+        for (l, line) in hr.chunks_exact_mut(4 * tw).enumerate() {
+            let iy = (2 * ty0 + l) as isize - 1;
+            if iy < 0 || iy >= h as isize {
+                continue;
             }
+            let row = &src[iy as usize * w..(iy as usize + 1) * w];
+            // E[k] = x[2k], O[k] = x[2k − 1], zero outside the row.
+            even.fill(0.0);
+            odd.fill(0.0);
+            for (k, pair) in row.chunks_exact(2).enumerate() {
+                even[k] = pair[0];
+                odd[k + 1] = pair[1];
+            }
+            if w % 2 == 1 {
+                even[w / 2] = row[w - 1];
+            }
+            let (h0, rest) = line.split_at_mut(tw);
+            let (h1, rest) = rest.split_at_mut(tw);
+            let (h2, h3) = rest.split_at_mut(tw);
+            for x in 0..tw {
+                h0[x] = odd[x] - odd[x + 1];
+                h1[x] = even[x] + odd[x + 1];
+                h2[x] = odd[x + 1] - even[x];
+                h3[x] = even[x] - even[x + 1];
+            }
+        }
+        for ty in 0..rows {
             // Vertical: V[4i + s] from the four rows' transforms at column s.
             for s in 0..4 {
-                let row = |r: usize| &hr[(r * 4 + s) * tw..(r * 4 + s + 1) * tw];
+                let row = |r: usize| &hr[((2 * ty + r) * 4 + s) * tw..((2 * ty + r) * 4 + s + 1) * tw];
                 let (d0, d1, d2, d3) = (row(0), row(1), row(2), row(3));
                 let at = |i: usize| (4 * i + s) * t + ty * tw;
                 let (v0, rest) = dst[at(0)..].split_at_mut(tw);

@@ -12,6 +12,11 @@
 //! Tile rows are taken in bands so that the transformed input of one band stays within a few
 //! MiB; the input and output transforms run along whole tile rows in vector lanes, with the
 //! stride-2 patch overlap turned into contiguous even/odd column arrays.
+//!
+//! Written here because no crate offers it for candle's CPU tensors (candle's own `conv2d`
+//! is im2col). The weights are transformed on every call, a pass bound by memory (≈ 4 ms for
+//! 640 × 640 × 3 × 3 here): that is why small images keep im2col (see `conv.rs`), and caching
+//! the transformed weights, at 16/9 of their size, is what would extend it to them.
 
 use rayon::prelude::*;
 

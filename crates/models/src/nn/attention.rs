@@ -326,11 +326,8 @@ impl Transformer2D {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::nn::max_diff;
     use candle_core::{DType, Device};
-
-    fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
-        (a - b).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap()
-    }
 
     #[test]
     fn softmax_kernel_matches_candle_forward_and_backward() {

@@ -12,7 +12,7 @@ use candle_core::{CpuStorage, CustomOp3, DType, Layout, Module, Result, Shape, T
 use candle_nn::VarBuilder;
 use rayon::prelude::*;
 
-use crate::nn::contiguous_f32;
+use crate::nn::{contiguous_f32, unpack_gradients};
 use crate::nn::matmul::{Mat, MatMut, matmul_into};
 use crate::nn::winograd;
 
@@ -279,11 +279,7 @@ impl CustomOp3 for Convolution {
 
     fn bwd(&self, x: &Tensor, w: &Tensor, b: &Tensor, _y: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let packed = grad.contiguous()?.apply_op3_no_bwd(&x.contiguous()?, &w.contiguous()?, &ConvolutionGrad { g: self.g })?;
-        let (nx, nw) = (x.elem_count(), w.elem_count());
-        let dx = packed.narrow(0, 0, nx)?.reshape(x.shape())?;
-        let dw = packed.narrow(0, nx, nw)?.reshape(w.shape())?;
-        let db = packed.narrow(0, nx + nw, b.elem_count())?;
-        Ok((Some(dx), Some(dw), Some(db)))
+        unpack_gradients(&packed, [x, w, b])
     }
 }
 
@@ -394,11 +390,8 @@ pub fn conv2d(c_in: usize, c_out: usize, k: usize, cfg: ConvConfig, vb: VarBuild
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::nn::max_diff;
     use candle_core::{Device, Var};
-
-    fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
-        (a - b).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap()
-    }
 
     #[test]
     fn forward_and_gradients_match_candle_s_convolution() {

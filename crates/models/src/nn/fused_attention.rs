@@ -232,15 +232,12 @@ pub fn attention(q: &Tensor, k: &Tensor, v: &Tensor, scale: f64, max_score_eleme
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::nn::max_diff;
     use candle_core::{DType, Device, Var};
 
     fn reference(q: &Tensor, k: &Tensor, v: &Tensor, scale: f64) -> Tensor {
         let s = (q.matmul(&k.t().unwrap()).unwrap() * scale).unwrap();
         candle_nn::ops::softmax(&s, D::Minus1).unwrap().matmul(v).unwrap()
-    }
-
-    fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
-        (a - b).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap()
     }
 
     #[test]

@@ -18,7 +18,7 @@ struct GroupNormOp {
     silu: bool,
 }
 
-use crate::nn::{contiguous_f32, simd};
+use crate::nn::{contiguous_f32, simd, unpack_gradients};
 
 impl GroupNormOp {
     /// Per (batch, group): mean and 1/std.
@@ -65,10 +65,9 @@ impl CustomOp3 for GroupNormOp {
     }
 
     fn bwd(&self, x: &Tensor, gamma: &Tensor, beta: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let (n, c) = (x.elem_count(), gamma.elem_count());
         let affine = Tensor::cat(&[gamma, beta], 0)?;
         let all = x.contiguous()?.apply_op3_no_bwd(&grad.contiguous()?, &affine, &GroupNormGrad(*self))?;
-        Ok((Some(all.narrow(0, 0, n)?.reshape(x.shape())?), Some(all.narrow(0, n, c)?), Some(all.narrow(0, n + c, c)?)))
+        unpack_gradients(&all, [x, gamma, beta])
     }
 }
 
@@ -180,11 +179,8 @@ pub fn group_norm(groups: usize, channels: usize, eps: f64, vb: VarBuilder) -> R
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::nn::max_diff;
     use candle_core::{Device, Var};
-
-    fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
-        (a - b).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap()
-    }
 
     #[test]
     fn matches_candle_s_group_norm_and_its_gradients() {

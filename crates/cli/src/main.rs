@@ -59,12 +59,11 @@ fn configure_runtime() {
         // SAFETY: still single-threaded; nothing reads the environment concurrently.
         unsafe { std::env::set_var("RAYON_NUM_THREADS", n.to_string()) };
     }
+    matany_models::pool::init_global_pool();
 }
 
-fn main() -> std::process::ExitCode {
-    configure_runtime();
-    let cli = Cli::parse();
-    let result = match cli.command {
+fn run(command: Command) -> anyhow::Result<()> {
+    match command {
         Command::Paint(args) => cmd::paint::run(args),
         Command::Batch(args) => cmd::batch::run(args),
         Command::Info(args) => cmd::info::run(args),
@@ -75,6 +74,18 @@ fn main() -> std::process::ExitCode {
         Command::Eval(args) => cmd::eval::run(args),
         Command::Render(args) => cmd::render::run(args),
         Command::Preview(args) => cmd::preview::run(args),
+    }
+}
+
+fn main() -> std::process::ExitCode {
+    configure_runtime();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        // Batch keeps threads of its own waiting on its items; each item goes to the pool.
+        Command::Batch(args) => cmd::batch::run(args),
+        // Every other command runs on a worker of rayon's pool, so that its kernels split
+        // work without waking and waiting on the main thread each time (`matany_models::pool`).
+        command => matany_models::pool::on_pool(|| run(command)),
     };
     common::exit(result)
 }

@@ -36,6 +36,7 @@ fn configure_runtime() {
         // SAFETY: still single-threaded.
         unsafe { std::env::set_var("RAYON_NUM_THREADS", n.to_string()) };
     }
+    matany_models::pool::init_global_pool();
 }
 
 fn peak_rss_gb() -> f64 {
@@ -199,7 +200,8 @@ fn main() {
     // every job runs in a child process of its own, so each peak RSS is that job's alone.
     if let Ok(id) = std::env::var("MATANY_BENCH_JOB") {
         let job = jobs.iter().find(|j| j.id == id).unwrap();
-        let m = run(job);
+        // On a pool worker, as the `matany` binary runs its commands.
+        let m = matany_models::pool::on_pool(|| run(job));
         println!("MATANY_JOB {}", serde_json::json!({"seconds": m.seconds, "params": m.params, "peak_gb": m.peak_gb}));
         return;
     }

@@ -259,7 +259,8 @@ fn process(job: Job, item: &Item, extra: &[String], out: &Path, stop: Arc<Atomic
         })
     });
     // A panic is a bug, but it must fail this item only.
-    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run_item(job, item, extra, &staging, stop.clone())))
+    // On a worker of rayon's pool, as `main` runs the other commands.
+    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| matany_models::pool::on_pool(|| run_item(job, item, extra, &staging, stop.clone()))))
         .unwrap_or_else(|p| Err(anyhow::anyhow!("internal error: {}", p.downcast_ref::<String>().cloned().or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string())).unwrap_or_default())));
     done.store(true, Ordering::Relaxed);
     if let Some(w) = watchdog {

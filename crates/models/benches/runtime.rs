@@ -11,7 +11,8 @@
 //! Each row runs on matany's side, then on PyTorch's, before the next row starts.
 //!
 //! Run: `cargo bench -p matany-models --bench runtime`. MATANY_BENCH_NO_PEER=1 skips PyTorch;
-//! MATANY_BENCH_ROWS="sd256 sd512 compact train vae" picks rows (all by default).
+//! MATANY_BENCH_ROWS="sd256 sd512 compact train vae" picks rows (all by default);
+//! MATANY_BENCH_REPS=N times N runs of each row instead of its default (longer, for profiling).
 #![allow(clippy::unwrap_used, clippy::print_stdout, clippy::print_stderr, missing_docs)]
 
 use std::process::Command;
@@ -199,9 +200,12 @@ fn main() {
     // A job given by MATANY_BENCH_JOB runs in this process and reports one line; otherwise
     // every job runs in a child process of its own, so each peak RSS is that job's alone.
     if let Ok(id) = std::env::var("MATANY_BENCH_JOB") {
-        let job = jobs.iter().find(|j| j.id == id).unwrap();
+        let mut job = jobs.into_iter().find(|j| j.id == id).unwrap();
+        if let Some(reps) = std::env::var("MATANY_BENCH_REPS").ok().and_then(|r| r.parse().ok()) {
+            job.reps = reps;
+        }
         // On a pool worker, as the `matany` binary runs its commands.
-        let m = matany_models::pool::on_pool(|| run(job));
+        let m = matany_models::pool::on_pool(|| run(&job));
         println!("MATANY_JOB {}", serde_json::json!({"seconds": m.seconds, "params": m.params, "peak_gb": m.peak_gb}));
         return;
     }

@@ -14,6 +14,7 @@ use rayon::prelude::*;
 
 use crate::nn::{contiguous_f32, unpack_gradients};
 use crate::nn::matmul::{Mat, MatMut, matmul_into};
+use crate::nn::shifted::Shifted;
 use crate::nn::winograd;
 
 /// Geometry of one convolution.
@@ -84,6 +85,13 @@ const WINOGRAD_MIN_CHANNELS: usize = 128;
 /// Below this many output tiles per call, transforming the weights outweighs the saving.
 const WINOGRAD_MIN_TILES: usize = 256;
 
+/// Below this many input channels, the shifted products (each summing over C) are too thin
+/// and im2col's one product over k²·C wins.
+const SHIFTED_MIN_CHANNELS: usize = 16;
+/// Below this many padded-grid positions per call, the k² products' fixed costs outweigh
+/// what skipping the column matrix saves.
+const SHIFTED_MIN_SPAN: usize = 2048;
+
 /// Floats of column matrix per band (8 MiB).
 const BAND_ELEMENTS: usize = 1 << 21;
 
@@ -99,6 +107,14 @@ impl Geometry {
     fn winograd(&self, images: usize, co: usize) -> bool {
         let tiles = images * self.h.div_ceil(2) * self.w.div_ceil(2);
         self.k == 3 && self.stride == 1 && self.pad == 1 && self.c >= WINOGRAD_MIN_CHANNELS && co >= WINOGRAD_MIN_CHANNELS && tiles >= WINOGRAD_MIN_TILES
+    }
+
+    /// The shifted-product kernel ([`Shifted`]) for this convolution of `images` images, when
+    /// it is a stride-1 one wide and large enough for that kernel to beat im2col.
+    fn shifted(&self, images: usize) -> Option<Shifted> {
+        let s = Shifted { images, c: self.c, h: self.h, w: self.w, k: self.k, pad: self.pad };
+        let span = images * (self.h + 2 * self.pad) * (self.w + 2 * self.pad);
+        (self.stride == 1 && self.k > 1 && self.c >= SHIFTED_MIN_CHANNELS && span >= SHIFTED_MIN_SPAN).then_some(s)
     }
 
     /// Output rows per band: the band's column matrix stays within [`BAND_ELEMENTS`].
@@ -163,6 +179,9 @@ impl Geometry {
         if self.winograd(x.len() / (self.c * self.h * self.w), co) {
             return winograd::conv3x3(x, w, bias, (self.c, self.h, self.w), co, winograd::BAND_ELEMENTS);
         }
+        if let Some(s) = self.shifted(x.len() / (self.c * self.h * self.w)) {
+            return s.forward(x, w, bias, co);
+        }
         let plane = self.out_h() * self.out_w();
         let kk = self.c * self.k * self.k;
         let mut out = vec![0f32; x.len() / (self.c * self.h * self.w) * co * plane];
@@ -188,6 +207,9 @@ impl Geometry {
     ///
     /// The three are written into one buffer, [∂x | ∂W | ∂b], the output of [`ConvolutionGrad`].
     fn backward(&self, dy: &[f32], x: &[f32], w: &[f32], co: usize) -> Vec<f32> {
+        if let Some(s) = self.shifted(x.len() / (self.c * self.h * self.w)) {
+            return s.backward(dy, x, w, co);
+        }
         let plane = self.out_h() * self.out_w();
         let kk = self.c * self.k * self.k;
         let image = self.c * self.h * self.w;
@@ -458,24 +480,44 @@ mod tests {
         assert!(d < 1e-4, "{d}");
     }
 
-    #[test]
-    fn gradients_over_several_bands_match_candle_s() {
-        // 64 channels × 9 taps × 64 columns per output row: two bands of rows.
+    /// Forward and all three gradients of one layer through `Conv2d`, against candle's own
+    /// convolution (relative to the largest reference gradient).
+    fn check_against_candle(x: (usize, usize, usize, usize), co: usize, pad: usize) {
         let dev = Device::Cpu;
-        let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (1, 64, 64, 64), &dev).unwrap()).unwrap();
-        let w = Var::from_tensor(&(Tensor::randn(0f32, 1.0, (4, 64, 3, 3), &dev).unwrap() * 0.1).unwrap()).unwrap();
-        let b = Var::from_tensor(&Tensor::randn(0f32, 1.0, 4, &dev).unwrap()).unwrap();
-        let ours = Conv2d::from_weights(w.as_tensor().clone(), Some(b.as_tensor().clone()), ConvConfig { padding: 1, stride: 1 }).unwrap();
+        let (b, c, h, w) = x;
+        let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (b, c, h, w), &dev).unwrap()).unwrap();
+        let w = Var::from_tensor(&(Tensor::randn(0f32, 1.0, (co, c, 3, 3), &dev).unwrap() * 0.1).unwrap()).unwrap();
+        let bias = Var::from_tensor(&Tensor::randn(0f32, 1.0, co, &dev).unwrap()).unwrap();
+        let ours = Conv2d::from_weights(w.as_tensor().clone(), Some(bias.as_tensor().clone()), ConvConfig { padding: pad, stride: 1 }).unwrap();
         let y = ours.forward(x.as_tensor()).unwrap();
-        let reference = x.as_tensor().conv2d(w.as_tensor(), 1, 1, 1, 1).unwrap().broadcast_add(&b.as_tensor().reshape((1, 4, 1, 1)).unwrap()).unwrap();
+        let reference = x.as_tensor().conv2d(w.as_tensor(), pad, 1, 1, 1).unwrap().broadcast_add(&bias.as_tensor().reshape((1, co, 1, 1)).unwrap()).unwrap();
         assert!(max_diff(&y, &reference) < 1e-4);
         let wts = Tensor::randn(0f32, 1.0, y.dims(), &dev).unwrap();
         let g1 = (y * &wts).unwrap().sum_all().unwrap().backward().unwrap();
         let g2 = (reference * &wts).unwrap().sum_all().unwrap().backward().unwrap();
-        for (name, v) in [("x", &x), ("w", &w), ("b", &b)] {
+        for (name, v) in [("x", &x), ("w", &w), ("b", &bias)] {
             let (a, c) = (g1.get(v.as_tensor()).unwrap(), g2.get(v.as_tensor()).unwrap());
             let scale = c.abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap().max(1.0);
             assert!(max_diff(a, c) / scale < 1e-4, "∂{name}: {} (scale {scale})", max_diff(a, c));
+        }
+    }
+
+    #[test]
+    fn gradients_over_several_bands_match_candle_s() {
+        // 8 channels (too few for the shifted kernel) × 9 taps × 512 columns per output row:
+        // 56 rows per band of 2²¹ column values, so 64 rows take two bands.
+        let g = Geometry { c: 8, h: 64, w: 512, k: 3, stride: 1, pad: 1 };
+        assert!(g.shifted(1).is_none() && g.bands().count() == 2);
+        check_against_candle((1, 8, 64, 512), 4, 1);
+    }
+
+    #[test]
+    fn wide_stride_1_layers_take_shifted_products_and_match_candle_s() {
+        // Two 32 × 33 images of 16 channels, "same" and "valid" (2 · 32 · 33 positions).
+        for pad in [1, 0] {
+            let g = Geometry { c: 16, h: 32, w: 33, k: 3, stride: 1, pad };
+            assert!(g.shifted(2).is_some(), "pad {pad}: this layer should take the shifted kernel");
+            check_against_candle((2, 16, 32, 33), 5, pad);
         }
     }
 

@@ -7,6 +7,7 @@ pub mod fused_attention;
 pub mod matmul;
 pub mod norm;
 pub mod resnet;
+mod shifted;
 pub mod simd;
 pub mod winograd;
 

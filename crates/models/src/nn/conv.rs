@@ -114,7 +114,7 @@ impl Geometry {
     fn shifted(&self, images: usize) -> Option<Shifted> {
         let s = Shifted { images, c: self.c, h: self.h, w: self.w, k: self.k, pad: self.pad };
         let span = images * (self.h + 2 * self.pad) * (self.w + 2 * self.pad);
-        (self.stride == 1 && self.k > 1 && self.c >= SHIFTED_MIN_CHANNELS && span >= SHIFTED_MIN_SPAN).then_some(s)
+        (self.stride == 1 && self.k > 1 && self.pad < self.k && self.c >= SHIFTED_MIN_CHANNELS && span >= SHIFTED_MIN_SPAN).then_some(s)
     }
 
     /// Output rows per band: the band's column matrix stays within [`BAND_ELEMENTS`].
@@ -207,7 +207,8 @@ impl Geometry {
     ///
     /// The three are written into one buffer, [∂x | ∂W | ∂b], the output of [`ConvolutionGrad`].
     fn backward(&self, dy: &[f32], x: &[f32], w: &[f32], co: usize) -> Vec<f32> {
-        if let Some(s) = self.shifted(x.len() / (self.c * self.h * self.w)) {
+        // The input gradient is a shifted convolution over the co output channels.
+        if let Some(s) = self.shifted(x.len() / (self.c * self.h * self.w)).filter(|_| co >= SHIFTED_MIN_CHANNELS) {
             return s.backward(dy, x, w, co);
         }
         let plane = self.out_h() * self.out_w();

@@ -3,11 +3,18 @@
 //!
 //! With the input padded to rows of Wp = W + 2p and the outputs laid on that same padded
 //! grid, the tap (i, j) of every output pixel q reads the padded input at q + i·Wp + j: one
-//! shifted window of the whole padded batch. So y = Σ_taps W_tap · X_shifted is k² products
-//! summing over C each, where im2col writes (and gemm then reads) a 9× larger column matrix
-//! and col2im folds its gradient back. The padded grid has 2p extra columns per row, whose
-//! outputs are dropped (and whose gradients are zero). The images of a batch lie one after
-//! another along the grid, so each tap is one product for the whole batch.
+//! shifted window of the padded image. So y = Σ_taps W_tap · X_shifted is k² products
+//! summing over C each, where im2col writes (and gemm then reads) a k²× larger column matrix
+//! and col2im folds its gradient back. The padded grid has k − 1 extra columns per row, whose
+//! outputs are dropped (and whose gradients are zero).
+//!
+//! The grid is cut into blocks of whole output rows, one rayon task each, and every block runs
+//! its k² products on one thread: one parallel region per layer rather than k² of them, each
+//! of which would wake the pool's other workers and wait for them again.
+//!
+//! The input gradient is itself such a convolution: ∂y, padded by k − 1 − p, correlated with
+//! the kernels flipped in space and transposed in channels. The weight gradient sums each
+//! block's ∂y · X_shiftedᵀ.
 //!
 //! Hand-written because candle has no such kernel: its CPU conv2d is im2col + matmul.
 
@@ -15,7 +22,8 @@ use rayon::prelude::*;
 
 use crate::nn::matmul::{Mat, MatMut, matmul_into};
 
-/// One stride-1 convolution of `images` images [C, H, W] with a k×k kernel and padding p.
+/// One stride-1 convolution of `images` images [C, H, W] with a k×k kernel and padding
+/// p ≤ k − 1.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) struct Shifted {
     pub images: usize,
@@ -24,6 +32,13 @@ pub(crate) struct Shifted {
     pub w: usize,
     pub k: usize,
     pub pad: usize,
+}
+
+/// Output rows `rows` of image `image`: one task's share of the grid.
+#[derive(Debug, Clone)]
+struct Block {
+    image: usize,
+    rows: std::ops::Range<usize>,
 }
 
 impl Shifted {
@@ -41,28 +56,27 @@ impl Shifted {
     fn plane(&self) -> usize {
         (self.h + 2 * self.pad) * self.wp() + self.k - 1
     }
-    /// The grid positions one product covers: every image's output rows (Wp wide), and the
-    /// gaps between images.
-    fn span(&self) -> usize {
-        (self.images - 1) * self.plane() + self.out_h() * self.wp()
-    }
     fn offset(&self, tap: usize) -> usize {
         (tap / self.k) * self.wp() + tap % self.k
     }
 
-    /// `x` [B, C, H, W] → padded [C, B·plane]: channel-major, so that one channel of every
-    /// image is one row of each shifted product.
+    /// About two blocks per thread (so that an uneven one does not leave a thread idle),
+    /// each of whole output rows of one image.
+    fn blocks(&self) -> Vec<Block> {
+        let (oh, target) = (self.out_h(), 2 * rayon::current_num_threads());
+        let per_image = target.div_ceil(self.images).clamp(1, oh.max(1));
+        let rows = oh.div_ceil(per_image).max(1);
+        (0..self.images).flat_map(|image| (0..oh).step_by(rows).map(move |r| Block { image, rows: r..(r + rows).min(oh) })).collect()
+    }
+
+    /// `x` [B, C, H, W] → padded [B, C, plane].
     fn pad_input(&self, x: &[f32]) -> Vec<f32> {
         let (plane, wp, hw) = (self.plane(), self.wp(), self.h * self.w);
-        let row = self.images * plane;
-        let mut xp = vec![0f32; self.c * row];
-        xp.par_chunks_mut(row).enumerate().for_each(|(ch, dst)| {
-            for (b, img) in dst.chunks_exact_mut(plane).enumerate() {
-                let src = &x[(b * self.c + ch) * hw..][..hw];
-                for (y, line) in src.chunks_exact(self.w).enumerate() {
-                    let at = (y + self.pad) * wp + self.pad;
-                    img[at..at + self.w].copy_from_slice(line);
-                }
+        let mut xp = vec![0f32; self.images * self.c * plane];
+        xp.par_chunks_mut(plane).zip(x.par_chunks(hw)).for_each(|(img, src)| {
+            for (y, line) in src.chunks_exact(self.w).enumerate() {
+                let at = (y + self.pad) * wp + self.pad;
+                img[at..at + self.w].copy_from_slice(line);
             }
         });
         xp
@@ -84,25 +98,35 @@ impl Shifted {
 
     /// `y = W ⊛ x + b` for x [B, C, H, W], W [co, C, k, k]: [B, co, out_h, out_w].
     pub fn forward(&self, x: &[f32], w: &[f32], bias: &[f32], co: usize) -> Vec<f32> {
-        let (plane, wp, span) = (self.plane(), self.wp(), self.span());
+        let (plane, wp, c) = (self.plane(), self.wp(), self.c);
         let (oh, ow) = (self.out_h(), self.out_w());
-        let threads = rayon::current_num_threads();
         let xp = self.pad_input(x);
         let taps = self.taps(w, co);
-        let mut yp = vec![0f32; co * span];
-        yp.par_chunks_mut(span).zip(bias).for_each(|(row, &b)| row.fill(b));
-        for tap in 0..self.k * self.k {
-            let off = self.offset(tap);
-            let wt = Mat::row_major(&taps[tap * co * self.c..][..co * self.c], co, self.c);
-            let xs = Mat { data: &xp[off..], rows: self.c, cols: span, row_stride: self.images * plane, col_stride: 1 };
-            matmul_into(MatMut { data: &mut yp, rows: co, cols: span, row_stride: span, col_stride: 1 }, wt, xs, true, threads);
-        }
+        // Each block's outputs on the padded grid, [co, rows · Wp].
+        let blocks = self.blocks();
+        let results: Vec<Vec<f32>> = blocks
+            .par_iter()
+            .map(|b| {
+                let len = b.rows.len() * wp;
+                let mut yb: Vec<f32> = bias.iter().flat_map(|&v| std::iter::repeat_n(v, len)).collect();
+                let image = &xp[b.image * c * plane..(b.image + 1) * c * plane];
+                for tap in 0..self.k * self.k {
+                    let start = b.rows.start * wp + self.offset(tap);
+                    let wt = Mat::row_major(&taps[tap * co * c..][..co * c], co, c);
+                    let xs = Mat { data: &image[start..], rows: c, cols: len, row_stride: plane, col_stride: 1 };
+                    matmul_into(MatMut { data: &mut yb, rows: co, cols: len, row_stride: len, col_stride: 1 }, wt, xs, true, 1);
+                }
+                yb
+            })
+            .collect();
         let mut out = vec![0f32; self.images * co * oh * ow];
         out.par_chunks_mut(oh * ow).enumerate().for_each(|(i, dst)| {
-            let (b, o) = (i / co, i % co);
-            let src = &yp[o * span + b * plane..];
-            for (oy, line) in dst.chunks_exact_mut(ow).enumerate() {
-                line.copy_from_slice(&src[oy * wp..oy * wp + ow]);
+            let (image, o) = (i / co, i % co);
+            for (b, yb) in blocks.iter().zip(&results).filter(|(b, _)| b.image == image) {
+                let len = b.rows.len() * wp;
+                for (r, oy) in b.rows.clone().enumerate() {
+                    dst[oy * ow..(oy + 1) * ow].copy_from_slice(&yb[o * len + r * wp..][..ow]);
+                }
             }
         });
         out
@@ -110,76 +134,66 @@ impl Shifted {
 
     /// Gradients of [`Shifted::forward`] for the output gradient `dy`, as [∂x | ∂W | ∂b].
     pub fn backward(&self, dy: &[f32], x: &[f32], w: &[f32], co: usize) -> Vec<f32> {
-        let (plane, wp, span) = (self.plane(), self.wp(), self.span());
-        let (oh, ow, kk) = (self.out_h(), self.out_w(), self.k * self.k);
-        let (c, row) = (self.c, self.images * plane);
-        let threads = rayon::current_num_threads();
+        let (plane, wp, c, k) = (self.plane(), self.wp(), self.c, self.k);
+        let (oh, ow, kk) = (self.out_h(), self.out_w(), k * k);
+        // ∂x: ∂y correlated with W flipped in space and transposed in channels, [C, co, k, k].
+        let mut flipped = vec![0f32; w.len()];
+        for o in 0..co {
+            for ch in 0..c {
+                for tap in 0..kk {
+                    flipped[(ch * co + o) * kk + (kk - 1 - tap)] = w[(o * c + ch) * kk + tap];
+                }
+            }
+        }
+        let adjoint = Shifted { images: self.images, c: co, h: oh, w: ow, k, pad: k - 1 - self.pad };
+        let dx = adjoint.forward(dy, &flipped, &vec![0f32; c], c);
+        // ∂W_tap = Σ over blocks of ∂y · X_shiftedᵀ, [co, C] stored column-major: gemm then
+        // reads ∂y through its transpose (rows · Wp × co, built per block), contiguous along co.
         let xp = self.pad_input(x);
-        let taps = self.taps(w, co);
-        // ∂y on the padded grid, row-major [co, span] and transposed [span, co]; zero at the
-        // dropped columns and between images, so those positions add nothing.
-        let mut dyp = vec![0f32; co * span];
-        dyp.par_chunks_mut(span).enumerate().for_each(|(o, dst)| {
-            for b in 0..self.images {
-                let src = &dy[(b * co + o) * oh * ow..][..oh * ow];
-                for (oy, line) in src.chunks_exact(ow).enumerate() {
-                    let at = b * plane + oy * wp;
-                    dst[at..at + ow].copy_from_slice(line);
+        let partials: Vec<Vec<f32>> = self
+            .blocks()
+            .par_iter()
+            .map(|b| {
+                let len = b.rows.len() * wp;
+                let mut dyt = vec![0f32; len * co];
+                for o in 0..co {
+                    let src = &dy[(b.image * co + o) * oh * ow..];
+                    for (r, oy) in b.rows.clone().enumerate() {
+                        for (ox, &v) in src[oy * ow..(oy + 1) * ow].iter().enumerate() {
+                            dyt[(r * wp + ox) * co + o] = v;
+                        }
+                    }
+                }
+                let image = &xp[b.image * c * plane..(b.image + 1) * c * plane];
+                let dy_view = Mat { data: &dyt, rows: co, cols: len, row_stride: 1, col_stride: co };
+                let mut dtaps = vec![0f32; kk * c * co];
+                for (tap, d) in dtaps.chunks_exact_mut(c * co).enumerate() {
+                    let start = b.rows.start * wp + self.offset(tap);
+                    let xs_t = Mat { data: &image[start..], rows: len, cols: c, row_stride: 1, col_stride: plane };
+                    matmul_into(MatMut { data: d, rows: co, cols: c, row_stride: 1, col_stride: co }, dy_view, xs_t, false, 1);
+                }
+                dtaps
+            })
+            .collect();
+        let mut packed = dx;
+        packed.reserve_exact(co * c * kk + co);
+        let dw_at = packed.len();
+        packed.resize(dw_at + co * c * kk, 0.0);
+        for d in &partials {
+            for (tap, m) in d.chunks_exact(c * co).enumerate() {
+                for (ch, col) in m.chunks_exact(co).enumerate() {
+                    for (o, &v) in col.iter().enumerate() {
+                        packed[dw_at + (o * c + ch) * kk + tap] += v;
+                    }
                 }
             }
-        });
-        let mut dyt = vec![0f32; span * co];
-        transpose(&dyp, co, span, &mut dyt);
-        let mut packed = vec![0f32; x.len() + co * c * kk + co];
-        let (dx, rest) = packed.split_at_mut(x.len());
-        let (dw, db) = rest.split_at_mut(co * c * kk);
-        for (o, g) in db.iter_mut().enumerate() {
-            *g = crate::nn::simd::sum(&dyp[o * span..(o + 1) * span]);
         }
-        // Per tap: ∂W_tap = ∂y · X_shiftedᵀ ([co, C], stored column-major: gemm then reads ∂y
-        // through its transpose, contiguous along co) and ∂X_shifted += W_tapᵀ · ∂y.
-        let mut dtaps = vec![0f32; kk * c * co];
-        let mut dxp = vec![0f32; c * row];
-        for tap in 0..kk {
-            let off = self.offset(tap);
-            let xs_t = Mat { data: &xp[off..], rows: span, cols: c, row_stride: 1, col_stride: row };
-            let dy_view = Mat { data: &dyt, rows: co, cols: span, row_stride: 1, col_stride: co };
-            matmul_into(MatMut { data: &mut dtaps[tap * c * co..][..c * co], rows: co, cols: c, row_stride: 1, col_stride: co }, dy_view, xs_t, false, threads);
-            let wt_t = Mat { data: &taps[tap * co * c..][..co * c], rows: c, cols: co, row_stride: 1, col_stride: c };
-            matmul_into(MatMut { data: &mut dxp[off..], rows: c, cols: span, row_stride: row, col_stride: 1 }, wt_t, Mat::row_major(&dyp, co, span), true, threads);
-        }
-        for (tap, m) in dtaps.chunks_exact(c * co).enumerate() {
-            for (ch, col) in m.chunks_exact(co).enumerate() {
-                for (o, &v) in col.iter().enumerate() {
-                    dw[(o * c + ch) * kk + tap] = v;
-                }
-            }
-        }
-        let hw = self.h * self.w;
-        dx.par_chunks_mut(hw).enumerate().for_each(|(i, dst)| {
-            let (b, ch) = (i / c, i % c);
-            let src = &dxp[ch * row + b * plane..];
-            for (y, line) in dst.chunks_exact_mut(self.w).enumerate() {
-                let at = (y + self.pad) * wp + self.pad;
-                line.copy_from_slice(&src[at..at + self.w]);
-            }
-        });
+        packed.extend(dy.chunks_exact(oh * ow).enumerate().fold(vec![0f32; co], |mut db, (i, p)| {
+            db[i % co] += crate::nn::simd::sum(p);
+            db
+        }));
         packed
     }
-}
-
-/// `dst` [cols, rows] ← `src` [rows, cols], in square tiles so that both sides stream
-/// through whole cache lines.
-fn transpose(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
-    const TILE: usize = 16;
-    dst.par_chunks_mut(TILE * rows).enumerate().for_each(|(t, out)| {
-        let c0 = t * TILE;
-        for r in 0..rows {
-            for (j, &v) in src[r * cols + c0..r * cols + (c0 + TILE).min(cols)].iter().enumerate() {
-                out[j * rows + r] = v;
-            }
-        }
-    });
 }
 
 #[cfg(test)]

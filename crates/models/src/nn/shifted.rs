@@ -108,7 +108,10 @@ impl Shifted {
             .par_iter()
             .map(|b| {
                 let len = b.rows.len() * wp;
-                let mut yb: Vec<f32> = bias.iter().flat_map(|&v| std::iter::repeat_n(v, len)).collect();
+                let mut yb = Vec::with_capacity(co * len);
+                for &v in bias {
+                    yb.resize(yb.len() + len, v);
+                }
                 let image = &xp[b.image * c * plane..(b.image + 1) * c * plane];
                 for tap in 0..self.k * self.k {
                     let start = b.rows.start * wp + self.offset(tap);

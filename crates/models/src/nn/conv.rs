@@ -4,8 +4,10 @@
 //! gemm multiplies each band straight into its place in the output, over the bias. The
 //! backward rebuilds each band's column matrix and gives ∂W = ∂y · colsᵀ, ∂x = col2im(Wᵀ · ∂y)
 //! and ∂b in the same pass, so no column matrix lives from the forward to the backward pass.
-//! 3×3 "same" layers of 128 or more channels take Winograd F(2×2, 3×3) forward instead
-//! (`nn/winograd.rs`); their backward is the same banded one. Other devices and dtypes use
+//! Two other kernels take the layers they suit better: stride-1 layers of 16 or more channels
+//! over enough pixels run as k² shifted products over a padded copy of the batch, forward and
+//! backward (`nn/shifted.rs`), and 3×3 "same" layers of 128 or more channels over enough
+//! tiles run forward as Winograd F(2×2, 3×3) (`nn/winograd.rs`). Other devices and dtypes use
 //! candle's `conv2d`.
 
 use candle_core::{CpuStorage, CustomOp3, DType, Layout, Module, Result, Shape, Tensor};
@@ -86,10 +88,12 @@ const WINOGRAD_MIN_CHANNELS: usize = 128;
 const WINOGRAD_MIN_TILES: usize = 256;
 
 /// Below this many input channels, the shifted products (each summing over C) are too thin
-/// and im2col's one product over k²·C wins.
+/// and im2col's one product over k²·C wins. (The compact rows measured no better with every
+/// stride-1 layer shifted, nor with 64.)
 const SHIFTED_MIN_CHANNELS: usize = 16;
 /// Below this many padded-grid positions per call, the k² products' fixed costs outweigh
-/// what skipping the column matrix saves.
+/// what skipping the column matrix saves. (8,192 left the compact forward 10 % slower; 512
+/// and, on SD 256², 128 changed nothing measurable.)
 const SHIFTED_MIN_SPAN: usize = 2048;
 
 /// Floats of column matrix per band (8 MiB).

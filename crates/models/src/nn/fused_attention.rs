@@ -85,17 +85,20 @@ kernel! {
         for (i, row) in scores.chunks_mut(keys).enumerate() {
             inv[i] = 1.0 / simd::exp_shifted(row);
         }
-        // Tiles of 8 queries × 16 channels, or 4 × 32 where the width allows: eight independent
-        // accumulators hide the FMA latency.
+        // Tiles of 8 queries × 16 channels, or 4 × 32 where the width allows, then 8 × 8 for
+        // a remaining half vector (24-wide heads): eight independent accumulators hide the FMA
+        // latency, where the per-row loop below waits on one.
         let mut done = [0usize; 64];
         let mut i0 = 0;
         while i0 + 8 <= rows {
-            if dim % 32 == 0 {
-                done[i0..i0 + 4].fill(pv_tiles::<4, 32>(scores, v, out, dim, keys, i0, &inv));
-                done[i0 + 4..i0 + 8].fill(pv_tiles::<4, 32>(scores, v, out, dim, keys, i0 + 4, &inv));
+            let end = if dim % 32 == 0 {
+                pv_tiles::<4, 32>(scores, v, out, dim, keys, i0, &inv, 0);
+                pv_tiles::<4, 32>(scores, v, out, dim, keys, i0 + 4, &inv, 0)
             } else {
-                done[i0..i0 + 8].fill(pv_tiles::<8, 16>(scores, v, out, dim, keys, i0, &inv));
-            }
+                let end = pv_tiles::<8, 16>(scores, v, out, dim, keys, i0, &inv, 0);
+                pv_tiles::<8, 8>(scores, v, out, dim, keys, i0, &inv, end)
+            };
+            done[i0..i0 + 8].fill(end);
             i0 += 8;
         }
         // Whatever the tiles left: the last rows, and the last channels of every row.
@@ -119,13 +122,14 @@ kernel! {
     }
 }
 
-/// `out[i0..i0 + R][c..c + C] = inv ⊙ (p · v)` for every full `C`-wide channel block; returns
-/// the first channel not covered.
+/// `out[i0..i0 + R][c..c + C] = inv ⊙ (p · v)` for every full `C`-wide channel block from
+/// channel `from` on; returns the first channel not covered.
 #[inline(always)]
-fn pv_tiles<const R: usize, const C: usize>(p: &[f32], v: &[f32], out: &mut [f32], dim: usize, keys: usize, i0: usize, inv: &[f32; 64]) -> usize {
-    let full = dim / C * C;
+#[allow(clippy::too_many_arguments)]
+fn pv_tiles<const R: usize, const C: usize>(p: &[f32], v: &[f32], out: &mut [f32], dim: usize, keys: usize, i0: usize, inv: &[f32; 64], from: usize) -> usize {
+    let full = from + (dim - from) / C * C;
     let rows: [&[f32]; R] = std::array::from_fn(|r| &p[(i0 + r) * keys..(i0 + r + 1) * keys]);
-    for c0 in (0..full).step_by(C) {
+    for c0 in (from..full).step_by(C) {
         let mut acc = [[0f32; C]; R];
         for j in 0..keys {
             let vj = &v[j * dim + c0..j * dim + c0 + C];
@@ -244,8 +248,9 @@ mod tests {
     fn matches_softmax_of_scores_times_values() {
         let dev = Device::Cpu;
         // Query counts off the 4-row tile, key counts off the 64-key tile (77 = text tokens),
-        // head widths of the compact (16) and SD (64) models and an odd one.
-        for &(n, l, keys, dim) in &[(2, 37, 77, 16), (3, 130, 200, 64), (1, 8, 128, 40), (2, 5, 3, 7), (1, 1100, 300, 16)] {
+        // head widths of the compact (16, 24) and SD (64) models and odd ones (40 = 32 + 8
+        // takes the half-vector tile too).
+        for &(n, l, keys, dim) in &[(2, 37, 77, 16), (3, 130, 200, 64), (1, 8, 128, 40), (2, 5, 3, 7), (1, 1100, 300, 16), (2, 70, 90, 24), (1, 16, 33, 28)] {
             let q = (Tensor::randn(0f32, 1.0, (n, l, dim), &dev).unwrap() * 2.0).unwrap();
             let k = Tensor::randn(0f32, 1.0, (n, keys, dim), &dev).unwrap();
             let v = Tensor::randn(0f32, 1.0, (n, keys, dim), &dev).unwrap();

@@ -7,8 +7,10 @@
 //! `join` whose first half runs on the calling thread itself. On this project's 2-core
 //! benchmark machine that handoff was a fifth of an SD-size U-Net forward at 256².
 
-/// Stack of each worker: the autograd graph walk recurses once per op along the longest path
-/// of a training step's graph, which is deeper than the usual 2 MiB is sized for.
+/// Stack of each worker. candle's autograd walks the graph recursively, one frame per op
+/// along its longest path; that work used to run on the main thread (8 MiB of stack) and a
+/// rayon worker gets 2 MiB by default. 64 MiB of address space, committed only as it is
+/// touched, leaves room for graphs much deeper than today's.
 const WORKER_STACK_BYTES: usize = 64 << 20;
 
 /// Builds rayon's global pool with workers whose stacks suit [`on_pool`]'s work: as many

@@ -85,15 +85,17 @@ kernel! {
         for (i, row) in scores.chunks_mut(keys).enumerate() {
             inv[i] = 1.0 / simd::exp_shifted(row);
         }
-        // Tiles of 8 queries × 16 channels, or 4 × 32 where the width allows, then 8 × 8 for
-        // a remaining half vector (24-wide heads): eight independent accumulators hide the FMA
-        // latency, where the per-row loop below waits on one.
+        // Tiles of 8 queries × 16 channels, or 4 × 32 or 8 × 24 (the compact models' heads)
+        // where the width allows, then 8 × 8 for a remaining half vector: eight independent
+        // accumulators hide the FMA latency, where the per-row loop below waits on one.
         let mut done = [0usize; 64];
         let mut i0 = 0;
         while i0 + 8 <= rows {
             let end = if dim % 32 == 0 {
                 pv_tiles::<4, 32>(scores, v, out, dim, keys, i0, &inv, 0);
                 pv_tiles::<4, 32>(scores, v, out, dim, keys, i0 + 4, &inv, 0)
+            } else if dim % 24 == 0 {
+                pv_tiles::<8, 24>(scores, v, out, dim, keys, i0, &inv, 0)
             } else {
                 let end = pv_tiles::<8, 16>(scores, v, out, dim, keys, i0, &inv, 0);
                 pv_tiles::<8, 8>(scores, v, out, dim, keys, i0, &inv, end)

@@ -80,12 +80,9 @@ fn run(command: Command) -> anyhow::Result<()> {
 fn main() -> std::process::ExitCode {
     configure_runtime();
     let cli = Cli::parse();
-    let result = match cli.command {
-        // Batch keeps threads of its own waiting on its items; each item goes to the pool.
-        Command::Batch(args) => cmd::batch::run(args),
-        // Every other command runs on a worker of rayon's pool, so that its kernels split
-        // work without waking and waiting on the main thread each time (`matany_models::pool`).
-        command => matany_models::pool::on_pool(|| run(command)),
-    };
+    // Every command runs on a worker of rayon's pool, so that its kernels split work without
+    // waking and waiting on the main thread each time (`matany_models::pool`) — except batch,
+    // whose own threads wait on its items and which sends each item to the pool itself.
+    let result = if matches!(cli.command, Command::Batch(_)) { run(cli.command) } else { matany_models::pool::on_pool(|| run(cli.command)) };
     common::exit(result)
 }

@@ -14,7 +14,7 @@ use candle_core::{CpuStorage, CustomOp3, DType, Layout, Module, Result, Shape, T
 use candle_nn::VarBuilder;
 use rayon::prelude::*;
 
-use crate::nn::{contiguous_f32, unpack_gradients};
+use crate::nn::{bias_gradient, contiguous_f32, unpack_gradients};
 use crate::nn::matmul::{Mat, MatMut, matmul_into};
 use crate::nn::shifted::Shifted;
 use crate::nn::winograd;
@@ -180,15 +180,16 @@ impl Geometry {
     /// `y = W ⊛ x + b` for x [B, C, H, W] and W [co, C, k, k]: band by band, gemm writing each
     /// band's product straight into its place in the output, on top of the bias.
     fn forward(&self, x: &[f32], w: &[f32], bias: &[f32], co: usize) -> Vec<f32> {
-        if self.winograd(x.len() / (self.c * self.h * self.w), co) {
+        let images = x.len() / (self.c * self.h * self.w);
+        if self.winograd(images, co) {
             return winograd::conv3x3(x, w, bias, (self.c, self.h, self.w), co, winograd::BAND_ELEMENTS);
         }
-        if let Some(s) = self.shifted(x.len() / (self.c * self.h * self.w)) {
+        if let Some(s) = self.shifted(images) {
             return s.forward(x, w, bias, co);
         }
         let plane = self.out_h() * self.out_w();
         let kk = self.c * self.k * self.k;
-        let mut out = vec![0f32; x.len() / (self.c * self.h * self.w) * co * plane];
+        let mut out = vec![0f32; images * co * plane];
         out.par_chunks_mut(plane).enumerate().for_each(|(i, p)| p.fill(bias[i % co]));
         let threads = rayon::current_num_threads();
         let weights = Mat::row_major(w, co, kk);
@@ -222,9 +223,7 @@ impl Geometry {
         let mut packed = vec![0f32; x.len() + co * kk + co];
         let (dx, rest) = packed.split_at_mut(x.len());
         let (dw, db) = rest.split_at_mut(co * kk);
-        for (i, p) in dy.chunks_exact(plane).enumerate() {
-            db[i % co] += crate::nn::simd::sum(p);
-        }
+        bias_gradient(dy, plane, db);
         // Wᵀ, [kk, co].
         let wt = Mat { data: w, rows: kk, cols: co, row_stride: 1, col_stride: kk };
         // ∂W accumulates transposed, [kk, co] (see the band loop).

@@ -36,9 +36,58 @@ pub(crate) fn unpack_gradients(packed: &Tensor, inputs: [&Tensor; 3]) -> Result<
     Ok((part(inputs[0])?, part(inputs[1])?, part(inputs[2])?))
 }
 
+/// ∂b of a convolution whose output gradient `dy` is [B, co, plane]: `db` (co values) gets
+/// each channel's sum over pixels and images added to it.
+pub(crate) fn bias_gradient(dy: &[f32], plane: usize, db: &mut [f32]) {
+    let co = db.len();
+    for (i, p) in dy.chunks_exact(plane).enumerate() {
+        db[i % co] += simd::sum(p);
+    }
+}
+
 /// Largest absolute difference of two tensors (for the kernels' tests).
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 pub(crate) fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
     (a - b).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap()
+}
+
+/// A stride-1 convolution of x [B, C, H, W] with W [co, C, k, k] (`kernel` = (k, padding))
+/// and its gradients for the output gradient `dy`, summed by their definitions in f64 (for
+/// the kernels' tests): (y, ∂x, ∂W, ∂b).
+#[cfg(test)]
+pub(crate) fn direct_convolution(x: &[f32], w: &[f32], bias: &[f32], (c, h, wd): (usize, usize, usize), co: usize, (k, pad): (usize, usize), dy: &[f32]) -> (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>) {
+    let images = x.len() / (c * h * wd);
+    let (oh, ow) = (h + 2 * pad + 1 - k, wd + 2 * pad + 1 - k);
+    let mut y = vec![0f64; images * co * oh * ow];
+    let (mut dx, mut dw, mut db) = (vec![0f64; x.len()], vec![0f64; w.len()], vec![0f64; co]);
+    for b in 0..images {
+        for o in 0..co {
+            for oy in 0..oh {
+                for ox in 0..ow {
+                    let yi = ((b * co + o) * oh + oy) * ow + ox;
+                    let g = dy[yi] as f64;
+                    let mut acc = bias[o] as f64;
+                    db[o] += g;
+                    for ch in 0..c {
+                        for i in 0..k {
+                            for j in 0..k {
+                                let (iy, ix) = ((oy + i) as isize - pad as isize, (ox + j) as isize - pad as isize);
+                                if iy < 0 || ix < 0 || iy >= h as isize || ix >= wd as isize {
+                                    continue;
+                                }
+                                let xi = ((b * c + ch) * h + iy as usize) * wd + ix as usize;
+                                let wi = ((o * c + ch) * k + i) * k + j;
+                                acc += w[wi] as f64 * x[xi] as f64;
+                                dx[xi] += w[wi] as f64 * g;
+                                dw[wi] += x[xi] as f64 * g;
+                            }
+                        }
+                    }
+                    y[yi] = acc;
+                }
+            }
+        }
+    }
+    (y, dx, dw, db)
 }

@@ -20,6 +20,7 @@
 
 use rayon::prelude::*;
 
+use crate::nn::bias_gradient;
 use crate::nn::matmul::{Mat, MatMut, matmul_into};
 
 /// One stride-1 convolution of `images` images [C, H, W] with a k×k kernel and padding
@@ -179,22 +180,19 @@ impl Shifted {
             })
             .collect();
         let mut packed = dx;
-        packed.reserve_exact(co * c * kk + co);
-        let dw_at = packed.len();
-        packed.resize(dw_at + co * c * kk, 0.0);
+        let dx_len = packed.len();
+        packed.resize(dx_len + co * c * kk + co, 0.0);
+        let (dw, db) = packed[dx_len..].split_at_mut(co * c * kk);
         for d in &partials {
             for (tap, m) in d.chunks_exact(c * co).enumerate() {
                 for (ch, col) in m.chunks_exact(co).enumerate() {
                     for (o, &v) in col.iter().enumerate() {
-                        packed[dw_at + (o * c + ch) * kk + tap] += v;
+                        dw[(o * c + ch) * kk + tap] += v;
                     }
                 }
             }
         }
-        packed.extend(dy.chunks_exact(oh * ow).enumerate().fold(vec![0f32; co], |mut db, (i, p)| {
-            db[i % co] += crate::nn::simd::sum(p);
-            db
-        }));
+        bias_gradient(dy, oh * ow, db);
         packed
     }
 }
@@ -202,42 +200,7 @@ impl Shifted {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// The convolution and its gradients by their definitions, in f64.
-    fn direct(s: &Shifted, x: &[f32], w: &[f32], bias: &[f32], co: usize, dy: &[f32]) -> (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>) {
-        let (oh, ow, k, c) = (s.out_h(), s.out_w(), s.k, s.c);
-        let mut y = vec![0f64; s.images * co * oh * ow];
-        let (mut dx, mut dw, mut db) = (vec![0f64; x.len()], vec![0f64; w.len()], vec![0f64; co]);
-        for b in 0..s.images {
-            for o in 0..co {
-                for oy in 0..oh {
-                    for ox in 0..ow {
-                        let yi = ((b * co + o) * oh + oy) * ow + ox;
-                        let g = dy[yi] as f64;
-                        let mut acc = bias[o] as f64;
-                        db[o] += g;
-                        for ch in 0..c {
-                            for i in 0..k {
-                                for j in 0..k {
-                                    let (iy, ix) = ((oy + i) as isize - s.pad as isize, (ox + j) as isize - s.pad as isize);
-                                    if iy < 0 || ix < 0 || iy >= s.h as isize || ix >= s.w as isize {
-                                        continue;
-                                    }
-                                    let xi = ((b * c + ch) * s.h + iy as usize) * s.w + ix as usize;
-                                    let wi = ((o * c + ch) * k + i) * k + j;
-                                    acc += w[wi] as f64 * x[xi] as f64;
-                                    dx[xi] += w[wi] as f64 * g;
-                                    dw[wi] += x[xi] as f64 * g;
-                                }
-                            }
-                        }
-                        y[yi] = acc;
-                    }
-                }
-            }
-        }
-        (y, dx, dw, db)
-    }
+    use crate::nn::direct_convolution;
 
     fn signal(n: usize, seed: f32) -> Vec<f32> {
         (0..n).map(|i| ((i as f32 * 0.7548 + seed).sin() * 43758.547).fract() - 0.5).collect()
@@ -252,7 +215,7 @@ mod tests {
             let wt = signal(co * c * k * k, 0.2);
             let bias = signal(co, 0.3);
             let dy = signal(images * co * s.out_h() * s.out_w(), 0.4);
-            let (y, dx, dw, db) = direct(&s, &x, &wt, &bias, co, &dy);
+            let (y, dx, dw, db) = direct_convolution(&x, &wt, &bias, (c, h, w), co, (k, pad), &dy);
             let close = |name: &str, ours: &[f32], want: &[f64]| {
                 assert_eq!(ours.len(), want.len(), "{name}");
                 let d = ours.iter().zip(want).map(|(&a, &b)| (a as f64 - b).abs()).fold(0.0, f64::max);

@@ -187,33 +187,7 @@ pub(crate) fn conv3x3(x: &[f32], w: &[f32], bias: &[f32], (ci, h, wd): (usize, u
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// The direct definition, in f64.
-    fn direct(x: &[f32], w: &[f32], bias: &[f32], (ci, h, wd): (usize, usize, usize), co: usize) -> Vec<f64> {
-        let images = x.len() / (ci * h * wd);
-        let mut y = vec![0f64; images * co * h * wd];
-        for b in 0..images {
-            for o in 0..co {
-                for oy in 0..h {
-                    for ox in 0..wd {
-                        let mut s = bias[o] as f64;
-                        for i in 0..ci {
-                            for ky in 0..3 {
-                                for kx in 0..3 {
-                                    let (iy, ix) = (oy as isize + ky as isize - 1, ox as isize + kx as isize - 1);
-                                    if iy >= 0 && ix >= 0 && (iy as usize) < h && (ix as usize) < wd {
-                                        s += x[((b * ci + i) * h + iy as usize) * wd + ix as usize] as f64 * w[((o * ci + i) * 3 + ky) * 3 + kx] as f64;
-                                    }
-                                }
-                            }
-                        }
-                        y[((b * co + o) * h + oy) * wd + ox] = s;
-                    }
-                }
-            }
-        }
-        y
-    }
+    use crate::nn::direct_convolution;
 
     #[test]
     fn matches_the_direct_convolution_on_odd_sizes_and_several_bands() {
@@ -225,7 +199,7 @@ mod tests {
             let w: Vec<f32> = (0..co * ci * 9).map(|i| val(i, 0.91) * 0.3).collect();
             let bias: Vec<f32> = (0..co).map(|i| val(i, 2.3)).collect();
             let got = conv3x3(&x, &w, &bias, (ci, h, wd), co, band);
-            let want = direct(&x, &w, &bias, (ci, h, wd), co);
+            let (want, ..) = direct_convolution(&x, &w, &bias, (ci, h, wd), co, (3, 1), &vec![0.0; b * co * h * wd]);
             let worst = got.iter().zip(&want).map(|(&g, &w)| (g as f64 - w).abs()).fold(0.0, f64::max);
             assert!(worst < 1e-4, "b{b} ci{ci} {h}×{wd} co{co} band {band}: {worst}");
         }

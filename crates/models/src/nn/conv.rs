@@ -4,11 +4,11 @@
 //! gemm multiplies each band straight into its place in the output, over the bias. The
 //! backward rebuilds each band's column matrix and gives ∂W = ∂y · colsᵀ, ∂x = col2im(Wᵀ · ∂y)
 //! and ∂b in the same pass, so no column matrix lives from the forward to the backward pass.
-//! Two other kernels take the layers they suit better: stride-1 layers of 16 or more channels
-//! over enough pixels run as k² shifted products over a padded copy of the batch, forward and
-//! backward (`nn/shifted.rs`), and 3×3 "same" layers of 128 or more channels over enough
-//! tiles run forward as Winograd F(2×2, 3×3) (`nn/winograd.rs`). Other devices and dtypes use
-//! candle's `conv2d`.
+//! Two other kernels take the layers they suit better: stride-1 layers over enough pixels,
+//! with weights that fit in cache, run as a direct register-tiled convolution over a padded
+//! copy of the batch, forward and backward (`nn/shifted.rs`), and 3×3 "same" layers of 128
+//! or more channels over enough tiles run forward as Winograd F(2×2, 3×3) (`nn/winograd.rs`).
+//! Other devices and dtypes use candle's `conv2d`.
 
 use candle_core::{CpuStorage, CustomOp3, DType, Layout, Module, Result, Shape, Tensor};
 use candle_nn::VarBuilder;
@@ -87,14 +87,14 @@ const WINOGRAD_MIN_CHANNELS: usize = 128;
 /// Below this many output tiles per call, transforming the weights outweighs the saving.
 const WINOGRAD_MIN_TILES: usize = 256;
 
-/// Below this many input channels, the shifted products (each summing over C) are too thin
-/// and im2col's one product over k²·C wins. (The compact rows measured no better with every
-/// stride-1 layer shifted, nor with 64.)
-const SHIFTED_MIN_CHANNELS: usize = 16;
-/// Below this many padded-grid positions per call, the k² products' fixed costs outweigh
-/// what skipping the column matrix saves. (8,192 left the compact forward 10 % slower; 512
-/// and, on SD 256², 128 changed nothing measurable.)
-const SHIFTED_MIN_SPAN: usize = 2048;
+/// Below this many padded-grid positions per call, the direct kernel's blocks are too short
+/// (each is rounded up to whole 48-pixel tiles) and im2col wins: a 32² image (1,156
+/// positions) runs 1.7× faster direct, a 16² one (324) or four 8² ones (400) slower.
+const SHIFTED_MIN_SPAN: usize = 1024;
+/// Above this many weights, the direct kernel, which rereads every weight for each pixel
+/// tile, runs out of cache (a 1280-channel layer over 8² ran 8× slower than im2col); the
+/// compact models' largest layer has 295 K.
+const SHIFTED_MAX_WEIGHTS: usize = 1 << 19;
 
 /// Floats of column matrix per band (8 MiB).
 const BAND_ELEMENTS: usize = 1 << 21;
@@ -113,12 +113,14 @@ impl Geometry {
         self.k == 3 && self.stride == 1 && self.pad == 1 && self.c >= WINOGRAD_MIN_CHANNELS && co >= WINOGRAD_MIN_CHANNELS && tiles >= WINOGRAD_MIN_TILES
     }
 
-    /// The shifted-product kernel ([`Shifted`]) for this convolution of `images` images, when
-    /// it is a stride-1 one wide and large enough for that kernel to beat im2col.
-    fn shifted(&self, images: usize) -> Option<Shifted> {
+    /// The direct kernel ([`Shifted`]) for this convolution of `images` images into `co`
+    /// channels, when it is a stride-1 one over enough pixels, with few enough weights, for
+    /// that kernel to beat im2col.
+    fn shifted(&self, images: usize, co: usize) -> Option<Shifted> {
         let s = Shifted { images, c: self.c, h: self.h, w: self.w, k: self.k, pad: self.pad };
         let span = images * (self.h + 2 * self.pad) * (self.w + 2 * self.pad);
-        (self.stride == 1 && self.k > 1 && self.pad < self.k && self.c >= SHIFTED_MIN_CHANNELS && span >= SHIFTED_MIN_SPAN).then_some(s)
+        let weights = self.c * co * self.k * self.k;
+        (self.stride == 1 && self.k > 1 && self.pad < self.k && span >= SHIFTED_MIN_SPAN && weights <= SHIFTED_MAX_WEIGHTS).then_some(s)
     }
 
     /// Output rows per band: the band's column matrix stays within [`BAND_ELEMENTS`].
@@ -184,7 +186,7 @@ impl Geometry {
         if self.winograd(images, co) {
             return winograd::conv3x3(x, w, bias, (self.c, self.h, self.w), co, winograd::BAND_ELEMENTS);
         }
-        if let Some(s) = self.shifted(images) {
+        if let Some(s) = self.shifted(images, co) {
             return s.forward(x, w, bias, co);
         }
         let plane = self.out_h() * self.out_w();
@@ -212,8 +214,8 @@ impl Geometry {
     ///
     /// The three are written into one buffer, [∂x | ∂W | ∂b], the output of [`ConvolutionGrad`].
     fn backward(&self, dy: &[f32], x: &[f32], w: &[f32], co: usize) -> Vec<f32> {
-        // The input gradient is a shifted convolution over the co output channels.
-        if let Some(s) = self.shifted(x.len() / (self.c * self.h * self.w)).filter(|_| co >= SHIFTED_MIN_CHANNELS) {
+        // The input gradient is a direct convolution over the co output channels.
+        if let Some(s) = self.shifted(x.len() / (self.c * self.h * self.w), co) {
             return s.backward(dy, x, w, co);
         }
         let plane = self.out_h() * self.out_w();
@@ -450,11 +452,13 @@ mod tests {
     #[test]
     fn inference_kernel_matches_candle_s_convolution() {
         let dev = Device::Cpu;
-        // Plain tensors take the banded kernel; the last case needs two bands (64 · 9 · 64
-        // column values per output row, 2²¹ per band) and has no bias.
+        // Plain tensors; the last case (64 channels, no bias) takes the shifted kernel.
         for (b, c, h, w, co, k, stride, pad, bias) in [(2, 3, 9, 8, 4, 3, 1, 1, true), (1, 3, 9, 8, 4, 3, 2, 1, true), (2, 5, 7, 6, 3, 1, 1, 0, true), (1, 3, 9, 8, 4, 3, 2, 0, true), (1, 2, 6, 7, 3, 5, 1, 2, true), (1, 64, 64, 64, 8, 3, 1, 1, false)] {
             let x = Tensor::randn(0f32, 1.0, (b, c, h, w), &dev).unwrap();
-            let wt = Tensor::randn(0f32, 1.0, (co, c, k, k), &dev).unwrap();
+            // Weights scaled by 1/√(C·k²), as a trained layer's are: outputs stay near 1, so
+            // 1e-4 bounds the relative error too (with unit weights the 576-term sums of the
+            // last case reach ±100, where f32 rounding alone is about 1e-4).
+            let wt = (Tensor::randn(0f32, 1.0, (co, c, k, k), &dev).unwrap() / ((c * k * k) as f64).sqrt()).unwrap();
             let bs = bias.then(|| Tensor::randn(0f32, 1.0, co, &dev).unwrap());
             let ours = Conv2d::from_weights(wt.clone(), bs.clone(), ConvConfig { padding: pad, stride }).unwrap().forward(&x).unwrap();
             let mut reference = x.conv2d(&wt, pad, stride, 1, 1).unwrap();
@@ -508,19 +512,22 @@ mod tests {
 
     #[test]
     fn gradients_over_several_bands_match_candle_s() {
-        // 8 channels (too few for the shifted kernel) × 9 taps × 512 columns per output row:
-        // 56 rows per band of 2²¹ column values, so 64 rows take two bands.
-        let g = Geometry { c: 8, h: 64, w: 512, k: 3, stride: 1, pad: 1 };
-        assert!(g.shifted(1).is_none() && g.bands().count() == 2);
-        check_against_candle((1, 8, 64, 512), 4, 1);
+        // One 29² image (961 padded positions, too few for the shifted kernel) of 512 channels
+        // × 9 taps × 29 columns per output row: 15 rows per band of 2²¹ column values, so 29
+        // rows take two bands.
+        let g = Geometry { c: 512, h: 29, w: 29, k: 3, stride: 1, pad: 1 };
+        assert!(g.shifted(1, 4).is_none() && g.bands().count() == 2);
+        check_against_candle((1, 512, 29, 29), 4, 1);
+        // And a layer of 1280 channels over enough pixels stays off it too (too many weights).
+        assert!(Geometry { c: 1280, h: 32, w: 32, k: 3, stride: 1, pad: 1 }.shifted(1, 1280).is_none());
     }
 
     #[test]
-    fn wide_stride_1_layers_take_shifted_products_and_match_candle_s() {
+    fn stride_1_layers_take_the_direct_kernel_and_match_candle_s() {
         // Two 32 × 33 images of 16 channels, "same" and "valid" (2 · 32 · 33 positions).
         for pad in [1, 0] {
             let g = Geometry { c: 16, h: 32, w: 33, k: 3, stride: 1, pad };
-            assert!(g.shifted(2).is_some(), "pad {pad}: this layer should take the shifted kernel");
+            assert!(g.shifted(2, 5).is_some(), "pad {pad}: this layer should take the shifted kernel");
             check_against_candle((2, 16, 32, 33), 5, pad);
         }
     }

@@ -1,27 +1,34 @@
-//! Stride-1 convolutions as k² shifted matrix products over one zero-padded copy of the input,
-//! forward and backward, with no column matrix.
+//! Stride-1 convolutions computed directly over one zero-padded copy of the input, forward and
+//! backward, with no column matrix.
 //!
 //! With the input padded to rows of Wp = W + 2p and the outputs laid on that same padded
-//! grid, the tap (i, j) of every output pixel q reads the padded input at q + i·Wp + j: one
-//! shifted window of the padded image. So y = Σ_taps W_tap · X_shifted is k² products
-//! summing over C each, where im2col writes (and gemm then reads) a k²× larger column matrix
-//! and col2im folds its gradient back. The padded grid has k − 1 extra columns per row, whose
-//! outputs are dropped (and whose gradients are zero).
+//! grid, the tap (i, j) of every output position q reads the padded input at q + i·Wp + j: one
+//! shifted window of the padded image, where im2col writes (and gemm then reads) a k²× larger
+//! column matrix and col2im folds its gradient back. The padded grid has k − 1 extra columns
+//! per row, whose outputs are dropped (and whose gradients are zero).
 //!
-//! The grid is cut into blocks of whole output rows, one rayon task each, and every block runs
-//! its k² products on one thread: one parallel region per layer rather than k² of them, each
-//! of which would wake the pool's other workers and wait for them again.
+//! The kernel holds a register tile of outputs — 8 output channels × 48 grid positions with
+//! AVX-512 — and sums into it over every input channel and tap before storing it once: each
+//! step broadcasts 8 weights and loads 3 shifted input vectors for 24 fused multiply-adds.
+//! k² matrix products (one per tap, each summing over only C) read and wrote every output k²
+//! times instead; on the compact models' 32-channel layers at 64² that ran at 32 % of the
+//! CPU's peak, the tile at about 60 % (80 % inside the kernel).
+//!
+//! The grid is cut into blocks of whole output rows, one rayon task each: one parallel region
+//! per layer.
 //!
 //! The input gradient is itself such a convolution: ∂y, padded by k − 1 − p, correlated with
-//! the kernels flipped in space and transposed in channels. The weight gradient sums each
-//! block's ∂y · X_shiftedᵀ.
+//! the kernels flipped in space and transposed in channels. The weight gradient of each block
+//! is Σ_q ∂y[o, q] · x[c, q + offset(tap)], summed in vector registers for 2 output channels ×
+//! 9 taps at a time.
 //!
-//! Hand-written because candle has no such kernel: its CPU conv2d is im2col + matmul.
+//! Hand-written because candle has no such kernel (its CPU conv2d is im2col + matmul) and gemm
+//! has no convolution; the vectors come from `pulp`, so one binary runs AVX-512, AVX2 or NEON
+//! tiles by what the CPU has.
 
 use rayon::prelude::*;
 
 use crate::nn::bias_gradient;
-use crate::nn::matmul::{Mat, MatMut, matmul_into};
 
 /// One stride-1 convolution of `images` images [C, H, W] with a k×k kernel and padding
 /// p ≤ k − 1.
@@ -73,7 +80,8 @@ impl Shifted {
     /// `x` [B, C, H, W] → padded [B, C, plane].
     fn pad_input(&self, x: &[f32]) -> Vec<f32> {
         let (plane, wp, hw) = (self.plane(), self.wp(), self.h * self.w);
-        let mut xp = vec![0f32; self.images * self.c * plane];
+        // One pixel tile of slack after the last image: the last tile's dropped outputs read it.
+        let mut xp = vec![0f32; self.images * self.c * plane + TILE_PIXELS];
         xp.par_chunks_mut(plane).zip(x.par_chunks(hw)).for_each(|(img, src)| {
             for (y, line) in src.chunks_exact(self.w).enumerate() {
                 let at = (y + self.pad) * wp + self.pad;
@@ -83,18 +91,22 @@ impl Shifted {
         xp
     }
 
-    /// W [co, C, k, k] → [k², co, C]: one dense row-major matrix per tap.
-    fn taps(&self, w: &[f32], co: usize) -> Vec<f32> {
+    /// W [co, C, k, k] → [co / r, C, k², r]: for each group of `r` output channels, the `r`
+    /// weights of every (input channel, tap) side by side, in the order the kernel reads them
+    /// (zeros for the channels past `co` in the last group).
+    fn pack_weights(&self, w: &[f32], co: usize, r: usize) -> Vec<f32> {
         let kk = self.k * self.k;
-        let mut t = vec![0f32; w.len()];
+        let groups = co.div_ceil(r);
+        let mut packed = vec![0f32; groups * self.c * kk * r];
         for (o, filter) in w.chunks_exact(self.c * kk).enumerate() {
+            let (g, lane) = (o / r, o % r);
             for (ch, taps) in filter.chunks_exact(kk).enumerate() {
                 for (tap, &v) in taps.iter().enumerate() {
-                    t[(tap * co + o) * self.c + ch] = v;
+                    packed[((g * self.c + ch) * kk + tap) * r + lane] = v;
                 }
             }
         }
-        t
+        packed
     }
 
     /// `y = W ⊛ x + b` for x [B, C, H, W], W [co, C, k, k]: [B, co, out_h, out_w].
@@ -102,32 +114,26 @@ impl Shifted {
         let (plane, wp, c) = (self.plane(), self.wp(), self.c);
         let (oh, ow) = (self.out_h(), self.out_w());
         let xp = self.pad_input(x);
-        let taps = self.taps(w, co);
-        // Each block's outputs on the padded grid, [co, rows · Wp].
+        let r = tile_channels(co);
+        let packed = self.pack_weights(w, co, r);
+        let offsets: Vec<usize> = (0..self.k * self.k).map(|t| self.offset(t)).collect();
+        // Each block's outputs on the padded grid, [co, len] with len rounded up to whole
+        // pixel tiles (the tail's outputs read the slack after the image and are dropped).
         let blocks = self.blocks();
-        let results: Vec<Vec<f32>> = blocks
+        let results: Vec<(usize, Vec<f32>)> = blocks
             .par_iter()
             .map(|b| {
-                let len = b.rows.len() * wp;
-                let mut yb = Vec::with_capacity(co * len);
-                for &v in bias {
-                    yb.resize(yb.len() + len, v);
-                }
-                let image = &xp[b.image * c * plane..(b.image + 1) * c * plane];
-                for tap in 0..self.k * self.k {
-                    let start = b.rows.start * wp + self.offset(tap);
-                    let wt = Mat::row_major(&taps[tap * co * c..][..co * c], co, c);
-                    let xs = Mat { data: &image[start..], rows: c, cols: len, row_stride: plane, col_stride: 1 };
-                    matmul_into(MatMut { data: &mut yb, rows: co, cols: len, row_stride: len, col_stride: 1 }, wt, xs, true, 1);
-                }
-                yb
+                let len = (b.rows.len() * wp).next_multiple_of(TILE_PIXELS);
+                let mut yb = vec![0f32; co * len];
+                let image = &xp[b.image * c * plane..];
+                pulp::Arch::new().dispatch(DirectConv { x: image, w: &packed, bias, offsets: &offsets, c, co, r, plane, start: b.rows.start * wp, yb: &mut yb, len });
+                (len, yb)
             })
             .collect();
         let mut out = vec![0f32; self.images * co * oh * ow];
         out.par_chunks_mut(oh * ow).enumerate().for_each(|(i, dst)| {
             let (image, o) = (i / co, i % co);
-            for (b, yb) in blocks.iter().zip(&results).filter(|(b, _)| b.image == image) {
-                let len = b.rows.len() * wp;
+            for (b, (len, yb)) in blocks.iter().zip(&results).filter(|(b, _)| b.image == image) {
                 for (r, oy) in b.rows.clone().enumerate() {
                     dst[oy * ow..(oy + 1) * ow].copy_from_slice(&yb[o * len + r * wp..][..ow]);
                 }
@@ -151,32 +157,26 @@ impl Shifted {
         }
         let adjoint = Shifted { images: self.images, c: co, h: oh, w: ow, k, pad: k - 1 - self.pad };
         let dx = adjoint.forward(dy, &flipped, &vec![0f32; c], c);
-        // ∂W_tap = Σ over blocks of ∂y · X_shiftedᵀ, [co, C] stored column-major: gemm then
-        // reads ∂y through its transpose (rows · Wp × co, built per block), contiguous along co.
+        // ∂W = Σ over blocks of each block's Σ_q ∂y[o, q] · x_padded[c, q + offset(tap)].
         let xp = self.pad_input(x);
+        let offsets: Vec<usize> = (0..kk).map(|t| self.offset(t)).collect();
         let partials: Vec<Vec<f32>> = self
             .blocks()
             .par_iter()
             .map(|b| {
-                let len = b.rows.len() * wp;
-                let mut dyt = vec![0f32; len * co];
-                for o in 0..co {
+                // The block's ∂y on the padded grid, zero in the dropped columns and the tail.
+                let len = (b.rows.len() * wp).next_multiple_of(TILE_PIXELS);
+                let mut dyp = vec![0f32; co * len];
+                for (o, dst) in dyp.chunks_exact_mut(len).enumerate() {
                     let src = &dy[(b.image * co + o) * oh * ow..];
                     for (r, oy) in b.rows.clone().enumerate() {
-                        for (ox, &v) in src[oy * ow..(oy + 1) * ow].iter().enumerate() {
-                            dyt[(r * wp + ox) * co + o] = v;
-                        }
+                        dst[r * wp..r * wp + ow].copy_from_slice(&src[oy * ow..(oy + 1) * ow]);
                     }
                 }
-                let image = &xp[b.image * c * plane..(b.image + 1) * c * plane];
-                let dy_view = Mat { data: &dyt, rows: co, cols: len, row_stride: 1, col_stride: co };
-                let mut dtaps = vec![0f32; kk * c * co];
-                for (tap, d) in dtaps.chunks_exact_mut(c * co).enumerate() {
-                    let start = b.rows.start * wp + self.offset(tap);
-                    let xs_t = Mat { data: &image[start..], rows: len, cols: c, row_stride: 1, col_stride: plane };
-                    matmul_into(MatMut { data: d, rows: co, cols: c, row_stride: 1, col_stride: co }, dy_view, xs_t, false, 1);
-                }
-                dtaps
+                let mut dw = vec![0f32; co * c * kk];
+                let image = &xp[b.image * c * plane..];
+                pulp::Arch::new().dispatch(WeightGrad { x: image, dy: &dyp, offsets: &offsets, c, co, plane, start: b.rows.start * wp, len, dw: &mut dw });
+                dw
             })
             .collect();
         let mut packed = dx;
@@ -184,16 +184,197 @@ impl Shifted {
         packed.resize(dx_len + co * c * kk + co, 0.0);
         let (dw, db) = packed[dx_len..].split_at_mut(co * c * kk);
         for d in &partials {
-            for (tap, m) in d.chunks_exact(c * co).enumerate() {
-                for (ch, col) in m.chunks_exact(co).enumerate() {
-                    for (o, &v) in col.iter().enumerate() {
-                        dw[(o * c + ch) * kk + tap] += v;
-                    }
-                }
+            for (a, &v) in dw.iter_mut().zip(d) {
+                *a += v;
             }
         }
         bias_gradient(dy, oh * ow, db);
         packed
+    }
+}
+
+/// Every block's length on the padded grid is rounded up to a multiple of this, which is a
+/// multiple of every register tile's width ([`DirectConv`]); the padded input has as much
+/// slack after its last image, where the rounded-up tail's outputs (dropped) read.
+const TILE_PIXELS: usize = 48;
+
+/// f32 lanes of the widest vectors this CPU has (16 with AVX-512, 8 with AVX2, 4 with NEON).
+fn lanes() -> usize {
+    struct Lanes;
+    impl pulp::WithSimd for Lanes {
+        type Output = usize;
+        #[inline(always)]
+        fn with_simd<S: pulp::Simd>(self, _: S) -> usize {
+            size_of::<S::f32s>() / size_of::<f32>()
+        }
+    }
+    pulp::Arch::new().dispatch(Lanes)
+}
+
+/// Output channels per register tile: 8 with AVX-512 (8 × 3 vector accumulators, 24 of the
+/// 32 registers), 4 with 16 registers or where a layer has at most 4 (the output heads).
+fn tile_channels(co: usize) -> usize {
+    if lanes() >= 16 && co > 4 { 8 } else { 4 }
+}
+
+/// One block of a direct convolution: one padded image [C, plane], the packed weights
+/// ([`Shifted::pack_weights`], `r` channels per group), the tap offsets on the padded grid,
+/// the block's first grid position, and its outputs [co, len].
+struct DirectConv<'a> {
+    x: &'a [f32],
+    w: &'a [f32],
+    bias: &'a [f32],
+    offsets: &'a [usize],
+    c: usize,
+    co: usize,
+    r: usize,
+    plane: usize,
+    start: usize,
+    yb: &'a mut [f32],
+    len: usize,
+}
+
+impl pulp::WithSimd for DirectConv<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, simd: S) {
+        match (self.r, lanes_of::<S>()) {
+            (8, _) => self.tiles::<S, 8, 3>(simd),
+            (_, l) if l >= 8 => self.tiles::<S, 4, 3>(simd),
+            _ => self.tiles::<S, 4, 2>(simd),
+        }
+    }
+}
+
+fn lanes_of<S: pulp::Simd>() -> usize {
+    size_of::<S::f32s>() / size_of::<f32>()
+}
+
+impl DirectConv<'_> {
+    /// Every register tile of the block: pixel tiles outer, so a tile's input window (C ×
+    /// about k padded rows) stays in cache while every channel group reads it.
+    #[inline(always)]
+    fn tiles<S: pulp::Simd, const R: usize, const V: usize>(mut self, simd: S) {
+        let width = V * lanes_of::<S>();
+        debug_assert_eq!(self.len % width, 0);
+        for q in (0..self.len).step_by(width) {
+            for group in 0..self.co.div_ceil(R) {
+                self.tile::<S, R, V>(simd, group, q);
+            }
+        }
+    }
+
+    /// `R` output channels × `V` vectors of grid positions from `q`, summed over every input
+    /// channel and tap. Each step loads V vectors of input and broadcasts R weights for V·R
+    /// fused multiply-adds; the tile is stored once, where k² separate products (each
+    /// summing over only C) read and write the outputs k² times.
+    #[inline(always)]
+    fn tile<S: pulp::Simd, const R: usize, const V: usize>(&mut self, simd: S, group: usize, q: usize) {
+        let lanes = lanes_of::<S>();
+        let taps = self.offsets.len();
+        let mut acc = [[simd.splat_f32s(0.0); V]; R];
+        for (r, a) in acc.iter_mut().enumerate() {
+            *a = [simd.splat_f32s(self.bias.get(group * R + r).copied().unwrap_or(0.0)); V];
+        }
+        let wg = &self.w[group * self.c * taps * R..(group + 1) * self.c * taps * R];
+        for (ch, wc) in wg.chunks_exact(taps * R).enumerate() {
+            let xc = &self.x[ch * self.plane + self.start + q..];
+            for (&off, wt) in self.offsets.iter().zip(wc.chunks_exact(R)) {
+                let xs = &xc[off..off + V * lanes];
+                let xv: [S::f32s; V] = std::array::from_fn(|v| pulp::bytemuck::pod_read_unaligned(pulp::bytemuck::cast_slice(&xs[v * lanes..(v + 1) * lanes])));
+                for (a, &wr) in acc.iter_mut().zip(wt) {
+                    let wv = simd.splat_f32s(wr);
+                    for (av, &x) in a.iter_mut().zip(&xv) {
+                        *av = simd.mul_add_f32s(wv, x, *av);
+                    }
+                }
+            }
+        }
+        let rows = R.min(self.co - group * R);
+        for (r, a) in acc.iter().enumerate().take(rows) {
+            let at = (group * R + r) * self.len + q;
+            self.yb[at..at + V * lanes].copy_from_slice(pulp::bytemuck::cast_slice(a));
+        }
+    }
+}
+
+/// Taps per pass of the weight-gradient kernel: a 3×3 kernel's nine in one (larger kernels
+/// take several passes, the last one partly wasted).
+const GRAD_TAPS: usize = 9;
+
+/// One block's weight gradient: ∂W[o, c, tap] = Σ_q ∂y[o, q] · x[c, q + offset(tap)] over the
+/// block's grid positions q, with `dy` the block's ∂y on the padded grid [co, len].
+struct WeightGrad<'a> {
+    x: &'a [f32],
+    dy: &'a [f32],
+    offsets: &'a [usize],
+    c: usize,
+    co: usize,
+    plane: usize,
+    start: usize,
+    len: usize,
+    dw: &'a mut [f32],
+}
+
+impl pulp::WithSimd for WeightGrad<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, simd: S) {
+        if lanes_of::<S>() >= 16 { self.sums::<S, 2>(simd) } else { self.sums::<S, 1>(simd) }
+    }
+}
+
+impl WeightGrad<'_> {
+    /// Input channels outer, so a channel's shifted windows stay in cache while every group
+    /// of output channels reads them.
+    #[inline(always)]
+    fn sums<S: pulp::Simd, const R: usize>(mut self, simd: S) {
+        for ch in 0..self.c {
+            for first in (0..self.offsets.len()).step_by(GRAD_TAPS) {
+                let mut o = 0;
+                while o + R <= self.co {
+                    self.tile::<S, R>(simd, ch, o, first);
+                    o += R;
+                }
+                for o in o..self.co {
+                    self.tile::<S, 1>(simd, ch, o, first);
+                }
+            }
+        }
+    }
+
+    /// ∂W of `R` output channels from `o0`, input channel `ch`, taps `first..first + 9`: R × 9
+    /// vector accumulators of partial sums over the grid, each step loading R vectors of ∂y
+    /// and 9 shifted vectors of x for 9·R fused multiply-adds.
+    #[inline(always)]
+    fn tile<S: pulp::Simd, const R: usize>(&mut self, simd: S, ch: usize, o0: usize, first: usize) {
+        let lanes = lanes_of::<S>();
+        let taps = (self.offsets.len() - first).min(GRAD_TAPS);
+        // Taps past the last repeat it, and their sums are dropped.
+        let off: [usize; GRAD_TAPS] = std::array::from_fn(|t| self.offsets[first + t.min(taps - 1)]);
+        // Every window exactly `len` long, so that the loop's indexing needs no bounds checks
+        // (which otherwise outnumber the loop's arithmetic).
+        let len = self.len;
+        let xc = &self.x[ch * self.plane + self.start..];
+        let xs: [&[f32]; GRAD_TAPS] = std::array::from_fn(|t| &xc[off[t]..off[t] + len]);
+        let dys: [&[f32]; R] = std::array::from_fn(|r| &self.dy[(o0 + r) * len..(o0 + r + 1) * len]);
+        let mut acc = [[simd.splat_f32s(0.0); GRAD_TAPS]; R];
+        for i in 0..len / lanes {
+            let q = i * lanes;
+            let d: [S::f32s; R] = std::array::from_fn(|r| pulp::bytemuck::pod_read_unaligned(pulp::bytemuck::cast_slice(&dys[r][q..q + lanes])));
+            for t in 0..GRAD_TAPS {
+                let xv: S::f32s = pulp::bytemuck::pod_read_unaligned(pulp::bytemuck::cast_slice(&xs[t][q..q + lanes]));
+                for r in 0..R {
+                    acc[r][t] = simd.mul_add_f32s(d[r], xv, acc[r][t]);
+                }
+            }
+        }
+        let kk = self.offsets.len();
+        for (r, a) in acc.iter().enumerate() {
+            for (t, &v) in a.iter().enumerate().take(taps) {
+                self.dw[((o0 + r) * self.c + ch) * kk + first + t] = simd.reduce_sum_f32s(v);
+            }
+        }
     }
 }
 
@@ -208,8 +389,10 @@ mod tests {
 
     #[test]
     fn forward_and_gradients_match_the_definition() {
-        // Odd and even sizes, one and several images, 3×3 and 5×5, "same" and "valid".
-        for (images, c, h, w, co, k, pad) in [(1, 3, 5, 7, 4, 3, 1), (3, 5, 6, 4, 2, 3, 1), (2, 2, 7, 6, 3, 5, 2), (2, 4, 6, 5, 3, 3, 0), (1, 1, 1, 1, 2, 3, 1)] {
+        // Odd and even sizes, one and several images, 3×3 and 5×5, "same" and "valid"; output
+        // channels of one partial register tile (≤ 4), of whole 8-channel tiles, and of whole
+        // tiles plus a partial one (11), over grids longer than one 48-pixel tile.
+        for (images, c, h, w, co, k, pad) in [(1, 3, 5, 7, 4, 3, 1), (3, 5, 6, 4, 2, 3, 1), (2, 2, 7, 6, 3, 5, 2), (2, 4, 6, 5, 3, 3, 0), (1, 1, 1, 1, 2, 3, 1), (2, 17, 9, 10, 11, 3, 1), (1, 20, 12, 13, 16, 3, 1)] {
             let s = Shifted { images, c, h, w, k, pad };
             let x = signal(images * c * h * w, 0.1);
             let wt = signal(co * c * k * k, 0.2);
@@ -219,7 +402,10 @@ mod tests {
             let close = |name: &str, ours: &[f32], want: &[f64]| {
                 assert_eq!(ours.len(), want.len(), "{name}");
                 let d = ours.iter().zip(want).map(|(&a, &b)| (a as f64 - b).abs()).fold(0.0, f64::max);
-                assert!(d < 1e-5, "{name} of {images}×{c}×{h}×{w} k{k} p{pad}: {d}");
+                // Relative to the largest value: about 8 f32 ulps of it (sums of 150 terms
+                // reach 50 here).
+                let scale = want.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+                assert!(d < 1e-6 * scale, "{name} of {images}×{c}×{h}×{w} k{k} p{pad}: {d} (largest {scale})");
             };
             close("y", &s.forward(&x, &wt, &bias, co), &y);
             let packed = s.backward(&dy, &x, &wt, co);

@@ -19,7 +19,7 @@
 //!
 //! The input gradient is itself such a convolution: ∂y, padded by k − 1 − p, correlated with
 //! the kernels flipped in space and transposed in channels. The weight gradient of each block
-//! is Σ_q ∂y[o, q] · x[c, q + offset(tap)], summed in vector registers for 2 output channels ×
+//! is Σ_q ∂y[o, q] · x[c, q + offset(tap)], summed in vector registers for 3 output channels ×
 //! 9 taps at a time.
 //!
 //! Hand-written because candle has no such kernel (its CPU conv2d is im2col + matmul) and gemm
@@ -320,7 +320,9 @@ impl pulp::WithSimd for WeightGrad<'_> {
     type Output = ();
     #[inline(always)]
     fn with_simd<S: pulp::Simd>(self, simd: S) {
-        if lanes_of::<S>() >= 16 { self.sums::<S, 2>(simd) } else { self.sums::<S, 1>(simd) }
+        // 3 × 9 accumulators take 27 of AVX-512's 32 registers (2 channels ran 5–8 % slower,
+        // the loads then feeding fewer multiply-adds); 9 of 16 with AVX2.
+        if lanes_of::<S>() >= 16 { self.sums::<S, 3>(simd) } else { self.sums::<S, 1>(simd) }
     }
 }
 

@@ -47,6 +47,8 @@ pub(crate) struct Shifted {
 struct Block {
     image: usize,
     rows: std::ops::Range<usize>,
+    /// The output channels it computes.
+    channels: std::ops::Range<usize>,
 }
 
 impl Shifted {
@@ -68,13 +70,28 @@ impl Shifted {
         (tap / self.k) * self.wp() + tap % self.k
     }
 
-    /// About two blocks per thread (so that an uneven one does not leave a thread idle),
-    /// each of whole output rows of one image.
-    fn blocks(&self) -> Vec<Block> {
-        let (oh, target) = (self.out_h(), 2 * rayon::current_num_threads());
-        let per_image = target.div_ceil(self.images).clamp(1, oh.max(1));
-        let rows = oh.div_ceil(per_image).max(1);
-        (0..self.images).flat_map(|image| (0..oh).step_by(rows).map(move |r| Block { image, rows: r..(r + rows).min(oh) })).collect()
+    /// About two blocks per thread (so that an uneven one does not leave a thread idle), each
+    /// of whole output rows of one image and, where the images have too few rows for that, of
+    /// a share of the `co` output channels (in multiples of `align`). A block keeps at least
+    /// [`MIN_BLOCK_POSITIONS`] grid positions where the image has them: short blocks waste
+    /// their rounded-up last tile and reread every weight for each few pixels.
+    fn blocks(&self, co: usize, align: usize) -> Vec<Block> {
+        let (oh, target) = (self.out_h().max(1), 2 * rayon::current_num_threads());
+        let per_image = target.div_ceil(self.images).clamp(1, oh);
+        let rows = oh.div_ceil(per_image).max(MIN_BLOCK_POSITIONS / self.wp()).clamp(1, oh);
+        let row_blocks = self.images * oh.div_ceil(rows);
+        let groups = co.div_ceil(align).max(1);
+        let parts = target.div_ceil(row_blocks).min(groups);
+        let per_part = groups.div_ceil(parts) * align;
+        let mut blocks = Vec::new();
+        for image in 0..self.images {
+            for r in (0..self.out_h()).step_by(rows) {
+                for o in (0..co).step_by(per_part.max(1)) {
+                    blocks.push(Block { image, rows: r..(r + rows).min(self.out_h()), channels: o..(o + per_part).min(co) });
+                }
+            }
+        }
+        blocks
     }
 
     /// `x` [B, C, H, W] → padded [B, C, plane].
@@ -119,23 +136,25 @@ impl Shifted {
         let offsets: Vec<usize> = (0..self.k * self.k).map(|t| self.offset(t)).collect();
         // Each block's outputs on the padded grid, [co, len] with len rounded up to whole
         // pixel tiles (the tail's outputs read the slack after the image and are dropped).
-        let blocks = self.blocks();
+        let blocks = self.blocks(co, r);
         let results: Vec<(usize, Vec<f32>)> = blocks
             .par_iter()
             .map(|b| {
                 let len = (b.rows.len() * wp).next_multiple_of(TILE_PIXELS);
-                let mut yb = vec![0f32; co * len];
+                let mut yb = vec![0f32; b.channels.len() * len];
                 let image = &xp[b.image * c * plane..];
-                pulp::Arch::new().dispatch(DirectConv { x: image, w: &packed, bias, offsets: &offsets, c, co, r, plane, start: b.rows.start * wp, yb: &mut yb, len });
+                let groups = b.channels.start / r..b.channels.end.div_ceil(r);
+                pulp::Arch::new().dispatch(DirectConv { x: image, w: &packed, bias, offsets: &offsets, c, co, r, groups, plane, start: b.rows.start * wp, yb: &mut yb, len });
                 (len, yb)
             })
             .collect();
         let mut out = vec![0f32; self.images * co * oh * ow];
         out.par_chunks_mut(oh * ow).enumerate().for_each(|(i, dst)| {
             let (image, o) = (i / co, i % co);
-            for (b, (len, yb)) in blocks.iter().zip(&results).filter(|(b, _)| b.image == image) {
+            for (b, (len, yb)) in blocks.iter().zip(&results).filter(|(b, _)| b.image == image && b.channels.contains(&o)) {
+                let at = (o - b.channels.start) * len;
                 for (r, oy) in b.rows.clone().enumerate() {
-                    dst[oy * ow..(oy + 1) * ow].copy_from_slice(&yb[o * len + r * wp..][..ow]);
+                    dst[oy * ow..(oy + 1) * ow].copy_from_slice(&yb[at + r * wp..][..ow]);
                 }
             }
         });
@@ -161,13 +180,13 @@ impl Shifted {
         let xp = self.pad_input(x);
         let offsets: Vec<usize> = (0..kk).map(|t| self.offset(t)).collect();
         let partials: Vec<Vec<f32>> = self
-            .blocks()
+            .blocks(co, 1)
             .par_iter()
             .map(|b| {
                 // The block's ∂y on the padded grid, zero in the dropped columns and the tail.
                 let len = (b.rows.len() * wp).next_multiple_of(TILE_PIXELS);
-                let mut dyp = vec![0f32; co * len];
-                for (o, dst) in dyp.chunks_exact_mut(len).enumerate() {
+                let mut dyp = vec![0f32; b.channels.len() * len];
+                for (o, dst) in b.channels.clone().zip(dyp.chunks_exact_mut(len)) {
                     let src = &dy[(b.image * co + o) * oh * ow..];
                     for (r, oy) in b.rows.clone().enumerate() {
                         dst[r * wp..r * wp + ow].copy_from_slice(&src[oy * ow..(oy + 1) * ow]);
@@ -175,7 +194,7 @@ impl Shifted {
                 }
                 let mut dw = vec![0f32; co * c * kk];
                 let image = &xp[b.image * c * plane..];
-                pulp::Arch::new().dispatch(WeightGrad { x: image, dy: &dyp, offsets: &offsets, c, co, plane, start: b.rows.start * wp, len, dw: &mut dw });
+                pulp::Arch::new().dispatch(WeightGrad { x: image, dy: &dyp, offsets: &offsets, c, channels: b.channels.clone(), plane, start: b.rows.start * wp, len, dw: &mut dw });
                 dw
             })
             .collect();
@@ -192,6 +211,9 @@ impl Shifted {
         packed
     }
 }
+
+/// Grid positions a block keeps where its image has them (8 tiles of 48).
+const MIN_BLOCK_POSITIONS: usize = 384;
 
 /// Every block's length on the padded grid is rounded up to a multiple of this, which is a
 /// multiple of every register tile's width ([`DirectConv`]); the padded input has as much
@@ -228,6 +250,8 @@ struct DirectConv<'a> {
     c: usize,
     co: usize,
     r: usize,
+    /// The channel groups computed; `yb` holds their channels from the first on.
+    groups: std::ops::Range<usize>,
     plane: usize,
     start: usize,
     yb: &'a mut [f32],
@@ -251,33 +275,47 @@ fn lanes_of<S: pulp::Simd>() -> usize {
 }
 
 impl DirectConv<'_> {
-    /// Every register tile of the block: pixel tiles outer, so a tile's input window (C ×
-    /// about k padded rows) stays in cache while every channel group reads it.
+    /// Every register tile of the block, over [`CHANNEL_CHUNK`] input channels at a time:
+    /// pixel tiles outer within a chunk, so a tile's input window (the chunk's channels ×
+    /// about k padded rows, 23 KB at 64²) stays in L1 while every channel group reads it.
+    /// (Over all of a 96-channel layer's inputs at once it did not, and every group reread it
+    /// from L2.)
     #[inline(always)]
     fn tiles<S: pulp::Simd, const R: usize, const V: usize>(mut self, simd: S) {
         let width = V * lanes_of::<S>();
         debug_assert_eq!(self.len % width, 0);
-        for q in (0..self.len).step_by(width) {
-            for group in 0..self.co.div_ceil(R) {
-                self.tile::<S, R, V>(simd, group, q);
+        for c0 in (0..self.c).step_by(CHANNEL_CHUNK) {
+            let chunk = c0..(c0 + CHANNEL_CHUNK).min(self.c);
+            for q in (0..self.len).step_by(width) {
+                for group in self.groups.clone() {
+                    self.tile::<S, R, V>(simd, group, q, chunk.clone());
+                }
             }
         }
     }
 
-    /// `R` output channels × `V` vectors of grid positions from `q`, summed over every input
-    /// channel and tap. Each step loads V vectors of input and broadcasts R weights for V·R
-    /// fused multiply-adds; the tile is stored once, where k² separate products (each
+    /// `R` output channels × `V` vectors of grid positions from `q`, summed over the input
+    /// channels `chunk` and every tap, on top of the bias (first chunk) or of the sums so far.
+    /// Each step loads V vectors of input and broadcasts R weights for V·R fused
+    /// multiply-adds; the tile is stored once per chunk, where k² separate products (each
     /// summing over only C) read and write the outputs k² times.
     #[inline(always)]
-    fn tile<S: pulp::Simd, const R: usize, const V: usize>(&mut self, simd: S, group: usize, q: usize) {
+    fn tile<S: pulp::Simd, const R: usize, const V: usize>(&mut self, simd: S, group: usize, q: usize, chunk: std::ops::Range<usize>) {
         let lanes = lanes_of::<S>();
         let taps = self.offsets.len();
+        let rows = R.min(self.co - group * R);
+        let at = |r: usize| ((group - self.groups.start) * R + r) * self.len + q;
         let mut acc = [[simd.splat_f32s(0.0); V]; R];
-        for (r, a) in acc.iter_mut().enumerate() {
-            *a = [simd.splat_f32s(self.bias.get(group * R + r).copied().unwrap_or(0.0)); V];
+        for (r, a) in acc.iter_mut().enumerate().take(rows) {
+            if chunk.start == 0 {
+                *a = [simd.splat_f32s(self.bias[group * R + r]); V];
+            } else {
+                let sums = &self.yb[at(r)..at(r) + V * lanes];
+                *a = std::array::from_fn(|v| pulp::bytemuck::pod_read_unaligned(pulp::bytemuck::cast_slice(&sums[v * lanes..(v + 1) * lanes])));
+            }
         }
-        let wg = &self.w[group * self.c * taps * R..(group + 1) * self.c * taps * R];
-        for (ch, wc) in wg.chunks_exact(taps * R).enumerate() {
+        let wg = &self.w[(group * self.c + chunk.start) * taps * R..(group * self.c + chunk.end) * taps * R];
+        for (ch, wc) in chunk.zip(wg.chunks_exact(taps * R)) {
             let xc = &self.x[ch * self.plane + self.start + q..];
             for (&off, wt) in self.offsets.iter().zip(wc.chunks_exact(R)) {
                 let xs = &xc[off..off + V * lanes];
@@ -290,13 +328,15 @@ impl DirectConv<'_> {
                 }
             }
         }
-        let rows = R.min(self.co - group * R);
         for (r, a) in acc.iter().enumerate().take(rows) {
-            let at = (group * R + r) * self.len + q;
+            let at = at(r);
             self.yb[at..at + V * lanes].copy_from_slice(pulp::bytemuck::cast_slice(a));
         }
     }
 }
+
+/// Input channels per pass of the direct kernel (see [`DirectConv::tiles`]).
+const CHANNEL_CHUNK: usize = 32;
 
 /// Taps per pass of the weight-gradient kernel: a 3×3 kernel's nine in one (larger kernels
 /// take several passes, the last one partly wasted).
@@ -309,7 +349,8 @@ struct WeightGrad<'a> {
     dy: &'a [f32],
     offsets: &'a [usize],
     c: usize,
-    co: usize,
+    /// The output channels summed; `dy` holds theirs, from the first on.
+    channels: std::ops::Range<usize>,
     plane: usize,
     start: usize,
     len: usize,
@@ -333,12 +374,12 @@ impl WeightGrad<'_> {
     fn sums<S: pulp::Simd, const R: usize>(mut self, simd: S) {
         for ch in 0..self.c {
             for first in (0..self.offsets.len()).step_by(GRAD_TAPS) {
-                let mut o = 0;
-                while o + R <= self.co {
+                let mut o = self.channels.start;
+                while o + R <= self.channels.end {
                     self.tile::<S, R>(simd, ch, o, first);
                     o += R;
                 }
-                for o in o..self.co {
+                for o in o..self.channels.end {
                     self.tile::<S, 1>(simd, ch, o, first);
                 }
             }
@@ -359,7 +400,8 @@ impl WeightGrad<'_> {
         let len = self.len;
         let xc = &self.x[ch * self.plane + self.start..];
         let xs: [&[f32]; GRAD_TAPS] = std::array::from_fn(|t| &xc[off[t]..off[t] + len]);
-        let dys: [&[f32]; R] = std::array::from_fn(|r| &self.dy[(o0 + r) * len..(o0 + r + 1) * len]);
+        let local = o0 - self.channels.start;
+        let dys: [&[f32]; R] = std::array::from_fn(|r| &self.dy[(local + r) * len..(local + r + 1) * len]);
         let mut acc = [[simd.splat_f32s(0.0); GRAD_TAPS]; R];
         for i in 0..len / lanes {
             let q = i * lanes;
@@ -393,8 +435,10 @@ mod tests {
     fn forward_and_gradients_match_the_definition() {
         // Odd and even sizes, one and several images, 3×3 and 5×5, "same" and "valid"; output
         // channels of one partial register tile (≤ 4), of whole 8-channel tiles, and of whole
-        // tiles plus a partial one (11), over grids longer than one 48-pixel tile.
-        for (images, c, h, w, co, k, pad) in [(1, 3, 5, 7, 4, 3, 1), (3, 5, 6, 4, 2, 3, 1), (2, 2, 7, 6, 3, 5, 2), (2, 4, 6, 5, 3, 3, 0), (1, 1, 1, 1, 2, 3, 1), (2, 17, 9, 10, 11, 3, 1), (1, 20, 12, 13, 16, 3, 1)] {
+        // tiles plus a partial one (11), over grids longer than one 48-pixel tile; blocks split
+        // by channels (images of few rows) and by rows (the 40 × 40 image); input channels in
+        // two chunks of the direct kernel (40).
+        for (images, c, h, w, co, k, pad) in [(1, 3, 5, 7, 4, 3, 1), (3, 5, 6, 4, 2, 3, 1), (2, 2, 7, 6, 3, 5, 2), (2, 4, 6, 5, 3, 3, 0), (1, 1, 1, 1, 2, 3, 1), (2, 17, 9, 10, 11, 3, 1), (1, 20, 12, 13, 16, 3, 1), (1, 40, 40, 40, 9, 3, 1)] {
             let s = Shifted { images, c, h, w, k, pad };
             let x = signal(images * c * h * w, 0.1);
             let wt = signal(co * c * k * k, 0.2);

@@ -134,21 +134,45 @@ impl Shifted {
         let r = tile_channels(co);
         let packed = self.pack_weights(w, co, r);
         let offsets: Vec<usize> = (0..self.k * self.k).map(|t| self.offset(t)).collect();
-        // Each block's outputs on the padded grid, [co, len] with len rounded up to whole
-        // pixel tiles (the tail's outputs read the slack after the image and are dropped).
         let blocks = self.blocks(co, r);
+        let groups = |b: &Block| b.channels.start / r..b.channels.end.div_ceil(r);
+        let mut out = vec![0f32; self.images * co * oh * ow];
+        let lanes = lanes();
+        if ow % lanes == 0 {
+            // Rows a whole number of vectors wide: every vector of outputs lies in one image
+            // row, so the tiles store straight into the output, each block into its rows of
+            // its channels (disjoint slices).
+            let mut dst: Vec<Vec<&mut [f32]>> = blocks.iter().map(|b| Vec::with_capacity(b.channels.len())).collect();
+            for (i, mut rest) in out.chunks_mut(oh * ow).enumerate() {
+                let (image, o) = (i / co, i % co);
+                for (b, d) in blocks.iter().zip(dst.iter_mut()).filter(|(b, _)| b.image == image && b.channels.contains(&o)) {
+                    // The plane's blocks come in order of rows and cover them all.
+                    let (head, tail) = std::mem::take(&mut rest).split_at_mut(b.rows.len() * ow);
+                    d.push(head);
+                    rest = tail;
+                }
+            }
+            blocks.par_iter().zip(dst).for_each(|(b, out)| {
+                let image = &xp[b.image * c * plane..];
+                let vectors = b.rows.len() * ow / lanes;
+                pulp::Arch::new().dispatch(DirectConv { x: image, w: &packed, bias, offsets: &offsets, c, co, r, groups: groups(b), plane, wp, row0: b.rows.start, width: ow, vectors, out });
+            });
+            return out;
+        }
+        // Otherwise each block's outputs on the padded grid, [co, len] with len rounded up to
+        // whole pixel tiles (the tail's outputs read the slack after the image), and then
+        // only the image columns copied out.
         let results: Vec<(usize, Vec<f32>)> = blocks
             .par_iter()
             .map(|b| {
                 let len = (b.rows.len() * wp).next_multiple_of(TILE_PIXELS);
                 let mut yb = vec![0f32; b.channels.len() * len];
                 let image = &xp[b.image * c * plane..];
-                let groups = b.channels.start / r..b.channels.end.div_ceil(r);
-                pulp::Arch::new().dispatch(DirectConv { x: image, w: &packed, bias, offsets: &offsets, c, co, r, groups, plane, start: b.rows.start * wp, yb: &mut yb, len });
+                let out = yb.chunks_mut(len).collect();
+                pulp::Arch::new().dispatch(DirectConv { x: image, w: &packed, bias, offsets: &offsets, c, co, r, groups: groups(b), plane, wp, row0: b.rows.start, width: wp, vectors: len / lanes, out });
                 (len, yb)
             })
             .collect();
-        let mut out = vec![0f32; self.images * co * oh * ow];
         out.par_chunks_mut(oh * ow).enumerate().for_each(|(i, dst)| {
             let (image, o) = (i / co, i % co);
             for (b, (len, yb)) in blocks.iter().zip(&results).filter(|(b, _)| b.image == image && b.channels.contains(&o)) {
@@ -241,7 +265,9 @@ fn tile_channels(co: usize) -> usize {
 
 /// One block of a direct convolution: one padded image [C, plane], the packed weights
 /// ([`Shifted::pack_weights`], `r` channels per group), the tap offsets on the padded grid,
-/// the block's first grid position, and its outputs [co, len].
+/// and where the block's outputs go. Vector i of a channel's outputs starts at output
+/// position p = i·lanes, which is row row0 + p / width, column p % width (every vector lies
+/// in one row: width is a multiple of the lanes, or the padded rows run on into each other).
 struct DirectConv<'a> {
     x: &'a [f32],
     w: &'a [f32],
@@ -250,12 +276,18 @@ struct DirectConv<'a> {
     c: usize,
     co: usize,
     r: usize,
-    /// The channel groups computed; `yb` holds their channels from the first on.
+    /// The channel groups computed; `out` holds their channels from the first on.
     groups: std::ops::Range<usize>,
     plane: usize,
-    start: usize,
-    yb: &'a mut [f32],
-    len: usize,
+    wp: usize,
+    /// The block's first output row.
+    row0: usize,
+    /// Outputs per row as `out` lays them: the image's columns, or the whole padded row.
+    width: usize,
+    /// Vectors of outputs per channel.
+    vectors: usize,
+    /// Each channel's outputs, `vectors` vectors from the block's first.
+    out: Vec<&'a mut [f32]>,
 }
 
 impl pulp::WithSimd for DirectConv<'_> {
@@ -279,47 +311,56 @@ impl DirectConv<'_> {
     /// pixel tiles outer within a chunk, so a tile's input window (the chunk's channels ×
     /// about k padded rows, 23 KB at 64²) stays in L1 while every channel group reads it.
     /// (Over all of a 96-channel layer's inputs at once it did not, and every group reread it
-    /// from L2.)
+    /// from L2.) Vectors left over from whole V-vector tiles take one-vector tiles.
     #[inline(always)]
     fn tiles<S: pulp::Simd, const R: usize, const V: usize>(mut self, simd: S) {
-        let width = V * lanes_of::<S>();
-        debug_assert_eq!(self.len % width, 0);
+        let full = self.vectors / V * V;
         for c0 in (0..self.c).step_by(CHANNEL_CHUNK) {
             let chunk = c0..(c0 + CHANNEL_CHUNK).min(self.c);
-            for q in (0..self.len).step_by(width) {
+            for i in (0..full).step_by(V) {
                 for group in self.groups.clone() {
-                    self.tile::<S, R, V>(simd, group, q, chunk.clone());
+                    self.tile::<S, R, V>(simd, group, i, chunk.clone());
+                }
+            }
+            for i in full..self.vectors {
+                for group in self.groups.clone() {
+                    self.tile::<S, R, 1>(simd, group, i, chunk.clone());
                 }
             }
         }
     }
 
-    /// `R` output channels × `V` vectors of grid positions from `q`, summed over the input
+    /// `R` output channels × `V` vectors of outputs from vector `i0`, summed over the input
     /// channels `chunk` and every tap, on top of the bias (first chunk) or of the sums so far.
     /// Each step loads V vectors of input and broadcasts R weights for V·R fused
     /// multiply-adds; the tile is stored once per chunk, where k² separate products (each
     /// summing over only C) read and write the outputs k² times.
     #[inline(always)]
-    fn tile<S: pulp::Simd, const R: usize, const V: usize>(&mut self, simd: S, group: usize, q: usize, chunk: std::ops::Range<usize>) {
+    fn tile<S: pulp::Simd, const R: usize, const V: usize>(&mut self, simd: S, group: usize, i0: usize, chunk: std::ops::Range<usize>) {
         let lanes = lanes_of::<S>();
         let taps = self.offsets.len();
         let rows = R.min(self.co - group * R);
-        let at = |r: usize| ((group - self.groups.start) * R + r) * self.len + q;
+        let local = (group - self.groups.start) * R;
+        let at = i0 * lanes;
+        // Where each vector's tap (0, 0) reads the padded image.
+        let base: [usize; V] = std::array::from_fn(|v| {
+            let p = (i0 + v) * lanes;
+            (self.row0 + p / self.width) * self.wp + p % self.width
+        });
         let mut acc = [[simd.splat_f32s(0.0); V]; R];
         for (r, a) in acc.iter_mut().enumerate().take(rows) {
             if chunk.start == 0 {
                 *a = [simd.splat_f32s(self.bias[group * R + r]); V];
             } else {
-                let sums = &self.yb[at(r)..at(r) + V * lanes];
+                let sums = &self.out[local + r][at..at + V * lanes];
                 *a = std::array::from_fn(|v| pulp::bytemuck::pod_read_unaligned(pulp::bytemuck::cast_slice(&sums[v * lanes..(v + 1) * lanes])));
             }
         }
         let wg = &self.w[(group * self.c + chunk.start) * taps * R..(group * self.c + chunk.end) * taps * R];
         for (ch, wc) in chunk.zip(wg.chunks_exact(taps * R)) {
-            let xc = &self.x[ch * self.plane + self.start + q..];
+            let xc = &self.x[ch * self.plane..];
             for (&off, wt) in self.offsets.iter().zip(wc.chunks_exact(R)) {
-                let xs = &xc[off..off + V * lanes];
-                let xv: [S::f32s; V] = std::array::from_fn(|v| pulp::bytemuck::pod_read_unaligned(pulp::bytemuck::cast_slice(&xs[v * lanes..(v + 1) * lanes])));
+                let xv: [S::f32s; V] = std::array::from_fn(|v| pulp::bytemuck::pod_read_unaligned(pulp::bytemuck::cast_slice(&xc[base[v] + off..base[v] + off + lanes])));
                 for (a, &wr) in acc.iter_mut().zip(wt) {
                     let wv = simd.splat_f32s(wr);
                     for (av, &x) in a.iter_mut().zip(&xv) {
@@ -329,8 +370,7 @@ impl DirectConv<'_> {
             }
         }
         for (r, a) in acc.iter().enumerate().take(rows) {
-            let at = at(r);
-            self.yb[at..at + V * lanes].copy_from_slice(pulp::bytemuck::cast_slice(a));
+            self.out[local + r][at..at + V * lanes].copy_from_slice(pulp::bytemuck::cast_slice(a));
         }
     }
 }
@@ -437,8 +477,10 @@ mod tests {
         // channels of one partial register tile (≤ 4), of whole 8-channel tiles, and of whole
         // tiles plus a partial one (11), over grids longer than one 48-pixel tile; blocks split
         // by channels (images of few rows) and by rows (the 40 × 40 image); input channels in
-        // two chunks of the direct kernel (40).
-        for (images, c, h, w, co, k, pad) in [(1, 3, 5, 7, 4, 3, 1), (3, 5, 6, 4, 2, 3, 1), (2, 2, 7, 6, 3, 5, 2), (2, 4, 6, 5, 3, 3, 0), (1, 1, 1, 1, 2, 3, 1), (2, 17, 9, 10, 11, 3, 1), (1, 20, 12, 13, 16, 3, 1), (1, 40, 40, 40, 9, 3, 1)] {
+        // two chunks of the direct kernel (40, 48); and rows a whole number of vectors wide
+        // (32 and 16 columns), which the tiles store straight into the output, one of them
+        // with a block of vectors left over from whole tiles.
+        for (images, c, h, w, co, k, pad) in [(1, 3, 5, 7, 4, 3, 1), (3, 5, 6, 4, 2, 3, 1), (2, 2, 7, 6, 3, 5, 2), (2, 4, 6, 5, 3, 3, 0), (1, 1, 1, 1, 2, 3, 1), (2, 17, 9, 10, 11, 3, 1), (1, 20, 12, 13, 16, 3, 1), (1, 40, 40, 40, 9, 3, 1), (2, 24, 11, 32, 11, 3, 1), (1, 48, 40, 16, 8, 3, 1)] {
             let s = Shifted { images, c, h, w, k, pad };
             let x = signal(images * c * h * w, 0.1);
             let wt = signal(co * c * k * k, 0.2);

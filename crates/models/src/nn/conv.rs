@@ -87,9 +87,10 @@ const WINOGRAD_MIN_CHANNELS: usize = 128;
 /// Below this many output tiles per call, transforming the weights outweighs the saving.
 const WINOGRAD_MIN_TILES: usize = 256;
 
-/// Below this many padded-grid positions per call, the direct kernel's blocks are too short
-/// (each is rounded up to whole 48-pixel tiles) and im2col wins: a 32² image (1,156
-/// positions) runs 1.7× faster direct, a 16² one (324) or four 8² ones (400) slower.
+/// Below this many grid positions per call (output rows × padded row width / stride), the
+/// direct kernel's blocks are too short (each is rounded up to whole 48-pixel tiles) and
+/// im2col wins: a 32² image (1,088 positions) runs 1.7× faster direct, a 16² one (288) or
+/// four 8² ones (320) slower.
 const SHIFTED_MIN_SPAN: usize = 1024;
 /// Above this many weights, the direct kernel, which rereads every weight for each pixel
 /// tile, runs out of cache (a 1280-channel layer over 8² ran 8× slower than im2col); the
@@ -114,13 +115,13 @@ impl Geometry {
     }
 
     /// The direct kernel ([`Shifted`]) for this convolution of `images` images into `co`
-    /// channels, when it is a stride-1 one over enough pixels, with few enough weights, for
-    /// that kernel to beat im2col.
+    /// channels, when it is a stride-1 or stride-2 one with enough output positions, and few
+    /// enough weights, for that kernel to beat im2col.
     fn shifted(&self, images: usize, co: usize) -> Option<Shifted> {
-        let s = Shifted { images, c: self.c, h: self.h, w: self.w, k: self.k, pad: self.pad };
-        let span = images * (self.h + 2 * self.pad) * (self.w + 2 * self.pad);
+        let s = Shifted { images, c: self.c, h: self.h, w: self.w, k: self.k, pad: self.pad, stride: self.stride };
+        let positions = images * self.out_h() * (self.w + 2 * self.pad).div_ceil(self.stride);
         let weights = self.c * co * self.k * self.k;
-        (self.stride == 1 && self.k > 1 && self.pad < self.k && span >= SHIFTED_MIN_SPAN && weights <= SHIFTED_MAX_WEIGHTS).then_some(s)
+        (matches!(self.stride, 1 | 2) && self.k > 1 && self.pad < self.k && positions >= SHIFTED_MIN_SPAN && weights <= SHIFTED_MAX_WEIGHTS).then_some(s)
     }
 
     /// Output rows per band: the band's column matrix stays within [`BAND_ELEMENTS`].
@@ -215,7 +216,7 @@ impl Geometry {
     /// The three are written into one buffer, [∂x | ∂W | ∂b], the output of [`ConvolutionGrad`].
     fn backward(&self, dy: &[f32], x: &[f32], w: &[f32], co: usize) -> Vec<f32> {
         // The input gradient is a direct convolution over the co output channels.
-        if let Some(s) = self.shifted(x.len() / (self.c * self.h * self.w), co) {
+        if let Some(s) = self.shifted(x.len() / (self.c * self.h * self.w), co).filter(|s| s.stride == 1) {
             return s.backward(dy, x, w, co);
         }
         let plane = self.out_h() * self.out_w();
@@ -452,8 +453,12 @@ mod tests {
     #[test]
     fn inference_kernel_matches_candle_s_convolution() {
         let dev = Device::Cpu;
-        // Plain tensors; the last case (64 channels, no bias) takes the shifted kernel.
-        for (b, c, h, w, co, k, stride, pad, bias) in [(2, 3, 9, 8, 4, 3, 1, 1, true), (1, 3, 9, 8, 4, 3, 2, 1, true), (2, 5, 7, 6, 3, 1, 1, 0, true), (1, 3, 9, 8, 4, 3, 2, 0, true), (1, 2, 6, 7, 3, 5, 1, 2, true), (1, 64, 64, 64, 8, 3, 1, 1, false)] {
+        // Plain tensors. The last four take the direct kernel: 64 channels and no bias, and
+        // at stride 2 rows a whole number of vectors wide (32 outputs), odd sizes, and no
+        // padding.
+        for (b, c, h, w, co, k, stride, pad, bias) in [(2, 3, 9, 8, 4, 3, 1, 1, true), (1, 3, 9, 8, 4, 3, 2, 1, true), (2, 5, 7, 6, 3, 1, 1, 0, true), (1, 3, 9, 8, 4, 3, 2, 0, true), (1, 2, 6, 7, 3, 5, 1, 2, true), (1, 64, 64, 64, 8, 3, 1, 1, false), (1, 16, 64, 64, 8, 3, 2, 1, true), (3, 12, 45, 39, 5, 3, 2, 1, true), (2, 8, 50, 47, 4, 3, 2, 0, true)] {
+            let g = Geometry { c, h, w, k, stride, pad };
+            assert_eq!(g.shifted(b, co).is_some(), c >= 8, "b{b} c{c} {h}×{w} s{stride}: direct kernel or not");
             let x = Tensor::randn(0f32, 1.0, (b, c, h, w), &dev).unwrap();
             // Weights scaled by 1/√(C·k²), as a trained layer's are: outputs stay near 1, so
             // 1e-4 bounds the relative error too (with unit weights the 576-term sums of the

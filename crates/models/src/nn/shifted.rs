@@ -40,6 +40,10 @@ pub(crate) struct Shifted {
     pub w: usize,
     pub k: usize,
     pub pad: usize,
+    /// 1, or 2 (forward only): the padded input is then split into its four phases (even
+    /// and odd rows × even and odd columns), each a quarter-size image on which a stride-2
+    /// tap is again a shift.
+    pub stride: usize,
 }
 
 /// Output rows `rows` of image `image`: one task's share of the grid.
@@ -52,22 +56,33 @@ struct Block {
 }
 
 impl Shifted {
+    /// Rows and columns of each phase of the padded input: the padded image itself at
+    /// stride 1, ⌈(H + 2p) / 2⌉ × ⌈(W + 2p) / 2⌉ at stride 2.
+    fn phase_size(&self) -> (usize, usize) {
+        ((self.h + 2 * self.pad).div_ceil(self.stride), (self.w + 2 * self.pad).div_ceil(self.stride))
+    }
+    /// Grid positions per output row: a phase's width.
     fn wp(&self) -> usize {
-        self.w + 2 * self.pad
+        self.phase_size().1
     }
     fn out_h(&self) -> usize {
-        self.h + 2 * self.pad + 1 - self.k
+        (self.h + 2 * self.pad - self.k) / self.stride + 1
     }
     fn out_w(&self) -> usize {
-        self.wp() + 1 - self.k
+        (self.w + 2 * self.pad - self.k) / self.stride + 1
     }
-    /// Floats per padded image: its (H + 2p)·Wp values and k − 1 of slack, so that the last
+    /// Floats per padded image: its phases (one, or four) and k of slack, so that the last
     /// tap's window of the last output row stays inside the image.
     fn plane(&self) -> usize {
-        (self.h + 2 * self.pad) * self.wp() + self.k - 1
+        let (ph, pw) = self.phase_size();
+        self.stride * self.stride * ph * pw + self.k
     }
+    /// Where tap (i, j) reads, from an output's grid position: its phase (i mod s, j mod s),
+    /// shifted by (i / s, j / s) within it.
     fn offset(&self, tap: usize) -> usize {
-        (tap / self.k) * self.wp() + tap % self.k
+        let (ph, pw) = self.phase_size();
+        let (i, j, s) = (tap / self.k, tap % self.k, self.stride);
+        ((i % s) * s + j % s) * ph * pw + (i / s) * pw + j / s
     }
 
     /// About two blocks per thread (so that an uneven one does not leave a thread idle), each
@@ -94,15 +109,33 @@ impl Shifted {
         blocks
     }
 
-    /// `x` [B, C, H, W] → padded [B, C, plane].
+    /// `x` [B, C, H, W] → padded [B, C, plane] (at stride 2, each plane its four phases).
     fn pad_input(&self, x: &[f32]) -> Vec<f32> {
-        let (plane, wp, hw) = (self.plane(), self.wp(), self.h * self.w);
+        let (plane, wp, hw, s) = (self.plane(), self.wp(), self.h * self.w, self.stride);
+        let phase = {
+            let (ph, pw) = self.phase_size();
+            ph * pw
+        };
         // One pixel tile of slack after the last image: the last tile's dropped outputs read it.
         let mut xp = vec![0f32; self.images * self.c * plane + TILE_PIXELS];
         xp.par_chunks_mut(plane).zip(x.par_chunks(hw)).for_each(|(img, src)| {
             for (y, line) in src.chunks_exact(self.w).enumerate() {
-                let at = (y + self.pad) * wp + self.pad;
-                img[at..at + self.w].copy_from_slice(line);
+                let yp = y + self.pad;
+                if s == 1 {
+                    let at = yp * wp + self.pad;
+                    img[at..at + self.w].copy_from_slice(line);
+                } else {
+                    // Input column x lands in the phase of the parity of x + p, at (x + p) / 2:
+                    // every other input column, contiguous in its phase.
+                    for first in 0..2.min(self.w) {
+                        let xq = first + self.pad;
+                        let at = ((yp % 2) * 2 + xq % 2) * phase + (yp / 2) * wp + xq / 2;
+                        let n = (self.w - first).div_ceil(2);
+                        for (d, &v) in img[at..at + n].iter_mut().zip(line[first..].iter().step_by(2)) {
+                            *d = v;
+                        }
+                    }
+                }
             }
         });
         xp
@@ -198,7 +231,8 @@ impl Shifted {
                 }
             }
         }
-        let adjoint = Shifted { images: self.images, c: co, h: oh, w: ow, k, pad: k - 1 - self.pad };
+        debug_assert_eq!(self.stride, 1, "the direct kernel differentiates stride-1 convolutions only");
+        let adjoint = Shifted { images: self.images, c: co, h: oh, w: ow, k, pad: k - 1 - self.pad, stride: 1 };
         let dx = adjoint.forward(dy, &flipped, &vec![0f32; c], c);
         // ∂W = Σ over blocks of each block's Σ_q ∂y[o, q] · x_padded[c, q + offset(tap)].
         let xp = self.pad_input(x);
@@ -481,7 +515,7 @@ mod tests {
         // (32 and 16 columns), which the tiles store straight into the output, one of them
         // with a block of vectors left over from whole tiles.
         for (images, c, h, w, co, k, pad) in [(1, 3, 5, 7, 4, 3, 1), (3, 5, 6, 4, 2, 3, 1), (2, 2, 7, 6, 3, 5, 2), (2, 4, 6, 5, 3, 3, 0), (1, 1, 1, 1, 2, 3, 1), (2, 17, 9, 10, 11, 3, 1), (1, 20, 12, 13, 16, 3, 1), (1, 40, 40, 40, 9, 3, 1), (2, 24, 11, 32, 11, 3, 1), (1, 48, 40, 16, 8, 3, 1)] {
-            let s = Shifted { images, c, h, w, k, pad };
+            let s = Shifted { images, c, h, w, k, pad, stride: 1 };
             let x = signal(images * c * h * w, 0.1);
             let wt = signal(co * c * k * k, 0.2);
             let bias = signal(co, 0.3);

@@ -14,8 +14,14 @@
 //! times instead; on the compact models' 32-channel layers at 64² that ran at 32 % of the
 //! CPU's peak, the tile at about 60 % (80 % inside the kernel).
 //!
-//! The grid is cut into blocks of whole output rows, one rayon task each: one parallel region
-//! per layer.
+//! The grid is cut into blocks of whole output rows (or, for images of few rows, of output
+//! channels), one rayon task each: one parallel region per layer. Where the rows are a whole
+//! number of vectors wide the tiles store straight into the output; otherwise into the padded
+//! grid, whose image columns are then copied out.
+//!
+//! Stride 2 (forward only) splits the padded input into its four phases (even and odd rows ×
+//! even and odd columns): tap (i, j) of output (y, x) reads phase (i mod 2, j mod 2) at
+//! (y + i / 2, x + j / 2), again one shifted window, so the same kernel runs on the phases.
 //!
 //! The input gradient is itself such a convolution: ∂y, padded by k − 1 − p, correlated with
 //! the kernels flipped in space and transposed in channels. The weight gradient of each block

@@ -167,6 +167,12 @@ impl Shifted {
 
     /// `y = W ⊛ x + b` for x [B, C, H, W], W [co, C, k, k]: [B, co, out_h, out_w].
     pub fn forward(&self, x: &[f32], w: &[f32], bias: &[f32], co: usize) -> Vec<f32> {
+        self.forward_with_room(x, w, bias, co, 0)
+    }
+
+    /// [`Shifted::forward`] into a vector with capacity for `room` more values (the backward
+    /// appends ∂W and ∂b to ∂x without copying it).
+    fn forward_with_room(&self, x: &[f32], w: &[f32], bias: &[f32], co: usize, room: usize) -> Vec<f32> {
         let (plane, wp, c) = (self.plane(), self.wp(), self.c);
         let (oh, ow) = (self.out_h(), self.out_w());
         let xp = self.pad_input(x);
@@ -175,7 +181,8 @@ impl Shifted {
         let offsets: Vec<usize> = (0..self.k * self.k).map(|t| self.offset(t)).collect();
         let blocks = self.blocks(co, r);
         let groups = |b: &Block| b.channels.start / r..b.channels.end.div_ceil(r);
-        let mut out = vec![0f32; self.images * co * oh * ow];
+        let mut out = Vec::with_capacity(self.images * co * oh * ow + room);
+        out.resize(self.images * co * oh * ow, 0f32);
         let lanes = lanes();
         if ow % lanes == 0 {
             // Rows a whole number of vectors wide: every vector of outputs lies in one image
@@ -239,26 +246,30 @@ impl Shifted {
         }
         debug_assert_eq!(self.stride, 1, "the direct kernel differentiates stride-1 convolutions only");
         let adjoint = Shifted { images: self.images, c: co, h: oh, w: ow, k, pad: k - 1 - self.pad, stride: 1 };
-        let dx = adjoint.forward(dy, &flipped, &vec![0f32; c], c);
+        let dx = adjoint.forward_with_room(dy, &flipped, &vec![0f32; c], c, co * c * kk + co);
         // ∂W = Σ over blocks of each block's Σ_q ∂y[o, q] · x_padded[c, q + offset(tap)].
         let xp = self.pad_input(x);
         let offsets: Vec<usize> = (0..kk).map(|t| self.offset(t)).collect();
-        let partials: Vec<Vec<f32>> = self
+        // Tasks of output rows (or channels) of every image at once: the sums then run over
+        // all the images' positions before their one horizontal reduction.
+        let all = Shifted { images: 1, ..*self };
+        let partials: Vec<Vec<f32>> = all
             .blocks(co, 1)
             .par_iter()
             .map(|b| {
-                // The block's ∂y on the padded grid, zero in the dropped columns and the tail.
+                // The task's ∂y on the padded grid, [images, channels, len], zero in the
+                // dropped columns and the tail.
                 let len = (b.rows.len() * wp).next_multiple_of(TILE_PIXELS);
-                let mut dyp = vec![0f32; b.channels.len() * len];
-                for (o, dst) in b.channels.clone().zip(dyp.chunks_exact_mut(len)) {
-                    let src = &dy[(b.image * co + o) * oh * ow..];
+                let mut dyp = vec![0f32; self.images * b.channels.len() * len];
+                for (i, dst) in dyp.chunks_exact_mut(len).enumerate() {
+                    let (image, o) = (i / b.channels.len(), b.channels.start + i % b.channels.len());
+                    let src = &dy[(image * co + o) * oh * ow..];
                     for (r, oy) in b.rows.clone().enumerate() {
                         dst[r * wp..r * wp + ow].copy_from_slice(&src[oy * ow..(oy + 1) * ow]);
                     }
                 }
                 let mut dw = vec![0f32; co * c * kk];
-                let image = &xp[b.image * c * plane..];
-                pulp::Arch::new().dispatch(WeightGrad { x: image, dy: &dyp, offsets: &offsets, c, channels: b.channels.clone(), plane, start: b.rows.start * wp, len, dw: &mut dw });
+                pulp::Arch::new().dispatch(WeightGrad { x: &xp, dy: &dyp, offsets: &offsets, c, images: self.images, channels: b.channels.clone(), plane, start: b.rows.start * wp, len, dw: &mut dw });
                 dw
             })
             .collect();
@@ -422,14 +433,16 @@ const CHANNEL_CHUNK: usize = 32;
 /// take several passes, the last one partly wasted).
 const GRAD_TAPS: usize = 9;
 
-/// One block's weight gradient: ∂W[o, c, tap] = Σ_q ∂y[o, q] · x[c, q + offset(tap)] over the
-/// block's grid positions q, with `dy` the block's ∂y on the padded grid [co, len].
+/// One task's weight gradient: ∂W[o, c, tap] = Σ_q ∂y[o, q] · x[c, q + offset(tap)] over
+/// the task's grid positions q of every image, with `dy` the task's ∂y on the padded grid
+/// [images, channels, len] and `x` the whole padded batch.
 struct WeightGrad<'a> {
     x: &'a [f32],
     dy: &'a [f32],
     offsets: &'a [usize],
     c: usize,
-    /// The output channels summed; `dy` holds theirs, from the first on.
+    images: usize,
+    /// The output channels summed; `dy` holds theirs, from the first on, for each image.
     channels: std::ops::Range<usize>,
     plane: usize,
     start: usize,
@@ -475,21 +488,24 @@ impl WeightGrad<'_> {
         let taps = (self.offsets.len() - first).min(GRAD_TAPS);
         // Taps past the last repeat it, and their sums are dropped.
         let off: [usize; GRAD_TAPS] = std::array::from_fn(|t| self.offsets[first + t.min(taps - 1)]);
-        // Every window exactly `len` long, so that the loop's indexing needs no bounds checks
-        // (which otherwise outnumber the loop's arithmetic).
         let len = self.len;
-        let xc = &self.x[ch * self.plane + self.start..];
-        let xs: [&[f32]; GRAD_TAPS] = std::array::from_fn(|t| &xc[off[t]..off[t] + len]);
         let local = o0 - self.channels.start;
-        let dys: [&[f32]; R] = std::array::from_fn(|r| &self.dy[(local + r) * len..(local + r + 1) * len]);
         let mut acc = [[simd.splat_f32s(0.0); GRAD_TAPS]; R];
-        for i in 0..len / lanes {
-            let q = i * lanes;
-            let d: [S::f32s; R] = std::array::from_fn(|r| pulp::bytemuck::pod_read_unaligned(pulp::bytemuck::cast_slice(&dys[r][q..q + lanes])));
-            for t in 0..GRAD_TAPS {
-                let xv: S::f32s = pulp::bytemuck::pod_read_unaligned(pulp::bytemuck::cast_slice(&xs[t][q..q + lanes]));
-                for r in 0..R {
-                    acc[r][t] = simd.mul_add_f32s(d[r], xv, acc[r][t]);
+        for image in 0..self.images {
+            // Every window exactly `len` long, so that the loop's indexing needs no bounds
+            // checks (which otherwise outnumber the loop's arithmetic).
+            let xc = &self.x[(image * self.c + ch) * self.plane + self.start..];
+            let xs: [&[f32]; GRAD_TAPS] = std::array::from_fn(|t| &xc[off[t]..off[t] + len]);
+            let dyi = &self.dy[(image * self.channels.len() + local) * len..];
+            let dys: [&[f32]; R] = std::array::from_fn(|r| &dyi[r * len..(r + 1) * len]);
+            for i in 0..len / lanes {
+                let q = i * lanes;
+                let d: [S::f32s; R] = std::array::from_fn(|r| pulp::bytemuck::pod_read_unaligned(pulp::bytemuck::cast_slice(&dys[r][q..q + lanes])));
+                for t in 0..GRAD_TAPS {
+                    let xv: S::f32s = pulp::bytemuck::pod_read_unaligned(pulp::bytemuck::cast_slice(&xs[t][q..q + lanes]));
+                    for r in 0..R {
+                        acc[r][t] = simd.mul_add_f32s(d[r], xv, acc[r][t]);
+                    }
                 }
             }
         }

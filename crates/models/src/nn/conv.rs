@@ -214,17 +214,17 @@ impl Geometry {
     /// holds no column matrices between the passes.
     ///
     /// The three are written into one buffer, [∂x | ∂W | ∂b], the output of [`ConvolutionGrad`].
-    fn backward(&self, dy: &[f32], x: &[f32], w: &[f32], co: usize) -> Vec<f32> {
+    fn backward(&self, dy: &[f32], x: &[f32], w: &[f32], co: usize, input_gradient: bool) -> Vec<f32> {
         // The input gradient is a direct convolution over the co output channels.
         if let Some(s) = self.shifted(x.len() / (self.c * self.h * self.w), co).filter(|s| s.stride == 1) {
-            return s.backward(dy, x, w, co);
+            return s.backward(dy, x, w, co, input_gradient);
         }
         let plane = self.out_h() * self.out_w();
         let kk = self.c * self.k * self.k;
         let image = self.c * self.h * self.w;
         let threads = rayon::current_num_threads();
-        let mut packed = vec![0f32; x.len() + co * kk + co];
-        let (dx, rest) = packed.split_at_mut(x.len());
+        let mut packed = vec![0f32; if input_gradient { x.len() } else { 0 } + co * kk + co];
+        let (dx, rest) = packed.split_at_mut(if input_gradient { x.len() } else { 0 });
         let (dw, db) = rest.split_at_mut(co * kk);
         bias_gradient(dy, plane, db);
         // Wᵀ, [kk, co].
@@ -232,7 +232,7 @@ impl Geometry {
         // ∂W accumulates transposed, [kk, co] (see the band loop).
         let mut dwt = vec![0f32; kk * co];
         let (mut cols, mut dcols, mut dyt) = (Vec::new(), Vec::new(), Vec::new());
-        for ((xb, dyb), dxb) in x.chunks_exact(image).zip(dy.chunks_exact(co * plane)).zip(dx.chunks_exact_mut(image)) {
+        for (i, (xb, dyb)) in x.chunks_exact(image).zip(dy.chunks_exact(co * plane)).enumerate() {
             for oys in self.bands() {
                 let pixels = oys.len() * self.out_w();
                 let start = oys.start * self.out_w();
@@ -247,6 +247,10 @@ impl Geometry {
                 let ct = Mat { data: c.data, rows: pixels, cols: kk, row_stride: c.col_stride, col_stride: c.row_stride };
                 matmul_into(MatMut { data: &mut dwt, rows: co, cols: kk, row_stride: 1, col_stride: co }, dyt_view, ct, true, threads);
                 // ∂cols = Wᵀ · ∂y, folded back onto the input.
+                if !input_gradient {
+                    continue;
+                }
+                let dxb = &mut dx[i * image..(i + 1) * image];
                 if self.pointwise() {
                     matmul_into(MatMut { data: &mut dxb[start..], rows: kk, cols: pixels, row_stride: plane, col_stride: 1 }, wt, dyv, false, threads);
                 } else {
@@ -307,14 +311,22 @@ impl CustomOp3 for Convolution {
     }
 
     fn bwd(&self, x: &Tensor, w: &Tensor, b: &Tensor, _y: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let packed = grad.contiguous()?.apply_op3_no_bwd(&x.contiguous()?, &w.contiguous()?, &ConvolutionGrad { g: self.g })?;
-        unpack_gradients(&packed, [x, w, b])
+        // An input no gradient flows to (the network's input image) needs no ∂x.
+        let input_gradient = x.track_op();
+        let packed = grad.contiguous()?.apply_op3_no_bwd(&x.contiguous()?, &w.contiguous()?, &ConvolutionGrad { g: self.g, input_gradient })?;
+        if input_gradient {
+            return unpack_gradients(&packed, [x, w, b]);
+        }
+        let n = w.elem_count();
+        Ok((None, Some(packed.narrow(0, 0, n)?.reshape(w.shape())?), Some(packed.narrow(0, n, b.elem_count())?.reshape(b.shape())?)))
     }
 }
 
-/// (∂y, x, W) → [∂x | ∂W | ∂b] flattened into one tensor (a custom op has one output).
+/// (∂y, x, W) → [∂x | ∂W | ∂b] flattened into one tensor (a custom op has one output), or
+/// [∂W | ∂b] without `input_gradient`.
 struct ConvolutionGrad {
     g: Geometry,
+    input_gradient: bool,
 }
 
 impl CustomOp3 for ConvolutionGrad {
@@ -324,7 +336,7 @@ impl CustomOp3 for ConvolutionGrad {
 
     fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout, s3: &CpuStorage, l3: &Layout) -> Result<(CpuStorage, Shape)> {
         let (dy, x, w) = (contiguous_f32(self.name(), s1, l1)?, contiguous_f32(self.name(), s2, l2)?, contiguous_f32(self.name(), s3, l3)?);
-        let packed = self.g.backward(dy, x, w, l3.dims()[0]);
+        let packed = self.g.backward(dy, x, w, l3.dims()[0], self.input_gradient);
         let n = packed.len();
         Ok((CpuStorage::F32(packed), Shape::from(n)))
     }
@@ -534,6 +546,30 @@ mod tests {
             let g = Geometry { c: 16, h: 32, w: 33, k: 3, stride: 1, pad };
             assert!(g.shifted(2, 5).is_some(), "pad {pad}: this layer should take the shifted kernel");
             check_against_candle((2, 16, 32, 33), 5, pad);
+        }
+    }
+
+    #[test]
+    fn an_input_without_gradient_gets_none_and_the_same_weight_gradients() {
+        let dev = Device::Cpu;
+        // The direct kernel (10 channels over 34 × 34 padded positions) and im2col (a small image).
+        for (b, c, h, co, direct) in [(1, 10, 32, 6, true), (2, 3, 9, 4, false)] {
+            assert_eq!(Geometry { c, h, w: h, k: 3, stride: 1, pad: 1 }.shifted(b, co).is_some(), direct);
+            let x = Tensor::randn(0f32, 1.0, (b, c, h, h), &dev).unwrap();
+            let w = Var::from_tensor(&(Tensor::randn(0f32, 1.0, (co, c, 3, 3), &dev).unwrap() * 0.1).unwrap()).unwrap();
+            let bias = Var::from_tensor(&Tensor::randn(0f32, 1.0, co, &dev).unwrap()).unwrap();
+            let conv = Conv2d::from_weights(w.as_tensor().clone(), Some(bias.as_tensor().clone()), ConvConfig { padding: 1, stride: 1 }).unwrap();
+            let wts = Tensor::randn(0f32, 1.0, (b, co, h, h), &dev).unwrap();
+            let loss = |x: &Tensor| (conv.forward(x).unwrap() * &wts).unwrap().sum_all().unwrap();
+            let plain = loss(&x).backward().unwrap();
+            let xv = Var::from_tensor(&x).unwrap();
+            let tracked = loss(xv.as_tensor()).backward().unwrap();
+            assert!(plain.get(&x).is_none(), "no gradient for an input that does not need one");
+            assert!(tracked.get(xv.as_tensor()).is_some());
+            for v in [&w, &bias] {
+                let (a, c) = (plain.get(v.as_tensor()).unwrap(), tracked.get(v.as_tensor()).unwrap());
+                assert_eq!(max_diff(a, c), 0.0, "the weight gradients do not depend on ∂x");
+            }
         }
     }
 

@@ -232,7 +232,8 @@ impl Shifted {
     }
 
     /// Gradients of [`Shifted::forward`] for the output gradient `dy`, as [∂x | ∂W | ∂b].
-    pub fn backward(&self, dy: &[f32], x: &[f32], w: &[f32], co: usize) -> Vec<f32> {
+    /// Without `input_gradient`, [∂W | ∂b] only.
+    pub fn backward(&self, dy: &[f32], x: &[f32], w: &[f32], co: usize, input_gradient: bool) -> Vec<f32> {
         let (plane, wp, c, k) = (self.plane(), self.wp(), self.c, self.k);
         let (oh, ow, kk) = (self.out_h(), self.out_w(), k * k);
         // ∂x: ∂y correlated with W flipped in space and transposed in channels, [C, co, k, k].
@@ -246,7 +247,7 @@ impl Shifted {
         }
         debug_assert_eq!(self.stride, 1, "the direct kernel differentiates stride-1 convolutions only");
         let adjoint = Shifted { images: self.images, c: co, h: oh, w: ow, k, pad: k - 1 - self.pad, stride: 1 };
-        let dx = adjoint.forward_with_room(dy, &flipped, &vec![0f32; c], c, co * c * kk + co);
+        let dx = if input_gradient { adjoint.forward_with_room(dy, &flipped, &vec![0f32; c], c, co * c * kk + co) } else { Vec::with_capacity(co * c * kk + co) };
         // ∂W = Σ over blocks of each block's Σ_q ∂y[o, q] · x_padded[c, q + offset(tap)].
         let xp = self.pad_input(x);
         let offsets: Vec<usize> = (0..kk).map(|t| self.offset(t)).collect();
@@ -552,7 +553,7 @@ mod tests {
                 assert!(d < 1e-6 * scale, "{name} of {images}×{c}×{h}×{w} k{k} p{pad}: {d} (largest {scale})");
             };
             close("y", &s.forward(&x, &wt, &bias, co), &y);
-            let packed = s.backward(&dy, &x, &wt, co);
+            let packed = s.backward(&dy, &x, &wt, co, true);
             let (gx, rest) = packed.split_at(x.len());
             let (gw, gb) = rest.split_at(wt.len());
             close("∂x", gx, &dx);

@@ -193,7 +193,8 @@ impl Geometry {
         let plane = self.out_h() * self.out_w();
         let kk = self.c * self.k * self.k;
         let mut out = vec![0f32; images * co * plane];
-        out.par_chunks_mut(plane).enumerate().for_each(|(i, p)| p.fill(bias[i % co]));
+        // One bias per channel, or per (image, channel).
+        out.par_chunks_mut(plane).enumerate().for_each(|(i, p)| p.fill(bias[i % bias.len()]));
         let threads = rayon::current_num_threads();
         let weights = Mat::row_major(w, co, kk);
         let mut cols = Vec::new();
@@ -214,16 +215,16 @@ impl Geometry {
     /// holds no column matrices between the passes.
     ///
     /// The three are written into one buffer, [∂x | ∂W | ∂b], the output of [`ConvolutionGrad`].
-    fn backward(&self, dy: &[f32], x: &[f32], w: &[f32], co: usize, input_gradient: bool) -> Vec<f32> {
+    fn backward(&self, dy: &[f32], x: &[f32], w: &[f32], (co, biases): (usize, usize), input_gradient: bool) -> Vec<f32> {
         // The input gradient is a direct convolution over the co output channels.
         if let Some(s) = self.shifted(x.len() / (self.c * self.h * self.w), co).filter(|s| s.stride == 1) {
-            return s.backward(dy, x, w, co, input_gradient);
+            return s.backward(dy, x, w, (co, biases), input_gradient);
         }
         let plane = self.out_h() * self.out_w();
         let kk = self.c * self.k * self.k;
         let image = self.c * self.h * self.w;
         let threads = rayon::current_num_threads();
-        let mut packed = vec![0f32; if input_gradient { x.len() } else { 0 } + co * kk + co];
+        let mut packed = vec![0f32; if input_gradient { x.len() } else { 0 } + co * kk + biases];
         let (dx, rest) = packed.split_at_mut(if input_gradient { x.len() } else { 0 });
         let (dw, db) = rest.split_at_mut(co * kk);
         bias_gradient(dy, plane, db);
@@ -313,7 +314,7 @@ impl CustomOp3 for Convolution {
     fn bwd(&self, x: &Tensor, w: &Tensor, b: &Tensor, _y: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         // An input no gradient flows to (the network's input image) needs no ∂x.
         let input_gradient = x.track_op();
-        let packed = grad.contiguous()?.apply_op3_no_bwd(&x.contiguous()?, &w.contiguous()?, &ConvolutionGrad { g: self.g, input_gradient })?;
+        let packed = grad.contiguous()?.apply_op3_no_bwd(&x.contiguous()?, &w.contiguous()?, &ConvolutionGrad { g: self.g, input_gradient, biases: b.elem_count() })?;
         if input_gradient {
             return unpack_gradients(&packed, [x, w, b]);
         }
@@ -327,6 +328,8 @@ impl CustomOp3 for Convolution {
 struct ConvolutionGrad {
     g: Geometry,
     input_gradient: bool,
+    /// Biases: one per output channel, or one per (image, output channel).
+    biases: usize,
 }
 
 impl CustomOp3 for ConvolutionGrad {
@@ -336,7 +339,7 @@ impl CustomOp3 for ConvolutionGrad {
 
     fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout, s3: &CpuStorage, l3: &Layout) -> Result<(CpuStorage, Shape)> {
         let (dy, x, w) = (contiguous_f32(self.name(), s1, l1)?, contiguous_f32(self.name(), s2, l2)?, contiguous_f32(self.name(), s3, l3)?);
-        let packed = self.g.backward(dy, x, w, l3.dims()[0], self.input_gradient);
+        let packed = self.g.backward(dy, x, w, (l3.dims()[0], self.biases), self.input_gradient);
         let n = packed.len();
         Ok((CpuStorage::F32(packed), Shape::from(n)))
     }
@@ -393,22 +396,40 @@ impl Conv2d {
         Ok(g)
     }
 
-    /// The CPU kernel; candle records it for the backward pass only when an input tracks
-    /// gradients.
-    fn forward_cpu(&self, x: &Tensor) -> Result<Tensor> {
+    /// The CPU kernel, over the bias or, with `per_image` [B, co], over bias + per_image
+    /// (one value per image and channel); candle records it for the backward pass only when
+    /// an input tracks gradients.
+    fn forward_cpu(&self, x: &Tensor, per_image: Option<&Tensor>) -> Result<Tensor> {
         let g = self.geometry(x)?;
-        let b = match &self.bias {
-            Some(b) => b.to_dtype(DType::F32)?.contiguous()?,
+        let mut b = match &self.bias {
+            Some(b) => b.to_dtype(DType::F32)?,
             None => Tensor::zeros(self.weight.dim(0)?, DType::F32, self.weight.device())?,
         };
-        x.contiguous()?.apply_op3(&self.weight.contiguous()?, &b, Convolution { g })
+        if let Some(t) = per_image {
+            b = t.to_dtype(DType::F32)?.broadcast_add(&b)?;
+        }
+        x.contiguous()?.apply_op3(&self.weight.contiguous()?, &b.contiguous()?, Convolution { g })
+    }
+
+    /// The convolution plus `per_image` [B, co] broadcast over each image's pixels (a ResNet
+    /// block's time embedding): added inside the kernel as a per-image bias, which saves the
+    /// separate broadcast addition and, in training, its backward.
+    pub fn forward_plus(&self, x: &Tensor, per_image: &Tensor) -> Result<Tensor> {
+        let (b, co) = (x.dim(0)?, self.weight.dim(0)?);
+        if per_image.dims() != [b, co] {
+            candle_core::bail!("conv2d: per-image bias {:?} does not match {b} images × {co} channels", per_image.dims());
+        }
+        if x.device().is_cpu() && x.dtype() == DType::F32 && self.weight.dtype() == DType::F32 {
+            return self.forward_cpu(x, Some(per_image));
+        }
+        self.forward(x)?.broadcast_add(&per_image.reshape((b, co, 1, 1))?)
     }
 }
 
 impl Module for Conv2d {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         if x.device().is_cpu() && x.dtype() == DType::F32 && self.weight.dtype() == DType::F32 {
-            return self.forward_cpu(x);
+            return self.forward_cpu(x, None);
         }
         // Accelerators and other dtypes: the backend's own convolution.
         let y = x.conv2d(&self.weight, self.cfg.padding, self.cfg.stride, 1, 1)?;
@@ -547,6 +568,32 @@ mod tests {
             assert!(g.shifted(2, 5).is_some(), "pad {pad}: this layer should take the shifted kernel");
             check_against_candle((2, 16, 32, 33), 5, pad);
         }
+    }
+
+    #[test]
+    fn a_per_image_bias_matches_adding_it_after_the_convolution() {
+        let dev = Device::Cpu;
+        // im2col, the direct kernel, and Winograd's forward (128 channels over 256 tiles).
+        for (b, c, h, co) in [(2, 3, 9, 4), (2, 16, 32, 8), (1, 128, 32, 128)] {
+            let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (b, c, h, h), &dev).unwrap()).unwrap();
+            let w = Var::from_tensor(&(Tensor::randn(0f32, 1.0, (co, c, 3, 3), &dev).unwrap() / ((9 * c) as f64).sqrt()).unwrap()).unwrap();
+            let bias = Var::from_tensor(&Tensor::randn(0f32, 1.0, co, &dev).unwrap()).unwrap();
+            let t = Var::from_tensor(&Tensor::randn(0f32, 1.0, (b, co), &dev).unwrap()).unwrap();
+            let conv = Conv2d::from_weights(w.as_tensor().clone(), Some(bias.as_tensor().clone()), ConvConfig { padding: 1, stride: 1 }).unwrap();
+            let fused = conv.forward_plus(x.as_tensor(), t.as_tensor()).unwrap();
+            let composed = conv.forward(x.as_tensor()).unwrap().broadcast_add(&t.as_tensor().reshape((b, co, 1, 1)).unwrap()).unwrap();
+            assert!(max_diff(&fused, &composed) < 1e-5, "b{b} c{c}: {}", max_diff(&fused, &composed));
+            let wts = Tensor::randn(0f32, 1.0, fused.dims(), &dev).unwrap();
+            let g1 = (fused * &wts).unwrap().sum_all().unwrap().backward().unwrap();
+            let g2 = (composed * &wts).unwrap().sum_all().unwrap().backward().unwrap();
+            for (name, v) in [("x", &x), ("w", &w), ("b", &bias), ("per-image", &t)] {
+                let (a, e) = (g1.get(v.as_tensor()).unwrap(), g2.get(v.as_tensor()).unwrap());
+                assert!(max_diff(a, e) < 1e-4, "∂{name} of b{b} c{c}: {}", max_diff(a, e));
+            }
+        }
+        let conv = Conv2d::from_weights(Tensor::zeros((4, 3, 3, 3), DType::F32, &dev).unwrap(), None, ConvConfig { padding: 1, stride: 1 }).unwrap();
+        let x = Tensor::zeros((2, 3, 8, 8), DType::F32, &dev).unwrap();
+        assert!(conv.forward_plus(&x, &Tensor::zeros((2, 5), DType::F32, &dev).unwrap()).is_err(), "a bias of the wrong shape is an error");
     }
 
     #[test]

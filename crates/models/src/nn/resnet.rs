@@ -58,10 +58,10 @@ impl ResnetBlock2D {
 
     /// Applies the block; `temb` is [B, T].
     pub fn forward(&self, xs: &Tensor, temb: Option<&Tensor>) -> Result<Tensor> {
-        let h = self.conv1.forward(&self.norm1.forward_silu(xs)?)?;
+        let normed = self.norm1.forward_silu(xs)?;
         let h = match (temb, &self.time_emb_proj) {
-            (Some(t), Some(proj)) => h.broadcast_add(&proj.forward(&t.silu()?)?.unsqueeze(2)?.unsqueeze(3)?)?,
-            _ => h,
+            (Some(t), Some(proj)) => self.conv1.forward_plus(&normed, &proj.forward(&t.silu()?)?)?,
+            _ => self.conv1.forward(&normed)?,
         };
         let h = self.conv2.forward(&self.norm2.forward_silu(&h)?)?;
         let shortcut = match &self.conv_shortcut {

@@ -165,7 +165,8 @@ impl Shifted {
         packed
     }
 
-    /// `y = W ⊛ x + b` for x [B, C, H, W], W [co, C, k, k]: [B, co, out_h, out_w].
+    /// `y = W ⊛ x + b` for x [B, C, H, W], W [co, C, k, k], b [co] or [B, co]: [B, co, out_h,
+    /// out_w].
     pub fn forward(&self, x: &[f32], w: &[f32], bias: &[f32], co: usize) -> Vec<f32> {
         self.forward_with_room(x, w, bias, co, 0)
     }
@@ -201,7 +202,7 @@ impl Shifted {
             blocks.par_iter().zip(dst).for_each(|(b, out)| {
                 let image = &xp[b.image * c * plane..];
                 let vectors = b.rows.len() * ow / lanes;
-                pulp::Arch::new().dispatch(DirectConv { x: image, w: &packed, bias, offsets: &offsets, c, co, r, groups: groups(b), plane, wp, row0: b.rows.start, width: ow, vectors, out });
+                pulp::Arch::new().dispatch(DirectConv { x: image, w: &packed, bias: &bias[(b.image * co) % bias.len()..], offsets: &offsets, c, co, r, groups: groups(b), plane, wp, row0: b.rows.start, width: ow, vectors, out });
             });
             return out;
         }
@@ -215,7 +216,7 @@ impl Shifted {
                 let mut yb = vec![0f32; b.channels.len() * len];
                 let image = &xp[b.image * c * plane..];
                 let out = yb.chunks_mut(len).collect();
-                pulp::Arch::new().dispatch(DirectConv { x: image, w: &packed, bias, offsets: &offsets, c, co, r, groups: groups(b), plane, wp, row0: b.rows.start, width: wp, vectors: len / lanes, out });
+                pulp::Arch::new().dispatch(DirectConv { x: image, w: &packed, bias: &bias[(b.image * co) % bias.len()..], offsets: &offsets, c, co, r, groups: groups(b), plane, wp, row0: b.rows.start, width: wp, vectors: len / lanes, out });
                 (len, yb)
             })
             .collect();
@@ -233,7 +234,7 @@ impl Shifted {
 
     /// Gradients of [`Shifted::forward`] for the output gradient `dy`, as [∂x | ∂W | ∂b].
     /// Without `input_gradient`, [∂W | ∂b] only.
-    pub fn backward(&self, dy: &[f32], x: &[f32], w: &[f32], co: usize, input_gradient: bool) -> Vec<f32> {
+    pub fn backward(&self, dy: &[f32], x: &[f32], w: &[f32], (co, biases): (usize, usize), input_gradient: bool) -> Vec<f32> {
         let (plane, wp, c, k) = (self.plane(), self.wp(), self.c, self.k);
         let (oh, ow, kk) = (self.out_h(), self.out_w(), k * k);
         // ∂x: ∂y correlated with W flipped in space and transposed in channels, [C, co, k, k].
@@ -247,7 +248,7 @@ impl Shifted {
         }
         debug_assert_eq!(self.stride, 1, "the direct kernel differentiates stride-1 convolutions only");
         let adjoint = Shifted { images: self.images, c: co, h: oh, w: ow, k, pad: k - 1 - self.pad, stride: 1 };
-        let dx = if input_gradient { adjoint.forward_with_room(dy, &flipped, &vec![0f32; c], c, co * c * kk + co) } else { Vec::with_capacity(co * c * kk + co) };
+        let dx = if input_gradient { adjoint.forward_with_room(dy, &flipped, &vec![0f32; c], c, co * c * kk + biases) } else { Vec::with_capacity(co * c * kk + biases) };
         // ∂W = Σ over blocks of each block's Σ_q ∂y[o, q] · x_padded[c, q + offset(tap)].
         let xp = self.pad_input(x);
         let offsets: Vec<usize> = (0..kk).map(|t| self.offset(t)).collect();
@@ -276,7 +277,7 @@ impl Shifted {
             .collect();
         let mut packed = dx;
         let dx_len = packed.len();
-        packed.resize(dx_len + co * c * kk + co, 0.0);
+        packed.resize(dx_len + co * c * kk + biases, 0.0);
         let (dw, db) = packed[dx_len..].split_at_mut(co * c * kk);
         for d in &partials {
             for (a, &v) in dw.iter_mut().zip(d) {
@@ -553,7 +554,7 @@ mod tests {
                 assert!(d < 1e-6 * scale, "{name} of {images}×{c}×{h}×{w} k{k} p{pad}: {d} (largest {scale})");
             };
             close("y", &s.forward(&x, &wt, &bias, co), &y);
-            let packed = s.backward(&dy, &x, &wt, co, true);
+            let packed = s.backward(&dy, &x, &wt, (co, co), true);
             let (gx, rest) = packed.split_at(x.len());
             let (gw, gb) = rest.split_at(wt.len());
             close("∂x", gx, &dx);

@@ -165,7 +165,9 @@ pub(crate) fn conv3x3(x: &[f32], w: &[f32], bias: &[f32], (ci, h, wd): (usize, u
     let threads = rayon::current_num_threads();
     let mut out = vec![0f32; images * co * plane];
     let (mut v, mut m) = (Vec::new(), Vec::new());
-    for (xb, yb) in x.chunks_exact(ci * plane).zip(out.chunks_exact_mut(co * plane)) {
+    for (image, (xb, yb)) in x.chunks_exact(ci * plane).zip(out.chunks_exact_mut(co * plane)).enumerate() {
+        // One bias per channel, or per (image, channel).
+        let bias = &bias[(image * co) % bias.len()..];
         for ty0 in (0..th).step_by(band_rows) {
             let rows = band_rows.min(th - ty0);
             let t = rows * tw;

@@ -2,11 +2,13 @@
 //! (`diffusers/models/resnet.py`, `downsampling.py`, `upsampling.py`); field names are the
 //! checkpoint's keys.
 
-use candle_core::{Module, Result, Tensor};
+use candle_core::{CpuStorage, CustomOp1, DType, Layout, Module, Result, Shape, Tensor};
+use rayon::prelude::*;
 use candle_nn::{Linear, VarBuilder, linear};
 
 use crate::nn::norm::{GroupNorm, group_norm};
 
+use crate::nn::contiguous_f32;
 use crate::nn::conv::{Conv2d, ConvConfig, conv2d};
 
 /// `h = conv2(silu(norm2(conv1(silu(norm1(x))) + proj(silu(temb))))); out = (shortcut(x) + h) / s`.
@@ -108,7 +110,84 @@ impl Upsample2D {
     pub fn forward(&self, xs: &Tensor, size: Option<(usize, usize)>) -> Result<Tensor> {
         let (_, _, h, w) = xs.dims4()?;
         let (th, tw) = size.unwrap_or((2 * h, 2 * w));
-        let up = xs.upsample_nearest2d(th, tw)?;
+        let up = if (th, tw) == (2 * h, 2 * w) && xs.device().is_cpu() && xs.dtype() == DType::F32 { xs.contiguous()?.apply_op1(Double)? } else { xs.upsample_nearest2d(th, tw)? };
         self.conv.forward(&up)
+    }
+}
+
+/// Nearest-neighbour doubling of [B, C, H, W] on the CPU, with a backward that sums each 2 × 2
+/// block of the gradient. Written here because candle differentiates `upsample_nearest2d` as
+/// a grouped convolution with a ones kernel, which its CPU backend runs one multiply-add at
+/// a time.
+struct Double;
+
+impl CustomOp1 for Double {
+    fn name(&self) -> &'static str {
+        "upsample-nearest-2x"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let x = contiguous_f32(self.name(), s, l)?;
+        let (b, c, h, w) = l.shape().dims4()?;
+        let mut out = vec![0f32; 4 * x.len()];
+        out.par_chunks_mut(4 * h * w).zip(x.par_chunks(h * w)).for_each(|(dst, src)| {
+            for (row, pair) in src.chunks_exact(w).zip(dst.chunks_exact_mut(4 * w)) {
+                let (top, bottom) = pair.split_at_mut(2 * w);
+                for (d, &v) in top.chunks_exact_mut(2).zip(row) {
+                    d.fill(v);
+                }
+                bottom.copy_from_slice(top);
+            }
+        });
+        Ok((CpuStorage::F32(out), Shape::from((b, c, 2 * h, 2 * w))))
+    }
+
+    fn bwd(&self, _x: &Tensor, _y: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+        Ok(Some(grad.contiguous()?.apply_op1_no_bwd(&BlockSum)?))
+    }
+}
+
+/// Each 2 × 2 block of [B, C, 2H, 2W] summed: the gradient of [`Double`].
+struct BlockSum;
+
+impl CustomOp1 for BlockSum {
+    fn name(&self) -> &'static str {
+        "upsample-nearest-2x-grad"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let g = contiguous_f32(self.name(), s, l)?;
+        let (b, c, h2, w2) = l.shape().dims4()?;
+        let (h, w) = (h2 / 2, w2 / 2);
+        let mut out = vec![0f32; b * c * h * w];
+        out.par_chunks_mut(h * w).zip(g.par_chunks(h2 * w2)).for_each(|(dst, src)| {
+            for (row, pair) in dst.chunks_exact_mut(w).zip(src.chunks_exact(2 * w2)) {
+                let (top, bottom) = pair.split_at(w2);
+                for (x, d) in row.iter_mut().enumerate() {
+                    *d = top[2 * x] + top[2 * x + 1] + bottom[2 * x] + bottom[2 * x + 1];
+                }
+            }
+        });
+        Ok((CpuStorage::F32(out), Shape::from((b, c, h, w))))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::max_diff;
+    use candle_core::{Device, Var};
+
+    #[test]
+    fn doubling_and_its_gradient_match_candle_s_upsampling() {
+        let dev = Device::Cpu;
+        let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (2, 3, 5, 7), &dev).unwrap()).unwrap();
+        let ours = x.as_tensor().apply_op1(Double).unwrap();
+        let reference = x.as_tensor().upsample_nearest2d(10, 14).unwrap();
+        assert_eq!(max_diff(&ours, &reference), 0.0);
+        let wts = Tensor::randn(0f32, 1.0, (2, 3, 10, 14), &dev).unwrap();
+        let g1 = (ours * &wts).unwrap().sum_all().unwrap().backward().unwrap();
+        let g2 = (reference * &wts).unwrap().sum_all().unwrap().backward().unwrap();
+        assert!(max_diff(g1.get(x.as_tensor()).unwrap(), g2.get(x.as_tensor()).unwrap()) < 1e-6);
     }
 }

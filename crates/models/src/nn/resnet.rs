@@ -2,6 +2,7 @@
 //! (`diffusers/models/resnet.py`, `downsampling.py`, `upsampling.py`); field names are the
 //! checkpoint's keys.
 
+use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp1, DType, Layout, Module, Result, Shape, Tensor};
 use rayon::prelude::*;
 use candle_nn::{Linear, VarBuilder, linear};
@@ -60,10 +61,11 @@ impl ResnetBlock2D {
 
     /// Applies the block; `temb` is [B, T].
     pub fn forward(&self, xs: &Tensor, temb: Option<&Tensor>) -> Result<Tensor> {
-        let normed = self.norm1.forward_silu(xs)?;
-        let h = match (temb, &self.time_emb_proj) {
-            (Some(t), Some(proj)) => self.conv1.forward_plus(&normed, &proj.forward(&t.silu()?)?)?,
-            _ => self.conv1.forward(&normed)?,
+        // The normalized input dies with this statement, before the second half allocates
+        // (at the VAE's 512² that is 0.16 GB of peak).
+        let h = match (self.norm1.forward_silu(xs)?, temb, &self.time_emb_proj) {
+            (normed, Some(t), Some(proj)) => self.conv1.forward_plus(&normed, &proj.forward(&t.silu()?)?)?,
+            (normed, ..) => self.conv1.forward(&normed)?,
         };
         let h = self.conv2.forward(&self.norm2.forward_silu(&h)?)?;
         let shortcut = match &self.conv_shortcut {
@@ -110,15 +112,15 @@ impl Upsample2D {
     pub fn forward(&self, xs: &Tensor, size: Option<(usize, usize)>) -> Result<Tensor> {
         let (_, _, h, w) = xs.dims4()?;
         let (th, tw) = size.unwrap_or((2 * h, 2 * w));
-        let up = if (th, tw) == (2 * h, 2 * w) && xs.device().is_cpu() && xs.dtype() == DType::F32 { xs.contiguous()?.apply_op1(Double)? } else { xs.upsample_nearest2d(th, tw)? };
+        let up = if (th, tw) == (2 * h, 2 * w) && xs.device().is_cpu() && xs.dtype() == DType::F32 { xs.apply_op1(Double)? } else { xs.upsample_nearest2d(th, tw)? };
         self.conv.forward(&up)
     }
 }
 
-/// Nearest-neighbour doubling of [B, C, H, W] on the CPU, with a backward that sums each 2 × 2
-/// block of the gradient. Written here because candle differentiates `upsample_nearest2d` as
-/// a grouped convolution with a ones kernel, which its CPU backend runs one multiply-add at
-/// a time.
+/// Nearest-neighbour doubling of [B, C, H, W] on the CPU (candle's kernel), with a backward
+/// that sums each 2 × 2 block of the gradient: candle differentiates `upsample_nearest2d` as
+/// a grouped convolution with a ones kernel, which its CPU backend runs one multiply-add at a
+/// time.
 struct Double;
 
 impl CustomOp1 for Double {
@@ -127,19 +129,9 @@ impl CustomOp1 for Double {
     }
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
-        let x = contiguous_f32(self.name(), s, l)?;
+        // candle's own forward; only its backward is replaced.
         let (b, c, h, w) = l.shape().dims4()?;
-        let mut out = vec![0f32; 4 * x.len()];
-        out.par_chunks_mut(4 * h * w).zip(x.par_chunks(h * w)).for_each(|(dst, src)| {
-            for (row, pair) in src.chunks_exact(w).zip(dst.chunks_exact_mut(4 * w)) {
-                let (top, bottom) = pair.split_at_mut(2 * w);
-                for (d, &v) in top.chunks_exact_mut(2).zip(row) {
-                    d.fill(v);
-                }
-                bottom.copy_from_slice(top);
-            }
-        });
-        Ok((CpuStorage::F32(out), Shape::from((b, c, 2 * h, 2 * w))))
+        Ok((s.upsample_nearest2d(l, 2 * h, 2 * w)?, Shape::from((b, c, 2 * h, 2 * w))))
     }
 
     fn bwd(&self, _x: &Tensor, _y: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {

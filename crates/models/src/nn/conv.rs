@@ -4,9 +4,9 @@
 //! gemm multiplies each band straight into its place in the output, over the bias. The
 //! backward rebuilds each band's column matrix and gives ∂W = ∂y · colsᵀ, ∂x = col2im(Wᵀ · ∂y)
 //! and ∂b in the same pass, so no column matrix lives from the forward to the backward pass.
-//! Two other kernels take the layers they suit better: stride-1 layers over enough pixels,
-//! with weights that fit in cache, run as a direct register-tiled convolution over a padded
-//! copy of the batch, forward and backward (`nn/shifted.rs`), and 3×3 "same" layers of 128
+//! Two other kernels take the layers they suit better: stride-1 and stride-2 layers over
+//! enough pixels, with weights that fit in cache, run as a direct register-tiled convolution
+//! over a padded copy of the batch, forward and (stride 1) backward (`nn/shifted.rs`), and 3×3 "same" layers of 128
 //! or more channels over enough tiles run forward as Winograd F(2×2, 3×3) (`nn/winograd.rs`).
 //! Other devices and dtypes use candle's `conv2d`.
 

@@ -1,5 +1,5 @@
-//! Stride-1 convolutions computed directly over one zero-padded copy of the input, forward and
-//! backward, with no column matrix.
+//! Convolutions computed directly over one zero-padded copy of the input, with no column
+//! matrix: stride 1 forward and backward, stride 2 forward.
 //!
 //! With the input padded to rows of Wp = W + 2p and the outputs laid on that same padded
 //! grid, the tap (i, j) of every output position q reads the padded input at q + i·Wp + j: one
@@ -36,8 +36,8 @@ use rayon::prelude::*;
 
 use crate::nn::bias_gradient;
 
-/// One stride-1 convolution of `images` images [C, H, W] with a k×k kernel and padding
-/// p ≤ k − 1.
+/// One convolution of `images` images [C, H, W] with a k×k kernel, padding p ≤ k − 1 and
+/// stride 1 or 2.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) struct Shifted {
     pub images: usize,

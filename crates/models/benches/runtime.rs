@@ -19,7 +19,7 @@ use std::process::Command;
 use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor};
-use candle_nn::{Optimizer, VarBuilder, VarMap};
+use candle_nn::{VarBuilder, VarMap};
 use matany_models::config::UNetConfig;
 use matany_models::vae::{Vae, VaeConfig};
 use matany_models::{TripleHeadUNet, compact};
@@ -106,8 +106,7 @@ fn run(job: &Job) -> Measured {
             let params = varmap.all_vars().iter().map(|v| v.elem_count()).sum();
             let (x, t, ctx) = unet_inputs(&model, &cfg, job.size, job.batch, &dev);
             let target = Tensor::randn(0f32, 1.0, (job.batch, 3 * cfg.out_channels, job.size, job.size), &dev).unwrap();
-            let opts = candle_nn::ParamsAdamW { lr: 1e-4, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 0.01 };
-            let mut opt = candle_nn::AdamW::new(varmap.all_vars(), opts).unwrap();
+            let mut opt = matany_models::optim::AdamW::new(varmap.all_vars(), 1e-4, (0.9, 0.999), 1e-8, 0.01).unwrap();
             let seconds = best_of(job.reps, || {
                 let loss = (model.forward(&x, &t, &ctx).unwrap() - &target).unwrap().sqr().unwrap().mean_all().unwrap();
                 opt.backward_step(&loss).unwrap();

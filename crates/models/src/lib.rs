@@ -11,6 +11,7 @@ pub mod controlnet;
 pub mod folder;
 mod error;
 pub mod nn;
+pub mod optim;
 pub mod pool;
 pub mod scheduler;
 pub mod tokenizer;

@@ -164,16 +164,10 @@ impl AdamW {
         self.lr = lr;
         self.step += 1;
         let (b1, b2) = (self.beta1, self.beta2);
-        let c1 = 1.0 - b1.powi(self.step as i32);
-        let c2 = 1.0 - b2.powi(self.step as i32);
+        let update = matany_models::optim::AdamWStep { lr: self.lr, beta1: b1, beta2: b2, eps: self.eps, weight_decay: self.weight_decay, step: self.step, grad_scale: clip };
         for (i, (_, var)) in self.vars.iter().enumerate() {
             let Some(g) = grads.get(var.as_tensor()) else { continue };
-            let g = &(g * clip)?;
-            self.m[i] = ((&self.m[i] * b1)? + (g * (1.0 - b1))?)?;
-            self.v[i] = ((&self.v[i] * b2)? + (g.sqr()? * (1.0 - b2))?)?;
-            let update = ((&self.m[i] / c1)? / ((&self.v[i] / c2)?.sqrt()? + self.eps)?)?;
-            let decayed = (var.as_tensor() * (1.0 - self.lr * self.weight_decay))?;
-            var.set(&(decayed - (update * self.lr)?)?)?;
+            update.update(var, &mut self.m[i], &mut self.v[i], g)?;
         }
         Ok(norm)
     }

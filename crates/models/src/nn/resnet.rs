@@ -4,13 +4,12 @@
 
 use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp1, DType, Layout, Module, Result, Shape, Tensor};
-use rayon::prelude::*;
 use candle_nn::{Linear, VarBuilder, linear};
-
-use crate::nn::norm::{GroupNorm, group_norm};
+use rayon::prelude::*;
 
 use crate::nn::contiguous_f32;
 use crate::nn::conv::{Conv2d, ConvConfig, conv2d};
+use crate::nn::norm::{GroupNorm, group_norm};
 
 /// `h = conv2(silu(norm2(conv1(silu(norm1(x))) + proj(silu(temb))))); out = (shortcut(x) + h) / s`.
 #[derive(Debug, Clone)]

@@ -163,8 +163,7 @@ impl AdamW {
         }
         self.lr = lr;
         self.step += 1;
-        let (b1, b2) = (self.beta1, self.beta2);
-        let update = matany_models::optim::AdamWStep { lr: self.lr, beta1: b1, beta2: b2, eps: self.eps, weight_decay: self.weight_decay, step: self.step, grad_scale: clip };
+        let update = matany_models::optim::AdamWStep { lr: self.lr, beta1: self.beta1, beta2: self.beta2, eps: self.eps, weight_decay: self.weight_decay, step: self.step, grad_scale: clip };
         for (i, (_, var)) in self.vars.iter().enumerate() {
             let Some(g) = grads.get(var.as_tensor()) else { continue };
             update.update(var, &mut self.m[i], &mut self.v[i], g)?;

@@ -315,11 +315,7 @@ impl CustomOp3 for Convolution {
         // An input no gradient flows to (the network's input image) needs no ∂x.
         let input_gradient = x.track_op();
         let packed = grad.contiguous()?.apply_op3_no_bwd(&x.contiguous()?, &w.contiguous()?, &ConvolutionGrad { g: self.g, input_gradient, biases: b.elem_count() })?;
-        if input_gradient {
-            return unpack_gradients(&packed, [x, w, b]);
-        }
-        let n = w.elem_count();
-        Ok((None, Some(packed.narrow(0, 0, n)?.reshape(w.shape())?), Some(packed.narrow(0, n, b.elem_count())?.reshape(b.shape())?)))
+        unpack_gradients(&packed, [input_gradient.then_some(x), Some(w), Some(b)])
     }
 }
 

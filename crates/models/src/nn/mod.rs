@@ -24,10 +24,12 @@ pub(crate) fn contiguous_f32<'a>(op: &str, s: &'a CpuStorage, l: &Layout) -> Res
 }
 
 /// The gradients of a three-input op whose backward kernel returns them as one flat tensor
-/// (a custom op has one output): split in order and shaped like `inputs`.
-pub(crate) fn unpack_gradients(packed: &Tensor, inputs: [&Tensor; 3]) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+/// (a custom op has one output): split in order and shaped like `inputs`. An input given as
+/// `None` has no gradient in `packed` and gets none.
+pub(crate) fn unpack_gradients(packed: &Tensor, inputs: [Option<&Tensor>; 3]) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
     let mut start = 0;
-    let mut part = |t: &Tensor| -> Result<Option<Tensor>> {
+    let mut part = |t: Option<&Tensor>| -> Result<Option<Tensor>> {
+        let Some(t) = t else { return Ok(None) };
         let n = t.elem_count();
         let g = packed.narrow(0, start, n)?.reshape(t.shape())?;
         start += n;
@@ -36,8 +38,8 @@ pub(crate) fn unpack_gradients(packed: &Tensor, inputs: [&Tensor; 3]) -> Result<
     Ok((part(inputs[0])?, part(inputs[1])?, part(inputs[2])?))
 }
 
-/// ∂b of a convolution whose output gradient `dy` is [B, co, plane]: `db` (co values) gets
-/// each channel's sum over pixels and images added to it.
+/// ∂b of a convolution whose output gradient `dy` is [B, co, plane]: `db` gets each channel's
+/// sum over pixels added to it, over all images (co values) or per image (B·co values).
 pub(crate) fn bias_gradient(dy: &[f32], plane: usize, db: &mut [f32]) {
     let co = db.len();
     for (i, p) in dy.chunks_exact(plane).enumerate() {

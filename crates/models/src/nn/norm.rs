@@ -67,7 +67,7 @@ impl CustomOp3 for GroupNormOp {
     fn bwd(&self, x: &Tensor, gamma: &Tensor, beta: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let affine = Tensor::cat(&[gamma, beta], 0)?;
         let all = x.contiguous()?.apply_op3_no_bwd(&grad.contiguous()?, &affine, &GroupNormGrad(*self))?;
-        unpack_gradients(&all, [x, gamma, beta])
+        unpack_gradients(&all, [Some(x), Some(gamma), Some(beta)])
     }
 }
 

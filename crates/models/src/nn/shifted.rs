@@ -237,18 +237,23 @@ impl Shifted {
     pub fn backward(&self, dy: &[f32], x: &[f32], w: &[f32], (co, biases): (usize, usize), input_gradient: bool) -> Vec<f32> {
         let (plane, wp, c, k) = (self.plane(), self.wp(), self.c, self.k);
         let (oh, ow, kk) = (self.out_h(), self.out_w(), k * k);
-        // ∂x: ∂y correlated with W flipped in space and transposed in channels, [C, co, k, k].
-        let mut flipped = vec![0f32; w.len()];
-        for o in 0..co {
-            for ch in 0..c {
-                for tap in 0..kk {
-                    flipped[(ch * co + o) * kk + (kk - 1 - tap)] = w[(o * c + ch) * kk + tap];
+        debug_assert_eq!(self.stride, 1, "the direct kernel differentiates stride-1 convolutions only");
+        let room = co * c * kk + biases;
+        let dx = if input_gradient {
+            // ∂y correlated with W flipped in space and transposed in channels, [C, co, k, k].
+            let mut flipped = vec![0f32; w.len()];
+            for o in 0..co {
+                for ch in 0..c {
+                    for tap in 0..kk {
+                        flipped[(ch * co + o) * kk + (kk - 1 - tap)] = w[(o * c + ch) * kk + tap];
+                    }
                 }
             }
-        }
-        debug_assert_eq!(self.stride, 1, "the direct kernel differentiates stride-1 convolutions only");
-        let adjoint = Shifted { images: self.images, c: co, h: oh, w: ow, k, pad: k - 1 - self.pad, stride: 1 };
-        let dx = if input_gradient { adjoint.forward_with_room(dy, &flipped, &vec![0f32; c], c, co * c * kk + biases) } else { Vec::with_capacity(co * c * kk + biases) };
+            let adjoint = Shifted { images: self.images, c: co, h: oh, w: ow, k, pad: k - 1 - self.pad, stride: 1 };
+            adjoint.forward_with_room(dy, &flipped, &vec![0f32; c], c, room)
+        } else {
+            Vec::with_capacity(room)
+        };
         // ∂W = Σ over blocks of each block's Σ_q ∂y[o, q] · x_padded[c, q + offset(tap)].
         let xp = self.pad_input(x);
         let offsets: Vec<usize> = (0..kk).map(|t| self.offset(t)).collect();
@@ -277,7 +282,7 @@ impl Shifted {
             .collect();
         let mut packed = dx;
         let dx_len = packed.len();
-        packed.resize(dx_len + co * c * kk + biases, 0.0);
+        packed.resize(dx_len + room, 0.0);
         let (dw, db) = packed[dx_len..].split_at_mut(co * c * kk);
         for d in &partials {
             for (a, &v) in dw.iter_mut().zip(d) {
@@ -304,7 +309,7 @@ fn lanes() -> usize {
         type Output = usize;
         #[inline(always)]
         fn with_simd<S: pulp::Simd>(self, _: S) -> usize {
-            size_of::<S::f32s>() / size_of::<f32>()
+            lanes_of::<S>()
         }
     }
     pulp::Arch::new().dispatch(Lanes)

@@ -4,8 +4,9 @@
 use std::path::Path;
 
 use candle_core::{DType, Device, Module, Result, Tensor};
-use candle_nn::{Embedding, LayerNorm, VarBuilder, embedding, layer_norm};
+use candle_nn::{Embedding, VarBuilder, embedding};
 use crate::TripleHeadUNet;
+use crate::nn::norm::{LayerNorm, layer_norm};
 use crate::config::UNetConfig;
 use crate::scheduler::{Ddim, SchedulerConfig};
 
@@ -172,4 +173,36 @@ pub fn clay_shade(normal: [f32; 3], mask: f32, l: [f32; 3]) -> f32 {
     let shade = 0.15 + 0.75 * (n[0] * l[0] + n[1] * l[1] + n[2] * l[2]).max(0.0);
     let srgb = |c: f32| if c <= 0.003_130_8 { 12.92 * c } else { 1.055 * c.powf(1.0 / 2.4) - 0.055 };
     srgb(0.6 * shade) * mask + (1.0 - mask)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_nn::VarMap;
+
+    /// Training reaches every weight: the text encoder (upstream of its layer norm) and the
+    /// transformers' layer norms included. Under candle-nn's layer norm, which has no
+    /// backward, 24 of the estimator's variables and all of the text encoder's got none.
+    #[test]
+    fn every_variable_gets_a_gradient() {
+        let dev = Device::Cpu;
+        for role in [Role::Estimator, Role::Refiner] {
+            let varmap = VarMap::new();
+            let model = CompactModel::new(role, VarBuilder::from_varmap(&varmap, DType::F32, &dev)).unwrap();
+            let (b, s) = (2, 16);
+            let x = Tensor::randn(0f32, 1.0, (b, model.unet.sample_channels(), s, s), &dev).unwrap();
+            let t = Tensor::new(&[300f32, 700.0], &dev).unwrap();
+            let context = model.encode_prompts(&["rusty metal", "polished wood"], &dev).unwrap();
+            let v = model.unet.forward(&x, &t, &context).unwrap();
+            let grads = v.sqr().unwrap().mean_all().unwrap().backward().unwrap();
+            let data = varmap.data().lock().unwrap();
+            let mut without: Vec<&String> = data.iter().filter(|(_, var)| grads.get(var.as_tensor()).is_none()).map(|(k, _)| k).collect();
+            without.sort();
+            assert!(without.is_empty(), "{role:?}: {} of {} variables get no gradient: {without:?}", without.len(), data.len());
+            for name in ["text.words.weight", "text.norm.weight"] {
+                let g = grads.get(data[name].as_tensor()).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+                assert!(g > 0.0, "{role:?}: {name}'s gradient is zero");
+            }
+        }
+    }
 }

@@ -7,21 +7,16 @@
 //! would otherwise hold 9216² scores per head and batch.
 
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, D, DType, Layout, Module, Result, Shape, Tensor};
-use candle_nn::{LayerNorm, Linear, VarBuilder, layer_norm, linear, linear_no_bias};
+use candle_nn::{Linear, VarBuilder, linear, linear_no_bias};
 use rayon::prelude::*;
 
-use crate::nn::norm::{GroupNorm, group_norm};
-use crate::nn::{contiguous_f32, fused_attention, simd};
+use crate::nn::norm::{GroupNorm, LayerNorm, group_norm, layer_norm};
+use crate::nn::{contiguous_f32, fused_attention, rows_per_task, simd};
 
 /// Whether `t` can go through this module's CPU kernels (f32 on the CPU); anything else takes
 /// candle's own operations.
 fn on_cpu_kernels(t: &Tensor) -> bool {
     t.device().is_cpu() && t.dtype() == DType::F32
-}
-
-/// Rows handed to one rayon task: enough work (≥ 64K elements) to amortize the hand-off.
-fn rows_per_task(row_len: usize) -> usize {
-    (65_536 / row_len.max(1)).max(1)
 }
 
 /// Softmax over the last dimension in one vectorized pass per row (see [`simd`]); backward

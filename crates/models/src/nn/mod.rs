@@ -23,6 +23,11 @@ pub(crate) fn contiguous_f32<'a>(op: &str, s: &'a CpuStorage, l: &Layout) -> Res
     }
 }
 
+/// Rows handed to one rayon task: enough work (≥ 64K elements) to amortize the hand-off.
+pub(crate) fn rows_per_task(row_len: usize) -> usize {
+    (65_536 / row_len.max(1)).max(1)
+}
+
 /// The gradients of a three-input op whose backward kernel returns them as one flat tensor
 /// (a custom op has one output): split in order and shaped like `inputs`. An input given as
 /// `None` has no gradient in `packed` and gets none.

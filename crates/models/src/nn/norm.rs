@@ -1,5 +1,6 @@
-//! Group normalization, optionally fused with the SiLU that follows it in every resnet, as one
-//! CPU kernel forward and one backward.
+//! Group normalization, optionally fused with the SiLU that follows it in every resnet, and
+//! layer normalization over the last dimension, each as one CPU kernel forward and one
+//! backward.
 //!
 //! candle-nn's GroupNorm is a chain of eight tensor operations; under autograd each keeps its
 //! inputs and runs its own backward (broadcasts and reductions), which made normalization the
@@ -18,7 +19,7 @@ struct GroupNormOp {
     silu: bool,
 }
 
-use crate::nn::{contiguous_f32, simd, unpack_gradients};
+use crate::nn::{contiguous_f32, rows_per_task, simd, unpack_gradients};
 
 impl GroupNormOp {
     /// Per (batch, group): mean and 1/std.
@@ -176,6 +177,144 @@ pub fn group_norm(groups: usize, channels: usize, eps: f64, vb: VarBuilder) -> R
     GroupNorm::new(groups, channels, eps, vb)
 }
 
+/// Layer normalization of each row (the last dimension) of x, then γ x̂ + β.
+///
+/// Written here because candle-nn's fused layer norm has no backward (it is applied with
+/// `apply_op3_no_bwd`): under it, γ, β and everything upstream of the norm got no gradient
+/// from the normalized branch. Its composite fallback differentiates, as seven tensor ops.
+#[derive(Debug, Clone, Copy)]
+struct LayerNormOp {
+    eps: f32,
+}
+
+impl LayerNormOp {
+    /// Mean and 1/std of one row.
+    fn stats(&self, row: &[f32]) -> (f32, f32) {
+        let mut m = (0.0, 0.0);
+        simd::moments(row, &mut m);
+        (m.0 as f32, (1.0 / (m.1 + self.eps as f64).sqrt()) as f32)
+    }
+
+    /// The row length of `x` against γ and β, each of which must hold one value per column.
+    fn check(&self, x: &Layout, gamma: &[f32], beta: &[f32]) -> Result<usize> {
+        let n = x.dims().last().copied().unwrap_or(0);
+        if n == 0 || gamma.len() != n || beta.len() != n {
+            candle_core::bail!("layer-norm: input {:?} against {} weights and {} biases", x.dims(), gamma.len(), beta.len());
+        }
+        Ok(n)
+    }
+}
+
+impl CustomOp3 for LayerNormOp {
+    fn name(&self) -> &'static str {
+        "layer-norm"
+    }
+
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout, s3: &CpuStorage, l3: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (x, gamma, beta) = (contiguous_f32(self.name(), s1, l1)?, contiguous_f32(self.name(), s2, l2)?, contiguous_f32(self.name(), s3, l3)?);
+        let n = self.check(l1, gamma, beta)?;
+        let mut out = vec![0f32; x.len()];
+        let rows = rows_per_task(n) * n;
+        out.par_chunks_mut(rows).zip(x.par_chunks(rows)).for_each(|(dst, src)| {
+            for (y, x) in dst.chunks_mut(n).zip(src.chunks(n)) {
+                let (mean, rstd) = self.stats(x);
+                for (((y, &x), &g), &b) in y.iter_mut().zip(x).zip(gamma).zip(beta) {
+                    *y = ((x - mean) * rstd).mul_add(g, b);
+                }
+            }
+        });
+        Ok((CpuStorage::F32(out), l1.shape().clone()))
+    }
+
+    fn bwd(&self, x: &Tensor, gamma: &Tensor, beta: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let all = x.contiguous()?.apply_op3_no_bwd(&grad.contiguous()?, gamma, &LayerNormGrad(*self))?;
+        unpack_gradients(&all, [Some(x), Some(gamma), Some(beta)])
+    }
+}
+
+/// The backward of [`LayerNormOp`] on (x, ∂L/∂y, γ), as one flat tensor [∂x, ∂γ, ∂β]: per row
+/// ∂x = rstd · (ĝ − mean(ĝ) − x̂ · mean(ĝ x̂)) with ĝ = γ ⊙ ∂y; ∂γ = Σ ∂y ⊙ x̂ and ∂β = Σ ∂y
+/// over the rows, summed per task and then across tasks.
+#[derive(Debug, Clone, Copy)]
+struct LayerNormGrad(LayerNormOp);
+
+impl CustomOp3 for LayerNormGrad {
+    fn name(&self) -> &'static str {
+        "layer-norm-grad"
+    }
+
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout, s3: &CpuStorage, l3: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (x, grad, gamma) = (contiguous_f32(self.name(), s1, l1)?, contiguous_f32(self.name(), s2, l2)?, contiguous_f32(self.name(), s3, l3)?);
+        let LayerNormGrad(op) = *self;
+        let n = op.check(l1, gamma, gamma)?;
+        if grad.len() != x.len() {
+            candle_core::bail!("{}: gradient {:?} does not match the input {:?}", self.name(), l2.dims(), l1.dims());
+        }
+        let len = x.len();
+        let mut out = vec![0f32; len + 2 * n];
+        let (dx, params) = out.split_at_mut(len);
+        let rows = rows_per_task(n) * n;
+        let partials: Vec<Vec<f32>> = dx
+            .par_chunks_mut(rows)
+            .zip(x.par_chunks(rows).zip(grad.par_chunks(rows)))
+            .map(|(dx, (x, dy))| {
+                // [∂γ | ∂β] of this task's rows.
+                let mut sums = vec![0f32; 2 * n];
+                let (dgamma, dbeta) = sums.split_at_mut(n);
+                for ((dx, x), dy) in dx.chunks_mut(n).zip(x.chunks(n)).zip(dy.chunks(n)) {
+                    let (mean, rstd) = op.stats(x);
+                    let (mut sum_g, mut sum_gx) = (0f32, 0f32);
+                    for ((&x, &dy), &g) in x.iter().zip(dy).zip(gamma) {
+                        let xh = (x - mean) * rstd;
+                        sum_g += g * dy;
+                        sum_gx += g * dy * xh;
+                    }
+                    let (mean_g, mean_gx) = (sum_g / n as f32, sum_gx / n as f32);
+                    for (i, ((dx, &x), &dy)) in dx.iter_mut().zip(x).zip(dy).enumerate() {
+                        let xh = (x - mean) * rstd;
+                        *dx = rstd * (gamma[i] * dy - mean_g - xh * mean_gx);
+                        dgamma[i] += dy * xh;
+                        dbeta[i] += dy;
+                    }
+                }
+                sums
+            })
+            .collect();
+        for part in partials {
+            for (p, v) in params.iter_mut().zip(part) {
+                *p += v;
+            }
+        }
+        Ok((CpuStorage::F32(out), Shape::from(len + 2 * n)))
+    }
+}
+
+/// LayerNorm over the last dimension with affine `weight`/`bias` (candle-nn's and diffusers'
+/// keys), differentiable in all three inputs.
+#[derive(Debug, Clone)]
+pub struct LayerNorm {
+    weight: Tensor,
+    bias: Tensor,
+    eps: f64,
+}
+
+impl Module for LayerNorm {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        if x.device().is_cpu() && x.dtype() == DType::F32 {
+            return x.contiguous()?.apply_op3(&self.weight, &self.bias, LayerNormOp { eps: self.eps as f32 });
+        }
+        // Accelerators and half precision: candle-nn's composite layer norm, which differentiates.
+        candle_nn::ops::layer_norm_slow(x, &self.weight, &self.bias, self.eps as f32)
+    }
+}
+
+/// A layer norm over rows of `size` from `vb` (weight initialized to 1, bias to 0).
+pub fn layer_norm(size: usize, eps: f64, vb: VarBuilder) -> Result<LayerNorm> {
+    let weight = vb.get_with_hints(size, "weight", candle_nn::Init::Const(1.0))?;
+    let bias = vb.get_with_hints(size, "bias", candle_nn::Init::Const(0.0))?;
+    Ok(LayerNorm { weight, bias, eps })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -206,5 +345,38 @@ mod tests {
                 assert!(d < 1e-4, "gradient silu={silu}: {d}");
             }
         }
+    }
+
+    #[test]
+    fn layer_norm_matches_candle_s_composite_and_its_gradients() {
+        let dev = Device::Cpu;
+        // Rows of 5 (all tail) and 96 columns; 1,500 rows of 96 span three rayon tasks, so ∂γ
+        // and ∂β are summed across tasks.
+        for (rows, n) in [(7, 5), (1500, 96)] {
+            let x = Var::from_tensor(&(Tensor::randn(0f32, 2.0, (rows, n), &dev).unwrap() + 0.7).unwrap()).unwrap();
+            let g = Var::from_tensor(&Tensor::randn(1f32, 0.3, n, &dev).unwrap()).unwrap();
+            let b = Var::from_tensor(&Tensor::randn(0f32, 0.3, n, &dev).unwrap()).unwrap();
+            let ours = LayerNorm { weight: g.as_tensor().clone(), bias: b.as_tensor().clone(), eps: 1e-5 };
+            let y1 = ours.forward(x.as_tensor()).unwrap();
+            let y2 = candle_nn::ops::layer_norm_slow(x.as_tensor(), g.as_tensor(), b.as_tensor(), 1e-5).unwrap();
+            assert!(max_diff(&y1, &y2) < 1e-5, "forward {rows}×{n}");
+            let w = Tensor::randn(0f32, 1.0, y1.dims(), &dev).unwrap();
+            let g1 = (y1 * &w).unwrap().sum_all().unwrap().backward().unwrap();
+            let g2 = (y2 * &w).unwrap().sum_all().unwrap().backward().unwrap();
+            for (name, v) in [("x", &x), ("γ", &g), ("β", &b)] {
+                let (a, r) = (g1.get(v.as_tensor()).unwrap(), g2.get(v.as_tensor()).unwrap());
+                let scale = r.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap().max(1.0);
+                let d = max_diff(a, r);
+                assert!(d < 1e-5 * scale, "∂{name} {rows}×{n}: {d} (largest {scale})");
+            }
+        }
+    }
+
+    #[test]
+    fn layer_norm_rejects_parameters_of_the_wrong_width() {
+        let dev = Device::Cpu;
+        let x = Tensor::zeros((3, 8), DType::F32, &dev).unwrap();
+        let ours = LayerNorm { weight: Tensor::ones(7, DType::F32, &dev).unwrap(), bias: Tensor::zeros(7, DType::F32, &dev).unwrap(), eps: 1e-5 };
+        assert!(ours.forward(&x).is_err());
     }
 }

@@ -7,9 +7,10 @@
 //! would otherwise hold 9216² scores per head and batch.
 
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, D, DType, Layout, Module, Result, Shape, Tensor};
-use candle_nn::{Linear, VarBuilder, linear, linear_no_bias};
+use candle_nn::VarBuilder;
 use rayon::prelude::*;
 
+use crate::nn::linear::{Linear, linear, linear_no_bias};
 use crate::nn::norm::{GroupNorm, LayerNorm, group_norm, layer_norm};
 use crate::nn::{contiguous_f32, fused_attention, rows_per_task, simd};
 

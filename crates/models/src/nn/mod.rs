@@ -4,6 +4,7 @@ pub mod attention;
 pub mod blocks;
 pub mod conv;
 pub mod fused_attention;
+pub mod linear;
 pub mod matmul;
 pub mod norm;
 pub mod resnet;

@@ -7,15 +7,15 @@
 //! thin matrix multiplication that gemm runs at a fraction of its speed. Here each task takes
 //! a block of queries, computes its scores against all keys into a buffer that stays in L2,
 //! applies the softmax there and multiplies by v, so the scores never reach main memory.
-//! Backward recomputes the probabilities per query chunk (as flash attention does) with candle
-//! ops, so training memory stays bounded too.
+//! Backward recomputes the probabilities per query block (as flash attention does) in one
+//! kernel too, so training memory stays bounded and the scores stay in cache.
 
-use candle_core::{CpuStorage, CustomOp3, D, Layout, Result, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
-use crate::nn::attention::softmax_last_dim;
-use crate::nn::contiguous_f32;
+use crate::nn::matmul::{Mat, MatMut, matmul_into};
 use crate::nn::simd::{self, kernel};
+use crate::nn::{contiguous_f32, unpack_gradients};
 
 /// Queries per task: the block's scores (`block × keys` f32) fit in about 1 MiB of L2.
 fn query_block(keys: usize) -> usize {
@@ -190,38 +190,77 @@ impl CustomOp3 for Attention {
     }
 
     fn bwd(&self, q: &Tensor, kt: &Tensor, v: &Tensor, _out: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let l = q.dim(1)?;
-        let k = kt.transpose(1, 2)?.contiguous()?;
-        let vt = v.transpose(1, 2)?.contiguous()?;
-        let mut dq = Vec::new();
-        let mut dk: Option<Tensor> = None;
-        let mut dv: Option<Tensor> = None;
-        let mut start = 0;
-        while start < l {
-            let c = self.backward_chunk.min(l - start);
-            let (qc, gc) = (q.narrow(1, start, c)?.contiguous()?, grad.narrow(1, start, c)?.contiguous()?);
-            let p = softmax_last_dim(&(qc.matmul(kt)? * self.scale as f64)?)?;
-            let dv_c = p.transpose(1, 2)?.matmul(&gc)?;
-            let dp = gc.matmul(&vt)?;
-            let ds = (&p * dp.broadcast_sub(&(&dp * &p)?.sum_keepdim(D::Minus1)?)?)?;
-            let ds = (ds * self.scale as f64)?;
-            dq.push(ds.matmul(&k)?);
-            let dk_c = ds.transpose(1, 2)?.matmul(&qc)?;
-            dk = Some(match dk {
-                Some(a) => (a + dk_c)?,
-                None => dk_c,
-            });
-            dv = Some(match dv {
-                Some(a) => (a + dv_c)?,
-                None => dv_c,
-            });
-            start += c;
+        // A custom op takes at most three inputs: q and ∂out travel as one [N, 2L, D] tensor.
+        let qg = Tensor::cat(&[&q.contiguous()?, &grad.contiguous()?], 1)?;
+        let packed = qg.apply_op3_no_bwd(&kt.contiguous()?, &v.contiguous()?, &AttentionGrad { scale: self.scale, chunk: self.backward_chunk })?;
+        unpack_gradients(&packed, [Some(q), Some(kt), Some(v)])
+    }
+}
+
+/// The backward of [`Attention`] on ([q; ∂out], kᵀ, v), as one flat tensor [∂q | ∂kᵀ | ∂v].
+/// One task per head walks its queries in blocks: it recomputes the block's probabilities P
+/// into a buffer that stays in cache, then ∂P = ∂out · vᵀ, ∂S = P ⊙ (∂P − rowsum(∂P ⊙ P)) · s,
+/// ∂q = ∂S · k, and accumulates ∂kᵀ += qᵀ · ∂S and ∂v += Pᵀ · ∂out over the blocks. Through
+/// candle's ops these were a dozen passes over every head's full score matrix.
+struct AttentionGrad {
+    scale: f32,
+    /// Most query rows per block.
+    chunk: usize,
+}
+
+impl CustomOp3 for AttentionGrad {
+    fn name(&self) -> &'static str {
+        "fused-attention-grad"
+    }
+
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout, s3: &CpuStorage, l3: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (qg, kt, v) = (contiguous_f32(self.name(), s1, l1)?, contiguous_f32(self.name(), s2, l2)?, contiguous_f32(self.name(), s3, l3)?);
+        let (n, l2x, dim) = l1.shape().dims3()?;
+        let (n2, dim2, keys) = l2.shape().dims3()?;
+        let (n3, keys3, dim3) = l3.shape().dims3()?;
+        if n2 != n || n3 != n || dim2 != dim || dim3 != dim || keys3 != keys || keys == 0 || dim == 0 || l2x % 2 != 0 {
+            candle_core::bail!("{}: [q; ∂out] {:?}, kᵀ {:?}, v {:?} do not fit", self.name(), l1.dims(), l2.dims(), l3.dims());
         }
-        let dkt = match dk {
-            Some(dk) => Some(dk.transpose(1, 2)?.contiguous()?),
-            None => None,
-        };
-        Ok((Some(Tensor::cat(&dq, 1)?), dkt, dv))
+        let l = l2x / 2;
+        let block = query_block(keys).min(self.chunk).max(1);
+        let (q_len, k_len) = (n * l * dim, n * dim * keys);
+        let mut out = vec![0f32; q_len + 2 * k_len];
+        let (dq, rest) = out.split_at_mut(q_len);
+        let (dkt, dv) = rest.split_at_mut(k_len);
+        let heads = dq.par_chunks_mut(l * dim).zip(dkt.par_chunks_mut(dim * keys)).zip(dv.par_chunks_mut(keys * dim)).enumerate();
+        heads.for_each_init(
+            || (Vec::new(), Vec::new()),
+            |(p, dp): &mut (Vec<f32>, Vec<f32>), (h, ((dq, dkt), dv))| {
+                let (q, g) = qg[h * 2 * l * dim..(h + 1) * 2 * l * dim].split_at(l * dim);
+                let (kt, v) = (&kt[h * dim * keys..(h + 1) * dim * keys], &v[h * keys * dim..(h + 1) * keys * dim]);
+                for r0 in (0..l).step_by(block) {
+                    let rows = block.min(l - r0);
+                    let span = r0 * dim..(r0 + rows) * dim;
+                    p.resize(rows * keys, 0.0);
+                    dp.resize(rows * keys, 0.0);
+                    block_scores(&q[span.clone()], kt, p, dim, keys, self.scale);
+                    simd::softmax_in_place(p, keys);
+                    // ∂P = ∂out · vᵀ.
+                    let vt = Mat { data: v, rows: dim, cols: keys, row_stride: 1, col_stride: dim };
+                    matmul_into(MatMut { data: dp, rows, cols: keys, row_stride: keys, col_stride: 1 }, Mat::row_major(&g[span.clone()], rows, dim), vt, false, 1);
+                    // ∂S, over ∂P.
+                    for (dpr, pr) in dp.chunks_mut(keys).zip(p.chunks(keys)) {
+                        let dot: f32 = dpr.iter().zip(pr).map(|(a, b)| a * b).sum();
+                        for (d, &pv) in dpr.iter_mut().zip(pr) {
+                            *d = pv * (*d - dot) * self.scale;
+                        }
+                    }
+                    let k = Mat { data: kt, rows: keys, cols: dim, row_stride: 1, col_stride: keys };
+                    matmul_into(MatMut { data: &mut dq[span.clone()], rows, cols: dim, row_stride: dim, col_stride: 1 }, Mat::row_major(dp, rows, keys), k, false, 1);
+                    let qt = Mat { data: &q[span.clone()], rows: dim, cols: rows, row_stride: 1, col_stride: dim };
+                    matmul_into(MatMut { data: dkt, rows: dim, cols: keys, row_stride: keys, col_stride: 1 }, qt, Mat::row_major(dp, rows, keys), true, 1);
+                    let pt = Mat { data: p, rows: keys, cols: rows, row_stride: 1, col_stride: keys };
+                    matmul_into(MatMut { data: dv, rows: keys, cols: dim, row_stride: dim, col_stride: 1 }, pt, Mat::row_major(&g[span], rows, dim), true, 1);
+                }
+            },
+        );
+        let len = out.len();
+        Ok((CpuStorage::F32(out), Shape::from(len)))
     }
 }
 
@@ -239,7 +278,7 @@ pub fn attention(q: &Tensor, k: &Tensor, v: &Tensor, scale: f64, max_score_eleme
 mod tests {
     use super::*;
     use crate::nn::max_diff;
-    use candle_core::{DType, Device, Var};
+    use candle_core::{D, DType, Device, Var};
 
     fn reference(q: &Tensor, k: &Tensor, v: &Tensor, scale: f64) -> Tensor {
         let s = (q.matmul(&k.t().unwrap()).unwrap() * scale).unwrap();
@@ -267,20 +306,28 @@ mod tests {
     #[test]
     fn gradients_match_candle_s_autograd_in_chunks() {
         let dev = Device::Cpu;
+        // Query rows per block of 7 (uneven blocks), of the L2-sized default (one block of 130
+        // and the text's 77 keys, off the 64-key tile) and of 5; heads 16, 24 and 64 wide.
+        for (n, l, keys, dim, rows) in [(2, 45, 70, 16, 7), (3, 130, 77, 24, 1 << 20), (1, 70, 33, 64, 5)] {
+            let q = Var::from_tensor(&Tensor::randn(0f32, 1.0, (n, l, dim), &dev).unwrap()).unwrap();
+            let k = Var::from_tensor(&Tensor::randn(0f32, 1.0, (n, keys, dim), &dev).unwrap()).unwrap();
+            let v = Var::from_tensor(&Tensor::randn(0f32, 1.0, (n, keys, dim), &dev).unwrap()).unwrap();
+            let w = Tensor::randn(0f32, 1.0, (n, l, dim), &dev).unwrap();
+            let got = attention(&q, &k, &v, 0.25, rows * n * keys).unwrap();
+            let want = reference(&q, &k, &v, 0.25);
+            let g1 = (got * &w).unwrap().sum_all().unwrap().backward().unwrap();
+            let g2 = (want * &w).unwrap().sum_all().unwrap().backward().unwrap();
+            for (name, var) in [("q", &q), ("k", &k), ("v", &v)] {
+                let d = max_diff(g1.get(var).unwrap(), g2.get(var).unwrap());
+                assert!(d < 1e-4, "d{name} ({n}, {l}, {keys}, {dim}) in blocks of {rows}: {d}");
+            }
+        }
         let (n, l, keys, dim) = (2, 45, 70, 16);
         let q = Var::from_tensor(&Tensor::randn(0f32, 1.0, (n, l, dim), &dev).unwrap()).unwrap();
         let k = Var::from_tensor(&Tensor::randn(0f32, 1.0, (n, keys, dim), &dev).unwrap()).unwrap();
         let v = Var::from_tensor(&Tensor::randn(0f32, 1.0, (n, keys, dim), &dev).unwrap()).unwrap();
         let w = Tensor::randn(0f32, 1.0, (n, l, dim), &dev).unwrap();
-        // A score budget of 7 query rows per chunk: the backward runs in uneven chunks.
-        let got = attention(&q, &k, &v, 0.25, 7 * n * keys).unwrap();
-        let want = reference(&q, &k, &v, 0.25);
-        let g1 = (got * &w).unwrap().sum_all().unwrap().backward().unwrap();
-        let g2 = (want * &w).unwrap().sum_all().unwrap().backward().unwrap();
-        for (name, var) in [("q", &q), ("k", &k), ("v", &v)] {
-            let d = max_diff(g1.get(var).unwrap(), g2.get(var).unwrap());
-            assert!(d < 1e-4, "d{name}: {d}");
-        }
+        let g1 = (attention(&q, &k, &v, 0.25, 7 * n * keys).unwrap() * &w).unwrap().sum_all().unwrap().backward().unwrap();
         // And one finite difference per input, in f64 on the reference.
         let loss = |q: &Tensor, k: &Tensor, v: &Tensor| -> f64 {
             (attention(q, k, v, 0.25, 1 << 20).unwrap() * &w).unwrap().sum_all().unwrap().to_dtype(DType::F64).unwrap().to_scalar::<f64>().unwrap()

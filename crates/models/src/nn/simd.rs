@@ -104,6 +104,18 @@ kernel! {
 }
 
 kernel! {
+    /// Softmax of each row of `n` values of `x`, in place.
+    pub fn softmax_in_place<'a>(x: &'a mut [f32], n: usize) {
+        for row in x.chunks_mut(n) {
+            let inv = 1.0 / exp_shifted(row);
+            for v in row.iter_mut() {
+                *v *= inv;
+            }
+        }
+    }
+}
+
+kernel! {
     /// GEGLU's gate per row: `dst = h ⊙ gelu(g)` where each row of `src` is `[h, g]`, `n` wide each.
     pub fn geglu_rows<'a>(src: &'a [f32], dst: &'a mut [f32], n: usize) {
         for (d, hg) in dst.chunks_mut(n).zip(src.chunks(2 * n)) {

@@ -8,15 +8,20 @@
 //! the output, and the backward is the closed form
 //! dx = rstd · (ĝ − mean(ĝ) − x̂ · mean(ĝ x̂)) with ĝ = γ · ∂L/∂z per group.
 
+use std::sync::{Arc, OnceLock};
+
 use candle_core::{CpuStorage, CustomOp3, DType, Layout, Module, Result, Shape, Tensor};
 use candle_nn::VarBuilder;
 use rayon::prelude::*;
 
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 struct GroupNormOp {
     groups: usize,
     eps: f32,
     silu: bool,
+    /// The forward pass's statistics, kept for the backward: the graph holds this op between
+    /// the two, and recomputing them is two more passes over the input.
+    kept: Arc<OnceLock<Vec<(f32, f32)>>>,
 }
 
 use crate::nn::{contiguous_f32, rows_per_task, simd, unpack_gradients};
@@ -49,6 +54,7 @@ impl CustomOp3 for GroupNormOp {
         let cg = c / self.groups;
         let stats = self.stats(x, b, c, hw);
         let mut out = vec![0f32; x.len()];
+        let stats = self.kept.get_or_init(|| stats);
         out.par_chunks_mut(hw).enumerate().for_each(|(bc, dst)| {
             let ch = bc % c;
             let (mean, rstd) = stats[(bc / c) * self.groups + ch / cg];
@@ -67,7 +73,7 @@ impl CustomOp3 for GroupNormOp {
 
     fn bwd(&self, x: &Tensor, gamma: &Tensor, beta: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let affine = Tensor::cat(&[gamma, beta], 0)?;
-        let all = x.contiguous()?.apply_op3_no_bwd(&grad.contiguous()?, &affine, &GroupNormGrad(*self))?;
+        let all = x.contiguous()?.apply_op3_no_bwd(&grad.contiguous()?, &affine, &GroupNormGrad(self.clone()))?;
         unpack_gradients(&all, [Some(x), Some(gamma), Some(beta)])
     }
 }
@@ -76,7 +82,7 @@ impl CustomOp3 for GroupNormOp {
 /// [∂L/∂x, ∂L/∂γ, ∂L/∂β]: two passes per group straight over candle's storage, with the
 /// group's means of ĝ and ĝx̂ taken from the per-channel sums (mean ĝ = Σ_c γ_c Σ ∂L/∂z, and
 /// likewise for ĝx̂), so nothing but the result is allocated.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 struct GroupNormGrad(GroupNormOp);
 
 impl CustomOp3 for GroupNormGrad {
@@ -89,13 +95,20 @@ impl CustomOp3 for GroupNormGrad {
         let dims = l1.dims();
         let (b, c) = (dims[0], dims[1]);
         let hw: usize = dims[2..].iter().product();
-        let GroupNormGrad(op) = *self;
+        let GroupNormGrad(op) = self;
         let cg = c / op.groups;
         if grad.len() != x.len() || affine.len() != 2 * c {
             candle_core::bail!("{}: gradient or affine parameters do not match the input", self.name());
         }
         let (gamma, beta) = affine.split_at(c);
-        let stats = op.stats(x, b, c, hw);
+        let recomputed;
+        let stats = match op.kept.get() {
+            Some(kept) if kept.len() == b * op.groups => kept,
+            _ => {
+                recomputed = op.stats(x, b, c, hw);
+                &recomputed
+            }
+        };
         let n = x.len();
         let mut out = vec![0f32; n + 2 * c];
         let (dx, params) = out.split_at_mut(n);
@@ -108,11 +121,11 @@ impl CustomOp3 for GroupNormGrad {
                 let src = (&x[span.clone()], &grad[span]);
                 let aff = (&gamma[g0..g0 + cg], &beta[g0..g0 + cg]);
                 let mut chan = vec![(0f32, 0f32); cg];
-                simd::group_norm_grad_sums(src, aff, stats[bg], op.silu, &mut chan);
+                simd::group_norm_grad_sums(src, aff, stats[bg], op.silu, &mut chan, dx);
                 let count = (cg * hw) as f64;
                 let mean_g = chan.iter().zip(aff.0).map(|(&(_, db), &g)| (db * g) as f64).sum::<f64>() / count;
                 let mean_gx = chan.iter().zip(aff.0).map(|(&(dg, _), &g)| (dg * g) as f64).sum::<f64>() / count;
-                simd::group_norm_grad_input(src, aff, stats[bg], (mean_g as f32, mean_gx as f32), op.silu, dx);
+                simd::group_norm_grad_input(src.0, aff.0, stats[bg], (mean_g as f32, mean_gx as f32), dx);
                 chan
             })
             .collect();
@@ -151,7 +164,7 @@ impl GroupNorm {
 
     fn apply(&self, x: &Tensor, silu: bool) -> Result<Tensor> {
         if x.device().is_cpu() && x.dtype() == DType::F32 {
-            return x.contiguous()?.apply_op3(&self.weight, &self.bias, GroupNormOp { groups: self.groups, eps: self.eps as f32, silu });
+            return x.contiguous()?.apply_op3(&self.weight, &self.bias, GroupNormOp { groups: self.groups, eps: self.eps as f32, silu, kept: Arc::default() });
         }
         // Accelerators and half precision: candle's composite group norm.
         let c = x.dim(1)?;

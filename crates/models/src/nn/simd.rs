@@ -183,31 +183,35 @@ fn through_silu(g: f32, xh: f32, gamma: f32, beta: f32, silu: bool) -> f32 {
 kernel! {
     /// GroupNorm backward, first pass over one group of `gamma.len()` channels: per channel,
     /// Σ ∂L/∂z·x̂ and Σ ∂L/∂z (`chan`: the contributions to ∂L/∂γ and ∂L/∂β), where ∂L/∂z is
-    /// the output gradient `grad`, taken back through the SiLU when `silu`.
+    /// the output gradient `grad`, taken back through the SiLU when `silu`. ∂L/∂z itself is
+    /// left in `gz` for the second pass, which then needs no second sigmoid per element.
     pub fn group_norm_grad_sums<'a>(
         src: (&'a [f32], &'a [f32]),
         affine: (&'a [f32], &'a [f32]),
         stats: (f32, f32),
         silu: bool,
         chan: &'a mut [(f32, f32)],
+        gz: &'a mut [f32],
     ) {
         let ((x, grad), (gamma, beta), (mean, rstd)) = (src, affine, stats);
         let hw = x.len() / gamma.len().max(1);
         for (j, ch) in chan.iter_mut().enumerate() {
             let span = j * hw..(j + 1) * hw;
             let (mut dg, mut db) = ([0f32; LANES], [0f32; LANES]);
-            let (xs, gs) = (&x[span.clone()], &grad[span]);
-            let (xc, gc) = (xs.chunks_exact(LANES), gs.chunks_exact(LANES));
+            let (xs, gs, zs) = (&x[span.clone()], &grad[span.clone()], &mut gz[span]);
+            let full = hw / LANES * LANES;
             let mut tail = (0f32, 0f32);
-            for (&xv, &gv) in xc.remainder().iter().zip(gc.remainder()) {
+            for ((&xv, &gv), z) in xs[full..].iter().zip(&gs[full..]).zip(&mut zs[full..]) {
                 let xh = (xv - mean) * rstd;
                 let g = through_silu(gv, xh, gamma[j], beta[j], silu);
+                *z = g;
                 tail = (g.mul_add(xh, tail.0), tail.1 + g);
             }
-            for (xb, gb) in xc.zip(gc) {
+            for ((xb, gb), zb) in xs[..full].chunks_exact(LANES).zip(gs[..full].chunks_exact(LANES)).zip(zs[..full].chunks_exact_mut(LANES)) {
                 for l in 0..LANES {
                     let xh = (xb[l] - mean) * rstd;
                     let g = through_silu(gb[l], xh, gamma[j], beta[j], silu);
+                    zb[l] = g;
                     dg[l] = g.mul_add(xh, dg[l]);
                     db[l] += g;
                 }
@@ -219,23 +223,22 @@ kernel! {
 
 kernel! {
     /// GroupNorm backward, second pass: ∂L/∂x = rstd·(ĝ − mean ĝ − x̂·mean(ĝ x̂)) with
-    /// ĝ = γ·∂L/∂z, given the group's two means (`means`).
+    /// ĝ = γ·∂L/∂z, given the group's two means (`means`) and ∂L/∂z in `dx`, which it
+    /// overwrites.
     pub fn group_norm_grad_input<'a>(
-        src: (&'a [f32], &'a [f32]),
-        affine: (&'a [f32], &'a [f32]),
+        x: &'a [f32],
+        gamma: &'a [f32],
         stats: (f32, f32),
         means: (f32, f32),
-        silu: bool,
         dx: &'a mut [f32],
     ) {
-        let ((x, grad), (gamma, beta), (mean, rstd), (mean_g, mean_gx)) = (src, affine, stats, means);
+        let ((mean, rstd), (mean_g, mean_gx)) = (stats, means);
         let hw = x.len() / gamma.len().max(1);
         for j in 0..gamma.len() {
             let span = j * hw..(j + 1) * hw;
-            for ((&xv, &gv), d) in x[span.clone()].iter().zip(&grad[span.clone()]).zip(&mut dx[span]) {
+            for (&xv, d) in x[span.clone()].iter().zip(&mut dx[span]) {
                 let xh = (xv - mean) * rstd;
-                let gz = through_silu(gv, xh, gamma[j], beta[j], silu) * gamma[j];
-                *d = rstd * xh.mul_add(-mean_gx, gz - mean_g);
+                *d = rstd * xh.mul_add(-mean_gx, *d * gamma[j] - mean_g);
             }
         }
     }

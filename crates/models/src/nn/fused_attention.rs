@@ -22,50 +22,67 @@ fn query_block(keys: usize) -> usize {
     ((1usize << 18) / keys.max(1)).clamp(4, 64) / 4 * 4
 }
 
-/// Register tile of scores: 4 queries × 64 keys (16 AVX-512 accumulators), so every loaded
-/// vector feeds four FMAs.
-const TILE_KEYS: usize = 64;
-const TILE_QUERIES: usize = 4;
+/// f32 lanes of `S`'s vectors.
+fn lanes<S: pulp::Simd>() -> usize {
+    size_of::<S::f32s>() / size_of::<f32>()
+}
 
-kernel! {
-    /// `scores[i][j] = s · Σ_d q[i][d] · kt[d][j]` for the queries in `q` (row-major, `dim`
-    /// wide) against `keys` keys (`kt` is [dim, keys]).
-    pub fn block_scores<'a>(q: &'a [f32], kt: &'a [f32], scores: &'a mut [f32], dim: usize, keys: usize, scale: f32) {
-        let rows = q.len() / dim;
-        let full = keys / TILE_KEYS * TILE_KEYS;
+/// Query rows per register tile: 8 with AVX-512's 32 registers (8 × 3 accumulators), 4 with
+/// AVX2's 16.
+fn tile_rows<S: pulp::Simd>() -> usize {
+    if lanes::<S>() >= 16 { 8 } else { 4 }
+}
+
+/// `scores[i][j] = s · Σ_d q[i][d] · kt[d][j]` for the queries in `q` (row-major, `dim`
+/// wide) against `keys` keys (`kt` is [dim, keys]).
+pub fn block_scores(q: &[f32], kt: &[f32], scores: &mut [f32], dim: usize, keys: usize, scale: f32) {
+    pulp::Arch::new().dispatch(Scores { q, kt, scores, dim, keys, scale })
+}
+
+/// [`block_scores`] in register tiles of R queries × 3 vectors of keys: each step broadcasts
+/// R query values and loads 3 vectors of kᵀ for 3·R fused multiply-adds (24 per 11 loads
+/// with AVX-512; a tile of 4 × 64 keys made 16 per 8).
+struct Scores<'a> {
+    q: &'a [f32],
+    kt: &'a [f32],
+    scores: &'a mut [f32],
+    dim: usize,
+    keys: usize,
+    scale: f32,
+}
+
+impl pulp::WithSimd for Scores<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, simd: S) {
+        if tile_rows::<S>() == 8 { self.run::<S, 8>(simd) } else { self.run::<S, 4>(simd) }
+    }
+}
+
+impl Scores<'_> {
+    #[inline(always)]
+    fn run<S: pulp::Simd, const R: usize>(mut self, simd: S) {
+        let lanes = lanes::<S>();
+        let rows = self.q.len() / self.dim.max(1);
+        let (wide, vectors) = (self.keys / (3 * lanes) * 3 * lanes, self.keys / lanes * lanes);
         let mut i0 = 0;
         while i0 < rows {
-            let nr = TILE_QUERIES.min(rows - i0);
-            let mut start = 0;
-            if nr == TILE_QUERIES {
-                let qs: [&[f32]; TILE_QUERIES] = std::array::from_fn(|r| &q[(i0 + r) * dim..(i0 + r + 1) * dim]);
-                for j0 in (0..full).step_by(TILE_KEYS) {
-                    let mut acc = [[0f32; TILE_KEYS]; TILE_QUERIES];
-                    for d in 0..dim {
-                        let kr = &kt[d * keys + j0..d * keys + j0 + TILE_KEYS];
-                        for r in 0..TILE_QUERIES {
-                            let qv = qs[r][d];
-                            for c in 0..TILE_KEYS {
-                                acc[r][c] = qv.mul_add(kr[c], acc[r][c]);
-                            }
-                        }
-                    }
-                    for r in 0..TILE_QUERIES {
-                        let dst = &mut scores[(i0 + r) * keys + j0..(i0 + r) * keys + j0 + TILE_KEYS];
-                        for c in 0..TILE_KEYS {
-                            dst[c] = acc[r][c] * scale;
-                        }
-                    }
+            let nr = R.min(rows - i0);
+            for i in (i0..i0 + nr).step_by(if nr == R { R } else { 1 }) {
+                for j0 in (0..wide).step_by(3 * lanes) {
+                    if nr == R { self.tile::<S, R, 3>(simd, i, j0) } else { self.tile::<S, 1, 3>(simd, i, j0) }
                 }
-                start = full;
+                for j0 in (wide..vectors).step_by(lanes) {
+                    if nr == R { self.tile::<S, R, 1>(simd, i, j0) } else { self.tile::<S, 1, 1>(simd, i, j0) }
+                }
             }
-            // Rows left over from the tiles, and the last keys of every row: a row at a time.
-            for i in i0..i0 + nr {
-                let dst = &mut scores[i * keys + start..(i + 1) * keys];
+            // The last keys, fewer than a vector: a row at a time, along the keys.
+            for i in (i0..i0 + nr).filter(|_| vectors < self.keys) {
+                let dst = &mut self.scores[i * self.keys + vectors..(i + 1) * self.keys];
                 dst.fill(0.0);
-                for d in 0..dim {
-                    let qv = q[i * dim + d] * scale;
-                    for (o, &k) in dst.iter_mut().zip(&kt[d * keys + start..(d + 1) * keys]) {
+                for (d, &qv) in self.q[i * self.dim..(i + 1) * self.dim].iter().enumerate() {
+                    let qv = qv * self.scale;
+                    for (o, &k) in dst.iter_mut().zip(&self.kt[d * self.keys + vectors..(d + 1) * self.keys]) {
                         *o = qv.mul_add(k, *o);
                     }
                 }
@@ -73,6 +90,114 @@ kernel! {
             i0 += nr;
         }
     }
+
+    /// Scores of queries i0.. (R of them) against keys j0.. (V vectors).
+    #[inline(always)]
+    fn tile<S: pulp::Simd, const R: usize, const V: usize>(&mut self, simd: S, i0: usize, j0: usize) {
+        let lanes = lanes::<S>();
+        let (dim, keys) = (self.dim, self.keys);
+        let qs: [&[f32]; R] = std::array::from_fn(|r| &self.q[(i0 + r) * dim..(i0 + r + 1) * dim]);
+        let mut acc = [[simd.splat_f32s(0.0); V]; R];
+        for d in 0..dim {
+            let kr = &self.kt[d * keys + j0..d * keys + j0 + V * lanes];
+            let kv: [S::f32s; V] = std::array::from_fn(|v| pulp::bytemuck::pod_read_unaligned(pulp::bytemuck::cast_slice(&kr[v * lanes..(v + 1) * lanes])));
+            for (a, qr) in acc.iter_mut().zip(&qs) {
+                let qv = simd.splat_f32s(qr[d]);
+                for (av, &k) in a.iter_mut().zip(&kv) {
+                    *av = simd.mul_add_f32s(qv, k, *av);
+                }
+            }
+        }
+        let s = simd.splat_f32s(self.scale);
+        for (r, a) in acc.iter().enumerate() {
+            let dst = &mut self.scores[(i0 + r) * keys + j0..(i0 + r) * keys + j0 + V * lanes];
+            for (v, &av) in a.iter().enumerate() {
+                dst[v * lanes..(v + 1) * lanes].copy_from_slice(pulp::bytemuck::cast_slice(std::slice::from_ref(&simd.mul_f32s(av, s))));
+            }
+        }
+    }
+}
+
+/// `out[i] = inv[i] · Σ_j p[i][j] · v[j]` for heads whose width is a whole number of 4-vector
+/// blocks (SD's 64 with AVX-512 or AVX2), in register tiles of R rows × 4 vectors: each key
+/// broadcasts R probabilities and loads 4 vectors of v for 4·R fused multiply-adds (24 per
+/// 10 loads with AVX-512; the 4 × 32 tiles made 8 per 6).
+struct WeightedValues<'a> {
+    p: &'a [f32],
+    v: &'a [f32],
+    out: &'a mut [f32],
+    inv: &'a [f32],
+    dim: usize,
+    keys: usize,
+}
+
+impl pulp::WithSimd for WeightedValues<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, simd: S) {
+        if tile_rows::<S>() == 8 { self.run::<S, 6>(simd) } else { self.run::<S, 3>(simd) }
+    }
+}
+
+impl WeightedValues<'_> {
+    #[inline(always)]
+    fn run<S: pulp::Simd, const R: usize>(mut self, simd: S) {
+        let block = 4 * lanes::<S>();
+        let rows = self.p.len() / self.keys.max(1);
+        let mut i0 = 0;
+        while i0 < rows {
+            let nr = R.min(rows - i0);
+            for c0 in (0..self.dim).step_by(block) {
+                if nr == R {
+                    self.tile::<S, R>(simd, i0, c0);
+                } else {
+                    for i in i0..i0 + nr {
+                        self.tile::<S, 1>(simd, i, c0);
+                    }
+                }
+            }
+            i0 += nr;
+        }
+    }
+
+    #[inline(always)]
+    fn tile<S: pulp::Simd, const R: usize>(&mut self, simd: S, i0: usize, c0: usize) {
+        let lanes = lanes::<S>();
+        let (dim, keys) = (self.dim, self.keys);
+        let ps: [&[f32]; R] = std::array::from_fn(|r| &self.p[(i0 + r) * keys..(i0 + r + 1) * keys]);
+        let mut acc = [[simd.splat_f32s(0.0); 4]; R];
+        for j in 0..keys {
+            let vr = &self.v[j * dim + c0..j * dim + c0 + 4 * lanes];
+            let vv: [S::f32s; 4] = std::array::from_fn(|v| pulp::bytemuck::pod_read_unaligned(pulp::bytemuck::cast_slice(&vr[v * lanes..(v + 1) * lanes])));
+            for (a, pr) in acc.iter_mut().zip(&ps) {
+                let pv = simd.splat_f32s(pr[j]);
+                for (av, &x) in a.iter_mut().zip(&vv) {
+                    *av = simd.mul_add_f32s(pv, x, *av);
+                }
+            }
+        }
+        for (r, a) in acc.iter().enumerate() {
+            let s = simd.splat_f32s(self.inv[i0 + r]);
+            let dst = &mut self.out[(i0 + r) * dim + c0..(i0 + r) * dim + c0 + 4 * lanes];
+            for (v, &av) in a.iter().enumerate() {
+                dst[v * lanes..(v + 1) * lanes].copy_from_slice(pulp::bytemuck::cast_slice(std::slice::from_ref(&simd.mul_f32s(av, s))));
+            }
+        }
+    }
+}
+
+/// Whether [`WeightedValues`] takes heads `dim` wide on this CPU.
+fn four_vector_heads(dim: usize) -> bool {
+    struct Block;
+    impl pulp::WithSimd for Block {
+        type Output = usize;
+        #[inline(always)]
+        fn with_simd<S: pulp::Simd>(self, _: S) -> usize {
+            4 * lanes::<S>()
+        }
+    }
+    let block = pulp::Arch::new().dispatch(Block);
+    dim % block == 0 && block >= 32
 }
 
 kernel! {
@@ -84,6 +209,10 @@ kernel! {
         let mut inv = [0f32; 64];
         for (i, row) in scores.chunks_mut(keys).enumerate() {
             inv[i] = 1.0 / simd::exp_shifted(row);
+        }
+        if four_vector_heads(dim) {
+            pulp::Arch::new().dispatch(WeightedValues { p: scores, v, out, inv: &inv[..rows], dim, keys });
+            return;
         }
         // Tiles of 8 queries × 16 channels, or 4 × 32 or 8 × 24 (the compact models' heads)
         // where the width allows, then 8 × 8 for a remaining half vector: eight independent
@@ -288,10 +417,11 @@ mod tests {
     #[test]
     fn matches_softmax_of_scores_times_values() {
         let dev = Device::Cpu;
-        // Query counts off the 4-row tile, key counts off the 64-key tile (77 = text tokens),
-        // head widths of the compact (16, 24) and SD (64) models and odd ones (40 = 32 + 8
+        // Query counts off the 8-, 6- and 4-row tiles, key counts off the 3-vector tile (77 =
+        // text tokens; 4,100 = SD 512²'s 4,096 tokens and a few), head widths of the compact
+        // (16, 24) and SD (64) models, two 4-vector blocks (128) and odd ones (40 = 32 + 8
         // takes the half-vector tile too).
-        for &(n, l, keys, dim) in &[(2, 37, 77, 16), (3, 130, 200, 64), (1, 8, 128, 40), (2, 5, 3, 7), (1, 1100, 300, 16), (2, 70, 90, 24), (1, 16, 33, 28)] {
+        for &(n, l, keys, dim) in &[(2, 37, 77, 16), (3, 130, 200, 64), (1, 8, 128, 40), (2, 5, 3, 7), (1, 1100, 300, 16), (2, 70, 90, 24), (1, 16, 33, 28), (2, 75, 4100, 64), (1, 19, 61, 128)] {
             let q = (Tensor::randn(0f32, 1.0, (n, l, dim), &dev).unwrap() * 2.0).unwrap();
             let k = Tensor::randn(0f32, 1.0, (n, keys, dim), &dev).unwrap();
             let v = Tensor::randn(0f32, 1.0, (n, keys, dim), &dev).unwrap();

@@ -197,7 +197,7 @@ fn four_vector_heads(dim: usize) -> bool {
         }
     }
     let block = pulp::Arch::new().dispatch(Block);
-    dim % block == 0 && block >= 32
+    dim.is_multiple_of(block) && block >= 32
 }
 
 kernel! {

@@ -14,6 +14,7 @@ use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
 use crate::nn::matmul::{Mat, MatMut, matmul_into};
+use crate::nn::panel::{self, lanes, tile_rows};
 use crate::nn::simd::{self, kernel};
 use crate::nn::{contiguous_f32, unpack_gradients};
 
@@ -22,100 +23,10 @@ fn query_block(keys: usize) -> usize {
     ((1usize << 18) / keys.max(1)).clamp(4, 64) / 4 * 4
 }
 
-/// f32 lanes of `S`'s vectors.
-fn lanes<S: pulp::Simd>() -> usize {
-    size_of::<S::f32s>() / size_of::<f32>()
-}
-
-/// Query rows per register tile: 8 with AVX-512's 32 registers (8 × 3 accumulators), 4 with
-/// AVX2's 16.
-fn tile_rows<S: pulp::Simd>() -> usize {
-    if lanes::<S>() >= 16 { 8 } else { 4 }
-}
-
 /// `scores[i][j] = s · Σ_d q[i][d] · kt[d][j]` for the queries in `q` (row-major, `dim`
-/// wide) against `keys` keys (`kt` is [dim, keys]).
+/// wide) against `keys` keys (`kt` is [dim, keys]), in [`panel::Product`]'s register tiles.
 pub fn block_scores(q: &[f32], kt: &[f32], scores: &mut [f32], dim: usize, keys: usize, scale: f32) {
-    pulp::Arch::new().dispatch(Scores { q, kt, scores, dim, keys, scale })
-}
-
-/// [`block_scores`] in register tiles of R queries × 3 vectors of keys: each step broadcasts
-/// R query values and loads 3 vectors of kᵀ for 3·R fused multiply-adds (24 per 11 loads
-/// with AVX-512; a tile of 4 × 64 keys made 16 per 8).
-struct Scores<'a> {
-    q: &'a [f32],
-    kt: &'a [f32],
-    scores: &'a mut [f32],
-    dim: usize,
-    keys: usize,
-    scale: f32,
-}
-
-impl pulp::WithSimd for Scores<'_> {
-    type Output = ();
-    #[inline(always)]
-    fn with_simd<S: pulp::Simd>(self, simd: S) {
-        if tile_rows::<S>() == 8 { self.run::<S, 8>(simd) } else { self.run::<S, 4>(simd) }
-    }
-}
-
-impl Scores<'_> {
-    #[inline(always)]
-    fn run<S: pulp::Simd, const R: usize>(mut self, simd: S) {
-        let lanes = lanes::<S>();
-        let rows = self.q.len() / self.dim.max(1);
-        let (wide, vectors) = (self.keys / (3 * lanes) * 3 * lanes, self.keys / lanes * lanes);
-        let mut i0 = 0;
-        while i0 < rows {
-            let nr = R.min(rows - i0);
-            for i in (i0..i0 + nr).step_by(if nr == R { R } else { 1 }) {
-                for j0 in (0..wide).step_by(3 * lanes) {
-                    if nr == R { self.tile::<S, R, 3>(simd, i, j0) } else { self.tile::<S, 1, 3>(simd, i, j0) }
-                }
-                for j0 in (wide..vectors).step_by(lanes) {
-                    if nr == R { self.tile::<S, R, 1>(simd, i, j0) } else { self.tile::<S, 1, 1>(simd, i, j0) }
-                }
-            }
-            // The last keys, fewer than a vector: a row at a time, along the keys.
-            for i in (i0..i0 + nr).filter(|_| vectors < self.keys) {
-                let dst = &mut self.scores[i * self.keys + vectors..(i + 1) * self.keys];
-                dst.fill(0.0);
-                for (d, &qv) in self.q[i * self.dim..(i + 1) * self.dim].iter().enumerate() {
-                    let qv = qv * self.scale;
-                    for (o, &k) in dst.iter_mut().zip(&self.kt[d * self.keys + vectors..(d + 1) * self.keys]) {
-                        *o = qv.mul_add(k, *o);
-                    }
-                }
-            }
-            i0 += nr;
-        }
-    }
-
-    /// Scores of queries i0.. (R of them) against keys j0.. (V vectors).
-    #[inline(always)]
-    fn tile<S: pulp::Simd, const R: usize, const V: usize>(&mut self, simd: S, i0: usize, j0: usize) {
-        let lanes = lanes::<S>();
-        let (dim, keys) = (self.dim, self.keys);
-        let qs: [&[f32]; R] = std::array::from_fn(|r| &self.q[(i0 + r) * dim..(i0 + r + 1) * dim]);
-        let mut acc = [[simd.splat_f32s(0.0); V]; R];
-        for d in 0..dim {
-            let kr = &self.kt[d * keys + j0..d * keys + j0 + V * lanes];
-            let kv: [S::f32s; V] = std::array::from_fn(|v| pulp::bytemuck::pod_read_unaligned(pulp::bytemuck::cast_slice(&kr[v * lanes..(v + 1) * lanes])));
-            for (a, qr) in acc.iter_mut().zip(&qs) {
-                let qv = simd.splat_f32s(qr[d]);
-                for (av, &k) in a.iter_mut().zip(&kv) {
-                    *av = simd.mul_add_f32s(qv, k, *av);
-                }
-            }
-        }
-        let s = simd.splat_f32s(self.scale);
-        for (r, a) in acc.iter().enumerate() {
-            let dst = &mut self.scores[(i0 + r) * keys + j0..(i0 + r) * keys + j0 + V * lanes];
-            for (v, &av) in a.iter().enumerate() {
-                dst[v * lanes..(v + 1) * lanes].copy_from_slice(pulp::bytemuck::cast_slice(std::slice::from_ref(&simd.mul_f32s(av, s))));
-            }
-        }
-    }
+    panel::Product { a: q, b: kt, out: scores, k: dim, n: keys, ldb: keys, ldc: keys, scale, bias: None }.run()
 }
 
 /// `out[i] = inv[i] · Σ_j p[i][j] · v[j]` for heads whose width is a whole number of 4-vector

@@ -5,16 +5,22 @@
 //! sums a per-image copy of ∂W over the batch and ∂b over every token with candle's strided
 //! reductions, each node's gradient also being zeroed and added into candle's gradient store.
 //! Here the input's leading dimensions are rows of one matrix product: y = x Wᵀ + b forward,
-//! and ∂x = ∂y W, ∂W = ∂yᵀ x, ∂b = Σ_rows ∂y from one backward kernel.
+//! and ∂x = ∂y W, ∂W = ∂yᵀ x, ∂b = Σ_rows ∂y from one backward kernel. Weights that do not
+//! train (inference) are packed once at load, as Wᵀ in column panels: the forward then runs
+//! on [`panel`]'s register tiles reading them as stored, where gemm repacked the whole weight
+//! matrix on every call.
 
-use candle_core::{CpuStorage, CustomOp2, CustomOp3, DType, Layout, Module, Result, Shape, Tensor};
+use std::sync::Arc;
+
+use candle_core::{CpuStorage, CustomOp2, CustomOp3, DType, Device, Layout, Module, Result, Shape, Tensor};
 use candle_nn::VarBuilder;
 
 use crate::nn::matmul::{Mat, MatMut, matmul_into};
+use crate::nn::panel;
 use crate::nn::{contiguous_f32, unpack_gradients};
 
 /// The shape of one product: x is [rows, inputs], W [outputs, inputs].
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 struct Product {
     inputs: usize,
     outputs: usize,
@@ -144,37 +150,106 @@ impl CustomOp3 for ProductGrad {
     }
 }
 
+/// (x, b) → x Wᵀ + b for weights packed by [`panel::pack`], forward only (their weights are
+/// not variables and the input needs no gradient); an empty b is no bias.
+struct PackedProduct {
+    p: Product,
+    panels: Arc<Vec<f32>>,
+}
+
+impl CustomOp2 for PackedProduct {
+    fn name(&self) -> &'static str {
+        "linear-packed"
+    }
+
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (x, b) = (contiguous_f32(self.name(), s1, l1)?, contiguous_f32(self.name(), s2, l2)?);
+        let Product { inputs, outputs } = self.p;
+        if l1.dims().last() != Some(&inputs) || !(b.is_empty() || b.len() == outputs) {
+            candle_core::bail!("{}: input {:?} against {outputs}×{inputs} weights and {} biases", self.name(), l1.dims(), b.len());
+        }
+        let rows = x.len() / inputs.max(1);
+        let mut y = vec![0f32; rows * outputs];
+        panel::packed_product(x, &self.panels, (!b.is_empty()).then_some(b), &mut y, inputs, outputs);
+        Ok((CpuStorage::F32(y), self.p.output_shape(l1)))
+    }
+}
+
+/// How a [`Linear`] holds its weights.
+#[derive(Debug, Clone)]
+enum Weights {
+    /// W [out, in] as loaded: variables (training), other devices and dtypes.
+    Plain(Tensor),
+    /// f32 CPU weights that are not variables (inference), as Wᵀ in column panels
+    /// ([`panel::pack`]); the only copy held.
+    Packed { panels: Arc<Vec<f32>>, p: Product, device: Device },
+}
+
 /// A linear layer (`weight` [out, in], optional `bias` [out]) over the last dimension of its
 /// input, with candle-nn's keys and initialization.
 #[derive(Debug, Clone)]
 pub struct Linear {
-    inner: candle_nn::Linear,
+    weights: Weights,
+    bias: Option<Tensor>,
+}
+
+impl Linear {
+    fn new(inner: candle_nn::Linear) -> Result<Self> {
+        let (w, bias) = (inner.weight(), inner.bias().cloned());
+        if w.device().is_cpu() && w.dtype() == DType::F32 && !w.is_variable() {
+            let (outputs, inputs) = w.dims2()?;
+            let w = w.contiguous()?;
+            let (storage, layout) = w.storage_and_layout();
+            let candle_core::Storage::Cpu(cpu) = &*storage else { candle_core::bail!("linear: weights off the CPU") };
+            let panels = Arc::new(panel::pack(contiguous_f32("linear", cpu, layout)?, outputs, inputs));
+            drop(storage);
+            return Ok(Linear { weights: Weights::Packed { panels, p: Product { inputs, outputs }, device: w.device().clone() }, bias });
+        }
+        Ok(Linear { weights: Weights::Plain(w.clone()), bias })
+    }
+
+    /// W [out, in] (a copy when packed).
+    fn weight(&self) -> Result<Tensor> {
+        match &self.weights {
+            Weights::Plain(w) => Ok(w.clone()),
+            Weights::Packed { panels, p, device } => Tensor::from_vec(panel::unpack(panels, p.outputs, p.inputs), (p.outputs, p.inputs), device),
+        }
+    }
 }
 
 impl Module for Linear {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let w = self.inner.weight();
+        if let (Weights::Packed { panels, p, .. }, false, true) = (&self.weights, x.track_op(), x.device().is_cpu() && x.dtype() == DType::F32) {
+            let b = match &self.bias {
+                Some(b) => b.clone(),
+                None => Tensor::zeros(0, DType::F32, x.device())?,
+            };
+            return x.contiguous()?.apply_op2_no_bwd(&b, &PackedProduct { p: *p, panels: panels.clone() });
+        }
+        // A differentiated product (or a packed layer given another dtype) needs W as
+        // [out, in]: for packed weights, a copy.
+        let w = self.weight()?;
         if !(x.device().is_cpu() && x.dtype() == DType::F32 && w.dtype() == DType::F32) {
             // Accelerators and half precision: candle-nn's broadcast product.
-            return self.inner.forward(x);
+            return candle_nn::Linear::new(w, self.bias.clone()).forward(x);
         }
         let (outputs, inputs) = w.dims2()?;
         let p = Product { inputs, outputs };
-        match self.inner.bias() {
-            Some(b) => x.contiguous()?.apply_op3(w, b, BiasedProduct(p)),
-            None => x.contiguous()?.apply_op2(w, PlainProduct(p)),
+        match &self.bias {
+            Some(b) => x.contiguous()?.apply_op3(&w, b, BiasedProduct(p)),
+            None => x.contiguous()?.apply_op2(&w, PlainProduct(p)),
         }
     }
 }
 
 /// A linear layer with bias from `vb`.
 pub fn linear(inputs: usize, outputs: usize, vb: VarBuilder) -> Result<Linear> {
-    Ok(Linear { inner: candle_nn::linear(inputs, outputs, vb)? })
+    Linear::new(candle_nn::linear(inputs, outputs, vb)?)
 }
 
 /// A linear layer without bias from `vb`.
 pub fn linear_no_bias(inputs: usize, outputs: usize, vb: VarBuilder) -> Result<Linear> {
-    Ok(Linear { inner: candle_nn::linear_no_bias(inputs, outputs, vb)? })
+    Linear::new(candle_nn::linear_no_bias(inputs, outputs, vb)?)
 }
 
 #[cfg(test)]
@@ -192,7 +267,7 @@ mod tests {
             let w = Var::from_tensor(&Tensor::randn(0f32, 0.5, (6, 7), &dev).unwrap()).unwrap();
             let b = Var::from_tensor(&Tensor::randn(0f32, 0.5, 6, &dev).unwrap()).unwrap();
             let theirs = candle_nn::Linear::new(w.as_tensor().clone(), bias.then(|| b.as_tensor().clone()));
-            let ours = Linear { inner: theirs.clone() };
+            let ours = Linear { weights: Weights::Plain(w.as_tensor().clone()), bias: bias.then(|| b.as_tensor().clone()) };
             let (y1, y2) = (ours.forward(x.as_tensor()).unwrap(), theirs.forward(x.as_tensor()).unwrap());
             assert_eq!(y1.dims(), y2.dims());
             assert!(max_diff(&y1, &y2) < 1e-5, "forward {dims:?} bias={bias}");
@@ -216,7 +291,7 @@ mod tests {
         let x = Tensor::randn(0f32, 1.0, (3, 4, 5), &dev).unwrap();
         let w = Var::from_tensor(&Tensor::randn(0f32, 0.5, (2, 5), &dev).unwrap()).unwrap();
         let b = Var::from_tensor(&Tensor::randn(0f32, 0.5, 2, &dev).unwrap()).unwrap();
-        let ours = Linear { inner: candle_nn::Linear::new(w.as_tensor().clone(), Some(b.as_tensor().clone())) };
+        let ours = Linear { weights: Weights::Plain(w.as_tensor().clone()), bias: Some(b.as_tensor().clone()) };
         let g1 = ours.forward(&x).unwrap().sqr().unwrap().sum_all().unwrap().backward().unwrap();
         let xv = Var::from_tensor(&x).unwrap();
         let g2 = ours.forward(xv.as_tensor()).unwrap().sqr().unwrap().sum_all().unwrap().backward().unwrap();
@@ -228,7 +303,38 @@ mod tests {
     #[test]
     fn weights_of_the_wrong_width_are_an_error() {
         let dev = Device::Cpu;
-        let ours = Linear { inner: candle_nn::Linear::new(Tensor::zeros((2, 5), DType::F32, &dev).unwrap(), None) };
+        let ours = Linear::new(candle_nn::Linear::new(Tensor::zeros((2, 5), DType::F32, &dev).unwrap(), None)).unwrap();
+        assert!(matches!(ours.weights, Weights::Packed { .. }));
         assert!(ours.forward(&Tensor::zeros((3, 4), DType::F32, &dev).unwrap()).is_err());
+        let ours = Linear { weights: Weights::Plain(Tensor::zeros((2, 5), DType::F32, &dev).unwrap()), bias: None };
+        assert!(ours.forward(&Tensor::zeros((3, 4), DType::F32, &dev).unwrap()).is_err());
+    }
+
+    #[test]
+    fn frozen_weights_run_packed_and_match_candle_nn_s_linear() {
+        let dev = Device::Cpu;
+        // Few rows split by columns, many rows split by rows, odd widths, with and without
+        // bias; and a tracked input through the same frozen weights, which differentiates.
+        for (dims, o, bias) in [(vec![1usize, 77, 33], 130, true), (vec![2, 300, 20], 50, false), (vec![5, 7], 3, true)] {
+            let i = *dims.last().unwrap();
+            let w = Tensor::randn(0f32, 0.5, (o, i), &dev).unwrap();
+            let b = Tensor::randn(0f32, 0.5, o, &dev).unwrap();
+            let theirs = candle_nn::Linear::new(w.clone(), bias.then(|| b.clone()));
+            let ours = Linear::new(theirs.clone()).unwrap();
+            assert!(matches!(ours.weights, Weights::Packed { .. }), "plain f32 weights are packed");
+            assert_eq!(max_diff(&ours.weight().unwrap(), &w), 0.0, "and unpack to themselves");
+            let x = Tensor::randn(0f32, 1.0, dims.as_slice(), &dev).unwrap();
+            let (y1, y2) = (ours.forward(&x).unwrap(), theirs.forward(&x).unwrap());
+            assert_eq!(y1.dims(), y2.dims());
+            assert!(max_diff(&y1, &y2) < 1e-5, "forward {dims:?} → {o} bias={bias}: {}", max_diff(&y1, &y2));
+            let xv = Var::from_tensor(&x).unwrap();
+            let r = Tensor::randn(0f32, 1.0, y1.dims(), &dev).unwrap();
+            let g1 = (ours.forward(xv.as_tensor()).unwrap() * &r).unwrap().sum_all().unwrap().backward().unwrap();
+            let g2 = (theirs.forward(xv.as_tensor()).unwrap() * &r).unwrap().sum_all().unwrap().backward().unwrap();
+            assert!(max_diff(g1.get(xv.as_tensor()).unwrap(), g2.get(xv.as_tensor()).unwrap()) < 1e-4, "∂x {dims:?}");
+        }
+        let vm = candle_nn::VarMap::new();
+        let trained = linear(4, 3, VarBuilder::from_varmap(&vm, DType::F32, &dev)).unwrap();
+        assert!(matches!(trained.weights, Weights::Plain(_)), "variables stay as they are");
     }
 }

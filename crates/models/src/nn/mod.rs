@@ -7,6 +7,7 @@ pub mod fused_attention;
 pub mod linear;
 pub mod matmul;
 pub mod norm;
+pub mod panel;
 pub mod resnet;
 mod shifted;
 pub mod simd;

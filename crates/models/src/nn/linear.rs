@@ -168,7 +168,7 @@ impl CustomOp2 for PackedProduct {
         if l1.dims().last() != Some(&inputs) || !(b.is_empty() || b.len() == outputs) {
             candle_core::bail!("{}: input {:?} against {outputs}×{inputs} weights and {} biases", self.name(), l1.dims(), b.len());
         }
-        let rows = x.len() / inputs.max(1);
+        let rows: usize = l1.dims()[..l1.dims().len() - 1].iter().product();
         let mut y = vec![0f32; rows * outputs];
         panel::packed_product(x, &self.panels, (!b.is_empty()).then_some(b), &mut y, inputs, outputs);
         Ok((CpuStorage::F32(y), self.p.output_shape(l1)))
@@ -336,5 +336,15 @@ mod tests {
         let vm = candle_nn::VarMap::new();
         let trained = linear(4, 3, VarBuilder::from_varmap(&vm, DType::F32, &dev)).unwrap();
         assert!(matches!(trained.weights, Weights::Plain(_)), "variables stay as they are");
+    }
+
+    #[test]
+    fn empty_inputs_give_empty_outputs() {
+        let dev = Device::Cpu;
+        let w = Tensor::randn(0f32, 0.5, (3, 4), &dev).unwrap();
+        let b = Tensor::randn(0f32, 0.5, 3, &dev).unwrap();
+        let ours = Linear::new(candle_nn::Linear::new(w, Some(b))).unwrap();
+        let y = ours.forward(&Tensor::zeros((2, 0, 4), DType::F32, &dev).unwrap()).unwrap();
+        assert_eq!(y.dims(), [2, 0, 3]);
     }
 }

@@ -165,7 +165,14 @@ const TASK_ROWS: usize = 128;
 /// are rows enough for two full tasks per thread (or too few panels to share); otherwise by
 /// groups of panels (each written to its own buffer, then copied into place).
 pub fn packed_product(x: &[f32], packed: &[f32], bias: Option<&[f32]>, out: &mut [f32], k: usize, n: usize) {
-    let rows = x.len() / k.max(1);
+    let rows = if k == 0 { out.len() / n.max(1) } else { x.len() / k };
+    if rows == 0 || n == 0 || k == 0 {
+        // Nothing to sum: the bias alone.
+        for row in out.chunks_mut(n.max(1)) {
+            row.copy_from_slice(&bias.map_or(vec![0.0; row.len()], |b| b[..row.len()].to_vec()));
+        }
+        return;
+    }
     let panels = n.div_ceil(PANEL);
     let threads = rayon::current_num_threads();
     let run = |x: &[f32], out: &mut [f32], ldc: usize, p: usize, col0: usize| {

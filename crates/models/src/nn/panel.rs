@@ -165,7 +165,7 @@ const TASK_ROWS: usize = 128;
 /// are rows enough for two full tasks per thread (or too few panels to share); otherwise by
 /// groups of panels (each written to its own buffer, then copied into place).
 pub fn packed_product(x: &[f32], packed: &[f32], bias: Option<&[f32]>, out: &mut [f32], k: usize, n: usize) {
-    let rows = if k == 0 { out.len() / n.max(1) } else { x.len() / k };
+    let rows = x.len().checked_div(k).unwrap_or(out.len() / n.max(1));
     if rows == 0 || n == 0 || k == 0 {
         // Nothing to sum: the bias alone.
         for row in out.chunks_mut(n.max(1)) {

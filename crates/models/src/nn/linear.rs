@@ -21,12 +21,12 @@ use crate::nn::{contiguous_f32, unpack_gradients};
 
 /// The shape of one product: x is [rows, inputs], W [outputs, inputs].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-struct Product {
+struct Dims {
     inputs: usize,
     outputs: usize,
 }
 
-impl Product {
+impl Dims {
     fn rows(&self, name: &str, x: &Layout, w: &Layout) -> Result<usize> {
         let (xd, wd) = (x.dims(), w.dims());
         if wd != [self.outputs, self.inputs] || xd.last() != Some(&self.inputs) {
@@ -81,7 +81,7 @@ impl Product {
 }
 
 /// (x, W, b) → x Wᵀ + b.
-struct BiasedProduct(Product);
+struct BiasedProduct(Dims);
 
 impl CustomOp3 for BiasedProduct {
     fn name(&self) -> &'static str {
@@ -105,7 +105,7 @@ impl CustomOp3 for BiasedProduct {
 }
 
 /// (x, W) → x Wᵀ.
-struct PlainProduct(Product);
+struct PlainProduct(Dims);
 
 impl CustomOp2 for PlainProduct {
     fn name(&self) -> &'static str {
@@ -128,7 +128,7 @@ impl CustomOp2 for PlainProduct {
 
 /// (∂y, x, W) → [∂x | ∂W | ∂b] flattened into one tensor (a custom op has one output).
 struct ProductGrad {
-    p: Product,
+    p: Dims,
     input_gradient: bool,
     bias: bool,
 }
@@ -153,7 +153,7 @@ impl CustomOp3 for ProductGrad {
 /// (x, b) → x Wᵀ + b for weights packed by [`panel::pack`], forward only (their weights are
 /// not variables and the input needs no gradient); an empty b is no bias.
 struct PackedProduct {
-    p: Product,
+    p: Dims,
     panels: Arc<Vec<f32>>,
 }
 
@@ -164,7 +164,7 @@ impl CustomOp2 for PackedProduct {
 
     fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
         let (x, b) = (contiguous_f32(self.name(), s1, l1)?, contiguous_f32(self.name(), s2, l2)?);
-        let Product { inputs, outputs } = self.p;
+        let Dims { inputs, outputs } = self.p;
         if l1.dims().last() != Some(&inputs) || !(b.is_empty() || b.len() == outputs) {
             candle_core::bail!("{}: input {:?} against {outputs}×{inputs} weights and {} biases", self.name(), l1.dims(), b.len());
         }
@@ -182,7 +182,7 @@ enum Weights {
     Plain(Tensor),
     /// f32 CPU weights that are not variables (inference), as Wᵀ in column panels
     /// ([`panel::pack`]); the only copy held.
-    Packed { panels: Arc<Vec<f32>>, p: Product, device: Device },
+    Packed { panels: Arc<Vec<f32>>, p: Dims, device: Device },
 }
 
 /// A linear layer (`weight` [out, in], optional `bias` [out]) over the last dimension of its
@@ -203,7 +203,7 @@ impl Linear {
             let candle_core::Storage::Cpu(cpu) = &*storage else { candle_core::bail!("linear: weights off the CPU") };
             let panels = Arc::new(panel::pack(contiguous_f32("linear", cpu, layout)?, outputs, inputs));
             drop(storage);
-            return Ok(Linear { weights: Weights::Packed { panels, p: Product { inputs, outputs }, device: w.device().clone() }, bias });
+            return Ok(Linear { weights: Weights::Packed { panels, p: Dims { inputs, outputs }, device: w.device().clone() }, bias });
         }
         Ok(Linear { weights: Weights::Plain(w.clone()), bias })
     }
@@ -234,7 +234,7 @@ impl Module for Linear {
             return candle_nn::Linear::new(w, self.bias.clone()).forward(x);
         }
         let (outputs, inputs) = w.dims2()?;
-        let p = Product { inputs, outputs };
+        let p = Dims { inputs, outputs };
         match &self.bias {
             Some(b) => x.contiguous()?.apply_op3(&w, b, BiasedProduct(p)),
             None => x.contiguous()?.apply_op2(&w, PlainProduct(p)),
@@ -313,8 +313,9 @@ mod tests {
     #[test]
     fn frozen_weights_run_packed_and_match_candle_nn_s_linear() {
         let dev = Device::Cpu;
-        // Few rows split by columns, many rows split by rows, odd widths, with and without
-        // bias; and a tracked input through the same frozen weights, which differentiates.
+        // Text-token and batch-of-tokens shapes, odd widths, with and without bias (the
+        // product's own splits are tested in `nn/panel.rs`); and a tracked input through the
+        // same frozen weights, which differentiates.
         for (dims, o, bias) in [(vec![1usize, 77, 33], 130, true), (vec![2, 300, 20], 50, false), (vec![5, 7], 3, true)] {
             let i = *dims.last().unwrap();
             let w = Tensor::randn(0f32, 0.5, (o, i), &dev).unwrap();

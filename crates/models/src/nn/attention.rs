@@ -100,6 +100,64 @@ impl CustomOp2 for GegluGrad {
     }
 }
 
+/// [B, R, C] → [B, C, R]: a tiled transpose of each image's last two dimensions, with the
+/// inverse transpose as its backward. The spatial transformers move between images
+/// [B, C, H·W] and tokens [B, H·W, C] with it; candle's strided copy of the same permutation
+/// ran 2.9 ms for 320 channels × 64² (a plain copy of it takes 0.35 ms).
+struct SwapLastTwo {
+    rows: usize,
+    cols: usize,
+}
+
+/// Side of the square tiles of [`SwapLastTwo`]: a tile's source rows stay in L1 while its
+/// columns are gathered.
+const SWAP_TILE: usize = 16;
+
+impl CustomOp1 for SwapLastTwo {
+    fn name(&self) -> &'static str {
+        "swap-last-two"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let x = contiguous_f32(self.name(), s, l)?;
+        let (r, c) = (self.rows, self.cols);
+        let dims = l.dims();
+        if dims.len() < 2 || dims[dims.len() - 2..] != [r, c] {
+            candle_core::bail!("{}: input {dims:?} is not [.., {r}, {c}]", self.name());
+        }
+        let mut out = vec![0f32; x.len()];
+        if r * c > 0 {
+            // Tasks of SWAP_TILE output rows (source columns) of one image each.
+            out.par_chunks_mut(r * c).zip(x.par_chunks(r * c)).for_each(|(image, src)| {
+                image.par_chunks_mut(SWAP_TILE * r).enumerate().for_each(|(t, dst)| {
+                    let j0 = t * SWAP_TILE;
+                    for i0 in (0..r).step_by(SWAP_TILE) {
+                        for (jj, line) in dst.chunks_exact_mut(r).enumerate() {
+                            for i in i0..(i0 + SWAP_TILE).min(r) {
+                                line[i] = src[i * c + j0 + jj];
+                            }
+                        }
+                    }
+                });
+            });
+        }
+        let mut shape = dims.to_vec();
+        let n = shape.len();
+        shape.swap(n - 2, n - 1);
+        Ok((CpuStorage::F32(out), Shape::from(shape)))
+    }
+
+    fn bwd(&self, _x: &Tensor, _y: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+        Ok(Some(grad.contiguous()?.apply_op1_no_bwd(&SwapLastTwo { rows: self.cols, cols: self.rows })?))
+    }
+}
+
+/// `x` [B, R, C] → [B, C, R], contiguous.
+pub fn swap_last_two(x: &Tensor) -> Result<Tensor> {
+    let (_, r, c) = x.dims3()?;
+    if on_cpu_kernels(x) { x.contiguous()?.apply_op1(SwapLastTwo { rows: r, cols: c }) } else { x.transpose(1, 2)?.contiguous() }
+}
+
 /// Most attention scores held at once (elements, f32): 2²⁴ = 64 MiB.
 pub const DEFAULT_MAX_SCORE_ELEMENTS: usize = 1 << 24;
 
@@ -302,7 +360,7 @@ impl Transformer2D {
         let (b, c, h, w) = xs.dims4()?;
         let residual = xs;
         let x = self.norm.forward(xs)?;
-        let to_tokens = |x: Tensor| x.permute((0, 2, 3, 1))?.reshape((b, h * w, c));
+        let to_tokens = |x: Tensor| swap_last_two(&x.reshape((b, c, h * w))?);
         let mut x = match &self.proj_in {
             Proj::Linear(l) => l.forward(&to_tokens(x)?)?,
             Proj::Conv(cv) => to_tokens(cv.forward(&x)?)?,
@@ -310,7 +368,7 @@ impl Transformer2D {
         for block in &self.blocks {
             x = block.forward(&x, context)?;
         }
-        let to_image = |x: Tensor| x.reshape((b, h, w, c))?.permute((0, 3, 1, 2))?.contiguous();
+        let to_image = |x: Tensor| swap_last_two(&x)?.reshape((b, c, h, w));
         let x = match &self.proj_out {
             Proj::Linear(l) => to_image(l.forward(&x)?)?,
             Proj::Conv(cv) => cv.forward(&to_image(x)?)?,
@@ -323,7 +381,7 @@ impl Transformer2D {
 mod tests {
     use super::*;
     use crate::nn::max_diff;
-    use candle_core::{DType, Device};
+    use candle_core::{DType, Device, Var};
 
     #[test]
     fn softmax_kernel_matches_candle_forward_and_backward() {
@@ -382,5 +440,22 @@ mod tests {
         // At most 8 · 10 · 77 scores at once: chunks of 10 queries.
         let chunked = chunked_attention(&q, &k, &v, 0.35, 8 * 10 * 77).unwrap();
         assert!(max_diff(&fused, &chunked) < 1e-5, "{}", max_diff(&fused, &chunked));
+    }
+
+    #[test]
+    fn swapping_the_last_two_dimensions_matches_candle_s_transpose_and_its_gradient() {
+        let dev = Device::Cpu;
+        // Sides off the 16-wide tiles, several images, and one image of SD's channels.
+        for (b, r, c) in [(3, 20, 37), (1, 5, 16), (2, 33, 3), (1, 320, 64)] {
+            let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (b, r, c), &dev).unwrap()).unwrap();
+            let ours = swap_last_two(x.as_tensor()).unwrap();
+            let theirs = x.as_tensor().transpose(1, 2).unwrap().contiguous().unwrap();
+            assert_eq!(ours.dims(), [b, c, r]);
+            assert_eq!(max_diff(&ours, &theirs), 0.0, "{b}×{r}×{c}");
+            let w = Tensor::randn(0f32, 1.0, (b, c, r), &dev).unwrap();
+            let g1 = (ours * &w).unwrap().sum_all().unwrap().backward().unwrap();
+            let g2 = (theirs * &w).unwrap().sum_all().unwrap().backward().unwrap();
+            assert_eq!(max_diff(g1.get(x.as_tensor()).unwrap(), g2.get(x.as_tensor()).unwrap()), 0.0, "gradient {b}×{r}×{c}");
+        }
     }
 }

@@ -309,7 +309,7 @@ impl CustomOp3 for AttentionGrad {
 pub fn attention(q: &Tensor, k: &Tensor, v: &Tensor, scale: f64, max_score_elements: usize) -> Result<Tensor> {
     let (n, _, _) = q.dims3()?;
     let keys = k.dim(1)?;
-    let kt = k.transpose(1, 2)?.contiguous()?;
+    let kt = crate::nn::attention::swap_last_two(k)?;
     let backward_chunk = (max_score_elements / (n * keys).max(1)).max(1);
     q.contiguous()?.apply_op3(&kt, &v.contiguous()?, Attention { scale: scale as f32, backward_chunk })
 }

@@ -14,8 +14,8 @@ use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
 use crate::nn::matmul::{Mat, MatMut, matmul_into};
-use crate::nn::panel::{self, lanes, tile_rows};
-use crate::nn::simd::{self, kernel};
+use crate::nn::panel::{self, tile_rows};
+use crate::nn::simd::{self, kernel, lanes_of};
 use crate::nn::{contiguous_f32, unpack_gradients};
 
 /// Queries per task: the block's scores (`block × keys` f32) fit in about 1 MiB of L2.
@@ -53,7 +53,7 @@ impl pulp::WithSimd for WeightedValues<'_> {
 impl WeightedValues<'_> {
     #[inline(always)]
     fn run<S: pulp::Simd, const R: usize>(mut self, simd: S) {
-        let block = 4 * lanes::<S>();
+        let block = 4 * lanes_of::<S>();
         let rows = self.p.len() / self.keys.max(1);
         let mut i0 = 0;
         while i0 < rows {
@@ -73,7 +73,7 @@ impl WeightedValues<'_> {
 
     #[inline(always)]
     fn tile<S: pulp::Simd, const R: usize>(&mut self, simd: S, i0: usize, c0: usize) {
-        let lanes = lanes::<S>();
+        let lanes = lanes_of::<S>();
         let (dim, keys) = (self.dim, self.keys);
         let ps: [&[f32]; R] = std::array::from_fn(|r| &self.p[(i0 + r) * keys..(i0 + r + 1) * keys]);
         let mut acc = [[simd.splat_f32s(0.0); 4]; R];
@@ -99,15 +99,7 @@ impl WeightedValues<'_> {
 
 /// Whether [`WeightedValues`] takes heads `dim` wide on this CPU.
 fn four_vector_heads(dim: usize) -> bool {
-    struct Block;
-    impl pulp::WithSimd for Block {
-        type Output = usize;
-        #[inline(always)]
-        fn with_simd<S: pulp::Simd>(self, _: S) -> usize {
-            4 * lanes::<S>()
-        }
-    }
-    let block = pulp::Arch::new().dispatch(Block);
+    let block = 4 * simd::lanes();
     dim.is_multiple_of(block) && block >= 32
 }
 

@@ -11,14 +11,11 @@
 
 use rayon::prelude::*;
 
-/// f32 lanes of `S`'s vectors.
-pub(crate) fn lanes<S: pulp::Simd>() -> usize {
-    size_of::<S::f32s>() / size_of::<f32>()
-}
+use crate::nn::simd::lanes_of;
 
 /// Rows per register tile: 8 with AVX-512's 32 registers (8 × 3 accumulators), 4 with 16.
 pub(crate) fn tile_rows<S: pulp::Simd>() -> usize {
-    if lanes::<S>() >= 16 { 8 } else { 4 }
+    if lanes_of::<S>() >= 16 { 8 } else { 4 }
 }
 
 /// One product: `out[i][j] = s · Σ_d a[i][d] · b[d][j] (+ bias[j])` for the `a.len() / k`
@@ -63,7 +60,7 @@ impl pulp::WithSimd for Product<'_> {
 impl Product<'_> {
     #[inline(always)]
     fn tiles<S: pulp::Simd, const R: usize>(mut self, simd: S) {
-        let lanes = lanes::<S>();
+        let lanes = lanes_of::<S>();
         let rows = self.a.len() / self.k.max(1);
         let (wide, vectors) = (self.n / (3 * lanes) * 3 * lanes, self.n / lanes * lanes);
         let mut i0 = 0;
@@ -97,7 +94,7 @@ impl Product<'_> {
     /// Rows i0.. (R of them) × columns j0.. (V vectors).
     #[inline(always)]
     fn tile<S: pulp::Simd, const R: usize, const V: usize>(&mut self, simd: S, i0: usize, j0: usize) {
-        let lanes = lanes::<S>();
+        let lanes = lanes_of::<S>();
         let (k, ldb, ldc) = (self.k, self.ldb, self.ldc);
         let rows: [&[f32]; R] = std::array::from_fn(|r| &self.a[(i0 + r) * k..(i0 + r + 1) * k]);
         let mut acc = [[simd.splat_f32s(0.0); V]; R];

@@ -35,6 +35,7 @@
 use rayon::prelude::*;
 
 use crate::nn::bias_gradient;
+use crate::nn::simd::{lanes, lanes_of};
 
 /// One convolution of `images` images [C, H, W] with a k×k kernel, padding p ≤ k − 1 and
 /// stride 1 or 2.
@@ -302,19 +303,6 @@ const MIN_BLOCK_POSITIONS: usize = 384;
 /// slack after its last image, where the rounded-up tail's outputs (dropped) read.
 const TILE_PIXELS: usize = 48;
 
-/// f32 lanes of the widest vectors this CPU has (16 with AVX-512, 8 with AVX2, 4 with NEON).
-fn lanes() -> usize {
-    struct Lanes;
-    impl pulp::WithSimd for Lanes {
-        type Output = usize;
-        #[inline(always)]
-        fn with_simd<S: pulp::Simd>(self, _: S) -> usize {
-            lanes_of::<S>()
-        }
-    }
-    pulp::Arch::new().dispatch(Lanes)
-}
-
 /// Output channels per register tile: 8 with AVX-512 (8 × 3 vector accumulators, 24 of the
 /// 32 registers), 4 with 16 registers or where a layer has at most 4 (the output heads).
 fn tile_channels(co: usize) -> usize {
@@ -358,10 +346,6 @@ impl pulp::WithSimd for DirectConv<'_> {
             _ => self.tiles::<S, 4, 2>(simd),
         }
     }
-}
-
-fn lanes_of<S: pulp::Simd>() -> usize {
-    size_of::<S::f32s>() / size_of::<f32>()
 }
 
 impl DirectConv<'_> {

@@ -94,6 +94,24 @@ macro_rules! kernel {
 
 pub(crate) use kernel;
 
+/// f32 lanes of `S`'s vectors (16 with AVX-512, 8 with AVX2, 4 with NEON).
+pub(crate) fn lanes_of<S: pulp::Simd>() -> usize {
+    size_of::<S::f32s>() / size_of::<f32>()
+}
+
+/// f32 lanes of the widest vectors this CPU has.
+pub(crate) fn lanes() -> usize {
+    struct Lanes;
+    impl pulp::WithSimd for Lanes {
+        type Output = usize;
+        #[inline(always)]
+        fn with_simd<S: pulp::Simd>(self, _: S) -> usize {
+            lanes_of::<S>()
+        }
+    }
+    pulp::Arch::new().dispatch(Lanes)
+}
+
 kernel! {
     /// Softmax of each row of `n` values of `src` into `dst`.
     pub fn softmax_rows<'a>(src: &'a [f32], dst: &'a mut [f32], n: usize) {
@@ -107,10 +125,7 @@ kernel! {
     /// Softmax of each row of `n` values of `x`, in place.
     pub fn softmax_in_place<'a>(x: &'a mut [f32], n: usize) {
         for row in x.chunks_mut(n) {
-            let inv = 1.0 / exp_shifted(row);
-            for v in row.iter_mut() {
-                *v *= inv;
-            }
+            softmax_row_in_place(row);
         }
     }
 }
@@ -305,8 +320,14 @@ pub fn exp_shifted(row: &mut [f32]) -> f32 {
 #[inline(always)]
 pub fn softmax_row(src: &[f32], dst: &mut [f32]) {
     dst.copy_from_slice(src);
-    let inv = 1.0 / exp_shifted(dst);
-    for v in dst.iter_mut() {
+    softmax_row_in_place(dst);
+}
+
+/// Softmax of `row`, in place.
+#[inline(always)]
+pub fn softmax_row_in_place(row: &mut [f32]) {
+    let inv = 1.0 / exp_shifted(row);
+    for v in row.iter_mut() {
         *v *= inv;
     }
 }

@@ -12,7 +12,7 @@ use rayon::prelude::*;
 
 use crate::nn::linear::{Linear, linear, linear_no_bias};
 use crate::nn::norm::{GroupNorm, LayerNorm, group_norm, layer_norm};
-use crate::nn::{contiguous_f32, fused_attention, rows_per_task, simd};
+use crate::nn::{contiguous_f32, fused_attention, rows_per_task, simd, transpose_window};
 
 /// Whether `t` can go through this module's CPU kernels (f32 on the CPU); anything else takes
 /// candle's own operations.
@@ -109,8 +109,7 @@ struct SwapLastTwo {
     cols: usize,
 }
 
-/// Side of the square tiles of [`SwapLastTwo`]: a tile's source rows stay in L1 while its
-/// columns are gathered.
+/// Output rows (source columns) per task of [`SwapLastTwo`].
 const SWAP_TILE: usize = 16;
 
 impl CustomOp1 for SwapLastTwo {
@@ -131,13 +130,7 @@ impl CustomOp1 for SwapLastTwo {
             out.par_chunks_mut(r * c).zip(x.par_chunks(r * c)).for_each(|(image, src)| {
                 image.par_chunks_mut(SWAP_TILE * r).enumerate().for_each(|(t, dst)| {
                     let j0 = t * SWAP_TILE;
-                    for i0 in (0..r).step_by(SWAP_TILE) {
-                        for (jj, line) in dst.chunks_exact_mut(r).enumerate() {
-                            for i in i0..(i0 + SWAP_TILE).min(r) {
-                                line[i] = src[i * c + j0 + jj];
-                            }
-                        }
-                    }
+                    transpose_window(&src[j0..], r, dst.len() / r, c, dst);
                 });
             });
         }

@@ -14,7 +14,7 @@ use candle_core::{CpuStorage, CustomOp3, DType, Layout, Module, Result, Shape, T
 use candle_nn::VarBuilder;
 use rayon::prelude::*;
 
-use crate::nn::{bias_gradient, contiguous_f32, unpack_gradients};
+use crate::nn::{bias_gradient, contiguous_f32, transpose_window, unpack_gradients};
 use crate::nn::matmul::{Mat, MatMut, matmul_into};
 use crate::nn::shifted::Shifted;
 use crate::nn::winograd;
@@ -243,7 +243,8 @@ impl Geometry {
                 // sums over, and gemm wants its left factor contiguous along its rows, so
                 // one factor has to be transposed: ∂y (co × pixels) is 9× smaller than the
                 // column matrix, which gemm would otherwise transpose while packing it.
-                transpose_band(&dyb[start..], co, pixels, plane, &mut dyt);
+                dyt.resize(co * pixels, 0.0);
+                transpose_window(&dyb[start..], co, pixels, plane, &mut dyt);
                 let dyt_view = Mat { data: &dyt, rows: co, cols: pixels, row_stride: 1, col_stride: co };
                 let ct = Mat { data: c.data, rows: pixels, cols: kk, row_stride: c.col_stride, col_stride: c.row_stride };
                 matmul_into(MatMut { data: &mut dwt, rows: co, cols: kk, row_stride: 1, col_stride: co }, dyt_view, ct, true, threads);
@@ -267,23 +268,6 @@ impl Geometry {
             }
         }
         packed
-    }
-}
-
-/// `dst` [pixels, rows] ← the `rows` × `pixels` window of `src` whose rows start `stride`
-/// apart, in square tiles so that both sides stream through whole cache lines.
-fn transpose_band(src: &[f32], rows: usize, pixels: usize, stride: usize, dst: &mut Vec<f32>) {
-    const TILE: usize = 16;
-    dst.resize(rows * pixels, 0.0);
-    for r0 in (0..rows).step_by(TILE) {
-        for p0 in (0..pixels).step_by(TILE) {
-            for r in r0..(r0 + TILE).min(rows) {
-                let line = &src[r * stride + p0..r * stride + (p0 + TILE).min(pixels)];
-                for (j, &v) in line.iter().enumerate() {
-                    dst[(p0 + j) * rows + r] = v;
-                }
-            }
-        }
     }
 }
 

@@ -25,6 +25,22 @@ pub(crate) fn contiguous_f32<'a>(op: &str, s: &'a CpuStorage, l: &Layout) -> Res
     }
 }
 
+/// `dst` [cols, rows] ← the `rows` × `cols` window of `src` whose rows start `stride` apart,
+/// in square tiles so that both sides stream through whole cache lines.
+pub(crate) fn transpose_window(src: &[f32], rows: usize, cols: usize, stride: usize, dst: &mut [f32]) {
+    const TILE: usize = 16;
+    for r0 in (0..rows).step_by(TILE) {
+        for c0 in (0..cols).step_by(TILE) {
+            for r in r0..(r0 + TILE).min(rows) {
+                let line = &src[r * stride + c0..r * stride + (c0 + TILE).min(cols)];
+                for (j, &v) in line.iter().enumerate() {
+                    dst[(c0 + j) * rows + r] = v;
+                }
+            }
+        }
+    }
+}
+
 /// Rows handed to one rayon task: enough work (≥ 64K elements) to amortize the hand-off.
 pub(crate) fn rows_per_task(row_len: usize) -> usize {
     (65_536 / row_len.max(1)).max(1)

@@ -208,11 +208,13 @@ impl LayerNormOp {
         (m.0 as f32, (1.0 / (m.1 + self.eps as f64).sqrt()) as f32)
     }
 
-    /// The row length of `x` against γ and β, each of which must hold one value per column.
-    fn check(&self, x: &Layout, gamma: &[f32], beta: &[f32]) -> Result<usize> {
+    /// The row length of `x`, against parameters (γ, β) that must each hold one value per
+    /// column.
+    fn check(&self, x: &Layout, params: &[&[f32]]) -> Result<usize> {
         let n = x.dims().last().copied().unwrap_or(0);
-        if n == 0 || gamma.len() != n || beta.len() != n {
-            candle_core::bail!("layer-norm: input {:?} against {} weights and {} biases", x.dims(), gamma.len(), beta.len());
+        if n == 0 || params.iter().any(|p| p.len() != n) {
+            let widths: Vec<usize> = params.iter().map(|p| p.len()).collect();
+            candle_core::bail!("layer-norm: input {:?} against parameters of {widths:?} values", x.dims());
         }
         Ok(n)
     }
@@ -225,7 +227,7 @@ impl CustomOp3 for LayerNormOp {
 
     fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout, s3: &CpuStorage, l3: &Layout) -> Result<(CpuStorage, Shape)> {
         let (x, gamma, beta) = (contiguous_f32(self.name(), s1, l1)?, contiguous_f32(self.name(), s2, l2)?, contiguous_f32(self.name(), s3, l3)?);
-        let n = self.check(l1, gamma, beta)?;
+        let n = self.check(l1, &[gamma, beta])?;
         let mut out = vec![0f32; x.len()];
         let rows = rows_per_task(n) * n;
         out.par_chunks_mut(rows).zip(x.par_chunks(rows)).for_each(|(dst, src)| {
@@ -259,7 +261,7 @@ impl CustomOp3 for LayerNormGrad {
     fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout, s3: &CpuStorage, l3: &Layout) -> Result<(CpuStorage, Shape)> {
         let (x, grad, gamma) = (contiguous_f32(self.name(), s1, l1)?, contiguous_f32(self.name(), s2, l2)?, contiguous_f32(self.name(), s3, l3)?);
         let LayerNormGrad(op) = *self;
-        let n = op.check(l1, gamma, gamma)?;
+        let n = op.check(l1, &[gamma])?;
         if grad.len() != x.len() {
             candle_core::bail!("{}: gradient {:?} does not match the input {:?}", self.name(), l2.dims(), l1.dims());
         }

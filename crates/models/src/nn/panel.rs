@@ -166,7 +166,10 @@ pub fn packed_product(x: &[f32], packed: &[f32], bias: Option<&[f32]>, out: &mut
     if rows == 0 || n == 0 || k == 0 {
         // Nothing to sum: the bias alone.
         for row in out.chunks_mut(n.max(1)) {
-            row.copy_from_slice(&bias.map_or(vec![0.0; row.len()], |b| b[..row.len()].to_vec()));
+            match bias {
+                Some(b) => row.copy_from_slice(&b[..row.len()]),
+                None => row.fill(0.0),
+            }
         }
         return;
     }

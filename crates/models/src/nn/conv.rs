@@ -601,6 +601,30 @@ mod tests {
     }
 
     #[test]
+    fn weight_gradients_hold_only_their_own_values() {
+        // The gradient store keeps a weight's gradient until the optimizer step: a view into
+        // the backward's packed [∂x | ∂W | ∂b] would keep ∂x alive with it.
+        let dev = Device::Cpu;
+        let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (2, 3, 9, 8), &dev).unwrap()).unwrap();
+        let w = Var::from_tensor(&Tensor::randn(0f32, 1.0, (4, 3, 3, 3), &dev).unwrap()).unwrap();
+        let b = Var::from_tensor(&Tensor::randn(0f32, 1.0, 4, &dev).unwrap()).unwrap();
+        let conv = Conv2d::from_weights(w.as_tensor().clone(), Some(b.as_tensor().clone()), ConvConfig { padding: 1, stride: 1 }).unwrap();
+        let grads = conv.forward(x.as_tensor()).unwrap().sqr().unwrap().sum_all().unwrap().backward().unwrap();
+        let reference = x.as_tensor().conv2d(w.as_tensor(), 1, 1, 1, 1).unwrap().broadcast_add(&b.as_tensor().reshape((1, 4, 1, 1)).unwrap()).unwrap().sqr().unwrap().sum_all().unwrap().backward().unwrap();
+        for v in [&w, &b] {
+            let g = grads.get(v.as_tensor()).unwrap();
+            let (storage, _) = g.storage_and_layout();
+            let held = match &*storage {
+                candle_core::Storage::Cpu(CpuStorage::F32(data)) => data.len(),
+                _ => unreachable!("a CPU f32 gradient"),
+            };
+            assert_eq!(held, v.elem_count(), "the gradient's storage holds its own values only");
+            assert!(max_diff(g, reference.get(v.as_tensor()).unwrap()) < 1e-3);
+        }
+        assert!(grads.get(x.as_tensor()).is_some());
+    }
+
+    #[test]
     fn gradient_matches_finite_differences() {
         let dev = Device::Cpu;
         let x0 = Tensor::randn(0f64, 1.0, (1, 2, 5, 5), &dev).unwrap().to_dtype(DType::F32).unwrap();

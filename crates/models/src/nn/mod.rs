@@ -49,16 +49,31 @@ pub(crate) fn rows_per_task(row_len: usize) -> usize {
 /// The gradients of a three-input op whose backward kernel returns them as one flat tensor
 /// (a custom op has one output): split in order and shaped like `inputs`. An input given as
 /// `None` has no gradient in `packed` and gets none.
+///
+/// The gradient of an activation is a view of `packed`, consumed a few ops later. That of a
+/// variable (a weight) is copied out: the gradient store keeps it until the optimizer step,
+/// and a view would keep all of `packed`, the input gradient included, alive with it (the
+/// training step's peak went from 0.52 to 0.73 GB).
 pub(crate) fn unpack_gradients(packed: &Tensor, inputs: [Option<&Tensor>; 3]) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
     let mut start = 0;
     let mut part = |t: Option<&Tensor>| -> Result<Option<Tensor>> {
         let Some(t) = t else { return Ok(None) };
         let n = t.elem_count();
-        let g = packed.narrow(0, start, n)?.reshape(t.shape())?;
+        let g = if t.is_variable() { copied_part(packed, start, n, t)? } else { packed.narrow(0, start, n)?.reshape(t.shape())? };
         start += n;
         Ok(Some(g))
     };
     Ok((part(inputs[0])?, part(inputs[1])?, part(inputs[2])?))
+}
+
+/// Values `start..start + n` of the CPU f32 tensor `packed` as a tensor of their own, shaped
+/// like `t` (`Tensor::copy` of a narrowed view clones all of the view's storage).
+fn copied_part(packed: &Tensor, start: usize, n: usize, t: &Tensor) -> Result<Tensor> {
+    let (storage, layout) = packed.storage_and_layout();
+    match (&*storage, layout.contiguous_offsets()) {
+        (candle_core::Storage::Cpu(CpuStorage::F32(data)), Some((offset, _))) => Tensor::from_slice(&data[offset + start..offset + start + n], t.shape(), t.device()),
+        _ => candle_core::bail!("unpack_gradients: the packed gradients must be a contiguous f32 CPU tensor"),
+    }
 }
 
 /// ∂b of a convolution whose output gradient `dy` is [B, co, plane]: `db` gets each channel's
@@ -115,4 +130,34 @@ pub(crate) fn direct_convolution(x: &[f32], w: &[f32], bias: &[f32], (c, h, wd):
         }
     }
     (y, dx, dw, db)
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use candle_core::{Device, Var};
+
+    /// The patched gradient store (vendor/candle-core) stores a tensor's first gradient as it
+    /// is and adds every later one: a tensor used by several ops, and by the same op twice,
+    /// gets the sum over every use.
+    #[test]
+    fn gradients_accumulate_over_every_use() {
+        let dev = Device::Cpu;
+        let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (3, 4), &dev).unwrap()).unwrap();
+        let c = Tensor::randn(0f32, 1.0, (4, 3), &dev).unwrap();
+        let xt = x.as_tensor();
+        // f = Σ (x + x) ⊙ x + Σ row 0 of x + Σ xᵀ ⊙ c, so ∂f/∂x = 4x + [row 0 is 1] + cᵀ.
+        let f = ((xt + xt).unwrap() * xt).unwrap().sum_all().unwrap();
+        let f = (f + xt.narrow(0, 0, 1).unwrap().sum_all().unwrap()).unwrap();
+        let f = (f + (xt.t().unwrap() * &c).unwrap().sum_all().unwrap()).unwrap();
+        let g = f.backward().unwrap().get(xt).unwrap().to_vec2::<f32>().unwrap();
+        let (xv, cv) = (xt.to_vec2::<f32>().unwrap(), c.to_vec2::<f32>().unwrap());
+        for i in 0..3 {
+            for j in 0..4 {
+                let expected = 4.0 * xv[i][j] + if i == 0 { 1.0 } else { 0.0 } + cv[j][i];
+                assert!((g[i][j] - expected).abs() < 1e-5, "∂f/∂x[{i}][{j}] = {} against {expected}", g[i][j]);
+            }
+        }
+    }
 }

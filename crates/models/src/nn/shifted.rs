@@ -399,10 +399,16 @@ impl DirectConv<'_> {
             }
         }
         let wg = &self.w[(group * self.c + chunk.start) * taps * R..(group * self.c + chunk.end) * taps * R];
+        // Every tap reads within `reach` of a vector's base. Slicing each vector's window once
+        // per channel leaves one bounds check per tap (the same for all V loads), where
+        // checking each load's own range took 15 of the step's 54 instructions and made
+        // instruction issue, not the multiply-adds, the limit.
+        let reach = self.offsets.iter().max().map_or(0, |&m| m + lanes);
         for (ch, wc) in chunk.zip(wg.chunks_exact(taps * R)) {
             let xc = &self.x[ch * self.plane..];
+            let windows: [&[f32]; V] = std::array::from_fn(|v| &xc[base[v]..base[v] + reach]);
             for (&off, wt) in self.offsets.iter().zip(wc.chunks_exact(R)) {
-                let xv: [S::f32s; V] = std::array::from_fn(|v| pulp::bytemuck::pod_read_unaligned(pulp::bytemuck::cast_slice(&xc[base[v] + off..base[v] + off + lanes])));
+                let xv: [S::f32s; V] = std::array::from_fn(|v| pulp::bytemuck::pod_read_unaligned(pulp::bytemuck::cast_slice(&windows[v][off..off + lanes])));
                 for (a, &wr) in acc.iter_mut().zip(wt) {
                     let wv = simd.splat_f32s(wr);
                     for (av, &x) in a.iter_mut().zip(&xv) {

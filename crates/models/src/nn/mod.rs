@@ -28,13 +28,18 @@ pub(crate) fn contiguous_f32<'a>(op: &str, s: &'a CpuStorage, l: &Layout) -> Res
 /// `dst` [cols, rows] ← the `rows` × `cols` window of `src` whose rows start `stride` apart,
 /// in square tiles so that both sides stream through whole cache lines.
 pub(crate) fn transpose_window(src: &[f32], rows: usize, cols: usize, stride: usize, dst: &mut [f32]) {
+    transpose_window_into(src, rows, cols, stride, dst, rows);
+}
+
+/// [`transpose_window`] into a destination whose rows start `dst_stride` ≥ `rows` apart.
+pub(crate) fn transpose_window_into(src: &[f32], rows: usize, cols: usize, stride: usize, dst: &mut [f32], dst_stride: usize) {
     const TILE: usize = 16;
     for r0 in (0..rows).step_by(TILE) {
         for c0 in (0..cols).step_by(TILE) {
             for r in r0..(r0 + TILE).min(rows) {
                 let line = &src[r * stride + c0..r * stride + (c0 + TILE).min(cols)];
                 for (j, &v) in line.iter().enumerate() {
-                    dst[(c0 + j) * rows + r] = v;
+                    dst[(c0 + j) * dst_stride + r] = v;
                 }
             }
         }

@@ -25,8 +25,10 @@
 //!
 //! The input gradient is itself such a convolution: ∂y, padded by k − 1 − p, correlated with
 //! the kernels flipped in space and transposed in channels. The weight gradient of each block
-//! is Σ_q ∂y[o, q] · x[c, q + offset(tap)], summed in vector registers for 3 output channels ×
-//! 9 taps at a time.
+//! is Σ_q ∂y[o, q] · x[c, q + offset(tap)]: for 3×3 kernels and at least a vector of output
+//! channels, with ∂y copied channels-last so that the output channels lie along the vector
+//! lanes and x is broadcast, as in a matrix product over the positions; otherwise with the
+//! positions along the lanes, for 3 output channels × 9 taps at a time.
 //!
 //! Hand-written because candle has no such kernel (its CPU conv2d is im2col + matmul) and gemm
 //! has no convolution; the vectors come from `pulp`, so one binary runs AVX-512, AVX2 or NEON
@@ -34,7 +36,7 @@
 
 use rayon::prelude::*;
 
-use crate::nn::bias_gradient;
+use crate::nn::{bias_gradient, transpose_window_into};
 use crate::nn::simd::{lanes, lanes_of};
 
 /// One convolution of `images` images [C, H, W] with a k×k kernel, padding p ≤ k − 1 and
@@ -255,13 +257,60 @@ impl Shifted {
         } else {
             Vec::with_capacity(room)
         };
-        // ∂W = Σ over blocks of each block's Σ_q ∂y[o, q] · x_padded[c, q + offset(tap)].
+        // ∂W = Σ over tasks of each task's Σ_q ∂y[o, q] · x_padded[c, q + offset(tap)], every
+        // task taking output rows of every image at once.
         let xp = self.pad_input(x);
+        let lanes = lanes();
+        let partials: Vec<Vec<f32>> = if k == 3 && co >= lanes {
+            // 3×3 kernels with at least a vector of output channels: ∂y channels-last, the
+            // output channels along the vector lanes (see [`OuterWeightGrad`]).
+            let co_pad = co.next_multiple_of(lanes);
+            let parts = (2 * rayon::current_num_threads()).min(oh);
+            let rows = oh.div_ceil(parts);
+            (0..oh)
+                .step_by(rows)
+                .collect::<Vec<_>>()
+                .par_iter()
+                .map(|&r0| {
+                    let rows = r0..(r0 + rows).min(oh);
+                    let len = rows.len() * wp;
+                    // The task's ∂y on the padded grid, [images, len, co_pad], zero in the
+                    // dropped columns and the channels past co.
+                    let mut dyt = vec![0f32; self.images * len * co_pad];
+                    for (image, dst) in dyt.chunks_exact_mut(len * co_pad).enumerate() {
+                        for (r, oy) in rows.clone().enumerate() {
+                            transpose_window_into(&dy[image * co * oh * ow + oy * ow..], co, ow, oh * ow, &mut dst[r * wp * co_pad..], co_pad);
+                        }
+                    }
+                    let mut dw = vec![0f32; co * c * kk];
+                    pulp::Arch::new().dispatch(OuterWeightGrad { x: &xp, dyt: &dyt, c, co, co_pad, images: self.images, plane, wp, start: rows.start * wp, len, dw: &mut dw });
+                    dw
+                })
+                .collect()
+        } else {
+            self.weight_gradient_partials(dy, &xp, co)
+        };
+        let mut packed = dx;
+        let dx_len = packed.len();
+        packed.resize(dx_len + room, 0.0);
+        let (dw, db) = packed[dx_len..].split_at_mut(co * c * kk);
+        for d in &partials {
+            for (a, &v) in dw.iter_mut().zip(d) {
+                *a += v;
+            }
+        }
+        bias_gradient(dy, oh * ow, db);
+        packed
+    }
+
+    /// Each task's ∂W by [`WeightGrad`] (the output channels in rows, the grid along the
+    /// vector lanes), for kernels other than 3×3 or fewer output channels than a vector holds.
+    fn weight_gradient_partials(&self, dy: &[f32], xp: &[f32], co: usize) -> Vec<Vec<f32>> {
+        let (plane, wp, c, kk) = (self.plane(), self.wp(), self.c, self.k * self.k);
+        let (oh, ow) = (self.out_h(), self.out_w());
         let offsets: Vec<usize> = (0..kk).map(|t| self.offset(t)).collect();
-        // Tasks of output rows (or channels) of every image at once: the sums then run over
-        // all the images' positions before their one horizontal reduction.
         let all = Shifted { images: 1, ..*self };
-        let partials: Vec<Vec<f32>> = all
+        all
             .blocks(co, 1)
             .par_iter()
             .map(|b| {
@@ -277,21 +326,10 @@ impl Shifted {
                     }
                 }
                 let mut dw = vec![0f32; co * c * kk];
-                pulp::Arch::new().dispatch(WeightGrad { x: &xp, dy: &dyp, offsets: &offsets, c, images: self.images, channels: b.channels.clone(), plane, start: b.rows.start * wp, len, dw: &mut dw });
+                pulp::Arch::new().dispatch(WeightGrad { x: xp, dy: &dyp, offsets: &offsets, c, images: self.images, channels: b.channels.clone(), plane, start: b.rows.start * wp, len, dw: &mut dw });
                 dw
             })
-            .collect();
-        let mut packed = dx;
-        let dx_len = packed.len();
-        packed.resize(dx_len + room, 0.0);
-        let (dw, db) = packed[dx_len..].split_at_mut(co * c * kk);
-        for d in &partials {
-            for (a, &v) in dw.iter_mut().zip(d) {
-                *a += v;
-            }
-        }
-        bias_gradient(dy, oh * ow, db);
-        packed
+            .collect()
     }
 }
 
@@ -515,6 +553,105 @@ impl WeightGrad<'_> {
     }
 }
 
+/// One task's weight gradient of a 3×3 convolution with ∂y channels-last: ∂W[o, c, 3i + j] =
+/// Σ_q ∂y[q, o] · x[c, q + i·Wp + j] over the task's grid positions q of every image, with
+/// `dyt` the task's ∂y [images, len, co_pad] and `x` the whole padded batch.
+///
+/// The output channels lie along the vector lanes and x is broadcast, as in a matrix product
+/// over the positions: a register tile of 2 vectors of output channels × 4 input channels ×
+/// the 3 taps of one kernel row takes 2 vector loads and 12 broadcasts per position for 24
+/// fused multiply-adds, with no horizontal reduction. [`WeightGrad`], with the grid along the
+/// lanes, streams 3 channels of ∂y and 9 shifted windows of x per 27 multiply-adds.
+struct OuterWeightGrad<'a> {
+    x: &'a [f32],
+    dyt: &'a [f32],
+    c: usize,
+    co: usize,
+    co_pad: usize,
+    images: usize,
+    plane: usize,
+    wp: usize,
+    /// The task's first grid position in each image.
+    start: usize,
+    /// Grid positions per image.
+    len: usize,
+    dw: &'a mut [f32],
+}
+
+impl pulp::WithSimd for OuterWeightGrad<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, simd: S) {
+        // 2 × 12 accumulators take 24 of AVX-512's 32 registers; 1 × 12 of AVX2's 16.
+        if lanes_of::<S>() >= 16 { self.run::<S, 2>(simd) } else { self.run::<S, 1>(simd) }
+    }
+}
+
+impl OuterWeightGrad<'_> {
+    #[inline(always)]
+    fn run<S: pulp::Simd, const OV: usize>(mut self, simd: S) {
+        let lanes = lanes_of::<S>();
+        for o0 in (0..self.co_pad).step_by(OV * lanes) {
+            let whole = o0 + OV * lanes <= self.co_pad;
+            for c0 in (0..self.c).step_by(4) {
+                for i in 0..3 {
+                    for image in 0..self.images {
+                        if whole { self.tile::<S, OV>(simd, o0, c0, i, image) } else { self.tile::<S, 1>(simd, o0, c0, i, image) }
+                    }
+                }
+            }
+        }
+    }
+
+    /// Adds image `image`'s share of ∂W for output channels `o0..o0 + OV·lanes`, input
+    /// channels `c0..c0 + 4` (fewer past the last), kernel row `i`. The sums live for one
+    /// image's positions only: carried over all of them (a loop nest deeper), LLVM stored 14
+    /// of the 24 every step.
+    #[inline(always)]
+    fn tile<S: pulp::Simd, const OV: usize>(&mut self, simd: S, o0: usize, c0: usize, i: usize, image: usize) {
+        const NC: usize = 4;
+        let lanes = lanes_of::<S>();
+        let (len, co_pad) = (self.len, self.co_pad);
+        let channels = NC.min(self.c - c0);
+        // Windows exactly len + 2 long (channels past the last repeat it; their sums are
+        // dropped), so that the loop's indexing needs no bounds checks.
+        let xs: [&[f32]; NC] = std::array::from_fn(|n| {
+            let at = (image * self.c + c0 + n.min(channels - 1)) * self.plane + self.start + i * self.wp;
+            &self.x[at..at + len + 2]
+        });
+        let dyi = &self.dyt[image * len * co_pad..(image + 1) * len * co_pad];
+        // acc[3n + j][v]: input channel c0 + n, tap (i, j), output-channel vector v.
+        let mut acc = [[simd.splat_f32s(0.0); OV]; 3 * NC];
+        for (row, q) in dyi.chunks_exact(co_pad).zip(0..len) {
+            let row = &row[o0..o0 + OV * lanes];
+            let d: [S::f32s; OV] = std::array::from_fn(|v| pulp::bytemuck::pod_read_unaligned(pulp::bytemuck::cast_slice(&row[v * lanes..(v + 1) * lanes])));
+            for (a3, xc) in acc.chunks_exact_mut(3).zip(&xs) {
+                for (a, &x) in a3.iter_mut().zip(&xc[q..q + 3]) {
+                    let b = simd.splat_f32s(x);
+                    for (s, &dv) in a.iter_mut().zip(&d) {
+                        *s = simd.mul_add_f32s(dv, b, *s);
+                    }
+                }
+            }
+        }
+        let (c, kk) = (self.c, 9);
+        for (t, sums) in acc.into_iter().enumerate().take(3 * channels) {
+            for (v, sum) in sums.into_iter().enumerate() {
+                let sum = [sum];
+                let values: &[f32] = pulp::bytemuck::cast_slice(&sum);
+                let (n, j) = (t / 3, t % 3);
+                for (l, &value) in values.iter().enumerate() {
+                    let o = o0 + v * lanes + l;
+                    if o < self.co {
+                        self.dw[(o * c + c0 + n) * kk + 3 * i + j] += value;
+                    }
+                }
+            }
+        }
+    }
+}
+
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -532,8 +669,11 @@ mod tests {
         // by channels (images of few rows) and by rows (the 40 × 40 image); input channels in
         // two chunks of the direct kernel (40, 48); and rows a whole number of vectors wide
         // (32 and 16 columns), which the tiles store straight into the output, one of them
-        // with a block of vectors left over from whole tiles.
-        for (images, c, h, w, co, k, pad) in [(1, 3, 5, 7, 4, 3, 1), (3, 5, 6, 4, 2, 3, 1), (2, 2, 7, 6, 3, 5, 2), (2, 4, 6, 5, 3, 3, 0), (1, 1, 1, 1, 2, 3, 1), (2, 17, 9, 10, 11, 3, 1), (1, 20, 12, 13, 16, 3, 1), (1, 40, 40, 40, 9, 3, 1), (2, 24, 11, 32, 11, 3, 1), (1, 48, 40, 16, 8, 3, 1)] {
+        // with a block of vectors left over from whole tiles. With at least a vector of
+        // output channels (16, 17, 32, 48) the weight gradient takes the channels-last kernel:
+        // one and two vectors of them, a part-filled last vector, input channels past whole
+        // groups of four (10, 5), and "valid" padding.
+        for (images, c, h, w, co, k, pad) in [(1, 3, 5, 7, 4, 3, 1), (3, 5, 6, 4, 2, 3, 1), (2, 2, 7, 6, 3, 5, 2), (2, 4, 6, 5, 3, 3, 0), (1, 1, 1, 1, 2, 3, 1), (2, 17, 9, 10, 11, 3, 1), (1, 20, 12, 13, 16, 3, 1), (1, 40, 40, 40, 9, 3, 1), (2, 24, 11, 32, 11, 3, 1), (1, 48, 40, 16, 8, 3, 1), (2, 10, 12, 13, 48, 3, 1), (3, 6, 7, 9, 17, 3, 1), (2, 5, 9, 8, 32, 3, 0)] {
             let s = Shifted { images, c, h, w, k, pad, stride: 1 };
             let x = signal(images * c * h * w, 0.1);
             let wt = signal(co * c * k * k, 0.2);

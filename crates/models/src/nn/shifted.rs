@@ -282,8 +282,11 @@ impl Shifted {
                             transpose_window_into(&dy[image * co * oh * ow + oy * ow..], co, ow, oh * ow, &mut dst[r * wp * co_pad..], co_pad);
                         }
                     }
+                    // ∂W channels-last, [C, 9, co_pad], as the kernel's vectors hold it.
+                    let mut dwt = vec![0f32; c * kk * co_pad];
+                    pulp::Arch::new().dispatch(OuterWeightGrad { x: &xp, dyt: &dyt, c, co_pad, images: self.images, plane, wp, start: rows.start * wp, len, dwt: &mut dwt });
                     let mut dw = vec![0f32; co * c * kk];
-                    pulp::Arch::new().dispatch(OuterWeightGrad { x: &xp, dyt: &dyt, c, co, co_pad, images: self.images, plane, wp, start: rows.start * wp, len, dw: &mut dw });
+                    transpose_window_into(&dwt, c * kk, co, co_pad, &mut dw, c * kk);
                     dw
                 })
                 .collect()
@@ -566,7 +569,6 @@ struct OuterWeightGrad<'a> {
     x: &'a [f32],
     dyt: &'a [f32],
     c: usize,
-    co: usize,
     co_pad: usize,
     images: usize,
     plane: usize,
@@ -575,7 +577,8 @@ struct OuterWeightGrad<'a> {
     start: usize,
     /// Grid positions per image.
     len: usize,
-    dw: &'a mut [f32],
+    /// The task's ∂W channels-last, [C, 9, co_pad], added to.
+    dwt: &'a mut [f32],
 }
 
 impl pulp::WithSimd for OuterWeightGrad<'_> {
@@ -634,19 +637,15 @@ impl OuterWeightGrad<'_> {
                 }
             }
         }
-        let (c, kk) = (self.c, 9);
-        for (t, sums) in acc.into_iter().enumerate().take(3 * channels) {
-            for (v, sum) in sums.into_iter().enumerate() {
-                let sum = [sum];
-                let values: &[f32] = pulp::bytemuck::cast_slice(&sum);
-                let (n, j) = (t / 3, t % 3);
-                for (l, &value) in values.iter().enumerate() {
-                    let o = o0 + v * lanes + l;
-                    if o < self.co {
-                        self.dw[(o * c + c0 + n) * kk + 3 * i + j] += value;
-                    }
-                }
-            }
+        // Added as whole vectors into ∂W channels-last; one scalar per output channel cost
+        // a third as much as the sums themselves on 16² images (72 positions per task).
+        for (t, sums) in acc.iter().enumerate().take(3 * channels) {
+            let (n, j) = (t / 3, t % 3);
+            let at = ((c0 + n) * 9 + 3 * i + j) * co_pad + o0;
+            let dst: &mut [f32] = &mut self.dwt[at..at + OV * lanes];
+            let old: [S::f32s; OV] = std::array::from_fn(|v| pulp::bytemuck::pod_read_unaligned(pulp::bytemuck::cast_slice(&dst[v * lanes..(v + 1) * lanes])));
+            let new: [S::f32s; OV] = std::array::from_fn(|v| simd.add_f32s(old[v], sums[v]));
+            dst.copy_from_slice(pulp::bytemuck::cast_slice(&new));
         }
     }
 }

@@ -190,8 +190,8 @@ fn main() {
     let all = vec![
         Job { id: "sd256", label: "SD-2.1-size U-Net forward, 256² image (32² latents), batch 1".into(), kind: "unet", config: sd21.clone(), size: 32, batch: 1, reps: 3 },
         Job { id: "sd512", label: "SD-2.1-size U-Net forward, 512² image (64² latents), batch 1".into(), kind: "unet", config: sd21, size: 64, batch: 1, reps: 2 },
-        Job { id: "compact", label: "compact estimator forward, 64² view, batch 1".into(), kind: "unet", config: estimator.clone(), size: 64, batch: 1, reps: 5 },
-        Job { id: "train", label: "compact estimator training step (forward, MSE, backward, AdamW), 64², batch 4".into(), kind: "train", config: estimator, size: 64, batch: 4, reps: 3 },
+        Job { id: "compact", label: "compact estimator forward, 64² view, batch 1".into(), kind: "unet", config: estimator.clone(), size: 64, batch: 1, reps: 20 },
+        Job { id: "train", label: "compact estimator training step (forward, MSE, backward, AdamW), 64², batch 4".into(), kind: "train", config: estimator, size: 64, batch: 4, reps: 8 },
         Job { id: "vae", label: "SD VAE decode, 512² image (64² latents), batch 1".into(), kind: "vae", config: vae, size: 64, batch: 1, reps: 2 },
     ];
     let rows: Option<Vec<String>> = std::env::var("MATANY_BENCH_ROWS").ok().map(|s| s.split_whitespace().map(String::from).collect());

@@ -257,8 +257,7 @@ impl Shifted {
         } else {
             Vec::with_capacity(room)
         };
-        // ∂W = Σ over tasks of each task's Σ_q ∂y[o, q] · x_padded[c, q + offset(tap)], every
-        // task taking output rows of every image at once.
+        // ∂W = Σ over tasks of each task's Σ_q ∂y[o, q] · x_padded[c, q + offset(tap)].
         let xp = self.pad_input(x);
         let lanes = lanes();
         let partials: Vec<Vec<f32>> = if k == 3 && co >= lanes {
@@ -312,6 +311,8 @@ impl Shifted {
         let (plane, wp, c, kk) = (self.plane(), self.wp(), self.c, self.k * self.k);
         let (oh, ow) = (self.out_h(), self.out_w());
         let offsets: Vec<usize> = (0..kk).map(|t| self.offset(t)).collect();
+        // Tasks of output rows (or channels) of every image at once: the sums then run over
+        // all the images' positions before their one horizontal reduction.
         let all = Shifted { images: 1, ..*self };
         all
             .blocks(co, 1)

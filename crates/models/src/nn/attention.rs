@@ -32,7 +32,7 @@ impl CustomOp1 for SoftmaxLastDim {
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
         let x = contiguous_f32(self.name(), s, l)?;
         let n = l.dims().last().copied().unwrap_or(1).max(1);
-        let mut out = vec![0f32; x.len()];
+        let mut out = crate::nn::zeros(x.len());
         let task = rows_per_task(n) * n;
         out.par_chunks_mut(task).zip(x.par_chunks(task)).for_each(|(dst, src)| simd::softmax_rows(src, dst, n));
         Ok((CpuStorage::F32(out), l.shape().clone()))
@@ -67,7 +67,7 @@ impl CustomOp1 for Geglu {
             candle_core::bail!("geglu needs an even, non-empty last dimension, got {two}");
         }
         dims.push(n);
-        let mut out = vec![0f32; x.len() / 2];
+        let mut out = crate::nn::zeros(x.len() / 2);
         let rows = rows_per_task(n);
         out.par_chunks_mut(rows * n).zip(x.par_chunks(rows * two)).for_each(|(dst, src)| simd::geglu_rows(src, dst, n));
         Ok((CpuStorage::F32(out), Shape::from(dims)))
@@ -93,7 +93,7 @@ impl CustomOp2 for GegluGrad {
         if n == 0 || gs.len() * 2 != xs.len() {
             candle_core::bail!("geglu-grad: input {:?} and gradient {:?} do not fit", l1.dims(), l2.dims());
         }
-        let mut dx = vec![0f32; xs.len()];
+        let mut dx = crate::nn::zeros(xs.len());
         let rows = rows_per_task(n);
         dx.par_chunks_mut(rows * two).zip(xs.par_chunks(rows * two)).zip(gs.par_chunks(rows * n)).for_each(|((dst, src), gr)| simd::geglu_grad_rows(src, gr, dst, n));
         Ok((CpuStorage::F32(dx), l1.shape().clone()))
@@ -124,7 +124,7 @@ impl CustomOp1 for SwapLastTwo {
         if dims.len() < 2 || dims[dims.len() - 2..] != [r, c] {
             candle_core::bail!("{}: input {dims:?} is not [.., {r}, {c}]", self.name());
         }
-        let mut out = vec![0f32; x.len()];
+        let mut out = crate::nn::zeros(x.len());
         if r * c > 0 {
             // Tasks of SWAP_TILE output rows (source columns) of one image each.
             out.par_chunks_mut(r * c).zip(x.par_chunks(r * c)).for_each(|(image, src)| {

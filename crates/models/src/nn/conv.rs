@@ -192,7 +192,7 @@ impl Geometry {
         }
         let plane = self.out_h() * self.out_w();
         let kk = self.c * self.k * self.k;
-        let mut out = vec![0f32; images * co * plane];
+        let mut out = crate::nn::zeros(images * co * plane);
         // One bias per channel, or per (image, channel).
         out.par_chunks_mut(plane).enumerate().for_each(|(i, p)| p.fill(bias[i % bias.len()]));
         let threads = rayon::current_num_threads();
@@ -224,7 +224,7 @@ impl Geometry {
         let kk = self.c * self.k * self.k;
         let image = self.c * self.h * self.w;
         let threads = rayon::current_num_threads();
-        let mut packed = vec![0f32; if input_gradient { x.len() } else { 0 } + co * kk + biases];
+        let mut packed = crate::nn::zeros(if input_gradient { x.len() } else { 0 } + co * kk + biases);
         let (dx, rest) = packed.split_at_mut(if input_gradient { x.len() } else { 0 });
         let (dw, db) = rest.split_at_mut(co * kk);
         bias_gradient(dy, plane, db);

@@ -206,7 +206,7 @@ impl CustomOp3 for Attention {
         }
         let block = query_block(keys);
         let blocks_per_head = l.div_ceil(block);
-        let mut out = vec![0f32; n * l * dim];
+        let mut out = crate::nn::zeros(n * l * dim);
         // One task per (head, query block); each writes its own rows of the output.
         let tasks: Vec<(usize, &mut [f32])> = out.chunks_mut(l * dim).enumerate().flat_map(|(h, o)| o.chunks_mut(block * dim).map(move |c| (h, c))).collect();
         debug_assert_eq!(tasks.len(), n * blocks_per_head);
@@ -256,7 +256,7 @@ impl CustomOp3 for AttentionGrad {
         let l = l2x / 2;
         let block = query_block(keys).min(self.chunk).max(1);
         let (q_len, k_len) = (n * l * dim, n * dim * keys);
-        let mut out = vec![0f32; q_len + 2 * k_len];
+        let mut out = crate::nn::zeros(q_len + 2 * k_len);
         let (dq, rest) = out.split_at_mut(q_len);
         let (dkt, dv) = rest.split_at_mut(k_len);
         let heads = dq.par_chunks_mut(l * dim).zip(dkt.par_chunks_mut(dim * keys)).zip(dv.par_chunks_mut(keys * dim)).enumerate();

@@ -47,7 +47,7 @@ impl Dims {
     /// y = x Wᵀ (+ b, one per output, when given).
     fn forward(&self, x: &[f32], w: &[f32], bias: Option<&[f32]>, rows: usize) -> Vec<f32> {
         let (i, o) = (self.inputs, self.outputs);
-        let mut y = vec![0f32; rows * o];
+        let mut y = crate::nn::zeros(rows * o);
         if let Some(b) = bias {
             for row in y.chunks_mut(o) {
                 row.copy_from_slice(b);
@@ -63,7 +63,7 @@ impl Dims {
         let (i, o) = (self.inputs, self.outputs);
         let threads = rayon::current_num_threads();
         let dx_len = if input_gradient { rows * i } else { 0 };
-        let mut out = vec![0f32; dx_len + o * i + if bias { o } else { 0 }];
+        let mut out = crate::nn::zeros(dx_len + o * i + if bias { o } else { 0 });
         let (dx, rest) = out.split_at_mut(dx_len);
         let (dw, db) = rest.split_at_mut(o * i);
         if input_gradient {
@@ -169,7 +169,7 @@ impl CustomOp2 for PackedProduct {
             candle_core::bail!("{}: input {:?} against {outputs}×{inputs} weights and {} biases", self.name(), l1.dims(), b.len());
         }
         let rows: usize = l1.dims()[..l1.dims().len() - 1].iter().product();
-        let mut y = vec![0f32; rows * outputs];
+        let mut y = crate::nn::zeros(rows * outputs);
         panel::packed_product(x, &self.panels, (!b.is_empty()).then_some(b), &mut y, inputs, outputs);
         Ok((CpuStorage::F32(y), self.p.output_shape(l1)))
     }

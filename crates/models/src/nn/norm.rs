@@ -53,7 +53,7 @@ impl CustomOp3 for GroupNormOp {
         let hw: usize = dims[2..].iter().product();
         let cg = c / self.groups;
         let stats = self.stats(x, b, c, hw);
-        let mut out = vec![0f32; x.len()];
+        let mut out = crate::nn::zeros(x.len());
         let stats = self.kept.get_or_init(|| stats);
         out.par_chunks_mut(hw).enumerate().for_each(|(bc, dst)| {
             let ch = bc % c;
@@ -110,7 +110,7 @@ impl CustomOp3 for GroupNormGrad {
             }
         };
         let n = x.len();
-        let mut out = vec![0f32; n + 2 * c];
+        let mut out = crate::nn::zeros(n + 2 * c);
         let (dx, params) = out.split_at_mut(n);
         let per_group: Vec<Vec<(f32, f32)>> = dx
             .par_chunks_mut(cg * hw)
@@ -228,7 +228,7 @@ impl CustomOp3 for LayerNormOp {
     fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout, s3: &CpuStorage, l3: &Layout) -> Result<(CpuStorage, Shape)> {
         let (x, gamma, beta) = (contiguous_f32(self.name(), s1, l1)?, contiguous_f32(self.name(), s2, l2)?, contiguous_f32(self.name(), s3, l3)?);
         let n = self.check(l1, &[gamma, beta])?;
-        let mut out = vec![0f32; x.len()];
+        let mut out = crate::nn::zeros(x.len());
         let rows = rows_per_task(n) * n;
         out.par_chunks_mut(rows).zip(x.par_chunks(rows)).for_each(|(dst, src)| {
             for (y, x) in dst.chunks_mut(n).zip(src.chunks(n)) {
@@ -266,7 +266,7 @@ impl CustomOp3 for LayerNormGrad {
             candle_core::bail!("{}: gradient {:?} does not match the input {:?}", self.name(), l2.dims(), l1.dims());
         }
         let len = x.len();
-        let mut out = vec![0f32; len + 2 * n];
+        let mut out = crate::nn::zeros(len + 2 * n);
         let (dx, params) = out.split_at_mut(len);
         let rows = rows_per_task(n) * n;
         let partials: Vec<Vec<f32>> = dx

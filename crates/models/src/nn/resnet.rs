@@ -150,7 +150,7 @@ impl CustomOp1 for BlockSum {
         let g = contiguous_f32(self.name(), s, l)?;
         let (b, c, h2, w2) = l.shape().dims4()?;
         let (h, w) = (h2 / 2, w2 / 2);
-        let mut out = vec![0f32; b * c * h * w];
+        let mut out = crate::nn::zeros(b * c * h * w);
         out.par_chunks_mut(h * w).zip(g.par_chunks(h2 * w2)).for_each(|(dst, src)| {
             for (row, pair) in dst.chunks_exact_mut(w).zip(src.chunks_exact(2 * w2)) {
                 let (top, bottom) = pair.split_at(w2);

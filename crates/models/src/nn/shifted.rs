@@ -126,7 +126,7 @@ impl Shifted {
             ph * pw
         };
         // One pixel tile of slack after the last image: the last tile's dropped outputs read it.
-        let mut xp = vec![0f32; self.images * self.c * plane + TILE_PIXELS];
+        let mut xp = crate::nn::zeros(self.images * self.c * plane + TILE_PIXELS);
         xp.par_chunks_mut(plane).zip(x.par_chunks(hw)).for_each(|(img, src)| {
             for (y, line) in src.chunks_exact(self.w).enumerate() {
                 let yp = y + self.pad;
@@ -186,7 +186,7 @@ impl Shifted {
         let blocks = self.blocks(co, r);
         let groups = |b: &Block| b.channels.start / r..b.channels.end.div_ceil(r);
         let mut out = Vec::with_capacity(self.images * co * oh * ow + room);
-        out.resize(self.images * co * oh * ow, 0f32);
+        crate::nn::extend_zeros(&mut out, self.images * co * oh * ow);
         let lanes = lanes();
         if ow % lanes == 0 {
             // Rows a whole number of vectors wide: every vector of outputs lies in one image

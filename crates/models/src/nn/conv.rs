@@ -97,6 +97,9 @@ const SHIFTED_MIN_SPAN: usize = 1024;
 /// compact models' largest layer has 295 K.
 const SHIFTED_MAX_WEIGHTS: usize = 1 << 19;
 
+/// Pixels per task of the backward's ∂y transpose.
+const TRANSPOSE_SPAN: usize = 256;
+
 /// Floats of column matrix per band (8 MiB).
 const BAND_ELEMENTS: usize = 1 << 21;
 
@@ -244,7 +247,11 @@ impl Geometry {
                 // one factor has to be transposed: ∂y (co × pixels) is 9× smaller than the
                 // column matrix, which gemm would otherwise transpose while packing it.
                 dyt.resize(co * pixels, 0.0);
-                transpose_window(&dyb[start..], co, pixels, plane, &mut dyt);
+                // In spans of pixels on the pool's threads ([pixels, co] rows are contiguous).
+                dyt.par_chunks_mut(TRANSPOSE_SPAN * co).enumerate().for_each(|(i, rows)| {
+                    let p0 = i * TRANSPOSE_SPAN;
+                    transpose_window(&dyb[start + p0..], co, rows.len() / co, plane, rows);
+                });
                 let dyt_view = Mat { data: &dyt, rows: co, cols: pixels, row_stride: 1, col_stride: co };
                 let ct = Mat { data: c.data, rows: pixels, cols: kk, row_stride: c.col_stride, col_stride: c.row_stride };
                 matmul_into(MatMut { data: &mut dwt, rows: co, cols: kk, row_stride: 1, col_stride: co }, dyt_view, ct, true, threads);

@@ -109,8 +109,11 @@ fn copied_part(packed: &Tensor, start: usize, n: usize, t: &Tensor) -> Result<Te
 /// sum over pixels added to it, over all images (co values) or per image (B·co values).
 pub(crate) fn bias_gradient(dy: &[f32], plane: usize, db: &mut [f32]) {
     let co = db.len();
-    for (i, p) in dy.chunks_exact(plane).enumerate() {
-        db[i % co] += simd::sum(p);
+    // Each plane's sum on the pool's threads (a serial pass over ∂y was 2 % of the training
+    // step's samples on the calling thread), added in the same order as before.
+    let sums: Vec<f32> = dy.par_chunks_exact(plane.max(1)).with_min_len((1 << 14) / plane.max(1) + 1).map(simd::sum).collect();
+    for (i, s) in sums.into_iter().enumerate() {
+        db[i % co] += s;
     }
 }
 

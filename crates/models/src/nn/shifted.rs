@@ -296,11 +296,14 @@ impl Shifted {
         let dx_len = packed.len();
         packed.resize(dx_len + room, 0.0);
         let (dw, db) = packed[dx_len..].split_at_mut(co * c * kk);
-        for d in &partials {
-            for (a, &v) in dw.iter_mut().zip(d) {
-                *a += v;
+        // The tasks' partial sums, added in task order, in spans on the pool's threads.
+        dw.par_chunks_mut(4096).enumerate().for_each(|(i, span)| {
+            for d in &partials {
+                for (a, &v) in span.iter_mut().zip(&d[i * 4096..]) {
+                    *a += v;
+                }
             }
-        }
+        });
         bias_gradient(dy, oh * ow, db);
         packed
     }

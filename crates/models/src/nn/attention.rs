@@ -12,7 +12,7 @@ use rayon::prelude::*;
 
 use crate::nn::linear::{Linear, linear, linear_no_bias};
 use crate::nn::norm::{GroupNorm, LayerNorm, group_norm, layer_norm};
-use crate::nn::{contiguous_f32, fused_attention, rows_per_task, simd, transpose_window};
+use crate::nn::{contiguous_f32, fused_attention, rows_per_task, simd, transpose_window_par};
 
 /// Whether `t` can go through this module's CPU kernels (f32 on the CPU); anything else takes
 /// candle's own operations.
@@ -127,12 +127,7 @@ impl CustomOp1 for SwapLastTwo {
         let mut out = crate::nn::zeros(x.len());
         if r * c > 0 {
             // Tasks of SWAP_TILE output rows (source columns) of one image each.
-            out.par_chunks_mut(r * c).zip(x.par_chunks(r * c)).for_each(|(image, src)| {
-                image.par_chunks_mut(SWAP_TILE * r).enumerate().for_each(|(t, dst)| {
-                    let j0 = t * SWAP_TILE;
-                    transpose_window(&src[j0..], r, dst.len() / r, c, dst);
-                });
-            });
+            out.par_chunks_mut(r * c).zip(x.par_chunks(r * c)).for_each(|(image, src)| transpose_window_par(src, r, c, c, image, SWAP_TILE));
         }
         let mut shape = dims.to_vec();
         let n = shape.len();

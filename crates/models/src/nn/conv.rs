@@ -14,7 +14,7 @@ use candle_core::{CpuStorage, CustomOp3, DType, Layout, Module, Result, Shape, T
 use candle_nn::VarBuilder;
 use rayon::prelude::*;
 
-use crate::nn::{bias_gradient, contiguous_f32, transpose_window, unpack_gradients};
+use crate::nn::{bias_gradient, contiguous_f32, transpose_window_par, unpack_gradients};
 use crate::nn::matmul::{Mat, MatMut, matmul_into};
 use crate::nn::shifted::Shifted;
 use crate::nn::winograd;
@@ -247,11 +247,7 @@ impl Geometry {
                 // one factor has to be transposed: ∂y (co × pixels) is 9× smaller than the
                 // column matrix, which gemm would otherwise transpose while packing it.
                 dyt.resize(co * pixels, 0.0);
-                // In spans of pixels on the pool's threads ([pixels, co] rows are contiguous).
-                dyt.par_chunks_mut(TRANSPOSE_SPAN * co).enumerate().for_each(|(i, rows)| {
-                    let p0 = i * TRANSPOSE_SPAN;
-                    transpose_window(&dyb[start + p0..], co, rows.len() / co, plane, rows);
-                });
+                transpose_window_par(&dyb[start..], co, pixels, plane, &mut dyt, TRANSPOSE_SPAN);
                 let dyt_view = Mat { data: &dyt, rows: co, cols: pixels, row_stride: 1, col_stride: co };
                 let ct = Mat { data: c.data, rows: pixels, cols: kk, row_stride: c.col_stride, col_stride: c.row_stride };
                 matmul_into(MatMut { data: &mut dwt, rows: co, cols: kk, row_stride: 1, col_stride: co }, dyt_view, ct, true, threads);

@@ -47,6 +47,15 @@ pub(crate) fn transpose_window_into(src: &[f32], rows: usize, cols: usize, strid
     }
 }
 
+/// [`transpose_window`] on the pool's threads, each task writing `span` rows of `dst` (source
+/// columns).
+pub(crate) fn transpose_window_par(src: &[f32], rows: usize, cols: usize, stride: usize, dst: &mut [f32], span: usize) {
+    if rows == 0 {
+        return;
+    }
+    dst[..rows * cols].par_chunks_mut(span * rows).enumerate().for_each(|(t, part)| transpose_window(&src[t * span..], rows, part.len() / rows, stride, part));
+}
+
 /// Below this many values a buffer is zeroed by the calling thread alone.
 const PARALLEL_ZEROS: usize = 1 << 16;
 

@@ -654,7 +654,6 @@ impl OuterWeightGrad<'_> {
     }
 }
 
-
 #[cfg(test)]
 mod tests {
     use super::*;

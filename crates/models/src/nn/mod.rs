@@ -179,6 +179,21 @@ mod tests {
     use super::*;
     use candle_core::{Device, Var};
 
+    #[test]
+    fn zeros_are_zeros_of_the_asked_length_on_both_sides_of_the_parallel_threshold() {
+        for n in [0, 1, PARALLEL_ZEROS - 1, PARALLEL_ZEROS, 3 * PARALLEL_ZEROS + 5] {
+            let z = zeros(n);
+            assert_eq!(z.len(), n);
+            assert!(z.iter().all(|&v| v == 0.0), "{n}");
+            // Appended after what the vector holds, which stays.
+            let mut v = vec![7f32; 3];
+            extend_zeros(&mut v, n);
+            assert_eq!(v.len(), 3 + n);
+            assert_eq!(&v[..3], &[7.0; 3]);
+            assert!(v[3..].iter().all(|&x| x == 0.0), "{n}");
+        }
+    }
+
     /// The patched gradient store (vendor/candle-core) stores a tensor's first gradient as it
     /// is and adds every later one: a tensor used by several ops, and by the same op twice,
     /// gets the sum over every use.

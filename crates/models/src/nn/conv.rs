@@ -100,6 +100,9 @@ const SHIFTED_MAX_WEIGHTS: usize = 1 << 19;
 /// Pixels per task of the backward's ∂y transpose.
 const TRANSPOSE_SPAN: usize = 256;
 
+/// Output channels per task of the final ∂W transpose.
+const DW_TRANSPOSE_SPAN: usize = 16;
+
 /// Floats of column matrix per band (8 MiB).
 const BAND_ELEMENTS: usize = 1 << 21;
 
@@ -265,11 +268,9 @@ impl Geometry {
                 }
             }
         }
-        for (i, row) in dwt.chunks_exact(co).enumerate() {
-            for (o, &v) in row.iter().enumerate() {
-                dw[o * kk + i] = v;
-            }
-        }
+        // Tiled and on the pool: element by element, each write landed on a cache line of
+        // its own, and a 1152 × 128 ∂W took a tenth of an 8² layer's backward.
+        transpose_window_par(&dwt, kk, co, co, dw, DW_TRANSPOSE_SPAN);
         packed
     }
 }

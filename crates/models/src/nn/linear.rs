@@ -14,6 +14,7 @@ use std::sync::Arc;
 
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, DType, Device, Layout, Module, Result, Shape, Tensor};
 use candle_nn::VarBuilder;
+use rayon::prelude::*;
 
 use crate::nn::matmul::{Mat, MatMut, matmul_into};
 use crate::nn::panel;
@@ -49,9 +50,13 @@ impl Dims {
         let (i, o) = (self.inputs, self.outputs);
         let mut y = crate::nn::zeros(rows * o);
         if let Some(b) = bias {
-            for row in y.chunks_mut(o) {
-                row.copy_from_slice(b);
-            }
+            // On the pool: the calling thread alone took a third of a 1024 × 96 → 768
+            // layer's forward writing the 3 MB of biases.
+            y.par_chunks_mut(o * rows_per_task(o)).for_each(|part| {
+                for row in part.chunks_exact_mut(o) {
+                    row.copy_from_slice(b);
+                }
+            });
         }
         let wt = Mat { data: w, rows: i, cols: o, row_stride: 1, col_stride: i };
         matmul_into(MatMut { data: &mut y, rows, cols: o, row_stride: o, col_stride: 1 }, Mat::row_major(x, rows, i), wt, bias.is_some(), rayon::current_num_threads());
@@ -71,12 +76,40 @@ impl Dims {
         }
         let dyt = Mat { data: dy, rows: o, cols: rows, row_stride: 1, col_stride: o };
         matmul_into(MatMut { data: dw, rows: o, cols: i, row_stride: i, col_stride: 1 }, dyt, Mat::row_major(x, rows, i), false, threads);
-        for row in dy.chunks(o).filter(|_| bias) {
-            for (d, &g) in db.iter_mut().zip(row) {
-                *d += g;
-            }
+        if bias {
+            column_sums(dy, o, db);
         }
         out
+    }
+}
+
+/// Values per task of the passes over a whole [rows, outputs] matrix.
+const TASK_ELEMENTS: usize = 1 << 15;
+
+/// Rows of `width` values per task of those passes.
+fn rows_per_task(width: usize) -> usize {
+    (TASK_ELEMENTS / width.max(1)).max(1)
+}
+
+/// `db += Σ_rows dy` for dy [rows, width], each task summing its own rows, the partial sums
+/// then added in task order (the same bytes for any number of threads).
+fn column_sums(dy: &[f32], width: usize, db: &mut [f32]) {
+    let partials: Vec<Vec<f32>> = dy
+        .par_chunks(width * rows_per_task(width))
+        .map(|part| {
+            let mut sums = vec![0f32; width];
+            for row in part.chunks_exact(width) {
+                for (s, &g) in sums.iter_mut().zip(row) {
+                    *s += g;
+                }
+            }
+            sums
+        })
+        .collect();
+    for sums in partials {
+        for (d, s) in db.iter_mut().zip(sums) {
+            *d += s;
+        }
     }
 }
 
@@ -283,6 +316,27 @@ mod tests {
                 assert!(g1.get(b.as_tensor()).is_none());
             }
         }
+    }
+
+    #[test]
+    fn bias_rows_and_gradients_over_several_tasks_cover_every_row() {
+        // Small integers sum exactly in f32, whatever the grouping: 20,000 rows of 5 split
+        // into 4 tasks must give exactly each column's total.
+        let (rows, width) = (20_000usize, 5usize);
+        assert!(rows > 3 * rows_per_task(width));
+        let dy: Vec<f32> = (0..rows * width).map(|i| ((i * 7 + i / 13) % 11) as f32 - 5.0).collect();
+        let mut db = vec![1f32; width];
+        column_sums(&dy, width, &mut db);
+        for (j, &d) in db.iter().enumerate() {
+            let exact: f64 = 1.0 + (0..rows).map(|r| f64::from(dy[r * width + j])).sum::<f64>();
+            assert_eq!(f64::from(d), exact, "column {j}");
+        }
+        // And the forward's bias rows, written by the same tasks: with zero weights, every
+        // row is the bias.
+        let p = Dims { inputs: 3, outputs: width };
+        let bias: Vec<f32> = (0..width).map(|j| j as f32 - 1.5).collect();
+        let y = p.forward(&vec![1f32; rows * 3], &vec![0f32; width * 3], Some(&bias), rows);
+        assert!(y.chunks_exact(width).all(|row| row == bias.as_slice()));
     }
 
     #[test]

@@ -58,11 +58,25 @@ impl Geometry {
                     line[hi..].fill(0.0);
                     let srow = &src[iy as usize * self.w..(iy as usize + 1) * self.w];
                     let first = lo * self.stride + kj - self.pad;
-                    if self.stride == 1 {
-                        line[lo..hi].copy_from_slice(&srow[first..first + hi - lo]);
-                    } else {
-                        for (d, &v) in line[lo..hi].iter_mut().zip(srow[first..].iter().step_by(self.stride)) {
-                            *d = v;
+                    match self.stride {
+                        1 => line[lo..hi].copy_from_slice(&srow[first..first + hi - lo]),
+                        2 => {
+                            // The first of each pair: LLVM vectorizes this, where `step_by`
+                            // stayed scalar (a stride-2 layer's im2col and col2im were 40 % of
+                            // its backward).
+                            let (src, n) = (&srow[first..], hi - lo);
+                            let full = (src.len() / 2).min(n);
+                            for (d, pair) in line[lo..lo + full].iter_mut().zip(src.chunks_exact(2)) {
+                                *d = pair[0];
+                            }
+                            for j in full..n {
+                                line[lo + j] = src[2 * j];
+                            }
+                        }
+                        _ => {
+                            for (d, &v) in line[lo..hi].iter_mut().zip(srow[first..].iter().step_by(self.stride)) {
+                                *d = v;
+                            }
                         }
                     }
                 }
@@ -157,14 +171,28 @@ impl Geometry {
                     }
                     let drow = &mut dst[iy as usize * self.w..(iy as usize + 1) * self.w];
                     let first = lo * self.stride + kj - self.pad;
-                    if self.stride == 1 {
-                        // A plain zip vectorizes; `step_by` keeps the loop scalar.
-                        for (d, &v) in drow[first..first + hi - lo].iter_mut().zip(&line[lo..hi]) {
-                            *d += v;
+                    // A plain zip vectorizes, and so do pairs at stride 2; `step_by` keeps
+                    // the loop scalar.
+                    match self.stride {
+                        1 => {
+                            for (d, &v) in drow[first..first + hi - lo].iter_mut().zip(&line[lo..hi]) {
+                                *d += v;
+                            }
                         }
-                    } else {
-                        for (d, &v) in drow[first..].iter_mut().step_by(self.stride).zip(&line[lo..hi]) {
-                            *d += v;
+                        2 => {
+                            let (dst, n) = (&mut drow[first..], hi - lo);
+                            let full = (dst.len() / 2).min(n);
+                            for (pair, &v) in dst.chunks_exact_mut(2).zip(&line[lo..lo + full]) {
+                                pair[0] += v;
+                            }
+                            for j in full..n {
+                                dst[2 * j] += line[lo + j];
+                            }
+                        }
+                        _ => {
+                            for (d, &v) in drow[first..].iter_mut().step_by(self.stride).zip(&line[lo..hi]) {
+                                *d += v;
+                            }
                         }
                     }
                 }

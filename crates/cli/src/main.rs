@@ -52,13 +52,8 @@ enum Command {
 fn configure_runtime() {
     // SAFETY: sets a documented mimalloc option; called before any other thread exists.
     unsafe { libmimalloc_sys::mi_option_set(MI_OPTION_PURGE_DELAY, -1) };
-    // candle asks for the thread count on every matrix product; without RAYON_NUM_THREADS it
-    // re-reads the CPU mask from /proc each time (thousands of file opens per training step).
-    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
-        let n = std::thread::available_parallelism().map_or(1, |n| n.get());
-        // SAFETY: still single-threaded; nothing reads the environment concurrently.
-        unsafe { std::env::set_var("RAYON_NUM_THREADS", n.to_string()) };
-    }
+    // SAFETY: still single-threaded; nothing reads the environment concurrently.
+    unsafe { matany_models::pool::set_thread_defaults() };
     matany_models::pool::init_global_pool();
 }
 

@@ -32,11 +32,8 @@ static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 fn configure_runtime() {
     // SAFETY: mimalloc's documented `purge_delay` option (15), set before other threads exist.
     unsafe { libmimalloc_sys::mi_option_set(15, -1) };
-    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
-        let n = std::thread::available_parallelism().map_or(1, |n| n.get());
-        // SAFETY: still single-threaded.
-        unsafe { std::env::set_var("RAYON_NUM_THREADS", n.to_string()) };
-    }
+    // SAFETY: still single-threaded.
+    unsafe { matany_models::pool::set_thread_defaults() };
     matany_models::pool::init_global_pool();
 }
 

@@ -13,6 +13,34 @@
 /// touched, leaves room for graphs much deeper than today's.
 const WORKER_STACK_BYTES: usize = 64 << 20;
 
+/// Sets, for each that the user has not set, the environment the runtime is tuned and measured
+/// with:
+/// - `RAYON_NUM_THREADS`, one per CPU: candle asks for the thread count on every matrix
+///   product, and without the variable it re-reads the CPU mask from /proc each time
+///   (thousands of file opens per training step);
+/// - `CANDLE_BARRIER_POOL_SPIN_LIMIT=0`: candle runs its own element-wise ops on a pool of its
+///   own whose workers busy-wait 25,000 rounds after each op. With rayon's workers kept awake
+///   between kernels (the carried rayon-core), that thread took a core's time from them; parked
+///   at once instead, the compact forward ran 31.9–33.5 against 33.5–39.0 ms (five
+///   alternating runs of 20) and 32.9–35.6 against 33.6–42.1 ms (eight).
+///
+/// # Safety
+///
+/// It writes the process environment: call it first thing in `main`, before any other thread
+/// exists.
+#[allow(unsafe_code)]
+pub unsafe fn set_thread_defaults() {
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        let n = std::thread::available_parallelism().map_or(1, |n| n.get());
+        // SAFETY: the caller guarantees no other thread reads or writes the environment.
+        unsafe { std::env::set_var("RAYON_NUM_THREADS", n.to_string()) };
+    }
+    if std::env::var_os("CANDLE_BARRIER_POOL_SPIN_LIMIT").is_none() {
+        // SAFETY: as above.
+        unsafe { std::env::set_var("CANDLE_BARRIER_POOL_SPIN_LIMIT", "0") };
+    }
+}
+
 /// Builds rayon's global pool with workers whose stacks suit [`on_pool`]'s work: as many
 /// workers as `RAYON_NUM_THREADS` says, or one per CPU. Call it once, first thing in `main`;
 /// when the pool already exists (another part of the program used rayon first) it is kept.

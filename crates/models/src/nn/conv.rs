@@ -561,6 +561,14 @@ mod tests {
     }
 
     #[test]
+    fn weight_gradients_of_more_output_channels_than_one_transpose_task_match_candle_s() {
+        // im2col's ∂W is transposed DW_TRANSPOSE_SPAN output channels per task: 40 take three.
+        let g = Geometry { c: 8, h: 6, w: 6, k: 3, stride: 1, pad: 1 };
+        assert!(g.shifted(2, 40).is_none() && 40 > 2 * DW_TRANSPOSE_SPAN);
+        check_against_candle((2, 8, 6, 6), 40, 1);
+    }
+
+    #[test]
     fn gradients_over_several_bands_match_candle_s() {
         // One 29² image (961 padded positions, too few for the shifted kernel) of 512 channels
         // × 9 taps × 29 columns per output row: 15 rows per band of 2²¹ column values, so 29

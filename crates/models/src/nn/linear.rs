@@ -18,7 +18,7 @@ use rayon::prelude::*;
 
 use crate::nn::matmul::{Mat, MatMut, matmul_into};
 use crate::nn::panel;
-use crate::nn::{contiguous_f32, unpack_gradients};
+use crate::nn::{contiguous_f32, rows_per_task, unpack_gradients};
 
 /// The shape of one product: x is [rows, inputs], W [outputs, inputs].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -81,14 +81,6 @@ impl Dims {
         }
         out
     }
-}
-
-/// Values per task of the passes over a whole [rows, outputs] matrix.
-const TASK_ELEMENTS: usize = 1 << 15;
-
-/// Rows of `width` values per task of those passes.
-fn rows_per_task(width: usize) -> usize {
-    (TASK_ELEMENTS / width.max(1)).max(1)
 }
 
 /// `db += Σ_rows dy` for dy [rows, width], each task summing its own rows, the partial sums
@@ -320,9 +312,9 @@ mod tests {
 
     #[test]
     fn bias_rows_and_gradients_over_several_tasks_cover_every_row() {
-        // Small integers sum exactly in f32, whatever the grouping: 20,000 rows of 5 split
-        // into 4 tasks must give exactly each column's total.
-        let (rows, width) = (20_000usize, 5usize);
+        // Small integers sum exactly in f32, whatever the grouping: 60,000 rows of 5 split
+        // into 5 tasks must give exactly each column's total.
+        let (rows, width) = (60_000usize, 5usize);
         assert!(rows > 3 * rows_per_task(width));
         let dy: Vec<f32> = (0..rows * width).map(|i| ((i * 7 + i / 13) % 11) as f32 - 5.0).collect();
         let mut db = vec![1f32; width];

@@ -122,3 +122,36 @@ mod tests {
         assert_eq!(m.material_ids.iter().filter(|&&id| id == 1).count(), 4 * 96);
     }
 }
+
+/// A UV sphere of `radius` around the origin with `rings` × `segments` quads, unit normals and
+/// equirectangular UVs (u = azimuth / 2π from +X toward +Z, v = polar angle / π from +Y, so
+/// row 0 of a texture sits at the top pole); one default material. For tests that need a
+/// surface whose every texel's normal is known in closed form.
+pub fn uv_sphere(rings: u32, segments: u32, radius: f32) -> Mesh {
+    let mut m = Mesh::default();
+    let mut uv = Vec::new();
+    for r in 0..=rings {
+        let v = r as f32 / rings as f32;
+        let theta = v * std::f32::consts::PI;
+        for s in 0..=segments {
+            let u = s as f32 / segments as f32;
+            let phi = u * std::f32::consts::TAU;
+            let n = [theta.sin() * phi.cos(), theta.cos(), theta.sin() * phi.sin()];
+            m.positions.push(n.map(|c| radius * c));
+            m.normals.push(n);
+            uv.push([u, v]);
+        }
+    }
+    m.uv_sets = vec![uv];
+    let row = segments + 1;
+    for r in 0..rings {
+        for s in 0..segments {
+            let (a, b, c, d) = (r * row + s, r * row + s + 1, (r + 1) * row + s, (r + 1) * row + s + 1);
+            m.triangles.push([a, b, d]);
+            m.triangles.push([a, d, c]);
+        }
+    }
+    m.material_ids = vec![0; m.triangles.len()];
+    m.materials = vec![Material::default()];
+    m
+}

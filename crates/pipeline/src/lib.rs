@@ -7,15 +7,17 @@
 //! models compiled into the binary implement them, and so can the released weights.
 
 pub mod coarse;
+pub mod delight;
 pub mod kind;
+pub mod lsq;
 pub mod model;
 pub mod output;
 pub mod paint;
 pub mod released;
 
 pub use coarse::{CoarseTexturer, CoarseView, DepthControlTexturer};
-pub use kind::{Detection, InputKind, detect};
-pub use model::{CompactEstimator, CompactRefiner, MaterialEstimator, MaterialMaps, UvRefiner, ViewCondition};
+pub use kind::{Detection, InputKind, detect, is_texture_less};
+pub use model::{CompactEstimator, CompactRefiner, MaterialEstimator, MaterialMaps, Shrinkage, UvRefiner, ViewCondition};
 pub use paint::{PaintOptions, Painted, paint};
 pub use released::{LatentEstimator, LatentRefiner};
 

@@ -30,6 +30,48 @@ impl MaterialMaps {
     }
 }
 
+/// How much of an estimate to keep, per map: where an estimator's maps are no better than a
+/// prior on real assets, the output is pulled toward the prior — a (James–Stein-style)
+/// shrinkage m = prior + λ·(estimate − prior), with λ fitted by least squares on assets kept
+/// out of training. λ = 0 gives the prior, λ = 1 the estimate as it is.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Shrinkage {
+    /// Roughness where nothing is known.
+    pub prior_roughness: f32,
+    /// Metallic where nothing is known.
+    pub prior_metallic: f32,
+    /// λ of roughness.
+    pub roughness: f32,
+    /// λ of metallic.
+    pub metallic: f32,
+    /// λ of the normal map's tilt (the prior is the flat normal).
+    pub bump: f32,
+}
+
+impl Shrinkage {
+    /// Keeps every estimate as it is.
+    pub const NONE: Shrinkage = Shrinkage { prior_roughness: 0.5, prior_metallic: 0.0, roughness: 1.0, metallic: 1.0, bump: 1.0 };
+
+    /// Shrinks `rm` (R = 1, G = roughness, B = metallic) and the tangent-space `bump` in place.
+    pub fn apply(&self, rm: &mut Image, bump: &mut Image) {
+        let pull = |prior: f32, lambda: f32, v: f32| (prior + lambda * (v - prior)).clamp(0.0, 1.0);
+        for p in &mut rm.pixels {
+            p[1] = pull(self.prior_roughness, self.roughness, p[1]);
+            p[2] = pull(self.prior_metallic, self.metallic, p[2]);
+        }
+        for p in &mut bump.pixels {
+            // t = flat + λ (t − flat), renormalised, in the (n + 1)/2 encoding.
+            let t = [0, 1, 2].map(|k| 2.0 * p[k] - 1.0);
+            let s = [self.bump * t[0], self.bump * t[1], 1.0 + self.bump * (t[2] - 1.0)];
+            let len = (s[0] * s[0] + s[1] * s[1] + s[2] * s[2]).sqrt();
+            let n = if len > 1e-6 && s[2] > 0.0 { s.map(|c| c / len) } else { [0.0, 0.0, 1.0] };
+            for k in 0..3 {
+                p[k] = 0.5 * n[k] + 0.5;
+            }
+        }
+    }
+}
+
 /// What the estimator sees of one view.
 pub struct ViewCondition<'a> {
     /// The input image (lit render, albedo render or clay shading), sRGB in [0, 1].
@@ -62,6 +104,10 @@ pub trait MaterialEstimator {
     fn default_steps(&self, from_prompt: bool) -> usize {
         let _ = from_prompt;
         10
+    }
+    /// How far its estimates of textured inputs are pulled toward a prior.
+    fn shrinkage(&self) -> Shrinkage {
+        Shrinkage::NONE
     }
 }
 
@@ -126,6 +172,7 @@ pub struct CompactEstimator {
     id: String,
     /// The weights for generating from a prompt, when they differ from the estimating ones.
     prompt_model: Option<(CompactModel, String)>,
+    shrinkage: Shrinkage,
     device: Device,
 }
 
@@ -135,7 +182,13 @@ impl CompactEstimator {
         if model.role != Role::Estimator {
             return Err(PipelineError::Model(format!("{id}: not an estimator")));
         }
-        Ok(Self { model, id, prompt_model: None, device: Device::Cpu })
+        Ok(Self { model, id, prompt_model: None, shrinkage: Shrinkage::NONE, device: Device::Cpu })
+    }
+
+    /// Pulls its estimates of textured inputs toward a prior by `shrinkage`.
+    pub fn with_shrinkage(mut self, shrinkage: Shrinkage) -> Self {
+        self.shrinkage = shrinkage;
+        self
     }
 
     /// Generates from prompts with `model` (another checkpoint of the estimator) instead.
@@ -158,6 +211,10 @@ impl MaterialEstimator for CompactEstimator {
 
     fn view_size(&self) -> u32 {
         64
+    }
+
+    fn shrinkage(&self) -> Shrinkage {
+        self.shrinkage
     }
 
     fn default_steps(&self, from_prompt: bool) -> usize {
@@ -211,5 +268,39 @@ impl UvRefiner for CompactRefiner {
         let context = self.model.encode_prompts(&[""], d).map_err(ml)?;
         let x0 = self.model.sample(&cond, &context, &noise(rng, (1, 9, h, w), d)?, steps, None).map_err(ml)?;
         maps_from(&x0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn zero_confidence_gives_the_prior_and_full_confidence_the_estimate() {
+        let mut rm = Image::new(2, 1, [1.0, 0.9, 0.8, 1.0]);
+        rm.pixels[1] = [1.0, 0.1, 0.3, 1.0];
+        let tilted = [0.5 + 0.3, 0.5, 0.5 + 0.4, 1.0];
+        let mut bump = Image::new(2, 1, tilted);
+        let prior = Shrinkage { prior_roughness: 0.6, prior_metallic: 0.05, roughness: 0.0, metallic: 0.0, bump: 0.0 };
+        let (mut r0, mut b0) = (rm.clone(), bump.clone());
+        prior.apply(&mut r0, &mut b0);
+        for p in &r0.pixels {
+            assert!((p[1] - 0.6).abs() < 1e-6 && (p[2] - 0.05).abs() < 1e-6, "{p:?}");
+        }
+        for p in &b0.pixels {
+            assert!((p[0] - 0.5).abs() < 1e-6 && (p[1] - 0.5).abs() < 1e-6 && (p[2] - 1.0).abs() < 1e-6, "{p:?}");
+        }
+        let (mut r1, mut b1) = (rm.clone(), bump.clone());
+        Shrinkage::NONE.apply(&mut r1, &mut b1);
+        assert_eq!(r1.pixels, rm.pixels);
+        for (p, q) in b1.pixels.iter().zip(&bump.pixels) {
+            for k in 0..3 {
+                assert!((p[k] - q[k]).abs() < 1e-6, "{p:?} vs {q:?}");
+            }
+        }
+        // Half way: roughness half way to the prior.
+        let half = Shrinkage { roughness: 0.5, ..prior };
+        half.apply(&mut rm, &mut bump);
+        assert!((rm.pixels[0][1] - 0.75).abs() < 1e-6 && (rm.pixels[1][1] - 0.35).abs() < 1e-6);
     }
 }

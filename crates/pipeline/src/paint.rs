@@ -15,7 +15,7 @@ use rayon::prelude::*;
 
 use crate::coarse::{CoarseTexturer, CoarseView, view_prompt};
 use crate::kind::{Detection, InputKind, detect};
-use crate::model::{MaterialEstimator, MaterialMaps, UvRefiner, ViewCondition};
+use crate::model::{MaterialEstimator, MaterialMaps, Shrinkage, UvRefiner, ViewCondition};
 use crate::{PipelineError, Progress};
 
 /// Settings for [`paint`].
@@ -97,6 +97,10 @@ pub struct Painted {
     pub seen: Vec<bool>,
     /// Denoising steps the estimator ran per view.
     pub steps: usize,
+    /// The light fitted to a scan and divided out of its textures.
+    pub delit: Option<crate::delight::LightFit>,
+    /// How far the estimates were pulled toward the prior (textured inputs).
+    pub shrinkage: Option<Shrinkage>,
 }
 
 /// The texture-less input's light: upper left, toward the camera.
@@ -212,6 +216,37 @@ pub fn paint(
     let mut rng = Rng::new(options.seed);
     let uv_size = options.uv_size.max(16);
 
+    // The input kind, from the textures as the user made them.
+    let (detection, fit) = match options.kind {
+        Some(kind) => (Detection { kind, reason: "chosen with --input-kind".into(), lighting_r2: None }, None),
+        None => detect(mesh),
+    };
+    let kind = detection.kind;
+    lap("detect", &mut timings);
+    // A scan's baked light is fitted and divided out of its textures; from here on it is an
+    // albedo input (confidence 0: nothing left to un-light).
+    let mut delit = None;
+    let delit_mesh;
+    let mesh = if kind == InputKind::Scanned {
+        progress.stage("de-light", 0);
+        let fitted = match fit {
+            Some(f) => Some((crate::delight::delight(mesh, &f), f)),
+            None => crate::delight::fit_and_delight(mesh),
+        };
+        lap("de-light", &mut timings);
+        match fitted {
+            Some((m, f)) => {
+                delit = Some(f);
+                delit_mesh = m;
+                &delit_mesh
+            }
+            None => mesh,
+        }
+    } else {
+        mesh
+    };
+    let estimate_kind = if delit.is_some() { InputKind::Albedo } else { kind };
+
     // UVs: the output needs one unique atlas; textured inputs are re-baked into it.
     let reason = needs_unwrap(mesh, UnwrapPolicy::Auto, UvPurpose::Bake);
     let mesh = match &reason {
@@ -222,22 +257,16 @@ pub fn paint(
         None => mesh.clone(),
     };
     lap("unwrap", &mut timings);
-    let detection = match options.kind {
-        Some(kind) => Detection { kind, reason: "chosen with --input-kind".into(), lighting_r2: None },
-        None => detect(&mesh),
-    };
-    let kind = detection.kind;
     let materials = Materials::new(&mesh);
     let atlas = UvAtlas::new(&mesh, uv_size);
     let state_size = uv_size.min(STATE_SIZE);
     let state_atlas = if state_size == uv_size { atlas.clone() } else { UvAtlas::new(&mesh, state_size) };
-    lap("detect", &mut timings);
 
     // Views: G-buffers and inputs, and which view sees each texel best.
     let size = estimator.view_size();
     let cameras: Vec<Camera> = options.views.iter().map(|v| Camera::orbit(v.azim, v.elev, REFERENCE_DISTANCE, reference_fov())).collect();
     progress.stage("render views", cameras.len());
-    let mut inputs: Vec<ViewInputs> = cameras.iter().map(|c| view_inputs(&mesh, &materials, c, size, kind)).collect();
+    let mut inputs: Vec<ViewInputs> = cameras.iter().map(|c| view_inputs(&mesh, &materials, c, size, estimate_kind)).collect();
     let best = best_views(&state_atlas, &inputs.iter().map(|v| &v.g).collect::<Vec<&GBuffer>>(), 2.5);
     lap("render views", &mut timings);
     cancelled(progress)?;
@@ -287,7 +316,7 @@ pub fn paint(
         let keep = erode(&keep, size, size, 3, erosion);
         let keep_mask: Vec<f32> = keep.iter().map(|&b| if b { 1.0 } else { 0.0 }).collect();
         // A coarse texture is generated content: it is read as generated lighting.
-        let confidence: Vec<f32> = match kind {
+        let confidence: Vec<f32> = match estimate_kind {
             InputKind::Scanned => vec![1.0; n],
             InputKind::TextureLess if texturer.is_some() => (0..n).map(|i| if covered[i] && !known_px[i] { 0.0 } else { 1.0 }).collect(),
             InputKind::Albedo | InputKind::TextureLess => vec![0.0; n],
@@ -400,15 +429,12 @@ pub fn paint(
         cancelled(progress)?;
     }
 
-    // Detail transfer: the views are small, so for textured inputs the albedo's fine detail
-    // comes from the input texture itself — lit = albedo × shading with shading smooth, so
-    // albedo_hi = input_hi × (albedo / input) at the views' resolution.
-    if kind != InputKind::TextureLess {
+    // Detail transfer: the views are small, so for generated-lighting inputs the albedo's
+    // fine detail comes from the input texture itself — lit = albedo × shading with shading
+    // smooth, so albedo_hi = input_hi × (albedo / input) at the views' resolution.
+    if estimate_kind == InputKind::Generated {
         progress.stage("detail", 0);
-        let input_hi: Vec<Option<[f32; 3]>> = (0..atlas.len())
-            .into_par_iter()
-            .map(|i| atlas.in_chart(i).then(|| materials.surface(atlas.triangle[i], atlas.bary[i], atlas.normal[i]).base_color))
-            .collect();
+        let input_hi = base_colors(&atlas, &materials);
         let (albedo, rest) = maps.split_at_mut(1);
         let input_low = &rest[2];
         for i in 0..atlas.len() {
@@ -437,9 +463,67 @@ pub fn paint(
     for p in &mut rm.pixels {
         p[0] = 1.0;
     }
+    // Textured inputs keep their maps where the estimator is not sure (see `Shrinkage`).
+    let shrinkage = estimator.shrinkage();
+    if estimate_kind != InputKind::TextureLess {
+        shrinkage.apply(&mut rm, &mut bump);
+    }
+    // An albedo (given, or a scan's once de-lit) is the user's: it is kept as it is — the
+    // very texture when the layout allows, else sampled texel by texel into the atlas —
+    // rather than re-estimated from views a fraction of its resolution.
+    let albedo = if estimate_kind == InputKind::Albedo {
+        kept_albedo(&mesh, reason.is_none(), &atlas, &materials, options.padding).unwrap_or(albedo)
+    } else {
+        albedo
+    };
     lap("fill", &mut timings);
     let out_mesh = with_maps(&mesh, &albedo, &rm, &bump);
-    Ok(Painted { mesh: out_mesh, albedo, rm, bump, detection, unwrapped: reason, views: reports, timings, unseen_texels, seen, steps })
+    Ok(Painted { mesh: out_mesh, albedo, rm, bump, detection, delit, unwrapped: reason, views: reports, timings, unseen_texels, seen, steps, shrinkage: (estimate_kind != InputKind::TextureLess).then_some(shrinkage) })
+}
+
+/// The base colour (factors, texture and vertex colours; linear) at every chart texel.
+fn base_colors(atlas: &UvAtlas, materials: &Materials<'_>) -> Vec<Option<[f32; 3]>> {
+    (0..atlas.len()).into_par_iter().map(|i| atlas.in_chart(i).then(|| materials.surface(atlas.triangle[i], atlas.bary[i], atlas.normal[i]).base_color)).collect()
+}
+
+/// The input's albedo as the output's: when the mesh keeps its UVs and every triangle's
+/// base colour is one texture on UV0 with a white factor and no vertex colours, that texture
+/// itself (every texel exact, at its own resolution); otherwise the base colour sampled at
+/// each chart texel of the atlas, padded and filled as the other maps. None when the mesh has
+/// no base colour to keep.
+fn kept_albedo(mesh: &Mesh, same_uvs: bool, atlas: &UvAtlas, materials: &Materials<'_>, padding: u32) -> Option<Image> {
+    let first = mesh.materials.first()?.base_color_texture;
+    let one_texture = same_uvs
+        && mesh.colors.is_empty()
+        && first.is_some_and(|r| r.tex_coord == 0)
+        && mesh.material_ids.iter().all(|&m| mesh.materials.get(m as usize).is_some_and(|mat| mat.base_color_texture == first && mat.base_color_factor[..3] == [1.0, 1.0, 1.0]));
+    if let (true, Some(r)) = (one_texture, first) {
+        let tex = mesh.textures.get(r.texture)?;
+        let rgba = tex.image.to_rgba8();
+        let mut img = Image::new(rgba.width(), rgba.height(), [0.0; 4]);
+        for (p, q) in img.pixels.iter_mut().zip(rgba.pixels()) {
+            *p = [q.0[0] as f32 / 255.0, q.0[1] as f32 / 255.0, q.0[2] as f32 / 255.0, 1.0];
+        }
+        return Some(img);
+    }
+    let base = base_colors(atlas, materials);
+    let size = atlas.size;
+    let mut img = Image::new(size, size, [1.0; 4]);
+    let mut known = vec![false; atlas.len()];
+    for (i, c) in base.iter().enumerate() {
+        if let Some(c) = c {
+            img.pixels[i] = [0, 1, 2].map(|k| color::linear_to_srgb(c[k].clamp(0.0, 1.0))).into_iter().chain([1.0]).collect::<Vec<_>>().try_into().unwrap_or([1.0; 4]);
+            known[i] = true;
+        }
+    }
+    if !known.iter().any(|&k| k) {
+        return None;
+    }
+    fill_all_maps(&mut [&mut img], &mut known, atlas, padding);
+    for p in &mut img.pixels {
+        p[3] = 1.0;
+    }
+    Some(img)
 }
 
 /// `mesh` with its materials replaced by one that uses the maps (glTF packing for

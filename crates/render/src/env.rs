@@ -113,7 +113,7 @@ pub fn uv_to_direction(u: f32, v: f32) -> Vec3 {
 }
 
 /// Real spherical harmonics up to band 2 at direction `d` (Ramamoorthi & Hanrahan 2001).
-fn sh9(d: Vec3) -> [f32; 9] {
+pub fn sh9(d: Vec3) -> [f32; 9] {
     let [x, y, z] = d;
     [
         0.282_095,

@@ -12,13 +12,33 @@ use crate::common::BadInput;
 #[derive(clap::Args)]
 pub struct Args {
     /// Held-out data written by `matany dataset` (objects and lighting kept out of training).
-    #[arg(long, required_unless_present = "assets")]
+    #[arg(long, required_unless_present_any = ["assets", "paint"])]
     data: Option<PathBuf>,
     /// Evaluate on these meshes with ground-truth maps instead: they are rendered first, like
     /// `matany dataset --asset`, under --env.
     #[arg(long = "assets", num_args = 1..)]
     assets: Vec<PathBuf>,
-    /// HDR environments for --assets (the built-in lighting set otherwise).
+    /// End to end on real meshes with ground-truth maps: each is turned into the inputs
+    /// users have (--variants), painted as `matany paint` paints, and compared with its
+    /// truth from the 10 reference views beside the constants baseline (the input as it is).
+    #[arg(long = "paint", num_args = 1.., conflicts_with_all = ["data", "assets"])]
+    paint: Vec<PathBuf>,
+    /// Inputs made of each --paint asset: albedo-only, scan (light baked into the base
+    /// colour on the asset's UVs), texture-less (painted from the asset's prompt).
+    #[arg(long, value_delimiter = ',', default_value = "albedo-only,scan")]
+    variants: Vec<String>,
+    /// Prompts for texture-less variants: a file of lines "NAME<TAB>PROMPT", NAME being the
+    /// asset's folder name (default prompt: the folder name in words).
+    #[arg(long)]
+    prompts: Option<PathBuf>,
+    /// Also write input / painted / ground-truth previews, one PNG per asset and variant.
+    #[arg(long)]
+    previews: Option<PathBuf>,
+    /// Output map size for --paint (as `paint --uv-size`).
+    #[arg(long, default_value_t = 1024)]
+    uv_size: u32,
+    /// HDR environments for --assets, and the scans' light for --paint (the built-in
+    /// lighting set otherwise).
     #[arg(long = "env")]
     envs: Vec<PathBuf>,
     /// Training data, for the train-mean baseline (the held-out data's own means otherwise).
@@ -50,6 +70,9 @@ pub struct Args {
 
 #[allow(clippy::print_stderr, clippy::print_stdout)]
 pub fn run(args: Args) -> Result<()> {
+    if !args.paint.is_empty() {
+        return run_paint(&args);
+    }
     let models = crate::cmd::paint::compact_models(&args.model)?;
     let ((estimator, eid), (refiner, rid)) = (models.estimator, models.refiner);
     let prompt_model = models.prompt.map(|(m, id)| {
@@ -100,6 +123,83 @@ pub fn run(args: Args) -> Result<()> {
         let tmp = path.with_extension("json.partial");
         std::fs::write(&tmp, serde_json::to_vec_pretty(&v)?).with_context(|| format!("writing {}", tmp.display()))?;
         std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
+
+/// An asset's name in tables: its folder's name (assets ship one per folder), or the file
+/// stem when it sits at the top of a path.
+fn asset_name(path: &std::path::Path) -> String {
+    let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    path.parent().and_then(|p| p.file_name()).map(|s| s.to_string_lossy().into_owned()).filter(|s| !s.is_empty() && s != ".").unwrap_or(stem)
+}
+
+/// The --prompts file as (name, prompt) pairs.
+fn read_prompts(path: &std::path::Path) -> Result<std::collections::HashMap<String, String>> {
+    let text = std::fs::read_to_string(path).map_err(|e| anyhow::Error::new(BadInput(format!("{}: {e}", path.display()))))?;
+    let mut out = std::collections::HashMap::new();
+    for (i, line) in text.lines().enumerate() {
+        if line.trim().is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let (name, prompt) = line.split_once('\t').ok_or_else(|| anyhow::Error::new(BadInput(format!("{}:{}: expected NAME<TAB>PROMPT", path.display(), i + 1))))?;
+        out.insert(name.trim().to_string(), prompt.trim().to_string());
+    }
+    Ok(out)
+}
+
+#[allow(clippy::print_stderr, clippy::print_stdout)]
+fn run_paint(args: &Args) -> Result<()> {
+    use matany_train::fidelity::{Asset, FidelityOptions, Variant, evaluate_asset, markdown, side_by_side};
+    let variants = args.variants.iter().map(|v| Variant::parse(v).ok_or_else(|| anyhow::Error::new(BadInput(format!("--variants: unknown variant '{v}' (albedo-only, scan, texture-less)"))))).collect::<Result<Vec<_>>>()?;
+    let prompts = match &args.prompts {
+        Some(p) => read_prompts(p)?,
+        None => Default::default(),
+    };
+    let environments: Vec<matany_render::env::Environment> = if args.envs.is_empty() {
+        matany_pipeline::output::builtin_environments().map_err(|e| anyhow::anyhow!("{e}"))?.into_iter().map(|e| e.environment).collect()
+    } else {
+        args.envs.iter().map(|p| -> Result<_> {
+            let map = matany_render::env::EquirectMap::open(p, matany_mesh::Limits::default().max_texture_pixels).map_err(crate::common::render_error)?;
+            Ok(matany_render::env::Environment::from_map(map, 1.0))
+        }).collect::<Result<_>>()?
+    };
+    let (estimator, (r, rid)) = crate::cmd::paint::compact_models(&args.model)?.paint_estimator().map_err(|e| anyhow::Error::new(BadInput(e.to_string())))?;
+    let refiner = matany_pipeline::CompactRefiner::new(r, rid).map_err(|e| anyhow::Error::new(BadInput(e.to_string())))?;
+    let paint = matany_pipeline::PaintOptions { uv_size: args.uv_size, seed: args.seed, steps: args.steps, refine_steps: args.refine_steps, ..Default::default() };
+    let opts = FidelityOptions { views: matany_render::ViewSet::Objaverse10.views(), size: 256, paint, environments: environments.clone(), variants, seed: args.seed };
+    if let Some(dir) = &args.previews {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let mut outcomes = Vec::new();
+    for path in &args.paint {
+        let loaded = matany_mesh::load(path, &matany_mesh::LoadOptions::default()).map_err(crate::common::mesh_error)?;
+        let mut mesh = loaded.mesh;
+        mesh.normalize();
+        let name = asset_name(path);
+        let prompt = prompts.get(&name).cloned().unwrap_or_else(|| name.replace(['_', '-'], " "));
+        eprintln!("painting {name}…");
+        let asset = Asset { name: name.clone(), mesh, prompt };
+        let mut preview_err = None;
+        let mut on_painted = |variant: Variant, meshes: &matany_train::fidelity::Compared<'_>| {
+            let Some(dir) = &args.previews else { return };
+            let file = dir.join(format!("{name}-{}.png", variant.name()));
+            let r = side_by_side(meshes, &environments[0], 3, 160).map_err(|e| anyhow::anyhow!("{e}")).and_then(|img| img.save(&file, matany_render::Encoding::Srgb8).map_err(|e| anyhow::anyhow!("{}: {e}", file.display())));
+            if let Err(e) = r {
+                preview_err = Some(e);
+            }
+        };
+        let got = evaluate_asset(&asset, &estimator, Some(&refiner), &opts, &mut on_painted).map_err(|e| anyhow::anyhow!("{e}"))?;
+        if let Some(e) = preview_err {
+            return Err(e);
+        }
+        outcomes.extend(got);
+    }
+    println!("estimator: {}\nRMSE over covered pixels of the 10 reference views at 256², display-encoded values in [0, 1] (lower is better)\n", matany_pipeline::MaterialEstimator::id(&estimator));
+    print!("{}", markdown(&outcomes));
+    if let Some(path) = &args.json {
+        let v = serde_json::json!({ "estimator": matany_pipeline::MaterialEstimator::id(&estimator), "seed": args.seed, "outcomes": outcomes });
+        matany_mesh::export::write_atomic(path, &serde_json::to_vec_pretty(&v)?).with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
 }

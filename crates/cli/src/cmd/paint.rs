@@ -382,7 +382,7 @@ pub fn run_with(args: Args, stop: Arc<AtomicBool>, quiet: bool) -> Result<()> {
         ..PaintOptions::default()
     };
     // The coarse texturer is large: loaded only when the mesh will be painted as texture-less.
-    let textureless = options.kind.unwrap_or_else(|| matany_pipeline::detect(&mesh).kind) == InputKind::TextureLess;
+    let textureless = options.kind.map_or_else(|| matany_pipeline::is_texture_less(&mesh), |k| k == InputKind::TextureLess);
     let released = !(args.model == "compact" || Path::new(&args.model).join("estimator.safetensors").is_file());
     let texturer = if textureless { load_texturer(&args.texture_model, &args.controlnet, released, quiet, args.dtype.dtype(), &device)? } else { None };
     let mut bars = Bars { bar: None, stop: stop.clone(), quiet };
@@ -392,6 +392,10 @@ pub fn run_with(args: Args, stop: Arc<AtomicBool>, quiet: bool) -> Result<()> {
     })?;
     if !quiet {
         eprintln!("input kind: {} — {}", painted.detection.kind.name(), painted.detection.reason);
+        if let Some(f) = &painted.delit {
+            let key = f.toward_key.map_or("no key light".to_string(), |l| format!("key light toward ({:.2}, {:.2}, {:.2}), {:.0} % of the light", l[0], l[1], l[2], 100.0 * f.key_share));
+            eprintln!("de-lit the scan: {key}; the fitted light explains {:.0} % of its brightness variance", 100.0 * f.r2);
+        }
         if let Some(r) = &painted.unwrapped {
             eprintln!("unwrapped UVs: {r}");
         }
@@ -416,6 +420,8 @@ pub fn run_with(args: Args, stop: Arc<AtomicBool>, quiet: bool) -> Result<()> {
         "input_kind": painted.detection.kind,
         "input_kind_reason": painted.detection.reason,
         "lighting_r2": painted.detection.lighting_r2,
+        "delit": painted.delit,
+        "shrinkage": painted.shrinkage,
         "unwrapped": painted.unwrapped,
         "prompt": args.prompt,
         "model": model_name,

@@ -1,0 +1,318 @@
+//! Taking baked light out of a scan's base colour, on the asset's own textures.
+//!
+//! A scan's texel is albedo × shading, and the shading of a real capture is low-frequency
+//! light that depends on where the surface faces and what it can see: an environment
+//! (irradiance is nine spherical-harmonic terms of the normal, Ramamoorthi & Hanrahan 2001)
+//! dimmed by how much of the sky the point sees, plus a distant key light where the mesh
+//! does not shadow it. Albedo varies with the material, not the orientation, so a least-
+//! squares fit of texel luminance on those ten light terms over the whole surface recovers
+//! the light up to the mean albedo. The key light's direction is searched over the sphere
+//! (each candidate ray-cast for shadows), then refined. Dividing the texture by the fitted
+//! shading gives the albedo, scaled so that a surface facing the light in the open keeps its
+//! scanned colour: a capture is exposed for its lit side.
+//!
+//! The fit's R² also tells a lit texture from an albedo one (`kind`): light explains much of
+//! a lit texture's luminance, little of an albedo's.
+
+use std::collections::BTreeSet;
+use std::sync::Arc;
+
+use image::imageops::FilterType;
+use matany_mesh::color::srgb_to_linear;
+use matany_mesh::{Mesh, Texture};
+use matany_render::bvh::Bvh;
+use matany_render::env::sh9;
+use matany_render::math::{Vec3, dot, length, normalize};
+use matany_texture::TexelMap;
+use matany_texture::light::{FactorRaster, light_visibility, sky_visibility};
+
+use crate::lsq::NormalEquations;
+
+/// Texels per side at which light is fitted and computed, at most.
+const LIGHT_SIZE: u32 = 256;
+/// Rays per texel for sky visibility.
+const SKY_RAYS: u32 = 16;
+/// Texels used while searching the key light's direction.
+const SEARCH_TEXELS: usize = 3000;
+/// Candidate key directions in the first search pass.
+const SEARCH_DIRECTIONS: usize = 160;
+/// The fitted shading never drops below this share of its peak: deeper shadow is mostly
+/// noise and texture, and dividing by it would blow up.
+const MIN_SHADING: f32 = 0.12;
+
+/// The light fitted to a mesh's base colour.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct LightFit {
+    /// Unit direction toward the key light (object space), if one improves the fit.
+    pub toward_key: Option<Vec3>,
+    /// Share of the luminance variance the fitted light explains.
+    pub r2: f32,
+    /// The same for the environment term alone (no key light).
+    pub r2_ambient: f32,
+    /// The key light's share of the mean shading over the surface.
+    pub key_share: f32,
+    /// Texels the fit used.
+    pub texels: usize,
+    /// Coefficients: nine environment terms (times sky visibility), then the key light's.
+    #[serde(skip)]
+    coefficients: Vec<f64>,
+    /// The peak shading over open orientations (what divides the albedo's scale out).
+    #[serde(skip)]
+    peak: f64,
+}
+
+/// One base-colour texture's texels with what the fit needs.
+struct TextureLight {
+    texture: usize,
+    map: TexelMap,
+    /// Linear luminance of the texture at the light raster's texels.
+    luminance: Vec<f32>,
+    sky: Vec<f32>,
+}
+
+fn luminance(c: [f32; 3]) -> f32 {
+    0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2]
+}
+
+fn raster_size(w: u32, h: u32) -> (u32, u32) {
+    let s = (LIGHT_SIZE as f32 / w.max(h).max(1) as f32).min(1.0);
+    (((w as f32 * s).round() as u32).max(1), ((h as f32 * s).round() as u32).max(1))
+}
+
+fn epsilon(mesh: &Mesh) -> f32 {
+    mesh.bounds().map_or(1e-4, |b| length(b.extent()) * 2e-4)
+}
+
+/// The base-colour textures of `mesh` with their texels on the surface.
+fn gather(mesh: &Mesh, bvh: &Bvh) -> Vec<TextureLight> {
+    let used: BTreeSet<usize> = mesh.materials.iter().filter_map(|m| m.base_color_texture.map(|r| r.texture)).collect();
+    let eps = epsilon(mesh);
+    used.into_iter()
+        .filter_map(|t| {
+            let tex = mesh.textures.get(t)?;
+            let (lw, lh) = raster_size(tex.image.width(), tex.image.height());
+            let map = TexelMap::base_color(mesh, t, lw, lh);
+            // The texture averaged down to the light raster (a box-like filter: the light
+            // raster's texel covers many of the texture's).
+            let small = tex.image.resize_exact(lw, lh, FilterType::Triangle).to_rgba32f();
+            let luminance = small.pixels().map(|p| luminance([p.0[0], p.0[1], p.0[2]].map(srgb_to_linear))).collect();
+            let sky = sky_visibility(bvh, &map.points, SKY_RAYS, eps);
+            Some(TextureLight { texture: t, map, luminance, sky })
+        })
+        .collect()
+}
+
+/// The design row of one texel: the environment's nine terms times sky visibility, then
+/// the key light's max(0, n·l) times its visibility.
+fn row(n: Vec3, sky: f32, key: f32, l: Option<Vec3>) -> [f64; 10] {
+    let b = sh9(n);
+    let mut r = [0.0f64; 10];
+    for k in 0..9 {
+        r[k] = (b[k] * sky) as f64;
+    }
+    if let Some(l) = l {
+        r[9] = (key * dot(n, l).max(0.0)) as f64;
+    }
+    r
+}
+
+/// Indices (texture, texel) of every mapped texel.
+fn texels(lights: &[TextureLight]) -> Vec<(usize, usize)> {
+    lights.iter().enumerate().flat_map(|(k, t)| t.map.points.iter().enumerate().filter(|(_, p)| p.is_some()).map(move |(i, _)| (k, i))).collect()
+}
+
+/// Least squares over `picked` texels with key direction `l` (None: environment only), key
+/// visibilities `vis` (parallel to `picked`) and per-texel weights.
+fn fit(lights: &[TextureLight], picked: &[(usize, usize)], l: Option<Vec3>, vis: &[f32], weights: Option<&[f64]>) -> Option<crate::lsq::Fit> {
+    let cols = if l.is_some() { 10 } else { 9 };
+    let mut eq = NormalEquations::new(cols);
+    for (j, &(k, i)) in picked.iter().enumerate() {
+        let t = &lights[k];
+        let Some(p) = t.map.points[i] else { continue };
+        let r = row(p.normal, t.sky[i], vis[j], l);
+        eq.add(&r[..cols], t.luminance[i] as f64, weights.map_or(1.0, |w| w[j]));
+    }
+    eq.solve(1e-6)
+}
+
+fn visibilities(lights: &[TextureLight], picked: &[(usize, usize)], bvh: &Bvh, l: Vec3, eps: f32) -> Vec<f32> {
+    let points: Vec<_> = picked.iter().map(|&(k, i)| lights[k].map.points[i]).collect();
+    light_visibility(bvh, &points, l, eps)
+}
+
+/// `n` directions spread evenly over the sphere (a Fibonacci lattice).
+fn sphere(n: usize) -> impl Iterator<Item = Vec3> {
+    let golden = std::f32::consts::PI * (3.0 - 5f32.sqrt());
+    (0..n).map(move |i| {
+        let y = 1.0 - 2.0 * (i as f32 + 0.5) / n as f32;
+        let r = (1.0 - y * y).max(0.0).sqrt();
+        let phi = golden * i as f32;
+        [r * phi.cos(), y, r * phi.sin()]
+    })
+}
+
+/// Directions within `angle` radians of `d`: a ring of `count` at that angle and one at half.
+fn around(d: Vec3, angle: f32, count: usize) -> Vec<Vec3> {
+    let (t, b) = matany_render::math::basis(d);
+    let mut out = Vec::new();
+    for (a, m) in [(angle, count), (angle * 0.5, count / 2)] {
+        for k in 0..m {
+            let phi = std::f32::consts::TAU * k as f32 / m as f32;
+            let (s, c) = a.sin_cos();
+            out.push(normalize(std::array::from_fn(|i| c * d[i] + s * (phi.cos() * t[i] + phi.sin() * b[i]))));
+        }
+    }
+    out
+}
+
+/// Shading of a fit at normal `n` in the open (full sky, unshadowed key).
+fn open_shading(coefficients: &[f64], n: Vec3, l: Option<Vec3>) -> f64 {
+    let r = row(n, 1.0, 1.0, l);
+    coefficients.iter().zip(r.iter()).map(|(c, x)| c * x).sum()
+}
+
+/// Fits the light baked into `mesh`'s base-colour textures; None when there are none (or
+/// too few mapped texels to fit ten terms).
+pub fn fit_light(mesh: &Mesh) -> Option<LightFit> {
+    let bvh = Bvh::new(&mesh.positions, &mesh.triangles);
+    let lights = gather(mesh, &bvh);
+    fit_gathered(mesh, &bvh, &lights)
+}
+
+fn fit_gathered(mesh: &Mesh, bvh: &Bvh, lights: &[TextureLight]) -> Option<LightFit> {
+    let eps = epsilon(mesh);
+    let all = texels(lights);
+    if all.len() < 64 {
+        return None;
+    }
+    // A spread subsample for the search (every k-th texel, deterministic).
+    let stride = all.len().div_ceil(SEARCH_TEXELS).max(1);
+    let sub: Vec<(usize, usize)> = all.iter().copied().step_by(stride).collect();
+    let ambient = fit(lights, &sub, None, &vec![0.0; sub.len()], None)?;
+    let score = |l: Vec3| -> (f64, Vec3) {
+        let vis = visibilities(lights, &sub, bvh, l, eps);
+        match fit(lights, &sub, Some(l), &vis, None) {
+            // A key light that darkens what it faces is not a light.
+            Some(f) if f.beta[9] > 0.0 => (f.r2, l),
+            _ => (ambient.r2, l),
+        }
+    };
+    let mut best = sphere(SEARCH_DIRECTIONS).map(score).fold((f64::NEG_INFINITY, [0.0, 1.0, 0.0]), |a, b| if b.0 > a.0 { b } else { a });
+    for angle in [12f32, 5.0, 2.0] {
+        for d in around(best.1, angle.to_radians(), 12) {
+            let s = score(d);
+            if s.0 > best.0 {
+                best = s;
+            }
+        }
+    }
+    // A key light must earn its place: a clear gain over the environment alone.
+    let key = (best.0 > ambient.r2 + 0.01).then_some(best.1);
+    // The final fit over every texel, reweighted twice toward relative error (a texel is
+    // albedo × shading, so its spread grows with the shading).
+    let vis_all = match key {
+        Some(l) => visibilities(lights, &all, bvh, l, eps),
+        None => vec![0.0; all.len()],
+    };
+    let mut weights: Option<Vec<f64>> = None;
+    let mut result = None;
+    for _ in 0..3 {
+        let f = fit(lights, &all, key, &vis_all, weights.as_deref())?;
+        let cols = f.beta.len();
+        let shading: Vec<f64> = all
+            .iter()
+            .enumerate()
+            .map(|(j, &(k, i))| {
+                let t = &lights[k];
+                let p = t.map.points[i].map_or([0.0, 1.0, 0.0], |p| p.normal);
+                let r = row(p, t.sky[i], vis_all[j], key);
+                f.beta.iter().zip(&r[..cols]).map(|(c, x)| c * x).sum()
+            })
+            .collect();
+        let floor = shading.iter().cloned().fold(0.0f64, f64::max) * MIN_SHADING as f64;
+        weights = Some(shading.iter().map(|s| 1.0 / s.max(floor).max(1e-6).powi(2)).collect());
+        result = Some((f, shading));
+    }
+    let (f, shading) = result?;
+    let mut coefficients = f.beta.clone();
+    coefficients.resize(10, 0.0);
+    let peak = sphere(2048).map(|n| open_shading(&coefficients, n, key)).fold(0.0f64, f64::max);
+    if !(peak > 0.0) {
+        return None;
+    }
+    // R² on the unweighted luminance, for the kind test.
+    let (mut ss_res, mut sum, mut sum2) = (0.0f64, 0.0f64, 0.0f64);
+    for (j, &(k, i)) in all.iter().enumerate() {
+        let y = lights[k].luminance[i] as f64;
+        ss_res += (y - shading[j]).powi(2);
+        sum += y;
+        sum2 += y * y;
+    }
+    let n = all.len() as f64;
+    let ss_tot = sum2 - sum * sum / n;
+    let r2 = if ss_tot > 1e-12 { (1.0 - ss_res / ss_tot).clamp(0.0, 1.0) } else { 0.0 };
+    let key_part: f64 = match key {
+        Some(l) => all.iter().enumerate().map(|(j, &(k, i))| lights[k].map.points[i].map_or(0.0, |p| coefficients[9] * (vis_all[j] * dot(p.normal, l).max(0.0)) as f64)).sum(),
+        None => 0.0,
+    };
+    let total: f64 = shading.iter().sum();
+    Some(LightFit {
+        toward_key: key,
+        r2: r2 as f32,
+        r2_ambient: ambient.r2 as f32,
+        key_share: if total > 0.0 { (key_part / total) as f32 } else { 0.0 },
+        texels: all.len(),
+        coefficients,
+        peak,
+    })
+}
+
+/// `mesh` with the light of `fit` divided out of every base-colour texture. Texels no
+/// triangle maps keep their colour.
+pub fn delight(mesh: &Mesh, fit: &LightFit) -> Mesh {
+    let bvh = Bvh::new(&mesh.positions, &mesh.triangles);
+    let lights = gather(mesh, &bvh);
+    delight_gathered(mesh, &bvh, &lights, fit)
+}
+
+fn delight_gathered(mesh: &Mesh, bvh: &Bvh, lights: &[TextureLight], fit: &LightFit) -> Mesh {
+    let eps = epsilon(mesh);
+    let mut out = mesh.clone();
+    for t in lights {
+        let vis = match fit.toward_key {
+            Some(l) => light_visibility(bvh, &t.map.points, l, eps),
+            None => vec![0.0; t.map.len()],
+        };
+        let factor = t
+            .map
+            .points
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                p.map(|p| {
+                    let r = row(p.normal, t.sky[i], vis[i], fit.toward_key);
+                    let s: f64 = fit.coefficients.iter().zip(r.iter()).map(|(c, x)| c * x).sum();
+                    // Shading relative to the open, light-facing peak.
+                    let rel = ((s / fit.peak) as f32).max(MIN_SHADING);
+                    [rel; 3]
+                })
+            })
+            .collect();
+        let raster = FactorRaster { width: t.map.width, height: t.map.height, factor };
+        let Some(tex) = mesh.textures.get(t.texture) else { continue };
+        let albedo = raster.modulate(&tex.image, &|c, f| std::array::from_fn(|k| c[k] / f[k]));
+        out.textures[t.texture] = Texture { name: format!("{} (de-lit)", tex.name), image: Arc::new(albedo), source: None };
+    }
+    out
+}
+
+/// Fits and removes the light in one pass (the rays for sky visibility are cast once).
+pub fn fit_and_delight(mesh: &Mesh) -> Option<(Mesh, LightFit)> {
+    let bvh = Bvh::new(&mesh.positions, &mesh.triangles);
+    let lights = gather(mesh, &bvh);
+    let fit = fit_gathered(mesh, &bvh, &lights)?;
+    Some((delight_gathered(mesh, &bvh, &lights, &fit), fit))
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,123 @@
+use std::sync::Arc;
+
+use matany_mesh::color::linear_to_srgb;
+use matany_mesh::{Material, TextureRef};
+
+use super::*;
+
+const W: u32 = 128;
+const H: u32 = 64;
+
+/// An albedo that ignores orientation: stripes of two colours along the azimuth, finer
+/// speckle on top.
+fn albedo(x: u32, y: u32) -> [f32; 3] {
+    let stripe = (x / 8) % 2 == 0;
+    let speck = ((x * 7 + y * 13) % 5) as f32 / 5.0 * 0.1;
+    if stripe { [0.55 + speck, 0.35, 0.2] } else { [0.15 + speck, 0.3, 0.45] }
+}
+
+/// The unit normal at texel (x, y) of the sphere's equirectangular texture.
+fn normal_at(x: u32, y: u32) -> [f32; 3] {
+    let (u, v) = ((x as f32 + 0.5) / W as f32, (y as f32 + 0.5) / H as f32);
+    let (theta, phi) = (v * std::f32::consts::PI, u * std::f32::consts::TAU);
+    [theta.sin() * phi.cos(), theta.cos(), theta.sin() * phi.sin()]
+}
+
+fn textured_sphere(texel: impl Fn(u32, u32) -> [f32; 3]) -> Mesh {
+    let mut m = matany_mesh::procedural::uv_sphere(32, 64, 0.45);
+    let img = image::RgbaImage::from_fn(W, H, |x, y| {
+        let c = texel(x, y).map(|v| (linear_to_srgb(v.clamp(0.0, 1.0)) * 255.0).round() as u8);
+        image::Rgba([c[0], c[1], c[2], 255])
+    });
+    m.textures = vec![Texture { name: "t".into(), image: Arc::new(image::DynamicImage::ImageRgba8(img)), source: None }];
+    m.materials = vec![Material { base_color_texture: Some(TextureRef::uv0(0)), ..Material::default() }];
+    m
+}
+
+/// Shading 0.3 (sky; a convex sphere sees all of it) + 0.7·max(0, n·l), which peaks at 1.
+fn shading(n: [f32; 3], l: [f32; 3]) -> f32 {
+    0.3 + 0.7 * dot(n, l).max(0.0)
+}
+
+fn rmse(mesh: &Mesh) -> f64 {
+    let img = mesh.textures[0].image.to_rgba8();
+    let mut sum = 0.0;
+    // Rows near the poles squeeze many texels onto a few triangles: measure between them.
+    let rows = 6..H - 6;
+    let count = rows.len() as f64 * W as f64 * 3.0;
+    for y in rows {
+        for x in 0..W {
+            let a = albedo(x, y).map(|v| linear_to_srgb(v) as f64);
+            let p = img.get_pixel(x, y).0;
+            for k in 0..3 {
+                sum += (p[k] as f64 / 255.0 - a[k]).powi(2);
+            }
+        }
+    }
+    (sum / count).sqrt()
+}
+
+#[test]
+fn light_on_a_convex_object_is_divided_out() {
+    // On a convex sphere a key light and the environment's nine terms cannot be told apart
+    // (no shadows; a clamped cosine is nearly band-limited), and neither needs to be: the
+    // fitted shading is the same.
+    let l = normalize([0.5, 0.7, 0.3]);
+    let lit = textured_sphere(|x, y| albedo(x, y).map(|a| a * shading(normal_at(x, y), l)));
+    let (delit, fit) = fit_and_delight(&lit).expect("a textured mesh has a fit");
+    assert!(fit.r2 > 0.5, "light explains a lit texture: R² {}", fit.r2);
+    let (before, after) = (rmse(&lit), rmse(&delit));
+    assert!(after < 0.25 * before, "albedo RMSE {after:.4} after de-lighting vs {before:.4} lit");
+}
+
+#[test]
+fn a_shadowing_key_light_is_found_and_its_shadow_divided_out() {
+    // The sphere under an untextured disc that hangs between it and the light.
+    let l = normalize([0.6, 0.6, 0.2]);
+    let mut mesh = textured_sphere(albedo);
+    let centre = l.map(|c| 0.62 * c);
+    let (t, b) = matany_render::math::basis(l);
+    let base = mesh.positions.len() as u32;
+    mesh.positions.push(centre);
+    mesh.normals.push(l);
+    for k in 0..24 {
+        let phi = std::f32::consts::TAU * k as f32 / 24.0;
+        mesh.positions.push(std::array::from_fn(|i| centre[i] + 0.3 * (phi.cos() * t[i] + phi.sin() * b[i])));
+        mesh.normals.push(l);
+    }
+    for k in 0..24u32 {
+        mesh.triangles.push([base, base + 1 + k, base + 1 + (k + 1) % 24]);
+        mesh.material_ids.push(1);
+    }
+    mesh.uv_sets[0].resize(mesh.positions.len(), [0.0; 2]);
+    mesh.materials.push(Material { name: "disc".into(), ..Material::default() });
+    // Bake 0.3·sky + 0.7·shadow·max(0, n·l), ray-cast against the whole mesh.
+    let bvh = Bvh::new(&mesh.positions, &mesh.triangles);
+    let map = TexelMap::base_color(&mesh, 0, W, H);
+    let sky = sky_visibility(&bvh, &map.points, 64, 1e-4);
+    let key = light_visibility(&bvh, &map.points, l, 1e-4);
+    let shadowed = key.iter().zip(&map.points).filter(|(v, p)| **v == 0.0 && p.is_some_and(|p| dot(p.normal, l) > 0.3)).count();
+    assert!(shadowed > 200, "the disc shadows part of the lit side ({shadowed} texels)");
+    let factor = map.points.iter().enumerate().map(|(i, p)| p.map(|p| [0.3 * sky[i] + 0.7 * key[i] * dot(p.normal, l).max(0.0); 3])).collect();
+    let lit_img = FactorRaster { width: W, height: H, factor }.modulate(&mesh.textures[0].image, &|c, f| std::array::from_fn(|k| c[k] * f[k]));
+    let mut lit = mesh.clone();
+    lit.textures[0].image = Arc::new(lit_img);
+    let (delit, fit) = fit_and_delight(&lit).expect("a textured mesh has a fit");
+    let found = fit.toward_key.expect("a key light");
+    let angle = dot(found, l).clamp(-1.0, 1.0).acos().to_degrees();
+    assert!(angle < 5.0, "key light off by {angle:.1}°");
+    let (before, after) = (rmse(&lit), rmse(&delit));
+    assert!(after < 0.3 * before, "albedo RMSE {after:.4} after de-lighting vs {before:.4} lit");
+}
+
+#[test]
+fn an_albedo_texture_is_not_explained_by_light() {
+    let plain = textured_sphere(albedo);
+    let fit = fit_light(&plain).expect("a textured mesh has a fit");
+    assert!(fit.r2 < 0.1, "R² {} for a texture whose colour ignores orientation", fit.r2);
+}
+
+#[test]
+fn no_texture_gives_no_fit() {
+    assert!(fit_light(&matany_mesh::procedural::uv_sphere(8, 16, 0.45)).is_none());
+}

@@ -1,0 +1,278 @@
+//! Real-asset fidelity: what a user gets from `paint` on real meshes. Each asset with known
+//! maps is turned into the inputs users have ([`variants`]: albedo-only, a scan with light
+//! baked in on its own UVs, texture-less with a prompt), painted with the options `paint`
+//! runs with, and the painted maps, the ground truth and the input are rendered unlit from
+//! the reference views. Per map, the RMSE over covered pixels (display-encoded values in
+//! [0, 1]) stands beside the *constants* baseline — the input as it is: its texture as
+//! albedo (sRGB grey 0.5 for texture-less input), roughness 0.5, metallic 0, flat normal —
+//! with the input-kind detection, the colour noise of the painted albedo against the
+//! input's, and for texture-less input the CIELAB distance of the mean colour.
+
+pub mod metrics;
+pub mod variants;
+
+use std::time::Instant;
+
+use matany_mesh::Mesh;
+use matany_mesh::rng::Rng;
+use matany_pipeline::{InputKind, MaterialEstimator, PaintOptions, PipelineError, Silent, UvRefiner, paint};
+use matany_render::camera::{REFERENCE_DISTANCE, View, reference_fov};
+use matany_render::env::Environment;
+use matany_render::image::contact_sheet;
+use matany_render::math::normalize;
+use matany_render::{Camera, Image, Materials};
+
+pub use metrics::{ChromaNoise, MapView, Sample};
+pub use variants::{ScanLight, Variant};
+
+use metrics::{CHANNELS, lab, squared_errors};
+
+/// Settings for [`evaluate_asset`].
+#[derive(Clone, Debug)]
+pub struct FidelityOptions {
+    /// Views the maps are compared from (the reference's 10 objaverse views).
+    pub views: Vec<View>,
+    /// Their size in pixels.
+    pub size: u32,
+    /// How `paint` runs.
+    pub paint: PaintOptions,
+    /// Environments a scan's light comes from (one per asset, chosen from the seed).
+    pub environments: Vec<Environment>,
+    /// The variants to make of every asset.
+    pub variants: Vec<Variant>,
+    /// Seed of the scan lights.
+    pub seed: u64,
+}
+
+/// An asset to evaluate on.
+pub struct Asset {
+    /// Its name in tables.
+    pub name: String,
+    /// The mesh, normalized, with its ground-truth materials.
+    pub mesh: Mesh,
+    /// What a user would type for it (texture-less variant).
+    pub prompt: String,
+}
+
+/// The result of one variant of one asset.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct Outcome {
+    /// Asset name.
+    pub asset: String,
+    /// Which input.
+    pub variant: Variant,
+    /// The kind the variant is.
+    pub expected_kind: InputKind,
+    /// The kind `paint` detected.
+    pub detected_kind: InputKind,
+    /// Why.
+    pub detection_reason: String,
+    /// RMSE per map (albedo, roughness, metallic, bump) of the painted maps.
+    pub painted: [f64; 4],
+    /// The same for the constants baseline.
+    pub constants: [f64; 4],
+    /// High-frequency chroma (RMS of a*, b* minus their 9×9 mean) of the input's albedo
+    /// and of the painted albedo, over the views.
+    pub chroma_input: f64,
+    /// See `chroma_input`.
+    pub chroma_painted: f64,
+    /// CIELAB ΔE of the mean albedo colour to the truth's: painted, constants.
+    pub mean_color_delta_e: [f64; 2],
+    /// Covered pixels compared.
+    pub pixels: u64,
+    /// Seconds per paint stage.
+    pub timings: Vec<(String, f64)>,
+}
+
+/// Errors of the evaluation.
+#[derive(Debug, thiserror::Error)]
+pub enum FidelityError {
+    /// Painting failed.
+    #[error("{asset} ({variant}): {source}")]
+    Paint {
+        /// Asset name.
+        asset: String,
+        /// Variant name.
+        variant: &'static str,
+        /// Why.
+        #[source]
+        source: PipelineError,
+    },
+    /// A setting cannot be used.
+    #[error("{0}")]
+    Invalid(String),
+}
+
+/// A stable 64-bit hash of a name (FNV-1a), so that an asset's scan light does not depend
+/// on which other assets are evaluated with it.
+fn name_hash(s: &str) -> u64 {
+    s.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
+}
+
+/// The scan light of `asset`: an environment from `environments`, turned at random, and a
+/// key light 20–65° above the horizon from any side; key share 0.45–0.75 and exposure
+/// 0.8–1.2 so that no single brightness is built into what the evaluation rewards.
+pub fn scan_light(asset: &str, environments: &[Environment], seed: u64) -> Option<ScanLight> {
+    let mut rng = Rng::child(seed, name_hash(asset));
+    let mut environment = environments.get(rng.below(environments.len()))?.clone();
+    environment.rotation = rng.range(0.0, std::f32::consts::TAU);
+    let azim = rng.range(0.0, std::f32::consts::TAU);
+    let elev = rng.range(20f32, 65.0).to_radians();
+    let toward_key = normalize([elev.cos() * azim.sin(), elev.sin(), elev.cos() * azim.cos()]);
+    Some(ScanLight { environment, toward_key, key_share: rng.range(0.45, 0.75), exposure: rng.range(0.8, 1.2) })
+}
+
+/// The input mesh of `variant`, and the kind it is.
+pub fn make_variant(asset: &Asset, variant: Variant, opts: &FidelityOptions) -> Result<(Mesh, InputKind), FidelityError> {
+    Ok(match variant {
+        Variant::AlbedoOnly => (variants::albedo_only(&asset.mesh), InputKind::Albedo),
+        Variant::Scan => {
+            let light = scan_light(&asset.name, &opts.environments, opts.seed).ok_or_else(|| FidelityError::Invalid("scan variants need at least one environment".into()))?;
+            (variants::scan(&asset.mesh, &light), InputKind::Scanned)
+        }
+        Variant::TextureLess => (variants::texture_less(&asset.mesh), InputKind::TextureLess),
+    })
+}
+
+/// Sums of squared errors per map.
+#[derive(Clone, Copy, Debug, Default)]
+struct Errors {
+    sum: [f64; 4],
+    pixels: u64,
+}
+
+impl Errors {
+    fn add(&mut self, e: [f64; 4]) {
+        for m in 0..4 {
+            self.sum[m] += e[m];
+        }
+        self.pixels += 1;
+    }
+
+    fn rmse(&self) -> [f64; 4] {
+        std::array::from_fn(|m| if self.pixels == 0 { f64::NAN } else { (self.sum[m] / (self.pixels * CHANNELS[m]) as f64).sqrt() })
+    }
+}
+
+/// The three meshes compared on one asset's views.
+pub struct Compared<'a> {
+    /// Ground truth.
+    pub truth: &'a Mesh,
+    /// What the user gave.
+    pub input: &'a Mesh,
+    /// What `paint` made.
+    pub painted: &'a Mesh,
+}
+
+/// Measures `painted` against `truth` (and the constants baseline from `input`) over the
+/// views: per-map RMSE (painted, constants), chroma noise (input, painted), mean-colour ΔE
+/// (painted, constants) and the pixel count. `grey_input`: the constants' albedo is sRGB
+/// grey 0.5 instead of the input's (texture-less input has no colour of its own).
+pub fn compare(meshes: &Compared<'_>, views: &[View], size: u32, grey_input: bool) -> ([f64; 4], [f64; 4], [f64; 2], [f64; 2], u64) {
+    let (mt, mi, mp) = (Materials::new(meshes.truth), Materials::new(meshes.input), Materials::new(meshes.painted));
+    let (mut painted_e, mut constant_e) = (Errors::default(), Errors::default());
+    let (mut chroma_in, mut chroma_out) = (ChromaNoise::default(), ChromaNoise::default());
+    let mut lab_sum = [[0.0f64; 3]; 3];
+    for v in views {
+        let cam = Camera::orbit(v.azim, v.elev, REFERENCE_DISTANCE, reference_fov());
+        let truth = MapView::render(meshes.truth, &mt, &cam, size);
+        let input = MapView::render(meshes.input, &mi, &cam, size);
+        let painted = MapView::render(meshes.painted, &mp, &cam, size);
+        chroma_in.add(&input);
+        chroma_out.add(&painted);
+        for i in 0..truth.pixels.len() {
+            let (Some(t), Some(p), Some(inp)) = (truth.pixels[i], painted.pixels[i], input.pixels[i]) else { continue };
+            let albedo = if grey_input { [0.5; 3] } else { inp.albedo };
+            let constant = Sample { albedo, roughness: 0.5, metallic: 0.0, normal: t.geometric_normal, geometric_normal: t.geometric_normal };
+            painted_e.add(squared_errors(&p, &t));
+            constant_e.add(squared_errors(&constant, &t));
+            for (k, c) in [t.albedo, p.albedo, albedo].into_iter().enumerate() {
+                let l = lab(c);
+                for ch in 0..3 {
+                    lab_sum[k][ch] += l[ch] as f64;
+                }
+            }
+        }
+    }
+    let n = painted_e.pixels.max(1) as f64;
+    let mean = |k: usize| lab_sum[k].map(|s| s / n);
+    let delta = |a: [f64; 3], b: [f64; 3]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
+    (painted_e.rmse(), constant_e.rmse(), [chroma_in.value(), chroma_out.value()], [delta(mean(1), mean(0)), delta(mean(2), mean(0))], painted_e.pixels)
+}
+
+/// Input, painted and ground truth under `environment`, one row each of `frames` turntable
+/// frames at `size`².
+pub fn side_by_side(meshes: &Compared<'_>, environment: &Environment, frames: u32, size: u32) -> Result<Image, PipelineError> {
+    let env = [matany_pipeline::output::PreviewEnvironment { name: String::new(), environment: environment.clone() }];
+    let rows = [meshes.input, meshes.painted, meshes.truth].iter().map(|m| matany_pipeline::output::preview_sheet(m, &env, frames, size)).collect::<Result<Vec<_>, _>>()?;
+    Ok(contact_sheet(&rows, 1, [0.18, 0.18, 0.18, 1.0]))
+}
+
+/// Paints every variant of `asset` and measures it. `on_painted` sees each painted mesh
+/// (for previews).
+pub fn evaluate_asset(
+    asset: &Asset,
+    estimator: &dyn MaterialEstimator,
+    refiner: Option<&dyn UvRefiner>,
+    opts: &FidelityOptions,
+    on_painted: &mut dyn FnMut(Variant, &Compared<'_>),
+) -> Result<Vec<Outcome>, FidelityError> {
+    let mut out = Vec::new();
+    for &variant in &opts.variants {
+        let (input, expected_kind) = make_variant(asset, variant, opts)?;
+        let mut options = opts.paint.clone();
+        options.kind = None;
+        if variant == Variant::TextureLess {
+            options.prompt = asset.prompt.clone();
+        }
+        let t0 = Instant::now();
+        let painted = paint(&input, estimator, refiner, None, &options, &mut Silent).map_err(|source| FidelityError::Paint { asset: asset.name.clone(), variant: variant.name(), source })?;
+        let mut timings = painted.timings.clone();
+        timings.push(("total".into(), t0.elapsed().as_secs_f64()));
+        let meshes = Compared { truth: &asset.mesh, input: &input, painted: &painted.mesh };
+        let (p, c, chroma, de, pixels) = compare(&meshes, &opts.views, opts.size, variant == Variant::TextureLess);
+        on_painted(variant, &meshes);
+        out.push(Outcome {
+            asset: asset.name.clone(),
+            variant,
+            expected_kind,
+            detected_kind: painted.detection.kind,
+            detection_reason: painted.detection.reason.clone(),
+            painted: p,
+            constants: c,
+            chroma_input: chroma[0],
+            chroma_painted: chroma[1],
+            mean_color_delta_e: de,
+            pixels,
+            timings,
+        });
+    }
+    Ok(out)
+}
+
+/// The outcomes as Markdown: one row per asset and variant, then per variant the mean over
+/// assets (of each asset's RMSE, as every asset counts the same) and the detection score.
+pub fn markdown(outcomes: &[Outcome]) -> String {
+    let mut s = String::from("| asset | input | method | albedo | roughness | metallic | bump | detected | chroma in → out |\n|---|---|---|---:|---:|---:|---:|---|---|\n");
+    let fmt = |v: &[f64; 4]| v.iter().map(|x| format!("{x:.4}")).collect::<Vec<_>>().join(" | ");
+    for o in outcomes {
+        let ok = if o.detected_kind == o.expected_kind { "✓" } else { "✗" };
+        s += &format!("| {} | {} | matany | {} | {} {} | {:.2} → {:.2} |\n", o.asset, o.variant.name(), fmt(&o.painted), o.detected_kind.name(), ok, o.chroma_input, o.chroma_painted);
+        s += &format!("| {} | {} | constants | {} | | |\n", o.asset, o.variant.name(), fmt(&o.constants));
+    }
+    let mut variants: Vec<Variant> = outcomes.iter().map(|o| o.variant).collect();
+    variants.sort();
+    variants.dedup();
+    s += "\n| input | assets | method | albedo | roughness | metallic | bump | detection right |\n|---|---:|---|---:|---:|---:|---:|---:|\n";
+    for v in variants {
+        let of: Vec<&Outcome> = outcomes.iter().filter(|o| o.variant == v).collect();
+        let mean = |f: &dyn Fn(&Outcome) -> [f64; 4]| -> [f64; 4] { std::array::from_fn(|m| of.iter().map(|o| f(o)[m]).sum::<f64>() / of.len() as f64) };
+        let right = of.iter().filter(|o| o.detected_kind == o.expected_kind).count();
+        s += &format!("| {} | {} | matany | {} | {right}/{} |\n", v.name(), of.len(), fmt(&mean(&|o| o.painted)), of.len());
+        s += &format!("| {} | {} | constants | {} | |\n", v.name(), of.len(), fmt(&mean(&|o| o.constants)));
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests;

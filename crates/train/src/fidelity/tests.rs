@@ -1,0 +1,81 @@
+use std::sync::Arc;
+
+use matany_mesh::color::linear_to_srgb;
+use matany_mesh::{Material, Texture, TextureRef};
+use matany_render::ViewSet;
+
+use super::*;
+
+/// A UV sphere of radius 0.45 with equirectangular UVs and one material.
+fn sphere(material: Material) -> Mesh {
+    let mut m = matany_mesh::procedural::uv_sphere(24, 48, 0.45);
+    m.materials = vec![material];
+    m
+}
+
+fn flat(albedo: f32, roughness: f32, metallic: f32) -> Material {
+    Material { base_color_factor: [albedo, albedo, albedo, 1.0], roughness_factor: roughness, metallic_factor: metallic, ..Material::default() }
+}
+
+#[test]
+fn the_rmse_of_known_constant_maps_is_their_difference() {
+    let truth = sphere(flat(0.2, 0.7, 1.0));
+    let input = sphere(flat(0.2, 0.5, 0.0));
+    // A painted mesh with other factors and a constant tilted normal map.
+    let texel = [204u8, 128, 230, 255];
+    let mut painted = sphere(flat(0.5, 0.4, 0.25));
+    painted.textures = vec![Texture { name: "n".into(), image: Arc::new(image::DynamicImage::ImageRgba8(image::RgbaImage::from_pixel(4, 4, image::Rgba(texel)))), source: None }];
+    painted.materials[0].normal_texture = Some(TextureRef::uv0(0));
+    let views = ViewSet::Objaverse10.views();
+    let meshes = Compared { truth: &truth, input: &input, painted: &painted };
+    let (p, c, chroma, de, pixels) = compare(&meshes, &views[..3], 64, false);
+    assert!(pixels > 3 * 1000, "{pixels} pixels");
+    let albedo = (linear_to_srgb(0.5) - linear_to_srgb(0.2)) as f64;
+    let t = [texel[0], texel[1], texel[2]].map(|b| 2.0 * b as f64 / 255.0 - 1.0);
+    let len = (t[0] * t[0] + t[1] * t[1] + t[2] * t[2]).sqrt();
+    let bump = ((t[0] / len).powi(2) + (t[1] / len).powi(2) + (t[2] / len - 1.0).powi(2)) / 4.0 / 3.0;
+    let expected = [albedo, 0.3, 0.75, bump.sqrt()];
+    for m in 0..4 {
+        assert!((p[m] - expected[m]).abs() < 2e-3, "map {m}: {} vs {}", p[m], expected[m]);
+    }
+    // The constants are the input's albedo (exact), 0.5, 0 and the flat normal.
+    let expected_c = [0.0, 0.2, 1.0, 0.0];
+    for m in 0..4 {
+        assert!((c[m] - expected_c[m]).abs() < 1e-5, "constants map {m}: {} vs {}", c[m], expected_c[m]);
+    }
+    assert!(chroma[0] < 1e-3 && chroma[1] < 1e-3, "grey spheres have no chroma: {chroma:?}");
+    // Grey 0.2 vs 0.5 linear: ΔE is the L* difference.
+    let l = |v: f32| metrics::lab([linear_to_srgb(v); 3])[0] as f64;
+    assert!((de[0] - (l(0.5) - l(0.2))).abs() < 0.05 && de[1].abs() < 1e-3, "{de:?}");
+}
+
+#[test]
+fn variants_keep_only_what_the_user_would_have() {
+    let mut m = sphere(Material { metallic_roughness_texture: Some(TextureRef::uv0(0)), normal_texture: Some(TextureRef::uv0(0)), base_color_texture: Some(TextureRef::uv0(0)), ..flat(0.8, 0.3, 1.0) });
+    m.textures = vec![Texture { name: "t".into(), image: Arc::new(image::DynamicImage::ImageRgba8(image::RgbaImage::from_pixel(4, 4, image::Rgba([100, 150, 200, 255])))), source: None }];
+    let a = variants::albedo_only(&m);
+    let mat = &a.materials[0];
+    assert_eq!((mat.metallic_roughness_texture, mat.normal_texture, mat.base_color_texture), (None, None, Some(TextureRef::uv0(0))));
+    assert_eq!((mat.metallic_factor, mat.roughness_factor), (0.0, 0.5));
+    let t = variants::texture_less(&m);
+    assert!(t.textures.is_empty() && t.materials[0].base_color_texture.is_none());
+}
+
+#[test]
+fn a_scan_darkens_what_faces_away_from_the_light_and_keeps_the_albedo_where_lit() {
+    // A white-textured sphere under a uniform environment and a key light from +Y.
+    let mut m = sphere(Material { base_color_texture: Some(TextureRef::uv0(0)), ..flat(1.0, 0.5, 0.0) });
+    m.textures = vec![Texture { name: "t".into(), image: Arc::new(image::DynamicImage::ImageRgba8(image::RgbaImage::from_pixel(64, 32, image::Rgba([128, 128, 128, 255])))), source: None }];
+    let light = ScanLight { environment: Environment::uniform([1.0; 3], 1.0), toward_key: [0.0, 1.0, 0.0], key_share: 0.5, exposure: 1.0 };
+    let lit = variants::scan(&m, &light);
+    let img = lit.textures[0].image.to_rgba8();
+    // Row 0 of the equirect UVs is the top pole (facing the key), the last row the bottom.
+    let top = img.get_pixel(10, 0).0[0] as f32;
+    let bottom = img.get_pixel(10, 31).0[0] as f32;
+    // Raw shading 0.5·(sky = 1) + 0.5·4·(n·l): 2.5 facing the key, 0.5 away from it; scaled
+    // so that the peak is the exposure 1: the top keeps the albedo, the bottom gets a fifth.
+    let albedo = matany_mesh::color::srgb_to_linear(128.0 / 255.0);
+    let expect_bottom = 255.0 * linear_to_srgb(albedo * 0.2);
+    assert!((top - 128.0).abs() < 3.0, "top {top}");
+    assert!((bottom - expect_bottom).abs() < 3.0, "bottom {bottom} vs {expect_bottom}");
+}

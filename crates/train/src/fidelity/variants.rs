@@ -1,0 +1,186 @@
+//! The inputs a user actually has, made from an asset whose maps are known: its base colour
+//! alone (albedo-only), that base colour with light baked in on the asset's own UVs (a scan),
+//! or nothing at all (texture-less, to be painted from a prompt).
+
+use std::sync::Arc;
+
+use matany_mesh::{Mesh, Texture};
+use matany_render::bvh::Bvh;
+use matany_render::env::Environment;
+use matany_render::math::{Vec3, dot, normalize};
+use matany_texture::TexelMap;
+use matany_texture::light::{FactorRaster, light_visibility, sky_visibility};
+
+/// Which input a user has.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Variant {
+    /// The true base colour, no metallic-roughness, normal or occlusion map.
+    AlbedoOnly,
+    /// The base colour with an environment and a key light (with shadows and sky
+    /// occlusion) baked in on the asset's own UVs, as a photogrammetry scan has it.
+    Scan,
+    /// No texture and neutral factors: only geometry, material names and a prompt.
+    TextureLess,
+}
+
+impl Variant {
+    /// The name in tables and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Variant::AlbedoOnly => "albedo-only",
+            Variant::Scan => "scan",
+            Variant::TextureLess => "texture-less",
+        }
+    }
+
+    /// Parses [`Variant::name`].
+    pub fn parse(s: &str) -> Option<Variant> {
+        [Variant::AlbedoOnly, Variant::Scan, Variant::TextureLess].into_iter().find(|v| v.name() == s)
+    }
+}
+
+/// The asset with only its base colour: every other map dropped, roughness and metallic
+/// factors at the neutral 0.5 / 0 (nothing a painter should read), emission off.
+pub fn albedo_only(mesh: &Mesh) -> Mesh {
+    let mut out = mesh.clone();
+    for m in &mut out.materials {
+        m.metallic_roughness_texture = None;
+        m.normal_texture = None;
+        m.occlusion_texture = None;
+        m.emissive_texture = None;
+        m.emissive_factor = [0.0; 3];
+        m.metallic_factor = 0.0;
+        m.roughness_factor = 0.5;
+    }
+    out.tangents.clear();
+    out
+}
+
+/// The asset with no appearance: no textures, no vertex colours, white neutral factors. The
+/// material slots and their names stay (a user's file has them).
+pub fn texture_less(mesh: &Mesh) -> Mesh {
+    let mut out = albedo_only(mesh);
+    for m in &mut out.materials {
+        m.base_color_texture = None;
+        m.base_color_factor = [1.0, 1.0, 1.0, m.base_color_factor[3]];
+    }
+    out.textures.clear();
+    out.colors.clear();
+    out
+}
+
+/// The light baked into a scan.
+#[derive(Clone, Debug)]
+pub struct ScanLight {
+    /// The environment (its irradiance, times sky visibility).
+    pub environment: Environment,
+    /// Unit direction toward the key light (a distant light; object space, +Y up).
+    pub toward_key: Vec3,
+    /// Share of the key light in the mean shading, in [0, 1].
+    pub key_share: f32,
+    /// The shading factor of the brightest orientation in the open (no occlusion, no
+    /// shadow): a scan exposed so that what faces the light shows about its true colour.
+    pub exposure: f32,
+}
+
+impl ScanLight {
+    /// The unnormalised shading at a point with normal `n` that sees `sky` of the sky and
+    /// `key` of the key light: the environment's irradiance over its mean luminance on the
+    /// sphere (`env_mean`) with weight 1 − key_share, the key light's max(0, n·l) over its
+    /// mean 1/4 with weight key_share.
+    fn raw(&self, n: Vec3, sky: f32, key: f32, env_mean: f32) -> Vec3 {
+        let e = self.environment.irradiance(n);
+        let direct = 4.0 * key * dot(n, self.toward_key).max(0.0);
+        e.map(|c| (1.0 - self.key_share) * sky * c / env_mean.max(1e-6) + self.key_share * direct)
+    }
+
+    /// (mean environment luminance, peak luminance of the raw shading over open
+    /// orientations): what [`ScanLight::factor`] divides by.
+    fn normalisation(&self) -> (f32, f32) {
+        let env_mean = mean_irradiance(&self.environment);
+        let peak = sphere(2048).map(|n| luminance(self.raw(n, 1.0, 1.0, env_mean))).fold(0.0f32, f32::max);
+        (env_mean, peak.max(1e-6))
+    }
+
+    /// The shading factor (linear RGB multiplier of the albedo), scaled so that its peak
+    /// luminance over open orientations is `exposure`.
+    fn factor(&self, n: Vec3, sky: f32, key: f32, (env_mean, peak): (f32, f32)) -> Vec3 {
+        self.raw(n, sky, key, env_mean).map(|c| c * self.exposure / peak)
+    }
+}
+
+fn luminance(c: Vec3) -> f32 {
+    0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2]
+}
+
+/// `n` directions spread evenly over the sphere (a Fibonacci lattice).
+fn sphere(n: usize) -> impl Iterator<Item = Vec3> {
+    let golden = std::f32::consts::PI * (3.0 - 5f32.sqrt());
+    (0..n).map(move |i| {
+        let y = 1.0 - 2.0 * (i as f32 + 0.5) / n as f32;
+        let r = (1.0 - y * y).max(0.0).sqrt();
+        let phi = golden * i as f32;
+        [r * phi.cos(), y, r * phi.sin()]
+    })
+}
+
+/// Mean luminance of `env`'s irradiance over the sphere of normals.
+fn mean_irradiance(env: &Environment) -> f32 {
+    let n = 512;
+    sphere(n).map(|d| luminance(env.irradiance(d))).sum::<f32>() / n as f32
+}
+
+/// Texels the light is computed at per side, at most: light varies slowly except at shadow
+/// edges, and each texel costs `SKY_RAYS` rays.
+const LIGHT_SIZE: u32 = 512;
+/// Rays per texel for sky visibility.
+const SKY_RAYS: u32 = 16;
+
+/// The albedo-only asset with `light` baked into each base-colour texture on the asset's own
+/// UVs: texel = albedo × shading (linear light), clipped to the 8-bit range as a texture
+/// stores it. Texels no triangle maps keep the albedo. Materials without a base-colour
+/// texture stay unlit (there is nothing of theirs to bake into).
+pub fn scan(mesh: &Mesh, light: &ScanLight) -> Mesh {
+    let mut out = albedo_only(mesh);
+    let bvh = Bvh::new(&mesh.positions, &mesh.triangles);
+    let eps = mesh.bounds().map_or(1e-4, |b| matany_render::math::length(b.extent()) * 2e-4);
+    let norm = light.normalisation();
+    let toward = normalize(light.toward_key);
+    let used: std::collections::BTreeSet<usize> = mesh.materials.iter().filter_map(|m| m.base_color_texture.map(|r| r.texture)).collect();
+    for t in used {
+        let Some(tex) = mesh.textures.get(t) else { continue };
+        let (w, h) = (tex.image.width().max(1), tex.image.height().max(1));
+        let scale = (LIGHT_SIZE as f32 / w.max(h) as f32).min(1.0);
+        let (lw, lh) = (((w as f32 * scale).round() as u32).max(1), ((h as f32 * scale).round() as u32).max(1));
+        let map = TexelMap::base_color(mesh, t, lw, lh);
+        let sky = sky_visibility(&bvh, &map.points, SKY_RAYS, eps);
+        let key = light_visibility(&bvh, &map.points, toward, eps);
+        let factor = map.points.iter().enumerate().map(|(i, p)| p.map(|p| light.factor(p.normal, sky[i], key[i], norm))).collect();
+        let raster = FactorRaster { width: lw, height: lh, factor };
+        let lit = raster.modulate(&tex.image, &|c, f| std::array::from_fn(|k| c[k] * f[k]));
+        out.textures[t] = Texture { name: format!("{} (lit)", tex.name), image: Arc::new(lit), source: None };
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_shading_factor_peaks_at_the_exposure_over_open_orientations() {
+        let light = ScanLight { environment: Environment::uniform([0.3, 0.5, 0.9], 2.0), toward_key: normalize([0.3, 0.8, 0.2]), key_share: 0.6, exposure: 0.9 };
+        let norm = light.normalisation();
+        let peak = sphere(20_000).map(|n| luminance(light.factor(n, 1.0, 1.0, norm))).fold(0.0f32, f32::max);
+        assert!((peak - 0.9).abs() < 0.005, "peak {peak}");
+        // Straight at the key light the shading is the peak; away from it only the
+        // environment's share remains: (1 − 0.6)/(0.4 + 0.6·4) of the peak.
+        let away = luminance(light.factor(scale_neg(light.toward_key), 1.0, 1.0, norm));
+        assert!((away - 0.9 * 0.4 / 2.8).abs() < 0.005, "away {away}");
+    }
+
+    fn scale_neg(v: Vec3) -> Vec3 {
+        v.map(|c| -c)
+    }
+}

@@ -49,6 +49,9 @@ pub struct LightFit {
     pub r2: f32,
     /// The same for the environment term alone (no key light).
     pub r2_ambient: f32,
+    /// The same for sky visibility alone (luminance ≈ a + b·visibility): what an albedo
+    /// with ambient occlusion painted in already shows, with no direction to it.
+    pub r2_sky: f32,
     /// The key light's share of the mean shading over the surface.
     pub key_share: f32,
     /// Texels the fit used.
@@ -256,10 +259,16 @@ fn fit_gathered(mesh: &Mesh, bvh: &Bvh, lights: &[TextureLight]) -> Option<Light
         None => 0.0,
     };
     let total: f64 = shading.iter().sum();
+    let mut sky_eq = NormalEquations::new(2);
+    for &(k, i) in &all {
+        sky_eq.add(&[1.0, lights[k].sky[i] as f64], lights[k].luminance[i] as f64, 1.0);
+    }
+    let r2_sky = sky_eq.solve(1e-9).map_or(0.0, |f| f.r2) as f32;
     Some(LightFit {
         toward_key: key,
         r2: r2 as f32,
         r2_ambient: ambient.r2 as f32,
+        r2_sky,
         key_share: if total > 0.0 { (key_part / total) as f32 } else { 0.0 },
         texels: all.len(),
         coefficients,

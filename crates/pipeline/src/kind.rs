@@ -48,12 +48,16 @@ pub struct Detection {
     pub kind: InputKind,
     /// One sentence for the user.
     pub reason: String,
-    /// R² of luminance against the normal (None when there was no texture to test).
+    /// R² of luminance against the fitted light (None when there was no texture to test).
     pub lighting_r2: Option<f32>,
+    /// How much of that the light's direction adds over sky visibility alone (ambient
+    /// occlusion painted into an albedo has no direction).
+    pub directional_r2: Option<f32>,
 }
 
-/// R² of the light fit above which a base-colour texture is taken to carry baked lighting.
-pub const LIT_R2: f32 = 0.25;
+/// Share of the luminance variance that the light's direction must explain, beyond sky
+/// visibility alone, for a base-colour texture to be taken as lit.
+pub const LIT_R2: f32 = 0.15;
 
 /// Whether `mesh` has no appearance to keep (no base-colour texture, no vertex colours): a
 /// cheap test that needs no light fit.
@@ -69,24 +73,32 @@ pub fn detect(mesh: &Mesh) -> (Detection, Option<LightFit>) {
             kind: InputKind::TextureLess,
             reason: "no base-colour texture or vertex colours (flat material factors are not an appearance to keep)".into(),
             lighting_r2: None,
+            directional_r2: None,
         };
         return (d, None);
     }
     let pbr_maps = mesh.materials.iter().any(|m| m.metallic_roughness_texture.is_some() || m.normal_texture.is_some());
     if pbr_maps {
-        let d = Detection { kind: InputKind::Albedo, reason: "has metallic-roughness or normal maps, so its base colour is an albedo".into(), lighting_r2: None };
+        let d = Detection { kind: InputKind::Albedo, reason: "has metallic-roughness or normal maps, so its base colour is an albedo".into(), lighting_r2: None, directional_r2: None };
         return (d, None);
     }
     let fit = fit_light(mesh);
     let r2 = fit.as_ref().map_or(0.0, |f| f.r2);
-    let d = if r2 >= LIT_R2 {
+    let directional = fit.as_ref().map_or(0.0, |f| (f.r2 - f.r2_sky).max(0.0));
+    let d = if directional >= LIT_R2 {
         Detection {
             kind: InputKind::Scanned,
-            reason: format!("light explains its brightness (R² = {r2:.2} ≥ {LIT_R2}): lighting is baked in; pass --input-kind generated if it came from a generator"),
+            reason: format!("directional light explains its brightness (R² = {r2:.2}, {directional:.2} of it from where surfaces face ≥ {LIT_R2}): lighting is baked in; pass --input-kind generated if it came from a generator"),
             lighting_r2: Some(r2),
+            directional_r2: Some(directional),
         }
     } else {
-        Detection { kind: InputKind::Albedo, reason: format!("light does not explain its brightness (R² = {r2:.2} < {LIT_R2}): an albedo texture"), lighting_r2: Some(r2) }
+        Detection {
+            kind: InputKind::Albedo,
+            reason: format!("directional light does not explain its brightness (R² = {r2:.2}, {directional:.2} of it from where surfaces face < {LIT_R2}): an albedo texture"),
+            lighting_r2: Some(r2),
+            directional_r2: Some(directional),
+        }
     };
     (d, fit)
 }

@@ -54,10 +54,14 @@ impl Shrinkage {
 
     /// Shrinks `rm` (R = 1, G = roughness, B = metallic) and the tangent-space `bump` in place.
     pub fn apply(&self, rm: &mut Image, bump: &mut Image) {
-        let pull = |prior: f32, lambda: f32, v: f32| (prior + lambda * (v - prior)).clamp(0.0, 1.0);
+        // λ = 1 keeps values bit for bit (prior + (v − prior) need not round to v).
+        let pull = |prior: f32, lambda: f32, v: f32| if lambda == 1.0 { v } else { (prior + lambda * (v - prior)).clamp(0.0, 1.0) };
         for p in &mut rm.pixels {
             p[1] = pull(self.prior_roughness, self.roughness, p[1]);
             p[2] = pull(self.prior_metallic, self.metallic, p[2]);
+        }
+        if self.bump == 1.0 {
+            return;
         }
         for p in &mut bump.pixels {
             // t = flat + λ (t − flat), renormalised, in the (n + 1)/2 encoding.

@@ -218,7 +218,7 @@ pub fn paint(
 
     // The input kind, from the textures as the user made them.
     let (detection, fit) = match options.kind {
-        Some(kind) => (Detection { kind, reason: "chosen with --input-kind".into(), lighting_r2: None }, None),
+        Some(kind) => (Detection { kind, reason: "chosen with --input-kind".into(), lighting_r2: None, directional_r2: None }, None),
         None => detect(mesh),
     };
     let kind = detection.kind;

@@ -8,7 +8,7 @@ use rayon::prelude::*;
 
 use matany_mesh::Mesh;
 use matany_mesh::uv::raster::{EMPTY, rasterize};
-use matany_render::math::{Vec3, bary3, cross, normalize, normalize_or, sub};
+use matany_render::math::{Vec3, bary3, cross, normalize_or, sub};
 
 /// One texel's surface point.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -74,9 +74,15 @@ impl TexelMap {
                 let t = source[s as usize];
                 let tri = mesh.triangles[t as usize];
                 let c = tri.map(|v| mesh.positions[v as usize]);
-                let face_normal = normalize(cross(sub(c[1], c[0]), sub(c[2], c[0])));
                 let bary = r.bary[i];
-                let normal = if has_normals { normalize_or(bary3(tri.map(|v| mesh.normals[v as usize]), bary), face_normal) } else { face_normal };
+                let smooth = has_normals.then(|| normalize_or(bary3(tri.map(|v| mesh.normals[v as usize]), bary), [0.0; 3]));
+                // A triangle without area (a UV sphere's pole) has no face normal of its own:
+                // it borrows the interpolated one.
+                let face_normal = normalize_or(cross(sub(c[1], c[0]), sub(c[2], c[0])), smooth.unwrap_or([0.0, 0.0, 1.0]));
+                let normal = match smooth {
+                    Some(n) if n != [0.0; 3] => n,
+                    _ => face_normal,
+                };
                 Some(SurfacePoint { triangle: t, bary, position: bary3(c, bary), normal, face_normal })
             })
             .collect();

@@ -50,11 +50,75 @@ pub struct DatasetOptions {
     pub assets: Vec<PathBuf>,
     /// Rotations per asset.
     pub asset_repeats: usize,
+    /// How often each input kind is drawn.
+    pub mix: KindMix,
+    /// Hue and value jitter of real assets' albedo (each repeat its own): 0 keeps colours.
+    pub albedo_jitter: f32,
 }
 
 impl Default for DatasetOptions {
     fn default() -> Self {
-        DatasetOptions { objects: 100, seed: 0, view_size: 64, uv_size: 128, shard_objects: 25, environments: Vec::new(), assets: Vec::new(), asset_repeats: 4 }
+        DatasetOptions { objects: 100, seed: 0, view_size: 64, uv_size: 128, shard_objects: 25, environments: Vec::new(), assets: Vec::new(), asset_repeats: 4, mix: KindMix::default(), albedo_jitter: 0.0 }
+    }
+}
+
+/// Relative frequencies of the input kinds of estimator samples.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct KindMix {
+    /// The albedo itself.
+    pub light_less: f32,
+    /// The albedo under a smooth random gain: what de-lighting a scan leaves behind.
+    pub de_lit: f32,
+    /// Texture-less clay shading.
+    pub texture_less: f32,
+    /// One realistic lighting.
+    pub realistic: f32,
+    /// Two lightings stitched, one part degraded.
+    pub unrealistic: f32,
+}
+
+impl Default for KindMix {
+    /// The paper's mix as the first shipped runs used it.
+    fn default() -> Self {
+        KindMix { light_less: 0.15, de_lit: 0.0, texture_less: 0.15, realistic: 0.35, unrealistic: 0.35 }
+    }
+}
+
+impl KindMix {
+    /// Parses "light-less=0.5,de-lit=0.2,…" (kinds not named get 0).
+    pub fn parse(s: &str) -> Result<KindMix, String> {
+        let mut m = KindMix { light_less: 0.0, de_lit: 0.0, texture_less: 0.0, realistic: 0.0, unrealistic: 0.0 };
+        for part in s.split(',').filter(|p| !p.trim().is_empty()) {
+            let (k, v) = part.split_once('=').ok_or_else(|| format!("'{part}' is not KIND=WEIGHT"))?;
+            let v: f32 = v.trim().parse().ok().filter(|v: &f32| v.is_finite() && *v >= 0.0).ok_or_else(|| format!("'{part}': the weight is not a number ≥ 0"))?;
+            match k.trim() {
+                "light-less" => m.light_less = v,
+                "de-lit" => m.de_lit = v,
+                "texture-less" => m.texture_less = v,
+                "realistic" => m.realistic = v,
+                "unrealistic" => m.unrealistic = v,
+                other => return Err(format!("unknown kind '{other}' (light-less, de-lit, texture-less, realistic, unrealistic)")),
+            }
+        }
+        if m.light_less + m.de_lit + m.texture_less + m.realistic + m.unrealistic <= 0.0 {
+            return Err("the weights sum to zero".into());
+        }
+        Ok(m)
+    }
+
+    /// The kind for a uniform draw `u` in [0, 1).
+    fn pick(&self, u: f32) -> InputKind {
+        let w = [self.light_less, self.texture_less, self.realistic, self.unrealistic, self.de_lit];
+        let total: f32 = w.iter().sum();
+        let kinds = [InputKind::LightLess, InputKind::TextureLess, InputKind::Realistic, InputKind::Unrealistic, InputKind::DeLit];
+        let mut acc = 0.0;
+        for (k, wk) in kinds.into_iter().zip(w) {
+            acc += wk / total;
+            if u < acc {
+                return k;
+            }
+        }
+        kinds.into_iter().zip(w).rev().find(|(_, wk)| *wk > 0.0).map_or(InputKind::LightLess, |(k, _)| k)
     }
 }
 
@@ -71,6 +135,9 @@ pub enum InputKind {
     /// A texture-less mesh: grey clay shading only (confidence 0), so the caption alone
     /// decides the materials.
     TextureLess = 3,
+    /// The albedo under a smooth random gain (confidence 0): a scan after de-lighting, whose
+    /// residual light is low-frequency.
+    DeLit = 4,
 }
 
 /// A texture-less view's input image ([`matany_models::compact::clay_shade`]) from u8 passes.
@@ -310,6 +377,84 @@ fn degrade(img: &mut [[f32; 3]], size: usize, rng: &mut Rng) {
     }
 }
 
+/// The albedo pass (linear, straight alpha over white) under a smooth random gain of up to
+/// ±25 % (a bilinear 3×3 field, grey): the low-frequency light de-lighting leaves in a scan.
+fn residual_light(albedo: &Image, size: usize, rng: &mut Rng) -> Vec<[u8; 3]> {
+    let amp = rng.range(0.05, 0.25);
+    let field: Vec<f32> = (0..9).map(|_| 1.0 + amp * (2.0 * rng.unit() - 1.0)).collect();
+    albedo
+        .pixels
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let (x, y) = ((i % size) as f32 / size as f32 * 2.0, (i / size) as f32 / size as f32 * 2.0);
+            let (x0, y0) = ((x as usize).min(1), (y as usize).min(1));
+            let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+            let at = |dx: usize, dy: usize| field[(y0 + dy) * 3 + x0 + dx];
+            let g = (at(0, 0) * (1.0 - fx) + at(1, 0) * fx) * (1.0 - fy) + (at(0, 1) * (1.0 - fx) + at(1, 1) * fx) * fy;
+            let a = p[3];
+            std::array::from_fn(|k| to_u8(matany_mesh::color::linear_to_srgb(((p[k] * g).clamp(0.0, 1.0) * a + (1.0 - a)).clamp(0.0, 1.0))))
+        })
+        .collect()
+}
+
+/// A copy of `mesh` whose base-colour textures have their hue turned by up to `amount`
+/// turns and their value scaled by up to ±`amount`·2 (the same shift for every texture):
+/// so that the estimator learns materials from more than one asset's exact colours.
+fn jitter_albedo(mesh: &Mesh, amount: f32, rng: &mut Rng) -> Mesh {
+    if amount <= 0.0 {
+        return mesh.clone();
+    }
+    let hue = rng.range(-amount, amount);
+    let gain = 1.0 + rng.range(-2.0 * amount, 2.0 * amount);
+    let mut out = mesh.clone();
+    let used: std::collections::BTreeSet<usize> = mesh.materials.iter().filter_map(|m| m.base_color_texture.map(|r| r.texture)).collect();
+    for t in used {
+        let mut img = mesh.textures[t].image.to_rgba8();
+        for p in img.pixels_mut() {
+            let c = [p.0[0], p.0[1], p.0[2]].map(|v| v as f32 / 255.0);
+            let (h, s, v) = rgb_to_hsv(c);
+            let rgb = hsv_to_rgb((h + hue).rem_euclid(1.0), s, (v * gain).clamp(0.0, 1.0));
+            for k in 0..3 {
+                p.0[k] = to_u8(rgb[k]);
+            }
+        }
+        out.textures[t] = Texture { name: mesh.textures[t].name.clone(), image: Arc::new(DynamicImage::ImageRgba8(img)), source: None };
+    }
+    out
+}
+
+fn rgb_to_hsv(c: [f32; 3]) -> (f32, f32, f32) {
+    let max = c[0].max(c[1]).max(c[2]);
+    let min = c[0].min(c[1]).min(c[2]);
+    let d = max - min;
+    let h = if d <= 1e-6 {
+        0.0
+    } else if max == c[0] {
+        ((c[1] - c[2]) / d).rem_euclid(6.0) / 6.0
+    } else if max == c[1] {
+        ((c[2] - c[0]) / d + 2.0) / 6.0
+    } else {
+        ((c[0] - c[1]) / d + 4.0) / 6.0
+    };
+    (h, if max > 0.0 { d / max } else { 0.0 }, max)
+}
+
+fn hsv_to_rgb(h: f32, s: f32, v: f32) -> [f32; 3] {
+    let h6 = h.rem_euclid(1.0) * 6.0;
+    let c = v * s;
+    let x = c * (1.0 - ((h6 % 2.0) - 1.0).abs());
+    let (r, g, b) = match h6 as u32 {
+        0 => (c, x, 0.0),
+        1 => (x, c, 0.0),
+        2 => (0.0, c, x),
+        3 => (0.0, x, c),
+        4 => (x, 0.0, c),
+        _ => (c, 0.0, x),
+    };
+    [r + v - c, g + v - c, b + v - c]
+}
+
 /// One estimator sample: everything as display-encoded u8 images of `size`².
 pub struct ViewSample {
     /// Input image (sRGB).
@@ -381,7 +526,8 @@ pub fn object_samples(opts: &DatasetOptions, index: u64, envs: &[Arc<Environment
         (texture_object(&unwrapped, &obj.materials, 256), obj.caption)
     } else {
         let (name, mesh) = &assets[(index as usize - opts.objects) % assets.len()];
-        (rotated(mesh, &mut rng), name.clone())
+        let turned = rotated(mesh, &mut rng);
+        (jitter_albedo(&turned, opts.albedo_jitter, &mut rng), name.clone())
     };
     let materials = Materials::new(&textured);
     let bvh = matany_render::bvh::Bvh::new(&textured.positions, &textured.triangles);
@@ -408,16 +554,18 @@ pub fn object_samples(opts: &DatasetOptions, index: u64, envs: &[Arc<Environment
             let img = render_view(&textured, &materials, &cam, &[Pass::Lit], &lighting, Some(&bvh), &view_opts).remove(0).1;
             img.pixels.iter().map(|p| std::array::from_fn::<f32, 3, _>(|k| matany_mesh::color::linear_to_srgb((p[k] * p[3] + (1.0 - p[3])).clamp(0.0, 1.0)))).collect::<Vec<[f32; 3]>>()
         };
-        let roll = rng.unit();
-        let (image, confidence, kind) = if roll < 0.15 {
-            (albedo.clone(), vec![0u8; n], InputKind::LightLess)
-        } else if roll < 0.3 {
-            let l = clay_light(&mut rng);
-            (clay_image(&normal, &mask, l), vec![0u8; n], InputKind::TextureLess)
-        } else if roll < 0.65 {
-            let img = lit(&mut rng);
-            (img.iter().map(|c| c.map(to_u8)).collect(), vec![255u8; n], InputKind::Realistic)
-        } else {
+        let (image, confidence, kind) = match opts.mix.pick(rng.unit()) {
+            InputKind::LightLess => (albedo.clone(), vec![0u8; n], InputKind::LightLess),
+            InputKind::DeLit => (residual_light(&albedo_img, s as usize, &mut rng), vec![0u8; n], InputKind::DeLit),
+            InputKind::TextureLess => {
+                let l = clay_light(&mut rng);
+                (clay_image(&normal, &mask, l), vec![0u8; n], InputKind::TextureLess)
+            }
+            InputKind::Realistic => {
+                let img = lit(&mut rng);
+                (img.iter().map(|c| c.map(to_u8)).collect(), vec![255u8; n], InputKind::Realistic)
+            }
+            InputKind::Unrealistic => {
             // Two lightings stitched; one part degraded; confidence marks the clean part.
             let a = lit(&mut rng);
             let mut b = lit(&mut rng);
@@ -425,6 +573,7 @@ pub fn object_samples(opts: &DatasetOptions, index: u64, envs: &[Arc<Environment
             let region = blob_mask(s as usize, &mut rng);
             let img: Vec<[u8; 3]> = (0..n).map(|i| if region[i] { b[i] } else { a[i] }.map(to_u8)).collect();
             (img, region.iter().map(|&r| if r { 0 } else { 255 }).collect(), InputKind::Unrealistic)
+            }
         };
         views.push(ViewSample { image, normal, confidence, mask: mask.clone(), albedo, rm, bump, kind });
     }
@@ -564,7 +713,7 @@ pub fn write_dataset(dir: &Path, opts: &DatasetOptions, progress: &(dyn Fn(usize
         matany_mesh::export::write_atomic(&cpath, serde_json::to_string_pretty(&captions).unwrap_or_default().as_bytes()).map_err(|e| DatasetError::Invalid(e.to_string()))?;
     }
     let meta = serde_json::json!({
-        "objects": opts.objects, "assets": opts.assets, "asset_repeats": opts.asset_repeats, "total_objects": total, "seed": opts.seed, "view_size": opts.view_size, "uv_size": opts.uv_size,
+        "objects": opts.objects, "assets": opts.assets, "asset_repeats": opts.asset_repeats, "mix": opts.mix, "albedo_jitter": opts.albedo_jitter, "total_objects": total, "seed": opts.seed, "view_size": opts.view_size, "uv_size": opts.uv_size,
         "views_per_object": 10, "shards": shards, "environments": opts.environments,
         "vocabulary": vocab.words(),
     });

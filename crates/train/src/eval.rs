@@ -153,6 +153,7 @@ fn kind_name(k: u8) -> &'static str {
         x if x == InputKind::LightLess as u8 => "light-less",
         x if x == InputKind::Realistic as u8 => "realistic",
         x if x == InputKind::Unrealistic as u8 => "unrealistic",
+        x if x == InputKind::DeLit as u8 => "de-lit",
         _ => "texture-less",
     }
 }

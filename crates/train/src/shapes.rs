@@ -207,12 +207,31 @@ fn pick(rng: &mut Rng, from: &[MaterialClass]) -> MaterialClass {
 
 const METALS: [MaterialClass; 4] = [MaterialClass::Gold, MaterialClass::BrushedSteel, MaterialClass::RustyIron, MaterialClass::Copper];
 
+/// The dielectric classes.
+const DIELECTRICS: [MaterialClass; 9] = [
+    MaterialClass::Wood,
+    MaterialClass::PaintedWood,
+    MaterialClass::Stone,
+    MaterialClass::Ceramic,
+    MaterialClass::Plastic,
+    MaterialClass::Rubber,
+    MaterialClass::Fabric,
+    MaterialClass::Leather,
+    MaterialClass::Organic,
+];
+
+/// A class where any would do, drawn as real asset libraries have them: mostly dielectric,
+/// metal one time in `1 / metal` (real libraries' texels are a few per cent metal; objects
+/// with any metal part, about one in five).
+fn any_class(rng: &mut Rng, metal: f32) -> MaterialClass {
+    if rng.unit() < metal { pick(rng, &METALS) } else { pick(rng, &DIELECTRICS) }
+}
+
 /// Generates object number `index` of a dataset with `seed`.
 pub fn generate(seed: u64, index: u64) -> SyntheticObject {
     let mut rng = Rng::child(seed, index);
     let kind = ObjectKind::ALL[rng.below(ObjectKind::ALL.len())];
     let mut b = Builder::default();
-    let any = || MaterialClass::ALL;
     let (classes, part_name): (Vec<MaterialClass>, &str) = match kind {
         ObjectKind::Barrel => {
             let m = matany_mesh::procedural::barrel();
@@ -231,14 +250,14 @@ pub fn generate(seed: u64, index: u64) -> SyntheticObject {
             let r = rng.range(0.25, 0.35);
             b.lathe([0.0; 3], &[(0.0, 0.0), (r, 0.0), (r, 0.7), (r * 0.9, 0.7), (r * 0.9, 0.08), (0.0, 0.08)], 32, 0);
             b.torus([r + 0.08, 0.35, 0.0], 0.14, 0.03, 1);
-            let c = pick(&mut rng, &[MaterialClass::Ceramic, MaterialClass::Plastic, MaterialClass::Copper, MaterialClass::Stone]);
-            (vec![c, if rng.unit() < 0.5 { c } else { pick(&mut rng, &METALS) }], "handle")
+            let c = pick(&mut rng, &[MaterialClass::Ceramic, MaterialClass::Ceramic, MaterialClass::Plastic, MaterialClass::Copper, MaterialClass::Stone]);
+            (vec![c, if rng.unit() < 0.8 { c } else { pick(&mut rng, &METALS) }], "handle")
         }
         ObjectKind::Lamp => {
             b.cylinder([0.0, 0.03, 0.0], rng.range(0.15, 0.25), 0.06, 0);
             b.cylinder([0.0, 0.45, 0.0], 0.02, 0.8, 0);
             b.lathe([0.0, 0.7, 0.0], &[(0.28, 0.0), (0.14, 0.3)], 32, 1);
-            (vec![pick(&mut rng, &METALS), pick(&mut rng, &[MaterialClass::Fabric, MaterialClass::Plastic, MaterialClass::Ceramic])], "shade")
+            (vec![if rng.unit() < 0.5 { pick(&mut rng, &METALS) } else { pick(&mut rng, &[MaterialClass::Wood, MaterialClass::Plastic, MaterialClass::Ceramic]) }, pick(&mut rng, &[MaterialClass::Fabric, MaterialClass::Plastic, MaterialClass::Ceramic])], "shade")
         }
         ObjectKind::Bottle => {
             let r = rng.range(0.15, 0.25);
@@ -252,7 +271,7 @@ pub fn generate(seed: u64, index: u64) -> SyntheticObject {
                 (0.12 + 0.18 * (PI * t * 1.3).sin().abs() + 0.04 * (6.0 * t).sin(), t)
             }).collect();
             b.lathe([0.0; 3], &profile, 32, 0);
-            (vec![pick(&mut rng, &[MaterialClass::Ceramic, MaterialClass::Stone, MaterialClass::Copper, MaterialClass::Gold, MaterialClass::Organic])], "")
+            (vec![pick(&mut rng, &[MaterialClass::Ceramic, MaterialClass::Ceramic, MaterialClass::Stone, MaterialClass::Organic, MaterialClass::Copper])], "")
         }
         ObjectKind::Rock => {
             b.sphere([0.0; 3], 0.5, 0);
@@ -263,11 +282,11 @@ pub fn generate(seed: u64, index: u64) -> SyntheticObject {
                 let l = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt().max(1e-6);
                 *p = p.map(|c| c * (1.0 + amp * n / l * 2.0));
             }
-            (vec![pick(&mut rng, &[MaterialClass::Stone, MaterialClass::Gold, MaterialClass::RustyIron, MaterialClass::Organic])], "")
+            (vec![pick(&mut rng, &[MaterialClass::Stone, MaterialClass::Stone, MaterialClass::Organic, MaterialClass::Stone, MaterialClass::RustyIron])], "")
         }
         ObjectKind::Star => {
             b.star_prism([0.0; 3], 4 + rng.below(4) as u32, 0.5, rng.range(0.2, 0.35), rng.range(0.1, 0.3), 0);
-            (vec![pick(&mut rng, &any())], "")
+            (vec![any_class(&mut rng, 0.1)], "")
         }
         ObjectKind::Assembly => {
             let parts = 2 + rng.below(3);
@@ -281,7 +300,7 @@ pub fn generate(seed: u64, index: u64) -> SyntheticObject {
                     _ => b.torus(c, rng.range(0.15, 0.3), rng.range(0.04, 0.08), part),
                 }
             }
-            (vec![pick(&mut rng, &any()), pick(&mut rng, &any())], "parts")
+            (vec![any_class(&mut rng, 0.08), any_class(&mut rng, 0.25)], "parts")
         }
     };
     let mut mesh = b.mesh;

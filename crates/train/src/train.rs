@@ -45,6 +45,46 @@ pub struct TrainOptions {
     /// convolutional apart from its low-resolution attention, so the refiner learns from
     /// 64² crops of its 128² maps at a quarter of the cost and still runs on whole maps.
     pub crop: usize,
+    /// Which noise levels to train on.
+    pub timesteps: Timesteps,
+    /// Weights to start from when the output folder has no checkpoint (a model file such as
+    /// models/compact/estimator.safetensors; the optimizer starts fresh).
+    pub init: Option<PathBuf>,
+}
+
+/// The noise levels a run trains on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Timesteps {
+    /// Uniform over all 1,000 (a diffusion model that can sample in many steps).
+    All,
+    /// Only the last, pure noise: what one-step estimation runs (its x₀ prediction is then
+    /// a plain regression of the maps on the condition).
+    Final,
+}
+
+/// Seconds a step spent per phase.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Phases {
+    /// Picking the batch: indexing, crops, noise, the noisy input.
+    pub data: f64,
+    /// The network's forward pass and the L2 losses.
+    pub forward: f64,
+    /// The differentiable rendering loss (forward).
+    pub render: f64,
+    /// Back-propagation.
+    pub backward: f64,
+    /// Gradient clipping and AdamW.
+    pub optimizer: f64,
+    /// Reading the losses, the log line, checkpoints and sample sheets.
+    pub log: f64,
+}
+
+impl Phases {
+    /// Total seconds.
+    pub fn total(&self) -> f64 {
+        self.data + self.forward + self.render + self.backward + self.optimizer + self.log
+    }
 }
 
 /// Crops each sample of every tensor in `ts` ([B, C, H, W]) at its own random offset.
@@ -251,10 +291,13 @@ pub struct StepReport {
     pub loss: f32,
     /// Seconds per step (this step).
     pub seconds: f64,
+    /// Where they went.
+    pub phases: Phases,
 }
 
-/// Trains `opts.role`; resumes from `out/checkpoint.safetensors` when present.
-/// `progress` may return false to stop (a checkpoint is written first).
+/// Trains `opts.role`; resumes from `out/checkpoint.safetensors` when present (else starts
+/// from `opts.init` or a fresh initialization). `progress` sees every step and may return
+/// false to stop (a checkpoint of that step is written first).
 pub fn train(opts: &TrainOptions, progress: &mut dyn FnMut(&StepReport) -> bool) -> Result<(), DatasetError> {
     let dev = Device::Cpu;
     std::fs::create_dir_all(&opts.out).map_err(|source| DatasetError::Io { path: opts.out.clone(), source })?;
@@ -282,6 +325,15 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn FnMut(&StepReport) -> bool)
         let state: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&state_path).unwrap_or_default()).unwrap_or_default();
         start = state["step"].as_u64().unwrap_or(0) as usize;
         opt.step = start;
+    } else if let Some(init) = &opts.init {
+        let t = candle_core::safetensors::load(init, &dev)?;
+        for (name, var) in &opt.vars {
+            let w = t.get(name).ok_or_else(|| DatasetError::Invalid(format!("{}: no tensor {name} (not a {:?} of this architecture)", init.display(), opts.role)))?;
+            if w.dims() != var.dims() {
+                return Err(DatasetError::Invalid(format!("{}: {name} has shape {:?}, the model {:?}", init.display(), w.dims(), var.dims())));
+            }
+            var.set(&w.to_dtype(DType::F32)?)?;
+        }
     }
     let sched = &model.scheduler;
     let abar = sched.alphas_cumprod().map_err(DatasetError::Invalid)?;
@@ -303,6 +355,12 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn FnMut(&StepReport) -> bool)
     let fixed: Vec<u32> = (0..4.min(n) as u32).collect();
     for step in start..opts.steps {
         let t0 = std::time::Instant::now();
+        let mut phases = Phases::default();
+        let mut clock = std::time::Instant::now();
+        let mut lap = |slot: &mut f64| {
+            *slot += clock.elapsed().as_secs_f64();
+            clock = std::time::Instant::now();
+        };
         // Every choice of this step comes from (seed, step): resuming replays the same stream.
         let mut rng = Rng::child(opts.seed, step as u64);
         let idx: Vec<u32> = (0..opts.batch).map(|_| rng.below(n) as u32).collect();
@@ -314,7 +372,12 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn FnMut(&StepReport) -> bool)
         let (x0, cond, weight, normal) = (next()?, next()?, next()?, next()?);
         let tokens = data.tokens.index_select(&it, 0)?;
         let b = idx.len();
-        let ts: Vec<usize> = (0..b).map(|_| rng.below(1000)).collect();
+        let ts: Vec<usize> = (0..b)
+            .map(|_| match opts.timesteps {
+                Timesteps::All => rng.below(1000),
+                Timesteps::Final => abar.len() - 1,
+            })
+            .collect();
         let noise_v: Vec<f32> = (0..x0.elem_count()).map(|_| rng.normal()).collect();
         let noise = Tensor::from_vec(noise_v, x0.shape(), &dev)?;
         let sa: Vec<f32> = ts.iter().map(|&t| abar[t].sqrt() as f32).collect();
@@ -328,6 +391,7 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn FnMut(&StepReport) -> bool)
         let context = model.text.forward(&if drop { tokens.zeros_like()? } else { tokens })?;
         let input = Tensor::cat(&[&xt, &cond], 1)?;
         let tt = Tensor::from_vec(ts.iter().map(|&t| t as f32).collect::<Vec<_>>(), b, &dev)?;
+        lap(&mut phases.data);
         let v = model.unet.forward(&input, &tt, &context).map_err(|e| DatasetError::Invalid(e.to_string()))?;
         // Mean over channels and pixels, weighted by coverage.
         let wmean = |e: &Tensor| -> candle_core::Result<Tensor> { e.broadcast_mul(&weight)?.sum_all()? / (weight.sum_all()? * e.dim(1)? as f64)? };
@@ -336,6 +400,7 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn FnMut(&StepReport) -> bool)
         let loss_x0 = wmean(&(&x0_pred - &x0)?.sqr()?)?;
         let mut loss = (&loss_v + (&loss_x0 * opts.x0_weight)?)?;
         let mut loss_r = 0.0f32;
+        lap(&mut phases.forward);
         if opts.role == Role::Estimator && opts.render_weight > 0.0 {
             let l = {
                 let v = [rng.range(-0.8, 0.8), rng.range(-0.8, 0.8), rng.range(0.4, 1.0)];
@@ -351,22 +416,28 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn FnMut(&StepReport) -> bool)
             loss_r = lr.to_scalar::<f32>()?;
             loss = (loss + (lr * opts.render_weight)?)?;
         }
+        lap(&mut phases.render);
         let grads = loss.backward()?;
+        lap(&mut phases.backward);
         // Linear warm-up over the first steps: Adam's early moments are unreliable.
         let lr = opts.lr * ((step + 1) as f64 / WARMUP_STEPS as f64).min(1.0);
         let grad_norm = opt.step(&grads, lr, 1.0)?;
+        std::mem::drop(grads);
+        lap(&mut phases.optimizer);
         let (lv, lx) = (loss_v.to_scalar::<f32>()?, loss_x0.to_scalar::<f32>()?);
         let total = loss.to_scalar::<f32>()?;
         let secs = t0.elapsed().as_secs_f64();
         let _ = writeln!(log, "{},{total:.5},{lv:.5},{lx:.5},{loss_r:.5},{grad_norm:.4},{secs:.2}", step + 1);
-        let report = StepReport { step: step + 1, loss: total, seconds: secs };
-        let keep_going = progress(&report);
-        let last = step + 1 == opts.steps || !keep_going;
-        if (step + 1) % opts.checkpoint_every.max(1) == 0 || last {
+        let last = step + 1 == opts.steps;
+        let save = || -> Result<(), DatasetError> {
             save_weights(&varmap, Some(&opt), &ckpt)?;
             save_weights(&varmap, None, &opts.out.join("model.safetensors"))?;
-            let state = serde_json::json!({ "step": step + 1, "seed": opts.seed, "batch": opts.batch, "lr": opts.lr, "role": opts.role, "examples": n });
-            matany_mesh::export::write_atomic(&state_path, state.to_string().as_bytes()).map_err(|e| DatasetError::Invalid(e.to_string()))?;
+            let state = serde_json::json!({ "step": step + 1, "seed": opts.seed, "batch": opts.batch, "lr": opts.lr, "role": opts.role, "examples": n, "timesteps": opts.timesteps });
+            matany_mesh::export::write_atomic(&state_path, state.to_string().as_bytes()).map_err(|e| DatasetError::Invalid(e.to_string()))
+        };
+        let saved = (step + 1) % opts.checkpoint_every.max(1) == 0 || last;
+        if saved {
+            save()?;
         }
         if opts.sample_every > 0 && ((step + 1) % opts.sample_every == 0 || last) {
             let it = Tensor::from_vec(fixed.clone(), fixed.len(), &dev)?;
@@ -390,7 +461,13 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn FnMut(&StepReport) -> bool)
                 .collect::<candle_core::Result<_>>()?;
             save_png(&opts.out.join(format!("samples-{:06}.png", step + 1)), &rows)?;
         }
-        if !keep_going {
+        lap(&mut phases.log);
+        let report = StepReport { step: step + 1, loss: total, seconds: t0.elapsed().as_secs_f64(), phases };
+        if !progress(&report) {
+            // Stopping keeps everything up to this step.
+            if !saved {
+                save()?;
+            }
             return Err(DatasetError::Cancelled);
         }
     }

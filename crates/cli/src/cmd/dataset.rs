@@ -36,6 +36,13 @@ pub struct Args {
     /// Random rotations per asset.
     #[arg(long, default_value_t = 4)]
     asset_repeats: usize,
+    /// How often each input kind is drawn, e.g. "light-less=0.55,de-lit=0.15,realistic=0.15,
+    /// unrealistic=0.1,texture-less=0.05" (kinds not named: never). Default: the paper's mix.
+    #[arg(long)]
+    mix: Option<String>,
+    /// Hue (turns) and value jitter of the assets' albedo per repeat, e.g. 0.05.
+    #[arg(long, default_value_t = 0.0)]
+    albedo_jitter: f32,
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -46,7 +53,11 @@ pub fn run(args: Args) -> Result<()> {
 #[allow(clippy::print_stderr)]
 pub fn run_with(args: Args, stop: &std::sync::atomic::AtomicBool, quiet: bool) -> Result<()> {
     let envs = if args.envs.is_empty() { crate::common::default_environments() } else { args.envs };
-    let opts = DatasetOptions { objects: args.objects, seed: args.seed, view_size: args.view_size, uv_size: args.uv_size, shard_objects: args.shard_objects.max(1), environments: envs, assets: args.assets, asset_repeats: args.asset_repeats };
+    let mix = match &args.mix {
+        Some(m) => matany_train::dataset::KindMix::parse(m).map_err(|e| anyhow::Error::new(crate::common::BadInput(format!("--mix: {e}"))))?,
+        None => Default::default(),
+    };
+    let opts = DatasetOptions { objects: args.objects, seed: args.seed, view_size: args.view_size, uv_size: args.uv_size, shard_objects: args.shard_objects.max(1), environments: envs, assets: args.assets, asset_repeats: args.asset_repeats, mix, albedo_jitter: args.albedo_jitter.clamp(0.0, 0.5) };
     let bar = if quiet { indicatif::ProgressBar::hidden() } else { indicatif::ProgressBar::new(args.objects as u64).with_message("objects") };
     bar.set_style(indicatif::ProgressStyle::with_template("{msg} {bar:30} {pos}/{len} [{elapsed} / ~{duration}]").unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()));
     let start = Instant::now();

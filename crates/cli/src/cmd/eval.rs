@@ -34,6 +34,13 @@ pub struct Args {
     /// Also write input / painted / ground-truth previews, one PNG per asset and variant.
     #[arg(long)]
     previews: Option<PathBuf>,
+    /// Paint without the estimator's shrinkage toward its prior (its maps as they come).
+    #[arg(long)]
+    raw: bool,
+    /// Fit the shrinkage toward a prior that minimises the error over the --paint assets
+    /// (run with --raw) and write it here as JSON (the shrinkage.json of a model folder).
+    #[arg(long)]
+    fit_shrinkage: Option<PathBuf>,
     /// Output map size for --paint (as `paint --uv-size`).
     #[arg(long, default_value_t = 1024)]
     uv_size: u32,
@@ -164,7 +171,11 @@ fn run_paint(args: &Args) -> Result<()> {
             Ok(matany_render::env::Environment::from_map(map, 1.0))
         }).collect::<Result<_>>()?
     };
-    let (estimator, (r, rid)) = crate::cmd::paint::compact_models(&args.model)?.paint_estimator().map_err(|e| anyhow::Error::new(BadInput(e.to_string())))?;
+    let mut models = crate::cmd::paint::compact_models(&args.model)?;
+    if args.raw {
+        models.shrinkage = matany_pipeline::Shrinkage::NONE;
+    }
+    let (estimator, (r, rid)) = models.paint_estimator().map_err(|e| anyhow::Error::new(BadInput(e.to_string())))?;
     let refiner = matany_pipeline::CompactRefiner::new(r, rid).map_err(|e| anyhow::Error::new(BadInput(e.to_string())))?;
     let paint = matany_pipeline::PaintOptions { uv_size: args.uv_size, seed: args.seed, steps: args.steps, refine_steps: args.refine_steps, ..Default::default() };
     let opts = FidelityOptions { views: matany_render::ViewSet::Objaverse10.views(), size: 256, paint, environments: environments.clone(), variants, seed: args.seed };
@@ -197,6 +208,12 @@ fn run_paint(args: &Args) -> Result<()> {
     }
     println!("estimator: {}\nRMSE over covered pixels of the 10 reference views at 256², display-encoded values in [0, 1] (lower is better)\n", matany_pipeline::MaterialEstimator::id(&estimator));
     print!("{}", markdown(&outcomes));
+    if let Some(path) = &args.fit_shrinkage {
+        let fitted = matany_train::fidelity::fit_shrinkage(&outcomes);
+        let v = serde_json::to_vec_pretty(&fitted)?;
+        matany_mesh::export::write_atomic(path, &v).with_context(|| format!("writing {}", path.display()))?;
+        println!("\nfitted shrinkage: {fitted:?}");
+    }
     if let Some(path) = &args.json {
         let v = serde_json::json!({ "estimator": matany_pipeline::MaterialEstimator::id(&estimator), "seed": args.seed, "outcomes": outcomes });
         matany_mesh::export::write_atomic(path, &serde_json::to_vec_pretty(&v)?).with_context(|| format!("writing {}", path.display()))?;

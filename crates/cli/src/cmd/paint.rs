@@ -22,6 +22,9 @@ const ESTIMATOR: &[u8] = include_bytes!("../../../../models/compact/estimator.sa
 /// The estimator's earlier checkpoint that generates from prompts (README → Models).
 const ESTIMATOR_PROMPT: &[u8] = include_bytes!("../../../../models/compact/estimator-prompt.safetensors");
 const REFINER: &[u8] = include_bytes!("../../../../models/compact/refiner.safetensors");
+/// How far the built-in estimator's maps of textured inputs are pulled toward a prior,
+/// fitted on the training assets (README → Models).
+const SHRINKAGE: &str = include_str!("../../../../models/compact/shrinkage.json");
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
 enum KindArg {
@@ -161,13 +164,16 @@ pub struct CompactModels {
     pub prompt: Option<(CompactModel, String)>,
     /// The refiner.
     pub refiner: (CompactModel, String),
+    /// The estimator's shrinkage toward a prior (none when the folder has no
+    /// shrinkage.json).
+    pub shrinkage: matany_pipeline::Shrinkage,
 }
 
 impl CompactModels {
     /// The estimator for `paint`.
     pub fn paint_estimator(self) -> std::result::Result<(CompactEstimator, (CompactModel, String)), PipelineError> {
         let (e, eid) = self.estimator;
-        let mut est = CompactEstimator::new(e, eid)?;
+        let mut est = CompactEstimator::new(e, eid)?.with_shrinkage(self.shrinkage);
         if let Some((p, pid)) = self.prompt {
             est = est.with_prompt_model(p, pid)?;
         }
@@ -177,7 +183,8 @@ impl CompactModels {
 
 /// The compact models `spec` names: "compact" (built in) or a folder holding
 /// estimator.safetensors and refiner.safetensors (and optionally estimator-prompt.safetensors,
-/// the checkpoint that generates from prompts).
+/// the checkpoint that generates from prompts, and shrinkage.json, how far its estimates are
+/// pulled toward a prior).
 pub fn compact_models(spec: &str) -> Result<CompactModels> {
     let model_err = |e: matany_models::ModelsError| anyhow::Error::new(BadInput(e.to_string()));
     let cpu = candle_core::Device::Cpu;
@@ -186,7 +193,9 @@ pub fn compact_models(spec: &str) -> Result<CompactModels> {
         let e = CompactModel::from_bytes(Role::Estimator, ESTIMATOR.to_vec(), "built-in compact estimator", &cpu).map_err(model_err)?;
         let p = CompactModel::from_bytes(Role::Estimator, ESTIMATOR_PROMPT.to_vec(), "built-in compact prompt estimator", &cpu).map_err(model_err)?;
         let r = CompactModel::from_bytes(Role::Refiner, REFINER.to_vec(), "built-in compact refiner", &cpu).map_err(model_err)?;
+        let shrinkage = serde_json::from_str(SHRINKAGE).map_err(|e| anyhow::anyhow!("built-in shrinkage.json: {e}"))?;
         return Ok(CompactModels {
+            shrinkage,
             estimator: (e, format!("matany-compact-estimator {version}")),
             prompt: Some((p, format!("matany-compact-estimator-prompt {version}"))),
             refiner: (r, format!("matany-compact-refiner {version}")),
@@ -198,7 +207,14 @@ pub fn compact_models(spec: &str) -> Result<CompactModels> {
         let e = CompactModel::load(Role::Estimator, &est, &cpu).map_err(model_err)?;
         let r = CompactModel::load(Role::Refiner, &refi, &cpu).map_err(model_err)?;
         let p = if prompt.is_file() { Some((CompactModel::load(Role::Estimator, &prompt, &cpu).map_err(model_err)?, prompt.display().to_string())) } else { None };
-        return Ok(CompactModels { estimator: (e, est.display().to_string()), prompt: p, refiner: (r, refi.display().to_string()) });
+        let shrink_path = dir.join("shrinkage.json");
+        let shrinkage = if shrink_path.is_file() {
+            let text = std::fs::read_to_string(&shrink_path).map_err(|e| anyhow::Error::new(BadInput(format!("{}: {e}", shrink_path.display()))))?;
+            serde_json::from_str(&text).map_err(|e| anyhow::Error::new(BadInput(format!("{}: {e}", shrink_path.display()))))?
+        } else {
+            matany_pipeline::Shrinkage::NONE
+        };
+        return Ok(CompactModels { shrinkage, estimator: (e, est.display().to_string()), prompt: p, refiner: (r, refi.display().to_string()) });
     }
     Err(anyhow::Error::new(BadInput(format!("--model {spec}: not \"compact\" and not a folder with estimator.safetensors and refiner.safetensors"))))
 }
@@ -420,6 +436,7 @@ pub fn run_with(args: Args, stop: Arc<AtomicBool>, quiet: bool) -> Result<()> {
         "input_kind": painted.detection.kind,
         "input_kind_reason": painted.detection.reason,
         "lighting_r2": painted.detection.lighting_r2,
+        "directional_r2": painted.detection.directional_r2,
         "delit": painted.delit,
         "shrinkage": painted.shrinkage,
         "unwrapped": painted.unwrapped,

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use matany_models::compact::Role;
-use matany_train::train::{TrainOptions, train};
+use matany_train::train::{Phases, Timesteps, TrainOptions, train};
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
 enum Which {
@@ -47,6 +47,14 @@ pub struct Args {
     /// refiner, whole images for the estimator.
     #[arg(long)]
     crop: Option<usize>,
+    /// Noise levels trained on: "all" (a sampler of many steps) or "final" (pure noise
+    /// only: what one-step estimation runs, a plain regression of the maps).
+    #[arg(long, default_value = "all", value_parser = ["all", "final"])]
+    timesteps: String,
+    /// Start from these weights when the output folder has no checkpoint (e.g.
+    /// models/compact/estimator.safetensors); the optimizer starts fresh.
+    #[arg(long)]
+    init: Option<PathBuf>,
 }
 
 #[allow(clippy::print_stderr)]
@@ -70,16 +78,40 @@ pub fn run(args: Args) -> Result<()> {
             Which::Estimator => 0,
             Which::Refiner => 64,
         }),
+        timesteps: if args.timesteps == "final" { Timesteps::Final } else { Timesteps::All },
+        init: args.init,
     };
     let bar = indicatif::ProgressBar::new(opts.steps as u64).with_message("training");
     bar.set_style(indicatif::ProgressStyle::with_template("{msg} {bar:30} {pos}/{len} loss {prefix} [{elapsed} / ~{duration}]").unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()));
+    let mut sum = Phases::default();
+    let mut steps = 0usize;
     train(&opts, &mut |r| {
         bar.set_position(r.step as u64);
-        bar.set_prefix(format!("{:.4} ({:.1} s/step)", r.loss, r.seconds));
+        bar.set_prefix(format!("{:.4} ({:.2} s/step)", r.loss, r.seconds));
+        let p = &r.phases;
+        for (a, b) in [(&mut sum.data, p.data), (&mut sum.forward, p.forward), (&mut sum.render, p.render), (&mut sum.backward, p.backward), (&mut sum.optimizer, p.optimizer), (&mut sum.log, p.log)] {
+            *a += b;
+        }
+        steps += 1;
         true
     })
     .map_err(|e| anyhow::anyhow!("{e}"))?;
     bar.finish_and_clear();
     eprintln!("trained {} steps into {}", opts.steps, opts.out.display());
+    if steps > 0 {
+        let n = steps as f64;
+        let total = sum.total() / n;
+        eprintln!(
+            "per step {:.3} s ({:.1} samples/s): data {:.3}, forward {:.3}, rendering loss {:.3}, backward {:.3}, optimizer {:.3}, log and checkpoints {:.3}",
+            total,
+            opts.batch as f64 / total.max(1e-9),
+            sum.data / n,
+            sum.forward / n,
+            sum.render / n,
+            sum.backward / n,
+            sum.optimizer / n,
+            sum.log / n
+        );
+    }
     Ok(())
 }

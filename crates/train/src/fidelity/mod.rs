@@ -67,6 +67,10 @@ pub struct Outcome {
     pub detected_kind: InputKind,
     /// Why.
     pub detection_reason: String,
+    /// R² of the light fit behind the detection, when one was made, and its directional part.
+    pub lighting_r2: Option<f32>,
+    /// See `lighting_r2`.
+    pub directional_r2: Option<f32>,
     /// RMSE per map (albedo, roughness, metallic, bump) of the painted maps.
     pub painted: [f64; 4],
     /// The same for the constants baseline.
@@ -80,6 +84,8 @@ pub struct Outcome {
     pub mean_color_delta_e: [f64; 2],
     /// Covered pixels compared.
     pub pixels: u64,
+    /// Per-pixel means relating the painted maps to the truth, for fitting a shrinkage.
+    pub moments: Moments,
     /// Seconds per paint stage.
     pub timings: Vec<(String, f64)>,
 }
@@ -134,6 +140,63 @@ pub fn make_variant(asset: &Asset, variant: Variant, opts: &FidelityOptions) -> 
     })
 }
 
+/// Means over covered pixels that relate estimates p to truths t for a least-squares
+/// shrinkage t ≈ prior + λ (p − prior): roughness and metallic as [p, t, p², p t, t²]; the
+/// normal map as its tilt d = n − n_geometric, [|d_p|², d_p·d_t, |d_t|²].
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Moments {
+    /// Roughness: mean p, t, p², p t, t².
+    pub roughness: [f64; 5],
+    /// Metallic: the same.
+    pub metallic: [f64; 5],
+    /// Normal tilt: mean |d_p|², d_p·d_t, |d_t|².
+    pub bump: [f64; 3],
+}
+
+impl Moments {
+    fn add(&mut self, p: &Sample, t: &Sample) {
+        let scalar = |m: &mut [f64; 5], p: f32, t: f32| {
+            let (p, t) = (p as f64, t as f64);
+            for (k, v) in [p, t, p * p, p * t, t * t].into_iter().enumerate() {
+                m[k] += v;
+            }
+        };
+        scalar(&mut self.roughness, p.roughness, t.roughness);
+        scalar(&mut self.metallic, p.metallic, t.metallic);
+        let dp: [f64; 3] = std::array::from_fn(|k| (p.normal[k] - t.geometric_normal[k]) as f64);
+        let dt: [f64; 3] = std::array::from_fn(|k| (t.normal[k] - t.geometric_normal[k]) as f64);
+        let dot = |a: &[f64; 3], b: &[f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+        for (k, v) in [dot(&dp, &dp), dot(&dp, &dt), dot(&dt, &dt)].into_iter().enumerate() {
+            self.bump[k] += v;
+        }
+    }
+
+    fn scaled(mut self, n: u64) -> Moments {
+        let s = 1.0 / n.max(1) as f64;
+        self.roughness.iter_mut().chain(self.metallic.iter_mut()).chain(self.bump.iter_mut()).for_each(|v| *v *= s);
+        self
+    }
+}
+
+/// The shrinkage that minimises the squared error over `outcomes` (each asset weighing the
+/// same): roughness by a free linear fit t ≈ a + λ p (prior a / (1 − λ)), metallic and the
+/// normal tilt through a prior of 0 and flat, each λ clamped to [0, 1].
+pub fn fit_shrinkage(outcomes: &[Outcome]) -> matany_pipeline::Shrinkage {
+    let n = outcomes.len().max(1) as f64;
+    let mean = |f: &dyn Fn(&Moments) -> f64| outcomes.iter().map(|o| f(&o.moments)).sum::<f64>() / n;
+    let r: [f64; 5] = std::array::from_fn(|k| mean(&|m| m.roughness[k]));
+    let m: [f64; 5] = std::array::from_fn(|k| mean(&|m| m.metallic[k]));
+    let b: [f64; 3] = std::array::from_fn(|k| mean(&|m| m.bump[k]));
+    let var_p = r[2] - r[0] * r[0];
+    let cov = r[3] - r[0] * r[1];
+    let lambda_r = if var_p > 1e-9 { (cov / var_p).clamp(0.0, 1.0) } else { 0.0 };
+    // With λ fixed, the best prior makes the mean right: a = t̄ − λ p̄ = (1 − λ) prior.
+    let prior_r = if lambda_r < 0.999 { (r[1] - lambda_r * r[0]) / (1.0 - lambda_r) } else { 0.5 };
+    let lambda_m = if m[2] > 1e-9 { (m[3] / m[2]).clamp(0.0, 1.0) } else { 0.0 };
+    let lambda_b = if b[0] > 1e-9 { (b[1] / b[0]).clamp(0.0, 1.0) } else { 0.0 };
+    matany_pipeline::Shrinkage { prior_roughness: prior_r.clamp(0.0, 1.0) as f32, prior_metallic: 0.0, roughness: lambda_r as f32, metallic: lambda_m as f32, bump: lambda_b as f32 }
+}
+
 /// Sums of squared errors per map.
 #[derive(Clone, Copy, Debug, Default)]
 struct Errors {
@@ -168,11 +231,12 @@ pub struct Compared<'a> {
 /// views: per-map RMSE (painted, constants), chroma noise (input, painted), mean-colour ΔE
 /// (painted, constants) and the pixel count. `grey_input`: the constants' albedo is sRGB
 /// grey 0.5 instead of the input's (texture-less input has no colour of its own).
-pub fn compare(meshes: &Compared<'_>, views: &[View], size: u32, grey_input: bool) -> ([f64; 4], [f64; 4], [f64; 2], [f64; 2], u64) {
+pub fn compare(meshes: &Compared<'_>, views: &[View], size: u32, grey_input: bool) -> ([f64; 4], [f64; 4], [f64; 2], [f64; 2], u64, Moments) {
     let (mt, mi, mp) = (Materials::new(meshes.truth), Materials::new(meshes.input), Materials::new(meshes.painted));
     let (mut painted_e, mut constant_e) = (Errors::default(), Errors::default());
     let (mut chroma_in, mut chroma_out) = (ChromaNoise::default(), ChromaNoise::default());
     let mut lab_sum = [[0.0f64; 3]; 3];
+    let mut moments = Moments::default();
     for v in views {
         let cam = Camera::orbit(v.azim, v.elev, REFERENCE_DISTANCE, reference_fov());
         let truth = MapView::render(meshes.truth, &mt, &cam, size);
@@ -185,6 +249,7 @@ pub fn compare(meshes: &Compared<'_>, views: &[View], size: u32, grey_input: boo
             let albedo = if grey_input { [0.5; 3] } else { inp.albedo };
             let constant = Sample { albedo, roughness: 0.5, metallic: 0.0, normal: t.geometric_normal, geometric_normal: t.geometric_normal };
             painted_e.add(squared_errors(&p, &t));
+            moments.add(&p, &t);
             constant_e.add(squared_errors(&constant, &t));
             for (k, c) in [t.albedo, p.albedo, albedo].into_iter().enumerate() {
                 let l = lab(c);
@@ -197,7 +262,7 @@ pub fn compare(meshes: &Compared<'_>, views: &[View], size: u32, grey_input: boo
     let n = painted_e.pixels.max(1) as f64;
     let mean = |k: usize| lab_sum[k].map(|s| s / n);
     let delta = |a: [f64; 3], b: [f64; 3]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
-    (painted_e.rmse(), constant_e.rmse(), [chroma_in.value(), chroma_out.value()], [delta(mean(1), mean(0)), delta(mean(2), mean(0))], painted_e.pixels)
+    (painted_e.rmse(), constant_e.rmse(), [chroma_in.value(), chroma_out.value()], [delta(mean(1), mean(0)), delta(mean(2), mean(0))], painted_e.pixels, moments.scaled(painted_e.pixels))
 }
 
 /// Input, painted and ground truth under `environment`, one row each of `frames` turntable
@@ -230,7 +295,7 @@ pub fn evaluate_asset(
         let mut timings = painted.timings.clone();
         timings.push(("total".into(), t0.elapsed().as_secs_f64()));
         let meshes = Compared { truth: &asset.mesh, input: &input, painted: &painted.mesh };
-        let (p, c, chroma, de, pixels) = compare(&meshes, &opts.views, opts.size, variant == Variant::TextureLess);
+        let (p, c, chroma, de, pixels, moments) = compare(&meshes, &opts.views, opts.size, variant == Variant::TextureLess);
         on_painted(variant, &meshes);
         out.push(Outcome {
             asset: asset.name.clone(),
@@ -238,12 +303,15 @@ pub fn evaluate_asset(
             expected_kind,
             detected_kind: painted.detection.kind,
             detection_reason: painted.detection.reason.clone(),
+            lighting_r2: painted.detection.lighting_r2,
+            directional_r2: painted.detection.directional_r2,
             painted: p,
             constants: c,
             chroma_input: chroma[0],
             chroma_painted: chroma[1],
             mean_color_delta_e: de,
             pixels,
+            moments,
             timings,
         });
     }

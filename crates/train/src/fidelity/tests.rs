@@ -28,7 +28,7 @@ fn the_rmse_of_known_constant_maps_is_their_difference() {
     painted.materials[0].normal_texture = Some(TextureRef::uv0(0));
     let views = ViewSet::Objaverse10.views();
     let meshes = Compared { truth: &truth, input: &input, painted: &painted };
-    let (p, c, chroma, de, pixels) = compare(&meshes, &views[..3], 64, false);
+    let (p, c, chroma, de, pixels, moments) = compare(&meshes, &views[..3], 64, false);
     assert!(pixels > 3 * 1000, "{pixels} pixels");
     let albedo = (linear_to_srgb(0.5) - linear_to_srgb(0.2)) as f64;
     let t = [texel[0], texel[1], texel[2]].map(|b| 2.0 * b as f64 / 255.0 - 1.0);
@@ -43,6 +43,8 @@ fn the_rmse_of_known_constant_maps_is_their_difference() {
     for m in 0..4 {
         assert!((c[m] - expected_c[m]).abs() < 1e-5, "constants map {m}: {} vs {}", c[m], expected_c[m]);
     }
+    // Truth roughness 0.7 against estimate 0.4: mean p = 0.4, t = 0.7, p t = 0.28.
+    assert!((moments.roughness[0] - 0.4).abs() < 1e-4 && (moments.roughness[1] - 0.7).abs() < 1e-4 && (moments.roughness[3] - 0.28).abs() < 1e-4, "{moments:?}");
     assert!(chroma[0] < 1e-3 && chroma[1] < 1e-3, "grey spheres have no chroma: {chroma:?}");
     // Grey 0.2 vs 0.5 linear: ΔE is the L* difference.
     let l = |v: f32| metrics::lab([linear_to_srgb(v); 3])[0] as f64;
@@ -78,4 +80,32 @@ fn a_scan_darkens_what_faces_away_from_the_light_and_keeps_the_albedo_where_lit(
     let expect_bottom = 255.0 * linear_to_srgb(albedo * 0.2);
     assert!((top - 128.0).abs() < 3.0, "top {top}");
     assert!((bottom - expect_bottom).abs() < 3.0, "bottom {bottom} vs {expect_bottom}");
+}
+
+#[test]
+fn the_fitted_shrinkage_recovers_a_known_linear_relation() {
+    // Estimates p of roughness spread over [0.2, 0.8] with truth t = 0.3 + 0.5 p: λ = 0.5 and
+    // prior 0.6; metallic truth = 0.25 p: λ = 0.25; a normal tilt half the estimate's: λ = 0.5.
+    let outcomes: Vec<Outcome> = (0..4)
+        .map(|k| {
+            let mut m = Moments::default();
+            let ps: Vec<f64> = (0..100).map(|i| 0.2 + 0.6 * ((i * 37 + k * 11) % 100) as f64 / 99.0).collect();
+            for &p in &ps {
+                let t = 0.3 + 0.5 * p;
+                for (j, v) in [p, t, p * p, p * t, t * t].into_iter().enumerate() {
+                    m.roughness[j] += v / 100.0;
+                }
+                let tm = 0.25 * p;
+                for (j, v) in [p, tm, p * p, p * tm, tm * tm].into_iter().enumerate() {
+                    m.metallic[j] += v / 100.0;
+                }
+            }
+            m.bump = [0.04, 0.02, 0.015];
+            Outcome { asset: format!("a{k}"), variant: Variant::AlbedoOnly, expected_kind: InputKind::Albedo, detected_kind: InputKind::Albedo, detection_reason: String::new(), lighting_r2: None, directional_r2: None, painted: [0.0; 4], constants: [0.0; 4], chroma_input: 0.0, chroma_painted: 0.0, mean_color_delta_e: [0.0; 2], pixels: 100, moments: m, timings: Vec::new() }
+        })
+        .collect();
+    let s = fit_shrinkage(&outcomes);
+    assert!((s.roughness - 0.5).abs() < 1e-4 && (s.prior_roughness - 0.6).abs() < 1e-4, "{s:?}");
+    assert!((s.metallic - 0.25).abs() < 1e-4 && s.prior_metallic == 0.0, "{s:?}");
+    assert!((s.bump - 0.5).abs() < 1e-6, "{s:?}");
 }

@@ -264,3 +264,53 @@ fn gltf_skins_load_in_bind_pose_and_material_extensions_warn() {
     assert_eq!(l.mesh.positions[1], [1.0, 0.0, 0.0]);
     assert!(l.warnings.iter().any(|w| w.contains("KHR_materials_clearcoat")), "{:?}", l.warnings);
 }
+
+#[test]
+fn gltf_texture_transforms_are_baked_into_the_uvs_and_emissive_strength_applies() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("transform.gltf");
+    common::pattern(4, 4, 1).save(dir.path().join("t.png")).unwrap();
+    write_gltf(
+        &path,
+        &triangle_buffer(),
+        json!({
+            "extensionsUsed": ["KHR_texture_transform", "KHR_materials_emissive_strength"],
+            "extensionsRequired": ["KHR_texture_transform"],
+            "bufferViews": triangle_views(),
+            "accessors": triangle_accessors(),
+            "images": [{ "uri": "t.png" }],
+            "textures": [{ "source": 0 }],
+            "materials": [{
+                "pbrMetallicRoughness": {
+                    "baseColorTexture": { "index": 0, "extensions": { "KHR_texture_transform": { "offset": [0.5, 0.0], "scale": [0.5, 0.5] } } },
+                    "metallicRoughnessTexture": { "index": 0, "extensions": { "KHR_texture_transform": { "offset": [0.5, 0.0], "scale": [0.5, 0.5] } } }
+                },
+                "normalTexture": { "index": 0, "extensions": { "KHR_texture_transform": { "rotation": 1.5707964, "texCoord": 1 } } },
+                "emissiveFactor": [0.5, 0.25, 1.0],
+                "extensions": { "KHR_materials_emissive_strength": { "emissiveStrength": 4.0 } }
+            }],
+            "meshes": [{ "primitives": [{ "attributes": { "POSITION": 0, "NORMAL": 1, "TEXCOORD_0": 2, "TEXCOORD_1": 3 }, "indices": 4, "material": 0 }] }],
+            "nodes": [{ "mesh": 0 }],
+            "scenes": [{ "nodes": [0] }]
+        }),
+    );
+    let l = load_ok(&path);
+    let m = &l.mesh;
+    let mat = &m.materials[0];
+    // Base colour and metallic-roughness agree: UV0 itself moved, uv' = 0.5·uv + (0.5, 0).
+    assert_eq!(mat.base_color_texture.map(|r| r.tex_coord), Some(0));
+    assert_eq!(mat.metallic_roughness_texture.map(|r| r.tex_coord), Some(0));
+    let uv0 = &m.uv_sets[0];
+    for (got, src) in uv0.iter().zip([[0.0f32, 0.0], [1.0, 0.0], [0.0, 1.0]]) {
+        let want = [0.5 * src[0] + 0.5, 0.5 * src[1]];
+        assert!((got[0] - want[0]).abs() < 1e-6 && (got[1] - want[1]).abs() < 1e-6, "{got:?} vs {want:?}");
+    }
+    // The normal map reads TEXCOORD_1 rotated by 90°: (u, v) → (v, −u), in a set of its own.
+    let set = mat.normal_texture.map(|r| r.tex_coord).unwrap() as usize;
+    assert!(set >= 1);
+    for (got, src) in m.uv_sets[set].iter().zip([[0.5f32, 0.5], [0.75, 0.5], [0.5, 0.75]]) {
+        assert!((got[0] - src[1]).abs() < 1e-5 && (got[1] + src[0]).abs() < 1e-5, "{got:?} from {src:?}");
+    }
+    assert_eq!(mat.emissive_factor, [2.0, 1.0, 4.0]);
+    assert!(!l.warnings.iter().any(|w| w.contains("KHR_texture_transform")), "{:?}", l.warnings);
+}

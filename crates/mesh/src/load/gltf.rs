@@ -15,7 +15,9 @@ use gltf::Gltf;
 use crate::error::{Location, MeshError, Result};
 use crate::image_io::decode_image;
 use crate::limits::Limits;
-use crate::mesh::{AlphaMode, Material, Mesh, Texture, TextureRef};
+use crate::mesh::{AlphaMode, Material, Mesh, Texture, TextureRef, TextureRole};
+
+use super::texture_transform::{SlotTransform, UvTransform};
 
 type Mat4 = [[f32; 4]; 4];
 
@@ -241,14 +243,44 @@ impl Loader<'_> {
         Ok(result)
     }
 
-    fn material(&mut self, m: gltf::Material<'_>, warnings: &mut Vec<String>) -> Result<Material> {
+    /// The material, and the texture transforms (KHR_texture_transform) of its slots.
+    fn material(&mut self, m: gltf::Material<'_>, warnings: &mut Vec<String>) -> Result<(Material, Vec<(TextureRole, u32, UvTransform)>)> {
         let pbr = m.pbr_metallic_roughness();
+        let mut transforms = Vec::new();
+        let mut of_info = |role: TextureRole, info: &gltf::texture::Info<'_>| {
+            if let Some(t) = info.texture_transform() {
+                let t = UvTransform::new(t.offset(), t.rotation(), t.scale(), t.tex_coord());
+                transforms.push((role, t.set(info.tex_coord()), t));
+            }
+        };
+        if let Some(i) = pbr.base_color_texture() {
+            of_info(TextureRole::BaseColor, &i);
+        }
+        if let Some(i) = pbr.metallic_roughness_texture() {
+            of_info(TextureRole::MetallicRoughness, &i);
+        }
+        if let Some(i) = m.emissive_texture() {
+            of_info(TextureRole::Emissive, &i);
+        }
+        // The crate exposes the normal and occlusion textures' extensions only as JSON.
+        let json = m.index().and_then(|i| self.doc.as_json().materials.get(i));
+        let raw = |others: Option<&gltf::json::extensions::material::NormalTexture>| others.and_then(|e| e.others.get("KHR_texture_transform").cloned());
+        let raw_occ = |others: Option<&gltf::json::extensions::material::OcclusionTexture>| others.and_then(|e| e.others.get("KHR_texture_transform").cloned());
+        let parsed = |v: Option<serde_json::Value>| v.and_then(|v| serde_json::from_value::<gltf::json::extensions::texture::TextureTransform>(v).ok());
+        if let Some((n, t)) = json.and_then(|j| j.normal_texture.as_ref()).and_then(|n| parsed(raw(n.extensions.as_ref())).map(|t| (n, t))) {
+            let t = UvTransform::new(t.offset.0, t.rotation.0, t.scale.0, t.tex_coord);
+            transforms.push((TextureRole::Normal, t.set(n.tex_coord), t));
+        }
+        if let Some((o, t)) = json.and_then(|j| j.occlusion_texture.as_ref()).and_then(|o| parsed(raw_occ(o.extensions.as_ref())).map(|t| (o, t))) {
+            let t = UvTransform::new(t.offset.0, t.rotation.0, t.scale.0, t.tex_coord);
+            transforms.push((TextureRole::Occlusion, t.set(o.tex_coord), t));
+        }
         let mut out = Material {
             name: m.name().unwrap_or("").to_string(),
             base_color_factor: pbr.base_color_factor(),
             metallic_factor: pbr.metallic_factor(),
             roughness_factor: pbr.roughness_factor(),
-            emissive_factor: m.emissive_factor(),
+            emissive_factor: m.emissive_factor().map(|c| c * m.emissive_strength().unwrap_or(1.0)),
             alpha_mode: match m.alpha_mode() {
                 gltf::material::AlphaMode::Opaque => AlphaMode::Opaque,
                 gltf::material::AlphaMode::Mask => AlphaMode::Mask,
@@ -276,7 +308,7 @@ impl Loader<'_> {
         if let Some(info) = m.emissive_texture() {
             out.emissive_texture = reference(self.texture(info.texture(), warnings)?, info.tex_coord());
         }
-        Ok(out)
+        Ok((out, transforms))
     }
 
     fn read_primitive(
@@ -471,10 +503,8 @@ pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> 
     drop(bytes);
 
     for ext in doc.extensions_used() {
-        if ext.starts_with("KHR_materials_") {
+        if ext.starts_with("KHR_materials_") && ext != "KHR_materials_emissive_strength" {
             warnings.push(format!("{}: material extension {ext} ignored (matany uses core metallic-roughness)", path.display()));
-        } else if ext == "KHR_texture_transform" {
-            warnings.push(format!("{}: KHR_texture_transform ignored; textures are sampled untransformed", path.display()));
         }
     }
 
@@ -500,6 +530,7 @@ pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> 
     let mut loader = Loader { path, limits, doc: &doc, buffers, image_textures: HashMap::new(), mesh: Mesh::default() };
     let mut materials: Vec<Option<u32>> = vec![None; doc.materials().len()];
     let mut default_material: Option<u32> = None;
+    let mut slot_transforms: Vec<SlotTransform> = Vec::new();
 
     // Walk the default scene (or, without scenes, every root node) with world transforms.
     let roots: Vec<gltf::Node<'_>> = match doc.default_scene().or_else(|| doc.scenes().next()) {
@@ -533,9 +564,10 @@ pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> 
                     Some(i) => match materials[i] {
                         Some(m) => m,
                         None => {
-                            let m = loader.material(prim.material(), warnings)?;
+                            let (m, transforms) = loader.material(prim.material(), warnings)?;
                             let id = loader.mesh.materials.len() as u32;
                             loader.mesh.materials.push(m);
+                            slot_transforms.extend(transforms.into_iter().map(|(role, set, transform)| SlotTransform { material: id, role, set, transform }));
                             materials[i] = Some(id);
                             id
                         }
@@ -553,6 +585,9 @@ pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> 
         }
     }
     let mut mesh = loader.mesh;
+    for w in super::texture_transform::bake(&mut mesh, &slot_transforms) {
+        warnings.push(format!("{}: KHR_texture_transform: {w}", path.display()));
+    }
     // Normals for primitives that had none are computed per missing vertex.
     if !mesh.normals.is_empty() && mesh.normals.len() < mesh.positions.len() {
         mesh.normals.resize(mesh.positions.len(), [0.0; 3]);

@@ -8,6 +8,7 @@ mod gltf;
 mod mtl;
 mod obj;
 mod ply;
+mod texture_transform;
 
 use std::path::{Component, Path, PathBuf};
 

@@ -57,7 +57,7 @@ pub struct Detection {
 
 /// Share of the luminance variance that the light's direction must explain, beyond sky
 /// visibility alone, for a base-colour texture to be taken as lit.
-pub const LIT_R2: f32 = 0.15;
+pub const LIT_R2: f32 = 0.2;
 
 /// Whether `mesh` has no appearance to keep (no base-colour texture, no vertex colours): a
 /// cheap test that needs no light fit.

@@ -414,7 +414,7 @@ fn jitter_albedo(mesh: &Mesh, amount: f32, rng: &mut Rng) -> Mesh {
         for p in img.pixels_mut() {
             let c = [p.0[0], p.0[1], p.0[2]].map(|v| v as f32 / 255.0);
             let (h, s, v) = rgb_to_hsv(c);
-            let rgb = hsv_to_rgb((h + hue).rem_euclid(1.0), s, (v * gain).clamp(0.0, 1.0));
+            let rgb = crate::materials::hsv_to_rgb((h + hue).rem_euclid(1.0), s, (v * gain).clamp(0.0, 1.0));
             for k in 0..3 {
                 p.0[k] = to_u8(rgb[k]);
             }
@@ -438,21 +438,6 @@ fn rgb_to_hsv(c: [f32; 3]) -> (f32, f32, f32) {
         ((c[0] - c[1]) / d + 4.0) / 6.0
     };
     (h, if max > 0.0 { d / max } else { 0.0 }, max)
-}
-
-fn hsv_to_rgb(h: f32, s: f32, v: f32) -> [f32; 3] {
-    let h6 = h.rem_euclid(1.0) * 6.0;
-    let c = v * s;
-    let x = c * (1.0 - ((h6 % 2.0) - 1.0).abs());
-    let (r, g, b) = match h6 as u32 {
-        0 => (c, x, 0.0),
-        1 => (x, c, 0.0),
-        2 => (0.0, c, x),
-        3 => (0.0, x, c),
-        4 => (x, 0.0, c),
-        _ => (c, 0.0, x),
-    };
-    [r + v - c, g + v - c, b + v - c]
 }
 
 /// One estimator sample: everything as display-encoded u8 images of `size`².

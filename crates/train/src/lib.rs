@@ -5,6 +5,7 @@
 pub mod dataset;
 pub mod eval;
 pub mod fidelity;
+pub mod init;
 pub mod materials;
 pub mod noise;
 pub mod train;

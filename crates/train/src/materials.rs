@@ -110,7 +110,8 @@ pub struct Sample {
     pub height: f32,
 }
 
-fn hsv(h: f32, s: f32, v: f32) -> [f32; 3] {
+/// HSV to display-referred RGB.
+pub(crate) fn hsv_to_rgb(h: f32, s: f32, v: f32) -> [f32; 3] {
     let h6 = (h.rem_euclid(1.0)) * 6.0;
     let c = v * s;
     let x = c * (1.0 - ((h6 % 2.0) - 1.0).abs());
@@ -123,8 +124,12 @@ fn hsv(h: f32, s: f32, v: f32) -> [f32; 3] {
         _ => (c, 0.0, x),
     };
     let m = v - c;
-    // HSV is display-referred; store linear light.
-    [r + m, g + m, b + m].map(matany_mesh::color::srgb_to_linear)
+    [r + m, g + m, b + m]
+}
+
+/// HSV (display-referred) to linear light.
+fn hsv(h: f32, s: f32, v: f32) -> [f32; 3] {
+    hsv_to_rgb(h, s, v).map(matany_mesh::color::srgb_to_linear)
 }
 
 fn mix(a: [f32; 3], b: [f32; 3], t: f32) -> [f32; 3] {

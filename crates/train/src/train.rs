@@ -9,7 +9,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, Tensor, Var};
-use candle_nn::{VarBuilder, VarMap};
+use candle_nn::VarMap;
 
 use matany_models::compact::{CompactModel, Role};
 use crate::dataset::DatasetError;
@@ -304,7 +304,8 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn FnMut(&StepReport) -> bool)
     let data = load_examples(opts.role, &opts.data)?;
     let n = data.target.dim(0)?;
     let varmap = VarMap::new();
-    let model = CompactModel::new(opts.role, VarBuilder::from_varmap(&varmap, DType::F32, &dev))?;
+    // Initial weights from the run's seed: the same command is the same run.
+    let model = CompactModel::new(opts.role, crate::init::SeededVarMap::new(&varmap, opts.seed ^ 0x1417).builder(DType::F32, &dev))?;
     let ckpt = opts.out.join("checkpoint.safetensors");
     let state_path = opts.out.join("state.json");
     let mut vars: Vec<(String, Var)> = varmap.data().lock().map_err(|_| DatasetError::Invalid("poisoned".into()))?.iter().map(|(k, v)| (k.clone(), v.clone())).collect();

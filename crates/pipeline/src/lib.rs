@@ -13,12 +13,13 @@ pub mod lsq;
 pub mod model;
 pub mod output;
 pub mod paint;
+pub mod procedural;
 pub mod released;
 
 pub use coarse::{CoarseTexturer, CoarseView, DepthControlTexturer};
 pub use kind::{Detection, InputKind, detect, is_texture_less};
 pub use model::{CompactEstimator, CompactRefiner, MaterialEstimator, MaterialMaps, Shrinkage, UvRefiner, ViewCondition};
-pub use paint::{PaintOptions, Painted, paint};
+pub use paint::{PaintOptions, Painted, TextureLess, paint};
 pub use released::{LatentEstimator, LatentRefiner};
 
 /// Errors of the pipeline.

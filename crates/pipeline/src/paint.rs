@@ -16,6 +16,7 @@ use rayon::prelude::*;
 use crate::coarse::{CoarseTexturer, CoarseView, view_prompt};
 use crate::kind::{Detection, InputKind, detect};
 use crate::model::{MaterialEstimator, MaterialMaps, Shrinkage, UvRefiner, ViewCondition};
+use crate::procedural::{ProceduralMaps, ProceduralOptions};
 use crate::{PipelineError, Progress};
 
 /// Settings for [`paint`].
@@ -40,6 +41,20 @@ pub struct PaintOptions {
     pub seed: u64,
     /// Gutter texels padded around charts.
     pub padding: u32,
+    /// How texture-less meshes are painted when no coarse texturer (image model) is given.
+    pub texture_less: TextureLess,
+    /// (part, material) choices for procedural painting, overriding its rules.
+    pub part_materials: Vec<(String, String)>,
+}
+
+/// How texture-less meshes are painted without an image model.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TextureLess {
+    /// The procedural material library, by the prompt and the mesh's parts.
+    Procedural,
+    /// The estimator's own prompt mode, view by view.
+    Estimator,
 }
 
 impl Default for PaintOptions {
@@ -54,6 +69,8 @@ impl Default for PaintOptions {
             refine_steps: 4,
             seed: 0,
             padding: 8,
+            texture_less: TextureLess::Procedural,
+            part_materials: Vec::new(),
         }
     }
 }
@@ -101,6 +118,8 @@ pub struct Painted {
     pub delit: Option<crate::delight::LightFit>,
     /// How far the estimates were pulled toward the prior (textured inputs).
     pub shrinkage: Option<Shrinkage>,
+    /// What the procedural texturer did (texture-less inputs painted procedurally).
+    pub procedural: Option<crate::procedural::ProceduralReport>,
 }
 
 /// The texture-less input's light: upper left, toward the camera.
@@ -257,8 +276,23 @@ pub fn paint(
         None => mesh.clone(),
     };
     lap("unwrap", &mut timings);
-    let materials = Materials::new(&mesh);
     let atlas = UvAtlas::new(&mesh, uv_size);
+    // Texture-less meshes without an image model to texture them get the procedural
+    // library's materials, written straight into the atlas (README → texture-less meshes).
+    if kind == InputKind::TextureLess && texturer.is_none() && options.texture_less == TextureLess::Procedural {
+        progress.stage("procedural materials", 0);
+        let popts = ProceduralOptions { prompt: options.prompt.clone(), part_materials: options.part_materials.clone(), seed: options.seed };
+        let made = crate::procedural::texture(&mesh, &atlas, &popts)?;
+        lap("procedural", &mut timings);
+        let ProceduralMaps { mut albedo, mut rm, mut bump, mut known, report } = made;
+        let seen = known.clone();
+        progress.stage("fill", 0);
+        fill_all_maps(&mut [&mut albedo, &mut rm, &mut bump], &mut known, &atlas, options.padding);
+        lap("fill", &mut timings);
+        let out_mesh = with_maps(&mesh, &albedo, &rm, &bump);
+        return Ok(Painted { mesh: out_mesh, albedo, rm, bump, detection, delit: None, unwrapped: reason, views: Vec::new(), timings, unseen_texels: 0, seen, steps: 0, shrinkage: None, procedural: Some(report) });
+    }
+    let materials = Materials::new(&mesh);
     let state_size = uv_size.min(STATE_SIZE);
     let state_atlas = if state_size == uv_size { atlas.clone() } else { UvAtlas::new(&mesh, state_size) };
 
@@ -478,7 +512,7 @@ pub fn paint(
     };
     lap("fill", &mut timings);
     let out_mesh = with_maps(&mesh, &albedo, &rm, &bump);
-    Ok(Painted { mesh: out_mesh, albedo, rm, bump, detection, delit, unwrapped: reason, views: reports, timings, unseen_texels, seen, steps, shrinkage: (estimate_kind != InputKind::TextureLess).then_some(shrinkage) })
+    Ok(Painted { mesh: out_mesh, albedo, rm, bump, detection, delit, unwrapped: reason, views: reports, timings, unseen_texels, seen, steps, shrinkage: (estimate_kind != InputKind::TextureLess).then_some(shrinkage), procedural: None })
 }
 
 /// The base colour (factors, texture and vertex colours; linear) at every chart texel.

@@ -27,9 +27,13 @@ impl Aabb {
         }
     }
 
+    /// The union with `o`, component by component: an empty `o` (min +∞, max −∞) leaves the
+    /// box as it is. (Growing by o's corners instead would take max up to +∞.)
     fn merge(&mut self, o: &Aabb) {
-        self.grow(o.min);
-        self.grow(o.max);
+        for k in 0..3 {
+            self.min[k] = self.min[k].min(o.min[k]);
+            self.max[k] = self.max[k].max(o.max[k]);
+        }
     }
 
     fn area(&self) -> f32 {
@@ -171,7 +175,8 @@ fn build(nodes: &mut Vec<Node>, order: &mut [u32], offset: u32, depth: u32, boun
         }
     }
     let mid = if best.1 == 0 {
-        order.len() / 2
+        // No split with a finite cost: the median below.
+        0
     } else {
         let split = best.1;
         let mut i = 0;
@@ -248,6 +253,35 @@ fn intersect(o: Vec3, dir: Vec3, t: &[Vec3; 3]) -> Option<f32> {
 mod tests {
     use super::*;
     use crate::math::normalize;
+
+    #[test]
+    fn boxes_stay_tight_when_bins_are_empty() {
+        // Two clusters of small triangles with empty space between them (so most SAH bins
+        // are empty): a point in the gap lies in the root's box and no other. A merge that
+        // let an empty bin's box grow the union to infinity once split such meshes at random.
+        let mut pos = Vec::new();
+        let mut tris = Vec::new();
+        let mut h = 99u32;
+        let mut rnd = || {
+            h = crate::math::hash(h);
+            crate::math::unit(h) * 2.0 - 1.0
+        };
+        for i in 0..2000u32 {
+            let side = if i % 2 == 0 { -3.0 } else { 3.0 };
+            let c = [side + 0.5 * rnd(), 0.5 * rnd(), 0.5 * rnd()];
+            for _ in 0..3 {
+                pos.push([c[0] + 0.01 * rnd(), c[1] + 0.01 * rnd(), c[2] + 0.01 * rnd()]);
+            }
+            tris.push([3 * i, 3 * i + 1, 3 * i + 2]);
+        }
+        let bvh = Bvh::new(&pos, &tris);
+        let inside = |b: &Aabb, p: Vec3| (0..3).all(|k| b.min[k] <= p[k] && p[k] <= b.max[k]);
+        let containing = bvh.nodes.iter().filter(|n| inside(&n.bounds, [0.0, 0.0, 0.0])).count();
+        assert_eq!(containing, 1, "only the root's box reaches into the gap");
+        // And a point inside a cluster sits in about one box per level, not in most of them.
+        let depth_like = bvh.nodes.iter().filter(|n| inside(&n.bounds, [3.0, 0.0, 0.0])).count();
+        assert!(depth_like < 40, "{depth_like} of {} boxes contain one point", bvh.nodes.len());
+    }
 
     #[test]
     fn occlusion_matches_brute_force() {

@@ -13,6 +13,7 @@ pub mod image;
 pub mod light;
 pub mod material;
 pub mod math;
+pub mod noise;
 pub mod passes;
 pub mod preview;
 pub mod raster;

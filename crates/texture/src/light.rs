@@ -99,6 +99,12 @@ fn origin(p: &SurfacePoint, eps: f32) -> (Vec3, Vec3) {
 /// sky (1: open, 0: enclosed), from `rays` stratified rays per point, deterministic per
 /// point index. `eps` offsets rays from the surface (object units).
 pub fn sky_visibility(bvh: &Bvh, points: &[Option<SurfacePoint>], rays: u32, eps: f32) -> Vec<f32> {
+    sky_visibility_within(bvh, points, rays, eps, f32::INFINITY)
+}
+
+/// [`sky_visibility`] counting only what blocks a ray within `reach` (object units): local
+/// occlusion — cavities and creases — at a fraction of the cost, since open rays stop early.
+pub fn sky_visibility_within(bvh: &Bvh, points: &[Option<SurfacePoint>], rays: u32, eps: f32, reach: f32) -> Vec<f32> {
     let side = (rays.max(1) as f32).sqrt().ceil() as u32;
     let rays = side * side;
     points
@@ -127,7 +133,7 @@ pub fn sky_visibility(bvh: &Bvh, points: &[Option<SurfacePoint>], rays: u32, eps
                     continue;
                 }
                 counted += 1;
-                if !bvh.occluded(o, d, f32::INFINITY) {
+                if !bvh.occluded(o, d, reach) {
                     open += 1;
                 }
             }
@@ -174,6 +180,13 @@ mod tests {
         let pts = vec![point([0.0, 0.0, 0.0], [0.0, 0.0, 1.0]), None];
         assert_eq!(sky_visibility(&scene(None), &pts, 16, 1e-4), vec![1.0, 0.0]);
         assert_eq!(sky_visibility(&scene(Some(0.5)), &pts, 16, 1e-4), vec![0.0, 0.0]);
+    }
+
+    #[test]
+    fn a_roof_beyond_the_reach_does_not_count() {
+        let pts = vec![point([0.0, 0.0, 0.0], [0.0, 0.0, 1.0])];
+        assert_eq!(sky_visibility_within(&scene(Some(0.5)), &pts, 16, 1e-4, 0.4), vec![1.0]);
+        assert_eq!(sky_visibility_within(&scene(Some(0.5)), &pts, 16, 1e-4, 0.6), vec![0.0]);
     }
 
     #[test]

@@ -133,6 +133,15 @@ pub struct Args {
     /// Seed of every random choice (same seed, same files).
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// How texture-less meshes are painted when no --texture-model is used: "procedural"
+    /// (materials from the built-in library by the prompt and the mesh's parts) or
+    /// "estimator" (the compact estimator's prompt mode, view by view).
+    #[arg(long, default_value = "procedural", value_parser = ["procedural", "estimator"])]
+    texture_less: String,
+    /// Give part PART (a material slot's name, or part1, part2, … as the report lists them)
+    /// the library material MATERIAL, overriding the prompt's rules (repeatable).
+    #[arg(long = "part-material", value_name = "PART=MATERIAL")]
+    part_materials: Vec<String>,
     /// HDR environments for the preview (repeatable); default: three built-in ones.
     #[arg(long = "env")]
     envs: Vec<PathBuf>,
@@ -395,6 +404,12 @@ pub fn run_with(args: Args, stop: Arc<AtomicBool>, quiet: bool) -> Result<()> {
         steps: args.steps.map(|s| s as usize),
         refine_steps: args.refine_steps as usize,
         seed: args.seed,
+        texture_less: if args.texture_less == "estimator" { matany_pipeline::TextureLess::Estimator } else { matany_pipeline::TextureLess::Procedural },
+        part_materials: args
+            .part_materials
+            .iter()
+            .map(|pm| pm.split_once('=').map(|(a, b)| (a.trim().to_string(), b.trim().to_string())).filter(|(a, b)| !a.is_empty() && !b.is_empty()).ok_or_else(|| anyhow::Error::new(BadInput(format!("--part-material {pm}: expected PART=MATERIAL")))))
+            .collect::<Result<_>>()?,
         ..PaintOptions::default()
     };
     // The coarse texturer is large: loaded only when the mesh will be painted as texture-less.
@@ -411,6 +426,15 @@ pub fn run_with(args: Args, stop: Arc<AtomicBool>, quiet: bool) -> Result<()> {
         if let Some(f) = &painted.delit {
             let key = f.toward_key.map_or("no key light".to_string(), |l| format!("key light toward ({:.2}, {:.2}, {:.2}), {:.0} % of the light", l[0], l[1], l[2], 100.0 * f.key_share));
             eprintln!("de-lit the scan: {key}; the fitted light explains {:.0} % of its brightness variance", 100.0 * f.r2);
+        }
+        if let Some(p) = &painted.procedural {
+            for n in &p.notes {
+                eprintln!("note: {n}");
+            }
+            eprintln!("parts ({}):", p.segmentation);
+            for a in &p.assignments {
+                eprintln!("  {:<12} {:>6} triangles, {:>4.1} % of the surface → {} ({})", a.part, a.triangles, 100.0 * a.area_share, a.material, a.reason);
+            }
         }
         if let Some(r) = &painted.unwrapped {
             eprintln!("unwrapped UVs: {r}");
@@ -439,6 +463,7 @@ pub fn run_with(args: Args, stop: Arc<AtomicBool>, quiet: bool) -> Result<()> {
         "directional_r2": painted.detection.directional_r2,
         "delit": painted.delit,
         "shrinkage": painted.shrinkage,
+        "procedural": painted.procedural,
         "unwrapped": painted.unwrapped,
         "prompt": args.prompt,
         "model": model_name,

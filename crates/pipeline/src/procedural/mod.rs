@@ -1,0 +1,309 @@
+//! The offline coarse texturer for texture-less meshes: the role SD-1.5 plays in the
+//! paper's texture-less path, without a pretrained image model. The prompt, the mesh's
+//! material slots (names and factors) and its parts decide which library material each part
+//! gets (`prompt`, `parts`); the materials are solid textures evaluated per texel of the UV
+//! atlas from the surface position and normal (`library`), so they have no seams and run
+//! at any map size, wood grain along each piece's length, rust and dirt where the surface
+//! is enclosed, wear on its edges.
+
+pub mod library;
+pub mod parts;
+pub mod prompt;
+
+use std::collections::HashMap;
+
+use rayon::prelude::*;
+
+use matany_mesh::Mesh;
+use matany_mesh::color::linear_to_srgb;
+use matany_mesh::rng::Rng;
+use matany_render::Image;
+use matany_render::bvh::Bvh;
+use matany_render::math::{Vec3, dot, length, normalize_or, sub};
+use matany_texture::light::sky_visibility_within;
+use matany_texture::{SurfacePoint, UvAtlas};
+
+use crate::PipelineError;
+use library::{Instance, MaterialDef, Modifiers, NEUTRAL, Point, find};
+use parts::{Segmentation, role_fit, segment};
+use prompt::{Reading, read};
+
+/// What a part was given, and why.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct Assignment {
+    /// The part's name (a material slot, or part1, part2, … by decreasing area).
+    pub part: String,
+    /// Triangles in it.
+    pub triangles: usize,
+    /// Its share of the surface.
+    pub area_share: f32,
+    /// The library material.
+    pub material: String,
+    /// Its modifiers.
+    pub modifiers: Modifiers,
+    /// Why this material.
+    pub reason: String,
+}
+
+/// What the texturer did.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct ProceduralReport {
+    /// How the parts were found.
+    pub segmentation: String,
+    /// Per part.
+    pub assignments: Vec<Assignment>,
+    /// What the prompt was read as.
+    pub reading: Reading,
+    /// Notes for the user (words not understood, fallbacks).
+    pub notes: Vec<String>,
+}
+
+/// The maps the texturer made.
+pub struct ProceduralMaps {
+    /// sRGB albedo.
+    pub albedo: Image,
+    /// R = 1, G = roughness, B = metallic.
+    pub rm: Image,
+    /// Tangent-space normal map.
+    pub bump: Image,
+    /// Per texel: inside a chart.
+    pub known: Vec<bool>,
+    /// What was done.
+    pub report: ProceduralReport,
+}
+
+/// Words that say how a material looks, not what it is: a slot called "iron" is the
+/// prompt's "rusty iron".
+const CONDITION_WORDS: &[&str] = &["rusty", "rusted", "brushed", "polished", "painted", "stainless", "weathered", "old", "light", "dark", "matte", "glossy", "cast", "wrought", "sci-fi", "scifi", "terra"];
+
+/// Whether a slot name names `def`: a word of its name or of one of its phrases, other than
+/// a condition word, is a word of the slot's name ("iron" in "iron_bands").
+fn slot_names(slot: &str, def: &MaterialDef) -> bool {
+    let s = slot.to_ascii_lowercase();
+    let words: Vec<&str> = s.split(|c: char| !c.is_ascii_alphanumeric()).filter(|w| !w.is_empty()).collect();
+    std::iter::once(def.name).chain(def.words.iter().copied()).flat_map(|w| w.split(' ')).filter(|w| w.len() >= 3 && !CONDITION_WORDS.contains(w)).any(|w| words.contains(&w))
+}
+
+/// A material for a part from its slot alone (no prompt material for it): the slot's name
+/// when it names one, else its factors (metallic → steel, otherwise a neutral dielectric in
+/// its colour and roughness).
+fn from_slot(slot: Option<&matany_mesh::Material>) -> (MaterialDef, Modifiers, String) {
+    let Some(m) = slot else { return (NEUTRAL, Modifiers::default(), "no prompt material and no slot: neutral".into()) };
+    // The longest library word the slot name contains.
+    let named = library::LIBRARY.iter().filter(|d| slot_names(&m.name, d)).max_by_key(|d| std::iter::once(d.name).chain(d.words.iter().copied()).filter(|w| m.name.to_ascii_lowercase().contains(w)).map(str::len).max().unwrap_or(0));
+    if let Some(d) = named {
+        return (*d, Modifiers::default(), format!("slot name \"{}\"", m.name));
+    }
+    let c = m.base_color_factor;
+    let srgb = [c[0], c[1], c[2]].map(|v| linear_to_srgb(v.clamp(0.0, 1.0)));
+    if m.metallic_factor >= 0.5 {
+        (find("steel").copied().unwrap_or(NEUTRAL), Modifiers::default(), format!("slot \"{}\" is metallic", m.name))
+    } else {
+        let shift = m.roughness_factor.clamp(0.0, 1.0) - 0.55;
+        (NEUTRAL, Modifiers { color: Some(srgb), roughness_shift: shift, ..Modifiers::default() }, format!("slot \"{}\"'s colour and roughness", m.name))
+    }
+}
+
+/// Decides each part's material.
+fn assign(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(String, String)]) -> Result<Vec<(MaterialDef, Modifiers, String)>, PipelineError> {
+    let lookup = |name: &str| find(name).copied().ok_or_else(|| PipelineError::Invalid(format!("--part-material: unknown material \"{name}\" (one of: {})", library::LIBRARY.iter().map(|d| d.name).collect::<Vec<_>>().join(", "))));
+    let slot_of = |p: &parts::Part| seg.pieces.get(p.pieces[0]).and_then(|pc| mesh.materials.get(pc.slot as usize));
+    let by_slots = seg.method == "material slots";
+    let mut out: Vec<Option<(MaterialDef, Modifiers, String)>> = vec![None; seg.parts.len()];
+    let wanted: Vec<(MaterialDef, &prompt::Wanted)> = reading.wanted.iter().map(|w| (find(w.material).copied().unwrap_or(NEUTRAL), w)).collect();
+    match wanted.as_slice() {
+        [] => {}
+        [(d, w)] => {
+            for o in out.iter_mut() {
+                *o = Some((*d, w.modifiers, format!("the prompt's only material (\"{}\")", w.words)));
+            }
+        }
+        [(main, mw), rest @ ..] => {
+            // Slot names first: a slot called "iron" takes the prompt's iron.
+            if by_slots {
+                for (k, p) in seg.parts.iter().enumerate() {
+                    if let Some(slot) = slot_of(p)
+                        && let Some((d, w)) = wanted.iter().find(|(d, _)| slot_names(&slot.name, d))
+                    {
+                        out[k] = Some((*d, w.modifiers, format!("slot name \"{}\" matches \"{}\"", slot.name, w.words)));
+                    }
+                }
+            }
+            // Then each secondary material to the parts its part word fits best, among those
+            // still free (all parts but the largest may take one).
+            for (d, w) in rest {
+                if out.iter().any(|o| o.as_ref().is_some_and(|(od, om, _)| od.name == d.name && *om == w.modifiers)) {
+                    continue;
+                }
+                let role = w.role.clone().unwrap_or_default();
+                let free: Vec<usize> = (1..seg.parts.len()).filter(|&k| out[k].is_none()).collect();
+                let fits: Vec<(usize, f32)> = free.iter().map(|&k| (k, role_fit(&seg.parts[k], &role))).collect();
+                let best = fits.iter().map(|f| f.1).fold(0.0f32, f32::max);
+                if best <= 0.0 {
+                    continue;
+                }
+                // Everything that fits about as well as the best (the four hoops are one
+                // part; a barrel's lids and hoops are not alike).
+                for (k, f) in fits {
+                    if f >= 0.9 * best {
+                        let why = if role.is_empty() { format!("\"{}\" goes to the smaller parts", w.words) } else { format!("\"{}\" fits its {role}", w.words) };
+                        out[k] = Some((*d, w.modifiers, why));
+                    }
+                }
+            }
+            for o in out.iter_mut().filter(|o| o.is_none()) {
+                *o = Some((*main, mw.modifiers, format!("the prompt's main material (\"{}\")", mw.words)));
+            }
+        }
+    }
+    let mut done: Vec<(MaterialDef, Modifiers, String)> = out.into_iter().enumerate().map(|(k, o)| o.unwrap_or_else(|| from_slot(slot_of(&seg.parts[k])))).collect();
+    for (part, material) in overrides {
+        let k = seg.parts.iter().position(|p| p.name.eq_ignore_ascii_case(part)).ok_or_else(|| PipelineError::Invalid(format!("--part-material: no part \"{part}\" (parts: {})", seg.parts.iter().map(|p| p.name.as_str()).collect::<Vec<_>>().join(", "))))?;
+        done[k] = (lookup(material)?, Modifiers::default(), "chosen with --part-material".into());
+    }
+    Ok(done)
+}
+
+/// Per vertex: sky visibility (16 rays) and convexity, on positions welded so that split
+/// vertices along a crease see both sides of it.
+fn vertex_terms(mesh: &Mesh) -> (Vec<f32>, Vec<f32>) {
+    let key = |p: Vec3| p.map(|c| (c * 1e5).round() as i64);
+    let mut weld: HashMap<[i64; 3], u32> = HashMap::new();
+    let ids: Vec<u32> = mesh.positions.iter().map(|&p| {
+        let n = weld.len() as u32;
+        *weld.entry(key(p)).or_insert(n)
+    }).collect();
+    let w = weld.len();
+    let mut pos = vec![[0.0f32; 3]; w];
+    let mut nrm = vec![[0.0f32; 3]; w];
+    for (v, &id) in ids.iter().enumerate() {
+        pos[id as usize] = mesh.positions[v];
+        let n = mesh.normals.get(v).copied().unwrap_or([0.0; 3]);
+        for k in 0..3 {
+            nrm[id as usize][k] += n[k];
+        }
+    }
+    let nrm: Vec<Vec3> = nrm.into_iter().map(|n| normalize_or(n, [0.0, 1.0, 0.0])).collect();
+    // Convexity: how far neighbours sit below the tangent plane, per unit distance.
+    let mut sum = vec![0.0f32; w];
+    let mut count = vec![0u32; w];
+    for tri in &mesh.triangles {
+        for e in 0..3 {
+            let (a, b) = (ids[tri[e] as usize] as usize, ids[tri[(e + 1) % 3] as usize] as usize);
+            for (i, j) in [(a, b), (b, a)] {
+                let d = sub(pos[j], pos[i]);
+                let l = length(d);
+                if l > 1e-9 {
+                    sum[i] += -dot(nrm[i], d) / l;
+                    count[i] += 1;
+                }
+            }
+        }
+    }
+    let convexity: Vec<f32> = (0..w).map(|i| if count[i] > 0 { (4.0 * sum[i] / count[i] as f32).clamp(-1.0, 1.0) } else { 0.0 }).collect();
+    let bvh = Bvh::new(&mesh.positions, &mesh.triangles);
+    let eps = mesh.bounds().map_or(1e-4, |b| length(b.extent()) * 2e-4);
+    let points: Vec<Option<SurfacePoint>> = (0..w).map(|i| Some(SurfacePoint { triangle: 0, bary: [1.0, 0.0, 0.0], position: pos[i], normal: nrm[i], face_normal: nrm[i] })).collect();
+    // Cavities are local: occluders within a fifth of the object's size.
+    let open = sky_visibility_within(&bvh, &points, 16, eps, 0.2);
+    (ids.iter().map(|&i| open[i as usize]).collect(), ids.iter().map(|&i| convexity[i as usize]).collect())
+}
+
+/// Settings of [`texture`].
+#[derive(Clone, Debug, Default)]
+pub struct ProceduralOptions {
+    /// The prompt.
+    pub prompt: String,
+    /// (part, material) choices that override the rules.
+    pub part_materials: Vec<(String, String)>,
+    /// Seed of every variation (never of the assignment).
+    pub seed: u64,
+}
+
+/// Strength of the normal map relative to the materials' heights: real normal maps are
+/// mostly subtle.
+const BUMP_GAIN: f32 = 0.5;
+
+/// Paints `mesh` (normalized, with a unique UV0 atlas) procedurally into `atlas`.
+pub fn texture(mesh: &Mesh, atlas: &UvAtlas, options: &ProceduralOptions) -> Result<ProceduralMaps, PipelineError> {
+    let reading = read(&options.prompt);
+    let mut notes = Vec::new();
+    if !reading.unknown.is_empty() {
+        notes.push(format!("no material in the prompt is known ({}); using the mesh's material slots, else a neutral grey dielectric", reading.unknown.join(", ")));
+    }
+    let seg = segment(mesh);
+    let chosen = assign(mesh, &seg, &reading, &options.part_materials)?;
+    let instances: Vec<Instance> = chosen.iter().enumerate().map(|(k, (d, m, _))| Instance::new(d, *m, &mut Rng::child(options.seed, k as u64))).collect();
+    let assignments = seg
+        .parts
+        .iter()
+        .zip(&chosen)
+        .map(|(p, (d, m, why))| Assignment { part: p.name.clone(), triangles: p.triangles, area_share: p.area_share, material: d.name.to_string(), modifiers: *m, reason: why.clone() })
+        .collect();
+    let (openness, convexity) = vertex_terms(mesh);
+    let size = atlas.size;
+    let n = atlas.len();
+    let samples: Vec<Option<library::Sample>> = (0..n)
+        .into_par_iter()
+        .map(|i| {
+            if !atlas.in_chart(i) {
+                return None;
+            }
+            let t = atlas.triangle[i] as usize;
+            let tri = mesh.triangles[t];
+            let b = atlas.bary[i];
+            let interp = |v: &[f32]| tri.iter().zip(b).map(|(&k, w)| v[k as usize] * w).sum::<f32>();
+            let piece = &seg.pieces[seg.piece_of[t] as usize];
+            let pt = Point { position: atlas.position[i], normal: atlas.normal[i], axis: piece.axis, centre: piece.centre, openness: interp(&openness), convexity: interp(&convexity) };
+            Some(instances[seg.part_of[t] as usize].sample(&pt))
+        })
+        .collect();
+    let mut albedo = Image::new(size, size, [1.0; 4]);
+    let mut rm = Image::new(size, size, [1.0, 0.5, 0.0, 1.0]);
+    let mut bump = Image::new(size, size, [0.5, 0.5, 1.0, 1.0]);
+    let known: Vec<bool> = samples.iter().map(Option::is_some).collect();
+    // Tangent-space normals from the heights by central differences in the atlas, over
+    // neighbours on the same surface (a neighbour texel across a seam is elsewhere in 3D),
+    // per unit of surface distance. Rows grow downward and tangent +Y points up the image.
+    let s = size as i64;
+    let height = |x: i64, y: i64, i: usize| -> Option<(f32, Vec3)> {
+        if x < 0 || y < 0 || x >= s || y >= s {
+            return None;
+        }
+        let j = (y * s + x) as usize;
+        let h = samples[j]?.height;
+        let d = length(sub(atlas.position[j], atlas.position[i]));
+        (d < 8.0 / size as f32 && d > 0.0).then_some((h, atlas.position[j]))
+    };
+    let normals: Vec<[f32; 3]> = (0..n)
+        .into_par_iter()
+        .map(|i| {
+            let Some(c) = samples[i] else { return [0.5, 0.5, 1.0] };
+            let (x, y) = ((i as i64) % s, (i as i64) / s);
+            let slope = |a: Option<(f32, Vec3)>, b: Option<(f32, Vec3)>| -> f32 {
+                match (a, b) {
+                    (Some((ha, pa)), Some((hb, pb))) => (hb - ha) / length(sub(pb, pa)).max(1e-9),
+                    (Some((ha, pa)), None) => (c.height - ha) / length(sub(atlas.position[i], pa)).max(1e-9),
+                    (None, Some((hb, pb))) => (hb - c.height) / length(sub(pb, atlas.position[i])).max(1e-9),
+                    (None, None) => 0.0,
+                }
+            };
+            let du = slope(height(x - 1, y, i), height(x + 1, y, i));
+            let dv = slope(height(x, y + 1, i), height(x, y - 1, i));
+            let nv = normalize_or([-du * BUMP_GAIN, -dv * BUMP_GAIN, 1.0], [0.0, 0.0, 1.0]);
+            nv.map(|v| v * 0.5 + 0.5)
+        })
+        .collect();
+    for i in 0..n {
+        if let Some(smp) = samples[i] {
+            albedo.pixels[i] = [linear_to_srgb(smp.albedo[0]), linear_to_srgb(smp.albedo[1]), linear_to_srgb(smp.albedo[2]), 1.0];
+            rm.pixels[i] = [1.0, smp.roughness, smp.metallic, 1.0];
+            let nv = normals[i];
+            bump.pixels[i] = [nv[0], nv[1], nv[2], 1.0];
+        }
+    }
+    Ok(ProceduralMaps { albedo, rm, bump, known, report: ProceduralReport { segmentation: seg.method.to_string(), assignments, reading, notes } })
+}
+
+#[cfg(test)]
+mod tests;

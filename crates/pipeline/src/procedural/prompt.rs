@@ -1,0 +1,316 @@
+//! Reading a prompt the way a user means it: "a wooden barrel with rusty iron bands" is a
+//! main material (wood) for the body and a second one (rusty iron) for the parts the word
+//! after it names (bands). Colour words recolour the material they precede, condition
+//! words ("rusty", "worn", "polished", "dirty") modify it, and object nouns stand in for a
+//! material when none is named ("a red apple", "a bookshelf").
+
+use super::library::{LIBRARY, MaterialDef, Modifiers, find};
+
+/// One material the prompt asks for.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct Wanted {
+    /// The library entry's name.
+    pub material: &'static str,
+    /// Its modifiers.
+    pub modifiers: Modifiers,
+    /// The part word that follows it ("bands", "handles", "legs"), if any.
+    pub role: Option<String>,
+    /// The words it was read from.
+    pub words: String,
+}
+
+/// What the prompt says.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct Reading {
+    /// The main material (the body), then secondary ones with their part words.
+    pub wanted: Vec<Wanted>,
+    /// Words the library does not know that looked like materials or objects (noted to the
+    /// user).
+    pub unknown: Vec<String>,
+}
+
+/// Colour words, sRGB.
+const COLOURS: &[(&str, [f32; 3])] = &[
+    ("red", [0.72, 0.1, 0.08]),
+    ("crimson", [0.62, 0.06, 0.1]),
+    ("orange", [0.9, 0.45, 0.1]),
+    ("yellow", [0.92, 0.78, 0.15]),
+    ("green", [0.2, 0.5, 0.18]),
+    ("olive", [0.42, 0.42, 0.18]),
+    ("teal", [0.1, 0.45, 0.45]),
+    ("blue", [0.12, 0.25, 0.65]),
+    ("navy", [0.08, 0.12, 0.35]),
+    ("purple", [0.42, 0.18, 0.55]),
+    ("violet", [0.5, 0.25, 0.65]),
+    ("pink", [0.92, 0.55, 0.65]),
+    ("brown", [0.42, 0.26, 0.14]),
+    ("tan", [0.75, 0.6, 0.42]),
+    ("beige", [0.85, 0.78, 0.65]),
+    ("cream", [0.93, 0.9, 0.8]),
+    ("ivory", [0.95, 0.93, 0.85]),
+    ("white", [0.92, 0.92, 0.9]),
+    ("grey", [0.5, 0.5, 0.5]),
+    ("gray", [0.5, 0.5, 0.5]),
+    ("black", [0.05, 0.05, 0.05]),
+    ("dark", [0.18, 0.18, 0.18]),
+];
+
+/// Object nouns and the material they are usually made of, when the prompt names none.
+const OBJECTS: &[(&str, &str)] = &[
+    ("barrel", "wood"),
+    ("crate", "pine"),
+    ("bookshelf", "wood"),
+    ("shelf", "wood"),
+    ("table", "wood"),
+    ("chair", "wood"),
+    ("stool", "wood"),
+    ("cabinet", "wood"),
+    ("desk", "wood"),
+    ("bench", "wood"),
+    ("door", "wood"),
+    ("statue", "stone"),
+    ("sculpture", "stone"),
+    ("bust", "stone"),
+    ("rock", "stone"),
+    ("boulder", "stone"),
+    ("wall", "brick"),
+    ("vase", "ceramic"),
+    ("pot", "terracotta"),
+    ("mug", "ceramic"),
+    ("cup", "porcelain"),
+    ("teapot", "porcelain"),
+    ("tea set", "porcelain"),
+    ("plate", "porcelain"),
+    ("bowl", "ceramic"),
+    ("apple", "fruit"),
+    ("pear", "fruit"),
+    ("tomato", "fruit"),
+    ("pepper", "fruit"),
+    ("banana", "fruit"),
+    ("orange", "fruit"),
+    ("lemon", "fruit"),
+    ("bread", "bread"),
+    ("helmet", "painted metal"),
+    ("armor", "steel"),
+    ("armour", "steel"),
+    ("sword", "steel"),
+    ("knife", "steel"),
+    ("axe", "steel"),
+    ("hammer", "steel"),
+    ("wrench", "steel"),
+    ("pipe", "steel"),
+    ("can", "aluminium"),
+    ("coin", "gold"),
+    ("ring", "gold"),
+    ("crown", "gold"),
+    ("trophy", "gold"),
+    ("bell", "bronze"),
+    ("tyre", "rubber"),
+    ("tire", "rubber"),
+    ("ball", "rubber"),
+    ("sofa", "fabric"),
+    ("couch", "fabric"),
+    ("cushion", "fabric"),
+    ("pillow", "fabric"),
+    ("bag", "leather"),
+    ("shoe", "leather"),
+    ("boot", "leather"),
+    ("wallet", "leather"),
+    ("box", "paper"),
+    ("book", "paper"),
+    ("bottle", "glass"),
+    ("toy", "plastic"),
+    ("phone", "plastic"),
+    ("cow", "leather"),
+    ("bunny", "stone"),
+];
+
+/// Words that name parts, for "X with Y <part>".
+pub const PART_WORDS: &[&str] = &[
+    "band", "bands", "hoop", "hoops", "ring", "rings", "strap", "straps", "handle", "handles", "leg", "legs", "feet", "foot", "base", "trim", "trims", "edge", "edges", "rim", "frame", "frames", "lid", "lids", "cap", "caps", "top", "knob", "knobs", "hinge", "hinges", "rivet", "rivets", "details", "accents", "parts", "stand", "seat", "blade", "spout", "buttons", "wheels", "cushions",
+];
+
+fn tokens(prompt: &str) -> Vec<String> {
+    prompt
+        .to_ascii_lowercase()
+        .split(|c: char| !(c.is_ascii_alphanumeric() || c == '-'))
+        .filter(|w| !w.is_empty())
+        .flat_map(|w| {
+            // "battle-worn" is two words for us; "sci-fi" is one.
+            if w == "sci-fi" { vec![w.to_string()] } else { w.split('-').filter(|p| !p.is_empty()).map(String::from).collect::<Vec<_>>() }
+        })
+        .collect()
+}
+
+/// The longest library phrase starting at `i`: (entry, words used).
+fn material_at(words: &[String], i: usize) -> Option<(&'static MaterialDef, usize)> {
+    let mut best: Option<(&'static MaterialDef, usize)> = None;
+    for d in LIBRARY {
+        for w in d.words.iter().chain(std::iter::once(&d.name)) {
+            let parts: Vec<&str> = w.split(' ').collect();
+            if i + parts.len() <= words.len() && parts.iter().enumerate().all(|(k, p)| words[i + k] == *p) && best.is_none_or(|(_, n)| parts.len() > n) {
+                best = Some((d, parts.len()));
+            }
+        }
+    }
+    best
+}
+
+fn object_at(words: &[String], i: usize) -> Option<(&'static str, usize)> {
+    let mut best: Option<(&'static str, usize)> = None;
+    for (noun, mat) in OBJECTS {
+        let parts: Vec<&str> = noun.split(' ').collect();
+        let plural = |w: &str, p: &str| w == p || w.strip_suffix('s') == Some(p) || w.strip_suffix("es") == Some(p);
+        if i + parts.len() <= words.len() && parts.iter().enumerate().all(|(k, p)| plural(&words[i + k], p)) && best.is_none_or(|(_, n)| parts.len() > n) {
+            best = Some((mat, parts.len()));
+        }
+    }
+    best
+}
+
+/// Reads `prompt`.
+pub fn read(prompt: &str) -> Reading {
+    let words = tokens(prompt);
+    let mut out = Reading::default();
+    let mut pending = Modifiers::default();
+    let mut pending_words: Vec<String> = Vec::new();
+    let mut object_material: Option<(&'static str, Modifiers, String)> = None;
+    let mut i = 0;
+    while i < words.len() {
+        let w = words[i].as_str();
+        if let Some((d, n)) = material_at(&words, i) {
+            // A colour word before a metal means paint over it ("a red metal box").
+            let mut material = d.name;
+            if d.metallic > 0.5 && pending.color.is_some() && !matches!(d.name, "gold" | "silver" | "copper" | "brass" | "bronze") {
+                material = "painted metal";
+            }
+            // Rust asked for on iron or steel is the rusty iron entry.
+            if pending.rust > 0.0 && matches!(d.name, "iron" | "steel") {
+                material = "rusty iron";
+            }
+            if material == "rusty iron" {
+                pending.rust = pending.rust.max(0.6);
+            }
+            pending_words.extend(words[i..i + n].iter().cloned());
+            // A part word right after the material names where it goes.
+            let role = words.get(i + n).filter(|r| PART_WORDS.contains(&r.as_str())).cloned();
+            out.wanted.push(Wanted { material, modifiers: pending, role: role.clone(), words: pending_words.join(" ") });
+            pending = Modifiers::default();
+            pending_words.clear();
+            i += n + role.is_some() as usize;
+            continue;
+        }
+        let mut used = true;
+        match w {
+            "rusty" | "rusted" | "corroded" => pending.rust = pending.rust.max(0.7),
+            "worn" | "weathered" | "old" | "used" | "aged" | "antique" | "battered" | "scratched" => pending.wear = pending.wear.max(0.6),
+            "battle" => pending.wear = pending.wear.max(0.8),
+            "dirty" | "grimy" | "dusty" => pending.dirt = pending.dirt.max(0.7),
+            "polished" | "shiny" | "glossy" | "lacquered" | "varnished" => pending.roughness_shift -= 0.15,
+            "matte" | "rough" | "raw" => pending.roughness_shift += 0.15,
+            _ => used = false,
+        }
+        if !used && let Some((_, c)) = COLOURS.iter().find(|(n, _)| *n == w) {
+            pending.color = Some(*c);
+            used = true;
+        }
+        if used {
+            pending_words.push(w.to_string());
+            i += 1;
+            continue;
+        }
+        if let Some((mat, n)) = object_at(&words, i) {
+            if object_material.is_none() {
+                let mut words_used = pending_words.clone();
+                words_used.extend(words[i..i + n].iter().cloned());
+                object_material = Some((mat, pending, words_used.join(" ")));
+            }
+            // Modifiers before an object noun stay with it, not with a later material.
+            pending = Modifiers::default();
+            pending_words.clear();
+            i += n;
+            continue;
+        }
+        i += 1;
+    }
+    // Modifiers left over apply to the main material ("a wooden barrel, worn").
+    if let Some(first) = out.wanted.first_mut() {
+        let m = &mut first.modifiers;
+        m.rust = m.rust.max(pending.rust);
+        m.wear = m.wear.max(pending.wear);
+        m.dirt = m.dirt.max(pending.dirt);
+        m.roughness_shift += pending.roughness_shift;
+        if m.color.is_none() {
+            m.color = pending.color;
+        }
+    }
+    match object_material {
+        // No material named: the object's usual one, with the object's adjectives.
+        Some((mat, m, w)) if out.wanted.is_empty() => {
+            let d = find(mat).map_or(mat, |d| d.name);
+            out.wanted.push(Wanted { material: d, modifiers: m, role: None, words: w });
+        }
+        // A material named after the object's adjectives ("a worn bookshelf of oak"):
+        // those adjectives belong to the main material.
+        Some((_, m, _)) => {
+            if let Some(first) = out.wanted.first_mut() {
+                let f = &mut first.modifiers;
+                f.rust = f.rust.max(m.rust);
+                f.wear = f.wear.max(m.wear);
+                f.dirt = f.dirt.max(m.dirt);
+                f.roughness_shift += m.roughness_shift;
+                if f.color.is_none() {
+                    f.color = m.color;
+                }
+            }
+        }
+        None => {}
+    }
+    if out.wanted.is_empty() {
+        out.unknown = words.into_iter().filter(|w| w.len() > 2 && !matches!(w.as_str(), "the" | "and" | "with" | "made" | "for" | "from")).collect();
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn main_material_and_parts_are_read_as_meant() {
+        let r = read("a wooden barrel with rusty iron bands");
+        assert_eq!(r.wanted.len(), 2, "{r:?}");
+        assert_eq!(r.wanted[0].material, "wood");
+        assert_eq!((r.wanted[1].material, r.wanted[1].role.as_deref()), ("rusty iron", Some("bands")));
+        assert!(r.wanted[1].modifiers.rust > 0.5);
+        let g = read("a gold barrel");
+        assert_eq!(g.wanted.iter().map(|w| w.material).collect::<Vec<_>>(), vec!["gold"]);
+    }
+
+    #[test]
+    fn colours_conditions_and_objects_stand_in_for_materials() {
+        let apple = read("a red apple");
+        assert_eq!(apple.wanted[0].material, "fruit");
+        assert!(apple.wanted[0].modifiers.color.is_some_and(|c| c[0] > 0.5 && c[1] < 0.2));
+        let shelf = read("a worn wooden bookshelf");
+        assert_eq!(shelf.wanted[0].material, "wood");
+        assert!(shelf.wanted[0].modifiers.wear > 0.0);
+        let tea = read("a white porcelain tea set");
+        assert_eq!(tea.wanted[0].material, "porcelain");
+        assert!(tea.wanted[0].modifiers.color.is_some());
+        let helmet = read("a battle-worn sci-fi metal helmet");
+        assert_eq!(helmet.wanted[0].material, "painted metal");
+        assert!(helmet.wanted[0].modifiers.wear >= 0.8);
+        let statue = read("a marble statue");
+        assert_eq!(statue.wanted[0].material, "marble");
+        assert_eq!(read("a red metal box").wanted[0].material, "painted metal");
+    }
+
+    #[test]
+    fn unknown_words_are_reported_and_nothing_is_invented() {
+        let r = read("a flumph");
+        assert!(r.wanted.is_empty());
+        assert_eq!(r.unknown, vec!["flumph".to_string()]);
+        assert!(read("").wanted.is_empty());
+    }
+}

@@ -1,0 +1,135 @@
+use matany_mesh::uv::{UnwrapOptions, unwrap};
+
+use super::*;
+
+/// The example barrel, unwrapped, normalized, with its atlas at `size`.
+fn barrel(merged: bool, size: u32) -> (Mesh, UvAtlas) {
+    let mut m = matany_mesh::procedural::barrel();
+    if merged {
+        m.material_ids.iter_mut().for_each(|id| *id = 0);
+        m.materials.truncate(1);
+        m.materials[0].name = "barrel".into();
+    }
+    m.normalize();
+    let (m, _) = unwrap(&m, &UnwrapOptions::for_size(size), &|_, _, _| true).expect("unwrap");
+    let atlas = UvAtlas::new(&m, size);
+    (m, atlas)
+}
+
+/// (planks, bands): per chart texel whether it lies on an iron hoop of the example (the
+/// generator's own labels, which the texturer never sees when the slots are merged).
+fn labels(atlas: &UvAtlas, iron: &[bool]) -> Vec<Option<bool>> {
+    (0..atlas.len()).map(|i| atlas.in_chart(i).then(|| iron[atlas.triangle[i] as usize])).collect()
+}
+
+fn fraction(v: impl Iterator<Item = bool>) -> f32 {
+    let (mut yes, mut n) = (0usize, 0usize);
+    for b in v {
+        yes += b as usize;
+        n += 1;
+    }
+    yes as f32 / n.max(1) as f32
+}
+
+fn check_wood_and_rusty_iron(merged: bool) {
+    let (mesh, atlas) = barrel(merged, 256);
+    // Which triangles are hoops: the unmerged example's slot 1 (triangle order survives
+    // unwrapping).
+    let original = barrel(false, 256).0;
+    let iron: Vec<bool> = original.material_ids.iter().map(|&m| m == 1).collect();
+    let maps = texture(&mesh, &atlas, &ProceduralOptions { prompt: "a wooden barrel with rusty iron bands".into(), ..Default::default() }).expect("texture");
+    let lab = labels(&atlas, &iron);
+    let texels = |band: bool| -> Vec<usize> { (0..atlas.len()).filter(|&i| lab[i] == Some(band)).collect() };
+    // Planks: brown wood, not metal.
+    let plank_metal = fraction(texels(false).into_iter().map(|i| maps.rm.pixels[i][2] < 0.1));
+    assert!(plank_metal >= 0.95, "merged {merged}: {plank_metal} of plank texels have metallic < 0.1; {:?}", maps.report.assignments);
+    let brown = fraction(texels(false).into_iter().map(|i| {
+        let a = maps.albedo.pixels[i];
+        a[0] > a[1] && a[1] > a[2] && a[0] - a[2] > 0.1
+    }));
+    assert!(brown >= 0.9, "merged {merged}: {brown} of plank texels are brown");
+    // Bands: iron, with rust where the metal is gone; rust is rougher.
+    let band: Vec<usize> = texels(true);
+    let metal: Vec<usize> = band.iter().copied().filter(|&i| maps.rm.pixels[i][2] > 0.7).collect();
+    let rust: Vec<usize> = band.iter().copied().filter(|&i| {
+        let a = maps.albedo.pixels[i];
+        maps.rm.pixels[i][2] <= 0.7 && a[0] > a[2] + 0.1
+    }).collect();
+    assert!(metal.len() as f32 >= 0.5 * band.len() as f32, "merged {merged}: {} of {} band texels are metal; {:?}", metal.len(), band.len(), maps.report.assignments);
+    assert!((metal.len() + rust.len()) as f32 >= 0.9 * band.len() as f32, "merged {merged}: band texels are metal or rust ({} + {} of {})", metal.len(), rust.len(), band.len());
+    assert!(!rust.is_empty(), "merged {merged}: the iron is rusty somewhere");
+    let mean_r = |v: &[usize]| v.iter().map(|&i| maps.rm.pixels[i][1]).sum::<f32>() / v.len().max(1) as f32;
+    assert!(mean_r(&rust) > mean_r(&metal) + 0.15, "merged {merged}: rust roughness {} vs metal {}", mean_r(&rust), mean_r(&metal));
+}
+
+#[test]
+fn the_example_barrel_gets_wooden_planks_and_rusty_iron_bands() {
+    check_wood_and_rusty_iron(false);
+}
+
+#[test]
+fn segmentation_alone_finds_the_bands_when_the_slots_are_merged() {
+    check_wood_and_rusty_iron(true);
+}
+
+#[test]
+fn a_gold_barrel_is_gold_everywhere() {
+    let (mesh, atlas) = barrel(false, 128);
+    let maps = texture(&mesh, &atlas, &ProceduralOptions { prompt: "a gold barrel".into(), ..Default::default() }).expect("texture");
+    let chart: Vec<usize> = (0..atlas.len()).filter(|&i| atlas.in_chart(i)).collect();
+    let metal = fraction(chart.iter().map(|&i| maps.rm.pixels[i][2] > 0.9));
+    let golden = fraction(chart.iter().map(|&i| {
+        let a = maps.albedo.pixels[i];
+        a[0] > 0.8 && a[2] < 0.8 * a[0]
+    }));
+    assert!(metal >= 0.9 && golden >= 0.9, "metal {metal}, golden {golden}");
+}
+
+#[test]
+fn grain_runs_along_the_planks() {
+    // On a stave (a piece whose axis runs up through its own centre line), wood changes more
+    // across its length than along it.
+    let wood = Instance::new(find("wood").unwrap_or(&NEUTRAL), Modifiers::default(), &mut Rng::new(4));
+    let at = |x: f32, y: f32| wood.sample(&Point { position: [0.38, y, x], normal: [1.0, 0.0, 0.0], axis: [0.0, 1.0, 0.0], centre: [0.38, 0.5, 0.0], openness: 1.0, convexity: 0.0 }).albedo[0];
+    let (mut along, mut across) = (0.0, 0.0);
+    for k in 0..200 {
+        let (x, y) = (-0.05 + 0.0005 * k as f32, 0.1 + 0.004 * k as f32);
+        along += (at(x, y + 0.01) - at(x, y)).abs();
+        across += (at(x + 0.01, y) - at(x, y)).abs();
+    }
+    assert!(across > 1.5 * along, "across {across}, along {along}");
+}
+
+#[test]
+fn an_unknown_word_gives_a_neutral_material_and_a_note() {
+    let (mut mesh, _) = barrel(true, 64);
+    mesh.materials[0].name = "Material.001".into();
+    let atlas = UvAtlas::new(&mesh, 64);
+    let maps = texture(&mesh, &atlas, &ProceduralOptions { prompt: "a flumph".into(), ..Default::default() }).expect("texture");
+    assert!(maps.report.notes.iter().any(|n| n.contains("flumph")), "{:?}", maps.report.notes);
+    assert!(maps.report.assignments.iter().all(|a| a.material == "neutral"), "{:?}", maps.report.assignments);
+}
+
+#[test]
+fn the_seed_changes_the_variation_not_the_assignment_and_is_repeatable() {
+    let (mesh, atlas) = barrel(false, 64);
+    let run = |seed: u64| texture(&mesh, &atlas, &ProceduralOptions { prompt: "a wooden barrel with rusty iron bands".into(), seed, ..Default::default() }).expect("texture");
+    let (a, b, c) = (run(1), run(1), run(2));
+    assert_eq!(a.albedo.pixels, b.albedo.pixels);
+    assert_eq!(a.rm.pixels, b.rm.pixels);
+    assert_ne!(a.albedo.pixels, c.albedo.pixels);
+    let names = |m: &ProceduralMaps| m.report.assignments.iter().map(|x| (x.part.clone(), x.material.clone())).collect::<Vec<_>>();
+    assert_eq!(names(&a), names(&c));
+}
+
+#[test]
+fn part_materials_override_the_rules_and_bad_names_are_refused() {
+    let (mesh, atlas) = barrel(false, 64);
+    let opts = |pm: Vec<(String, String)>| ProceduralOptions { prompt: "a wooden barrel with rusty iron bands".into(), part_materials: pm, ..Default::default() };
+    let maps = texture(&mesh, &atlas, &opts(vec![("iron".into(), "gold".into())])).expect("texture");
+    assert!(maps.report.assignments.iter().any(|a| a.part == "iron" && a.material == "gold"));
+    let e = texture(&mesh, &atlas, &opts(vec![("lid".into(), "gold".into())])).err().map(|e| e.to_string()).unwrap_or_default();
+    assert!(e.contains("no part \"lid\"") && e.contains("wood"), "{e}");
+    let e = texture(&mesh, &atlas, &opts(vec![("iron".into(), "unobtainium".into())])).err().map(|e| e.to_string()).unwrap_or_default();
+    assert!(e.contains("unknown material") && e.contains("gold"), "{e}");
+}

@@ -104,6 +104,8 @@ pub struct Painted {
     pub detection: Detection,
     /// Why the mesh was unwrapped, if it was.
     pub unwrapped: Option<String>,
+    /// UV charts moved by whole tiles into [0, 1]² instead of unwrapping.
+    pub retiled: Option<matany_mesh::uv::Retiled>,
     /// Per view.
     pub views: Vec<ViewReport>,
     /// Seconds per stage, in order.
@@ -266,7 +268,18 @@ pub fn paint(
     };
     let estimate_kind = if delit.is_some() { InputKind::Albedo } else { kind };
 
-    // UVs: the output needs one unique atlas; textured inputs are re-baked into it.
+    // UVs: the output needs one unique atlas; textured inputs are re-baked into it. Charts
+    // that only sit in another tile are moved home instead, keeping the artist's layout.
+    let retiled_mesh;
+    let mut retiled = None;
+    let mesh = match matany_mesh::uv::retile(mesh) {
+        Some((m, r)) if needs_unwrap(&m, UnwrapPolicy::Auto, UvPurpose::Bake).is_none() => {
+            retiled = Some(r);
+            retiled_mesh = m;
+            &retiled_mesh
+        }
+        _ => mesh,
+    };
     let reason = needs_unwrap(mesh, UnwrapPolicy::Auto, UvPurpose::Bake);
     let mesh = match &reason {
         Some(_) => {
@@ -290,7 +303,7 @@ pub fn paint(
         fill_all_maps(&mut [&mut albedo, &mut rm, &mut bump], &mut known, &atlas, options.padding);
         lap("fill", &mut timings);
         let out_mesh = with_maps(&mesh, &albedo, &rm, &bump);
-        return Ok(Painted { mesh: out_mesh, albedo, rm, bump, detection, delit: None, unwrapped: reason, views: Vec::new(), timings, unseen_texels: 0, seen, steps: 0, shrinkage: None, procedural: Some(report) });
+        return Ok(Painted { mesh: out_mesh, albedo, rm, bump, detection, delit: None, unwrapped: reason, retiled, views: Vec::new(), timings, unseen_texels: 0, seen, steps: 0, shrinkage: None, procedural: Some(report) });
     }
     let materials = Materials::new(&mesh);
     let state_size = uv_size.min(STATE_SIZE);
@@ -512,7 +525,7 @@ pub fn paint(
     };
     lap("fill", &mut timings);
     let out_mesh = with_maps(&mesh, &albedo, &rm, &bump);
-    Ok(Painted { mesh: out_mesh, albedo, rm, bump, detection, delit, unwrapped: reason, views: reports, timings, unseen_texels, seen, steps, shrinkage: (estimate_kind != InputKind::TextureLess).then_some(shrinkage), procedural: None })
+    Ok(Painted { mesh: out_mesh, albedo, rm, bump, detection, delit, unwrapped: reason, retiled, views: reports, timings, unseen_texels, seen, steps, shrinkage: (estimate_kind != InputKind::TextureLess).then_some(shrinkage), procedural: None })
 }
 
 /// The base colour (factors, texture and vertex colours; linear) at every chart texel.

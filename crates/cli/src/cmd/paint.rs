@@ -439,6 +439,9 @@ pub fn run_with(args: Args, stop: Arc<AtomicBool>, quiet: bool) -> Result<()> {
         if let Some(r) = &painted.unwrapped {
             eprintln!("unwrapped UVs: {r}");
         }
+        if let Some(r) = &painted.retiled {
+            eprintln!("UVs kept: {} of {} charts moved by whole tiles into [0, 1]", r.moved, r.charts);
+        }
     }
     bars.stage("preview", 0);
     let t = Instant::now();
@@ -465,6 +468,7 @@ pub fn run_with(args: Args, stop: Arc<AtomicBool>, quiet: bool) -> Result<()> {
         "shrinkage": painted.shrinkage,
         "procedural": painted.procedural,
         "unwrapped": painted.unwrapped,
+        "retiled_charts": painted.retiled.map(|r| r.moved),
         "prompt": args.prompt,
         "model": model_name,
         "estimator": estimator.id(),

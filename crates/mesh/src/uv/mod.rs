@@ -4,7 +4,9 @@
 pub mod analysis;
 pub mod dilate;
 pub mod raster;
+pub mod retile;
 mod unwrap;
 
 pub use analysis::{UvProblem, UvPurpose, UvReport, UvThresholds};
+pub use retile::{Retiled, retile};
 pub use unwrap::{UnwrapOptions, UnwrapPolicy, UnwrapStats, needs_unwrap, unwrap};

@@ -7,7 +7,7 @@
 
 use matany_mesh::color::srgb_to_linear;
 use matany_mesh::rng::Rng;
-use matany_render::math::{Vec3, dot, normalize_or};
+use matany_render::math::{Vec3, dot, normalize_or, sub};
 use matany_render::noise::{cellular, fbm, value};
 
 /// How a material's surface varies.
@@ -15,6 +15,8 @@ use matany_render::noise::{cellular, fbm, value};
 pub enum Pattern {
     /// Growth rings around the part's axis and grain along it.
     Wood,
+    /// Opaque paint over wood: the paint's colour, the grain only in the relief.
+    PaintedWood,
     /// Nearly uniform with fine mottling (plastics, ceramics, rubber, paint).
     Smooth,
     /// Streaks along the part's axis (brushed metal).
@@ -71,16 +73,16 @@ pub const LIBRARY: &[MaterialDef] = &[
     def("polished metal", &["polished metal", "polished steel", "mirror"], [0.88, 0.88, 0.89], [0.86, 0.86, 0.87], (0.05, 0.12), 1.0, Smooth, 4.0, 0.0),
     def("stainless steel", &["stainless steel", "stainless"], [0.77, 0.77, 0.78], [0.74, 0.74, 0.75], (0.2, 0.32), 1.0, Brushed, 40.0, 0.001),
     def("painted metal", &["painted metal", "painted steel", "sci-fi metal", "scifi metal"], [0.35, 0.38, 0.4], [0.55, 0.56, 0.58], (0.35, 0.5), 0.0, Smooth, 6.0, 0.004),
-    def("painted wood", &["painted wood", "painted wooden"], [0.78, 0.76, 0.7], [0.45, 0.3, 0.18], (0.45, 0.6), 0.0, Wood, 10.0, 0.006),
-    def("weathered wood", &["weathered wood", "driftwood", "old wood", "barn wood"], [0.55, 0.52, 0.47], [0.38, 0.35, 0.31], (0.75, 0.9), 0.0, Wood, 9.0, 0.012),
-    def("terracotta", &["terracotta", "terra cotta", "clay", "earthenware"], [0.7, 0.4, 0.26], [0.6, 0.33, 0.22], (0.8, 0.92), 0.0, Stone, 9.0, 0.006),
+    def("painted wood", &["painted wood", "painted wooden"], [0.78, 0.76, 0.7], [0.74, 0.72, 0.66], (0.45, 0.6), 0.0, PaintedWood, 10.0, 0.004),
+    def("weathered wood", &["weathered wood", "driftwood", "old wood", "barn wood"], [0.55, 0.52, 0.47], [0.38, 0.35, 0.31], (0.7, 0.85), 0.0, Wood, 9.0, 0.012),
+    def("terracotta", &["terracotta", "terra cotta", "clay", "earthenware"], [0.7, 0.4, 0.26], [0.6, 0.33, 0.22], (0.7, 0.88), 0.0, Stone, 9.0, 0.006),
     def("porcelain", &["porcelain", "china"], [0.93, 0.92, 0.9], [0.86, 0.87, 0.9], (0.04, 0.1), 0.0, Smooth, 3.0, 0.0),
     def("ceramic", &["ceramic", "glazed", "pottery", "stoneware"], [0.86, 0.84, 0.8], [0.78, 0.76, 0.72], (0.06, 0.16), 0.0, Smooth, 3.0, 0.001),
     def("marble", &["marble"], [0.9, 0.89, 0.87], [0.45, 0.45, 0.47], (0.12, 0.25), 0.0, Marble, 2.5, 0.001),
     def("granite", &["granite"], [0.55, 0.53, 0.52], [0.2, 0.19, 0.19], (0.35, 0.5), 0.0, Stone, 40.0, 0.002),
-    def("concrete", &["concrete", "cement"], [0.6, 0.59, 0.57], [0.48, 0.47, 0.46], (0.85, 0.95), 0.0, Stone, 14.0, 0.008),
+    def("concrete", &["concrete", "cement"], [0.6, 0.59, 0.57], [0.48, 0.47, 0.46], (0.75, 0.9), 0.0, Stone, 14.0, 0.008),
     def("brick", &["brick", "bricks"], [0.6, 0.28, 0.2], [0.72, 0.7, 0.66], (0.8, 0.92), 0.0, Brick, 8.0, 0.01),
-    def("stone", &["stone", "rock", "sandstone", "limestone"], [0.62, 0.58, 0.52], [0.42, 0.4, 0.37], (0.75, 0.92), 0.0, Stone, 8.0, 0.015),
+    def("stone", &["stone", "rock", "sandstone", "limestone"], [0.62, 0.58, 0.52], [0.42, 0.4, 0.37], (0.65, 0.85), 0.0, Stone, 8.0, 0.015),
     def("gold", &["gold", "golden", "gilded", "gilt"], [1.0, 0.89, 0.61], [0.95, 0.84, 0.55], (0.15, 0.3), 1.0, Smooth, 4.0, 0.001),
     def("silver", &["silver", "silvery"], [0.99, 0.98, 0.96], [0.95, 0.94, 0.92], (0.12, 0.28), 1.0, Smooth, 4.0, 0.001),
     def("brass", &["brass"], [0.96, 0.9, 0.68], [0.86, 0.78, 0.55], (0.2, 0.38), 1.0, Smooth, 4.0, 0.001),
@@ -94,22 +96,22 @@ pub const LIBRARY: &[MaterialDef] = &[
     def("mahogany", &["mahogany", "cherry", "teak", "rosewood"], [0.52, 0.27, 0.18], [0.33, 0.16, 0.1], (0.45, 0.65), 0.0, Wood, 12.0, 0.006),
     def("pine", &["pine", "birch", "light wood", "maple", "plywood", "bamboo"], [0.85, 0.7, 0.5], [0.68, 0.5, 0.32], (0.55, 0.75), 0.0, Wood, 10.0, 0.006),
     def("wood", &["wood", "wooden", "oak", "timber", "plank", "planks"], [0.66, 0.47, 0.3], [0.45, 0.3, 0.18], (0.55, 0.75), 0.0, Wood, 11.0, 0.008),
-    def("rubber", &["rubber", "tyre", "tire", "silicone"], [0.12, 0.12, 0.12], [0.1, 0.1, 0.1], (0.82, 0.95), 0.0, Smooth, 20.0, 0.003),
-    def("matte plastic", &["matte plastic", "abs"], [0.6, 0.6, 0.6], [0.55, 0.55, 0.55], (0.55, 0.7), 0.0, Smooth, 8.0, 0.001),
-    def("plastic", &["plastic", "glossy plastic", "vinyl", "acrylic", "toy"], [0.7, 0.7, 0.7], [0.65, 0.65, 0.65], (0.25, 0.4), 0.0, Smooth, 5.0, 0.0005),
+    def("rubber", &["rubber", "tyre", "tire", "silicone"], [0.12, 0.12, 0.12], [0.1, 0.1, 0.1], (0.7, 0.88), 0.0, Smooth, 20.0, 0.003),
+    def("matte plastic", &["matte plastic", "abs"], [0.45, 0.45, 0.45], [0.42, 0.42, 0.42], (0.55, 0.7), 0.0, Smooth, 8.0, 0.001),
+    def("plastic", &["plastic", "glossy plastic", "vinyl", "acrylic", "toy"], [0.5, 0.5, 0.5], [0.47, 0.47, 0.47], (0.3, 0.5), 0.0, Smooth, 5.0, 0.0005),
     def("leather", &["leather", "suede"], [0.42, 0.25, 0.15], [0.3, 0.18, 0.1], (0.45, 0.65), 0.0, Leather, 30.0, 0.004),
-    def("velvet", &["velvet", "plush"], [0.5, 0.12, 0.14], [0.35, 0.08, 0.1], (0.85, 1.0), 0.0, Weave, 80.0, 0.002),
-    def("fabric", &["fabric", "cloth", "cotton", "linen", "canvas", "textile", "wool", "denim", "upholstery"], [0.62, 0.58, 0.52], [0.5, 0.46, 0.41], (0.8, 0.95), 0.0, Weave, 70.0, 0.003),
-    def("paper", &["paper", "cardboard", "carton"], [0.72, 0.6, 0.44], [0.65, 0.53, 0.38], (0.8, 0.95), 0.0, Fibre, 30.0, 0.002),
+    def("velvet", &["velvet", "plush"], [0.5, 0.12, 0.14], [0.35, 0.08, 0.1], (0.7, 0.9), 0.0, Weave, 80.0, 0.002),
+    def("fabric", &["fabric", "cloth", "cotton", "linen", "canvas", "textile", "wool", "denim", "upholstery", "fur", "felt"], [0.62, 0.58, 0.52], [0.5, 0.46, 0.41], (0.65, 0.85), 0.0, Weave, 70.0, 0.003),
+    def("paper", &["paper", "cardboard", "carton"], [0.72, 0.6, 0.44], [0.65, 0.53, 0.38], (0.7, 0.88), 0.0, Fibre, 30.0, 0.002),
     def("glass", &["glass", "crystal"], [0.06, 0.07, 0.07], [0.05, 0.05, 0.05], (0.02, 0.06), 0.0, Smooth, 3.0, 0.0),
     def("fruit", &["fruit", "apple", "pear", "peach", "tomato", "cherry fruit", "orange fruit", "plum", "lemon", "pepper", "vegetable"], [0.68, 0.1, 0.08], [0.85, 0.6, 0.2], (0.3, 0.45), 0.0, Organic, 4.0, 0.002),
     def("leaf", &["leaf", "leaves", "plant", "grass", "moss"], [0.25, 0.42, 0.15], [0.35, 0.5, 0.2], (0.5, 0.7), 0.0, Organic, 8.0, 0.003),
     def("bread", &["bread", "cake", "cookie", "pastry"], [0.72, 0.46, 0.24], [0.85, 0.7, 0.45], (0.7, 0.85), 0.0, Organic, 10.0, 0.006),
 ];
 
-/// Where a prompt names nothing the library knows: a light grey, moderately rough
+/// Where a prompt names nothing the library knows: a mid grey, moderately rough
 /// dielectric (the middle of real libraries' roughness, no metal).
-pub const NEUTRAL: MaterialDef = def("neutral", &[], [0.7, 0.7, 0.7], [0.65, 0.65, 0.65], (0.5, 0.6), 0.0, Smooth, 5.0, 0.001);
+pub const NEUTRAL: MaterialDef = def("neutral", &[], [0.5, 0.5, 0.5], [0.47, 0.47, 0.47], (0.5, 0.6), 0.0, Smooth, 5.0, 0.001);
 
 /// The library entry called `name` (or one of whose words it is).
 pub fn find(name: &str) -> Option<&'static MaterialDef> {
@@ -245,6 +247,12 @@ impl Instance {
                 (mix(self.color, self.color2, t), r + 0.08 * (grain - 0.5), d.bump * (0.6 * grain + 0.4 * fine))
             }
             Smooth => (mix(self.color, self.color2, 0.3 * n1), r + 0.05 * (n1 - 0.5), d.bump * n1),
+            PaintedWood => {
+                // Grain under the paint: streaks along the axis, felt in the relief only.
+                let rel = sub(p, pt.centre);
+                let grain = value(s ^ 7, [dot(rel, pt.axis) * 3.0, dot(rel, self.swirl) * f * 6.0, 0.0]);
+                (mix(self.color, self.color2, 0.4 * n1), r + 0.04 * (n1 - 0.5), d.bump * grain)
+            }
             Brushed => {
                 let along = dot(p, pt.axis);
                 let across: Vec3 = std::array::from_fn(|k| p[k] - pt.axis[k] * along);

@@ -122,6 +122,16 @@ const OBJECTS: &[(&str, &str)] = &[
     ("toy", "plastic"),
     ("phone", "plastic"),
     ("cow", "leather"),
+    ("fox", "fabric"),
+    ("dog", "fabric"),
+    ("cat", "fabric"),
+    ("bear", "fabric"),
+    ("animal", "fabric"),
+    ("boombox", "plastic"),
+    ("radio", "plastic"),
+    ("speaker", "plastic"),
+    ("flashlight", "aluminium"),
+    ("lamp", "steel"),
     ("bunny", "stone"),
 ];
 

@@ -218,15 +218,7 @@ fn paint_rejects_bad_input_with_exit_2_and_writes_nothing() {
 
 /// The reference's tiny random-weight models, when ../shared is beside the checkout.
 fn fixtures() -> Option<PathBuf> {
-    let dir = std::env::var_os("MATANY_FIXTURES")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/fixtures/official"));
-    if dir.is_dir() {
-        Some(dir)
-    } else {
-        eprintln!("skipping: reference fixtures not found at {} (set MATANY_FIXTURES)", dir.display());
-        None
-    }
+    matany_testdata::shared(env!("CARGO_MANIFEST_DIR"), "fixtures/official", "MATANY_FIXTURES", "matany cli")
 }
 
 #[test]

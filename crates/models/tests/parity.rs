@@ -8,15 +8,7 @@ use candle_core::{DType, Device, Tensor};
 use matany_models::TripleHeadUNet;
 
 fn fixtures() -> Option<PathBuf> {
-    let dir = std::env::var_os("MATANY_FIXTURES")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/fixtures/official"));
-    if dir.is_dir() {
-        Some(dir)
-    } else {
-        eprintln!("skipping: reference fixtures not found at {} (set MATANY_FIXTURES)", dir.display());
-        None
-    }
+    matany_testdata::shared(env!("CARGO_MANIFEST_DIR"), "fixtures/official", "MATANY_FIXTURES", "matany-models parity")
 }
 
 fn io(path: &std::path::Path) -> std::collections::HashMap<String, Tensor> {

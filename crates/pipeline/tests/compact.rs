@@ -52,13 +52,7 @@ fn a_gold_prompt_gives_a_more_metallic_barrel_than_a_wooden_one() {
 }
 
 fn shared_asset(rel: &str) -> Option<PathBuf> {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/assets").join(rel);
-    if p.is_file() {
-        Some(p)
-    } else {
-        eprintln!("skipping: {} not found (../shared/assets beside the checkout)", p.display());
-        None
-    }
+    matany_testdata::asset(env!("CARGO_MANIFEST_DIR"), rel, "matany-pipeline compact")
 }
 
 /// Albedo renders (sRGB, over white) and coverage of `mesh` from four sides.

@@ -12,15 +12,7 @@ use matany_pipeline::{CoarseTexturer, CoarseView, DepthControlTexturer, LatentEs
 use matany_render::{GBuffer, Image};
 
 fn fixtures() -> Option<PathBuf> {
-    let dir = std::env::var_os("MATANY_FIXTURES")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/fixtures/official"));
-    if dir.is_dir() {
-        Some(dir)
-    } else {
-        eprintln!("skipping: reference fixtures not found at {} (set MATANY_FIXTURES)", dir.display());
-        None
-    }
+    matany_testdata::shared(env!("CARGO_MANIFEST_DIR"), "fixtures/official", "MATANY_FIXTURES", "matany-pipeline released")
 }
 
 /// A diffusers folder around one of the tiny U-Nets: the tiny VAE and text encoder, a

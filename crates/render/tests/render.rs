@@ -264,15 +264,7 @@ fn a_shadowed_point_loses_exactly_the_direct_light() {
 }
 
 fn assets() -> Option<PathBuf> {
-    let dir = std::env::var_os("MATANY_ASSETS")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/assets"));
-    if dir.is_dir() {
-        Some(dir)
-    } else {
-        eprintln!("skipping: real test assets not found at {}", dir.display());
-        None
-    }
+    matany_testdata::shared(env!("CARGO_MANIFEST_DIR"), "assets", "MATANY_ASSETS", "matany-render tests")
 }
 
 /// Möller–Trumbore over every triangle: the nearest hit's (triangle, barycentrics).

@@ -17,15 +17,7 @@ pub fn workspace() -> PathBuf {
 
 /// `../shared/assets` beside the checkout, or None (with a message) when it is absent.
 pub fn assets() -> Option<PathBuf> {
-    let dir = std::env::var_os("MATANY_ASSETS")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| workspace().join("../shared/assets"));
-    if dir.is_dir() {
-        Some(dir)
-    } else {
-        eprintln!("skipping: real test assets not found at {} (set MATANY_ASSETS)", dir.display());
-        None
-    }
+    matany_testdata::shared(env!("CARGO_MANIFEST_DIR"), "assets", "MATANY_ASSETS", "matany-mesh tests")
 }
 
 /// Runs the Khronos glTF validator on `files`; returns the number of errors per file, or

@@ -19,7 +19,7 @@ pub mod released;
 pub use coarse::{CoarseTexturer, CoarseView, DepthControlTexturer};
 pub use kind::{Detection, InputKind, detect, is_texture_less};
 pub use model::{CompactEstimator, CompactRefiner, MaterialEstimator, MaterialMaps, Shrinkage, UvRefiner, ViewCondition};
-pub use paint::{PaintOptions, Painted, TextureLess, paint};
+pub use paint::{PaintOptions, Painted, TextureLess, paint, with_prior};
 pub use released::{LatentEstimator, LatentRefiner};
 
 /// Errors of the pipeline.

@@ -44,13 +44,32 @@ pub struct Shrinkage {
     pub roughness: f32,
     /// λ of metallic.
     pub metallic: f32,
+    /// Metallic estimates up to this value count as none: m = prior + λ·max(0, p − τ)/(1 − τ).
+    /// An estimator that gives wood a little metal everywhere but metal parts a lot keeps
+    /// the parts and loses the haze.
+    #[serde(default)]
+    pub metallic_threshold: f32,
     /// λ of the normal map's tilt (the prior is the flat normal).
     pub bump: f32,
 }
 
 impl Shrinkage {
     /// Keeps every estimate as it is.
-    pub const NONE: Shrinkage = Shrinkage { prior_roughness: 0.5, prior_metallic: 0.0, roughness: 1.0, metallic: 1.0, bump: 1.0 };
+    pub const NONE: Shrinkage = Shrinkage { prior_roughness: 0.5, prior_metallic: 0.0, roughness: 1.0, metallic: 1.0, metallic_threshold: 0.0, bump: 1.0 };
+
+    /// The metallic value for estimate `p`.
+    pub fn metal(&self, p: f32) -> f32 {
+        if self.metallic == 1.0 && self.metallic_threshold == 0.0 {
+            return p;
+        }
+        let tau = self.metallic_threshold.clamp(0.0, 0.99);
+        (self.prior_metallic + self.metallic * ((p - tau).max(0.0) / (1.0 - tau) - self.prior_metallic)).clamp(0.0, 1.0)
+    }
+
+    /// Whether every estimate is replaced by the prior (nothing of the estimator is kept).
+    pub fn is_prior_only(&self) -> bool {
+        self.roughness == 0.0 && self.metallic == 0.0 && self.bump == 0.0
+    }
 
     /// Shrinks `rm` (R = 1, G = roughness, B = metallic) and the tangent-space `bump` in place.
     pub fn apply(&self, rm: &mut Image, bump: &mut Image) {
@@ -58,7 +77,7 @@ impl Shrinkage {
         let pull = |prior: f32, lambda: f32, v: f32| if lambda == 1.0 { v } else { (prior + lambda * (v - prior)).clamp(0.0, 1.0) };
         for p in &mut rm.pixels {
             p[1] = pull(self.prior_roughness, self.roughness, p[1]);
-            p[2] = pull(self.prior_metallic, self.metallic, p[2]);
+            p[2] = self.metal(p[2]);
         }
         if self.bump == 1.0 {
             return;
@@ -285,7 +304,7 @@ mod tests {
         rm.pixels[1] = [1.0, 0.1, 0.3, 1.0];
         let tilted = [0.5 + 0.3, 0.5, 0.5 + 0.4, 1.0];
         let mut bump = Image::new(2, 1, tilted);
-        let prior = Shrinkage { prior_roughness: 0.6, prior_metallic: 0.05, roughness: 0.0, metallic: 0.0, bump: 0.0 };
+        let prior = Shrinkage { prior_roughness: 0.6, prior_metallic: 0.05, roughness: 0.0, metallic: 0.0, metallic_threshold: 0.0, bump: 0.0 };
         let (mut r0, mut b0) = (rm.clone(), bump.clone());
         prior.apply(&mut r0, &mut b0);
         for p in &r0.pixels {
@@ -306,5 +325,9 @@ mod tests {
         let half = Shrinkage { roughness: 0.5, ..prior };
         half.apply(&mut rm, &mut bump);
         assert!((rm.pixels[0][1] - 0.75).abs() < 1e-6 && (rm.pixels[1][1] - 0.35).abs() < 1e-6);
+        // A threshold: haze below it goes, what is above keeps λ of its excess.
+        let t = Shrinkage { metallic: 1.0, metallic_threshold: 0.3, prior_metallic: 0.0, ..prior };
+        assert_eq!(t.metal(0.2), 0.0);
+        assert!((t.metal(0.65) - 0.5).abs() < 1e-6 && (t.metal(1.0) - 1.0).abs() < 1e-6);
     }
 }

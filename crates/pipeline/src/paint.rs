@@ -281,6 +281,7 @@ pub fn paint(
         _ => mesh,
     };
     let reason = needs_unwrap(mesh, UnwrapPolicy::Auto, UvPurpose::Bake);
+    let as_given = mesh;
     let mesh = match &reason {
         Some(_) => {
             progress.stage("unwrap", 0);
@@ -306,6 +307,22 @@ pub fn paint(
         return Ok(Painted { mesh: out_mesh, albedo, rm, bump, detection, delit: None, unwrapped: reason, retiled, views: Vec::new(), timings, unseen_texels: 0, seen, steps: 0, shrinkage: None, procedural: Some(report) });
     }
     let materials = Materials::new(&mesh);
+    // An albedo input whose estimator keeps nothing of its estimates (every shrinkage λ is
+    // 0: on real assets it was no better than the prior) gets the prior without running it.
+    let shrinkage = estimator.shrinkage();
+    if estimate_kind == InputKind::Albedo && shrinkage.is_prior_only() {
+        progress.stage("prior", 0);
+        let chart = atlas.chart_mask();
+        let albedo = kept_albedo(&mesh, reason.is_none(), &atlas, &materials, options.padding).unwrap_or_else(|| Image::new(uv_size, uv_size, [1.0; 4]));
+        let rm = Image::new(uv_size, uv_size, [1.0, shrinkage.prior_roughness, shrinkage.prior_metallic, 1.0]);
+        let bump = Image::new(uv_size, uv_size, [0.5, 0.5, 1.0, 1.0]);
+        lap("prior", &mut timings);
+        // Constant maps need no atlas: the GLB keeps the input's own materials, textures and
+        // UVs — every albedo texel as given — with the prior's roughness and metallic as
+        // factors; the PNG maps are written in the atlas as always.
+        let out_mesh = if needs_unwrap(as_given, UnwrapPolicy::Auto, UvPurpose::KeepTextures).is_none() { with_prior(as_given, &shrinkage) } else { with_maps(&mesh, &albedo, &rm, &bump) };
+        return Ok(Painted { mesh: out_mesh, albedo, rm, bump, detection, delit, unwrapped: reason, retiled, views: Vec::new(), timings, unseen_texels: 0, seen: chart, steps: 0, shrinkage: Some(shrinkage), procedural: None });
+    }
     let state_size = uv_size.min(STATE_SIZE);
     let state_atlas = if state_size == uv_size { atlas.clone() } else { UvAtlas::new(&mesh, state_size) };
 
@@ -511,7 +528,6 @@ pub fn paint(
         p[0] = 1.0;
     }
     // Textured inputs keep their maps where the estimator is not sure (see `Shrinkage`).
-    let shrinkage = estimator.shrinkage();
     if estimate_kind != InputKind::TextureLess {
         shrinkage.apply(&mut rm, &mut bump);
     }
@@ -573,6 +589,30 @@ fn kept_albedo(mesh: &Mesh, same_uvs: bool, atlas: &UvAtlas, materials: &Materia
     Some(img)
 }
 
+/// `mesh` with its own materials and base colours, their roughness and metallic the prior's
+/// constants and no metallic-roughness, normal or occlusion map (the maps a painter replaces).
+pub fn with_prior(mesh: &Mesh, prior: &Shrinkage) -> Mesh {
+    let mut out = mesh.clone();
+    for m in &mut out.materials {
+        m.metallic_roughness_texture = None;
+        m.normal_texture = None;
+        m.occlusion_texture = None;
+        m.roughness_factor = prior.prior_roughness;
+        m.metallic_factor = prior.prior_metallic;
+    }
+    out.tangents.clear();
+    // Textures no material uses any more are dropped (a validator flags unused ones).
+    let used: std::collections::BTreeSet<usize> = out.materials.iter().flat_map(|m| m.texture_slots().map(|(_, r)| r.texture)).collect();
+    let remap: std::collections::HashMap<usize, usize> = used.iter().enumerate().map(|(new, &old)| (old, new)).collect();
+    out.textures = used.iter().map(|&t| out.textures[t].clone()).collect();
+    for m in &mut out.materials {
+        for r in [&mut m.base_color_texture, &mut m.emissive_texture].into_iter().flatten() {
+            r.texture = remap[&r.texture];
+        }
+    }
+    out
+}
+
 /// `mesh` with its materials replaced by one that uses the maps (glTF packing for
 /// metallic-roughness; MikkTSpace tangents are made at export).
 pub fn with_maps(mesh: &Mesh, albedo: &Image, rm: &Image, bump: &Image) -> Mesh {
@@ -584,6 +624,12 @@ pub fn with_maps(mesh: &Mesh, albedo: &Image, rm: &Image, bump: &Image) -> Mesh 
     }
     let mut out = mesh.clone();
     out.textures = vec![tex("albedo", albedo.to_rgba8(false)), tex("metallicRoughness", gltf_mr.to_rgba8(false)), tex("normal", bump.to_rgba8(false))];
+    // A flat normal map is left off the material: its 8-bit texels (128, 128, 255) would
+    // tilt every normal by 0.2°, and no map is what flat means.
+    let flat = bump.pixels.iter().all(|p| (p[0] - 0.5).abs() < 1e-6 && (p[1] - 0.5).abs() < 1e-6 && (p[2] - 1.0).abs() < 1e-6);
+    if flat {
+        out.textures.truncate(2);
+    }
     out.materials = vec![matany_mesh::Material {
         name: "matany".into(),
         base_color_factor: [1.0; 4],
@@ -591,7 +637,7 @@ pub fn with_maps(mesh: &Mesh, albedo: &Image, rm: &Image, bump: &Image) -> Mesh 
         metallic_factor: 1.0,
         roughness_factor: 1.0,
         metallic_roughness_texture: Some(matany_mesh::TextureRef::uv0(1)),
-        normal_texture: Some(matany_mesh::TextureRef::uv0(2)),
+        normal_texture: (!flat).then(|| matany_mesh::TextureRef::uv0(2)),
         ..matany_mesh::Material::default()
     }];
     out.material_ids = vec![0; out.triangles.len()];

@@ -143,7 +143,7 @@ pub fn make_variant(asset: &Asset, variant: Variant, opts: &FidelityOptions) -> 
 /// Means over covered pixels that relate estimates p to truths t for a least-squares
 /// shrinkage t ≈ prior + λ (p − prior): roughness and metallic as [p, t, p², p t, t²]; the
 /// normal map as its tilt d = n − n_geometric, [|d_p|², d_p·d_t, |d_t|²].
-#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Moments {
     /// Roughness: mean p, t, p², p t, t².
     pub roughness: [f64; 5],
@@ -151,7 +151,14 @@ pub struct Moments {
     pub metallic: [f64; 5],
     /// Normal tilt: mean |d_p|², d_p·d_t, |d_t|².
     pub bump: [f64; 3],
+    /// Metallic: the joint distribution of (estimate, truth) over 16 × 16 bins, row = the
+    /// estimate's bin, as fractions of the pixels.
+    #[serde(default)]
+    pub metallic_joint: Vec<f64>,
 }
+
+/// Bins per axis of [`Moments::metallic_joint`].
+pub const JOINT_BINS: usize = 16;
 
 impl Moments {
     fn add(&mut self, p: &Sample, t: &Sample) {
@@ -169,11 +176,16 @@ impl Moments {
         for (k, v) in [dot(&dp, &dp), dot(&dp, &dt), dot(&dt, &dt)].into_iter().enumerate() {
             self.bump[k] += v;
         }
+        if self.metallic_joint.is_empty() {
+            self.metallic_joint = vec![0.0; JOINT_BINS * JOINT_BINS];
+        }
+        let bin = |v: f32| ((v.clamp(0.0, 1.0) * JOINT_BINS as f32) as usize).min(JOINT_BINS - 1);
+        self.metallic_joint[bin(p.metallic) * JOINT_BINS + bin(t.metallic)] += 1.0;
     }
 
     fn scaled(mut self, n: u64) -> Moments {
         let s = 1.0 / n.max(1) as f64;
-        self.roughness.iter_mut().chain(self.metallic.iter_mut()).chain(self.bump.iter_mut()).for_each(|v| *v *= s);
+        self.roughness.iter_mut().chain(self.metallic.iter_mut()).chain(self.bump.iter_mut()).chain(self.metallic_joint.iter_mut()).for_each(|v| *v *= s);
         self
     }
 }
@@ -192,9 +204,39 @@ pub fn fit_shrinkage(outcomes: &[Outcome]) -> matany_pipeline::Shrinkage {
     let lambda_r = if var_p > 1e-9 { (cov / var_p).clamp(0.0, 1.0) } else { 0.0 };
     // With λ fixed, the best prior makes the mean right: a = t̄ − λ p̄ = (1 − λ) prior.
     let prior_r = if lambda_r < 0.999 { (r[1] - lambda_r * r[0]) / (1.0 - lambda_r) } else { 0.5 };
-    let lambda_m = if m[2] > 1e-9 { (m[3] / m[2]).clamp(0.0, 1.0) } else { 0.0 };
+    let _ = m;
+    let (lambda_m, tau) = fit_metal_threshold(outcomes);
     let lambda_b = if b[0] > 1e-9 { (b[1] / b[0]).clamp(0.0, 1.0) } else { 0.0 };
-    matany_pipeline::Shrinkage { prior_roughness: prior_r.clamp(0.0, 1.0) as f32, prior_metallic: 0.0, roughness: lambda_r as f32, metallic: lambda_m as f32, bump: lambda_b as f32 }
+    matany_pipeline::Shrinkage { prior_roughness: prior_r.clamp(0.0, 1.0) as f32, prior_metallic: 0.0, roughness: lambda_r as f32, metallic: lambda_m as f32, metallic_threshold: tau, bump: lambda_b as f32 }
+}
+
+/// (λ, τ) of metallic m = λ·max(0, p − τ)/(1 − τ) with the least squared error over the
+/// assets' joint (estimate, truth) histograms (each asset weighing the same): τ from a
+/// grid, λ by least squares for each τ, clamped to [0, 1].
+fn fit_metal_threshold(outcomes: &[Outcome]) -> (f32, f32) {
+    let n = outcomes.len().max(1) as f64;
+    let centre = |k: usize| (k as f64 + 0.5) / JOINT_BINS as f64;
+    let mut best = (f64::INFINITY, 0.0f32, 0.0f32);
+    for step in 0..=14 {
+        let tau = 0.05 * step as f64;
+        // Σ w g t and Σ w g², g = max(0, p − τ)/(1 − τ).
+        let (mut gt, mut gg, mut tt) = (0.0, 0.0, 0.0);
+        for o in outcomes {
+            for (i, w) in o.moments.metallic_joint.iter().enumerate() {
+                let (p, t) = (centre(i / JOINT_BINS), centre(i % JOINT_BINS));
+                let g = (p - tau).max(0.0) / (1.0 - tau);
+                gt += w * g * t / n;
+                gg += w * g * g / n;
+                tt += w * t * t / n;
+            }
+        }
+        let lambda = if gg > 1e-12 { (gt / gg).clamp(0.0, 1.0) } else { 0.0 };
+        let err = tt - 2.0 * lambda * gt + lambda * lambda * gg;
+        if err < best.0 - 1e-12 {
+            best = (err, lambda as f32, tau as f32);
+        }
+    }
+    if best.1 == 0.0 { (0.0, 0.0) } else { (best.1, best.2) }
 }
 
 /// Sums of squared errors per map.

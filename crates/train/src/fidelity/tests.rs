@@ -5,6 +5,7 @@ use matany_mesh::{Material, Texture, TextureRef};
 use matany_render::ViewSet;
 
 use super::*;
+use super::JOINT_BINS;
 
 /// A UV sphere of radius 0.45 with equirectangular UVs and one material.
 fn sphere(material: Material) -> Mesh {
@@ -85,7 +86,7 @@ fn a_scan_darkens_what_faces_away_from_the_light_and_keeps_the_albedo_where_lit(
 #[test]
 fn the_fitted_shrinkage_recovers_a_known_linear_relation() {
     // Estimates p of roughness spread over [0.2, 0.8] with truth t = 0.3 + 0.5 p: λ = 0.5 and
-    // prior 0.6; metallic truth = 0.25 p: λ = 0.25; a normal tilt half the estimate's: λ = 0.5.
+    // prior 0.6; a normal tilt half the estimate's: λ = 0.5.
     let outcomes: Vec<Outcome> = (0..4)
         .map(|k| {
             let mut m = Moments::default();
@@ -101,11 +102,17 @@ fn the_fitted_shrinkage_recovers_a_known_linear_relation() {
                 }
             }
             m.bump = [0.04, 0.02, 0.015];
+            // Metallic: haze of 0.2 on dielectric texels, 0.9 on the metal ones (a tenth).
+            m.metallic_joint = vec![0.0; JOINT_BINS * JOINT_BINS];
+            let bin = |v: f64| ((v * JOINT_BINS as f64) as usize).min(JOINT_BINS - 1);
+            m.metallic_joint[bin(0.2) * JOINT_BINS + bin(0.0)] = 0.9;
+            m.metallic_joint[bin(0.9) * JOINT_BINS + bin(1.0)] = 0.1;
             Outcome { asset: format!("a{k}"), variant: Variant::AlbedoOnly, expected_kind: InputKind::Albedo, detected_kind: InputKind::Albedo, detection_reason: String::new(), lighting_r2: None, directional_r2: None, painted: [0.0; 4], constants: [0.0; 4], chroma_input: 0.0, chroma_painted: 0.0, mean_color_delta_e: [0.0; 2], pixels: 100, moments: m, timings: Vec::new() }
         })
         .collect();
     let s = fit_shrinkage(&outcomes);
     assert!((s.roughness - 0.5).abs() < 1e-4 && (s.prior_roughness - 0.6).abs() < 1e-4, "{s:?}");
-    assert!((s.metallic - 0.25).abs() < 1e-4 && s.prior_metallic == 0.0, "{s:?}");
+    // The haze is cut off by a threshold above it and the metal kept.
+    assert!(s.metallic_threshold >= 0.2 && s.metallic_threshold < 0.9 && s.metallic > 0.8 && s.prior_metallic == 0.0, "{s:?}");
     assert!((s.bump - 0.5).abs() < 1e-6, "{s:?}");
 }

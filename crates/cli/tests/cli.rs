@@ -183,7 +183,10 @@ fn paint_writes_every_output_deterministically_and_a_valid_glb() {
     let report: serde_json::Value = serde_json::from_slice(&std::fs::read(a.join("report.json")).unwrap()).unwrap();
     assert_eq!(report["input_kind"], "textureless");
     assert_eq!(report["seed"], 5);
-    assert_eq!(report["views"].as_array().unwrap().len(), 2);
+    // Texture-less: painted procedurally, each slot's material and why in the report.
+    let parts: Vec<(String, String)> = report["procedural"]["assignments"].as_array().unwrap().iter().map(|a| (a["part"].as_str().unwrap().to_string(), a["material"].as_str().unwrap().to_string())).collect();
+    assert_eq!(parts, vec![("wood".to_string(), "wood".to_string()), ("iron".to_string(), "rusty iron".to_string())]);
+    assert!(log.contains("rusty iron"), "the parts are printed: {log}");
     assert!(report["seconds"]["total"].as_f64().unwrap() > 0.0);
     let albedo = image::open(a.join("albedo.png")).unwrap();
     assert_eq!((albedo.width(), albedo.height()), (128, 128));

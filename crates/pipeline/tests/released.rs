@@ -211,9 +211,11 @@ fn texture_less_meshes_get_a_coarse_texture_and_are_estimated_as_generated_light
     let obj1: Vec<usize> = (0..g1.len()).filter(|&i| g1.mask[i] > 0.99).collect();
     let trusted = obj1.iter().filter(|&&i| seen[1].1[i] == 1.0).count();
     assert!(trusted > 0 && trusted < obj1.len(), "view 1 trusts {trusted} of {} object pixels", obj1.len());
-    // Without the texturer the same run shows the estimator clay.
+    // Without the texturer, asked to use the estimator's prompt mode, the same run shows the
+    // estimator clay.
     let rec2 = Recorder { seen: Default::default() };
-    matany_pipeline::paint(&mesh, &rec2, None, None, &options, &mut matany_pipeline::Silent).unwrap();
+    let estimator_mode = matany_pipeline::PaintOptions { texture_less: matany_pipeline::TextureLess::Estimator, ..options.clone() };
+    matany_pipeline::paint(&mesh, &rec2, None, None, &estimator_mode, &mut matany_pipeline::Silent).unwrap();
     let clay = &rec2.seen.borrow()[0].0;
     assert!(object.iter().all(|&i| (clay.pixels[i][0] - clay.pixels[i][2]).abs() < 1e-6));
     assert_eq!(painted.albedo.width, 128);

@@ -186,7 +186,8 @@ mod tests {
     fn a_roof_beyond_the_reach_does_not_count() {
         let pts = vec![point([0.0, 0.0, 0.0], [0.0, 0.0, 1.0])];
         assert_eq!(sky_visibility_within(&scene(Some(0.5)), &pts, 16, 1e-4, 0.4), vec![1.0]);
-        assert_eq!(sky_visibility_within(&scene(Some(0.5)), &pts, 16, 1e-4, 0.6), vec![0.0]);
+        // Within reach of every ray (the roof spans ±50 at height 0.5).
+        assert_eq!(sky_visibility_within(&scene(Some(0.5)), &pts, 16, 1e-4, 200.0), vec![0.0]);
     }
 
     #[test]

@@ -80,6 +80,9 @@ pub struct Outcome {
     pub chroma_input: f64,
     /// See `chroma_input`.
     pub chroma_painted: f64,
+    /// The same for the ground-truth albedo (a de-lit scan is brighter than its lit input,
+    /// and a*, b* grow with lightness: the truth is what "no new colour noise" compares to).
+    pub chroma_truth: f64,
     /// CIELAB ΔE of the mean albedo colour to the truth's: painted, constants.
     pub mean_color_delta_e: [f64; 2],
     /// Covered pixels compared.
@@ -270,13 +273,13 @@ pub struct Compared<'a> {
 }
 
 /// Measures `painted` against `truth` (and the constants baseline from `input`) over the
-/// views: per-map RMSE (painted, constants), chroma noise (input, painted), mean-colour ΔE
+/// views: per-map RMSE (painted, constants), chroma noise (input, painted, truth), mean-colour ΔE
 /// (painted, constants) and the pixel count. `grey_input`: the constants' albedo is sRGB
 /// grey 0.5 instead of the input's (texture-less input has no colour of its own).
-pub fn compare(meshes: &Compared<'_>, views: &[View], size: u32, grey_input: bool) -> ([f64; 4], [f64; 4], [f64; 2], [f64; 2], u64, Moments) {
+pub fn compare(meshes: &Compared<'_>, views: &[View], size: u32, grey_input: bool) -> ([f64; 4], [f64; 4], [f64; 3], [f64; 2], u64, Moments) {
     let (mt, mi, mp) = (Materials::new(meshes.truth), Materials::new(meshes.input), Materials::new(meshes.painted));
     let (mut painted_e, mut constant_e) = (Errors::default(), Errors::default());
-    let (mut chroma_in, mut chroma_out) = (ChromaNoise::default(), ChromaNoise::default());
+    let (mut chroma_in, mut chroma_out, mut chroma_truth) = (ChromaNoise::default(), ChromaNoise::default(), ChromaNoise::default());
     let mut lab_sum = [[0.0f64; 3]; 3];
     let mut moments = Moments::default();
     for v in views {
@@ -286,6 +289,7 @@ pub fn compare(meshes: &Compared<'_>, views: &[View], size: u32, grey_input: boo
         let painted = MapView::render(meshes.painted, &mp, &cam, size);
         chroma_in.add(&input);
         chroma_out.add(&painted);
+        chroma_truth.add(&truth);
         for i in 0..truth.pixels.len() {
             let (Some(t), Some(p), Some(inp)) = (truth.pixels[i], painted.pixels[i], input.pixels[i]) else { continue };
             let albedo = if grey_input { [0.5; 3] } else { inp.albedo };
@@ -304,7 +308,7 @@ pub fn compare(meshes: &Compared<'_>, views: &[View], size: u32, grey_input: boo
     let n = painted_e.pixels.max(1) as f64;
     let mean = |k: usize| lab_sum[k].map(|s| s / n);
     let delta = |a: [f64; 3], b: [f64; 3]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
-    (painted_e.rmse(), constant_e.rmse(), [chroma_in.value(), chroma_out.value()], [delta(mean(1), mean(0)), delta(mean(2), mean(0))], painted_e.pixels, moments.scaled(painted_e.pixels))
+    (painted_e.rmse(), constant_e.rmse(), [chroma_in.value(), chroma_out.value(), chroma_truth.value()], [delta(mean(1), mean(0)), delta(mean(2), mean(0))], painted_e.pixels, moments.scaled(painted_e.pixels))
 }
 
 /// Input, painted and ground truth under `environment`, one row each of `frames` turntable
@@ -351,6 +355,7 @@ pub fn evaluate_asset(
             constants: c,
             chroma_input: chroma[0],
             chroma_painted: chroma[1],
+            chroma_truth: chroma[2],
             mean_color_delta_e: de,
             pixels,
             moments,
@@ -363,11 +368,11 @@ pub fn evaluate_asset(
 /// The outcomes as Markdown: one row per asset and variant, then per variant the mean over
 /// assets (of each asset's RMSE, as every asset counts the same) and the detection score.
 pub fn markdown(outcomes: &[Outcome]) -> String {
-    let mut s = String::from("| asset | input | method | albedo | roughness | metallic | bump | detected | chroma in → out |\n|---|---|---|---:|---:|---:|---:|---|---|\n");
+    let mut s = String::from("| asset | input | method | albedo | roughness | metallic | bump | detected | chroma in / out / truth |\n|---|---|---|---:|---:|---:|---:|---|---|\n");
     let fmt = |v: &[f64; 4]| v.iter().map(|x| format!("{x:.4}")).collect::<Vec<_>>().join(" | ");
     for o in outcomes {
         let ok = if o.detected_kind == o.expected_kind { "✓" } else { "✗" };
-        s += &format!("| {} | {} | matany | {} | {} {} | {:.2} → {:.2} |\n", o.asset, o.variant.name(), fmt(&o.painted), o.detected_kind.name(), ok, o.chroma_input, o.chroma_painted);
+        s += &format!("| {} | {} | matany | {} | {} {} | {:.2} / {:.2} / {:.2} |\n", o.asset, o.variant.name(), fmt(&o.painted), o.detected_kind.name(), ok, o.chroma_input, o.chroma_painted, o.chroma_truth);
         s += &format!("| {} | {} | constants | {} | | |\n", o.asset, o.variant.name(), fmt(&o.constants));
     }
     let mut variants: Vec<Variant> = outcomes.iter().map(|o| o.variant).collect();

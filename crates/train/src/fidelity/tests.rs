@@ -46,7 +46,7 @@ fn the_rmse_of_known_constant_maps_is_their_difference() {
     }
     // Truth roughness 0.7 against estimate 0.4: mean p = 0.4, t = 0.7, p t = 0.28.
     assert!((moments.roughness[0] - 0.4).abs() < 1e-4 && (moments.roughness[1] - 0.7).abs() < 1e-4 && (moments.roughness[3] - 0.28).abs() < 1e-4, "{moments:?}");
-    assert!(chroma[0] < 1e-3 && chroma[1] < 1e-3, "grey spheres have no chroma: {chroma:?}");
+    assert!(chroma.iter().all(|&c| c < 1e-3), "grey spheres have no chroma: {chroma:?}");
     // Grey 0.2 vs 0.5 linear: ΔE is the L* difference.
     let l = |v: f32| metrics::lab([linear_to_srgb(v); 3])[0] as f64;
     assert!((de[0] - (l(0.5) - l(0.2))).abs() < 0.05 && de[1].abs() < 1e-3, "{de:?}");
@@ -107,7 +107,7 @@ fn the_fitted_shrinkage_recovers_a_known_linear_relation() {
             let bin = |v: f64| ((v * JOINT_BINS as f64) as usize).min(JOINT_BINS - 1);
             m.metallic_joint[bin(0.2) * JOINT_BINS + bin(0.0)] = 0.9;
             m.metallic_joint[bin(0.9) * JOINT_BINS + bin(1.0)] = 0.1;
-            Outcome { asset: format!("a{k}"), variant: Variant::AlbedoOnly, expected_kind: InputKind::Albedo, detected_kind: InputKind::Albedo, detection_reason: String::new(), lighting_r2: None, directional_r2: None, painted: [0.0; 4], constants: [0.0; 4], chroma_input: 0.0, chroma_painted: 0.0, mean_color_delta_e: [0.0; 2], pixels: 100, moments: m, timings: Vec::new() }
+            Outcome { asset: format!("a{k}"), variant: Variant::AlbedoOnly, expected_kind: InputKind::Albedo, detected_kind: InputKind::Albedo, detection_reason: String::new(), lighting_r2: None, directional_r2: None, painted: [0.0; 4], constants: [0.0; 4], chroma_input: 0.0, chroma_painted: 0.0, chroma_truth: 0.0, mean_color_delta_e: [0.0; 2], pixels: 100, moments: m, timings: Vec::new() }
         })
         .collect();
     let s = fit_shrinkage(&outcomes);

@@ -282,14 +282,29 @@ pub fn paint(
     };
     let reason = needs_unwrap(mesh, UnwrapPolicy::Auto, UvPurpose::Bake);
     let as_given = mesh;
+    // An albedo input whose estimator keeps nothing of its estimates (every shrinkage λ is
+    // 0: on real assets it was no better than the prior) gets the prior without running it,
+    // and its other maps need no re-baking.
+    let shrinkage = estimator.shrinkage();
+    let prior_only = estimate_kind == InputKind::Albedo && shrinkage.is_prior_only();
     let mesh = match &reason {
         Some(_) => {
             progress.stage("unwrap", 0);
-            unwrap(mesh, &UnwrapOptions::for_size(uv_size), &|_, _, _| true)?.0
+            unwrap(mesh, &UnwrapOptions { base_color_only: prior_only, ..UnwrapOptions::for_mesh(uv_size, mesh.triangle_count()) }, &|_, _, _| true)?.0
         }
         None => mesh.clone(),
     };
     lap("unwrap", &mut timings);
+    // The prior's constant maps need no atlas when the albedo is the atlas texture itself.
+    if prior_only && let Some(albedo) = kept_albedo_texture(&mesh) {
+        progress.stage("prior", 0);
+        let rm = Image::new(uv_size, uv_size, [1.0, shrinkage.prior_roughness, shrinkage.prior_metallic, 1.0]);
+        let bump = Image::new(uv_size, uv_size, [0.5, 0.5, 1.0, 1.0]);
+        let seen = matany_mesh::uv::raster::rasterize(mesh.uv0().unwrap_or(&[]), &mesh.triangles, None, uv_size, uv_size).triangle.iter().map(|&t| t != matany_mesh::uv::raster::EMPTY).collect();
+        lap("prior", &mut timings);
+        let out_mesh = if needs_unwrap(as_given, UnwrapPolicy::Auto, UvPurpose::KeepTextures).is_none() { with_prior(as_given, &shrinkage) } else { with_maps(&mesh, &albedo, &rm, &bump) };
+        return Ok(Painted { mesh: out_mesh, albedo, rm, bump, detection, delit, unwrapped: reason, retiled, views: Vec::new(), timings, unseen_texels: 0, seen, steps: 0, shrinkage: Some(shrinkage), procedural: None });
+    }
     let atlas = UvAtlas::new(&mesh, uv_size);
     // Texture-less meshes without an image model to texture them get the procedural
     // library's materials, written straight into the atlas (README → texture-less meshes).
@@ -307,13 +322,11 @@ pub fn paint(
         return Ok(Painted { mesh: out_mesh, albedo, rm, bump, detection, delit: None, unwrapped: reason, retiled, views: Vec::new(), timings, unseen_texels: 0, seen, steps: 0, shrinkage: None, procedural: Some(report) });
     }
     let materials = Materials::new(&mesh);
-    // An albedo input whose estimator keeps nothing of its estimates (every shrinkage λ is
-    // 0: on real assets it was no better than the prior) gets the prior without running it.
-    let shrinkage = estimator.shrinkage();
-    if estimate_kind == InputKind::Albedo && shrinkage.is_prior_only() {
+    if prior_only {
         progress.stage("prior", 0);
         let chart = atlas.chart_mask();
-        let albedo = kept_albedo(&mesh, reason.is_none(), &atlas, &materials, options.padding).unwrap_or_else(|| Image::new(uv_size, uv_size, [1.0; 4]));
+        // After an unwrap the atlas texture is the re-baked base colour itself.
+        let albedo = kept_albedo(&mesh, true, &atlas, &materials, options.padding).unwrap_or_else(|| Image::new(uv_size, uv_size, [1.0; 4]));
         let rm = Image::new(uv_size, uv_size, [1.0, shrinkage.prior_roughness, shrinkage.prior_metallic, 1.0]);
         let bump = Image::new(uv_size, uv_size, [0.5, 0.5, 1.0, 1.0]);
         lap("prior", &mut timings);
@@ -555,18 +568,7 @@ fn base_colors(atlas: &UvAtlas, materials: &Materials<'_>) -> Vec<Option<[f32; 3
 /// each chart texel of the atlas, padded and filled as the other maps. None when the mesh has
 /// no base colour to keep.
 fn kept_albedo(mesh: &Mesh, same_uvs: bool, atlas: &UvAtlas, materials: &Materials<'_>, padding: u32) -> Option<Image> {
-    let first = mesh.materials.first()?.base_color_texture;
-    let one_texture = same_uvs
-        && mesh.colors.is_empty()
-        && first.is_some_and(|r| r.tex_coord == 0)
-        && mesh.material_ids.iter().all(|&m| mesh.materials.get(m as usize).is_some_and(|mat| mat.base_color_texture == first && mat.base_color_factor[..3] == [1.0, 1.0, 1.0]));
-    if let (true, Some(r)) = (one_texture, first) {
-        let tex = mesh.textures.get(r.texture)?;
-        let rgba = tex.image.to_rgba8();
-        let mut img = Image::new(rgba.width(), rgba.height(), [0.0; 4]);
-        for (p, q) in img.pixels.iter_mut().zip(rgba.pixels()) {
-            *p = [q.0[0] as f32 / 255.0, q.0[1] as f32 / 255.0, q.0[2] as f32 / 255.0, 1.0];
-        }
+    if same_uvs && let Some(img) = kept_albedo_texture(mesh) {
         return Some(img);
     }
     let base = base_colors(atlas, materials);
@@ -586,6 +588,20 @@ fn kept_albedo(mesh: &Mesh, same_uvs: bool, atlas: &UvAtlas, materials: &Materia
     for p in &mut img.pixels {
         p[3] = 1.0;
     }
+    Some(img)
+}
+
+/// The one base-colour texture every triangle uses on UV0 with a white factor and no vertex
+/// colours, as an image (every texel exact); None when the base colour is anything else.
+fn kept_albedo_texture(mesh: &Mesh) -> Option<Image> {
+    let first = mesh.materials.first()?.base_color_texture;
+    let one_texture = mesh.colors.is_empty()
+        && first.is_some_and(|r| r.tex_coord == 0)
+        && mesh.material_ids.iter().all(|&m| mesh.materials.get(m as usize).is_some_and(|mat| mat.base_color_texture == first && mat.base_color_factor[..3] == [1.0, 1.0, 1.0]));
+    let r = first.filter(|_| one_texture)?;
+    let rgba = mesh.textures.get(r.texture)?.image.to_rgba8();
+    let mut img = Image::new(rgba.width(), rgba.height(), [0.0; 4]);
+    img.pixels.par_iter_mut().zip(rgba.as_raw().par_chunks(4)).for_each(|(p, q)| *p = [q[0] as f32 / 255.0, q[1] as f32 / 255.0, q[2] as f32 / 255.0, 1.0]);
     Some(img)
 }
 

@@ -37,11 +37,16 @@ pub struct UnwrapOptions {
     pub padding: u32,
     /// uvunwrap's chart-flatness angle (degrees).
     pub max_chart_angle: f32,
+    /// Pack charts in rows (several times faster, a less dense atlas) instead of nesting
+    /// their shapes.
+    pub fast: bool,
+    /// Re-bake only the base colour (a caller that replaces every other map).
+    pub base_color_only: bool,
 }
 
 impl Default for UnwrapOptions {
     fn default() -> Self {
-        UnwrapOptions { texture_size: 1024, padding: 4, max_chart_angle: 70.0 }
+        UnwrapOptions { texture_size: 1024, padding: 4, max_chart_angle: 70.0, fast: false, base_color_only: false }
     }
 }
 
@@ -49,6 +54,13 @@ impl UnwrapOptions {
     /// Options for a `size`² atlas with padding scaled to it (4 texels at 1024²).
     pub fn for_size(size: u32) -> Self {
         UnwrapOptions { texture_size: size, padding: (size / 256).clamp(2, 16), ..Self::default() }
+    }
+
+    /// Options for a `size`² atlas of a mesh with `triangles` triangles: row packing past
+    /// 20,000 triangles, where nesting shapes gets slow for little gain (the 94.7K-triangle
+    /// FlightHelmet at 2048²: 11.2 s and 30.4 % of the atlas used, rows 1.3 s and 29.0 %).
+    pub fn for_mesh(size: u32, triangles: usize) -> Self {
+        UnwrapOptions { fast: triangles > 20_000, ..Self::for_size(size) }
     }
 }
 
@@ -84,6 +96,9 @@ pub fn needs_unwrap(mesh: &Mesh, policy: UnwrapPolicy, purpose: UvPurpose) -> Op
     }
 }
 
+/// Largest page charts are packed on (see [`unwrap`]).
+const PACK_SIZE: u32 = 2048;
+
 /// Replaces UV0 with a new non-overlapping atlas in [0, 1]², duplicating vertices along seams.
 ///
 /// Textures the materials use are re-baked into the new atlas (one texture per role, shared by
@@ -101,10 +116,14 @@ pub fn unwrap(
         face_materials: Some(&mesh.material_ids),
         ..uvunwrap::MeshInput::new(&mesh.positions, &indices)
     };
+    // Charts are packed at most at 2048²: the layout is the same at any resolution (UVs are
+    // in [0, 1]), packing time grows with the page, and the gutter scales up with the atlas.
+    let pack = size.min(PACK_SIZE);
     let uv_options = uvunwrap::Options {
-        padding: options.padding.min(size / 4),
-        density: uvunwrap::Density::Auto { page_size: size },
+        padding: (options.padding * pack / size).max(1).min(pack / 4),
+        density: uvunwrap::Density::Auto { page_size: pack },
         max_chart_angle: options.max_chart_angle,
+        packing: if options.fast { uvunwrap::Packing::Fast } else { uvunwrap::Packing::Shape },
         ..uvunwrap::Options::default()
     };
     let atlas = uvunwrap::generate_with_progress(&[input], &uv_options, |p| {
@@ -152,7 +171,7 @@ pub fn unwrap(
     // Old UV sets, carried per new vertex, for re-baking.
     let old_sets: Vec<Vec<[f32; 2]>> = mesh.uv_sets.iter().map(|set| xref.iter().map(|&i| set[i]).collect()).collect();
     new.uv_sets = vec![atlas_uv];
-    let textures_rebaked = rebake_textures(mesh, &mut new, &old_sets, size, options.padding)?;
+    let textures_rebaked = rebake_textures(mesh, &mut new, &old_sets, size, options.padding, options.base_color_only)?;
 
     let stats = UnwrapStats {
         charts: atlas.chart_count,
@@ -215,7 +234,7 @@ fn to_linear_f32(img: &DynamicImage, srgb: bool) -> image::Rgba32FImage {
 }
 
 /// Re-bakes every texture role into the atlas; returns how many atlas textures were made.
-fn rebake_textures(old: &Mesh, new: &mut Mesh, old_sets: &[Vec<[f32; 2]>], size: u32, padding: u32) -> Result<usize> {
+fn rebake_textures(old: &Mesh, new: &mut Mesh, old_sets: &[Vec<[f32; 2]>], size: u32, padding: u32, base_color_only: bool) -> Result<usize> {
     let roles = [
         TextureRole::BaseColor,
         TextureRole::MetallicRoughness,
@@ -224,7 +243,18 @@ fn rebake_textures(old: &Mesh, new: &mut Mesh, old_sets: &[Vec<[f32; 2]>], size:
         TextureRole::Emissive,
     ];
     let slot = |m: &crate::mesh::Material, role: TextureRole| m.texture_slots().find(|(r, _)| *r == role).map(|(_, t)| t);
-    let used: Vec<TextureRole> = roles.into_iter().filter(|&r| old.materials.iter().any(|m| slot(m, r).is_some())).collect();
+    let used: Vec<TextureRole> = roles.into_iter().filter(|&r| (!base_color_only || r == TextureRole::BaseColor) && old.materials.iter().any(|m| slot(m, r).is_some())).collect();
+    if base_color_only {
+        // The other maps are replaced by the caller: drop them rather than point at textures
+        // that belong to the old UVs.
+        for m in &mut new.materials {
+            m.metallic_roughness_texture = None;
+            m.normal_texture = None;
+            m.occlusion_texture = None;
+            m.emissive_texture = None;
+        }
+        new.textures.clear();
+    }
     if used.is_empty() {
         return Ok(0);
     }
@@ -286,18 +316,28 @@ fn rebake_textures(old: &Mesh, new: &mut Mesh, old_sets: &[Vec<[f32; 2]>], size:
                 Some([back[0] * 0.5 + 0.5, back[1] * 0.5 + 0.5, back[2] * 0.5 + 0.5, texel[3]])
             })
             .collect();
-        let filled = crate::uv::dilate::dilate(&texels, size, size, padding.max(2) * 2);
+        let filled = crate::uv::dilate::dilate_owned(texels, size, size, padding.max(2) * 2);
         let encode = |c: f32, k: usize| if srgb && k < 3 { linear_to_srgb(c.clamp(0.0, 1.0)) } else { c.clamp(0.0, 1.0) };
+        // Encoded in parallel: at 4096² the sRGB curve per channel is seconds on one core.
+        let n = (size * size) as usize;
         let image = if sixteen {
-            DynamicImage::ImageRgba16(image::ImageBuffer::from_fn(size, size, |x, y| {
-                let p = filled[(y * size + x) as usize].unwrap_or([1.0; 4]);
-                image::Rgba(std::array::from_fn(|k| (encode(p[k], k) * 65535.0).round() as u16))
-            }))
+            let mut raw = vec![0u16; 4 * n];
+            raw.par_chunks_mut(4).zip(filled.par_iter()).for_each(|(out, p)| {
+                let p = p.unwrap_or([1.0; 4]);
+                for k in 0..4 {
+                    out[k] = (encode(p[k], k) * 65535.0).round() as u16;
+                }
+            });
+            DynamicImage::ImageRgba16(image::ImageBuffer::from_raw(size, size, raw).ok_or_else(|| MeshError::Unusable { path: "atlas".into(), message: "image size".into() })?)
         } else {
-            DynamicImage::ImageRgba8(image::ImageBuffer::from_fn(size, size, |x, y| {
-                let p = filled[(y * size + x) as usize].unwrap_or([1.0; 4]);
-                image::Rgba(std::array::from_fn(|k| (encode(p[k], k) * 255.0).round() as u8))
-            }))
+            let mut raw = vec![0u8; 4 * n];
+            raw.par_chunks_mut(4).zip(filled.par_iter()).for_each(|(out, p)| {
+                let p = p.unwrap_or([1.0; 4]);
+                for k in 0..4 {
+                    out[k] = (encode(p[k], k) * 255.0).round() as u8;
+                }
+            });
+            DynamicImage::ImageRgba8(image::ImageBuffer::from_raw(size, size, raw).ok_or_else(|| MeshError::Unusable { path: "atlas".into(), message: "image size".into() })?)
         };
         let index = new.textures.len();
         new.textures.push(Texture { name: format!("atlas_{}", role.name()), image: Arc::new(image), source: None });
@@ -321,3 +361,4 @@ fn rebake_textures(old: &Mesh, new: &mut Mesh, old_sets: &[Vec<[f32; 2]>], size:
     }
     Ok(made)
 }
+

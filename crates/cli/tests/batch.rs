@@ -231,3 +231,29 @@ fn dataset_batches_write_one_dataset_per_item() {
     let o = matany(&["batch", d.path().to_str().unwrap(), "-o", out.to_str().unwrap(), "--job", "dataset"]);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
 }
+
+#[test]
+fn a_library_laid_out_one_folder_per_asset_is_found_recursively() {
+    let d = tempfile::tempdir().unwrap();
+    let input = d.path().join("library");
+    for sub in ["barrels/oak", "shapes", ".git"] {
+        std::fs::create_dir_all(input.join(sub)).unwrap();
+    }
+    assert!(matany(&["example", "barrel", input.join("barrels/oak/model.obj").to_str().unwrap()]).status.success());
+    octahedron(&input.join("shapes/octa.obj"));
+    octahedron(&input.join("top.obj"));
+    // Hidden folders, textures and material libraries are not assets.
+    octahedron(&input.join(".git/ignored.obj"));
+    std::fs::write(input.join("shapes/octa_albedo.png"), b"not read").unwrap();
+    let out = d.path().join("out");
+    let mut args = vec!["batch", input.to_str().unwrap(), "-o", out.to_str().unwrap()];
+    args.extend(FAST);
+    let o = matany(&args);
+    assert!(o.status.success(), "{}", text(&o));
+    for id in ["barrels_oak_model", "shapes_octa", "top"] {
+        assert_eq!(status(&out, id).map(|s| s["state"].clone()), Some(serde_json::json!("done")), "{id}: {}", text(&o));
+        assert!(out.join(id).join("model.glb").is_file());
+    }
+    let items: Vec<String> = std::fs::read_dir(out.join(".matany-batch")).unwrap().flatten().map(|e| e.file_name().to_string_lossy().to_string()).collect();
+    assert_eq!(items.len(), 3, "{items:?}");
+}

@@ -157,3 +157,74 @@ fn same_seed_same_maps_and_no_views_is_an_error() {
     let none = PaintOptions { views: vec![], ..o };
     assert!(matches!(paint(&mesh, &echo, None, None, &none, &mut matany_pipeline::Silent), Err(PipelineError::Invalid(_))));
 }
+
+/// An estimator whose estimates are all to be replaced by the prior: `paint` must not run it.
+struct PriorOnly;
+
+impl MaterialEstimator for PriorOnly {
+    fn id(&self) -> String {
+        "prior".into()
+    }
+
+    fn view_size(&self) -> u32 {
+        32
+    }
+
+    fn estimate(&self, _view: &ViewCondition<'_>, _steps: usize, _rng: &mut Rng) -> Result<MaterialMaps, PipelineError> {
+        panic!("a prior-only estimator is never asked to estimate");
+    }
+
+    fn shrinkage(&self) -> matany_pipeline::Shrinkage {
+        matany_pipeline::Shrinkage { prior_roughness: 0.61, prior_metallic: 0.0, roughness: 0.0, metallic: 0.0, metallic_threshold: 0.0, bump: 0.0 }
+    }
+}
+
+/// A sphere with a striped albedo texture (colour independent of where the surface faces),
+/// and a second copy beside it sharing the same UVs when `overlapping`.
+fn albedo_sphere(overlapping: bool) -> (Mesh, image::RgbaImage) {
+    let mut m = procedural::uv_sphere(16, 32, 0.25);
+    if overlapping {
+        let n = m.positions.len() as u32;
+        let copy: Vec<[f32; 3]> = m.positions.iter().map(|p| [p[0] + 0.6, p[1], p[2]]).collect();
+        m.positions.extend(copy);
+        m.normals.extend(m.normals.clone());
+        let uv = m.uv_sets[0].clone();
+        m.uv_sets[0].extend(uv);
+        let tris: Vec<[u32; 3]> = m.triangles.iter().map(|t| t.map(|v| v + n)).collect();
+        m.triangles.extend(tris);
+        m.material_ids = vec![0; m.triangles.len()];
+    }
+    let img = image::RgbaImage::from_fn(64, 32, |x, y| if (x / 4 + y / 8) % 2 == 0 { image::Rgba([200, 40, 30, 255]) } else { image::Rgba([30, 90, 160, 255]) });
+    m.textures = vec![matany_mesh::Texture { name: "stripes".into(), image: std::sync::Arc::new(image::DynamicImage::ImageRgba8(img.clone())), source: None }];
+    m.materials = vec![matany_mesh::Material { name: "painted".into(), base_color_texture: Some(matany_mesh::TextureRef::uv0(0)), ..matany_mesh::Material::default() }];
+    m.normalize();
+    (m, img)
+}
+
+#[test]
+fn an_albedo_input_keeps_every_texel_and_gets_the_prior() {
+    for overlapping in [false, true] {
+        let (mesh, img) = albedo_sphere(overlapping);
+        let options = PaintOptions { kind: Some(InputKind::Albedo), uv_size: 64, ..PaintOptions::default() };
+        let painted = paint(&mesh, &PriorOnly, None, None, &options, &mut matany_pipeline::Silent).unwrap();
+        // The GLB's mesh: the input's own material and texture, byte for byte, on its UVs.
+        let out = &painted.mesh;
+        assert_eq!(out.materials.len(), 1, "overlapping {overlapping}");
+        let m = &out.materials[0];
+        assert_eq!(m.name, "painted");
+        let tex = &out.textures[m.base_color_texture.unwrap().texture];
+        assert!(tex.image.to_rgba8().as_raw() == img.as_raw(), "overlapping {overlapping}: the albedo texture changed");
+        assert_eq!(out.uv_sets[0], mesh.uv_sets[0]);
+        assert_eq!((m.roughness_factor, m.metallic_factor, m.metallic_roughness_texture, m.normal_texture), (0.61, 0.0, None, None));
+        // The maps written beside it are the prior's constants.
+        assert!(painted.rm.pixels.iter().all(|p| p[1] == 0.61 && p[2] == 0.0));
+        assert!(painted.bump.pixels.iter().all(|p| *p == [0.5, 0.5, 1.0, 1.0]));
+        if !overlapping {
+            // One texture on the input's own UVs: albedo.png is that texture itself.
+            assert_eq!((painted.albedo.width, painted.albedo.height), (64, 32));
+            for (p, q) in painted.albedo.pixels.iter().zip(img.pixels()) {
+                assert_eq!([p[0], p[1], p[2]].map(|c| (c * 255.0).round() as u8), [q.0[0], q.0[1], q.0[2]]);
+            }
+        }
+    }
+}

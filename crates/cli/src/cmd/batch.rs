@@ -93,21 +93,44 @@ fn valid_id(id: &str) -> bool {
     !id.is_empty() && id.len() <= 200 && !id.starts_with('.') && id.chars().all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
 }
 
+/// Mesh files under `dir`, recursively (libraries keep one folder per asset), sorted, with
+/// their path relative to `dir`. Hidden folders are skipped, and so is anything deeper than
+/// 16 levels (a symlink loop, not a library).
+fn mesh_files(dir: &Path, rel: &Path, depth: u32, out: &mut Vec<(PathBuf, PathBuf)>) -> Result<()> {
+    let mut entries: Vec<PathBuf> = std::fs::read_dir(dir).with_context(|| format!("reading {}", dir.display()))?.flatten().map(|e| e.path()).collect();
+    entries.sort();
+    for p in entries {
+        let name = p.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+        if name.starts_with('.') {
+            continue;
+        }
+        if p.is_dir() {
+            if depth < 16 {
+                mesh_files(&p, &rel.join(&name), depth + 1, out)?;
+            }
+        } else if p.is_file() && p.extension().and_then(|e| e.to_str()).is_some_and(|e| MESH_EXTENSIONS.contains(&e.to_ascii_lowercase().as_str())) {
+            out.push((p.clone(), rel.join(&name)));
+        }
+    }
+    Ok(())
+}
+
+/// Items for every mesh under `dir`, ids from the path relative to it (folders joined by
+/// "_", so "barrels/oak/model.glb" is `barrels_oak_model`; a mesh directly in `dir` is its
+/// stem as before). Textures, buffers and MTL files are not meshes and never become items.
 fn items_from_folder(dir: &Path) -> Result<Vec<Item>> {
-    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
-        .with_context(|| format!("reading {}", dir.display()))?
-        .flatten()
-        .map(|e| e.path())
-        .filter(|p| p.is_file() && p.extension().and_then(|e| e.to_str()).is_some_and(|e| MESH_EXTENSIONS.contains(&e.to_ascii_lowercase().as_str())))
-        .collect();
-    files.sort();
+    let mut files = Vec::new();
+    mesh_files(dir, Path::new(""), 0, &mut files)?;
     let mut seen = BTreeSet::new();
     let mut items = Vec::new();
-    for f in files {
-        let stem: String = f.file_stem().map(|s| s.to_string_lossy().chars().map(|c| if c.is_ascii_alphanumeric() || "-_".contains(c) { c } else { '_' }).collect()).unwrap_or_default();
+    let safe = |s: &str| -> String { s.chars().map(|c| if c.is_ascii_alphanumeric() || "-_".contains(c) { c } else { '_' }).collect() };
+    for (f, rel) in files {
+        let stem = f.file_stem().map(|s| safe(&s.to_string_lossy())).unwrap_or_default();
+        let folders: Vec<String> = rel.parent().map(|p| p.iter().map(|c| safe(&c.to_string_lossy())).collect()).unwrap_or_default();
+        let base = if folders.is_empty() { stem } else { format!("{}_{stem}", folders.join("_")) };
         // model.obj and model.glb both become items: the second keeps its extension.
         let ext = f.extension().map(|e| e.to_string_lossy().to_string()).unwrap_or_default();
-        let id = if seen.contains(&stem) { format!("{stem}_{ext}") } else { stem };
+        let id = if seen.contains(&base) { format!("{base}_{ext}") } else { base };
         seen.insert(id.clone());
         items.push(Item { id, args: vec![f.display().to_string()] });
     }

@@ -133,3 +133,24 @@ fn part_materials_override_the_rules_and_bad_names_are_refused() {
     let e = texture(&mesh, &atlas, &opts(vec![("iron".into(), "unobtainium".into())])).err().map(|e| e.to_string()).unwrap_or_default();
     assert!(e.contains("unknown material") && e.contains("gold"), "{e}");
 }
+
+#[test]
+fn a_marble_statue_is_pale_veined_stone_without_metal() {
+    let mut mesh = matany_mesh::procedural::uv_sphere(32, 64, 0.45);
+    mesh.normalize();
+    let atlas = UvAtlas::new(&mesh, 128);
+    let maps = texture(&mesh, &atlas, &ProceduralOptions { prompt: "a marble statue".into(), ..Default::default() }).expect("texture");
+    let chart: Vec<usize> = (0..atlas.len()).filter(|&i| atlas.in_chart(i)).collect();
+    assert!(chart.iter().all(|&i| maps.rm.pixels[i][2] < 0.05), "marble has no metal");
+    let lum: Vec<f32> = chart.iter().map(|&i| {
+        let a = maps.albedo.pixels[i];
+        0.2126 * a[0] + 0.7152 * a[1] + 0.0722 * a[2]
+    }).collect();
+    let mean = lum.iter().sum::<f32>() / lum.len() as f32;
+    // Pale stone with dark veins: bright on average, a few texels much darker.
+    let veins = lum.iter().filter(|&&l| l < mean - 0.15).count() as f32 / lum.len() as f32;
+    assert!(mean > 0.75, "mean display luminance {mean}");
+    assert!(veins > 0.005 && veins < 0.3, "{veins} of texels are vein-dark");
+    let rough = chart.iter().map(|&i| maps.rm.pixels[i][1]).sum::<f32>() / chart.len() as f32;
+    assert!((0.1..0.35).contains(&rough), "polished stone: roughness {rough}");
+}

@@ -102,7 +102,7 @@ impl ClipTextModel {
         let path = dir.join("config.json");
         let text = std::fs::read_to_string(&path).map_err(|source| ModelsError::Io { path: path.clone(), source })?;
         let cfg: ClipConfig = serde_json::from_str(&text).map_err(|e| ModelsError::Config { path: path.clone(), message: e.to_string() })?;
-        if !cfg.hidden_size.is_multiple_of(cfg.num_attention_heads.max(1)) || !matches!(cfg.hidden_act.as_str(), "gelu" | "quick_gelu") {
+        if cfg.num_attention_heads == 0 || !cfg.hidden_size.is_multiple_of(cfg.num_attention_heads) || !matches!(cfg.hidden_act.as_str(), "gelu" | "quick_gelu") {
             return Err(ModelsError::Config { path, message: format!("unsupported text encoder (hidden {} with {} heads, act {})", cfg.hidden_size, cfg.num_attention_heads, cfg.hidden_act) });
         }
         let weights = crate::weights::find_weights(dir)?;
@@ -139,5 +139,22 @@ impl ClipTextModel {
         }
         let _ = x.i(0)?;
         Ok(self.final_norm.forward(&x)?)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_text_encoder_config_with_zero_heads_is_refused_by_name() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let cfg = serde_json::json!({
+            "vocab_size": 10, "hidden_size": 8, "intermediate_size": 16, "num_hidden_layers": 1,
+            "num_attention_heads": 0, "max_position_embeddings": 4, "hidden_act": "gelu", "layer_norm_eps": 1e-5
+        });
+        std::fs::write(dir.path().join("config.json"), cfg.to_string()).expect("write");
+        let e = ClipTextModel::load(dir.path(), DType::F32, &Device::Cpu).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(e.contains("config.json") && e.contains("0 heads"), "{e}");
     }
 }

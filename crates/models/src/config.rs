@@ -141,6 +141,9 @@ impl UNetConfig {
         if self.addition_embed_type.is_some() || self.class_embed_type.is_some() {
             return Err("class and added embeddings are not supported (the reference's released config must have them null)".into());
         }
+        if self.norm_num_groups == 0 {
+            return Err("norm_num_groups is 0 (GroupNorm needs at least one group)".into());
+        }
         if self.block_out_channels.iter().any(|c| c % self.norm_num_groups != 0) {
             return Err(format!("block_out_channels {:?} must be multiples of norm_num_groups {}", self.block_out_channels, self.norm_num_groups));
         }
@@ -156,5 +159,27 @@ impl UNetConfig {
     /// Attention heads at level `i` (diffusers: num_attention_heads or attention_head_dim).
     pub fn heads(&self, i: usize) -> usize {
         self.num_attention_heads.as_ref().or(self.attention_head_dim.as_ref()).map_or(8, |h| h.get(i))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_config_with_zero_groups_or_heads_is_refused_not_divided_by() {
+        let base = serde_json::json!({
+            "in_channels": 8, "out_channels": 4, "block_out_channels": [32, 64], "layers_per_block": 1,
+            "down_block_types": ["DownBlock2D", "CrossAttnDownBlock2D"], "up_block_types": ["CrossAttnUpBlock2D", "UpBlock2D"],
+            "cross_attention_dim": 16, "attention_head_dim": 4, "norm_num_groups": 8
+        });
+        let parse = |v: serde_json::Value| serde_json::from_value::<UNetConfig>(v).expect("parses");
+        assert!(parse(base.clone()).validate().is_ok());
+        let mut groups = base.clone();
+        groups["norm_num_groups"] = serde_json::json!(0);
+        assert!(parse(groups).validate().err().is_some_and(|e| e.contains("norm_num_groups")));
+        let mut heads = base;
+        heads["attention_head_dim"] = serde_json::json!(0);
+        assert!(parse(heads).validate().err().is_some_and(|e| e.contains("heads")));
     }
 }

@@ -116,6 +116,11 @@ impl SimpleBackend for Recording {
 /// asked for existed with the right shape and that the file holds nothing it did not use.
 pub fn load_checked<T>(path: &Path, dtype: DType, device: &Device, build: impl FnOnce(VarBuilder) -> candle_core::Result<T>) -> Result<T> {
     // Memory-mapped: weights are paged in as they are used, never copied whole.
+    // SAFETY: the map is read-only and lives in `Source::Mapped` as long as the tensors built
+    // from it; the one thing the type system cannot promise is that no other process
+    // truncates or rewrites the file meanwhile (then reads could fault or see new bytes).
+    // Model files are treated as read-only while loaded, as every memory-mapping loader
+    // (safetensors, candle, PyTorch's mmap=True) assumes.
     #[allow(unsafe_code)]
     let st = unsafe { MmapedSafetensors::new(path) }.map_err(|e| ModelsError::Weights { path: path.to_path_buf(), message: format!("not a readable safetensors file: {e}") })?;
     build_checked(Source::Mapped(st), path, dtype, device, build)

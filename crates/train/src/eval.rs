@@ -95,11 +95,20 @@ fn shards(dir: &Path, prefix: &str) -> Result<Vec<PathBuf>, DatasetError> {
     Ok(files)
 }
 
-/// All shards of one kind, concatenated along the first axis, by tensor name.
+/// All shards of one kind, concatenated along the first axis, by tensor name. Every tensor
+/// must have one row per example: a shard whose tensors disagree is refused, naming them,
+/// rather than indexed out of bounds.
 fn load_all(dir: &Path, prefix: &str) -> Result<BTreeMap<String, Tensor>, DatasetError> {
     let mut parts: BTreeMap<String, Vec<Tensor>> = BTreeMap::new();
     for f in shards(dir, prefix)? {
-        for (k, t) in candle_core::safetensors::load(&f, &Device::Cpu)? {
+        let loaded = candle_core::safetensors::load(&f, &Device::Cpu)?;
+        let counts: BTreeMap<&String, usize> = loaded.iter().map(|(k, t)| (k, t.dims().first().copied().unwrap_or(0))).collect();
+        if let (Some((ka, a)), Some((kb, b))) = (counts.iter().min_by_key(|c| c.1), counts.iter().max_by_key(|c| c.1))
+            && a != b
+        {
+            return Err(DatasetError::Invalid(format!("{}: tensors disagree on the number of examples ({ka} has {a}, {kb} has {b})", f.display())));
+        }
+        for (k, t) in loaded {
             parts.entry(k).or_default().push(t);
         }
     }
@@ -326,6 +335,18 @@ pub fn markdown(rows: &[Row]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_shard_whose_tensors_disagree_on_the_example_count_is_refused() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let t = std::collections::HashMap::from([
+            ("albedo".to_string(), Tensor::zeros((4, 3, 2, 2), DType::U8, &Device::Cpu).expect("tensor")),
+            ("mask".to_string(), Tensor::zeros((3, 1, 2, 2), DType::U8, &Device::Cpu).expect("tensor")),
+        ]);
+        candle_core::safetensors::save(&t, dir.path().join("views-00000.safetensors")).expect("save");
+        let e = load_all(dir.path(), "views-").err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(e.contains("views-00000.safetensors") && e.contains("mask has 3") && e.contains("albedo has 4"), "{e}");
+    }
 
     #[test]
     fn rmse_is_measured_on_covered_pixels_and_the_right_channels() {

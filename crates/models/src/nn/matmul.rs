@@ -48,16 +48,25 @@ fn fits(len: usize, rows: usize, cols: usize, rs: usize, cs: usize) -> bool {
     rows == 0 || cols == 0 || (rows - 1).checked_mul(rs).zip((cols - 1).checked_mul(cs)).and_then(|(a, b)| a.checked_add(b)).is_some_and(|last| last < len)
 }
 
+/// Whether distinct (row, column) pairs of a `rows × cols` view with these strides address
+/// distinct elements (rows laid one after the other, or columns): a destination that maps two
+/// elements to one would be written from several threads at once.
+fn distinct(rows: usize, cols: usize, rs: usize, cs: usize) -> bool {
+    rows <= 1 && (cols <= 1 || cs >= 1) || cols <= 1 && rs >= 1 || cs >= 1 && rs >= cols.saturating_mul(cs) || rs >= 1 && cs >= rows.saturating_mul(rs)
+}
+
 /// `dst = a · b`, or `dst += a · b` when `accumulate`, on up to `threads` rayon threads.
 ///
 /// # Panics
-/// When the shapes do not chain or a matrix reaches outside its storage (a bug in the caller,
-/// never a property of user input).
+/// When the shapes do not chain, a matrix reaches outside its storage, or the destination's
+/// strides send two elements to one place (each a bug in the caller, never a property of user
+/// input).
 pub fn matmul_into(dst: MatMut<'_>, a: Mat<'_>, b: Mat<'_>, accumulate: bool, threads: usize) {
     assert!(a.rows == dst.rows && b.cols == dst.cols && a.cols == b.rows, "matmul_into: {}×{} · {}×{} → {}×{}", a.rows, a.cols, b.rows, b.cols, dst.rows, dst.cols);
     assert!(fits(a.data.len(), a.rows, a.cols, a.row_stride, a.col_stride), "matmul_into: lhs outside its storage");
     assert!(fits(b.data.len(), b.rows, b.cols, b.row_stride, b.col_stride), "matmul_into: rhs outside its storage");
     assert!(fits(dst.data.len(), dst.rows, dst.cols, dst.row_stride, dst.col_stride), "matmul_into: dst outside its storage");
+    assert!(distinct(dst.rows, dst.cols, dst.row_stride, dst.col_stride), "matmul_into: dst strides {}×{} alias its elements", dst.row_stride, dst.col_stride);
     if dst.rows == 0 || dst.cols == 0 {
         return;
     }
@@ -119,6 +128,21 @@ mod tests {
             }
             assert_eq!(dst[i * 4 + 3], 1.0, "the column outside the window is untouched");
         }
+    }
+
+    #[test]
+    #[should_panic(expected = "alias its elements")]
+    fn a_destination_whose_rows_overlap_is_refused() {
+        let (a, b) = (vec![1f32; 4], vec![1f32; 4]);
+        let mut d = vec![0f32; 2];
+        // Row stride 0: both rows of the product would land on the same two floats.
+        matmul_into(MatMut { data: &mut d, rows: 2, cols: 2, row_stride: 0, col_stride: 1 }, Mat { data: &a, rows: 2, cols: 2, row_stride: 2, col_stride: 1 }, Mat { data: &b, rows: 2, cols: 2, row_stride: 2, col_stride: 1 }, false, 2);
+    }
+
+    #[test]
+    fn strides_that_address_distinct_elements_pass() {
+        assert!(distinct(3, 4, 4, 1) && distinct(3, 4, 1, 3) && distinct(1, 5, 0, 1) && distinct(5, 1, 1, 0));
+        assert!(!distinct(2, 2, 0, 1) && !distinct(2, 3, 2, 1) && !distinct(2, 2, 1, 1));
     }
 
     #[test]

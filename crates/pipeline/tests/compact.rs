@@ -48,7 +48,8 @@ fn a_gold_prompt_gives_a_more_metallic_barrel_than_a_wooden_one() {
     };
     let (gold, wooden) = (run("a gold barrel"), run("a wooden barrel"));
     eprintln!("mean metallic: gold {gold:.3}, wooden {wooden:.3}");
-    assert!(gold > wooden + 0.05, "mean metallic: gold {gold:.3}, wooden {wooden:.3}");
+    // Gold is a metal and wood is not: the prompt's word decides, whatever the texturer.
+    assert!(gold >= 0.9 && wooden <= 0.1, "mean metallic: gold {gold:.3}, wooden {wooden:.3}");
 }
 
 fn shared_asset(rel: &str) -> Option<PathBuf> {

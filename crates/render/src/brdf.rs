@@ -238,14 +238,34 @@ mod tests {
     }
 
     #[test]
-    fn ibl_weights_conserve_energy_for_lossless_materials() {
-        for roughness in [0.0f32, 0.3, 0.7, 1.0] {
-            for n_dot_v in [0.1f32, 0.5, 1.0] {
-                // White metal and white dielectric.
-                for metallic in [1.0f32, 0.0] {
-                    let (s, i) = ibl_weights([1.0; 3], metallic, roughness, n_dot_v);
-                    assert!((s[0] + i[0] - 1.0).abs() < 1e-5, "r {roughness} nv {n_dot_v} m {metallic}: {s:?} {i:?}");
+    fn the_dfg_table_is_the_single_scattering_albedo_integrated_by_quadrature() {
+        // The table is built by importance-sampling GGX half vectors; here the directional
+        // albedo ∫ D·V·F (n·l) dω is integrated on a plain (θ, φ) grid instead, for a
+        // dielectric and a white metal: F0·A + B must agree. A wrong table — A and B
+        // swapped, a missing n·l, a bad sample mapping — fails this; the energy identity of
+        // `ibl_weights` for lossless materials holds whatever the table says.
+        // Roughness of 0.45 and up: sharper lobes need a finer grid than a test should take.
+        for (i, j) in [(4usize, 28usize), (8, 14), (16, 16), (28, 20), (31, 25)] {
+            let n_dot_v = (i as f32 + 0.5) / LUT as f32;
+            let roughness = (j as f32 + 0.5) / LUT as f32;
+            let a = roughness * roughness;
+            let v = [(1.0 - n_dot_v * n_dot_v).sqrt(), 0.0, n_dot_v];
+            let [ta, tb] = dfg(n_dot_v, roughness);
+            for f0 in [0.04f32, 1.0] {
+                let (nt, np) = (400, 400);
+                let mut e = 0.0f64;
+                for it in 0..nt {
+                    let theta = (it as f32 + 0.5) / nt as f32 * PI / 2.0;
+                    for jp in 0..np {
+                        let phi = (jp as f32 + 0.5) / np as f32 * 2.0 * PI;
+                        let l = [theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos()];
+                        let h = normalize(std::array::from_fn(|k| v[k] + l[k]));
+                        let f = d_ggx(h[2].max(0.0), a) * v_smith_ggx_correlated(n_dot_v, l[2], a) * f_schlick(dot(v, h).max(0.0), [f0; 3])[0];
+                        e += (f * l[2] * theta.sin()) as f64 * (PI as f64 / 2.0 / nt as f64) * (2.0 * PI as f64 / np as f64);
+                    }
                 }
+                let table = (f0 * ta + tb) as f64;
+                assert!((e - table).abs() < 0.02 + 0.03 * e, "n·v {n_dot_v} r {roughness} F0 {f0}: quadrature {e:.4}, table {table:.4}");
             }
         }
     }

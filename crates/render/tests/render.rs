@@ -130,6 +130,55 @@ fn white_furnace_conserves_energy() {
 }
 
 #[test]
+fn image_based_light_matches_the_brdf_integrated_over_a_sky() {
+    // A sky brighter above than below (radiance 0.3 + 1.7·max(0, y)², smooth enough for the
+    // irradiance's nine SH terms), seen by a grey dielectric and a tinted metal: the shaded
+    // pixel must match the BRDF integrated against that sky over the hemisphere — the
+    // renderer's split sum (prefiltered radiance, DFG table, multiple scattering) against a
+    // plain quadrature. Under a uniform sky the same check holds by algebra whatever the
+    // DFG table holds; here a wrong table is off by far more than the tolerance.
+    let sky = |d: Vec3| 0.3 + 1.7 * d[1].max(0.0).powi(2);
+    let (w, h) = (256u32, 128u32);
+    let texels = (0..w * h).map(|i| [sky(matany_render::env::uv_to_direction(((i % w) as f32 + 0.5) / w as f32, ((i / w) as f32 + 0.5) / h as f32)); 3]).collect();
+    let env = Environment::from_map(matany_render::env::EquirectMap::new(w, h, texels).unwrap(), 1.0);
+    let lighting = Lighting { environment: Some(env), ..Lighting::default() };
+    // Seen from 30° above the horizon, so the pixel at the centre faces partly up.
+    let cam = Camera::orbit(0.0, 30.0, 1.2, reference_fov());
+    for (base, metallic, roughness) in [([0.5f32, 0.5, 0.5], 0.0f32, 0.6f32), ([0.9, 0.6, 0.3], 1.0, 0.5), ([0.2, 0.4, 0.7], 0.0, 0.9)] {
+        let mesh = sphere(0.4, 64, 128, Material { base_color_factor: [base[0], base[1], base[2], 1.0], metallic_factor: metallic, roughness_factor: roughness, ..Material::default() });
+        let g = GBuffer::render(&mesh, &cam, 64, 64);
+        let img = shade(&mesh, &Materials::new(&mesh), &g, &lighting, None, Background::Transparent, 0);
+        for px in [(32u32, 32u32), (32, 22), (40, 38)] {
+            let i = (px.1 * 64 + px.0) as usize;
+            assert!(g.mask[i] > 0.0);
+            let n = normalize(g.normal[i]);
+            let v = normalize(sub(cam.eye, g.position[i]));
+            let (t, b) = matany_render::math::basis(n);
+            let (nt, np) = (200, 400);
+            let mut expect = [0.0f64; 3];
+            for it in 0..nt {
+                let theta = (it as f32 + 0.5) / nt as f32 * PI / 2.0;
+                for jp in 0..np {
+                    let phi = (jp as f32 + 0.5) / np as f32 * 2.0 * PI;
+                    let l: Vec3 = std::array::from_fn(|k| theta.sin() * phi.cos() * t[k] + theta.sin() * phi.sin() * b[k] + theta.cos() * n[k]);
+                    let f = matany_render::brdf::eval(base, metallic, roughness, n, v, l);
+                    // `eval` is f(v, l) (n·l) already.
+                    let wgt = (sky(l) * theta.sin()) as f64 * (PI as f64 / 2.0 / nt as f64) * (2.0 * PI as f64 / np as f64);
+                    for k in 0..3 {
+                        expect[k] += f[k] as f64 * wgt;
+                    }
+                }
+            }
+            let got = img.pixels[i];
+            for k in 0..3 {
+                let rel = (got[k] as f64 - expect[k]).abs() / expect[k].max(1e-3);
+                assert!(rel < 0.08, "base {base:?} metallic {metallic} roughness {roughness} pixel {px:?} channel {k}: shaded {} vs integrated {:.4}", got[k], expect[k]);
+            }
+        }
+    }
+}
+
+#[test]
 fn white_furnace_through_the_hdr_prefiltering_path() {
     // The same test through an equirectangular map: SH projection and GGX prefiltering of a
     // constant map must give back the constant.

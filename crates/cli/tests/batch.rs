@@ -115,13 +115,13 @@ fn a_batch_killed_mid_item_finishes_every_item_exactly_once_when_rerun() {
     let out = d.path().join("out");
     let args = ["batch", m.to_str().unwrap(), "-o", out.to_str().unwrap(), "--", "--views", "0:0,90:0,180:0,270:0", "--steps", "4", "--uv-size", "128", "--refine-size", "32"];
     let mut child = Command::new(env!("CARGO_BIN_EXE_matany")).args(args).spawn().unwrap();
-    // Kill it while the second item runs.
+    // Kill it while the second item runs: once the first is done and the second's staging
+    // folder exists (not after a guessed delay, which depends on the machine's speed).
     let t0 = Instant::now();
-    while status(&out, "item-0").is_none() {
-        assert!(t0.elapsed() < Duration::from_secs(300), "the first item never finished");
-        std::thread::sleep(Duration::from_millis(20));
+    while status(&out, "item-0").is_none() || leftovers(&out).is_empty() {
+        assert!(t0.elapsed() < Duration::from_secs(300), "the second item never started");
+        std::thread::sleep(Duration::from_millis(5));
     }
-    std::thread::sleep(Duration::from_millis(300));
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();
     assert!(status(&out, "item-2").is_none(), "the kill came too late to interrupt the run");
@@ -206,8 +206,10 @@ fn a_generated_bad_input_corpus_gets_exit_2_a_message_naming_the_file_and_no_out
         let o = Command::new(env!("CARGO_BIN_EXE_matany")).arg("paint").arg(input).arg("-o").arg(&out).args(["--views", "0:0", "--steps", "1", "--uv-size", "64", "--refine-size", "0"]).output().unwrap();
         let name = input.file_name().unwrap().to_string_lossy().to_string();
         assert_eq!(o.status.code(), Some(2), "{name}: {}", text(&o));
-        let stem: String = name.chars().take(3).collect();
-        assert!(text(&o).contains(&stem), "{name}: the message names the file: {}", text(&o));
+        // The whole name of the file at fault ("htt" would match the refused URI itself): the
+        // input, or for the texture bomb the texture it points to.
+        let at_fault = if name == "bomb.obj" { "bomb.png".to_string() } else { name.clone() };
+        assert!(text(&o).contains(&at_fault), "{name}: the message names {at_fault}: {}", text(&o));
         assert!(!out.exists(), "{name}: wrote output");
         let strays: Vec<String> = std::fs::read_dir(d.path()).unwrap().flatten().map(|e| e.file_name().to_string_lossy().to_string()).filter(|n| n != "corpus").collect();
         assert!(strays.is_empty(), "{name}: left {strays:?}");

@@ -298,7 +298,8 @@ fn paint_runs_the_released_pipeline_layout_from_diffusers_folders() {
 fn dataset_then_eval_reports_every_map_for_the_model_and_both_baselines() {
     let d = tempfile::tempdir().unwrap();
     let data = d.path().join("data");
-    let o = matany(&["dataset", "-o", data.to_str().unwrap(), "--objects", "2", "--seed", "3", "--view-size", "32", "--uv-size", "32"]);
+    // Every view light-less, so the light-less rows exist whichever views are picked.
+    let o = matany(&["dataset", "-o", data.to_str().unwrap(), "--objects", "2", "--seed", "3", "--view-size", "32", "--uv-size", "32", "--mix", "light-less=1"]);
     assert!(o.status.success(), "{}", text(&o));
     let json = d.path().join("eval.json");
     let o = matany(&["eval", "--data", data.to_str().unwrap(), "--views", "4", "--steps", "1", "--refine-steps", "1", "--json", json.to_str().unwrap()]);
@@ -313,8 +314,9 @@ fn dataset_then_eval_reports_every_map_for_the_model_and_both_baselines() {
             assert!(rmse.iter().all(|x| x.as_f64().is_some_and(|x| (0.0..=1.0).contains(&x))), "{row}");
         }
     }
-    // Light-less views show the albedo itself: taking the input as albedo is exact there.
-    if let Some(r) = rows.iter().find(|r| r["space"] == "image" && r["split"] == "light-less" && r["method"] == "input-as-albedo") {
-        assert!(r["rmse"][0].as_f64().unwrap() < 1e-6, "{r}");
-    }
+    // Light-less views show the albedo itself: taking the input as albedo is exact there,
+    // and the training mean is not.
+    let row = |method: &str| rows.iter().find(|r| r["space"] == "image" && r["split"] == "light-less" && r["method"] == method).unwrap_or_else(|| panic!("no light-less {method} row: {v}"));
+    assert!(row("input-as-albedo")["rmse"][0].as_f64().unwrap() < 1e-6, "{}", row("input-as-albedo"));
+    assert!(row("train-mean")["rmse"][0].as_f64().unwrap() > 0.01, "{}", row("train-mean"));
 }

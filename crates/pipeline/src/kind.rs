@@ -106,3 +106,60 @@ pub fn detect(mesh: &Mesh) -> (Detection, Option<LightFit>) {
     };
     (d, fit)
 }
+
+#[cfg(test)]
+mod tests {
+    use std::sync::Arc;
+
+    use matany_mesh::color::linear_to_srgb;
+    use matany_mesh::{Material, Texture, TextureRef};
+
+    use super::*;
+
+    /// A UV sphere whose base-colour texture is `texel(normal)` (equirectangular UVs).
+    fn sphere(texel: impl Fn([f32; 3], u32) -> [f32; 3]) -> Mesh {
+        let (w, h) = (96u32, 48u32);
+        let mut m = matany_mesh::procedural::uv_sphere(24, 48, 0.45);
+        let img = image::RgbaImage::from_fn(w, h, |x, y| {
+            let (theta, phi) = ((y as f32 + 0.5) / h as f32 * std::f32::consts::PI, (x as f32 + 0.5) / w as f32 * std::f32::consts::TAU);
+            let n = [theta.sin() * phi.cos(), theta.cos(), theta.sin() * phi.sin()];
+            let c = texel(n, x).map(|v| (linear_to_srgb(v.clamp(0.0, 1.0)) * 255.0).round() as u8);
+            image::Rgba([c[0], c[1], c[2], 255])
+        });
+        m.textures = vec![Texture { name: "t".into(), image: Arc::new(image::DynamicImage::ImageRgba8(img)), source: None }];
+        m.materials = vec![Material { base_color_texture: Some(TextureRef::uv0(0)), ..Material::default() }];
+        m
+    }
+
+    /// Stripes of two colours that ignore where the surface faces.
+    fn stripes(x: u32) -> [f32; 3] {
+        if (x / 6) % 2 == 0 { [0.6, 0.3, 0.2] } else { [0.2, 0.35, 0.5] }
+    }
+
+    #[test]
+    fn a_texture_lit_from_one_side_is_a_scan_and_an_albedo_is_not() {
+        let l = [0.4f32, 0.8, 0.45];
+        let len = (l[0] * l[0] + l[1] * l[1] + l[2] * l[2]).sqrt();
+        let lit = sphere(|n, x| {
+            let s = 0.25 + 0.75 * ((n[0] * l[0] + n[1] * l[1] + n[2] * l[2]) / len).max(0.0);
+            stripes(x).map(|c| c * s)
+        });
+        let (d, fit) = detect(&lit);
+        assert_eq!(d.kind, InputKind::Scanned, "{}", d.reason);
+        assert!(fit.is_some() && d.directional_r2.is_some_and(|r| r >= LIT_R2));
+        let plain = sphere(|_, x| stripes(x));
+        let (d, _) = detect(&plain);
+        assert_eq!(d.kind, InputKind::Albedo, "{}", d.reason);
+    }
+
+    #[test]
+    fn pbr_maps_mean_albedo_and_no_texture_means_texture_less() {
+        let mut with_maps = sphere(|_, x| stripes(x));
+        with_maps.materials[0].normal_texture = Some(TextureRef::uv0(0));
+        assert_eq!(detect(&with_maps).0.kind, InputKind::Albedo);
+        assert!(detect(&with_maps).1.is_none(), "no light fit is made when maps say albedo");
+        let bare = matany_mesh::procedural::uv_sphere(8, 16, 0.45);
+        assert_eq!(detect(&bare).0.kind, InputKind::TextureLess);
+        assert!(is_texture_less(&bare));
+    }
+}

@@ -102,27 +102,6 @@ pub fn barrel() -> Mesh {
     m
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn barrel_is_consistent_and_outward_facing() {
-        let m = barrel();
-        assert!(m.check().is_ok());
-        let b = m.bounds().unwrap_or_else(|| panic!("empty"));
-        assert!((b.max[1] - 1.0).abs() < 1e-6 && b.min[1].abs() < 1e-6);
-        // Every face normal agrees with its vertex normals (outward, as rendered).
-        for t in 0..m.triangle_count() {
-            let [a, b, c] = m.corners(t);
-            let n = crate::normals::area_weighted_face_normal(a, b, c);
-            let vn = m.normals[m.triangles[t][0] as usize];
-            assert!(n[0] * vn[0] + n[1] * vn[1] + n[2] * vn[2] > 0.0, "triangle {t} faces inward");
-        }
-        assert_eq!(m.material_ids.iter().filter(|&&id| id == 1).count(), 4 * 96);
-    }
-}
-
 /// A UV sphere of `radius` around the origin with `rings` × `segments` quads, unit normals and
 /// equirectangular UVs (u = azimuth / 2π from +X toward +Z, v = polar angle / π from +Y, so
 /// row 0 of a texture sits at the top pole); one default material. For tests that need a
@@ -154,4 +133,25 @@ pub fn uv_sphere(rings: u32, segments: u32, radius: f32) -> Mesh {
     m.material_ids = vec![0; m.triangles.len()];
     m.materials = vec![Material::default()];
     m
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn barrel_is_consistent_and_outward_facing() {
+        let m = barrel();
+        assert!(m.check().is_ok());
+        let b = m.bounds().unwrap_or_else(|| panic!("empty"));
+        assert!((b.max[1] - 1.0).abs() < 1e-6 && b.min[1].abs() < 1e-6);
+        // Every face normal agrees with its vertex normals (outward, as rendered).
+        for t in 0..m.triangle_count() {
+            let [a, b, c] = m.corners(t);
+            let n = crate::normals::area_weighted_face_normal(a, b, c);
+            let vn = m.normals[m.triangles[t][0] as usize];
+            assert!(n[0] * vn[0] + n[1] * vn[1] + n[2] * vn[2] > 0.0, "triangle {t} faces inward");
+        }
+        assert_eq!(m.material_ids.iter().filter(|&&id| id == 1).count(), 4 * 96);
+    }
 }

@@ -314,3 +314,33 @@ fn gltf_texture_transforms_are_baked_into_the_uvs_and_emissive_strength_applies(
     assert_eq!(mat.emissive_factor, [2.0, 1.0, 4.0]);
     assert!(!l.warnings.iter().any(|w| w.contains("KHR_texture_transform")), "{:?}", l.warnings);
 }
+
+#[test]
+fn gltf_webp_textures_load_and_ktx2_only_textures_are_refused_with_the_fix() {
+    let dir = tempfile::tempdir().unwrap();
+    let img = common::pattern(8, 4, 5).to_rgba8();
+    image::DynamicImage::ImageRgba8(img.clone()).save_with_format(dir.path().join("t.webp"), image::ImageFormat::WebP).unwrap();
+    let doc = |texture: serde_json::Value, required: &str| {
+        json!({
+            "extensionsUsed": [required],
+            "extensionsRequired": [required],
+            "bufferViews": triangle_views(),
+            "accessors": triangle_accessors(),
+            "images": [{ "uri": "t.webp" }],
+            "textures": [texture],
+            "materials": [{ "pbrMetallicRoughness": { "baseColorTexture": { "index": 0 } } }],
+            "meshes": [{ "primitives": [{ "attributes": { "POSITION": 0, "TEXCOORD_0": 2 }, "indices": 4, "material": 0 }] }],
+            "nodes": [{ "mesh": 0 }],
+            "scenes": [{ "nodes": [0] }]
+        })
+    };
+    let webp = dir.path().join("webp.gltf");
+    write_gltf(&webp, &triangle_buffer(), doc(json!({ "extensions": { "EXT_texture_webp": { "source": 0 } } }), "EXT_texture_webp"));
+    let l = load_ok(&webp);
+    let t = &l.mesh.textures[l.mesh.materials[0].base_color_texture.unwrap().texture];
+    assert_eq!(t.image.to_rgba8().as_raw(), img.as_raw(), "lossless WebP decodes to the same texels");
+    let ktx = dir.path().join("ktx.gltf");
+    write_gltf(&ktx, &triangle_buffer(), doc(json!({ "extensions": { "KHR_texture_basisu": { "source": 0 } } }), "KHR_texture_basisu"));
+    let e = load(&ktx, &LoadOptions::default()).err().map(|e| e.to_string()).unwrap_or_default();
+    assert!(e.contains("KTX2") && e.contains("ktxdecompress") && e.contains("textures[0]"), "{e}");
+}

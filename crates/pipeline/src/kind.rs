@@ -133,7 +133,7 @@ mod tests {
 
     /// Stripes of two colours that ignore where the surface faces.
     fn stripes(x: u32) -> [f32; 3] {
-        if (x / 6) % 2 == 0 { [0.6, 0.3, 0.2] } else { [0.2, 0.35, 0.5] }
+        if (x / 6).is_multiple_of(2) { [0.6, 0.3, 0.2] } else { [0.2, 0.35, 0.5] }
     }
 
     #[test]

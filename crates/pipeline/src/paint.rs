@@ -202,10 +202,163 @@ fn resample(maps: &[&Image], known: &[bool], size: u32) -> Vec<Option<Vec<[f32; 
         .collect()
 }
 
-/// Paints `mesh` (normalized: centred, longest side 1). Texture-less meshes get a coarse
-/// texture view by view from `texturer` when one is given (the released weights' path) and are
-/// then estimated as generated-lighting inputs; without one the estimator's own prompt mode
-/// paints them from clay shading.
+/// Seconds per stage, in order.
+struct Stopwatch {
+    timings: Vec<(String, f64)>,
+    clock: Instant,
+}
+
+impl Stopwatch {
+    fn new() -> Self {
+        Stopwatch { timings: Vec::new(), clock: Instant::now() }
+    }
+
+    fn lap(&mut self, name: &str) {
+        self.timings.push((name.to_string(), self.clock.elapsed().as_secs_f64()));
+        self.clock = Instant::now();
+    }
+}
+
+/// The mesh ready to paint: its kind known, a scan's light divided out, its UVs moved home
+/// or unwrapped into a unique atlas.
+struct Prepared {
+    detection: Detection,
+    delit: Option<crate::delight::LightFit>,
+    retiled: Option<matany_mesh::uv::Retiled>,
+    /// Why the mesh was unwrapped, if it was.
+    unwrapped: Option<String>,
+    /// Before unwrapping: the user's own UVs and materials (de-lit, retiled).
+    given: Mesh,
+    /// With a unique UV0 atlas.
+    mesh: Mesh,
+    /// The kind the estimator treats it as (a de-lit scan is an albedo input).
+    estimate_kind: InputKind,
+    shrinkage: Shrinkage,
+    /// An albedo input whose estimator keeps nothing: the prior, without running it.
+    prior_only: bool,
+}
+
+impl Prepared {
+    /// The result with these maps and the mesh `out` (with the maps attached).
+    #[allow(clippy::too_many_arguments)]
+    fn painted(self, out: Mesh, maps: [Image; 3], seen: Vec<bool>, views: Vec<ViewReport>, unseen_texels: usize, steps: usize, procedural: Option<crate::procedural::ProceduralReport>, watch: Stopwatch) -> Painted {
+        let [albedo, rm, bump] = maps;
+        let shrinkage = (self.estimate_kind != InputKind::TextureLess).then_some(self.shrinkage);
+        Painted { mesh: out, albedo, rm, bump, detection: self.detection, delit: self.delit, unwrapped: self.unwrapped, retiled: self.retiled, views, timings: watch.timings, unseen_texels, seen, steps, shrinkage, procedural }
+    }
+}
+
+/// A mesh without area has no surface to give materials (and no UV atlas to hold them).
+fn check_surface(mesh: &Mesh) -> Result<(), PipelineError> {
+    let area: f64 = (0..mesh.triangle_count())
+        .map(|t| {
+            let [a, b, c] = mesh.corners(t);
+            let n = matany_mesh::normals::area_weighted_face_normal(a, b, c);
+            0.5 * ((n[0] * n[0] + n[1] * n[1] + n[2] * n[2]) as f64).sqrt()
+        })
+        .sum();
+    if !(area > 1e-12) {
+        return Err(PipelineError::Invalid(format!("the mesh has no surface to paint: its {} triangles all have zero area", mesh.triangle_count())));
+    }
+    Ok(())
+}
+
+/// Detects the kind, de-lights a scan, moves tiled UV charts home or unwraps.
+fn prepare(mesh: &Mesh, estimator: &dyn MaterialEstimator, options: &PaintOptions, progress: &mut dyn Progress, watch: &mut Stopwatch) -> Result<Prepared, PipelineError> {
+    // The input kind, from the textures as the user made them.
+    let (detection, fit) = match options.kind {
+        Some(kind) => (Detection { kind, reason: "chosen with --input-kind".into(), lighting_r2: None, directional_r2: None }, None),
+        None => detect(mesh),
+    };
+    watch.lap("detect");
+    // A scan's baked light is fitted and divided out of its textures; from here on it is an
+    // albedo input (confidence 0: nothing left to un-light).
+    let (mut given, delit) = if detection.kind == InputKind::Scanned {
+        progress.stage("de-light", 0);
+        let fitted = match fit {
+            Some(f) => Some((crate::delight::delight(mesh, &f), f)),
+            None => crate::delight::fit_and_delight(mesh),
+        };
+        watch.lap("de-light");
+        match fitted {
+            Some((m, f)) => (m, Some(f)),
+            None => (mesh.clone(), None),
+        }
+    } else {
+        (mesh.clone(), None)
+    };
+    let estimate_kind = if delit.is_some() { InputKind::Albedo } else { detection.kind };
+    // UVs: the output needs one unique atlas; textured inputs are re-baked into it. Charts
+    // that only sit in another tile are moved home instead, keeping the artist's layout.
+    let mut retiled = None;
+    if let Some((m, r)) = matany_mesh::uv::retile(&given)
+        && needs_unwrap(&m, UnwrapPolicy::Auto, UvPurpose::Bake).is_none()
+    {
+        retiled = Some(r);
+        given = m;
+    }
+    let unwrapped = needs_unwrap(&given, UnwrapPolicy::Auto, UvPurpose::Bake);
+    // An albedo input whose estimator keeps nothing of its estimates (every shrinkage λ is
+    // 0: on real assets it was no better than the prior) gets the prior without running it,
+    // and its other maps need no re-baking.
+    let shrinkage = estimator.shrinkage();
+    let prior_only = estimate_kind == InputKind::Albedo && shrinkage.is_prior_only();
+    let uv_size = options.uv_size.max(16);
+    let mesh = match &unwrapped {
+        Some(_) => {
+            progress.stage("unwrap", 0);
+            unwrap(&given, &UnwrapOptions { base_color_only: prior_only, ..UnwrapOptions::for_mesh(uv_size, given.triangle_count()) }, &|_, _, _| true)?.0
+        }
+        None => given.clone(),
+    };
+    watch.lap("unwrap");
+    Ok(Prepared { detection, delit, retiled, unwrapped, given, mesh, estimate_kind, shrinkage, prior_only })
+}
+
+/// The prior's constant maps. The GLB keeps the input's own materials, textures and UVs —
+/// every albedo texel as given — with the prior's roughness and metallic as factors, when
+/// its UVs can hold textures; the PNG maps are in the atlas as always. `atlas` is needed
+/// only when the albedo is not one atlas texture already.
+fn paint_prior(p: Prepared, atlas: Option<&UvAtlas>, options: &PaintOptions, progress: &mut dyn Progress, mut watch: Stopwatch) -> Painted {
+    progress.stage("prior", 0);
+    let uv_size = options.uv_size.max(16);
+    let s = &p.shrinkage;
+    let rm = Image::new(uv_size, uv_size, [1.0, s.prior_roughness, s.prior_metallic, 1.0]);
+    let bump = Image::new(uv_size, uv_size, [0.5, 0.5, 1.0, 1.0]);
+    // After an unwrap the atlas texture is the re-baked base colour itself.
+    let albedo = kept_albedo_texture(&p.mesh)
+        .or_else(|| atlas.and_then(|a| kept_albedo(&p.mesh, false, a, &Materials::new(&p.mesh), options.padding)))
+        .unwrap_or_else(|| Image::new(uv_size, uv_size, [1.0; 4]));
+    let seen = match atlas {
+        Some(a) => a.chart_mask(),
+        None => matany_mesh::uv::raster::rasterize(p.mesh.uv0().unwrap_or(&[]), &p.mesh.triangles, None, uv_size, uv_size).triangle.iter().map(|&t| t != matany_mesh::uv::raster::EMPTY).collect(),
+    };
+    watch.lap("prior");
+    let out = if needs_unwrap(&p.given, UnwrapPolicy::Auto, UvPurpose::KeepTextures).is_none() { with_prior(&p.given, s) } else { with_maps(&p.mesh, &albedo, &rm, &bump) };
+    p.painted(out, [albedo, rm, bump], seen, Vec::new(), 0, 0, None, watch)
+}
+
+/// Texture-less meshes without an image model to texture them: the procedural library's
+/// materials, written straight into the atlas (README → texture-less meshes).
+fn paint_procedural(p: Prepared, atlas: &UvAtlas, options: &PaintOptions, progress: &mut dyn Progress, mut watch: Stopwatch) -> Result<Painted, PipelineError> {
+    progress.stage("procedural materials", 0);
+    let popts = ProceduralOptions { prompt: options.prompt.clone(), part_materials: options.part_materials.clone(), seed: options.seed };
+    let ProceduralMaps { mut albedo, mut rm, mut bump, mut known, report } = crate::procedural::texture(&p.mesh, atlas, &popts)?;
+    watch.lap("procedural");
+    let seen = known.clone();
+    progress.stage("fill", 0);
+    fill_all_maps(&mut [&mut albedo, &mut rm, &mut bump], &mut known, atlas, options.padding);
+    watch.lap("fill");
+    let out = with_maps(&p.mesh, &albedo, &rm, &bump);
+    Ok(p.painted(out, [albedo, rm, bump], seen, Vec::new(), 0, 0, Some(report), watch))
+}
+
+/// Paints `mesh` (normalized: centred, longest side 1). An albedo input (or a scan, once
+/// de-lit) keeps its albedo and gets the estimator's maps shrunk toward its prior — the
+/// prior alone, without running it, when the estimator keeps nothing. Texture-less meshes get
+/// a coarse texture view by view from `texturer` when one is given (the released weights'
+/// path) and are then estimated as generated-lighting inputs; without one they are painted
+/// procedurally (or by the estimator's own prompt mode, `TextureLess::Estimator`).
 pub fn paint(
     mesh: &Mesh,
     estimator: &dyn MaterialEstimator,
@@ -217,221 +370,72 @@ pub fn paint(
     if options.views.is_empty() {
         return Err(PipelineError::Invalid("no views to paint from".into()));
     }
-    // A mesh without area has no surface to give materials (and no UV atlas to hold them).
-    let area: f64 = (0..mesh.triangle_count())
-        .map(|t| {
-            let [a, b, c] = mesh.corners(t);
-            let n = matany_mesh::normals::area_weighted_face_normal(a, b, c);
-            0.5 * ((n[0] * n[0] + n[1] * n[1] + n[2] * n[2]) as f64).sqrt()
-        })
-        .sum();
-    if !(area > 1e-12) {
-        return Err(PipelineError::Invalid(format!("the mesh has no surface to paint: its {} triangles all have zero area", mesh.triangle_count())));
-    }
-    let mut timings = Vec::new();
-    let mut clock = Instant::now();
-    let mut lap = |name: &str, timings: &mut Vec<(String, f64)>| {
-        timings.push((name.to_string(), clock.elapsed().as_secs_f64()));
-        clock = Instant::now();
-    };
-    let mut rng = Rng::new(options.seed);
-    let uv_size = options.uv_size.max(16);
-
-    // The input kind, from the textures as the user made them.
-    let (detection, fit) = match options.kind {
-        Some(kind) => (Detection { kind, reason: "chosen with --input-kind".into(), lighting_r2: None, directional_r2: None }, None),
-        None => detect(mesh),
-    };
-    let kind = detection.kind;
-    lap("detect", &mut timings);
-    // A scan's baked light is fitted and divided out of its textures; from here on it is an
-    // albedo input (confidence 0: nothing left to un-light).
-    let mut delit = None;
-    let delit_mesh;
-    let mesh = if kind == InputKind::Scanned {
-        progress.stage("de-light", 0);
-        let fitted = match fit {
-            Some(f) => Some((crate::delight::delight(mesh, &f), f)),
-            None => crate::delight::fit_and_delight(mesh),
-        };
-        lap("de-light", &mut timings);
-        match fitted {
-            Some((m, f)) => {
-                delit = Some(f);
-                delit_mesh = m;
-                &delit_mesh
-            }
-            None => mesh,
-        }
-    } else {
-        mesh
-    };
-    let estimate_kind = if delit.is_some() { InputKind::Albedo } else { kind };
-
-    // UVs: the output needs one unique atlas; textured inputs are re-baked into it. Charts
-    // that only sit in another tile are moved home instead, keeping the artist's layout.
-    let retiled_mesh;
-    let mut retiled = None;
-    let mesh = match matany_mesh::uv::retile(mesh) {
-        Some((m, r)) if needs_unwrap(&m, UnwrapPolicy::Auto, UvPurpose::Bake).is_none() => {
-            retiled = Some(r);
-            retiled_mesh = m;
-            &retiled_mesh
-        }
-        _ => mesh,
-    };
-    let reason = needs_unwrap(mesh, UnwrapPolicy::Auto, UvPurpose::Bake);
-    let as_given = mesh;
-    // An albedo input whose estimator keeps nothing of its estimates (every shrinkage λ is
-    // 0: on real assets it was no better than the prior) gets the prior without running it,
-    // and its other maps need no re-baking.
-    let shrinkage = estimator.shrinkage();
-    let prior_only = estimate_kind == InputKind::Albedo && shrinkage.is_prior_only();
-    let mesh = match &reason {
-        Some(_) => {
-            progress.stage("unwrap", 0);
-            unwrap(mesh, &UnwrapOptions { base_color_only: prior_only, ..UnwrapOptions::for_mesh(uv_size, mesh.triangle_count()) }, &|_, _, _| true)?.0
-        }
-        None => mesh.clone(),
-    };
-    lap("unwrap", &mut timings);
+    check_surface(mesh)?;
+    let mut watch = Stopwatch::new();
+    let p = prepare(mesh, estimator, options, progress, &mut watch)?;
     // The prior's constant maps need no atlas when the albedo is the atlas texture itself.
-    if prior_only && let Some(albedo) = kept_albedo_texture(&mesh) {
-        progress.stage("prior", 0);
-        let rm = Image::new(uv_size, uv_size, [1.0, shrinkage.prior_roughness, shrinkage.prior_metallic, 1.0]);
-        let bump = Image::new(uv_size, uv_size, [0.5, 0.5, 1.0, 1.0]);
-        let seen = matany_mesh::uv::raster::rasterize(mesh.uv0().unwrap_or(&[]), &mesh.triangles, None, uv_size, uv_size).triangle.iter().map(|&t| t != matany_mesh::uv::raster::EMPTY).collect();
-        lap("prior", &mut timings);
-        let out_mesh = if needs_unwrap(as_given, UnwrapPolicy::Auto, UvPurpose::KeepTextures).is_none() { with_prior(as_given, &shrinkage) } else { with_maps(&mesh, &albedo, &rm, &bump) };
-        return Ok(Painted { mesh: out_mesh, albedo, rm, bump, detection, delit, unwrapped: reason, retiled, views: Vec::new(), timings, unseen_texels: 0, seen, steps: 0, shrinkage: Some(shrinkage), procedural: None });
+    if p.prior_only && kept_albedo_texture(&p.mesh).is_some() {
+        return Ok(paint_prior(p, None, options, progress, watch));
     }
-    let atlas = UvAtlas::new(&mesh, uv_size);
-    // Texture-less meshes without an image model to texture them get the procedural
-    // library's materials, written straight into the atlas (README → texture-less meshes).
-    if kind == InputKind::TextureLess && texturer.is_none() && options.texture_less == TextureLess::Procedural {
-        progress.stage("procedural materials", 0);
-        let popts = ProceduralOptions { prompt: options.prompt.clone(), part_materials: options.part_materials.clone(), seed: options.seed };
-        let made = crate::procedural::texture(&mesh, &atlas, &popts)?;
-        lap("procedural", &mut timings);
-        let ProceduralMaps { mut albedo, mut rm, mut bump, mut known, report } = made;
-        let seen = known.clone();
-        progress.stage("fill", 0);
-        fill_all_maps(&mut [&mut albedo, &mut rm, &mut bump], &mut known, &atlas, options.padding);
-        lap("fill", &mut timings);
-        let out_mesh = with_maps(&mesh, &albedo, &rm, &bump);
-        return Ok(Painted { mesh: out_mesh, albedo, rm, bump, detection, delit: None, unwrapped: reason, retiled, views: Vec::new(), timings, unseen_texels: 0, seen, steps: 0, shrinkage: None, procedural: Some(report) });
+    let atlas = UvAtlas::new(&p.mesh, options.uv_size.max(16));
+    if p.detection.kind == InputKind::TextureLess && texturer.is_none() && options.texture_less == TextureLess::Procedural {
+        return paint_procedural(p, &atlas, options, progress, watch);
     }
-    let materials = Materials::new(&mesh);
-    if prior_only {
-        progress.stage("prior", 0);
-        let chart = atlas.chart_mask();
-        // After an unwrap the atlas texture is the re-baked base colour itself.
-        let albedo = kept_albedo(&mesh, true, &atlas, &materials, options.padding).unwrap_or_else(|| Image::new(uv_size, uv_size, [1.0; 4]));
-        let rm = Image::new(uv_size, uv_size, [1.0, shrinkage.prior_roughness, shrinkage.prior_metallic, 1.0]);
-        let bump = Image::new(uv_size, uv_size, [0.5, 0.5, 1.0, 1.0]);
-        lap("prior", &mut timings);
-        // Constant maps need no atlas: the GLB keeps the input's own materials, textures and
-        // UVs — every albedo texel as given — with the prior's roughness and metallic as
-        // factors; the PNG maps are written in the atlas as always.
-        let out_mesh = if needs_unwrap(as_given, UnwrapPolicy::Auto, UvPurpose::KeepTextures).is_none() { with_prior(as_given, &shrinkage) } else { with_maps(&mesh, &albedo, &rm, &bump) };
-        return Ok(Painted { mesh: out_mesh, albedo, rm, bump, detection, delit, unwrapped: reason, retiled, views: Vec::new(), timings, unseen_texels: 0, seen: chart, steps: 0, shrinkage: Some(shrinkage), procedural: None });
+    if p.prior_only {
+        return Ok(paint_prior(p, Some(&atlas), options, progress, watch));
     }
-    let state_size = uv_size.min(STATE_SIZE);
-    let state_atlas = if state_size == uv_size { atlas.clone() } else { UvAtlas::new(&mesh, state_size) };
+    paint_estimated(p, &atlas, estimator, refiner, texturer, options, progress, watch)
+}
 
+/// The paper's path: progressive estimation view by view, the final bake, UV refinement,
+/// detail transfer, fill, and the shrinkage toward the prior.
+#[allow(clippy::too_many_arguments)]
+fn paint_estimated(
+    p: Prepared,
+    atlas: &UvAtlas,
+    estimator: &dyn MaterialEstimator,
+    refiner: Option<&dyn UvRefiner>,
+    texturer: Option<&dyn CoarseTexturer>,
+    options: &PaintOptions,
+    progress: &mut dyn Progress,
+    mut watch: Stopwatch,
+) -> Result<Painted, PipelineError> {
+    let mut rng = Rng::new(options.seed);
+    let uv_size = atlas.size;
+    let (kind, estimate_kind) = (p.detection.kind, p.estimate_kind);
+    let mesh = &p.mesh;
+    let materials = Materials::new(mesh);
+    let state_size = uv_size.min(STATE_SIZE);
+    let state_atlas = if state_size == uv_size { atlas.clone() } else { UvAtlas::new(mesh, state_size) };
     // Views: G-buffers and inputs, and which view sees each texel best.
     let size = estimator.view_size();
     let cameras: Vec<Camera> = options.views.iter().map(|v| Camera::orbit(v.azim, v.elev, REFERENCE_DISTANCE, reference_fov())).collect();
     progress.stage("render views", cameras.len());
-    let mut inputs: Vec<ViewInputs> = cameras.iter().map(|c| view_inputs(&mesh, &materials, c, size, estimate_kind)).collect();
+    let mut inputs: Vec<ViewInputs> = cameras.iter().map(|c| view_inputs(mesh, &materials, c, size, estimate_kind)).collect();
     let best = best_views(&state_atlas, &inputs.iter().map(|v| &v.g).collect::<Vec<&GBuffer>>(), 2.5);
-    lap("render views", &mut timings);
+    watch.lap("render views");
     cancelled(progress)?;
 
     // Progressive estimation, view by view.
     progress.stage("estimate", inputs.len());
-    let white = [1.0f32; 4];
-    let mut outputs: Vec<MaterialMaps> = Vec::new();
-    let mut state = MaterialMaps { albedo: Image::new(state_size, state_size, white), rm: Image::new(state_size, state_size, white), bump: Image::new(state_size, state_size, white) };
-    let mut known_uv = vec![false; (state_size * state_size) as usize];
-    let mut reports = Vec::new();
-    let erosion = ((4 * size) as f32 / 768.0).round().max(1.0) as u32;
     let texturer = texturer.filter(|_| kind == InputKind::TextureLess);
-    // The coarse texture so far in UV space (texture-less meshes with a texturer).
-    let mut coarse_uv = Image::new(state_size, state_size, white);
     let from_prompt = kind == InputKind::TextureLess && texturer.is_none();
     let steps = options.steps.unwrap_or_else(|| estimator.default_steps(from_prompt));
-    for k in 0..inputs.len() {
-        let t0 = Instant::now();
-        let n = inputs[k].g.len();
-        // The coarse texture rides along as a fourth map when there is one.
-        let uv_maps: Vec<&Image> = if texturer.is_some() { vec![&state.albedo, &state.rm, &state.bump, &coarse_uv] } else { state.as_array().to_vec() };
-        let (mut projected, known_px) = project(&uv_maps, &known_uv, &inputs[k].g, white);
-        if let Some(texturer) = texturer {
-            // Only pixels no earlier view textured are generated; the rest keep the coarse
-            // texture, eroded so new content overlaps their rim.
-            let keep: Vec<bool> = erode(&known_px, size, size, 3, erosion);
-            let keep: Vec<f32> = keep.iter().map(|&b| if b { 1.0 } else { 0.0 }).collect();
-            let known = projected.pop().unwrap_or_else(|| Image::new(size, size, white));
-            let prompt = view_prompt(&options.views[k], &options.prompt);
-            let cv = CoarseView { gbuffer: &inputs[k].g, known: &known, keep: &keep, prompt: &prompt };
-            let mut tex_rng = Rng::child(rng.next_u64(), 0xC0 + k as u64);
-            let generated = texturer.texture(&cv, options.steps.unwrap_or(COARSE_STEPS), &mut tex_rng)?;
-            let view = &mut inputs[k];
-            for (i, p) in view.image.pixels.iter_mut().enumerate() {
-                let g = generated.pixels[i];
-                let m = view.mask[i];
-                *p = [0, 1, 2].map(|c| q8(g[c] * m + (1.0 - m))).into_iter().chain([1.0]).collect::<Vec<_>>().try_into().unwrap_or([1.0; 4]);
-            }
-        }
-        let view = &inputs[k];
-        let regions = region_masks(&view.g, &known_px, &best, state_size, k as u16, &MaskOptions::default());
-        let covered: Vec<bool> = view.mask.iter().map(|&m| m > 0.0).collect();
-        // Keep (x₀-blend) the background and known pixels, eroded so new content overlaps
-        // the known region's rim; generate the rest.
-        let keep: Vec<bool> = (0..n).map(|i| !covered[i] || known_px[i]).collect();
-        let keep = erode(&keep, size, size, 3, erosion);
-        let keep_mask: Vec<f32> = keep.iter().map(|&b| if b { 1.0 } else { 0.0 }).collect();
-        // A coarse texture is generated content: it is read as generated lighting.
-        let confidence: Vec<f32> = match estimate_kind {
-            InputKind::Scanned => vec![1.0; n],
-            InputKind::TextureLess if texturer.is_some() => (0..n).map(|i| if covered[i] && !known_px[i] { 0.0 } else { 1.0 }).collect(),
-            InputKind::Albedo | InputKind::TextureLess => vec![0.0; n],
-            InputKind::Generated => (0..n).map(|i| if covered[i] && !known_px[i] { 0.0 } else { 1.0 }).collect(),
-        };
-        let known_maps = MaterialMaps { albedo: projected[0].clone(), rm: projected[1].clone(), bump: projected[2].clone() };
-        let cond = ViewCondition { image: &view.image, normal: &view.normal, confidence: &confidence, known: Some((&known_maps, &keep_mask)), prompt: &options.prompt, from_prompt };
-        let mut view_rng = Rng::child(rng.next_u64(), k as u64);
-        let maps = estimator.estimate(&cond, steps, &mut view_rng)?;
-        outputs.push(maps);
-        // Bake every view so far into the state: later views see all earlier materials.
-        let images: Vec<Vec<&Image>> = outputs.iter().zip(&inputs).map(|(m, v)| if texturer.is_some() { vec![&m.albedo, &m.rm, &m.bump, &v.image] } else { m.as_array().to_vec() }).collect();
-        let bake_views: Vec<BakeView<'_>> = images.iter().zip(&inputs).map(|(im, v)| BakeView { gbuffer: &v.g, images: im }).collect();
-        let baked = bake(&state_atlas, &bake_views, &BakeOptions { exponents: vec![1.0, 1.0, 6.0, 1.0], ..BakeOptions::default() });
-        known_uv = baked.known_mask();
-        let mut it = baked.maps.into_iter();
-        let mut next = || it.next().unwrap_or_else(|| Image::new(state_size, state_size, white));
-        state = MaterialMaps { albedo: next(), rm: next(), bump: next() };
-        coarse_uv = next();
-        let new_pixels = regions.new.iter().filter(|&&b| b).count();
-        let known_pixels = (0..n).filter(|&i| covered[i] && known_px[i]).count();
-        reports.push(ViewReport { azim: options.views[k].azim, elev: options.views[k].elev, new_pixels, known_pixels, seconds: t0.elapsed().as_secs_f64() });
-        progress.advance(k + 1);
-        cancelled(progress)?;
-    }
-    lap("estimate", &mut timings);
+    let progressive = Progressive { estimator, texturer, options, state_atlas: &state_atlas, best: &best, estimate_kind, from_prompt, steps };
+    let (outputs, reports) = progressive.run(&mut inputs, &mut rng, progress)?;
+    watch.lap("estimate");
 
     // Final bake at the output size, with the input image for detail transfer.
     progress.stage("bake", 0);
     let images: Vec<[&Image; 4]> = outputs.iter().zip(&inputs).map(|(m, v)| [&m.albedo, &m.rm, &m.bump, &v.image]).collect();
     let bake_views: Vec<BakeView<'_>> = images.iter().zip(&inputs).map(|(im, v)| BakeView { gbuffer: &v.g, images: im }).collect();
-    let baked = bake(&atlas, &bake_views, &BakeOptions { exponents: vec![1.0, 1.0, 6.0, 1.0], ..BakeOptions::default() });
+    let baked = bake(atlas, &bake_views, &BakeOptions { exponents: vec![1.0, 1.0, 6.0, 1.0], ..BakeOptions::default() });
     let seen = baked.known_mask();
     let mut known = seen.clone();
     let mut maps = baked.maps;
     let chart = atlas.chart_mask();
     let unseen_texels = (0..known.len()).filter(|&i| chart[i] && !known[i]).count();
-    lap("bake", &mut timings);
+    watch.lap("bake");
     cancelled(progress)?;
 
     // UV refinement: the refiner sees the whole atlas (coarse maps + CCM) and fills the texels
@@ -444,65 +448,9 @@ pub fn paint(
     let correct_seen = kind == InputKind::TextureLess;
     if let Some(refiner) = refiner.filter(|_| options.refine_size >= 16 && (unseen_texels > 0 || correct_seen)) {
         progress.stage("refine", 0);
-        let r = options.refine_size.div_ceil(8) * 8;
-        let r_atlas = UvAtlas::new(&mesh, r);
-        let ccm = r_atlas.ccm(5);
-        let coarse_values = resample(&[&maps[0], &maps[1], &maps[2]], &known, r);
-        let defaults = [[1.0, 1.0, 1.0, 1.0], [1.0, 1.0, 0.0, 1.0], [0.5, 0.5, 1.0, 1.0]];
-        let mut coarse = [0, 1, 2].map(|_| Image::new(r, r, [0.0, 0.0, 0.0, 1.0]));
-        let mut coarse_known = vec![false; (r * r) as usize];
-        for i in 0..(r * r) as usize {
-            match (&coarse_values[i], r_atlas.in_chart(i)) {
-                (Some(v), _) => {
-                    for c in 0..3 {
-                        coarse[c].pixels[i] = v[c];
-                    }
-                    coarse_known[i] = true;
-                }
-                // Outside charts the training data holds each map's neutral value.
-                (None, false) => {
-                    for c in 0..3 {
-                        coarse[c].pixels[i] = defaults[c];
-                    }
-                }
-                (None, true) => {}
-            }
-        }
-        let [ca, cr, cb] = coarse;
-        let coarse = MaterialMaps { albedo: ca, rm: cr, bump: cb };
         let mut refine_rng = Rng::child(rng.next_u64(), 0xF1);
-        let refined = refiner.refine(&coarse, &ccm, options.refine_steps, &mut refine_rng)?;
-        let all = vec![true; (r * r) as usize];
-        let refined_arr = refined.as_array();
-        let coarse_arr = coarse.as_array();
-        let updates: Vec<Option<[[f32; 4]; 3]>> = (0..known.len())
-            .into_par_iter()
-            .map(|i| {
-                if !chart[i] || (known[i] && !correct_seen) {
-                    return None;
-                }
-                let uv = [((i as u32 % uv_size) as f32 + 0.5) / uv_size as f32, ((i as u32 / uv_size) as f32 + 0.5) / uv_size as f32];
-                let mut out = [[0.0f32; 4]; 3];
-                for c in 0..3 {
-                    let rv = sample_uv(refined_arr[c], &all, uv)?;
-                    // Seen texels: the estimate plus the refiner's change at its resolution.
-                    out[c] = match (known[i], sample_uv(coarse_arr[c], &coarse_known, uv)) {
-                        (true, Some(cv)) => std::array::from_fn(|k| if k == 3 { 1.0 } else { (maps[c].pixels[i][k] + rv[k] - cv[k]).clamp(0.0, 1.0) }),
-                        _ => [rv[0], rv[1], rv[2], 1.0],
-                    };
-                }
-                Some(out)
-            })
-            .collect();
-        for (i, u) in updates.into_iter().enumerate() {
-            if let Some(u) = u {
-                for c in 0..3 {
-                    maps[c].pixels[i] = u[c];
-                }
-                known[i] = true;
-            }
-        }
-        lap("refine", &mut timings);
+        refine_into(mesh, refiner, options, &mut maps, &mut known, &chart, correct_seen, &mut refine_rng)?;
+        watch.lap("refine");
         cancelled(progress)?;
     }
 
@@ -511,7 +459,7 @@ pub fn paint(
     // smooth, so albedo_hi = input_hi × (albedo / input) at the views' resolution.
     if estimate_kind == InputKind::Generated {
         progress.stage("detail", 0);
-        let input_hi = base_colors(&atlas, &materials);
+        let input_hi = base_colors(atlas, &materials);
         let (albedo, rest) = maps.split_at_mut(1);
         let input_low = &rest[2];
         for i in 0..atlas.len() {
@@ -524,14 +472,14 @@ pub fn paint(
                 p[k] = color::linear_to_srgb((hi[k].clamp(0.0, 1.0) * ratio).clamp(0.0, 1.0));
             }
         }
-        lap("detail", &mut timings);
+        watch.lap("detail");
     }
 
     // Seam padding and hole filling: every texel ends up with a value.
     progress.stage("fill", 0);
     maps.truncate(3);
     let [mut albedo, mut rm, mut bump]: [Image; 3] = maps.try_into().map_err(|_| PipelineError::Invalid("bake returned too few maps".into()))?;
-    fill_all_maps(&mut [&mut albedo, &mut rm, &mut bump], &mut known, &atlas, options.padding);
+    fill_all_maps(&mut [&mut albedo, &mut rm, &mut bump], &mut known, atlas, options.padding);
     for img in [&mut albedo, &mut rm, &mut bump] {
         for p in &mut img.pixels {
             p[3] = 1.0;
@@ -542,19 +490,179 @@ pub fn paint(
     }
     // Textured inputs keep their maps where the estimator is not sure (see `Shrinkage`).
     if estimate_kind != InputKind::TextureLess {
-        shrinkage.apply(&mut rm, &mut bump);
+        p.shrinkage.apply(&mut rm, &mut bump);
     }
     // An albedo (given, or a scan's once de-lit) is the user's: it is kept as it is — the
     // very texture when the layout allows, else sampled texel by texel into the atlas —
     // rather than re-estimated from views a fraction of its resolution.
     let albedo = if estimate_kind == InputKind::Albedo {
-        kept_albedo(&mesh, reason.is_none(), &atlas, &materials, options.padding).unwrap_or(albedo)
+        kept_albedo(mesh, p.unwrapped.is_none(), atlas, &materials, options.padding).unwrap_or(albedo)
     } else {
         albedo
     };
-    lap("fill", &mut timings);
-    let out_mesh = with_maps(&mesh, &albedo, &rm, &bump);
-    Ok(Painted { mesh: out_mesh, albedo, rm, bump, detection, delit, unwrapped: reason, retiled, views: reports, timings, unseen_texels, seen, steps, shrinkage: (estimate_kind != InputKind::TextureLess).then_some(shrinkage), procedural: None })
+    watch.lap("fill");
+    let out = with_maps(mesh, &albedo, &rm, &bump);
+    Ok(p.painted(out, [albedo, rm, bump], seen, reports, unseen_texels, steps, None, watch))
+}
+
+
+/// The progressive loop's fixed settings.
+struct Progressive<'a> {
+    estimator: &'a dyn MaterialEstimator,
+    /// The coarse texturer (texture-less meshes with an image model).
+    texturer: Option<&'a dyn CoarseTexturer>,
+    options: &'a PaintOptions,
+    /// The UV state's atlas.
+    state_atlas: &'a UvAtlas,
+    /// Which view sees each state texel best.
+    best: &'a [u16],
+    estimate_kind: InputKind,
+    from_prompt: bool,
+    steps: usize,
+}
+
+impl Progressive<'_> {
+    /// Estimates every view in order, each seeing the materials of all earlier ones
+    /// projected into it (blended into every denoising step inside the eroded known mask),
+    /// and a coarse texture generated first where a texturer is given.
+    fn run(&self, inputs: &mut [ViewInputs], rng: &mut Rng, progress: &mut dyn Progress) -> Result<(Vec<MaterialMaps>, Vec<ViewReport>), PipelineError> {
+        let Progressive { estimator, texturer, options, state_atlas, best, estimate_kind, from_prompt, steps } = *self;
+        let size = estimator.view_size();
+        let state_size = state_atlas.size;
+        let white = [1.0f32; 4];
+        let mut outputs: Vec<MaterialMaps> = Vec::new();
+        let mut state = MaterialMaps { albedo: Image::new(state_size, state_size, white), rm: Image::new(state_size, state_size, white), bump: Image::new(state_size, state_size, white) };
+        let mut known_uv = vec![false; (state_size * state_size) as usize];
+        let mut reports = Vec::new();
+        let erosion = ((4 * size) as f32 / 768.0).round().max(1.0) as u32;
+        // The coarse texture so far in UV space (texture-less meshes with a texturer).
+        let mut coarse_uv = Image::new(state_size, state_size, white);
+        for k in 0..inputs.len() {
+            let t0 = Instant::now();
+            let n = inputs[k].g.len();
+            // The coarse texture rides along as a fourth map when there is one.
+            let uv_maps: Vec<&Image> = if texturer.is_some() { vec![&state.albedo, &state.rm, &state.bump, &coarse_uv] } else { state.as_array().to_vec() };
+            let (mut projected, known_px) = project(&uv_maps, &known_uv, &inputs[k].g, white);
+            if let Some(texturer) = texturer {
+                // Only pixels no earlier view textured are generated; the rest keep the coarse
+                // texture, eroded so new content overlaps their rim.
+                let keep: Vec<bool> = erode(&known_px, size, size, 3, erosion);
+                let keep: Vec<f32> = keep.iter().map(|&b| if b { 1.0 } else { 0.0 }).collect();
+                let known = projected.pop().unwrap_or_else(|| Image::new(size, size, white));
+                let prompt = view_prompt(&options.views[k], &options.prompt);
+                let cv = CoarseView { gbuffer: &inputs[k].g, known: &known, keep: &keep, prompt: &prompt };
+                let mut tex_rng = Rng::child(rng.next_u64(), 0xC0 + k as u64);
+                let generated = texturer.texture(&cv, options.steps.unwrap_or(COARSE_STEPS), &mut tex_rng)?;
+                let view = &mut inputs[k];
+                for (i, p) in view.image.pixels.iter_mut().enumerate() {
+                    let g = generated.pixels[i];
+                    let m = view.mask[i];
+                    *p = [0, 1, 2].map(|c| q8(g[c] * m + (1.0 - m))).into_iter().chain([1.0]).collect::<Vec<_>>().try_into().unwrap_or([1.0; 4]);
+                }
+            }
+            let view = &inputs[k];
+            let regions = region_masks(&view.g, &known_px, best, state_size, k as u16, &MaskOptions::default());
+            let covered: Vec<bool> = view.mask.iter().map(|&m| m > 0.0).collect();
+            // Keep (x₀-blend) the background and known pixels, eroded so new content overlaps
+            // the known region's rim; generate the rest.
+            let keep: Vec<bool> = (0..n).map(|i| !covered[i] || known_px[i]).collect();
+            let keep = erode(&keep, size, size, 3, erosion);
+            let keep_mask: Vec<f32> = keep.iter().map(|&b| if b { 1.0 } else { 0.0 }).collect();
+            // A coarse texture is generated content: it is read as generated lighting.
+            let confidence: Vec<f32> = match estimate_kind {
+                InputKind::Scanned => vec![1.0; n],
+                InputKind::TextureLess if texturer.is_some() => (0..n).map(|i| if covered[i] && !known_px[i] { 0.0 } else { 1.0 }).collect(),
+                InputKind::Albedo | InputKind::TextureLess => vec![0.0; n],
+                InputKind::Generated => (0..n).map(|i| if covered[i] && !known_px[i] { 0.0 } else { 1.0 }).collect(),
+            };
+            let known_maps = MaterialMaps { albedo: projected[0].clone(), rm: projected[1].clone(), bump: projected[2].clone() };
+            let cond = ViewCondition { image: &view.image, normal: &view.normal, confidence: &confidence, known: Some((&known_maps, &keep_mask)), prompt: &options.prompt, from_prompt };
+            let mut view_rng = Rng::child(rng.next_u64(), k as u64);
+            let maps = estimator.estimate(&cond, steps, &mut view_rng)?;
+            outputs.push(maps);
+            // Bake every view so far into the state: later views see all earlier materials.
+            let images: Vec<Vec<&Image>> = outputs.iter().zip(inputs.iter()).map(|(m, v)| if texturer.is_some() { vec![&m.albedo, &m.rm, &m.bump, &v.image] } else { m.as_array().to_vec() }).collect();
+            let bake_views: Vec<BakeView<'_>> = images.iter().zip(inputs.iter()).map(|(im, v)| BakeView { gbuffer: &v.g, images: im }).collect();
+            let baked = bake(state_atlas, &bake_views, &BakeOptions { exponents: vec![1.0, 1.0, 6.0, 1.0], ..BakeOptions::default() });
+            known_uv = baked.known_mask();
+            let mut it = baked.maps.into_iter();
+            let mut next = || it.next().unwrap_or_else(|| Image::new(state_size, state_size, white));
+            state = MaterialMaps { albedo: next(), rm: next(), bump: next() };
+            coarse_uv = next();
+            let new_pixels = regions.new.iter().filter(|&&b| b).count();
+            let known_pixels = (0..n).filter(|&i| covered[i] && known_px[i]).count();
+            reports.push(ViewReport { azim: options.views[k].azim, elev: options.views[k].elev, new_pixels, known_pixels, seconds: t0.elapsed().as_secs_f64() });
+            progress.advance(k + 1);
+            cancelled(progress)?;
+        }
+        Ok((outputs, reports))
+    }
+}
+
+/// UV refinement: the refiner sees the whole atlas (coarse maps + CCM) at `refine_size` and
+/// fills the chart texels no view saw; with `correct_seen` its change is added to seen texels
+/// too. `maps` are albedo, rm, bump (and the input image) at the atlas size.
+#[allow(clippy::too_many_arguments)]
+fn refine_into(mesh: &Mesh, refiner: &dyn UvRefiner, options: &PaintOptions, maps: &mut [Image], known: &mut [bool], chart: &[bool], correct_seen: bool, rng: &mut Rng) -> Result<(), PipelineError> {
+    let uv_size = maps[0].width;
+    let r = options.refine_size.div_ceil(8) * 8;
+    let r_atlas = UvAtlas::new(mesh, r);
+    let ccm = r_atlas.ccm(5);
+    let coarse_values = resample(&[&maps[0], &maps[1], &maps[2]], known, r);
+    let defaults = [[1.0, 1.0, 1.0, 1.0], [1.0, 1.0, 0.0, 1.0], [0.5, 0.5, 1.0, 1.0]];
+    let mut coarse = [0, 1, 2].map(|_| Image::new(r, r, [0.0, 0.0, 0.0, 1.0]));
+    let mut coarse_known = vec![false; (r * r) as usize];
+    for i in 0..(r * r) as usize {
+        match (&coarse_values[i], r_atlas.in_chart(i)) {
+            (Some(v), _) => {
+                for c in 0..3 {
+                    coarse[c].pixels[i] = v[c];
+                }
+                coarse_known[i] = true;
+            }
+            // Outside charts the training data holds each map's neutral value.
+            (None, false) => {
+                for c in 0..3 {
+                    coarse[c].pixels[i] = defaults[c];
+                }
+            }
+            (None, true) => {}
+        }
+    }
+    let [ca, cr, cb] = coarse;
+    let coarse = MaterialMaps { albedo: ca, rm: cr, bump: cb };
+    let refined = refiner.refine(&coarse, &ccm, options.refine_steps, rng)?;
+    let all = vec![true; (r * r) as usize];
+    let refined_arr = refined.as_array();
+    let coarse_arr = coarse.as_array();
+    let updates: Vec<Option<[[f32; 4]; 3]>> = (0..known.len())
+        .into_par_iter()
+        .map(|i| {
+            if !chart[i] || (known[i] && !correct_seen) {
+                return None;
+            }
+            let uv = [((i as u32 % uv_size) as f32 + 0.5) / uv_size as f32, ((i as u32 / uv_size) as f32 + 0.5) / uv_size as f32];
+            let mut out = [[0.0f32; 4]; 3];
+            for c in 0..3 {
+                let rv = sample_uv(refined_arr[c], &all, uv)?;
+                // Seen texels: the estimate plus the refiner's change at its resolution.
+                out[c] = match (known[i], sample_uv(coarse_arr[c], &coarse_known, uv)) {
+                    (true, Some(cv)) => std::array::from_fn(|k| if k == 3 { 1.0 } else { (maps[c].pixels[i][k] + rv[k] - cv[k]).clamp(0.0, 1.0) }),
+                    _ => [rv[0], rv[1], rv[2], 1.0],
+                };
+            }
+            Some(out)
+        })
+        .collect();
+    for (i, u) in updates.into_iter().enumerate() {
+        if let Some(u) = u {
+            for c in 0..3 {
+                maps[c].pixels[i] = u[c];
+            }
+            known[i] = true;
+        }
+    }
+    Ok(())
 }
 
 /// The base colour (factors, texture and vertex colours; linear) at every chart texel.

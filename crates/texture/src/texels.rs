@@ -114,14 +114,15 @@ mod tests {
 
     /// One quad split in two, with UVs shifted by `tile`.
     fn quad(tile: [f32; 2]) -> Mesh {
-        let mut m = Mesh::default();
-        m.positions = vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 0.0]];
-        m.normals = vec![[0.0, 0.0, 1.0]; 4];
-        m.uv_sets = vec![vec![[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]].into_iter().map(|p: [f32; 2]| [p[0] + tile[0], p[1] + tile[1]]).collect()];
-        m.triangles = vec![[0, 1, 2], [0, 2, 3]];
-        m.material_ids = vec![0, 0];
-        m.materials = vec![matany_mesh::Material::default()];
-        m
+        Mesh {
+            positions: vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 0.0]],
+            normals: vec![[0.0, 0.0, 1.0]; 4],
+            uv_sets: vec![[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]].into_iter().map(|p: [f32; 2]| [p[0] + tile[0], p[1] + tile[1]]).collect()],
+            triangles: vec![[0, 1, 2], [0, 2, 3]],
+            material_ids: vec![0, 0],
+            materials: vec![matany_mesh::Material::default()],
+            ..Mesh::default()
+        }
     }
 
     #[test]

@@ -89,6 +89,6 @@ fn a_run_starts_from_given_weights_and_refuses_a_mismatched_file() {
     let refiner_like = dir.path().join("bad.safetensors");
     candle_core::safetensors::save(&std::collections::HashMap::from([("unet.conv_in.weight".to_string(), candle_core::Tensor::zeros((1, 1), candle_core::DType::F32, &candle_core::Device::Cpu).unwrap())]), &refiner_like).unwrap();
     o.init = Some(refiner_like.clone());
-    let e = train(&o, &mut |_| true).err().expect("refused").to_string();
+    let e = train(&o, &mut |_| true).expect_err("refused").to_string();
     assert!(e.contains("bad.safetensors"), "{e}");
 }

@@ -19,6 +19,9 @@ use crate::mesh::{AlphaMode, Material, Mesh, Texture, TextureRef, TextureRole};
 
 use super::texture_transform::{SlotTransform, UvTransform};
 
+/// A texture slot's transform and the UV set it reads.
+type SlotUv = (TextureRole, u32, UvTransform);
+
 type Mat4 = [[f32; 4]; 4];
 
 const IDENTITY: Mat4 = [[1., 0., 0., 0.], [0., 1., 0., 0.], [0., 0., 1., 0.], [0., 0., 0., 1.]];
@@ -182,8 +185,29 @@ struct Loader<'a> {
 }
 
 impl Loader<'_> {
+    /// The image a texture shows: EXT_texture_webp's source when present (a WebP file
+    /// decodes like any other image), else the core source. A texture whose only image is
+    /// KTX2 (KHR_texture_basisu without a fallback source) is refused with the conversion
+    /// to use.
+    fn texture_image(&self, texture: &gltf::Texture<'_>) -> Result<usize> {
+        let loc = || json_loc(format!("textures[{}]", texture.index()));
+        let ext_source = |name: &str| texture.extensions().and_then(|e| e.get(name)).and_then(|v| v.get("source")).and_then(|v| v.as_u64()).map(|v| v as usize);
+        let index = match (ext_source("EXT_texture_webp"), texture.source().map(|s| s.index()), ext_source("KHR_texture_basisu")) {
+            (Some(webp), _, _) => webp,
+            (None, Some(core), _) => core,
+            (None, None, Some(_)) => {
+                return Err(MeshError::unsupported(self.path, loc(), "KTX2 / Basis Universal textures (KHR_texture_basisu) without a PNG or JPEG fallback; convert them first, e.g. `npx @gltf-transform/cli ktxdecompress in.glb out.glb`".to_string()));
+            }
+            (None, None, None) => return Err(MeshError::invalid(self.path, loc(), "texture has no image source")),
+        };
+        if index >= self.doc.images().len() {
+            return Err(MeshError::invalid(self.path, loc(), format!("image {index} does not exist ({} images)", self.doc.images().len())));
+        }
+        Ok(index)
+    }
+
     fn texture(&mut self, texture: gltf::Texture<'_>, warnings: &mut Vec<String>) -> Result<Option<usize>> {
-        let image_index = texture.source().index();
+        let image_index = self.texture_image(&texture)?;
         if let Some(&t) = self.image_textures.get(&image_index) {
             return Ok(t);
         }
@@ -244,7 +268,7 @@ impl Loader<'_> {
     }
 
     /// The material, and the texture transforms (KHR_texture_transform) of its slots.
-    fn material(&mut self, m: gltf::Material<'_>, warnings: &mut Vec<String>) -> Result<(Material, Vec<(TextureRole, u32, UvTransform)>)> {
+    fn material(&mut self, m: gltf::Material<'_>, warnings: &mut Vec<String>) -> Result<(Material, Vec<SlotUv>)> {
         let pbr = m.pbr_metallic_roughness();
         let mut transforms = Vec::new();
         let mut of_info = |role: TextureRole, info: &gltf::texture::Info<'_>| {

@@ -116,7 +116,7 @@ mod tests {
         let t: Vec<Option<[f32; 4]>> = (0..w * h)
             .map(|i| {
                 state = state.wrapping_mul(1_103_515_245).wrapping_add(12345);
-                ((state >> 16) % 23 == 0).then(|| [(i % 7) as f32, (i % 5) as f32, 1.0, 0.5])
+                (state >> 16).is_multiple_of(23).then_some([(i % 7) as f32, (i % 5) as f32, 1.0, 0.5])
             })
             .collect();
         for it in [0, 1, 3, 40] {

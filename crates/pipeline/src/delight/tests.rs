@@ -11,7 +11,7 @@ const H: u32 = 64;
 /// An albedo that ignores orientation: stripes of two colours along the azimuth, finer
 /// speckle on top.
 fn albedo(x: u32, y: u32) -> [f32; 3] {
-    let stripe = (x / 8) % 2 == 0;
+    let stripe = (x / 8).is_multiple_of(2);
     let speck = ((x * 7 + y * 13) % 5) as f32 / 5.0 * 0.1;
     if stripe { [0.55 + speck, 0.35, 0.2] } else { [0.15 + speck, 0.3, 0.45] }
 }

@@ -60,6 +60,7 @@ pub struct MaterialDef {
     pub bump: f32,
 }
 
+#[allow(clippy::too_many_arguments)] // one row of the table below
 const fn def(name: &'static str, words: &'static [&'static str], color: [f32; 3], color2: [f32; 3], roughness: (f32, f32), metallic: f32, pattern: Pattern, frequency: f32, bump: f32) -> MaterialDef {
     MaterialDef { name, words, color, color2, roughness, metallic, pattern, frequency, bump }
 }

@@ -105,7 +105,7 @@ pub enum FidelityError {
         variant: &'static str,
         /// Why.
         #[source]
-        source: PipelineError,
+        source: Box<PipelineError>,
     },
     /// A setting cannot be used.
     #[error("{0}")]
@@ -210,7 +210,7 @@ pub fn fit_shrinkage(outcomes: &[Outcome]) -> matany_pipeline::Shrinkage {
     let _ = m;
     let (lambda_m, tau) = fit_metal_threshold(outcomes);
     let lambda_b = if b[0] > 1e-9 { (b[1] / b[0]).clamp(0.0, 1.0) } else { 0.0 };
-    matany_pipeline::Shrinkage { prior_roughness: prior_r.clamp(0.0, 1.0) as f32, prior_metallic: 0.0, roughness: lambda_r as f32, metallic: lambda_m as f32, metallic_threshold: tau, bump: lambda_b as f32 }
+    matany_pipeline::Shrinkage { prior_roughness: prior_r.clamp(0.0, 1.0) as f32, prior_metallic: 0.0, roughness: lambda_r as f32, metallic: lambda_m, metallic_threshold: tau, bump: lambda_b as f32 }
 }
 
 /// (λ, τ) of metallic m = λ·max(0, p − τ)/(1 − τ) with the least squared error over the
@@ -337,7 +337,7 @@ pub fn evaluate_asset(
             options.prompt = asset.prompt.clone();
         }
         let t0 = Instant::now();
-        let painted = paint(&input, estimator, refiner, None, &options, &mut Silent).map_err(|source| FidelityError::Paint { asset: asset.name.clone(), variant: variant.name(), source })?;
+        let painted = paint(&input, estimator, refiner, None, &options, &mut Silent).map_err(|source| FidelityError::Paint { asset: asset.name.clone(), variant: variant.name(), source: Box::new(source) })?;
         let mut timings = painted.timings.clone();
         timings.push(("total".into(), t0.elapsed().as_secs_f64()));
         let meshes = Compared { truth: &asset.mesh, input: &input, painted: &painted.mesh };

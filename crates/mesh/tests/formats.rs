@@ -344,3 +344,55 @@ fn gltf_webp_textures_load_and_ktx2_only_textures_are_refused_with_the_fix() {
     let e = load(&ktx, &LoadOptions::default()).err().map(|e| e.to_string()).unwrap_or_default();
     assert!(e.contains("KTX2") && e.contains("ktxdecompress") && e.contains("textures[0]"), "{e}");
 }
+
+#[test]
+fn gltf_meshopt_compressed_geometry_decodes_to_the_original() {
+    use base64::Engine as _;
+    let dir = tempfile::tempdir().unwrap();
+    // A quad of two triangles, uncompressed for reference.
+    let positions: Vec<[f32; 3]> = vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 0.0]];
+    let idx: Vec<u32> = vec![0, 1, 2, 0, 2, 3];
+    let pos_enc = meshopt::encode_vertex_buffer(&positions).unwrap();
+    let idx_enc = meshopt::encode_index_buffer(&idx, positions.len()).unwrap();
+    let mut packed = pos_enc.clone();
+    while !packed.len().is_multiple_of(4) {
+        packed.push(0);
+    }
+    let idx_at = packed.len();
+    packed.extend(&idx_enc);
+    let uri = format!("data:application/octet-stream;base64,{}", base64::engine::general_purpose::STANDARD.encode(&packed));
+    let doc = json!({
+        "asset": { "version": "2.0" },
+        "extensionsUsed": ["EXT_meshopt_compression"],
+        "extensionsRequired": ["EXT_meshopt_compression"],
+        "buffers": [
+            { "byteLength": packed.len(), "uri": uri },
+            { "byteLength": 60, "extensions": { "EXT_meshopt_compression": { "fallback": true } } }
+        ],
+        "bufferViews": [
+            { "buffer": 1, "byteOffset": 0, "byteLength": 48, "byteStride": 12,
+              "extensions": { "EXT_meshopt_compression": { "buffer": 0, "byteOffset": 0, "byteLength": pos_enc.len(), "byteStride": 12, "count": 4, "mode": "ATTRIBUTES" } } },
+            { "buffer": 1, "byteOffset": 48, "byteLength": 12,
+              "extensions": { "EXT_meshopt_compression": { "buffer": 0, "byteOffset": idx_at, "byteLength": idx_enc.len(), "byteStride": 2, "count": 6, "mode": "TRIANGLES" } } }
+        ],
+        "accessors": [
+            { "bufferView": 0, "componentType": 5126, "count": 4, "type": "VEC3", "min": [0, 0, 0], "max": [1, 1, 0] },
+            { "bufferView": 1, "componentType": 5123, "count": 6, "type": "SCALAR" }
+        ],
+        "meshes": [{ "primitives": [{ "attributes": { "POSITION": 0 }, "indices": 1 }] }],
+        "nodes": [{ "mesh": 0 }],
+        "scenes": [{ "nodes": [0] }]
+    });
+    let path = dir.path().join("meshopt.gltf");
+    std::fs::write(&path, serde_json::to_vec(&doc).unwrap()).unwrap();
+    let l = load_ok(&path);
+    assert_eq!(l.mesh.positions, positions, "positions decode exactly");
+    assert_eq!(l.mesh.triangles, vec![[0, 1, 2], [0, 2, 3]]);
+    // Corrupt compressed bytes: refused with the view named, not a crash.
+    let mut bad = doc.clone();
+    bad["bufferViews"][0]["extensions"]["EXT_meshopt_compression"]["byteLength"] = json!(3);
+    let bad_path = dir.path().join("bad.gltf");
+    std::fs::write(&bad_path, serde_json::to_vec(&bad).unwrap()).unwrap();
+    let e = load(&bad_path, &LoadOptions::default()).err().map(|e| e.to_string()).unwrap_or_default();
+    assert!(e.contains("bufferViews[0]"), "{e}");
+}

@@ -120,6 +120,25 @@ fn validation_error(path: &Path, err: gltf::Error) -> MeshError {
     }
 }
 
+/// Required extensions matany implements itself (the `gltf` crate refuses every required
+/// extension it does not know).
+const HANDLED_EXTENSIONS: &[&str] = &["EXT_meshopt_compression"];
+
+/// The crate's validation, less its refusal of the required extensions in
+/// [`HANDLED_EXTENSIONS`].
+fn validate(doc: &gltf::Document) -> std::result::Result<(), gltf::Error> {
+    use gltf::json::validation::Validate;
+    let root = doc.as_json();
+    let mut errors = Vec::new();
+    root.validate(root, gltf::json::Path::new, &mut |p, e| errors.push((p(), e)));
+    let handled: Vec<String> = root.extensions_required.iter().enumerate().filter(|(_, e)| HANDLED_EXTENSIONS.contains(&e.as_str())).map(|(i, _)| format!("extensionsRequired[{i}]")).collect();
+    errors.retain(|(p, e)| {
+        let p = p.to_string();
+        !(matches!(e, gltf::json::validation::Error::Unsupported) && handled.iter().any(|h| p == *h || p.starts_with(&format!("{h} "))))
+    });
+    if errors.is_empty() { Ok(()) } else { Err(gltf::Error::Validation(errors)) }
+}
+
 /// Checks that an accessor's bytes lie inside its buffer view and buffer, with overflow-safe
 /// arithmetic, before the `gltf` reader slices them.
 fn check_accessor(accessor: &gltf::Accessor<'_>, buffers: &[Vec<u8>]) -> std::result::Result<(), String> {
@@ -521,8 +540,12 @@ pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> 
     precheck_positions(path, &bytes)?;
     // The crate's validator indexes some references before checking them (found by fuzzing):
     // a panic in it is a malformed file, not a crash.
-    let parsed = std::panic::catch_unwind(|| Gltf::from_slice(&bytes))
-        .map_err(|_| MeshError::invalid(path, Location::File, "malformed glTF: a reference points outside its array"))?;
+    let parsed = std::panic::catch_unwind(|| -> std::result::Result<Gltf, gltf::Error> {
+        let gltf = Gltf::from_slice_without_validation(&bytes)?;
+        validate(&gltf.document)?;
+        Ok(gltf)
+    })
+    .map_err(|_| MeshError::invalid(path, Location::File, "malformed glTF: a reference points outside its array"))?;
     let Gltf { document: doc, blob } = parsed.map_err(|e| validation_error(path, e))?;
     drop(bytes);
 
@@ -536,6 +559,15 @@ pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> 
     let mut buffers = Vec::new();
     for buffer in doc.buffers() {
         let loc = json_loc(format!("buffers[{}]", buffer.index()));
+        // A meshopt file's fallback buffer holds nothing: its views are decoded into it.
+        let fallback = doc.as_json().buffers[buffer.index()].extensions.as_ref().and_then(|e| e.others.get("EXT_meshopt_compression")).and_then(|m| m.get("fallback")).and_then(|f| f.as_bool()).unwrap_or(false);
+        if fallback {
+            if buffer.length() as u64 > limits.max_file_bytes {
+                return Err(MeshError::Limit { path: path.to_path_buf(), what: "decompressed buffer bytes", actual: buffer.length() as u64, limit: limits.max_file_bytes });
+            }
+            buffers.push(vec![0u8; buffer.length()]);
+            continue;
+        }
         let data = match buffer.source() {
             gltf::buffer::Source::Bin => blob.clone().ok_or_else(|| MeshError::invalid(path, loc.clone(), "refers to the GLB binary chunk, which is missing"))?,
             gltf::buffer::Source::Uri(uri) => {
@@ -551,6 +583,7 @@ pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> 
         buffers.push(data);
     }
 
+    super::meshopt::decode_views(path, &doc, &mut buffers)?;
     let mut loader = Loader { path, limits, doc: &doc, buffers, image_textures: HashMap::new(), mesh: Mesh::default() };
     let mut materials: Vec<Option<u32>> = vec![None; doc.materials().len()];
     let mut default_material: Option<u32> = None;

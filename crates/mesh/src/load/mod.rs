@@ -5,6 +5,7 @@
 //! [`resolve_resource`], which refuses anything outside the asset's folder.
 
 mod gltf;
+mod meshopt;
 mod mtl;
 mod obj;
 mod ply;

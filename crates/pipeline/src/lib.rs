@@ -13,6 +13,7 @@ pub mod lsq;
 pub mod model;
 pub mod output;
 pub mod paint;
+pub mod preset;
 pub mod procedural;
 pub mod released;
 
@@ -20,6 +21,7 @@ pub use coarse::{CoarseTexturer, CoarseView, DepthControlTexturer};
 pub use kind::{Detection, InputKind, detect, is_texture_less};
 pub use model::{CompactEstimator, CompactRefiner, MaterialEstimator, MaterialMaps, Shrinkage, UvRefiner, ViewCondition};
 pub use paint::{PaintOptions, Painted, TextureLess, paint, with_prior};
+pub use preset::Preset;
 pub use released::{LatentEstimator, LatentRefiner};
 
 /// Errors of the pipeline.

@@ -132,6 +132,10 @@ pub trait MaterialEstimator {
     fn shrinkage(&self) -> Shrinkage {
         Shrinkage::NONE
     }
+    /// The sampler it runs, for reports (None: not a diffusion sampler).
+    fn sampler(&self) -> Option<String> {
+        None
+    }
 }
 
 /// A UV-space refiner: coarse maps with holes (zero where unknown) and the CCM → full maps.
@@ -140,6 +144,10 @@ pub trait UvRefiner {
     fn id(&self) -> String;
     /// Refines maps of one size (any multiple of 8).
     fn refine(&self, coarse: &MaterialMaps, ccm: &Image, steps: usize, rng: &mut Rng) -> Result<MaterialMaps, PipelineError>;
+    /// The sampler it runs, for reports (None: not a diffusion sampler).
+    fn sampler(&self) -> Option<String> {
+        None
+    }
 }
 
 pub(crate) fn ml(e: impl std::fmt::Display) -> PipelineError {

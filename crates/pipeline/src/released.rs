@@ -8,15 +8,58 @@ use std::path::Path;
 use candle_core::{DType, Device, Tensor};
 use matany_mesh::rng::Rng;
 use matany_models::folder::{DiffusionModel, ModelFolder};
-use matany_models::scheduler::{Ddim, Ddpm};
+use matany_models::scheduler::{Ddim, Ddpm, SamplerKind, SchedulerConfig};
 use matany_render::Image;
 
 use crate::PipelineError;
 use crate::model::{MaterialEstimator, MaterialMaps, UvRefiner, ViewCondition, maps_from, ml, noise, signed_planes};
 
+/// How a pipeline samples, as the reference loads each one.
+#[derive(Clone, Debug)]
+struct Sampling {
+    kind: SamplerKind,
+    config: SchedulerConfig,
+    /// Known latents are blended in x₀ space at every step (the estimator).
+    blend: bool,
+}
+
+impl Sampling {
+    /// The estimator: lib/diffusion_helper.py:53 replaces whatever scheduler the folder names
+    /// with the project's DDPM (models/scheduling_ddpm.py) read from the same config file,
+    /// after the pipeline's load-time rewrites ran, so the file's values hold verbatim —
+    /// `clip_sample` included — and the known region is blended at every step.
+    fn estimator(config: &SchedulerConfig) -> Self {
+        Sampling { kind: SamplerKind::Ddpm, config: config.clone(), blend: true }
+    }
+
+    /// The refiner: the class the folder names (lib/diffusion_helper.py:60-65 keeps it), with
+    /// the UV pipeline's rewrites (`steps_offset` 1, `clip_sample` false) applied.
+    fn refiner(config: &SchedulerConfig, folder: &ModelFolder) -> Result<Self, PipelineError> {
+        let named = folder.components.get("scheduler").map(|(_, class)| class.as_str());
+        let kind = config.sampler(named).map_err(|m| PipelineError::Model(format!("{}: {m}", folder.root.display())))?;
+        Ok(Sampling { kind, config: config.with_pipeline_rewrites(), blend: false })
+    }
+
+    /// What a report says of it.
+    fn describe(&self) -> String {
+        let c = &self.config;
+        format!(
+            "{} ({}, {} spacing, steps_offset {}, clip_sample {}{}{})",
+            self.kind.class(),
+            c.prediction_type,
+            c.timestep_spacing,
+            c.steps_offset,
+            c.clip_sample,
+            if self.kind == SamplerKind::Ddpm { format!(", {}", c.variance_type) } else { String::new() },
+            if self.blend { ", known region blended in x₀ at every step" } else { "" }
+        )
+    }
+}
+
 /// A loaded pipeline folder and what every call shares.
 struct Latent {
     model: DiffusionModel,
+    sampling: Sampling,
     /// The empty prompt's context (both reference pipelines run with `''`, guidance off).
     context: Tensor,
     /// Image pixels per latent pixel.
@@ -28,9 +71,14 @@ struct Latent {
 }
 
 impl Latent {
-    fn load(root: &Path, dtype: DType, device: &Device) -> Result<Self, PipelineError> {
+    fn load(root: &Path, dtype: DType, device: &Device, refiner: bool) -> Result<Self, PipelineError> {
         let folder = ModelFolder::open(root).map_err(ml)?;
         let model = DiffusionModel::load(&folder, dtype, device).map_err(ml)?;
+        let sampling = if refiner { Sampling::refiner(&model.scheduler, &folder)? } else { Sampling::estimator(&model.scheduler) };
+        // Fail at load, not after the first view's minutes of work.
+        if sampling.kind == SamplerKind::Ddpm {
+            Ddpm::new(&sampling.config, 1).map_err(|e| PipelineError::Model(format!("{}: {e}", root.display())))?;
+        }
         let (Some(text), Some(tokenizer)) = (&model.text_encoder, &model.tokenizer) else {
             return Err(PipelineError::Model(format!("{}: needs text_encoder/ and tokenizer/", root.display())));
         };
@@ -38,7 +86,7 @@ impl Latent {
         let n = ids.len();
         let context = text.forward(&Tensor::from_vec(ids, (1, n), device).map_err(ml)?).map_err(ml)?;
         let factor = 1 << model.vae.config.block_out_channels.len().saturating_sub(1);
-        Ok(Latent { model, context, factor, device: device.clone(), dtype, id: root.display().to_string() })
+        Ok(Latent { model, sampling, context, factor, device: device.clone(), dtype, id: root.display().to_string() })
     }
 
     /// Images in [0, 1] → their latents (posterior mean × scaling factor), concatenated
@@ -63,20 +111,22 @@ impl Latent {
         maps_from(&images.reshape((1, 9, ih, iw)).map_err(ml)?)
     }
 
-    /// A per-pixel mask → latent resolution, NEAREST as the reference's PIL resize.
+    /// A per-pixel mask → latent resolution, NEAREST as the reference's PIL resize: each latent
+    /// pixel takes its block's centre pixel (f·x + f/2, f·y + f/2).
     fn mask_latent(&self, values: &[f32], w: usize, h: usize) -> Result<Tensor, PipelineError> {
+        let v = centre_samples(values, w, h, self.factor);
         let (lw, lh) = (w / self.factor, h / self.factor);
-        let v: Vec<f32> = (0..lh * lw).map(|i| values[((i / lw) * self.factor) * w + (i % lw) * self.factor]).collect();
         Tensor::from_vec(v, (1, 1, lh, lw), &self.device).and_then(|t| t.to_dtype(self.dtype)).map_err(ml)
     }
 
-    /// The reference's sampling loop: DDPM with optional x₀ blending (DDIM when the
-    /// folder's scheduler is not DDPM-compatible), `cond` appended at every step.
+    /// The reference's sampling loop, `cond` appended at every step: the estimator's DDPM with
+    /// x₀ blending of the known region, or the refiner's scheduler class without blending.
     fn sample(&self, cond: &Tensor, steps: usize, blend: Option<(&Tensor, &Tensor)>, rng: &mut Rng) -> Result<Tensor, PipelineError> {
+        let blend = blend.filter(|_| self.sampling.blend);
         let (_, _, h, w) = cond.dims4().map_err(ml)?;
         let noise = |rng: &mut Rng| noise(rng, (1, 12, h, w), &self.device)?.to_dtype(self.dtype).map_err(ml);
         let mut x = noise(rng)?;
-        let scheduler = &self.model.scheduler;
+        let scheduler = &self.sampling.config;
         let step = |x: &Tensor, t: usize, rng: &mut Rng, ddpm: Option<&Ddpm>, ddim: Option<&Ddim>| -> Result<Tensor, PipelineError> {
             let input = Tensor::cat(&[x, cond], 1).map_err(ml)?;
             let tt = Tensor::new(&[t as f32], &self.device).map_err(ml)?;
@@ -90,7 +140,7 @@ impl Latent {
                 _ => Err(PipelineError::Model("no scheduler".into())),
             }
         };
-        if scheduler.variance_type == "fixed_small" {
+        if self.sampling.kind == SamplerKind::Ddpm {
             let ddpm = Ddpm::new(scheduler, steps.max(1)).map_err(ml)?;
             for &t in &ddpm.timesteps.clone() {
                 x = step(&x, t, rng, Some(&ddpm), None)?;
@@ -105,6 +155,13 @@ impl Latent {
     }
 }
 
+/// PIL's NEAREST downscale by an integer `factor`: the centre pixel of every block.
+pub fn centre_samples(values: &[f32], w: usize, h: usize, factor: usize) -> Vec<f32> {
+    let (lw, lh) = (w / factor, h / factor);
+    let half = factor / 2;
+    (0..lh * lw).map(|i| values[((i / lw) * factor + half) * w + (i % lw) * factor + half]).collect()
+}
+
 /// The released material estimator (`xanderhuang/material_estimator` or a folder like it).
 pub struct LatentEstimator {
     latent: Latent,
@@ -114,7 +171,7 @@ pub struct LatentEstimator {
 impl LatentEstimator {
     /// Loads a diffusers folder; views are rendered at `size`² (the reference: 768).
     pub fn load(root: &Path, size: u32, dtype: DType, device: &Device) -> Result<Self, PipelineError> {
-        let latent = Latent::load(root, dtype, device)?;
+        let latent = Latent::load(root, dtype, device, false)?;
         if latent.model.unet.sample_channels() != 21 {
             return Err(PipelineError::Model(format!("{}: the U-Net takes {} channels, an estimator takes 21 (12 noisy + image, normal, mask)", root.display(), latent.model.unet.sample_channels())));
         }
@@ -130,6 +187,10 @@ impl MaterialEstimator for LatentEstimator {
 
     fn view_size(&self) -> u32 {
         self.size
+    }
+
+    fn sampler(&self) -> Option<String> {
+        Some(self.latent.sampling.describe())
     }
 
     fn estimate(&self, view: &ViewCondition<'_>, steps: usize, rng: &mut Rng) -> Result<MaterialMaps, PipelineError> {
@@ -162,7 +223,7 @@ pub struct LatentRefiner {
 impl LatentRefiner {
     /// Loads a diffusers folder.
     pub fn load(root: &Path, dtype: DType, device: &Device) -> Result<Self, PipelineError> {
-        let latent = Latent::load(root, dtype, device)?;
+        let latent = Latent::load(root, dtype, device, true)?;
         if latent.model.unet.sample_channels() != 28 {
             return Err(PipelineError::Model(format!("{}: the U-Net takes {} channels, a refiner takes 28 (12 noisy + CCM and three maps)", root.display(), latent.model.unet.sample_channels())));
         }
@@ -173,6 +234,10 @@ impl LatentRefiner {
 impl UvRefiner for LatentRefiner {
     fn id(&self) -> String {
         self.latent.id.clone()
+    }
+
+    fn sampler(&self) -> Option<String> {
+        Some(self.latent.sampling.describe())
     }
 
     fn refine(&self, coarse: &MaterialMaps, ccm: &Image, steps: usize, rng: &mut Rng) -> Result<MaterialMaps, PipelineError> {

@@ -252,3 +252,48 @@ fn half_precision_weights_give_the_f32_results_to_half_precision() {
     eprintln!("coarse texture f16 vs f32: max {err}");
     assert!(err > 0.0 && err < 0.05, "f16 coarse texture differs from f32 by {err}");
 }
+
+/// A DDIM-class scheduler file as SD-2.1's, `clip_sample` absent (diffusers' default: true).
+const DDIM_NO_CLIP_KEY: &str = r#"{"_class_name": "DDIMScheduler", "num_train_timesteps": 1000, "beta_start": 0.00085, "beta_end": 0.012,
+    "beta_schedule": "scaled_linear", "prediction_type": "v_prediction", "set_alpha_to_one": false, "steps_offset": 0}"#;
+
+#[test]
+fn schedulers_are_read_as_the_reference_loads_each_pipeline() {
+    let Some(fx) = fixtures() else { return };
+    let d = tempfile::tempdir().unwrap();
+    // The refiner keeps the class the folder names, with the UV pipeline's load-time rewrites:
+    // DDIM, steps_offset 1, no clipping.
+    let root = folder_around(&fx, &d.path().join("refiner"), &fx.join("tiny_refiner_unet"), DDIM_NO_CLIP_KEY);
+    let refiner = LatentRefiner::load(&root, DType::F32, &Device::Cpu).unwrap();
+    let s = refiner.sampler().unwrap();
+    assert!(s.starts_with("DDIMScheduler") && s.contains("steps_offset 1") && s.contains("clip_sample false") && !s.contains("blended"), "{s}");
+    // The estimator always runs the reference's DDPM with the file verbatim (clip_sample's
+    // default true, steps_offset 0) and the known region blended.
+    let root = folder_around(&fx, &d.path().join("estimator"), &fx.join("tiny_estimator_unet"), DDIM_NO_CLIP_KEY);
+    let est = LatentEstimator::load(&root, 32, DType::F32, &Device::Cpu).unwrap();
+    let s = est.sampler().unwrap();
+    assert!(s.starts_with("DDPMScheduler") && s.contains("steps_offset 0") && s.contains("clip_sample true") && s.contains("blended"), "{s}");
+    // No class in the file: the one model_index.json names.
+    let nameless = DDIM_NO_CLIP_KEY.replace(r#""_class_name": "DDIMScheduler", "#, "");
+    let root = folder_around(&fx, &d.path().join("nameless"), &fx.join("tiny_refiner_unet"), &nameless);
+    let index = std::fs::read_to_string(root.join("model_index.json")).unwrap().replace("DDPMScheduler", "DDIMScheduler");
+    std::fs::write(root.join("model_index.json"), index).unwrap();
+    assert!(LatentRefiner::load(&root, DType::F32, &Device::Cpu).unwrap().sampler().unwrap().starts_with("DDIMScheduler"));
+    // A class matany does not run, and a variance the estimator cannot sample, are refused
+    // at load with the folder named.
+    let pndm = DDIM_NO_CLIP_KEY.replace("DDIMScheduler", "PNDMScheduler");
+    let root = folder_around(&fx, &d.path().join("pndm"), &fx.join("tiny_refiner_unet"), &pndm);
+    let e = LatentRefiner::load(&root, DType::F32, &Device::Cpu).err().unwrap().to_string();
+    assert!(e.contains("PNDMScheduler") && e.contains("pndm"), "{e}");
+    let learned = DDIM_NO_CLIP_KEY.replace(r#""steps_offset": 0"#, r#""steps_offset": 0, "variance_type": "learned_range""#);
+    let root = folder_around(&fx, &d.path().join("learned"), &fx.join("tiny_estimator_unet"), &learned);
+    let e = LatentEstimator::load(&root, 32, DType::F32, &Device::Cpu).err().unwrap().to_string();
+    assert!(e.contains("learned_range") && e.contains("learned"), "{e}");
+}
+
+#[test]
+fn latent_masks_take_each_blocks_centre_pixel_as_pil_nearest() {
+    // A 16² ramp to 2²: PIL's NEAREST returns a[4,4], a[4,12], a[12,4], a[12,12].
+    let ramp: Vec<f32> = (0..256).map(|i| i as f32).collect();
+    assert_eq!(matany_pipeline::released::centre_samples(&ramp, 16, 16, 8), vec![4.0 * 16.0 + 4.0, 4.0 * 16.0 + 12.0, 12.0 * 16.0 + 4.0, 12.0 * 16.0 + 12.0]);
+}

@@ -21,8 +21,8 @@ impl Ddpm {
     /// Prepares `steps` inference steps.
     pub fn new(config: &SchedulerConfig, steps: usize) -> Result<Self> {
         let err = |m: String| ModelsError::Invalid(m);
-        if config.variance_type != "fixed_small" {
-            return Err(err(format!("variance_type {:?} is not supported (the reference uses fixed_small)", config.variance_type)));
+        if !matches!(config.variance_type.as_str(), "fixed_small" | "fixed_small_log" | "fixed_large") {
+            return Err(err(format!("variance_type {:?} is not supported (fixed_small, fixed_small_log and fixed_large are; the learned kinds need a U-Net that predicts its variance)", config.variance_type)));
         }
         Ok(Self {
             alphas_cumprod: config.alphas_cumprod().map_err(err)?,
@@ -43,7 +43,7 @@ impl Ddpm {
     /// x₀ from the prediction (v: x₀ = √ᾱ_t x_t − √(1−ᾱ_t) v), optionally clamped, then
     /// x₀ ← x₀ (1 − m) + m · init where `blend` = (init, m) is given, then
     /// μ = √ᾱ_prev β_t/(1−ᾱ_t) x₀ + √α_t (1−ᾱ_prev)/(1−ᾱ_t) x_t, plus σ z for t > 0 with
-    /// σ² = (1−ᾱ_prev)/(1−ᾱ_t) β_t (fixed_small). `noise` is z (drawn by the caller from its
+    /// σ² = (1−ᾱ_prev)/(1−ᾱ_t) β_t (fixed_small; β_t for fixed_large). `noise` is z (drawn by the caller from its
     /// seeded generator); it is ignored at t = 0.
     pub fn step(&self, model_output: &Tensor, t: usize, sample: &Tensor, noise: Option<&Tensor>, blend: Option<(&Tensor, &Tensor)>) -> Result<Tensor> {
         let n = self.config.num_train_timesteps;
@@ -72,7 +72,8 @@ impl Ddpm {
         if t == 0 {
             return Ok(mean);
         }
-        let variance = ((1.0 - abar_prev) / beta_prod * beta).max(1e-20);
+        // fixed_small_log keeps σ² and takes exp(½ log σ²): the same σ (models/scheduling_ddpm.py).
+        let variance = if self.config.variance_type == "fixed_large" { beta } else { ((1.0 - abar_prev) / beta_prod * beta).max(1e-20) };
         match noise {
             Some(z) => Ok((mean + (z * variance.sqrt())?)?),
             None => Ok(mean),

@@ -46,6 +46,9 @@ fn d_variance() -> String {
 /// `scheduler/scheduler_config.json` (DDPMScheduler / DDIMScheduler fields).
 #[derive(Debug, Clone, Deserialize)]
 pub struct SchedulerConfig {
+    /// The diffusers class the file names (`_class_name`); None when it names none.
+    #[serde(rename = "_class_name", default)]
+    pub class_name: Option<String>,
     /// Training timesteps.
     #[serde(default = "d_train")]
     pub num_train_timesteps: usize,
@@ -76,9 +79,29 @@ pub struct SchedulerConfig {
     /// "leading", "trailing" or "linspace".
     #[serde(default = "d_spacing")]
     pub timestep_spacing: String,
-    /// DDPM variance: "fixed_small" (others are not used by the reference).
+    /// DDPM variance: "fixed_small", "fixed_small_log" or "fixed_large" (the learned kinds need
+    /// a U-Net that predicts its variance, which no Material Anything model does).
     #[serde(default = "d_variance")]
     pub variance_type: String,
+}
+
+/// The two samplers a scheduler class runs as.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SamplerKind {
+    /// `DDPMScheduler`: ancestral, noise drawn at every step.
+    Ddpm,
+    /// `DDIMScheduler`: deterministic (η = 0).
+    Ddim,
+}
+
+impl SamplerKind {
+    /// The diffusers class name.
+    pub fn class(self) -> &'static str {
+        match self {
+            SamplerKind::Ddpm => "DDPMScheduler",
+            SamplerKind::Ddim => "DDIMScheduler",
+        }
+    }
 }
 
 /// What the model predicts.
@@ -103,6 +126,24 @@ impl SchedulerConfig {
             return Err(ModelsError::Config { path: path.to_path_buf(), message: format!("unsupported timestep_spacing {:?}", cfg.timestep_spacing) });
         }
         Ok(cfg)
+    }
+
+    /// The sampler of the class the file names (`fallback` when it names none, e.g. the
+    /// class `model_index.json` gives). Classes other than DDPM and DDIM are refused rather
+    /// than run as something else.
+    pub fn sampler(&self, fallback: Option<&str>) -> std::result::Result<SamplerKind, String> {
+        match self.class_name.as_deref().or(fallback) {
+            Some("DDPMScheduler") | None => Ok(SamplerKind::Ddpm),
+            Some("DDIMScheduler") => Ok(SamplerKind::Ddim),
+            Some(c) => Err(format!("scheduler class {c:?} is not supported (matany runs DDPMScheduler and DDIMScheduler); change scheduler/scheduler_config.json's _class_name to one of them")),
+        }
+    }
+
+    /// The config as the reference's pipelines leave it after loading (diffusers' deprecation
+    /// rewrites in `__init__`, pipeline_stable_diffusion_uv.py:199-224): `steps_offset` 1 and
+    /// `clip_sample` false, whatever the file says.
+    pub fn with_pipeline_rewrites(&self) -> Self {
+        SchedulerConfig { steps_offset: 1, clip_sample: false, ..self.clone() }
     }
 
     /// The prediction type.
@@ -168,5 +209,51 @@ pub(crate) fn predict_x0(pred: Prediction, model_output: &Tensor, sample: &Tenso
         Prediction::Epsilon => (sample - (model_output * (1.0 - abar).sqrt())?)? / abar.sqrt(),
         Prediction::V => (sample * abar.sqrt())? - (model_output * (1.0 - abar).sqrt())?,
         Prediction::Sample => Ok(model_output.clone()),
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use candle_core::Device;
+
+    fn config(json: &str) -> SchedulerConfig {
+        serde_json::from_str(json).unwrap()
+    }
+
+    #[test]
+    fn classes_pick_the_sampler_and_others_are_refused() {
+        assert_eq!(config(r#"{"_class_name": "DDIMScheduler"}"#).sampler(None), Ok(SamplerKind::Ddim));
+        assert_eq!(config(r#"{}"#).sampler(Some("DDIMScheduler")), Ok(SamplerKind::Ddim));
+        assert_eq!(config(r#"{"_class_name": "DDPMScheduler"}"#).sampler(Some("DDIMScheduler")), Ok(SamplerKind::Ddpm));
+        assert!(config(r#"{"_class_name": "EulerDiscreteScheduler"}"#).sampler(None).unwrap_err().contains("EulerDiscreteScheduler"));
+        let rewritten = config(r#"{"steps_offset": 0}"#).with_pipeline_rewrites();
+        assert_eq!((rewritten.steps_offset, rewritten.clip_sample), (1, false));
+        assert_eq!(rewritten.timesteps(50).unwrap()[49], 1);
+    }
+
+    /// The injected noise's scale is σ_t: √((1−ᾱ_prev)/(1−ᾱ_t) β_t) for fixed_small and its
+    /// log form, √β_t for fixed_large.
+    #[test]
+    fn ddpm_variance_kinds_scale_the_noise_by_their_sigma() {
+        let d = Device::Cpu;
+        let x = Tensor::zeros((1, 1, 2, 2), candle_core::DType::F32, &d).unwrap();
+        let z = Tensor::ones((1, 1, 2, 2), candle_core::DType::F32, &d).unwrap();
+        let added = |variance: &str| {
+            let s = Ddpm::new(&config(&format!(r#"{{"variance_type": "{variance}", "clip_sample": false}}"#)), 10).unwrap();
+            let t = s.timesteps[3];
+            let with = s.step(&x, t, &x, Some(&z), None).unwrap();
+            let without = s.step(&x, t, &x, None, None).unwrap();
+            ((with - without).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap()[0] as f64, t)
+        };
+        let abar = config("{}").alphas_cumprod().unwrap();
+        let (small, t) = added("fixed_small");
+        let (abar_t, abar_prev) = (abar[t], abar[t - 100]);
+        let beta = 1.0 - abar_t / abar_prev;
+        assert!((small - ((1.0 - abar_prev) / (1.0 - abar_t) * beta).sqrt()).abs() < 1e-5, "{small}");
+        assert!((added("fixed_small_log").0 - small).abs() < 1e-7);
+        assert!((added("fixed_large").0 - beta.sqrt()).abs() < 1e-5);
+        assert!(Ddpm::new(&config(r#"{"variance_type": "learned"}"#), 10).is_err());
     }
 }

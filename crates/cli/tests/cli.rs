@@ -257,9 +257,21 @@ fn paint_runs_the_released_pipeline_layout_from_diffusers_folders() {
     assert_eq!(report["estimator"], est.display().to_string());
     assert_eq!(report["refiner"], refi.display().to_string());
     assert_eq!(report["view_size"], 32);
+    // The reference preset is the default with released weights; explicit choices win.
+    assert_eq!(report["preset"], "reference");
+    assert_eq!((report["refine_size"].as_u64(), report["refine_steps"].as_u64()), (Some(32), Some(2)));
+    // The barrel is texture-less and no SD-1.5 is at hand: painted procedurally, and said so.
+    assert!(report["fallbacks"][0].as_str().unwrap().contains("procedural"), "{report}");
+    assert!(report["estimator_sampler"].as_str().unwrap().starts_with("DDPMScheduler"), "{report}");
+    assert!(report["refiner_sampler"].as_str().unwrap().contains("clip_sample false"), "{report}");
+    assert!(text(&o).contains("note: the released weights on a CPU: about"), "{}", text(&o));
     if let Some(errors) = validator_errors(&out.join("model.glb")) {
         assert_eq!(errors, 0);
     }
+    // --preset is for the released weights only.
+    let o = matany(&["paint", obj.to_str().unwrap(), "-o", d.path().join("compact-preset").to_str().unwrap(), "--preset", "fast"]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("--preset") && !d.path().join("compact-preset").exists(), "{}", text(&o));
     // A refiner folder given as the estimator is refused with exit code 2.
     let o = matany(&["paint", obj.to_str().unwrap(), "-o", d.path().join("bad").to_str().unwrap(), "--model", refi.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
@@ -283,6 +295,8 @@ fn paint_runs_the_released_pipeline_layout_from_diffusers_folders() {
     let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
     assert!(report["coarse_texture"].as_str().unwrap().contains("sd15"), "{report}");
     assert_eq!(report["dtype"], "f16");
+    assert_eq!((report["steps"].as_u64(), report["coarse_steps"].as_u64(), report["views"].as_array().map(|v| v.len())), (Some(2), Some(2), Some(2)));
+    assert_eq!(report["fallbacks"].as_array().map(|f| f.len()), Some(0));
     // Bad coarse-texture models and devices: exit 2, nothing written.
     for extra in [vec!["--texture-model", "/nonexistent/sd15"], vec!["--texture-model", sd.to_str().unwrap(), "--controlnet", "/nonexistent/cn"], vec!["--device", "tpu"], vec!["--device", "cuda:x"]] {
         let out = d.path().join("refused");

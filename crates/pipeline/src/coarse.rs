@@ -17,6 +17,7 @@ use matany_render::camera::View;
 use matany_render::{GBuffer, Image};
 
 use crate::PipelineError;
+use crate::preset::{A_PROMPT, OBJAVERSE_SECTORS};
 use crate::model::{ml, noise, signed_planes};
 
 /// One view's inputs to the coarse texture.
@@ -29,6 +30,28 @@ pub struct CoarseView<'a> {
     pub keep: &'a [f32],
     /// The full prompt for this view ([`view_prompt`]).
     pub prompt: &'a str,
+    /// The negative prompt ([`NEGATIVE`], or the reference's [`crate::preset::N_PROMPT`]).
+    pub negative: &'a str,
+    /// How the ControlNet samples.
+    pub sampling: CoarseSampling,
+}
+
+/// How the coarse texture samples.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum CoarseSampling {
+    /// diffusers' DDIM timesteps; known latents re-noised to the level the step reached and
+    /// kept only where their whole latent block is; known pixels copied back exactly.
+    Inpaint,
+    /// The reference's ControlNet code (models/ControlNet/gradio_depth2image.py with ldm's
+    /// DDIM sampler): its timesteps from 999 ([`Ddim::ldm`]), SDEdit `strength` (1: from pure
+    /// noise; less: from the known image noised to the first kept level), known latents
+    /// re-noised to t − 1 after each step (ddim.py:182-185), the keep mask sampled at each
+    /// latent block's centre (PIL NEAREST, gradio_depth2image.py:163), and the decoded image
+    /// returned everywhere (its compose with the known image is commented out there).
+    Reference {
+        /// SDEdit strength in (0, 1].
+        strength: f32,
+    },
 }
 
 /// Makes a view's colours for a texture-less mesh.
@@ -43,8 +66,13 @@ pub trait CoarseTexturer {
 /// The reference's per-view prompt: `the {front|side|back|top|bottom} view of {prompt}`, with
 /// the ControlNet demo's quality words.
 pub fn view_prompt(view: &View, prompt: &str) -> String {
+    format!("the {} view of {prompt}, best quality, extremely detailed", sector_by_angle(view))
+}
+
+/// front, side, back, top or bottom by the view's angles.
+fn sector_by_angle(view: &View) -> &'static str {
     let azim = view.azim.rem_euclid(360.0);
-    let sector = if view.elev >= 60.0 {
+    if view.elev >= 60.0 {
         "top"
     } else if view.elev <= -60.0 {
         "bottom"
@@ -54,12 +82,21 @@ pub fn view_prompt(view: &View, prompt: &str) -> String {
         "back"
     } else {
         "side"
-    };
-    format!("the {sector} view of {prompt}, best quality, extremely detailed")
+    }
 }
 
-/// The ControlNet demo's negative prompt (the reference runs its depth2image defaults).
-const NEGATIVE: &str = "longbody, lowres, bad anatomy, bad hands, missing fingers, extra digit, fewer digits, cropped, worst quality, low quality";
+/// The reference's per-view prompt (scripts/generate_texture_pbr_3d.py:397 with
+/// `--add_view_to_prompt`, and gradio_depth2image.py:92's `prompt + ', ' + a_prompt`): the
+/// objaverse view set's sector names (lib/constants.py:167-178) for its views, the angle
+/// rule of [`view_prompt`] for any other.
+pub fn reference_view_prompt(view: &View, prompt: &str) -> String {
+    let same = |a: f32, b: f32| ((a - b).rem_euclid(360.0)).min((b - a).rem_euclid(360.0)) < 0.5;
+    let sector = OBJAVERSE_SECTORS.iter().find(|((a, e), _)| (view.elev - e).abs() < 0.5 && (same(view.azim, *a) || e.abs() == 90.0)).map(|(_, name)| name.to_string()).unwrap_or_else(|| sector_by_angle(view).to_string());
+    format!("the {sector} view of {prompt}, {A_PROMPT}")
+}
+
+/// The ControlNet demo's negative prompt.
+pub const NEGATIVE: &str = "longbody, lowres, bad anatomy, bad hands, missing fingers, extra digit, fewer digits, cropped, worst quality, low quality";
 
 /// The ControlNet depth image of a view, as the reference renders it: object depth reversed
 /// into 50..255 (near is bright), background 10, on three equal channels in [0, 1].
@@ -141,7 +178,7 @@ impl DepthControlTexturer {
             text,
             tokenizer,
             scheduler,
-            guidance: 10.0,
+            guidance: crate::preset::CONTROLNET_GUIDANCE,
             control_scale: 1.0,
             factor,
             cond_factor,
@@ -194,17 +231,27 @@ impl CoarseTexturer for DepthControlTexturer {
         }
         let (lw, lh) = (w / f, h / f);
         let d = &self.device;
-        let context = self.context(&[NEGATIVE, view.prompt])?;
+        let context = self.context(&[view.negative, view.prompt])?;
         let depth = resize(&depth_image(view.gbuffer), (lw * self.cond_factor) as u32, (lh * self.cond_factor) as u32);
         let dt = self.dtype;
         let control_image = signed_planes(&[&depth], d)?.affine(0.5, 0.5).and_then(|t| t.repeat((2, 1, 1, 1))?.to_dtype(dt)).map_err(ml)?;
         let known = self.vae.encode(&signed_planes(&[view.known], d)?.to_dtype(dt).map_err(ml)?).map_err(ml)?;
         let noise = |rng: &mut Rng| noise(rng, (1, 4, lh, lw), d)?.to_dtype(dt).map_err(ml);
-        let keep = self.keep_latent(view.keep, w, h)?;
+        let reference = matches!(view.sampling, CoarseSampling::Reference { .. });
+        let keep = match view.sampling {
+            CoarseSampling::Inpaint => self.keep_latent(view.keep, w, h)?,
+            CoarseSampling::Reference { .. } => Tensor::from_vec(crate::released::centre_samples(view.keep, w, h, f), (1, 1, lh, lw), d).and_then(|t| t.to_dtype(dt)).map_err(ml)?,
+        };
         let fresh = keep.affine(-1.0, 1.0).map_err(ml)?;
-        let ddim = Ddim::new(&self.scheduler, steps.max(1)).map_err(ml)?;
+        let ddim = match view.sampling {
+            CoarseSampling::Inpaint => Ddim::new(&self.scheduler, steps.max(1)),
+            CoarseSampling::Reference { strength } => Ddim::ldm(&self.scheduler, steps.max(1), strength as f64),
+        }
+        .map_err(ml)?;
         let n = self.scheduler.num_train_timesteps;
-        let mut x = noise(rng)?;
+        // q_sample(x₀, 999) is pure noise in ldm (its ddpm.py special-cases the last level).
+        let first = ddim.timesteps.first().copied().unwrap_or(n - 1);
+        let mut x = if reference && first < n - 1 { ddim.add_noise(&known, &noise(rng)?, first).map_err(ml)? } else { noise(rng)? };
         for &t in &ddim.timesteps {
             let tt = Tensor::new(&[t as f32], d).map_err(ml)?;
             let pair = Tensor::cat(&[&x, &x], 0).map_err(ml)?;
@@ -213,9 +260,10 @@ impl CoarseTexturer for DepthControlTexturer {
             let (uncond, cond) = (out.narrow(0, 0, 1).map_err(ml)?, out.narrow(0, 1, 1).map_err(ml)?);
             let guided = (&uncond + ((&cond - &uncond).map_err(ml)? * self.guidance).map_err(ml)?).map_err(ml)?;
             x = ddim.step(&guided, t, &x).map_err(ml)?;
-            // RePaint: known latents noised to the level the step just reached.
-            let prev = t as i64 - (n / steps.max(1)) as i64;
-            let known_t = if prev >= 0 { ddim.add_noise(&known, &noise(rng)?, prev as usize).map_err(ml)? } else { known.clone() };
+            // RePaint: known latents noised to the level the step just reached (the reference:
+            // to t − 1, and x₀ itself at 0).
+            let prev = if reference { t as i64 - 1 } else { t as i64 - (n / steps.max(1)) as i64 };
+            let known_t = if prev > 0 || (prev == 0 && !reference) { ddim.add_noise(&known, &noise(rng)?, prev as usize).map_err(ml)? } else { known.clone() };
             x = (x.broadcast_mul(&fresh).map_err(ml)? + known_t.broadcast_mul(&keep).map_err(ml)?).map_err(ml)?;
         }
         let decoded = self.vae.decode(&(x / self.vae.config.scaling_factor).map_err(ml)?).and_then(|t| Ok(t.to_dtype(DType::F32)?)).map_err(ml)?;
@@ -226,7 +274,7 @@ impl CoarseTexturer for DepthControlTexturer {
         // Known pixels are kept exactly; the VAE's round trip only touches the new ones.
         let mut img = view.known.clone();
         for (i, p) in img.pixels.iter_mut().enumerate() {
-            if view.keep[i] < 0.5 {
+            if view.keep[i] < 0.5 || reference {
                 let (y, x) = (i / w, i % w);
                 *p = [0, 1, 2].map(|k| (v[k][y][x] * 0.5 + 0.5).clamp(0.0, 1.0)).into_iter().chain([1.0]).collect::<Vec<_>>().try_into().unwrap_or([1.0; 4]);
             }

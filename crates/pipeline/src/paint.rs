@@ -10,10 +10,12 @@ use matany_mesh::{Mesh, color};
 use matany_render::camera::{REFERENCE_DISTANCE, View, reference_fov};
 use matany_render::{Camera, GBuffer, Image, Lighting, Materials, Pass, ViewOptions, render_view};
 use matany_texture::project::{project, sample_uv};
+use matany_texture::masks::{blend_mask, dilate};
 use matany_texture::{BakeOptions, BakeView, MaskOptions, UvAtlas, bake, best_views, erode, fill_all_maps, region_masks};
 use rayon::prelude::*;
 
-use crate::coarse::{CoarseTexturer, CoarseView, view_prompt};
+use crate::coarse::{CoarseSampling, CoarseTexturer, CoarseView, NEGATIVE, reference_view_prompt, view_prompt};
+use crate::preset::{self, Preset};
 use crate::kind::{Detection, InputKind, detect};
 use crate::model::{MaterialEstimator, MaterialMaps, Shrinkage, UvRefiner, ViewCondition};
 use crate::procedural::{ProceduralMaps, ProceduralOptions};
@@ -45,6 +47,30 @@ pub struct PaintOptions {
     pub texture_less: TextureLess,
     /// (part, material) choices for procedural painting, overriding its rules.
     pub part_materials: Vec<(String, String)>,
+    /// The released weights' run settings ([`Preset`]); None for the compact models, which
+    /// keep their own measured ones. `views`, `refine_size` and `refine_steps` are set from it
+    /// by [`PaintOptions::released`]; the rest is read here.
+    pub preset: Option<Preset>,
+}
+
+impl PaintOptions {
+    /// The options with the preset's view set, refiner size and steps.
+    pub fn released(self, preset: Preset) -> Self {
+        PaintOptions { views: preset.views(), refine_size: preset.refine_size(), refine_steps: preset.refine_steps(), preset: Some(preset), ..self }
+    }
+
+    fn reference(&self) -> bool {
+        self.preset == Some(Preset::Reference)
+    }
+
+    /// DDIM steps of the coarse texture: `steps` when chosen, else the preset's, else
+    /// [`COARSE_STEPS`].
+    pub fn coarse_steps(&self) -> usize {
+        self.steps.unwrap_or(match self.preset {
+            Some(p) => p.coarse_steps(),
+            None => COARSE_STEPS,
+        })
+    }
 }
 
 /// How texture-less meshes are painted without an image model.
@@ -71,6 +97,7 @@ impl Default for PaintOptions {
             padding: 8,
             texture_less: TextureLess::Procedural,
             part_materials: Vec::new(),
+            preset: None,
         }
     }
 }
@@ -122,6 +149,8 @@ pub struct Painted {
     pub shrinkage: Option<Shrinkage>,
     /// What the procedural texturer did (texture-less inputs painted procedurally).
     pub procedural: Option<crate::procedural::ProceduralReport>,
+    /// Where the released weights' run left the reference's path, and how.
+    pub fallbacks: Vec<String>,
 }
 
 /// The texture-less input's light: upper left, toward the camera.
@@ -244,7 +273,7 @@ impl Prepared {
     fn painted(self, out: Mesh, maps: [Image; 3], seen: Vec<bool>, views: Vec<ViewReport>, unseen_texels: usize, steps: usize, procedural: Option<crate::procedural::ProceduralReport>, watch: Stopwatch) -> Painted {
         let [albedo, rm, bump] = maps;
         let shrinkage = (self.estimate_kind != InputKind::TextureLess).then_some(self.shrinkage);
-        Painted { mesh: out, albedo, rm, bump, detection: self.detection, delit: self.delit, unwrapped: self.unwrapped, retiled: self.retiled, views, timings: watch.timings, unseen_texels, seen, steps, shrinkage, procedural }
+        Painted { mesh: out, albedo, rm, bump, detection: self.detection, delit: self.delit, unwrapped: self.unwrapped, retiled: self.retiled, views, timings: watch.timings, unseen_texels, seen, steps, shrinkage, procedural, fallbacks: Vec::new() }
     }
 }
 
@@ -373,6 +402,29 @@ pub fn paint(
     check_surface(mesh)?;
     let mut watch = Stopwatch::new();
     let p = prepare(mesh, estimator, options, progress, &mut watch)?;
+    let released_without_texturer = options.preset.is_some() && p.detection.kind == InputKind::TextureLess && texturer.is_none();
+    let mut painted = paint_prepared(p, estimator, refiner, texturer, options, progress, watch)?;
+    // The reference always textures a texture-less mesh from its prompt first; say so when
+    // that could not happen here.
+    if released_without_texturer {
+        painted.fallbacks.push(match options.texture_less {
+            TextureLess::Procedural => "texture-less mesh without a coarse texturer (SD-1.5 + depth ControlNet): painted by the procedural material library instead of the reference's generated texture".into(),
+            TextureLess::Estimator => "texture-less mesh without a coarse texturer (SD-1.5 + depth ControlNet): the released estimator was shown clay shading, an input it was never trained on".into(),
+        });
+    }
+    Ok(painted)
+}
+
+/// [`paint`] once the mesh is prepared.
+fn paint_prepared(
+    p: Prepared,
+    estimator: &dyn MaterialEstimator,
+    refiner: Option<&dyn UvRefiner>,
+    texturer: Option<&dyn CoarseTexturer>,
+    options: &PaintOptions,
+    progress: &mut dyn Progress,
+    watch: Stopwatch,
+) -> Result<Painted, PipelineError> {
     // The prior's constant maps need no atlas when the albedo is the atlas texture itself.
     if p.prior_only && kept_albedo_texture(&p.mesh).is_some() {
         return Ok(paint_prior(p, None, options, progress, watch));
@@ -405,7 +457,7 @@ fn paint_estimated(
     let (kind, estimate_kind) = (p.detection.kind, p.estimate_kind);
     let mesh = &p.mesh;
     let materials = Materials::new(mesh);
-    let state_size = uv_size.min(STATE_SIZE);
+    let state_size = if options.reference() { preset::STATE_SIZE } else { uv_size.min(STATE_SIZE) };
     let state_atlas = if state_size == uv_size { atlas.clone() } else { UvAtlas::new(mesh, state_size) };
     // Views: G-buffers and inputs, and which view sees each texel best.
     let size = estimator.view_size();
@@ -420,7 +472,10 @@ fn paint_estimated(
     progress.stage("estimate", inputs.len());
     let texturer = texturer.filter(|_| kind == InputKind::TextureLess);
     let from_prompt = kind == InputKind::TextureLess && texturer.is_none();
-    let steps = options.steps.unwrap_or_else(|| estimator.default_steps(from_prompt));
+    let steps = options.steps.unwrap_or_else(|| match options.preset {
+        Some(p) => p.estimator_steps(),
+        None => estimator.default_steps(from_prompt),
+    });
     let progressive = Progressive { estimator, texturer, options, state_atlas: &state_atlas, best: &best, estimate_kind, from_prompt, steps };
     let (outputs, reports) = progressive.run(&mut inputs, &mut rng, progress)?;
     watch.lap("estimate");
@@ -446,7 +501,14 @@ fn paint_estimated(
     // without it to 0.202 with it. Texture-less maps have no input to stay faithful to: there the refiner's change
     // is added to seen texels too, which ties the views' generated content together.
     let correct_seen = kind == InputKind::TextureLess;
-    if let Some(refiner) = refiner.filter(|_| options.refine_size >= 16 && (unseen_texels > 0 || correct_seen)) {
+    let reference = options.reference();
+    if let Some(refiner) = refiner.filter(|_| reference && options.refine_size >= 16) {
+        progress.stage("refine", 0);
+        let mut refine_rng = Rng::child(rng.next_u64(), 0xF1);
+        refine_everywhere(mesh, refiner, options, &mut maps, &mut known, &chart, &mut refine_rng)?;
+        watch.lap("refine");
+        cancelled(progress)?;
+    } else if let Some(refiner) = refiner.filter(|_| options.refine_size >= 16 && (unseen_texels > 0 || correct_seen)) {
         progress.stage("refine", 0);
         let mut refine_rng = Rng::child(rng.next_u64(), 0xF1);
         refine_into(mesh, refiner, options, &mut maps, &mut known, &chart, correct_seen, &mut refine_rng)?;
@@ -457,7 +519,9 @@ fn paint_estimated(
     // Detail transfer: the views are small, so for generated-lighting inputs the albedo's
     // fine detail comes from the input texture itself — lit = albedo × shading with shading
     // smooth, so albedo_hi = input_hi × (albedo / input) at the views' resolution.
-    if estimate_kind == InputKind::Generated {
+    // (The reference has no detail transfer, shrinkage or kept albedo: its final maps are the
+    // refiner's, generate_texture_pbr_3d.py:712-726.)
+    if estimate_kind == InputKind::Generated && !reference {
         progress.stage("detail", 0);
         let input_hi = base_colors(atlas, &materials);
         let (albedo, rest) = maps.split_at_mut(1);
@@ -489,13 +553,13 @@ fn paint_estimated(
         p[0] = 1.0;
     }
     // Textured inputs keep their maps where the estimator is not sure (see `Shrinkage`).
-    if estimate_kind != InputKind::TextureLess {
+    if estimate_kind != InputKind::TextureLess && !reference {
         p.shrinkage.apply(&mut rm, &mut bump);
     }
     // An albedo (given, or a scan's once de-lit) is the user's: it is kept as it is — the
     // very texture when the layout allows, else sampled texel by texel into the atlas —
     // rather than re-estimated from views a fraction of its resolution.
-    let albedo = if estimate_kind == InputKind::Albedo {
+    let albedo = if estimate_kind == InputKind::Albedo && !reference {
         kept_albedo(mesh, p.unwrapped.is_none(), atlas, &materials, options.padding).unwrap_or(albedo)
     } else {
         albedo
@@ -527,6 +591,8 @@ impl Progressive<'_> {
     /// and a coarse texture generated first where a texturer is given.
     fn run(&self, inputs: &mut [ViewInputs], rng: &mut Rng, progress: &mut dyn Progress) -> Result<(Vec<MaterialMaps>, Vec<ViewReport>), PipelineError> {
         let Progressive { estimator, texturer, options, state_atlas, best, estimate_kind, from_prompt, steps } = *self;
+        let reference = options.reference();
+        let coarse_steps = options.coarse_steps();
         let size = estimator.view_size();
         let state_size = state_atlas.size;
         let white = [1.0f32; 4];
@@ -543,16 +609,24 @@ impl Progressive<'_> {
             // The coarse texture rides along as a fourth map when there is one.
             let uv_maps: Vec<&Image> = if texturer.is_some() { vec![&state.albedo, &state.rm, &state.bump, &coarse_uv] } else { state.as_array().to_vec() };
             let (mut projected, known_px) = project(&uv_maps, &known_uv, &inputs[k].g, white);
+            let regions = region_masks(&inputs[k].g, &known_px, best, state_size, k as u16, &MaskOptions::default());
+            let covered: Vec<bool> = inputs[k].mask.iter().map(|&m| m > 0.0).collect();
             if let Some(texturer) = texturer {
-                // Only pixels no earlier view textured are generated; the rest keep the coarse
-                // texture, eroded so new content overlaps their rim.
-                let keep: Vec<bool> = erode(&known_px, size, size, 3, erosion);
-                let keep: Vec<f32> = keep.iter().map(|&b| if b { 1.0 } else { 0.0 }).collect();
                 let known = projected.pop().unwrap_or_else(|| Image::new(size, size, white));
-                let prompt = view_prompt(&options.views[k], &options.prompt);
-                let cv = CoarseView { gbuffer: &inputs[k].g, known: &known, keep: &keep, prompt: &prompt };
+                let (keep, prompt, negative, sampling) = if reference {
+                    // gradio_depth2image.py:129-163: new ∪ background is generated, dilated.
+                    let generate: Vec<bool> = (0..n).map(|i| regions.new[i] || !covered[i]).collect();
+                    let generate = dilate(&generate, size, size, preset::UNKNOWN_DILATE.0, preset::UNKNOWN_DILATE.1);
+                    (generate.iter().map(|&g| if g { 0.0 } else { 1.0 }).collect::<Vec<f32>>(), reference_view_prompt(&options.views[k], &options.prompt), preset::N_PROMPT, CoarseSampling::Reference { strength: preset::NEW_STRENGTH })
+                } else {
+                    // Only pixels no earlier view textured are generated; the rest keep the
+                    // coarse texture, eroded so new content overlaps their rim.
+                    let keep = erode(&known_px, size, size, 3, erosion);
+                    (keep.iter().map(|&b| if b { 1.0 } else { 0.0 }).collect(), view_prompt(&options.views[k], &options.prompt), NEGATIVE, CoarseSampling::Inpaint)
+                };
+                let cv = CoarseView { gbuffer: &inputs[k].g, known: &known, keep: &keep, prompt: &prompt, negative, sampling };
                 let mut tex_rng = Rng::child(rng.next_u64(), 0xC0 + k as u64);
-                let generated = texturer.texture(&cv, options.steps.unwrap_or(COARSE_STEPS), &mut tex_rng)?;
+                let generated = texturer.texture(&cv, coarse_steps, &mut tex_rng)?;
                 let view = &mut inputs[k];
                 for (i, p) in view.image.pixels.iter_mut().enumerate() {
                     let g = generated.pixels[i];
@@ -561,34 +635,57 @@ impl Progressive<'_> {
                 }
             }
             let view = &inputs[k];
-            let regions = region_masks(&view.g, &known_px, best, state_size, k as u16, &MaskOptions::default());
-            let covered: Vec<bool> = view.mask.iter().map(|&m| m > 0.0).collect();
-            // Keep (x₀-blend) the background and known pixels, eroded so new content overlaps
-            // the known region's rim; generate the rest.
-            let keep: Vec<bool> = (0..n).map(|i| !covered[i] || known_px[i]).collect();
-            let keep = erode(&keep, size, size, 3, erosion);
-            let keep_mask: Vec<f32> = keep.iter().map(|&b| if b { 1.0 } else { 0.0 }).collect();
-            // A coarse texture is generated content: it is read as generated lighting.
-            let confidence: Vec<f32> = match estimate_kind {
-                InputKind::Scanned => vec![1.0; n],
-                InputKind::TextureLess if texturer.is_some() => (0..n).map(|i| if covered[i] && !known_px[i] { 0.0 } else { 1.0 }).collect(),
-                InputKind::Albedo | InputKind::TextureLess => vec![0.0; n],
-                InputKind::Generated => (0..n).map(|i| if covered[i] && !known_px[i] { 0.0 } else { 1.0 }).collect(),
+            let (keep, confidence): (Vec<bool>, Vec<f32>) = if reference {
+                // The released weights were trained by the reference's code, which feeds every
+                // input the same masks (scripts/generate_texture_pbr_3d.py:449, 575-576 and
+                // pipeline_stable_diffusion_switcher.py:1098, 1122): blend = 1 − new eroded
+                // 5×5 four times, confidence = 1 − new un-eroded. The paper's per-kind
+                // confidence rule is not what they saw.
+                (blend_mask(&regions.new, size, size), regions.new.iter().map(|&b| if b { 0.0 } else { 1.0 }).collect())
+            } else {
+                // Keep (x₀-blend) the background and known pixels, eroded so new content
+                // overlaps the known region's rim; generate the rest.
+                let keep: Vec<bool> = (0..n).map(|i| !covered[i] || known_px[i]).collect();
+                // A coarse texture is generated content: it is read as generated lighting.
+                let confidence = match estimate_kind {
+                    InputKind::Scanned => vec![1.0; n],
+                    InputKind::TextureLess if texturer.is_some() => (0..n).map(|i| if covered[i] && !known_px[i] { 0.0 } else { 1.0 }).collect(),
+                    InputKind::Albedo | InputKind::TextureLess => vec![0.0; n],
+                    InputKind::Generated => (0..n).map(|i| if covered[i] && !known_px[i] { 0.0 } else { 1.0 }).collect(),
+                };
+                (erode(&keep, size, size, 3, erosion), confidence)
             };
+            let keep_mask: Vec<f32> = keep.iter().map(|&b| if b { 1.0 } else { 0.0 }).collect();
             let known_maps = MaterialMaps { albedo: projected[0].clone(), rm: projected[1].clone(), bump: projected[2].clone() };
             let cond = ViewCondition { image: &view.image, normal: &view.normal, confidence: &confidence, known: Some((&known_maps, &keep_mask)), prompt: &options.prompt, from_prompt };
             let mut view_rng = Rng::child(rng.next_u64(), k as u64);
             let maps = estimator.estimate(&cond, steps, &mut view_rng)?;
             outputs.push(maps);
-            // Bake every view so far into the state: later views see all earlier materials.
             let images: Vec<Vec<&Image>> = outputs.iter().zip(inputs.iter()).map(|(m, v)| if texturer.is_some() { vec![&m.albedo, &m.rm, &m.bump, &v.image] } else { m.as_array().to_vec() }).collect();
             let bake_views: Vec<BakeView<'_>> = images.iter().zip(inputs.iter()).map(|(im, v)| BakeView { gbuffer: &v.g, images: im }).collect();
-            let baked = bake(state_atlas, &bake_views, &BakeOptions { exponents: vec![1.0, 1.0, 6.0, 1.0], ..BakeOptions::default() });
-            known_uv = baked.known_mask();
-            let mut it = baked.maps.into_iter();
-            let mut next = || it.next().unwrap_or_else(|| Image::new(state_size, state_size, white));
-            state = MaterialMaps { albedo: next(), rm: next(), bump: next() };
-            coarse_uv = next();
+            let bake_options = BakeOptions { exponents: vec![1.0, 1.0, 6.0, 1.0], ..BakeOptions::default() };
+            if reference {
+                // The view writes only the texels no earlier view wrote
+                // (generate_texture_pbr_3d.py:460-483 back-projects its new region alone).
+                let baked = bake(state_atlas, &bake_views[k..], &bake_options);
+                let mut targets: Vec<&mut Image> = vec![&mut state.albedo, &mut state.rm, &mut state.bump, &mut coarse_uv];
+                for (i, seen) in baked.known_mask().into_iter().enumerate() {
+                    if seen && !known_uv[i] {
+                        for (t, m) in targets.iter_mut().zip(&baked.maps) {
+                            t.pixels[i] = m.pixels[i];
+                        }
+                        known_uv[i] = true;
+                    }
+                }
+            } else {
+                // Bake every view so far into the state: later views see all earlier materials.
+                let baked = bake(state_atlas, &bake_views, &bake_options);
+                known_uv = baked.known_mask();
+                let mut it = baked.maps.into_iter();
+                let mut next = || it.next().unwrap_or_else(|| Image::new(state_size, state_size, white));
+                state = MaterialMaps { albedo: next(), rm: next(), bump: next() };
+                coarse_uv = next();
+            }
             let new_pixels = regions.new.iter().filter(|&&b| b).count();
             let known_pixels = (0..n).filter(|&i| covered[i] && known_px[i]).count();
             reports.push(ViewReport { azim: options.views[k].azim, elev: options.views[k].elev, new_pixels, known_pixels, seconds: t0.elapsed().as_secs_f64() });
@@ -660,6 +757,49 @@ fn refine_into(mesh: &Mesh, refiner: &dyn UvRefiner, options: &PaintOptions, map
                 maps[c].pixels[i] = u[c];
             }
             known[i] = true;
+        }
+    }
+    Ok(())
+}
+
+/// The reference's UV refinement (scripts/generate_texture_pbr_3d.py:712-726 and
+/// lib/projection_helper.py:807-810): every texel no view saw enters the refiner white in
+/// all three maps, and the refined maps are the result on the charts grown by
+/// [`preset::REFINED_GROW`] texels; the fill that follows extends them beyond.
+fn refine_everywhere(mesh: &Mesh, refiner: &dyn UvRefiner, options: &PaintOptions, maps: &mut [Image], known: &mut [bool], chart: &[bool], rng: &mut Rng) -> Result<(), PipelineError> {
+    let uv_size = maps[0].width;
+    let r = options.refine_size.div_ceil(8) * 8;
+    let r_atlas = UvAtlas::new(mesh, r);
+    let ccm = r_atlas.ccm(5);
+    let values = resample(&[&maps[0], &maps[1], &maps[2]], known, r);
+    let mut coarse = [0, 1, 2].map(|_| Image::new(r, r, preset::REFINER_HOLE));
+    for (i, v) in values.iter().enumerate() {
+        // A texel is a hole when the bake gave its nearest output texel no weight.
+        let uv = [((i as u32 % r) as f32 + 0.5) / r as f32, ((i as u32 / r) as f32 + 0.5) / r as f32];
+        if let (Some(v), true) = (v, matany_texture::project::known_at(known, uv_size, uv)) {
+            for c in 0..3 {
+                coarse[c].pixels[i] = v[c];
+            }
+        }
+    }
+    let [albedo, rm, bump] = coarse;
+    let refined = refiner.refine(&MaterialMaps { albedo, rm, bump }, &ccm, options.refine_steps, rng)?;
+    let grown = dilate(chart, uv_size, uv_size, 3, preset::REFINED_GROW);
+    let all = vec![true; (r * r) as usize];
+    let refined = refined.as_array();
+    let values: Vec<Option<[[f32; 4]; 3]>> = (0..known.len())
+        .into_par_iter()
+        .map(|i| {
+            let uv = [((i as u32 % uv_size) as f32 + 0.5) / uv_size as f32, ((i as u32 / uv_size) as f32 + 0.5) / uv_size as f32];
+            grown[i].then(|| [0, 1, 2].map(|c| sample_uv(refined[c], &all, uv).map_or([1.0; 4], |v| [v[0], v[1], v[2], 1.0])))
+        })
+        .collect();
+    for (i, v) in values.into_iter().enumerate() {
+        known[i] = v.is_some();
+        if let Some(v) = v {
+            for c in 0..3 {
+                maps[c].pixels[i] = v[c];
+            }
         }
     }
     Ok(())

@@ -68,6 +68,15 @@ impl Preset {
         }
     }
 
+    /// The views, in processing order (bash/test.sh:33 `--use_objaverse`: the 10 objaverse
+    /// views, scripts/generate_texture_pbr_3d.py:311).
+    pub fn views(self) -> Vec<matany_render::camera::View> {
+        match self {
+            Preset::Reference => matany_render::ViewSet::Objaverse10.views(),
+            Preset::Fast => matany_render::ViewSet::Default6.views(),
+        }
+    }
+
     /// The progressive UV state's size, at most.
     pub fn state_size(self) -> u32 {
         match self {
@@ -91,6 +100,19 @@ pub const STATE_SIZE: u32 = 1024;
 pub const A_PROMPT: &str = "best quality, high quality, extremely detailed, good geometry";
 /// gen:130, the coarse texture's negative prompt.
 pub const N_PROMPT: &str = "deformed, extra digit, fewer digits, cropped, worst quality, low quality, smoke";
+/// gen:134 `--guidance_scale` default 10 (classifier-free guidance of the coarse texture).
+pub const CONTROLNET_GUIDANCE: f64 = 10.0;
+/// test.sh:20 `--new_strength 1`: new regions start from pure noise.
+pub const NEW_STRENGTH: f32 = 1.0;
+/// test.sh:21 `--update_strength 0.5` (the update pass; not run yet, see README).
+pub const UPDATE_STRENGTH: f32 = 0.5;
+/// gen:449 and sw:1122: the known-region blend mask is `1 − new` eroded by a 5×5 square
+/// 4 times ([`matany_texture::masks::blend_mask`]).
+pub const BLEND_ERODE: (u32, u32) = (5, 4);
+/// g2i:161 `cv2.dilate(unknown ∪ background, np.ones((5, 5)), iterations=2)`.
+pub const UNKNOWN_DILATE: (u32, u32) = (5, 2);
+/// gen:360-375: the refined maps are kept on the charts grown by 5 texels, the rest filled.
+pub const REFINED_GROW: u32 = 5;
 /// ph:810 `baked = baked * baked_valid + (1 - baked_valid)`: every texel no view saw enters
 /// the refiner white, in all three maps.
 pub const REFINER_HOLE: [f32; 4] = [1.0, 1.0, 1.0, 1.0];

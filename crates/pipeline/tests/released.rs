@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 use candle_core::{DType, Device, Tensor};
 use matany_mesh::rng::Rng;
 use matany_mesh::Mesh;
+use matany_pipeline::coarse::{CoarseSampling, NEGATIVE};
 use matany_pipeline::{CoarseTexturer, CoarseView, DepthControlTexturer, LatentEstimator, LatentRefiner, MaterialEstimator, MaterialMaps, UvRefiner, ViewCondition};
 use matany_render::{GBuffer, Image};
 
@@ -143,7 +144,7 @@ fn the_coarse_texture_keeps_known_pixels_and_follows_seed_prompt_and_depth() {
     let keep: Vec<f32> = (0..32 * 32).map(|i| if i % 32 < 16 { 1.0 } else { 0.0 }).collect();
     let prompt = matany_pipeline::coarse::view_prompt(&matany_render::camera::View { azim: 0.0, elev: 0.0 }, "a wooden barrel");
     assert_eq!(prompt, "the front view of a wooden barrel, best quality, extremely detailed");
-    let view = CoarseView { gbuffer: &g, known: &known, keep: &keep, prompt: &prompt };
+    let view = CoarseView { gbuffer: &g, known: &known, keep: &keep, prompt: &prompt, negative: NEGATIVE, sampling: CoarseSampling::Inpaint };
     let a = tex.texture(&view, 3, &mut Rng::new(1)).unwrap();
     let new = |img: &Image| -> Vec<[f32; 4]> { img.pixels.iter().enumerate().filter(|(i, _)| i % 32 >= 16).map(|(_, p)| *p).collect() };
     for i in 0..32 * 32 {
@@ -166,6 +167,28 @@ fn the_coarse_texture_keeps_known_pixels_and_follows_seed_prompt_and_depth() {
     // All known: nothing is generated.
     let all = vec![1.0f32; 32 * 32];
     assert_eq!(tex.texture(&CoarseView { gbuffer: &g2, keep: &all, ..view }, 2, &mut Rng::new(3)).unwrap().pixels, known.pixels);
+
+    // The reference's sampler: the decoded image everywhere (known pixels too, through the
+    // VAE), SDEdit strength steering how much of the known image survives, the negative
+    // prompt read.
+    let reference = CoarseView { sampling: CoarseSampling::Reference { strength: 1.0 }, ..view };
+    let r1 = tex.texture(&reference, 4, &mut Rng::new(1)).unwrap();
+    assert_ne!(r1.pixels[..16], known.pixels[..16], "the reference returns the decoded image, not the known pixels");
+    assert_eq!(r1.pixels, tex.texture(&reference, 4, &mut Rng::new(1)).unwrap().pixels, "same seed, same texture");
+    let half = tex.texture(&CoarseView { sampling: CoarseSampling::Reference { strength: 0.5 }, ..reference }, 4, &mut Rng::new(1)).unwrap();
+    assert_ne!(half.pixels, r1.pixels, "strength ignored");
+    let neg = tex.texture(&CoarseView { negative: matany_pipeline::preset::N_PROMPT, ..reference }, 4, &mut Rng::new(1)).unwrap();
+    assert_ne!(neg.pixels, r1.pixels, "negative prompt ignored");
+    // Everything generated: strength 0 runs one step from the known image barely noised and
+    // stays closer to it than a run from pure noise. (Everything kept, both are the known
+    // image's VAE round trip: the last re-noise is to t − 1 = 0, x₀ itself.)
+    let none = vec![0.0f32; 32 * 32];
+    let dist = |img: &Image| img.pixels.iter().zip(&known.pixels).map(|(p, q)| (0..3).map(|c| (p[c] - q[c]).abs()).sum::<f32>()).sum::<f32>();
+    let faint = tex.texture(&CoarseView { sampling: CoarseSampling::Reference { strength: 0.0 }, keep: &none, ..reference }, 4, &mut Rng::new(1)).unwrap();
+    let full = tex.texture(&CoarseView { keep: &none, ..reference }, 4, &mut Rng::new(1)).unwrap();
+    let kept = |s: f32| tex.texture(&CoarseView { sampling: CoarseSampling::Reference { strength: s }, keep: &all, ..reference }, 4, &mut Rng::new(1)).unwrap().pixels;
+    assert_eq!(kept(0.0), kept(1.0));
+    assert!(dist(&faint) < dist(&full), "strength 0: {} vs strength 1: {}", dist(&faint), dist(&full));
 }
 
 /// Records what the estimator is shown.
@@ -246,8 +269,8 @@ fn half_precision_weights_give_the_f32_results_to_half_precision() {
     let (_, g) = barrel_view(0.0, 32);
     let blank = Image::new(32, 32, [1.0; 4]);
     let none = vec![0.0f32; 32 * 32];
-    let out = tex.texture(&CoarseView { gbuffer: &g, known: &blank, keep: &none, prompt: "a barrel" }, 2, &mut Rng::new(0)).unwrap();
-    let full = texturer(&fx, d.path()).texture(&CoarseView { gbuffer: &g, known: &blank, keep: &none, prompt: "a barrel" }, 2, &mut Rng::new(0)).unwrap();
+    let out = tex.texture(&CoarseView { gbuffer: &g, known: &blank, keep: &none, prompt: "a barrel", negative: NEGATIVE, sampling: CoarseSampling::Inpaint }, 2, &mut Rng::new(0)).unwrap();
+    let full = texturer(&fx, d.path()).texture(&CoarseView { gbuffer: &g, known: &blank, keep: &none, prompt: "a barrel", negative: NEGATIVE, sampling: CoarseSampling::Inpaint }, 2, &mut Rng::new(0)).unwrap();
     let err = out.pixels.iter().zip(&full.pixels).flat_map(|(p, q)| (0..3).map(move |c| (p[c] - q[c]).abs())).fold(0.0f32, f32::max);
     eprintln!("coarse texture f16 vs f32: max {err}");
     assert!(err > 0.0 && err < 0.05, "f16 coarse texture differs from f32 by {err}");

@@ -11,7 +11,7 @@ use matany_mesh::LoadOptions;
 use matany_models::compact::{CompactModel, Role};
 use matany_pipeline::output::{PreviewEnvironment, builtin_environments, preview_sheet, write_outputs};
 use candle_core::DType;
-use matany_pipeline::{CoarseTexturer, DepthControlTexturer, CompactEstimator, CompactRefiner, InputKind, LatentEstimator, LatentRefiner, MaterialEstimator, PaintOptions, PipelineError, Progress, UvRefiner, paint};
+use matany_pipeline::{Preset, CoarseTexturer, DepthControlTexturer, CompactEstimator, CompactRefiner, InputKind, LatentEstimator, LatentRefiner, MaterialEstimator, PaintOptions, PipelineError, Progress, UvRefiner, paint};
 use matany_render::ViewSet;
 use matany_render::camera::View;
 
@@ -112,24 +112,34 @@ pub struct Args {
     /// View size for the released estimator (the reference renders 768²; smaller is faster).
     #[arg(long, value_parser = clap::value_parser!(u32).range(16..=2048))]
     view_size: Option<u32>,
+    /// How the released weights run: "reference" (the default with them: the reference
+    /// implementation's settings — 10 views, 50 estimator steps, the refiner at 1024² with
+    /// 50 steps, README → Released weights) or "fast" (6 views, 10 steps, the refiner at 256²
+    /// with 4 steps, filling only unseen texels). The compact models keep their own settings.
+    #[arg(long, value_parser = ["reference", "fast"])]
+    preset: Option<String>,
     /// Views: 6, 10 (the reference's sets) or a list of azimuth:elevation pairs in degrees,
-    /// e.g. "0:0,90:0,180:0,270:0,0:90,0:-90".
-    #[arg(long, default_value = "6")]
-    views: String,
+    /// e.g. "0:0,90:0,180:0,270:0,0:90,0:-90". Default: the preset's with the released
+    /// weights, 6 with the compact models.
+    #[arg(long)]
+    views: Option<String>,
     /// Size of the output maps in texels.
     #[arg(long, default_value_t = 1024, value_parser = clap::value_parser!(u32).range(64..=8192))]
     uv_size: u32,
     /// Denoising steps per view. Default: for the compact estimator 1 when a texture is
     /// estimated (its x₀ prediction, the least-error estimate) and 10 when materials come
-    /// from the prompt; 10 for the released estimator; 20 for the coarse texture.
+    /// from the prompt; for the released estimator and the coarse texture the preset's (50
+    /// and 50 for reference, 10 and 20 for fast).
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..=1000))]
     steps: Option<u64>,
-    /// Size the UV refiner works at (0 turns refinement off).
-    #[arg(long, default_value_t = 256)]
-    refine_size: u32,
-    /// Denoising steps of the refiner.
-    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u64).range(1..=1000))]
-    refine_steps: u64,
+    /// Size the UV refiner works at (0 turns refinement off). Default: the preset's with the
+    /// released weights (1024 reference, 256 fast), 256 with the compact models.
+    #[arg(long)]
+    refine_size: Option<u32>,
+    /// Denoising steps of the refiner. Default: the preset's with the released weights (50
+    /// reference, 4 fast), 4 with the compact models.
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=1000))]
+    refine_steps: Option<u64>,
     /// Seed of every random choice (same seed, same files).
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -277,6 +287,29 @@ fn load_models(spec: &str, refiner: &str, view_size: Option<u32>, dtype: DType, 
     Ok(Models { estimator: Box::new(estimator), refiner, name: spec.into() })
 }
 
+/// Seconds per U-Net step of an SD-2.1-size model on one 64² latent on the 2-core CPU of
+/// BENCHMARKS.md (6.1–9.5 s measured; the cost grows at least linearly with latent pixels).
+const CPU_SECONDS_PER_64SQ_STEP: f64 = 7.0;
+
+/// The released path's time estimate on a CPU, from the measured per-step cost: estimator
+/// steps × views, refiner steps, coarse-texture steps × views (two U-Net + ControlNet
+/// passes each, for classifier-free guidance).
+fn released_estimate(view_size: u32, views: usize, steps: usize, refine: Option<(u32, usize)>, coarse_steps: Option<usize>) -> String {
+    let per_step = |image: u32| CPU_SECONDS_PER_64SQ_STEP * ((image / 8) as f64 / 64.0).powi(2);
+    let estimate = per_step(view_size) * (steps * views) as f64;
+    let refine = refine.filter(|(s, _)| *s >= 16).map_or(0.0, |(s, n)| per_step(s) * n as f64);
+    let coarse = coarse_steps.map_or(0.0, |n| 2.0 * 1.3 * per_step(view_size) * (n * views) as f64);
+    let total = estimate + refine + coarse;
+    format!(
+        "note: the released weights on a CPU: about {:.0} min or more ({} views × {steps} estimator steps at {view_size}², {:.0} min; refiner {:.0} min; coarse texture {:.0} min), at about {CPU_SECONDS_PER_64SQ_STEP} s per step per 64² latents (BENCHMARKS.md) and 4 GB per SD-2.1-size model in f32; --preset fast or --device cuda is quicker",
+        total / 60.0,
+        views,
+        estimate / 60.0,
+        refine / 60.0,
+        coarse / 60.0
+    )
+}
+
 /// SD-1.5 ids tried, in order, when --texture-model is "auto".
 const SD15_IDS: [&str; 2] = ["stable-diffusion-v1-5/stable-diffusion-v1-5", "runwayml/stable-diffusion-v1-5"];
 
@@ -371,7 +404,7 @@ pub fn run(args: Args) -> Result<()> {
 #[allow(clippy::print_stderr)]
 pub fn run_with(args: Args, stop: Arc<AtomicBool>, quiet: bool) -> Result<()> {
     let start = Instant::now();
-    let views = parse_views(&args.views)?;
+    let views = args.views.as_deref().map(parse_views).transpose()?;
     let loaded = matany_mesh::load(&args.mesh, &LoadOptions { limits: args.limits.limits() }).map_err(mesh_error)?;
     warn_all(&loaded.warnings);
     let mut mesh = loaded.mesh;
@@ -398,11 +431,8 @@ pub fn run_with(args: Args, stop: Arc<AtomicBool>, quiet: bool) -> Result<()> {
             KindArg::Scanned => Some(InputKind::Scanned),
             KindArg::Generated => Some(InputKind::Generated),
         },
-        views,
         uv_size: args.uv_size,
-        refine_size: args.refine_size,
         steps: args.steps.map(|s| s as usize),
-        refine_steps: args.refine_steps as usize,
         seed: args.seed,
         texture_less: if args.texture_less == "estimator" { matany_pipeline::TextureLess::Estimator } else { matany_pipeline::TextureLess::Procedural },
         part_materials: args
@@ -412,10 +442,36 @@ pub fn run_with(args: Args, stop: Arc<AtomicBool>, quiet: bool) -> Result<()> {
             .collect::<Result<_>>()?,
         ..PaintOptions::default()
     };
+    let released = !(args.model == "compact" || Path::new(&args.model).join("estimator.safetensors").is_file());
+    let preset = match (args.preset.as_deref().and_then(Preset::parse), released) {
+        (Some(_), false) => return Err(anyhow::Error::new(BadInput("--preset sets how the released weights run; the compact models keep their own measured settings".into()))),
+        (p, true) => Some(p.unwrap_or(Preset::Reference)),
+        (None, false) => None,
+    };
+    let mut options = match preset {
+        Some(p) => options.released(p),
+        None => options,
+    };
+    if let Some(v) = views {
+        options.views = v;
+    }
+    if let Some(r) = args.refine_size {
+        options.refine_size = r;
+    }
+    if let Some(r) = args.refine_steps {
+        options.refine_steps = r as usize;
+    }
     // The coarse texturer is large: loaded only when the mesh will be painted as texture-less.
     let textureless = options.kind.map_or_else(|| matany_pipeline::is_texture_less(&mesh), |k| k == InputKind::TextureLess);
-    let released = !(args.model == "compact" || Path::new(&args.model).join("estimator.safetensors").is_file());
     let texturer = if textureless { load_texturer(&args.texture_model, &args.controlnet, released, quiet, args.dtype.dtype(), &device)? } else { None };
+    if released && !quiet {
+        let steps = options.steps.unwrap_or(preset.map_or(10, |p| p.estimator_steps()));
+        let coarse = texturer.as_ref().map(|_| options.coarse_steps());
+        let e = released_estimate(estimator.view_size(), options.views.len(), steps, refiner.as_ref().map(|_| (options.refine_size, options.refine_steps)), coarse);
+        if args.device == "cpu" {
+            eprintln!("{e}");
+        }
+    }
     let mut bars = Bars { bar: None, stop: stop.clone(), quiet };
     let painted = paint(&mesh, estimator.as_ref(), refiner.as_deref(), texturer.as_ref().map(|t| t as &dyn CoarseTexturer), &options, &mut bars).map_err(|e| match e {
         PipelineError::Invalid(m) => anyhow::Error::new(BadInput(format!("{}: {m}", args.mesh.display()))),
@@ -477,9 +533,14 @@ pub fn run_with(args: Args, stop: Arc<AtomicBool>, quiet: bool) -> Result<()> {
         "device": args.device,
         "dtype": format!("{:?}", args.dtype).to_lowercase(),
         "seed": args.seed,
+        "preset": options.preset,
+        "estimator_sampler": estimator.sampler(),
+        "refiner_sampler": refiner.as_ref().and_then(|r| r.sampler()),
+        "fallbacks": painted.fallbacks,
         "steps": painted.steps,
-        "refine_steps": args.refine_steps,
-        "refine_size": args.refine_size,
+        "coarse_steps": texturer.as_ref().map(|_| options.coarse_steps()),
+        "refine_steps": options.refine_steps,
+        "refine_size": options.refine_size,
         "uv_size": args.uv_size,
         "view_size": estimator.view_size(),
         "views": painted.views,

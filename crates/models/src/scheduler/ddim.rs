@@ -15,6 +15,9 @@ pub struct Ddim {
     pub timesteps: Vec<usize>,
     prediction: Prediction,
     steps: usize,
+    /// Each step goes to the next timestep of the list (ldm's sampler) rather than to
+    /// t − n/steps (diffusers').
+    listed_prev: bool,
 }
 
 impl Ddim {
@@ -23,7 +26,31 @@ impl Ddim {
         let err = |m: String| ModelsError::Invalid(m);
         let alphas_cumprod = config.alphas_cumprod().map_err(err)?;
         let final_alpha_cumprod = if config.set_alpha_to_one { 1.0 } else { alphas_cumprod[0] };
-        Ok(Self { timesteps: config.timesteps(steps).map_err(err)?, prediction: config.prediction().map_err(err)?, config: config.clone(), alphas_cumprod, final_alpha_cumprod, steps })
+        Ok(Self { timesteps: config.timesteps(steps).map_err(err)?, prediction: config.prediction().map_err(err)?, config: config.clone(), alphas_cumprod, final_alpha_cumprod, steps, listed_prev: false })
+    }
+
+    /// The sampler of the reference's ControlNet code (ldm's DDIMSampler as patched there,
+    /// models/ControlNet/ldm/modules/diffusionmodules/util.py `make_ddim_timesteps` and
+    /// ldm/models/diffusion/ddim.py `make_schedule`): timesteps 1 + [0, n−2−(k−1)c, …, n−2−c,
+    /// n−2] with c = n / steps — for 50 steps the 51 values 999, 979, …, 19, 1 — truncated to
+    /// the smallest ⌊steps · strength⌋ + 1 (SDEdit strength), each step going to the next
+    /// listed timestep and the last to ᾱ₀; no clipping.
+    pub fn ldm(config: &SchedulerConfig, steps: usize, strength: f64) -> Result<Self> {
+        let err = |m: String| ModelsError::Invalid(m);
+        let n = config.num_train_timesteps;
+        if steps == 0 || steps > n || n < 2 || !(0.0..=1.0).contains(&strength) {
+            return Err(err(format!("{steps} ldm DDIM steps at strength {strength} for {n} training timesteps")));
+        }
+        let c = n / steps;
+        // range(n − 2, 0, −c) + [0], reversed, + 1.
+        let mut listed: Vec<usize> = (0..).map(|k| (n - 2) as i64 - k * c as i64).take_while(|&t| t > 0).map(|t| t as usize).collect();
+        listed.push(0);
+        let mut ascending: Vec<usize> = listed.into_iter().rev().map(|t| t + 1).collect();
+        ascending.truncate((steps as f64 * strength) as usize + 1);
+        let alphas_cumprod = config.alphas_cumprod().map_err(err)?;
+        let final_alpha_cumprod = alphas_cumprod[0];
+        let config = SchedulerConfig { clip_sample: false, ..config.clone() };
+        Ok(Self { timesteps: ascending.into_iter().rev().collect(), prediction: config.prediction().map_err(err)?, config, alphas_cumprod, final_alpha_cumprod, steps, listed_prev: true })
     }
 
     /// ᾱ at timestep `t`.
@@ -43,7 +70,10 @@ impl Ddim {
         if t >= n {
             return Err(ModelsError::Invalid(format!("timestep {t} out of range")));
         }
-        let prev = t as i64 - (n / self.steps) as i64;
+        let prev = match self.timesteps.iter().position(|&s| s == t) {
+            Some(k) if self.listed_prev => self.timesteps.get(k + 1).map_or(-1, |&p| p as i64),
+            _ => t as i64 - (n / self.steps) as i64,
+        };
         let abar = self.alphas_cumprod[t];
         let abar_prev = if prev >= 0 { self.alphas_cumprod[prev as usize] } else { self.final_alpha_cumprod };
         let mut x0 = predict_x0(self.prediction, model_output, sample, abar)?;

@@ -257,3 +257,29 @@ mod tests {
         assert!(Ddpm::new(&config(r#"{"variance_type": "learned"}"#), 10).is_err());
     }
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod ldm_tests {
+    use super::*;
+
+    #[test]
+    fn the_reference_controlnet_runs_51_timesteps_from_999_and_strength_truncates_them() {
+        let cfg: SchedulerConfig = serde_json::from_str(r#"{"beta_schedule": "scaled_linear", "beta_start": 0.00085, "beta_end": 0.012, "clip_sample": true}"#).unwrap();
+        let full = Ddim::ldm(&cfg, 50, 1.0).unwrap();
+        assert_eq!(full.timesteps.len(), 51);
+        assert_eq!((full.timesteps[0], full.timesteps[1], full.timesteps[49], full.timesteps[50]), (999, 979, 19, 1));
+        // Strength 0.5: int(50 · 0.5) + 1 = 26 timesteps, the largest 499.
+        let half = Ddim::ldm(&cfg, 50, 0.5).unwrap();
+        assert_eq!((half.timesteps.len(), half.timesteps[0], half.timesteps[25]), (26, 499, 1));
+        // Each step lands on the next listed level; the last on ᾱ₀; no clipping. With an
+        // ε-prediction of 0 the step is x₀ = x/√ᾱ_t scaled by √ᾱ_prev.
+        let abar = cfg.alphas_cumprod().unwrap();
+        let d = candle_core::Device::Cpu;
+        let x = Tensor::new(&[[[[3.0f32]]]], &d).unwrap();
+        let zero = Tensor::new(&[[[[0.0f32]]]], &d).unwrap();
+        let out = |t: usize| full.step(&zero, t, &x).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap()[0] as f64;
+        assert!((out(999) - 3.0 / abar[999].sqrt() * abar[979].sqrt()).abs() < 1e-3 * out(999).abs());
+        assert!((out(1) - 3.0 / abar[1].sqrt() * abar[0].sqrt()).abs() < 1e-5);
+    }
+}

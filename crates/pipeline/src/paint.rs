@@ -11,6 +11,7 @@ use matany_render::camera::{REFERENCE_DISTANCE, View, reference_fov};
 use matany_render::{Camera, GBuffer, Image, Lighting, Materials, Pass, ViewOptions, render_view};
 use matany_texture::project::{project, sample_uv};
 use matany_texture::masks::{blend_mask, dilate};
+use matany_texture::bake::visibility_above;
 use matany_texture::{BakeOptions, BakeView, MaskOptions, UvAtlas, bake, best_views, erode, fill_all_maps, region_masks};
 use rayon::prelude::*;
 
@@ -113,6 +114,8 @@ pub struct ViewReport {
     pub new_pixels: usize,
     /// Object pixels initialised from earlier views.
     pub known_pixels: usize,
+    /// Object pixels re-textured and re-estimated by the reference's update pass.
+    pub updated_pixels: usize,
     /// Seconds spent on the view.
     pub seconds: f64,
 }
@@ -603,6 +606,9 @@ impl Progressive<'_> {
         let erosion = ((4 * size) as f32 / 768.0).round().max(1.0) as u32;
         // The coarse texture so far in UV space (texture-less meshes with a texturer).
         let mut coarse_uv = Image::new(state_size, state_size, white);
+        // The reference: the views' update regions so far, and the charts' grown mask.
+        let mut update_region = vec![false; state_atlas.len()];
+        let grown_charts = if reference { dilate(&state_atlas.chart_mask(), state_size, state_size, 3, preset::REFINED_GROW) } else { Vec::new() };
         for k in 0..inputs.len() {
             let t0 = Instant::now();
             let n = inputs[k].g.len();
@@ -627,12 +633,7 @@ impl Progressive<'_> {
                 let cv = CoarseView { gbuffer: &inputs[k].g, known: &known, keep: &keep, prompt: &prompt, negative, sampling };
                 let mut tex_rng = Rng::child(rng.next_u64(), 0xC0 + k as u64);
                 let generated = texturer.texture(&cv, coarse_steps, &mut tex_rng)?;
-                let view = &mut inputs[k];
-                for (i, p) in view.image.pixels.iter_mut().enumerate() {
-                    let g = generated.pixels[i];
-                    let m = view.mask[i];
-                    *p = [0, 1, 2].map(|c| q8(g[c] * m + (1.0 - m))).into_iter().chain([1.0]).collect::<Vec<_>>().try_into().unwrap_or([1.0; 4]);
-                }
+                inputs[k].image = on_white(&generated, &inputs[k].mask);
             }
             let view = &inputs[k];
             let (keep, confidence): (Vec<bool>, Vec<f32>) = if reference {
@@ -686,13 +687,130 @@ impl Progressive<'_> {
                 state = MaterialMaps { albedo: next(), rm: next(), bump: next() };
                 coarse_uv = next();
             }
+            let mut updated_pixels = 0;
+            if reference {
+                // The reference blurs the albedo state on the edges of the update regions so
+                // far, then (with a texturer) re-textures and re-estimates this view's update
+                // region: scripts/generate_texture_pbr_3d.py:486-520 and 556-639.
+                let update_uv = texels_hit(state_atlas, &inputs[k].g, &regions.update);
+                for (acc, u) in update_region.iter_mut().zip(&update_uv) {
+                    *acc |= *u;
+                }
+                blur_edges(&mut state.albedo, &update_region, &grown_charts);
+                if let Some(texturer) = texturer {
+                    let mut pass = UpdatePass { state: &mut state, coarse_uv: &mut coarse_uv, known_uv: &known_uv };
+                    updated_pixels = self.update(k, texturer, &mut inputs[k], &regions, &update_uv, &mut pass, &mut outputs[k], coarse_steps, rng)?;
+                }
+            }
             let new_pixels = regions.new.iter().filter(|&&b| b).count();
             let known_pixels = (0..n).filter(|&i| covered[i] && known_px[i]).count();
-            reports.push(ViewReport { azim: options.views[k].azim, elev: options.views[k].elev, new_pixels, known_pixels, seconds: t0.elapsed().as_secs_f64() });
+            reports.push(ViewReport { azim: options.views[k].azim, elev: options.views[k].elev, new_pixels, known_pixels, updated_pixels, seconds: t0.elapsed().as_secs_f64() });
             progress.advance(k + 1);
             cancelled(progress)?;
         }
         Ok((outputs, reports))
+    }
+}
+
+/// The progressive state an update pass rewrites.
+struct UpdatePass<'a> {
+    state: &'a mut MaterialMaps,
+    coarse_uv: &'a mut Image,
+    known_uv: &'a [bool],
+}
+
+impl Progressive<'_> {
+    /// The reference's update pass for view `k` (scripts/generate_texture_pbr_3d.py:556-639),
+    /// when its update region is over [`preset::UPDATE_MIN_SHARE`] of the object: the view is
+    /// re-rendered from the state, its update region (and background, dilated) re-textured by
+    /// SDEdit at [`preset::UPDATE_STRENGTH`], the result estimated again with the first pass's
+    /// masks, and the update texels rewritten — albedo half and half with what was there,
+    /// roughness-metallic, bump and the coarse texture replaced. The view's estimate becomes
+    /// the new one. Returns the update region's pixels (0: no pass).
+    #[allow(clippy::too_many_arguments)]
+    fn update(&self, k: usize, texturer: &dyn CoarseTexturer, view: &mut ViewInputs, regions: &matany_texture::RegionMasks, update_uv: &[bool], pass: &mut UpdatePass<'_>, output: &mut MaterialMaps, coarse_steps: usize, rng: &mut Rng) -> Result<usize, PipelineError> {
+        let size = self.estimator.view_size();
+        let covered: Vec<bool> = view.mask.iter().map(|&m| m > 0.0).collect();
+        let update_n = regions.update.iter().filter(|&&u| u).count();
+        let all_n = covered.iter().filter(|&&c| c).count();
+        if update_n == 0 || update_n as f32 <= preset::UPDATE_MIN_SHARE * all_n as f32 {
+            return Ok(0);
+        }
+        let white = [1.0f32; 4];
+        let (mut projected, _) = project(&[&pass.state.albedo, &pass.state.rm, &pass.state.bump, &*pass.coarse_uv], pass.known_uv, &view.g, white);
+        let current = projected.pop().unwrap_or_else(|| Image::new(size, size, white));
+        let generate: Vec<bool> = (0..view.g.len()).map(|i| regions.update[i] || !covered[i]).collect();
+        let keep: Vec<f32> = dilate(&generate, size, size, preset::UNKNOWN_DILATE.0, preset::UNKNOWN_DILATE.1).iter().map(|&g| if g { 0.0 } else { 1.0 }).collect();
+        let prompt = reference_view_prompt(&self.options.views[k], &self.options.prompt);
+        let cv = CoarseView { gbuffer: &view.g, known: &current, keep: &keep, prompt: &prompt, negative: preset::N_PROMPT, sampling: CoarseSampling::Reference { strength: preset::UPDATE_STRENGTH } };
+        let mut tex_rng = Rng::child(rng.next_u64(), 0xD0 + k as u64);
+        let diffused = texturer.texture(&cv, coarse_steps, &mut tex_rng)?;
+        view.image = on_white(&diffused, &view.mask);
+        // The first pass's masks: 1 − new blended and trusted.
+        let blend: Vec<f32> = blend_mask(&regions.new, size, size).iter().map(|&b| if b { 1.0 } else { 0.0 }).collect();
+        let confidence: Vec<f32> = regions.new.iter().map(|&b| if b { 0.0 } else { 1.0 }).collect();
+        let known_maps = MaterialMaps { albedo: projected[0].clone(), rm: projected[1].clone(), bump: projected[2].clone() };
+        let cond = ViewCondition { image: &view.image, normal: &view.normal, confidence: &confidence, known: Some((&known_maps, &blend)), prompt: &self.options.prompt, from_prompt: false };
+        let mut view_rng = Rng::child(rng.next_u64(), 0x100 + k as u64);
+        *output = self.estimator.estimate(&cond, self.steps, &mut view_rng)?;
+        let images = [&output.albedo, &output.rm, &output.bump, &view.image];
+        let baked = bake(self.state_atlas, &[BakeView { gbuffer: &view.g, images: &images }], &BakeOptions { exponents: vec![1.0, 1.0, 6.0, 1.0], ..BakeOptions::default() });
+        let baked_known = baked.known_mask();
+        for i in 0..update_uv.len() {
+            if !(update_uv[i] && baked_known[i]) {
+                continue;
+            }
+            let old = pass.state.albedo.pixels[i];
+            let new = baked.maps[0].pixels[i];
+            pass.state.albedo.pixels[i] = if pass.known_uv[i] { std::array::from_fn(|c| 0.5 * (old[c] + new[c])) } else { new };
+            pass.state.rm.pixels[i] = baked.maps[1].pixels[i];
+            pass.state.bump.pixels[i] = baked.maps[2].pixels[i];
+            pass.coarse_uv.pixels[i] = baked.maps[3].pixels[i];
+        }
+        Ok(update_n)
+    }
+}
+
+/// A view's colours over white outside the object (its coverage `mask`), in 8-bit steps.
+fn on_white(img: &Image, mask: &[f32]) -> Image {
+    let mut out = img.clone();
+    for (i, p) in out.pixels.iter_mut().enumerate() {
+        let m = mask[i];
+        *p = [q8(p[0] * m + (1.0 - m)), q8(p[1] * m + (1.0 - m)), q8(p[2] * m + (1.0 - m)), 1.0];
+    }
+    out
+}
+
+/// The atlas texels whose point view `g` sees (at a usable angle) on a pixel of `pixels`.
+fn texels_hit(atlas: &UvAtlas, g: &GBuffer, pixels: &[bool]) -> Vec<bool> {
+    let w = g.width as usize;
+    (0..atlas.len())
+        .into_par_iter()
+        .map(|i| atlas.in_chart(i) && visibility_above(g, atlas.triangle[i], atlas.position[i], atlas.normal[i], 2.5, 0.1).is_some_and(|(px, _)| pixels[px[1] as usize * w + px[0] as usize]))
+        .collect()
+}
+
+/// scripts/generate_texture_pbr_3d.py:498-520: `albedo` blurred (σ [`preset::ALBEDO_EDGE_SIGMA`])
+/// on the edges of `region` (Pillow's FIND_EDGES of a binary mask: its texels with a
+/// neighbour outside it), grown by 4 × MaxFilter(5), within `within`.
+fn blur_edges(albedo: &mut Image, region: &[bool], within: &[bool]) {
+    let s = albedo.width as usize;
+    let edge: Vec<bool> = (0..region.len())
+        .map(|i| {
+            let (x, y) = ((i % s) as i64, (i / s) as i64);
+            region[i] && (-1..=1).flat_map(|dy| (-1..=1).map(move |dx| (x + dx, y + dy))).any(|(nx, ny)| nx >= 0 && ny >= 0 && nx < s as i64 && ny < s as i64 && !region[ny as usize * s + nx as usize])
+        })
+        .collect();
+    let edge = dilate(&edge, s as u32, s as u32, preset::EDGE_DILATE.0, preset::EDGE_DILATE.1);
+    if !edge.iter().zip(within).any(|(&e, &w)| e && w) {
+        return;
+    }
+    let src = image::Rgba32FImage::from_fn(albedo.width, albedo.height, |x, y| image::Rgba(albedo.get(x, y)));
+    let blurred = image::imageops::blur(&src, preset::ALBEDO_EDGE_SIGMA);
+    for (i, p) in albedo.pixels.iter_mut().enumerate() {
+        if edge[i] && within[i] {
+            *p = blurred.get_pixel((i % s) as u32, (i / s) as u32).0;
+        }
     }
 }
 
@@ -909,4 +1027,34 @@ pub fn with_maps(mesh: &Mesh, albedo: &Image, rm: &Image, bump: &Image) -> Mesh 
     out.tangents.clear();
     out.uv_sets.truncate(1);
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Only texels within 8 (4 × MaxFilter(5)) of the region's inner edge and inside
+    /// `within` change; a flat albedo stays flat.
+    #[test]
+    fn albedo_is_blurred_on_update_region_edges_only() {
+        let s = 64usize;
+        let region: Vec<bool> = (0..s * s).map(|i| i % s < 32).collect();
+        let within: Vec<bool> = (0..s * s).map(|i| i / s < 48).collect();
+        let mut albedo = Image::new(s as u32, s as u32, [0.0; 4]);
+        for (i, p) in albedo.pixels.iter_mut().enumerate() {
+            let v = ((i % s + i / s) % 2) as f32;
+            *p = [v, v, v, 1.0];
+        }
+        let before = albedo.clone();
+        blur_edges(&mut albedo, &region, &within);
+        for i in 0..s * s {
+            let (x, y) = (i % s, i / s);
+            let changed = albedo.pixels[i] != before.pixels[i];
+            let near = (23..=39).contains(&x);
+            assert_eq!(changed, near && y < 48, "texel ({x}, {y})");
+        }
+        let mut flat = Image::new(s as u32, s as u32, [0.3, 0.3, 0.3, 1.0]);
+        blur_edges(&mut flat, &region, &within);
+        assert!(flat.pixels.iter().all(|p| (p[0] - 0.3).abs() < 1e-5));
+    }
 }

@@ -104,8 +104,16 @@ pub const N_PROMPT: &str = "deformed, extra digit, fewer digits, cropped, worst 
 pub const CONTROLNET_GUIDANCE: f64 = 10.0;
 /// test.sh:20 `--new_strength 1`: new regions start from pure noise.
 pub const NEW_STRENGTH: f32 = 1.0;
-/// test.sh:21 `--update_strength 0.5` (the update pass; not run yet, see README).
+/// test.sh:21 `--update_strength 0.5`: the update pass re-textures a view's update region by
+/// SDEdit from its current texture at half strength.
 pub const UPDATE_STRENGTH: f32 = 0.5;
+/// gen:558: the update pass runs when the update region is over 5 % of the view's object.
+pub const UPDATE_MIN_SHARE: f32 = 0.05;
+/// gen:498-520: the progressive albedo is blurred (Pillow GaussianBlur(15), a σ of 15
+/// texels) on the edges of the views' accumulated update region, grown by 4 × MaxFilter(5).
+pub const ALBEDO_EDGE_SIGMA: f32 = 15.0;
+/// gen:500-501: 4 × MaxFilter(5).
+pub const EDGE_DILATE: (u32, u32) = (5, 4);
 /// gen:449 and sw:1122: the known-region blend mask is `1 − new` eroded by a 5×5 square
 /// 4 times ([`matany_texture::masks::blend_mask`]).
 pub const BLEND_ERODE: (u32, u32) = (5, 4);

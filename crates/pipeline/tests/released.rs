@@ -320,3 +320,28 @@ fn latent_masks_take_each_blocks_centre_pixel_as_pil_nearest() {
     let ramp: Vec<f32> = (0..256).map(|i| i as f32).collect();
     assert_eq!(matany_pipeline::released::centre_samples(&ramp, 16, 16, 8), vec![4.0 * 16.0 + 4.0, 4.0 * 16.0 + 12.0, 12.0 * 16.0 + 4.0, 12.0 * 16.0 + 12.0]);
 }
+
+#[test]
+fn the_reference_preset_re_textures_and_re_estimates_update_regions() {
+    let Some(fx) = fixtures() else { return };
+    let d = tempfile::tempdir().unwrap();
+    let tex = texturer(&fx, d.path());
+    let (mesh, _) = barrel_view(0.0, 32);
+    let options = matany_pipeline::PaintOptions { kind: Some(matany_pipeline::InputKind::TextureLess), uv_size: 128, steps: Some(2), prompt: "a barrel".into(), ..Default::default() }.released(matany_pipeline::Preset::Reference);
+    let rec = Recorder { seen: Default::default() };
+    let painted = matany_pipeline::paint(&mesh, &rec, None, Some(&tex), &options, &mut matany_pipeline::Silent).unwrap();
+    let updated: Vec<usize> = painted.views.iter().map(|v| v.updated_pixels).collect();
+    assert_eq!(updated.len(), 10);
+    // View 0 has nothing to update; later views overlapping earlier ones do, and each update
+    // pass estimates the view a second time.
+    assert_eq!(updated[0], 0);
+    let passes = updated.iter().filter(|&&u| u > 0).count();
+    assert!(passes > 0, "{updated:?}");
+    assert_eq!(rec.seen.borrow().len(), 10 + passes);
+    // The second estimate of a view trusts all but its new region, as the first.
+    let seen = rec.seen.borrow();
+    let k = updated.iter().position(|&u| u > 0).unwrap();
+    let first = k + updated[..k].iter().filter(|&&u| u > 0).count();
+    assert_eq!(seen[first].1, seen[first + 1].1);
+    assert_ne!(seen[first].0.pixels, seen[first + 1].0.pixels, "the update pass re-textured nothing");
+}

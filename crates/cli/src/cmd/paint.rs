@@ -293,20 +293,23 @@ const CPU_SECONDS_PER_64SQ_STEP: f64 = 7.0;
 
 /// The released path's time estimate on a CPU, from the measured per-step cost: estimator
 /// steps × views, refiner steps, coarse-texture steps × views (two U-Net + ControlNet
-/// passes each, for classifier-free guidance).
-fn released_estimate(view_size: u32, views: usize, steps: usize, refine: Option<(u32, usize)>, coarse_steps: Option<usize>) -> String {
+/// passes each, for classifier-free guidance, the ControlNet counted as 0.3 U-Net), and with
+/// `update` at most one update pass per later view (half the coarse steps, a second estimate).
+pub fn released_estimate(view_size: u32, views: usize, steps: usize, refine: Option<(u32, usize)>, coarse_steps: Option<usize>, update: bool) -> String {
     let per_step = |image: u32| CPU_SECONDS_PER_64SQ_STEP * ((image / 8) as f64 / 64.0).powi(2);
-    let estimate = per_step(view_size) * (steps * views) as f64;
+    let updates = if update { views.saturating_sub(1) } else { 0 };
+    let estimate = per_step(view_size) * (steps * (views + updates)) as f64;
     let refine = refine.filter(|(s, _)| *s >= 16).map_or(0.0, |(s, n)| per_step(s) * n as f64);
-    let coarse = coarse_steps.map_or(0.0, |n| 2.0 * 1.3 * per_step(view_size) * (n * views) as f64);
+    let coarse = coarse_steps.map_or(0.0, |n| 2.0 * 1.3 * per_step(view_size) * (n * views + (n / 2 + 1) * updates) as f64);
     let total = estimate + refine + coarse;
     format!(
-        "note: the released weights on a CPU: about {:.0} min or more ({} views × {steps} estimator steps at {view_size}², {:.0} min; refiner {:.0} min; coarse texture {:.0} min), at about {CPU_SECONDS_PER_64SQ_STEP} s per step per 64² latents (BENCHMARKS.md) and 4 GB per SD-2.1-size model in f32; --preset fast or --device cuda is quicker",
+        "note: the released weights on a CPU: about {:.0} min or more ({} views × {steps} estimator steps at {view_size}², {:.0} min; refiner {:.0} min; coarse texture {:.0} min{}), at about {CPU_SECONDS_PER_64SQ_STEP} s per step per 64² latents (BENCHMARKS.md) and 4 GB per SD-2.1-size model in f32; --preset fast or --device cuda is quicker",
         total / 60.0,
         views,
         estimate / 60.0,
         refine / 60.0,
-        coarse / 60.0
+        coarse / 60.0,
+        if update { "; update passes included" } else { "" }
     )
 }
 
@@ -467,7 +470,8 @@ pub fn run_with(args: Args, stop: Arc<AtomicBool>, quiet: bool) -> Result<()> {
     if released && !quiet {
         let steps = options.steps.unwrap_or(preset.map_or(10, |p| p.estimator_steps()));
         let coarse = texturer.as_ref().map(|_| options.coarse_steps());
-        let e = released_estimate(estimator.view_size(), options.views.len(), steps, refiner.as_ref().map(|_| (options.refine_size, options.refine_steps)), coarse);
+        let update = coarse.is_some() && preset == Some(Preset::Reference);
+        let e = released_estimate(estimator.view_size(), options.views.len(), steps, refiner.as_ref().map(|_| (options.refine_size, options.refine_steps)), coarse, update);
         if args.device == "cpu" {
             eprintln!("{e}");
         }

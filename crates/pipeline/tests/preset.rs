@@ -149,3 +149,49 @@ fn reference_prompts_name_the_ten_objaverse_views() {
     let odd = matany_pipeline::coarse::reference_view_prompt(&matany_render::camera::View { azim: 60.0, elev: 10.0 }, "a barrel");
     assert!(odd.starts_with("the side view of a barrel, best quality, high quality"), "{odd}");
 }
+
+/// Records each coarse-texture call and paints a colour.
+struct RecordingTexturer {
+    calls: RefCell<Vec<(String, String, matany_pipeline::coarse::CoarseSampling, usize)>>,
+}
+
+impl matany_pipeline::CoarseTexturer for RecordingTexturer {
+    fn id(&self) -> String {
+        "recording texturer".into()
+    }
+    fn texture(&self, view: &matany_pipeline::CoarseView<'_>, steps: usize, _: &mut Rng) -> Result<Image, PipelineError> {
+        let n = self.calls.borrow().len() as f32;
+        self.calls.borrow_mut().push((view.prompt.to_string(), view.negative.to_string(), view.sampling, steps));
+        Ok(Image::new(view.known.width, view.known.height, [0.8, 0.3, (n * 0.05).min(1.0), 1.0]))
+    }
+}
+
+#[test]
+fn texture_less_reference_runs_use_the_reference_prompts_steps_and_update_strength() {
+    use matany_pipeline::coarse::CoarseSampling;
+    let mesh = barrel();
+    let est = Recorder { calls: RefCell::new(Vec::new()) };
+    let tex = RecordingTexturer { calls: RefCell::new(Vec::new()) };
+    let options = PaintOptions { kind: Some(InputKind::TextureLess), uv_size: 128, prompt: "a wooden barrel".into(), ..PaintOptions::default() }.released(Preset::Reference);
+    let painted = paint(&mesh, &est, None, Some(&tex), &options, &mut matany_pipeline::Silent).unwrap();
+    let calls = tex.calls.borrow();
+    let updates: Vec<usize> = painted.views.iter().map(|v| v.updated_pixels).collect();
+    let passes = updates.iter().filter(|&&u| u > 0).count();
+    assert!(passes > 0, "{updates:?}");
+    assert_eq!(calls.len(), 10 + passes);
+    assert_eq!(est.calls.borrow().len(), 10 + passes);
+    assert!(est.calls.borrow().iter().all(|c| c.steps == 50));
+    // Per view: the first pass from pure noise, then (where the view updates) strength 0.5,
+    // both 50 steps, with the reference's prompt for that view and its negative prompt.
+    let mut c = calls.iter();
+    for (k, view) in options.views.iter().enumerate() {
+        let want = matany_pipeline::coarse::reference_view_prompt(view, "a wooden barrel");
+        let (prompt, negative, sampling, steps) = c.next().unwrap();
+        assert_eq!((prompt, negative.as_str(), *sampling, *steps), (&want, matany_pipeline::preset::N_PROMPT, CoarseSampling::Reference { strength: 1.0 }, 50), "view {k}");
+        if updates[k] > 0 {
+            let (prompt, _, sampling, steps) = c.next().unwrap();
+            assert_eq!((prompt, *sampling, *steps), (&want, CoarseSampling::Reference { strength: 0.5 }, 50), "view {k} update");
+        }
+    }
+    assert!(calls[0].0.starts_with("the front view of a wooden barrel, best quality, high quality"));
+}

@@ -72,17 +72,3 @@ pub fn exit(result: anyhow::Result<()>) -> ExitCode {
         }
     }
 }
-
-/// The HDR maps of `../shared/assets` beside the executable's working tree, if present
-/// (used only to vary training lighting).
-pub fn default_environments() -> Vec<std::path::PathBuf> {
-    let roots = [std::path::PathBuf::from("../shared/assets"), std::path::PathBuf::from("shared/assets")];
-    for r in roots {
-        if r.is_dir() {
-            let mut v: Vec<std::path::PathBuf> = ["hdri-studio_small_05_1k/studio_small_05_1k.hdr", "hdri-noon_grass_1k/noon_grass_1k.hdr"].iter().map(|f| r.join(f)).filter(|p| p.is_file()).collect();
-            v.sort();
-            return v;
-        }
-    }
-    Vec::new()
-}

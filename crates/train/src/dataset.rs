@@ -643,11 +643,13 @@ pub fn shards_named(dir: &Path, prefix: &str) -> Result<Vec<PathBuf>, DatasetErr
 /// false to cancel.
 pub fn write_dataset(dir: &Path, opts: &DatasetOptions, progress: &(dyn Fn(usize, usize) -> bool + Sync)) -> Result<(), DatasetError> {
     std::fs::create_dir_all(dir).map_err(|source| DatasetError::Io { path: dir.to_path_buf(), source })?;
-    let envs: Vec<Arc<Environment>> = opts
-        .environments
-        .iter()
-        .map(|p| EquirectMap::open(p, 1 << 24).map(|m| Arc::new(Environment::from_map(m, 1.0))))
-        .collect::<Result<_, _>>()?;
+    // Without maps, the three built-in environments: the data never depends on the folder
+    // the command runs in.
+    let envs: Vec<Arc<Environment>> = if opts.environments.is_empty() {
+        matany_pipeline::output::builtin_environments().map_err(|e| DatasetError::Invalid(e.to_string()))?.into_iter().map(|e| Arc::new(e.environment)).collect()
+    } else {
+        opts.environments.iter().map(|p| EquirectMap::open(p, 1 << 24).map(|m| Arc::new(Environment::from_map(m, 1.0)))).collect::<Result<_, _>>()?
+    };
     let vocab = Vocabulary::default();
     let assets = load_assets(&opts.assets)?;
     let total = opts.objects + assets.len() * opts.asset_repeats;
@@ -699,7 +701,7 @@ pub fn write_dataset(dir: &Path, opts: &DatasetOptions, progress: &(dyn Fn(usize
     }
     let meta = serde_json::json!({
         "objects": opts.objects, "assets": opts.assets, "asset_repeats": opts.asset_repeats, "mix": opts.mix, "albedo_jitter": opts.albedo_jitter, "total_objects": total, "seed": opts.seed, "view_size": opts.view_size, "uv_size": opts.uv_size,
-        "views_per_object": 10, "shards": shards, "environments": opts.environments,
+        "views_per_object": 10, "shards": shards, "environments": if opts.environments.is_empty() { serde_json::json!(["built-in: studio", "built-in: sky", "built-in: sunset"]) } else { serde_json::json!(opts.environments) },
         "vocabulary": vocab.words(),
     });
     matany_mesh::export::write_atomic(&dir.join("dataset.json"), serde_json::to_string_pretty(&meta).unwrap_or_default().as_bytes()).map_err(|e| DatasetError::Invalid(e.to_string()))?;

@@ -26,8 +26,8 @@ pub struct Args {
     /// Objects per shard.
     #[arg(long, default_value_t = 25)]
     shard_objects: usize,
-    /// HDR environment maps to light with (repeatable); default: the ones in ../shared/assets
-    /// when present.
+    /// HDR environment maps to light with (repeatable); default: three built-in ones (a
+    /// studio, a sky with a sun, a sunset).
     #[arg(long = "env")]
     envs: Vec<PathBuf>,
     /// Real textured assets to include with their own maps as ground truth (repeatable).
@@ -52,7 +52,7 @@ pub fn run(args: Args) -> Result<()> {
 /// Writes the dataset as `run` does, stopping when `stop` is set; `quiet` drops the bar.
 #[allow(clippy::print_stderr)]
 pub fn run_with(args: Args, stop: &std::sync::atomic::AtomicBool, quiet: bool) -> Result<()> {
-    let envs = if args.envs.is_empty() { crate::common::default_environments() } else { args.envs };
+    let envs = args.envs;
     let mix = match &args.mix {
         Some(m) => matany_train::dataset::KindMix::parse(m).map_err(|e| anyhow::Error::new(crate::common::BadInput(format!("--mix: {e}"))))?,
         None => Default::default(),

@@ -91,7 +91,7 @@ pub fn run(args: Args) -> Result<()> {
         (Some(d), true) => d.clone(),
         (None, false) => {
             staged = tempfile::tempdir().context("creating a temporary folder")?;
-            let envs = if args.envs.is_empty() { crate::common::default_environments() } else { args.envs.clone() };
+            let envs = args.envs.clone();
             let opts = DatasetOptions { objects: 0, seed: args.seed, environments: envs, assets: args.assets.clone(), asset_repeats: 1, ..DatasetOptions::default() };
             eprintln!("rendering {} assets…", args.assets.len());
             write_dataset(staged.path(), &opts, &|_, _| true).map_err(|e| anyhow::Error::new(BadInput(e.to_string())))?;

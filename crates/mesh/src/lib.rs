@@ -12,6 +12,7 @@ pub mod export;
 pub mod image_io;
 mod limits;
 pub mod load;
+pub mod math;
 mod mesh;
 mod normalize;
 pub mod procedural;

@@ -2,29 +2,8 @@
 
 use std::collections::HashMap;
 
+use crate::math::{cross, normalized, sub};
 use crate::mesh::Mesh;
-
-pub(crate) fn sub(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-pub(crate) fn cross(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-}
-
-pub(crate) fn dot(a: [f32; 3], b: [f32; 3]) -> f32 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-pub(crate) fn length(a: [f32; 3]) -> f32 {
-    dot(a, a).sqrt()
-}
-
-/// `a / |a|`, or None for a (near) zero vector.
-pub(crate) fn normalized(a: [f32; 3]) -> Option<[f32; 3]> {
-    let l = length(a);
-    (l > 1e-20 && l.is_finite()).then(|| a.map(|c| c / l))
-}
 
 /// `(b − a) × (c − a)`: the face normal scaled by twice the triangle's area, so summing these
 /// weights each face by its area.

@@ -2,7 +2,7 @@
 //! downloads.
 
 use crate::mesh::{Material, Mesh};
-use crate::normals::normalized;
+use crate::math::normalized;
 
 /// A wooden barrel: 16 bulging staves (each its own flat-shaded strip, so planks show), two
 /// lids, and three iron hoops. Two materials, "wood" and "iron"; no UVs and no textures (the

@@ -49,6 +49,12 @@ impl Rng {
         let u2 = self.unit();
         (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
     }
+
+    /// `n` standard normals in order: the noise every sampler and training step draws, as a
+    /// tensor's elements.
+    pub fn normals(&mut self, n: usize) -> Vec<f32> {
+        (0..n).map(|_| self.normal()).collect()
+    }
 }
 
 #[cfg(test)]

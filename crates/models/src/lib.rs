@@ -14,6 +14,8 @@ pub mod nn;
 pub mod optim;
 pub mod pool;
 pub mod scheduler;
+#[cfg(test)]
+mod seeded;
 pub mod tokenizer;
 pub mod unet;
 pub mod vae;

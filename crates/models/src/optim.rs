@@ -167,12 +167,12 @@ mod tests {
     fn in_place_steps_match_candle_nn_s_adamw() {
         let dev = Device::Cpu;
         // Sizes below and above one task, and a scalar.
-        let init: Vec<Tensor> = [vec![3usize, 5], vec![40_000], vec![1]].iter().map(|s| Tensor::randn(0f32, 1.0, s.as_slice(), &dev).unwrap()).collect();
+        let init: Vec<Tensor> = [vec![3usize, 5], vec![40_000], vec![1]].iter().map(|s| crate::seeded::randn(0f32, 1.0, s.as_slice(), &dev).unwrap()).collect();
         let ours: Vec<Var> = init.iter().map(|t| Var::from_tensor(t).unwrap()).collect();
         let theirs: Vec<Var> = init.iter().map(|t| Var::from_tensor(t).unwrap()).collect();
         let mut a = AdamW::new(ours.clone(), 1e-2, (0.9, 0.999), 1e-8, 0.01).unwrap();
         let mut b = candle_nn::AdamW::new(theirs.clone(), candle_nn::ParamsAdamW { lr: 1e-2, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 0.01 }).unwrap();
-        let targets: Vec<Tensor> = init.iter().map(|t| Tensor::randn(0f32, 1.0, t.shape(), &dev).unwrap()).collect();
+        let targets: Vec<Tensor> = init.iter().map(|t| crate::seeded::randn(0f32, 1.0, t.shape(), &dev).unwrap()).collect();
         let loss = |vars: &[Var]| -> Tensor {
             let terms: Vec<Tensor> = vars.iter().zip(&targets).map(|(v, t)| (v.as_tensor() - t).unwrap().sqr().unwrap().sum_all().unwrap()).collect();
             Tensor::stack(&terms, 0).unwrap().sum_all().unwrap()
@@ -191,11 +191,11 @@ mod tests {
     #[test]
     fn the_fallback_path_matches_the_in_place_one() {
         let dev = Device::Cpu;
-        let t0 = Tensor::randn(0f32, 1.0, 64, &dev).unwrap();
-        let g = Tensor::randn(0f32, 1.0, 64, &dev).unwrap();
+        let t0 = crate::seeded::randn(0f32, 1.0, 64, &dev).unwrap();
+        let g = crate::seeded::randn(0f32, 1.0, 64, &dev).unwrap();
         let step = AdamWStep { lr: 1e-2, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 0.01, step: 3, grad_scale: 0.5 };
         let (fast, slow) = (Var::from_tensor(&t0).unwrap(), Var::from_tensor(&t0).unwrap());
-        let moments = || (Tensor::randn(0f32, 1.0, 64, &dev).unwrap().abs().unwrap(), Tensor::randn(0f32, 1.0, 64, &dev).unwrap().abs().unwrap());
+        let moments = || (crate::seeded::randn(0f32, 1.0, 64, &dev).unwrap().abs().unwrap(), crate::seeded::randn(0f32, 1.0, 64, &dev).unwrap().abs().unwrap());
         let (m0, v0) = moments();
         let (mut m1, mut v1) = (m0.copy().unwrap(), v0.copy().unwrap());
         step.update(&fast, &mut m1, &mut v1, &g).unwrap();

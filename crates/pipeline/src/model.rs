@@ -194,7 +194,7 @@ pub(crate) fn maps_from(x0: &Tensor) -> Result<MaterialMaps, PipelineError> {
 /// Standard normal noise of `shape` from the caller's generator.
 pub(crate) fn noise(rng: &mut Rng, shape: (usize, usize, usize, usize), device: &Device) -> Result<Tensor, PipelineError> {
     let n = shape.0 * shape.1 * shape.2 * shape.3;
-    Tensor::from_vec((0..n).map(|_| rng.normal()).collect::<Vec<f32>>(), shape, device).map_err(ml)
+    Tensor::from_vec(rng.normals(n), shape, device).map_err(ml)
 }
 
 /// The compact estimator: pixel space, (image, normal, confidence) conditioning, word prompts.

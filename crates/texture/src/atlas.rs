@@ -77,14 +77,14 @@ impl UvAtlas {
     /// lookups near seams stay on the surface's coordinates. Alpha is 1 inside charts.
     pub fn ccm(&self, dilations: u32) -> Image {
         let s = self.size;
+        let texels: Vec<Option<[f32; 4]>> = self.position.iter().enumerate().map(|(i, p)| self.in_chart(i).then_some([p[0] + 0.5, p[1] + 0.5, p[2] + 0.5, 1.0])).collect();
+        let grown = matany_mesh::uv::dilate::dilate_owned(texels, s, s, dilations);
         let mut img = Image::new(s, s, [1.0, 1.0, 1.0, 0.0]);
-        let mut known = self.chart_mask();
-        for (i, p) in self.position.iter().enumerate() {
-            if known[i] {
-                img.pixels[i] = [p[0] + 0.5, p[1] + 0.5, p[2] + 0.5, 1.0];
+        for (px, t) in img.pixels.iter_mut().zip(grown) {
+            if let Some(t) = t {
+                *px = t;
             }
         }
-        crate::fill::grow(&mut img, &mut known, None, dilations);
         // Grown texels carry the colour but stay transparent: they are not surface.
         for (i, px) in img.pixels.iter_mut().enumerate() {
             px[3] = if self.in_chart(i) { 1.0 } else { 0.0 };

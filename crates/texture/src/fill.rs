@@ -15,49 +15,6 @@ use matany_render::Image;
 
 use crate::atlas::UvAtlas;
 
-/// Grows the known region by `iterations` passes: an unknown texel with known 8-neighbours
-/// takes their mean. With `allowed`, only texels where it is true may be written.
-pub fn grow(img: &mut Image, known: &mut [bool], allowed: Option<&[bool]>, iterations: u32) {
-    let (w, h) = (img.width as usize, img.height as usize);
-    for _ in 0..iterations {
-        let updates: Vec<(usize, [f32; 4])> = (0..w * h)
-            .into_par_iter()
-            .filter_map(|i| {
-                if known[i] || allowed.is_some_and(|a| !a[i]) {
-                    return None;
-                }
-                let (x, y) = ((i % w) as i64, (i / w) as i64);
-                let mut sum = [0.0f32; 4];
-                let mut n = 0;
-                for dy in -1..=1 {
-                    for dx in -1..=1 {
-                        let (nx, ny) = (x + dx, y + dy);
-                        if (dx, dy) == (0, 0) || nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
-                            continue;
-                        }
-                        let j = ny as usize * w + nx as usize;
-                        if known[j] {
-                            let c = img.pixels[j];
-                            for k in 0..4 {
-                                sum[k] += c[k];
-                            }
-                            n += 1;
-                        }
-                    }
-                }
-                (n > 0).then(|| (i, sum.map(|s| s / n as f32)))
-            })
-            .collect();
-        if updates.is_empty() {
-            break;
-        }
-        for (i, c) in updates {
-            img.pixels[i] = c;
-            known[i] = true;
-        }
-    }
-}
-
 /// For every texel, the index of the nearest `known` texel in UV (exact Euclidean distance)
 /// and the squared distance to it; (`u32::MAX`, ∞) when nothing is known.
 ///

@@ -177,7 +177,7 @@ fn procedural_objects(dir: &Path) -> Result<usize, DatasetError> {
 
 fn noise(rng: &mut Rng, shape: (usize, usize, usize, usize)) -> candle_core::Result<Tensor> {
     let n = shape.0 * shape.1 * shape.2 * shape.3;
-    Tensor::from_vec((0..n).map(|_| rng.normal()).collect::<Vec<f32>>(), shape, &Device::Cpu)
+    Tensor::from_vec(rng.normals(n), shape, &Device::Cpu)
 }
 
 /// x₀ in [−1, 1] [B, 9, H, W] → per example the 9 planes in [0, 1].

@@ -379,8 +379,7 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn FnMut(&StepReport) -> bool)
                 Timesteps::Final => abar.len() - 1,
             })
             .collect();
-        let noise_v: Vec<f32> = (0..x0.elem_count()).map(|_| rng.normal()).collect();
-        let noise = Tensor::from_vec(noise_v, x0.shape(), &dev)?;
+        let noise = Tensor::from_vec(rng.normals(x0.elem_count()), x0.shape(), &dev)?;
         let sa: Vec<f32> = ts.iter().map(|&t| abar[t].sqrt() as f32).collect();
         let sb: Vec<f32> = ts.iter().map(|&t| (1.0 - abar[t]).sqrt() as f32).collect();
         let sa = Tensor::from_vec(sa, (b, 1, 1, 1), &dev)?;
@@ -450,8 +449,7 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn FnMut(&StepReport) -> bool)
             let infer = CompactModel::new(opts.role, candle_nn::VarBuilder::from_tensors(frozen, DType::F32, &dev))?;
             let ctx = infer.text.forward(&tok)?;
             let mut nrng = Rng::child(opts.seed ^ 0xFEED, 0);
-            let nz: Vec<f32> = (0..fixed.len() * 9 * c.dim(2)? * c.dim(3)?).map(|_| nrng.normal()).collect();
-            let nz = Tensor::from_vec(nz, (fixed.len(), 9, c.dim(2)?, c.dim(3)?), &dev)?;
+            let nz = Tensor::from_vec(nrng.normals(fixed.len() * 9 * c.dim(2)? * c.dim(3)?), (fixed.len(), 9, c.dim(2)?, c.dim(3)?), &dev)?;
             let pred = infer.sample(&c, &ctx, &nz, 8, None)?;
             let gt = data.target.index_select(&it, 0)?;
             let rows: Vec<Vec<Tensor>> = (0..fixed.len())

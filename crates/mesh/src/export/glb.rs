@@ -14,7 +14,7 @@ use super::{ExportOptions, ExportReport, Staged};
 use crate::error::{MeshError, Result};
 use crate::image_io::encode_png;
 use crate::mesh::{AlphaMode, Mesh, TextureRef};
-use crate::normals::normalized;
+use crate::math::normalized;
 
 const FLOAT: u32 = 5126;
 const UNSIGNED_SHORT: u32 = 5123;

@@ -12,7 +12,8 @@ use super::mtl;
 use crate::error::{Location, MeshError, Result};
 use crate::limits::Limits;
 use crate::mesh::{Material, Mesh};
-use crate::normals::{compute_vertex_normals, cross, dot, normalized, sub};
+use crate::math::{cross, dot, normalized, sub};
+use crate::normals::compute_vertex_normals;
 
 /// One corner of a face as written: 1-based position, texcoord and normal indices after
 /// negative indices were made absolute (0 = absent).

@@ -12,7 +12,7 @@ use rayon::prelude::*;
 use crate::color::{linear_to_srgb, srgb_to_linear};
 use crate::error::{MeshError, Result};
 use crate::mesh::{Mesh, Texture, TextureRef, TextureRole};
-use crate::normals::{dot, normalized, sub};
+use crate::math::{dot, normalized, sub};
 use crate::uv::analysis::{UvProblem, UvPurpose, UvReport, UvThresholds};
 use crate::uv::raster::{EMPTY, rasterize};
 

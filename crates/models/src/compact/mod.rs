@@ -190,7 +190,7 @@ mod tests {
             let varmap = VarMap::new();
             let model = CompactModel::new(role, VarBuilder::from_varmap(&varmap, DType::F32, &dev)).unwrap();
             let (b, s) = (2, 16);
-            let x = Tensor::randn(0f32, 1.0, (b, model.unet.sample_channels(), s, s), &dev).unwrap();
+            let x = crate::seeded::randn(0f32, 1.0, (b, model.unet.sample_channels(), s, s), &dev).unwrap();
             let t = Tensor::new(&[300f32, 700.0], &dev).unwrap();
             let context = model.encode_prompts(&["rusty metal", "polished wood"], &dev).unwrap();
             let v = model.unet.forward(&x, &t, &context).unwrap();

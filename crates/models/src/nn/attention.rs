@@ -375,8 +375,8 @@ mod tests {
     fn softmax_kernel_matches_candle_forward_and_backward() {
         let dev = Device::Cpu;
         // 37 columns: a vector body plus a tail; scaled so exp sees a wide range.
-        let x = candle_core::Var::from_tensor(&(Tensor::randn(0f32, 1.0, (3, 5, 37), &dev).unwrap() * 12.0).unwrap()).unwrap();
-        let w = Tensor::randn(0f32, 1.0, (3, 5, 37), &dev).unwrap();
+        let x = candle_core::Var::from_tensor(&(crate::seeded::randn(0f32, 1.0, (3, 5, 37), &dev).unwrap() * 12.0).unwrap()).unwrap();
+        let w = crate::seeded::randn(0f32, 1.0, (3, 5, 37), &dev).unwrap();
         let ours = softmax_last_dim(x.as_tensor()).unwrap();
         // candle's fused softmax has no backward; its composed one does.
         let theirs = candle_nn::ops::softmax(x.as_tensor(), D::Minus1).unwrap();
@@ -390,8 +390,8 @@ mod tests {
     #[test]
     fn geglu_kernel_matches_candle_forward_and_backward() {
         let dev = Device::Cpu;
-        let x = candle_core::Var::from_tensor(&(Tensor::randn(0f32, 1.0, (2, 7, 2 * 21), &dev).unwrap() * 3.0).unwrap()).unwrap();
-        let w = Tensor::randn(0f32, 1.0, (2, 7, 21), &dev).unwrap();
+        let x = candle_core::Var::from_tensor(&(crate::seeded::randn(0f32, 1.0, (2, 7, 2 * 21), &dev).unwrap() * 3.0).unwrap()).unwrap();
+        let w = crate::seeded::randn(0f32, 1.0, (2, 7, 21), &dev).unwrap();
         let ours = x.as_tensor().apply_op1(Geglu).unwrap();
         let parts = x.as_tensor().chunk(2, D::Minus1).unwrap();
         let theirs = (&parts[0] * parts[1].gelu_erf().unwrap()).unwrap();
@@ -421,9 +421,9 @@ mod tests {
     fn chunked_attention_equals_the_fused_kernel() {
         // 257 queries so chunks are uneven; 77 keys as a text context.
         let dev = Device::Cpu;
-        let q = Tensor::randn(0f32, 1.0, (8, 257, 8), &dev).unwrap();
-        let k = Tensor::randn(0f32, 1.0, (8, 77, 8), &dev).unwrap();
-        let v = Tensor::randn(0f32, 1.0, (8, 77, 8), &dev).unwrap();
+        let q = crate::seeded::randn(0f32, 1.0, (8, 257, 8), &dev).unwrap();
+        let k = crate::seeded::randn(0f32, 1.0, (8, 77, 8), &dev).unwrap();
+        let v = crate::seeded::randn(0f32, 1.0, (8, 77, 8), &dev).unwrap();
         let fused = scaled_dot_product_attention(&q, &k, &v, 0.35, DEFAULT_MAX_SCORE_ELEMENTS).unwrap();
         // At most 8 · 10 · 77 scores at once: chunks of 10 queries.
         let chunked = chunked_attention(&q, &k, &v, 0.35, 8 * 10 * 77).unwrap();
@@ -435,12 +435,12 @@ mod tests {
         let dev = Device::Cpu;
         // Sides off the 16-wide tiles, several images, and one image of SD's channels.
         for (b, r, c) in [(3, 20, 37), (1, 5, 16), (2, 33, 3), (1, 320, 64)] {
-            let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (b, r, c), &dev).unwrap()).unwrap();
+            let x = Var::from_tensor(&crate::seeded::randn(0f32, 1.0, (b, r, c), &dev).unwrap()).unwrap();
             let ours = swap_last_two(x.as_tensor()).unwrap();
             let theirs = x.as_tensor().transpose(1, 2).unwrap().contiguous().unwrap();
             assert_eq!(ours.dims(), [b, c, r]);
             assert_eq!(max_diff(&ours, &theirs), 0.0, "{b}×{r}×{c}");
-            let w = Tensor::randn(0f32, 1.0, (b, c, r), &dev).unwrap();
+            let w = crate::seeded::randn(0f32, 1.0, (b, c, r), &dev).unwrap();
             let g1 = (ours * &w).unwrap().sum_all().unwrap().backward().unwrap();
             let g2 = (theirs * &w).unwrap().sum_all().unwrap().backward().unwrap();
             assert_eq!(max_diff(g1.get(x.as_tensor()).unwrap(), g2.get(x.as_tensor()).unwrap()), 0.0, "gradient {b}×{r}×{c}");

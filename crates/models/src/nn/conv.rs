@@ -471,9 +471,9 @@ mod tests {
     fn forward_and_gradients_match_candle_s_convolution() {
         let dev = Device::Cpu;
         for (k, stride, pad) in [(3, 1, 1), (3, 2, 1), (1, 1, 0), (3, 2, 0), (5, 1, 2)] {
-            let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (2, 3, 9, 8), &dev).unwrap()).unwrap();
-            let w = Var::from_tensor(&Tensor::randn(0f32, 1.0, (4, 3, k, k), &dev).unwrap()).unwrap();
-            let b = Var::from_tensor(&Tensor::randn(0f32, 1.0, 4, &dev).unwrap()).unwrap();
+            let x = Var::from_tensor(&crate::seeded::randn(0f32, 1.0, (2, 3, 9, 8), &dev).unwrap()).unwrap();
+            let w = Var::from_tensor(&crate::seeded::randn(0f32, 1.0, (4, 3, k, k), &dev).unwrap()).unwrap();
+            let b = Var::from_tensor(&crate::seeded::randn(0f32, 1.0, 4, &dev).unwrap()).unwrap();
             let ours = Conv2d::from_weights(w.as_tensor().clone(), Some(b.as_tensor().clone()), ConvConfig { padding: pad, stride }).unwrap();
             let y = ours.forward(x.as_tensor()).unwrap();
             let reference = x.as_tensor().conv2d(w.as_tensor(), pad, stride, 1, 1).unwrap().broadcast_add(&b.as_tensor().reshape((1, 4, 1, 1)).unwrap()).unwrap();
@@ -485,7 +485,7 @@ mod tests {
                 continue;
             }
             // A loss that weights every output differently.
-            let wts = Tensor::randn(0f32, 1.0, y.dims(), &dev).unwrap();
+            let wts = crate::seeded::randn(0f32, 1.0, y.dims(), &dev).unwrap();
             let g1 = (y * &wts).unwrap().sum_all().unwrap().backward().unwrap();
             let g2 = (reference * &wts).unwrap().sum_all().unwrap().backward().unwrap();
             for v in [&x, &w, &b] {
@@ -504,12 +504,12 @@ mod tests {
         for (b, c, h, w, co, k, stride, pad, bias) in [(2, 3, 9, 8, 4, 3, 1, 1, true), (1, 3, 9, 8, 4, 3, 2, 1, true), (2, 5, 7, 6, 3, 1, 1, 0, true), (1, 3, 9, 8, 4, 3, 2, 0, true), (1, 2, 6, 7, 3, 5, 1, 2, true), (1, 64, 64, 64, 8, 3, 1, 1, false), (1, 16, 64, 64, 8, 3, 2, 1, true), (3, 12, 45, 39, 5, 3, 2, 1, true), (2, 8, 50, 47, 4, 3, 2, 0, true)] {
             let g = Geometry { c, h, w, k, stride, pad };
             assert_eq!(g.shifted(b, co).is_some(), c >= 8, "b{b} c{c} {h}×{w} s{stride}: direct kernel or not");
-            let x = Tensor::randn(0f32, 1.0, (b, c, h, w), &dev).unwrap();
+            let x = crate::seeded::randn(0f32, 1.0, (b, c, h, w), &dev).unwrap();
             // Weights scaled by 1/√(C·k²), as a trained layer's are: outputs stay near 1, so
             // 1e-4 bounds the relative error too (with unit weights the 576-term sums of the
             // last case reach ±100, where f32 rounding alone is about 1e-4).
-            let wt = (Tensor::randn(0f32, 1.0, (co, c, k, k), &dev).unwrap() / ((c * k * k) as f64).sqrt()).unwrap();
-            let bs = bias.then(|| Tensor::randn(0f32, 1.0, co, &dev).unwrap());
+            let wt = (crate::seeded::randn(0f32, 1.0, (co, c, k, k), &dev).unwrap() / ((c * k * k) as f64).sqrt()).unwrap();
+            let bs = bias.then(|| crate::seeded::randn(0f32, 1.0, co, &dev).unwrap());
             let ours = Conv2d::from_weights(wt.clone(), bs.clone(), ConvConfig { padding: pad, stride }).unwrap().forward(&x).unwrap();
             let mut reference = x.conv2d(&wt, pad, stride, 1, 1).unwrap();
             if let Some(bs) = &bs {
@@ -527,9 +527,9 @@ mod tests {
         // 128 → 128 channels over 32 × 31 pixels: 16 × 16 = 256 tiles, an odd width. Weights
         // scaled by 1/√(9·C) keep outputs near 1, where 1e-4 is a relative bound too.
         let (c, h, w) = (128, 32, 31);
-        let x = Tensor::randn(0f32, 1.0, (1, c, h, w), &dev).unwrap();
-        let wt = Tensor::randn(0f32, 1.0 / (9.0 * c as f32).sqrt(), (c, c, 3, 3), &dev).unwrap();
-        let bs = Tensor::randn(0f32, 1.0, c, &dev).unwrap();
+        let x = crate::seeded::randn(0f32, 1.0, (1, c, h, w), &dev).unwrap();
+        let wt = crate::seeded::randn(0f32, 1.0 / (9.0 * c as f32).sqrt(), (c, c, 3, 3), &dev).unwrap();
+        let bs = crate::seeded::randn(0f32, 1.0, c, &dev).unwrap();
         let conv = Conv2d::from_weights(wt.clone(), Some(bs.clone()), ConvConfig { padding: 1, stride: 1 }).unwrap();
         assert!(conv.geometry(&x).unwrap().winograd(1, c), "this layer should take the Winograd path");
         let ours = conv.forward(&x).unwrap();
@@ -543,14 +543,14 @@ mod tests {
     fn check_against_candle(x: (usize, usize, usize, usize), co: usize, pad: usize) {
         let dev = Device::Cpu;
         let (b, c, h, w) = x;
-        let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (b, c, h, w), &dev).unwrap()).unwrap();
-        let w = Var::from_tensor(&(Tensor::randn(0f32, 1.0, (co, c, 3, 3), &dev).unwrap() * 0.1).unwrap()).unwrap();
-        let bias = Var::from_tensor(&Tensor::randn(0f32, 1.0, co, &dev).unwrap()).unwrap();
+        let x = Var::from_tensor(&crate::seeded::randn(0f32, 1.0, (b, c, h, w), &dev).unwrap()).unwrap();
+        let w = Var::from_tensor(&(crate::seeded::randn(0f32, 1.0, (co, c, 3, 3), &dev).unwrap() * 0.1).unwrap()).unwrap();
+        let bias = Var::from_tensor(&crate::seeded::randn(0f32, 1.0, co, &dev).unwrap()).unwrap();
         let ours = Conv2d::from_weights(w.as_tensor().clone(), Some(bias.as_tensor().clone()), ConvConfig { padding: pad, stride: 1 }).unwrap();
         let y = ours.forward(x.as_tensor()).unwrap();
         let reference = x.as_tensor().conv2d(w.as_tensor(), pad, 1, 1, 1).unwrap().broadcast_add(&bias.as_tensor().reshape((1, co, 1, 1)).unwrap()).unwrap();
         assert!(max_diff(&y, &reference) < 1e-4);
-        let wts = Tensor::randn(0f32, 1.0, y.dims(), &dev).unwrap();
+        let wts = crate::seeded::randn(0f32, 1.0, y.dims(), &dev).unwrap();
         let g1 = (y * &wts).unwrap().sum_all().unwrap().backward().unwrap();
         let g2 = (reference * &wts).unwrap().sum_all().unwrap().backward().unwrap();
         for (name, v) in [("x", &x), ("w", &w), ("b", &bias)] {
@@ -595,15 +595,15 @@ mod tests {
         let dev = Device::Cpu;
         // im2col, the direct kernel, and Winograd's forward (128 channels over 256 tiles).
         for (b, c, h, co) in [(2, 3, 9, 4), (2, 16, 32, 8), (1, 128, 32, 128)] {
-            let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (b, c, h, h), &dev).unwrap()).unwrap();
-            let w = Var::from_tensor(&(Tensor::randn(0f32, 1.0, (co, c, 3, 3), &dev).unwrap() / ((9 * c) as f64).sqrt()).unwrap()).unwrap();
-            let bias = Var::from_tensor(&Tensor::randn(0f32, 1.0, co, &dev).unwrap()).unwrap();
-            let t = Var::from_tensor(&Tensor::randn(0f32, 1.0, (b, co), &dev).unwrap()).unwrap();
+            let x = Var::from_tensor(&crate::seeded::randn(0f32, 1.0, (b, c, h, h), &dev).unwrap()).unwrap();
+            let w = Var::from_tensor(&(crate::seeded::randn(0f32, 1.0, (co, c, 3, 3), &dev).unwrap() / ((9 * c) as f64).sqrt()).unwrap()).unwrap();
+            let bias = Var::from_tensor(&crate::seeded::randn(0f32, 1.0, co, &dev).unwrap()).unwrap();
+            let t = Var::from_tensor(&crate::seeded::randn(0f32, 1.0, (b, co), &dev).unwrap()).unwrap();
             let conv = Conv2d::from_weights(w.as_tensor().clone(), Some(bias.as_tensor().clone()), ConvConfig { padding: 1, stride: 1 }).unwrap();
             let fused = conv.forward_plus(x.as_tensor(), t.as_tensor()).unwrap();
             let composed = conv.forward(x.as_tensor()).unwrap().broadcast_add(&t.as_tensor().reshape((b, co, 1, 1)).unwrap()).unwrap();
             assert!(max_diff(&fused, &composed) < 1e-5, "b{b} c{c}: {}", max_diff(&fused, &composed));
-            let wts = Tensor::randn(0f32, 1.0, fused.dims(), &dev).unwrap();
+            let wts = crate::seeded::randn(0f32, 1.0, fused.dims(), &dev).unwrap();
             let g1 = (fused * &wts).unwrap().sum_all().unwrap().backward().unwrap();
             let g2 = (composed * &wts).unwrap().sum_all().unwrap().backward().unwrap();
             for (name, v) in [("x", &x), ("w", &w), ("b", &bias), ("per-image", &t)] {
@@ -622,11 +622,11 @@ mod tests {
         // The direct kernel (10 channels over 34 × 34 padded positions) and im2col (a small image).
         for (b, c, h, co, direct) in [(1, 10, 32, 6, true), (2, 3, 9, 4, false)] {
             assert_eq!(Geometry { c, h, w: h, k: 3, stride: 1, pad: 1 }.shifted(b, co).is_some(), direct);
-            let x = Tensor::randn(0f32, 1.0, (b, c, h, h), &dev).unwrap();
-            let w = Var::from_tensor(&(Tensor::randn(0f32, 1.0, (co, c, 3, 3), &dev).unwrap() * 0.1).unwrap()).unwrap();
-            let bias = Var::from_tensor(&Tensor::randn(0f32, 1.0, co, &dev).unwrap()).unwrap();
+            let x = crate::seeded::randn(0f32, 1.0, (b, c, h, h), &dev).unwrap();
+            let w = Var::from_tensor(&(crate::seeded::randn(0f32, 1.0, (co, c, 3, 3), &dev).unwrap() * 0.1).unwrap()).unwrap();
+            let bias = Var::from_tensor(&crate::seeded::randn(0f32, 1.0, co, &dev).unwrap()).unwrap();
             let conv = Conv2d::from_weights(w.as_tensor().clone(), Some(bias.as_tensor().clone()), ConvConfig { padding: 1, stride: 1 }).unwrap();
-            let wts = Tensor::randn(0f32, 1.0, (b, co, h, h), &dev).unwrap();
+            let wts = crate::seeded::randn(0f32, 1.0, (b, co, h, h), &dev).unwrap();
             let loss = |x: &Tensor| (conv.forward(x).unwrap() * &wts).unwrap().sum_all().unwrap();
             let plain = loss(&x).backward().unwrap();
             let xv = Var::from_tensor(&x).unwrap();
@@ -645,9 +645,9 @@ mod tests {
         // The gradient store keeps a weight's gradient until the optimizer step: a view into
         // the backward's packed [∂x | ∂W | ∂b] would keep ∂x alive with it.
         let dev = Device::Cpu;
-        let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (2, 3, 9, 8), &dev).unwrap()).unwrap();
-        let w = Var::from_tensor(&Tensor::randn(0f32, 1.0, (4, 3, 3, 3), &dev).unwrap()).unwrap();
-        let b = Var::from_tensor(&Tensor::randn(0f32, 1.0, 4, &dev).unwrap()).unwrap();
+        let x = Var::from_tensor(&crate::seeded::randn(0f32, 1.0, (2, 3, 9, 8), &dev).unwrap()).unwrap();
+        let w = Var::from_tensor(&crate::seeded::randn(0f32, 1.0, (4, 3, 3, 3), &dev).unwrap()).unwrap();
+        let b = Var::from_tensor(&crate::seeded::randn(0f32, 1.0, 4, &dev).unwrap()).unwrap();
         let conv = Conv2d::from_weights(w.as_tensor().clone(), Some(b.as_tensor().clone()), ConvConfig { padding: 1, stride: 1 }).unwrap();
         let grads = conv.forward(x.as_tensor()).unwrap().sqr().unwrap().sum_all().unwrap().backward().unwrap();
         let reference = x.as_tensor().conv2d(w.as_tensor(), 1, 1, 1, 1).unwrap().broadcast_add(&b.as_tensor().reshape((1, 4, 1, 1)).unwrap()).unwrap().sqr().unwrap().sum_all().unwrap().backward().unwrap();
@@ -667,8 +667,8 @@ mod tests {
     #[test]
     fn gradient_matches_finite_differences() {
         let dev = Device::Cpu;
-        let x0 = Tensor::randn(0f64, 1.0, (1, 2, 5, 5), &dev).unwrap().to_dtype(DType::F32).unwrap();
-        let w = Tensor::randn(0f32, 1.0, (3, 2, 3, 3), &dev).unwrap();
+        let x0 = crate::seeded::randn(0f32, 1.0, (1, 2, 5, 5), &dev).unwrap();
+        let w = crate::seeded::randn(0f32, 1.0, (3, 2, 3, 3), &dev).unwrap();
         let conv = Conv2d::from_weights(w, None, ConvConfig { padding: 1, stride: 2 }).unwrap();
         let xv = Var::from_tensor(&x0).unwrap();
         let f = |x: &Tensor| conv.forward(x).unwrap().sqr().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap() as f64;

@@ -325,9 +325,9 @@ mod tests {
         // (16, 24) and SD (64) models, two 4-vector blocks (128) and odd ones (40 = 32 + 8
         // takes the half-vector tile too).
         for &(n, l, keys, dim) in &[(2, 37, 77, 16), (3, 130, 200, 64), (1, 8, 128, 40), (2, 5, 3, 7), (1, 1100, 300, 16), (2, 70, 90, 24), (1, 16, 33, 28), (2, 75, 4100, 64), (1, 19, 61, 128)] {
-            let q = (Tensor::randn(0f32, 1.0, (n, l, dim), &dev).unwrap() * 2.0).unwrap();
-            let k = Tensor::randn(0f32, 1.0, (n, keys, dim), &dev).unwrap();
-            let v = Tensor::randn(0f32, 1.0, (n, keys, dim), &dev).unwrap();
+            let q = (crate::seeded::randn(0f32, 1.0, (n, l, dim), &dev).unwrap() * 2.0).unwrap();
+            let k = crate::seeded::randn(0f32, 1.0, (n, keys, dim), &dev).unwrap();
+            let v = crate::seeded::randn(0f32, 1.0, (n, keys, dim), &dev).unwrap();
             let scale = 1.0 / (dim as f64).sqrt();
             let got = attention(&q, &k, &v, scale, 1 << 20).unwrap();
             let want = reference(&q, &k, &v, scale);
@@ -342,10 +342,10 @@ mod tests {
         // Query rows per block of 7 (uneven blocks), of the L2-sized default (one block of 130
         // and the text's 77 keys, off the 64-key tile) and of 5; heads 16, 24 and 64 wide.
         for (n, l, keys, dim, rows) in [(2, 45, 70, 16, 7), (3, 130, 77, 24, 1 << 20), (1, 70, 33, 64, 5)] {
-            let q = Var::from_tensor(&Tensor::randn(0f32, 1.0, (n, l, dim), &dev).unwrap()).unwrap();
-            let k = Var::from_tensor(&Tensor::randn(0f32, 1.0, (n, keys, dim), &dev).unwrap()).unwrap();
-            let v = Var::from_tensor(&Tensor::randn(0f32, 1.0, (n, keys, dim), &dev).unwrap()).unwrap();
-            let w = Tensor::randn(0f32, 1.0, (n, l, dim), &dev).unwrap();
+            let q = Var::from_tensor(&crate::seeded::randn(0f32, 1.0, (n, l, dim), &dev).unwrap()).unwrap();
+            let k = Var::from_tensor(&crate::seeded::randn(0f32, 1.0, (n, keys, dim), &dev).unwrap()).unwrap();
+            let v = Var::from_tensor(&crate::seeded::randn(0f32, 1.0, (n, keys, dim), &dev).unwrap()).unwrap();
+            let w = crate::seeded::randn(0f32, 1.0, (n, l, dim), &dev).unwrap();
             let got = attention(&q, &k, &v, 0.25, rows * n * keys).unwrap();
             let want = reference(&q, &k, &v, 0.25);
             let g1 = (got * &w).unwrap().sum_all().unwrap().backward().unwrap();
@@ -356,10 +356,10 @@ mod tests {
             }
         }
         let (n, l, keys, dim) = (2, 45, 70, 16);
-        let q = Var::from_tensor(&Tensor::randn(0f32, 1.0, (n, l, dim), &dev).unwrap()).unwrap();
-        let k = Var::from_tensor(&Tensor::randn(0f32, 1.0, (n, keys, dim), &dev).unwrap()).unwrap();
-        let v = Var::from_tensor(&Tensor::randn(0f32, 1.0, (n, keys, dim), &dev).unwrap()).unwrap();
-        let w = Tensor::randn(0f32, 1.0, (n, l, dim), &dev).unwrap();
+        let q = Var::from_tensor(&crate::seeded::randn(0f32, 1.0, (n, l, dim), &dev).unwrap()).unwrap();
+        let k = Var::from_tensor(&crate::seeded::randn(0f32, 1.0, (n, keys, dim), &dev).unwrap()).unwrap();
+        let v = Var::from_tensor(&crate::seeded::randn(0f32, 1.0, (n, keys, dim), &dev).unwrap()).unwrap();
+        let w = crate::seeded::randn(0f32, 1.0, (n, l, dim), &dev).unwrap();
         let g1 = (attention(&q, &k, &v, 0.25, 7 * n * keys).unwrap() * &w).unwrap().sum_all().unwrap().backward().unwrap();
         // And one finite difference per input, in f64 on the reference.
         let loss = |q: &Tensor, k: &Tensor, v: &Tensor| -> f64 {

@@ -288,15 +288,15 @@ mod tests {
         let dev = Device::Cpu;
         // A 3-D input (tokens of a batch), a 2-D one, with and without bias.
         for (dims, bias) in [(vec![2usize, 5, 7], true), (vec![2, 5, 7], false), (vec![9, 7], true)] {
-            let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, dims.as_slice(), &dev).unwrap()).unwrap();
-            let w = Var::from_tensor(&Tensor::randn(0f32, 0.5, (6, 7), &dev).unwrap()).unwrap();
-            let b = Var::from_tensor(&Tensor::randn(0f32, 0.5, 6, &dev).unwrap()).unwrap();
+            let x = Var::from_tensor(&crate::seeded::randn(0f32, 1.0, dims.as_slice(), &dev).unwrap()).unwrap();
+            let w = Var::from_tensor(&crate::seeded::randn(0f32, 0.5, (6, 7), &dev).unwrap()).unwrap();
+            let b = Var::from_tensor(&crate::seeded::randn(0f32, 0.5, 6, &dev).unwrap()).unwrap();
             let theirs = candle_nn::Linear::new(w.as_tensor().clone(), bias.then(|| b.as_tensor().clone()));
             let ours = Linear { weights: Weights::Plain(w.as_tensor().clone()), bias: bias.then(|| b.as_tensor().clone()) };
             let (y1, y2) = (ours.forward(x.as_tensor()).unwrap(), theirs.forward(x.as_tensor()).unwrap());
             assert_eq!(y1.dims(), y2.dims());
             assert!(max_diff(&y1, &y2) < 1e-5, "forward {dims:?} bias={bias}");
-            let r = Tensor::randn(0f32, 1.0, y1.dims(), &dev).unwrap();
+            let r = crate::seeded::randn(0f32, 1.0, y1.dims(), &dev).unwrap();
             let g1 = (y1 * &r).unwrap().sum_all().unwrap().backward().unwrap();
             let g2 = (y2 * &r).unwrap().sum_all().unwrap().backward().unwrap();
             let vars: Vec<&Var> = if bias { vec![&x, &w, &b] } else { vec![&x, &w] };
@@ -334,9 +334,9 @@ mod tests {
     #[test]
     fn an_untracked_input_gets_no_gradient_and_the_same_weight_gradient() {
         let dev = Device::Cpu;
-        let x = Tensor::randn(0f32, 1.0, (3, 4, 5), &dev).unwrap();
-        let w = Var::from_tensor(&Tensor::randn(0f32, 0.5, (2, 5), &dev).unwrap()).unwrap();
-        let b = Var::from_tensor(&Tensor::randn(0f32, 0.5, 2, &dev).unwrap()).unwrap();
+        let x = crate::seeded::randn(0f32, 1.0, (3, 4, 5), &dev).unwrap();
+        let w = Var::from_tensor(&crate::seeded::randn(0f32, 0.5, (2, 5), &dev).unwrap()).unwrap();
+        let b = Var::from_tensor(&crate::seeded::randn(0f32, 0.5, 2, &dev).unwrap()).unwrap();
         let ours = Linear { weights: Weights::Plain(w.as_tensor().clone()), bias: Some(b.as_tensor().clone()) };
         let g1 = ours.forward(&x).unwrap().sqr().unwrap().sum_all().unwrap().backward().unwrap();
         let xv = Var::from_tensor(&x).unwrap();
@@ -364,18 +364,18 @@ mod tests {
         // same frozen weights, which differentiates.
         for (dims, o, bias) in [(vec![1usize, 77, 33], 130, true), (vec![2, 300, 20], 50, false), (vec![5, 7], 3, true)] {
             let i = *dims.last().unwrap();
-            let w = Tensor::randn(0f32, 0.5, (o, i), &dev).unwrap();
-            let b = Tensor::randn(0f32, 0.5, o, &dev).unwrap();
+            let w = crate::seeded::randn(0f32, 0.5, (o, i), &dev).unwrap();
+            let b = crate::seeded::randn(0f32, 0.5, o, &dev).unwrap();
             let theirs = candle_nn::Linear::new(w.clone(), bias.then(|| b.clone()));
             let ours = Linear::new(theirs.clone()).unwrap();
             assert!(matches!(ours.weights, Weights::Packed { .. }), "plain f32 weights are packed");
             assert_eq!(max_diff(&ours.weight().unwrap(), &w), 0.0, "and unpack to themselves");
-            let x = Tensor::randn(0f32, 1.0, dims.as_slice(), &dev).unwrap();
+            let x = crate::seeded::randn(0f32, 1.0, dims.as_slice(), &dev).unwrap();
             let (y1, y2) = (ours.forward(&x).unwrap(), theirs.forward(&x).unwrap());
             assert_eq!(y1.dims(), y2.dims());
             assert!(max_diff(&y1, &y2) < 1e-5, "forward {dims:?} → {o} bias={bias}: {}", max_diff(&y1, &y2));
             let xv = Var::from_tensor(&x).unwrap();
-            let r = Tensor::randn(0f32, 1.0, y1.dims(), &dev).unwrap();
+            let r = crate::seeded::randn(0f32, 1.0, y1.dims(), &dev).unwrap();
             let g1 = (ours.forward(xv.as_tensor()).unwrap() * &r).unwrap().sum_all().unwrap().backward().unwrap();
             let g2 = (theirs.forward(xv.as_tensor()).unwrap() * &r).unwrap().sum_all().unwrap().backward().unwrap();
             assert!(max_diff(g1.get(xv.as_tensor()).unwrap(), g2.get(xv.as_tensor()).unwrap()) < 1e-4, "∂x {dims:?}");
@@ -388,8 +388,8 @@ mod tests {
     #[test]
     fn empty_inputs_give_empty_outputs() {
         let dev = Device::Cpu;
-        let w = Tensor::randn(0f32, 0.5, (3, 4), &dev).unwrap();
-        let b = Tensor::randn(0f32, 0.5, 3, &dev).unwrap();
+        let w = crate::seeded::randn(0f32, 0.5, (3, 4), &dev).unwrap();
+        let b = crate::seeded::randn(0f32, 0.5, 3, &dev).unwrap();
         let ours = Linear::new(candle_nn::Linear::new(w, Some(b))).unwrap();
         let y = ours.forward(&Tensor::zeros((2, 0, 4), DType::F32, &dev).unwrap()).unwrap();
         assert_eq!(y.dims(), [2, 0, 3]);

@@ -200,8 +200,8 @@ mod tests {
     #[test]
     fn gradients_accumulate_over_every_use() {
         let dev = Device::Cpu;
-        let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (3, 4), &dev).unwrap()).unwrap();
-        let c = Tensor::randn(0f32, 1.0, (4, 3), &dev).unwrap();
+        let x = Var::from_tensor(&crate::seeded::randn(0f32, 1.0, (3, 4), &dev).unwrap()).unwrap();
+        let c = crate::seeded::randn(0f32, 1.0, (4, 3), &dev).unwrap();
         let xt = x.as_tensor();
         // f = Σ (x + x) ⊙ x + Σ row 0 of x + Σ xᵀ ⊙ c, so ∂f/∂x = 4x + [row 0 is 1] + cᵀ.
         let f = ((xt + xt).unwrap() * xt).unwrap().sum_all().unwrap();

@@ -341,9 +341,9 @@ mod tests {
         let dev = Device::Cpu;
         // 15 and 35 pixels per channel: all tail, and vector lanes plus a tail.
         for (silu, w) in [(false, 3), (true, 3), (false, 7), (true, 7)] {
-            let x = Var::from_tensor(&(Tensor::randn(0f32, 2.0, (2, 8, 5, w), &dev).unwrap() + 0.7).unwrap()).unwrap();
-            let g = Var::from_tensor(&Tensor::randn(1f32, 0.3, 8, &dev).unwrap()).unwrap();
-            let b = Var::from_tensor(&Tensor::randn(0f32, 0.3, 8, &dev).unwrap()).unwrap();
+            let x = Var::from_tensor(&(crate::seeded::randn(0f32, 2.0, (2, 8, 5, w), &dev).unwrap() + 0.7).unwrap()).unwrap();
+            let g = Var::from_tensor(&crate::seeded::randn(1f32, 0.3, 8, &dev).unwrap()).unwrap();
+            let b = Var::from_tensor(&crate::seeded::randn(0f32, 0.3, 8, &dev).unwrap()).unwrap();
             let ours = GroupNorm { weight: g.as_tensor().clone(), bias: b.as_tensor().clone(), groups: 4, eps: 1e-5 };
             let reference = candle_nn::GroupNorm::new(g.as_tensor().clone(), b.as_tensor().clone(), 8, 4, 1e-5).unwrap();
             let y1 = ours.apply(x.as_tensor(), silu).unwrap();
@@ -352,7 +352,7 @@ mod tests {
                 y2 = y2.silu().unwrap();
             }
             assert!(max_diff(&y1, &y2) < 1e-5, "forward silu={silu}");
-            let w = Tensor::randn(0f32, 1.0, y1.dims(), &dev).unwrap();
+            let w = crate::seeded::randn(0f32, 1.0, y1.dims(), &dev).unwrap();
             let g1 = (y1 * &w).unwrap().sum_all().unwrap().backward().unwrap();
             let g2 = (y2 * &w).unwrap().sum_all().unwrap().backward().unwrap();
             for v in [&x, &g, &b] {
@@ -368,14 +368,14 @@ mod tests {
         // Rows of 5 (all tail) and 96 columns; 1,500 rows of 96 span three rayon tasks, so ∂γ
         // and ∂β are summed across tasks.
         for (rows, n) in [(7, 5), (1500, 96)] {
-            let x = Var::from_tensor(&(Tensor::randn(0f32, 2.0, (rows, n), &dev).unwrap() + 0.7).unwrap()).unwrap();
-            let g = Var::from_tensor(&Tensor::randn(1f32, 0.3, n, &dev).unwrap()).unwrap();
-            let b = Var::from_tensor(&Tensor::randn(0f32, 0.3, n, &dev).unwrap()).unwrap();
+            let x = Var::from_tensor(&(crate::seeded::randn(0f32, 2.0, (rows, n), &dev).unwrap() + 0.7).unwrap()).unwrap();
+            let g = Var::from_tensor(&crate::seeded::randn(1f32, 0.3, n, &dev).unwrap()).unwrap();
+            let b = Var::from_tensor(&crate::seeded::randn(0f32, 0.3, n, &dev).unwrap()).unwrap();
             let ours = LayerNorm { weight: g.as_tensor().clone(), bias: b.as_tensor().clone(), eps: 1e-5 };
             let y1 = ours.forward(x.as_tensor()).unwrap();
             let y2 = candle_nn::ops::layer_norm_slow(x.as_tensor(), g.as_tensor(), b.as_tensor(), 1e-5).unwrap();
             assert!(max_diff(&y1, &y2) < 1e-5, "forward {rows}×{n}");
-            let w = Tensor::randn(0f32, 1.0, y1.dims(), &dev).unwrap();
+            let w = crate::seeded::randn(0f32, 1.0, y1.dims(), &dev).unwrap();
             let g1 = (y1 * &w).unwrap().sum_all().unwrap().backward().unwrap();
             let g2 = (y2 * &w).unwrap().sum_all().unwrap().backward().unwrap();
             for (name, v) in [("x", &x), ("γ", &g), ("β", &b)] {

@@ -172,11 +172,11 @@ mod tests {
     #[test]
     fn doubling_and_its_gradient_match_candle_s_upsampling() {
         let dev = Device::Cpu;
-        let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (2, 3, 5, 7), &dev).unwrap()).unwrap();
+        let x = Var::from_tensor(&crate::seeded::randn(0f32, 1.0, (2, 3, 5, 7), &dev).unwrap()).unwrap();
         let ours = x.as_tensor().apply_op1(Double).unwrap();
         let reference = x.as_tensor().upsample_nearest2d(10, 14).unwrap();
         assert_eq!(max_diff(&ours, &reference), 0.0);
-        let wts = Tensor::randn(0f32, 1.0, (2, 3, 10, 14), &dev).unwrap();
+        let wts = crate::seeded::randn(0f32, 1.0, (2, 3, 10, 14), &dev).unwrap();
         let g1 = (ours * &wts).unwrap().sum_all().unwrap().backward().unwrap();
         let g2 = (reference * &wts).unwrap().sum_all().unwrap().backward().unwrap();
         assert!(max_diff(g1.get(x.as_tensor()).unwrap(), g2.get(x.as_tensor()).unwrap()) < 1e-6);

@@ -114,17 +114,19 @@ pub fn write_outputs(painted: &Painted, dir: &Path, preview: &Image, report: &se
         let mut files = vec!["model.glb".to_string()];
         write_glb(&painted.mesh, &staging.join("model.glb"), export)?;
         // Albedo is already sRGB-encoded; the other maps are linear: none goes through a curve.
-        let maps: [(&str, Image); 6] = [
-            ("albedo.png", painted.albedo.clone()),
-            ("roughness.png", channel(&painted.rm, 1)),
-            ("metallic.png", channel(&painted.rm, 2)),
-            ("bump.png", painted.bump.clone()),
-            ("rm.png", painted.rm.clone()),
-            ("preview.png", preview.clone()),
+        // Made one at a time: at 4096² each is a 256 MB float image, and all six at once
+        // were 1.1 GB above the rest of the run's peak.
+        let maps: [(&str, &dyn Fn() -> Image); 6] = [
+            ("albedo.png", &|| painted.albedo.clone()),
+            ("roughness.png", &|| channel(&painted.rm, 1)),
+            ("metallic.png", &|| channel(&painted.rm, 2)),
+            ("bump.png", &|| painted.bump.clone()),
+            ("rm.png", &|| painted.rm.clone()),
+            ("preview.png", &|| preview.clone()),
         ];
-        for (file, img) in maps {
+        for (file, make) in maps {
             let encoding = if file == "preview.png" { Encoding::Srgb8 } else { Encoding::Linear8 };
-            let mut img = img;
+            let mut img = make();
             if file != "preview.png" {
                 for p in &mut img.pixels {
                     p[3] = 1.0;

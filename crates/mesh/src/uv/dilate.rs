@@ -5,71 +5,138 @@ use rayon::prelude::*;
 
 /// Fills empty texels that touch filled ones with the mean of their filled 8-neighbours,
 /// `iterations` times (each pass grows the charts by one texel). Filled texels never change.
-///
-/// Each pass looks only at the empty neighbours of the texels the previous pass filled (the
-/// first, at those of every filled texel): the work is the band that grows, not the whole
-/// image per pass — at 4096² with 32 passes, the difference between touching 32 × 16 M
-/// texels and a few million.
 pub fn dilate(texels: &[Option<[f32; 4]>], width: u32, height: u32, iterations: u32) -> Vec<Option<[f32; 4]>> {
     dilate_owned(texels.to_vec(), width, height, iterations)
 }
 
+/// Side of the tiles [`dilate_owned`] works in.
+const TILE: usize = 256;
+
 /// [`dilate`] on texels the caller gives up (no copy of a large atlas).
+///
+/// After k passes a texel depends only on the given texels within k of it, so the image is
+/// dilated in independent 256² tiles, each in a window with a halo of `iterations` texels of
+/// the given ones: a window that stays in cache, one per core. Growing the whole image's band
+/// at once was cache misses — at 4096² the band is ~350 K texels a pass spread over 320 MB of
+/// texels: 32 passes took 1.9–3.4 s, the tiles 0.85 s (tiles of 128²: 1.1 s, 512²: 1.0 s).
 pub fn dilate_owned(texels: Vec<Option<[f32; 4]>>, width: u32, height: u32, iterations: u32) -> Vec<Option<[f32; 4]>> {
     let (w, h) = (width as usize, height as usize);
     let mut cur = texels;
-    let neighbours = move |i: usize| {
-        let (x, y) = ((i % w) as i64, (i / w) as i64);
-        (-1i64..=1).flat_map(move |dy| (-1i64..=1).map(move |dx| (dx, dy))).filter(|&d| d != (0, 0)).filter_map(move |(dx, dy)| {
-            let (nx, ny) = (x + dx, y + dy);
-            (nx >= 0 && ny >= 0 && nx < w as i64 && ny < h as i64).then(|| ny as usize * w + nx as usize)
-        })
-    };
-    // Empty texels next to a filled one: the first ring.
-    let mut ring: Vec<usize> = (0..w * h)
-        .into_par_iter()
-        .filter(|&i| cur[i].is_none() && neighbours(i).any(|j| cur[j].is_some()))
-        .collect();
+    let halo = iterations as usize;
+    if w == 0 || h == 0 || iterations == 0 {
+        return cur;
+    }
+    if halo > TILE {
+        dilate_band(&mut cur, w, h, iterations);
+        return cur;
+    }
+    let given: Vec<bool> = cur.par_iter().map(Option::is_some).collect();
+    for ty in (0..h).step_by(TILE) {
+        let y1 = (ty + TILE).min(h);
+        // Per tile of this row of tiles: the texels it fills, as (index, value).
+        let tiles: Vec<usize> = (0..w).step_by(TILE).collect();
+        let filled: Vec<Vec<(usize, [f32; 4])>> = tiles
+            .into_par_iter()
+            .map(|tx| {
+                let x1 = (tx + TILE).min(w);
+                if (ty..y1).all(|y| given[y * w + tx..y * w + x1].iter().all(|&g| g)) {
+                    return Vec::new();
+                }
+                let (wx0, wy0) = (tx.saturating_sub(halo), ty.saturating_sub(halo));
+                let (wx1, wy1) = ((x1 + halo).min(w), (y1 + halo).min(h));
+                let ww = wx1 - wx0;
+                let mut window: Vec<Option<[f32; 4]>> =
+                    (wy0..wy1).flat_map(|y| y * w + wx0..y * w + wx1).map(|i| if given[i] { cur[i] } else { None }).collect();
+                if window.iter().all(Option::is_none) {
+                    return Vec::new();
+                }
+                dilate_band(&mut window, ww, wy1 - wy0, iterations);
+                (ty..y1)
+                    .flat_map(|y| (tx..x1).map(move |x| (x, y)))
+                    .filter(|&(x, y)| !given[y * w + x])
+                    .filter_map(|(x, y)| window[(y - wy0) * ww + x - wx0].map(|v| (y * w + x, v)))
+                    .collect()
+            })
+            .collect();
+        for (i, v) in filled.into_iter().flatten() {
+            cur[i] = Some(v);
+        }
+    }
+    cur
+}
+
+/// Calls `f(index)` for each in-bounds 8-neighbour of (x, y) in a `w` × `h` image, rows top to
+/// bottom, left to right (the order the means are summed in).
+#[inline]
+fn for_neighbours(x: usize, y: usize, w: usize, h: usize, mut f: impl FnMut(usize)) {
+    let (x0, x1) = (x.saturating_sub(1), (x + 1).min(w - 1));
+    for ny in y.saturating_sub(1)..=(y + 1).min(h - 1) {
+        for nx in x0..=x1 {
+            if nx != x || ny != y {
+                f(ny * w + nx);
+            }
+        }
+    }
+}
+
+/// Dilation of a whole `w` × `h` image in place. Each pass looks only at the empty neighbours
+/// of the texels the previous pass filled (the first, at those of every filled texel): the
+/// work is the band that grows, not the image per pass. The band holds (x, y) pairs, so that
+/// finding neighbours needs no division.
+fn dilate_band(cur: &mut [Option<[f32; 4]>], w: usize, h: usize, iterations: u32) {
+    let mut ring: Vec<(usize, usize)> = Vec::new();
+    for y in 0..h {
+        for x in 0..w {
+            if cur[y * w + x].is_none() {
+                let mut touches = false;
+                for_neighbours(x, y, w, h, |j| touches |= cur[j].is_some());
+                if touches {
+                    ring.push((x, y));
+                }
+            }
+        }
+    }
     let mut queued = vec![false; w * h];
+    let mut values: Vec<[f32; 4]> = Vec::new();
     for _ in 0..iterations {
         if ring.is_empty() {
             break;
         }
-        let values: Vec<[f32; 4]> = ring
-            .par_iter()
-            .map(|&i| {
-                let mut sum = [0.0f32; 4];
-                let mut n = 0;
-                for j in neighbours(i) {
-                    if let Some(c) = cur[j] {
-                        for k in 0..4 {
-                            sum[k] += c[k];
-                        }
-                        n += 1;
+        values.clear();
+        values.extend(ring.iter().map(|&(x, y)| {
+            let (mut sum, mut n) = ([0.0f32; 4], 0u32);
+            for_neighbours(x, y, w, h, |j| {
+                if let Some(c) = cur[j] {
+                    for k in 0..4 {
+                        sum[k] += c[k];
                     }
+                    n += 1;
                 }
-                sum.map(|s| s / n.max(1) as f32)
-            })
-            .collect();
-        for (&i, v) in ring.iter().zip(values) {
-            cur[i] = Some(v);
+            });
+            sum.map(|s| s / n.max(1) as f32)
+        }));
+        for (&(x, y), &v) in ring.iter().zip(&values) {
+            cur[y * w + x] = Some(v);
         }
         // The next ring: empty neighbours of what was just filled, each once.
-        let mut next: Vec<usize> = Vec::with_capacity(ring.len() + 8);
-        for &i in &ring {
-            for j in neighbours(i) {
-                if cur[j].is_none() && !queued[j] {
-                    queued[j] = true;
-                    next.push(j);
+        let mut next: Vec<(usize, usize)> = Vec::with_capacity(ring.len() + 8);
+        for &(x, y) in &ring {
+            let (x0, x1) = (x.saturating_sub(1), (x + 1).min(w - 1));
+            for ny in y.saturating_sub(1)..=(y + 1).min(h - 1) {
+                for nx in x0..=x1 {
+                    let j = ny * w + nx;
+                    if cur[j].is_none() && !queued[j] {
+                        queued[j] = true;
+                        next.push((nx, ny));
+                    }
                 }
             }
         }
-        for &j in &next {
-            queued[j] = false;
+        for &(x, y) in &next {
+            queued[y * w + x] = false;
         }
         ring = next;
     }
-    cur
 }
 
 #[cfg(test)]
@@ -119,7 +186,23 @@ mod tests {
                 (state >> 16).is_multiple_of(23).then_some([(i % 7) as f32, (i % 5) as f32, 1.0, 0.5])
             })
             .collect();
-        for it in [0, 1, 3, 40] {
+        for it in [0, 1, 3, 40, 300] {
+            assert_eq!(dilate(&t, w as u32, h as u32, it), dilate_everywhere(&t, w, h, it), "{it} passes");
+        }
+    }
+
+    #[test]
+    fn tiles_give_the_plain_definitions_values_across_their_borders() {
+        // Wider than two tiles, with sparse seeds so that halos matter.
+        let (w, h) = (2 * TILE + 37, TILE + 19);
+        let mut state = 5u32;
+        let t: Vec<Option<[f32; 4]>> = (0..w * h)
+            .map(|i| {
+                state = state.wrapping_mul(1_103_515_245).wrapping_add(12345);
+                (state >> 16).is_multiple_of(997).then_some([(i % 11) as f32, (i % 3) as f32, 0.25, 1.0])
+            })
+            .collect();
+        for it in [1, 7, 40] {
             assert_eq!(dilate(&t, w as u32, h as u32, it), dilate_everywhere(&t, w, h, it), "{it} passes");
         }
     }

@@ -72,7 +72,12 @@ fn run(cmd: &mut Command) {
 impl Tools {
     /// `gltf-transform draco input output ARGS`.
     fn draco(&self, input: &Path, output: &Path, args: &[&str]) {
-        run(Command::new(&self.gltf_transform).arg("draco").arg(input).arg(output).args(args));
+        self.transform("draco", input, output, args);
+    }
+
+    /// `gltf-transform COMMAND input output ARGS`.
+    fn transform(&self, command: &str, input: &Path, output: &Path, args: &[&str]) {
+        run(Command::new(&self.gltf_transform).arg(command).arg(input).arg(output).args(args));
     }
 
     /// `gltf-transform copy input output`: which writes the geometry uncompressed.
@@ -621,6 +626,60 @@ fn gltf_transform_draco_of_project_meshes_decodes_within_quantization() {
     let converted = dir.path().join("sphere-converted.glb");
     tools.copy(&slowest, &converted);
     assert_draco_matches("sphere-slowest, converted", &load_ok(&inputs[0]).mesh, &load_ok(&converted).mesh, DEFAULT_BITS);
+}
+
+/// KHR_mesh_quantization, as gltf-transform writes it alone (`quantize`) and under meshopt
+/// compression (`meshopt`, which quantizes first, as gltfpack does): integer positions,
+/// normals, tangents and UVs, with node transforms that undo the positions' scale, load
+/// within the quantization's error of the uncompressed mesh. Without the extension listed,
+/// integer positions are refused by name.
+#[test]
+fn gltf_transform_quantized_and_meshopt_meshes_load_within_quantization() {
+    let Some(tools) = tools() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let sphere = dir.path().join("sphere.glb");
+    write_glb(&common::textured_sphere(), &sphere, &ExportOptions::default()).unwrap();
+    let mut inputs = vec![sphere];
+    if let Some(p) = matany_testdata::asset(env!("CARGO_MANIFEST_DIR"), "WaterBottle/WaterBottle.gltf", "matany-mesh compressed: quantized real asset") {
+        inputs.push(p);
+    }
+    let coarse = Bits { position: 10, texcoord: 10, normal: 8 };
+    // meshopt's default level ("high") also re-encodes normals and tangents with its
+    // octahedral filter at 8 bits (gltf-transform's getMeshoptFilter); "medium" leaves them.
+    let octahedral = Bits { normal: 8, ..DEFAULT_BITS };
+    let variants: [(&str, &str, &[&str], Bits); 4] = [
+        ("quantize", "quantize", &[], DEFAULT_BITS),
+        ("quantize-coarse", "quantize", &["--quantize-position", "10", "--quantize-texcoord", "10", "--quantize-normal", "8"], coarse),
+        ("meshopt-medium", "meshopt", &["--level", "medium"], DEFAULT_BITS),
+        ("meshopt", "meshopt", &[], octahedral),
+    ];
+    for input in &inputs {
+        let original = load_ok(input).mesh;
+        let stem = input.file_stem().unwrap().to_string_lossy().into_owned();
+        for (variant, command, args, bits) in &variants {
+            let out = dir.path().join(format!("{stem}-{variant}.glb"));
+            tools.transform(command, input, &out, args);
+            let bytes = std::fs::read(&out).unwrap();
+            assert!(bytes.windows(21).any(|w| w == b"KHR_mesh_quantization"), "{stem}-{variant}: not quantized");
+            let decoded = load_ok(&out);
+            assert_draco_matches(&format!("{stem}-{variant}"), &original, &decoded.mesh, *bits);
+            assert_eq!(decoded.mesh.materials.len(), original.materials.len());
+        }
+    }
+    // The same file with the extension's name removed from extensionsUsed/Required.
+    let quantized = dir.path().join("sphere-quantize.glb");
+    let glb_bytes = std::fs::read(&quantized).unwrap();
+    let glb = gltf::Glb::from_slice(&glb_bytes).unwrap();
+    let mut json: serde_json::Value = serde_json::from_slice(&glb.json).unwrap();
+    for key in ["extensionsUsed", "extensionsRequired"] {
+        if let Some(list) = json[key].as_array_mut() {
+            list.retain(|e| e != "KHR_mesh_quantization");
+        }
+    }
+    let unlisted = dir.path().join("unlisted.gltf");
+    write_edited(&unlisted, &json, glb.bin.as_deref().unwrap());
+    let e = load_err(&unlisted, &LoadOptions::default()).to_string();
+    assert!(e.contains("unlisted.gltf at meshes[0].primitives[0].attributes.POSITION") && e.contains("needs KHR_mesh_quantization"), "{e}");
 }
 
 /// Textures encoded by Binomial's basisu to KTX2 decode within the codec's error, to the

@@ -77,7 +77,11 @@ fn validation_error(path: &Path, err: gltf::Error) -> MeshError {
 
 /// Required extensions matany implements itself (the `gltf` crate refuses every required
 /// extension it does not know).
-const HANDLED_EXTENSIONS: &[&str] = &["EXT_meshopt_compression", super::draco::EXTENSION, "KHR_texture_basisu"];
+const HANDLED_EXTENSIONS: &[&str] = &["EXT_meshopt_compression", super::draco::EXTENSION, "KHR_texture_basisu", QUANTIZATION];
+
+/// Integer vertex attributes (gltfpack and gltf-transform's meshopt output use it nearly
+/// always): read as floats by [`dequantized`].
+const QUANTIZATION: &str = "KHR_mesh_quantization";
 
 /// The crate's validation, less its refusal of the required extensions in
 /// [`HANDLED_EXTENSIONS`] and of the bufferView-less accessors of Draco primitives.
@@ -352,8 +356,9 @@ impl Loader<'_> {
             check_accessor(&accessor, &self.buffers)
                 .map_err(|m| MeshError::invalid(self.path, json_loc(format!("{loc}.attributes.{}", semantic.to_string())), m))?;
         }
+        let quantized = self.doc.extensions_used().any(|e| e == QUANTIZATION);
         for (semantic, accessor) in prim.attributes() {
-            allowed_layout(&semantic, &accessor).map_err(|m| MeshError::invalid(self.path, json_loc(format!("{loc}.attributes.{}", semantic.to_string())), m))?;
+            allowed_layout(&semantic, &accessor, quantized).map_err(|m| MeshError::invalid(self.path, json_loc(format!("{loc}.attributes.{}", semantic.to_string())), m))?;
         }
         if let Some(acc) = prim.indices() {
             check_accessor(&acc, &self.buffers).map_err(|m| MeshError::invalid(self.path, json_loc(format!("{loc}.indices")), m))?;
@@ -370,8 +375,8 @@ impl Loader<'_> {
     fn read_attributes(&self, prim: &gltf::Primitive<'_>, loc: &str) -> Result<Option<Attributes>> {
         let buffers = &self.buffers;
         let reader = prim.reader(|b| buffers.get(b.index()).map(Vec::as_slice));
-        let Some(positions) = reader.read_positions() else { return Ok(None) };
-        let positions: Vec<[f32; 3]> = positions.collect();
+        let attribute = |semantic: gltf::Semantic| prim.get(&semantic);
+        let Some(positions) = attribute(gltf::Semantic::Positions).and_then(|a| dequantized::<3>(&a, buffers)) else { return Ok(None) };
         let n = positions.len();
         let base = self.mesh.positions.len() as u64;
         if base + n as u64 > self.limits.max_vertices {
@@ -380,12 +385,12 @@ impl Loader<'_> {
         let bad_len = |attr: &str, len: usize| {
             MeshError::invalid(self.path, json_loc(format!("{loc}.attributes.{attr}")), format!("has {len} elements but POSITION has {n}"))
         };
-        let normals: Option<Vec<[f32; 3]>> = reader.read_normals().map(Iterator::collect);
-        let tangents: Option<Vec<[f32; 4]>> = reader.read_tangents().map(Iterator::collect);
+        let normals: Option<Vec<[f32; 3]>> = attribute(gltf::Semantic::Normals).and_then(|a| dequantized(&a, buffers));
+        let tangents: Option<Vec<[f32; 4]>> = attribute(gltf::Semantic::Tangents).and_then(|a| dequantized(&a, buffers));
         let colors: Option<Vec<[f32; 4]>> = reader.read_colors(0).map(|c| c.into_rgba_f32().collect());
         let mut uv_sets: Vec<Vec<[f32; 2]>> = Vec::new();
-        while let Some(set) = reader.read_tex_coords(uv_sets.len() as u32) {
-            uv_sets.push(set.into_f32().collect());
+        while let Some(set) = attribute(gltf::Semantic::TexCoords(uv_sets.len() as u32)).and_then(|a| dequantized(&a, buffers)) {
+            uv_sets.push(set);
         }
         for (name, len) in [
             ("NORMAL", normals.as_ref().map(Vec::len)),
@@ -514,22 +519,62 @@ fn append_primitive(m: &mut Mesh, world: &Mat4, a: Attributes, tris: &[[u32; 3]]
     m.material_ids.extend(std::iter::repeat_n(material, tris.len()));
 }
 
-/// The component types and shapes glTF 2.0 allows for each vertex attribute (§3.7.2.1). The
-/// gltf crate's readers treat anything else as unreachable (found by fuzzing), so it is
-/// refused here first.
-fn allowed_layout(semantic: &gltf::Semantic, acc: &gltf::Accessor<'_>) -> std::result::Result<(), String> {
+/// The component types and shapes glTF 2.0 allows for each vertex attribute (§3.7.2.1), and
+/// with `quantized` (KHR_mesh_quantization) the integer ones it adds for positions, normals,
+/// tangents and texture coordinates. The gltf crate's readers treat anything else as
+/// unreachable (found by fuzzing), so it is refused here first.
+fn allowed_layout(semantic: &gltf::Semantic, acc: &gltf::Accessor<'_>, quantized: bool) -> std::result::Result<(), String> {
     use gltf::Semantic as S;
     use gltf::accessor::{DataType as D, Dimensions as N};
-    let (t, n) = (acc.data_type(), acc.dimensions());
+    let (t, n, normalized) = (acc.data_type(), acc.dimensions(), acc.normalized());
+    let integer = matches!(t, D::I8 | D::U8 | D::I16 | D::U16);
     let ok = match semantic {
-        S::Positions | S::Normals => t == D::F32 && n == N::Vec3,
-        S::Tangents => t == D::F32 && n == N::Vec4,
-        S::TexCoords(_) => matches!(t, D::F32 | D::U8 | D::U16) && n == N::Vec2,
+        S::Positions => n == N::Vec3 && (t == D::F32 || (quantized && integer)),
+        S::Normals => n == N::Vec3 && (t == D::F32 || (quantized && normalized && matches!(t, D::I8 | D::I16))),
+        S::Tangents => n == N::Vec4 && (t == D::F32 || (quantized && normalized && matches!(t, D::I8 | D::I16))),
+        S::TexCoords(_) => n == N::Vec2 && (t == D::F32 || (matches!(t, D::U8 | D::U16) && normalized) || (quantized && integer)),
         S::Colors(_) => matches!(t, D::F32 | D::U8 | D::U16) && matches!(n, N::Vec3 | N::Vec4),
         S::Joints(_) => matches!(t, D::U8 | D::U16) && n == N::Vec4,
         S::Weights(_) => matches!(t, D::F32 | D::U8 | D::U16) && n == N::Vec4,
     };
-    if ok { Ok(()) } else { Err(format!("{t:?} {n:?} is not a layout glTF allows for this attribute")) }
+    if ok {
+        Ok(())
+    } else if integer && !quantized && matches!(semantic, S::Positions | S::Normals | S::Tangents | S::TexCoords(_)) {
+        Err(format!("{t:?} {n:?} needs KHR_mesh_quantization, which the file does not list in extensionsUsed"))
+    } else {
+        Err(format!("{t:?} {n:?} is not a layout glTF allows for this attribute"))
+    }
+}
+
+/// An attribute's elements as floats: f32 as stored; integers (KHR_mesh_quantization, and
+/// core glTF's normalized texture coordinates) by the spec's formulas — normalized signed
+/// c / (2ⁿ⁻¹ − 1) clamped at −1, normalized unsigned c / (2ⁿ − 1), others their value.
+/// None for a layout [`allowed_layout`] refuses or bytes outside their buffer.
+fn dequantized<const N: usize>(acc: &gltf::Accessor<'_>, buffers: &[Vec<u8>]) -> Option<Vec<[f32; N]>>
+where
+    [f32; N]: gltf::accessor::Item,
+    [i8; N]: gltf::accessor::Item,
+    [u8; N]: gltf::accessor::Item,
+    [i16; N]: gltf::accessor::Item,
+    [u16; N]: gltf::accessor::Item,
+{
+    use gltf::accessor::DataType as D;
+    fn read<'a, T: Copy, const N: usize>(acc: &gltf::Accessor<'a>, buffers: &'a [Vec<u8>], f: impl Fn(T) -> f32) -> Option<Vec<[f32; N]>>
+    where
+        [T; N]: gltf::accessor::Item,
+    {
+        let get = |b: gltf::Buffer<'a>| buffers.get(b.index()).map(Vec::as_slice);
+        Some(gltf::accessor::Iter::<[T; N]>::new(acc.clone(), get)?.map(|v| v.map(&f)).collect())
+    }
+    let norm = acc.normalized();
+    match acc.data_type() {
+        D::F32 => read::<f32, N>(acc, buffers, |c| c),
+        D::I8 => read::<i8, N>(acc, buffers, |c| if norm { (f32::from(c) / 127.0).max(-1.0) } else { f32::from(c) }),
+        D::U8 => read::<u8, N>(acc, buffers, |c| if norm { f32::from(c) / 255.0 } else { f32::from(c) }),
+        D::I16 => read::<i16, N>(acc, buffers, |c| if norm { (f32::from(c) / 32767.0).max(-1.0) } else { f32::from(c) }),
+        D::U16 => read::<u16, N>(acc, buffers, |c| if norm { f32::from(c) / 65535.0 } else { f32::from(c) }),
+        D::U32 => None,
+    }
 }
 
 /// gltf-json 1.4's validator reads `accessors[POSITION]` unchecked; check those indices

@@ -33,7 +33,7 @@ fn decode(target: &str, bytes: &[u8], scratch: &Path) -> Result<(), String> {
 fn fuzz_seeds_load_and_kept_crashes_fail_cleanly() {
     let scratch = tempfile::tempdir().unwrap();
     let mut seeds = 0;
-    for target in ["obj", "gltf", "glb", "ply", "image"] {
+    for target in ["obj", "gltf", "glb", "ply", "image", "fbx"] {
         for f in files(&fuzz_dir().join("seeds").join(target)) {
             let r = decode(target, &std::fs::read(&f).unwrap(), scratch.path());
             assert!(r.is_ok(), "seed {} does not load: {r:?}", f.display());

@@ -33,34 +33,38 @@ pub fn dilate_owned(texels: Vec<Option<[f32; 4]>>, width: u32, height: u32, iter
     let given: Vec<bool> = cur.par_iter().map(Option::is_some).collect();
     for ty in (0..h).step_by(TILE) {
         let y1 = (ty + TILE).min(h);
-        // Per tile of this row of tiles: the texels it fills, as (index, value).
+        // Per tile of this row of tiles: its dilated texels (None: nothing to fill there).
         let tiles: Vec<usize> = (0..w).step_by(TILE).collect();
-        let filled: Vec<Vec<(usize, [f32; 4])>> = tiles
-            .into_par_iter()
-            .map(|tx| {
+        let blocks: Vec<Option<Vec<Option<[f32; 4]>>>> = tiles
+            .par_iter()
+            .map(|&tx| {
                 let x1 = (tx + TILE).min(w);
                 if (ty..y1).all(|y| given[y * w + tx..y * w + x1].iter().all(|&g| g)) {
-                    return Vec::new();
+                    return None;
                 }
                 let (wx0, wy0) = (tx.saturating_sub(halo), ty.saturating_sub(halo));
                 let (wx1, wy1) = ((x1 + halo).min(w), (y1 + halo).min(h));
                 let ww = wx1 - wx0;
-                let mut window: Vec<Option<[f32; 4]>> =
-                    (wy0..wy1).flat_map(|y| y * w + wx0..y * w + wx1).map(|i| if given[i] { cur[i] } else { None }).collect();
+                let mut window: Vec<Option<[f32; 4]>> = Vec::with_capacity(ww * (wy1 - wy0));
+                for y in wy0..wy1 {
+                    let row = y * w + wx0..y * w + wx1;
+                    window.extend(cur[row.clone()].iter().zip(&given[row]).map(|(c, &g)| if g { *c } else { None }));
+                }
                 if window.iter().all(Option::is_none) {
-                    return Vec::new();
+                    return None;
                 }
                 dilate_band(&mut window, ww, wy1 - wy0, iterations);
-                (ty..y1)
-                    .flat_map(|y| (tx..x1).map(move |x| (x, y)))
-                    .filter(|&(x, y)| !given[y * w + x])
-                    .filter_map(|(x, y)| window[(y - wy0) * ww + x - wx0].map(|v| (y * w + x, v)))
-                    .collect()
+                Some((ty..y1).flat_map(|y| window[(y - wy0) * ww + tx - wx0..(y - wy0) * ww + x1 - wx0].iter().copied()).collect())
             })
             .collect();
-        for (i, v) in filled.into_iter().flatten() {
-            cur[i] = Some(v);
-        }
+        cur[ty * w..y1 * w].par_chunks_mut(w).enumerate().for_each(|(dy, row)| {
+            for (&tx, block) in tiles.iter().zip(&blocks) {
+                if let Some(block) = block {
+                    let tw = (tx + TILE).min(w) - tx;
+                    row[tx..tx + tw].copy_from_slice(&block[dy * tw..(dy + 1) * tw]);
+                }
+            }
+        });
     }
     cur
 }
@@ -84,15 +88,21 @@ fn for_neighbours(x: usize, y: usize, w: usize, h: usize, mut f: impl FnMut(usiz
 /// work is the band that grows, not the image per pass. The band holds (x, y) pairs, so that
 /// finding neighbours needs no division.
 fn dilate_band(cur: &mut [Option<[f32; 4]>], w: usize, h: usize, iterations: u32) {
+    // The first ring: empty texels with a filled one in the 3 × 3 around them, found per row
+    // from the columns that hold a filled texel in rows y − 1 ..= y + 1 (plain slice loops).
     let mut ring: Vec<(usize, usize)> = Vec::new();
+    let mut column = vec![false; w];
     for y in 0..h {
+        column.fill(false);
+        for r in y.saturating_sub(1)..=(y + 1).min(h - 1) {
+            for (c, t) in column.iter_mut().zip(&cur[r * w..(r + 1) * w]) {
+                *c |= t.is_some();
+            }
+        }
         for x in 0..w {
-            if cur[y * w + x].is_none() {
-                let mut touches = false;
-                for_neighbours(x, y, w, h, |j| touches |= cur[j].is_some());
-                if touches {
-                    ring.push((x, y));
-                }
+            let near = column[x] || (x > 0 && column[x - 1]) || (x + 1 < w && column[x + 1]);
+            if near && cur[y * w + x].is_none() {
+                ring.push((x, y));
             }
         }
     }

@@ -73,7 +73,11 @@ pub const LIBRARY: &[MaterialDef] = &[
     def("brushed metal", &["brushed metal", "brushed steel", "brushed aluminium", "brushed aluminum"], [0.86, 0.86, 0.87], [0.8, 0.8, 0.81], (0.3, 0.42), 1.0, Brushed, 60.0, 0.002),
     def("polished metal", &["polished metal", "polished steel", "mirror"], [0.88, 0.88, 0.89], [0.86, 0.86, 0.87], (0.05, 0.12), 1.0, Smooth, 4.0, 0.0),
     def("stainless steel", &["stainless steel", "stainless"], [0.77, 0.77, 0.78], [0.74, 0.74, 0.75], (0.2, 0.32), 1.0, Brushed, 40.0, 0.001),
-    def("painted metal", &["painted metal", "painted steel", "sci-fi metal", "scifi metal"], [0.35, 0.38, 0.4], [0.55, 0.56, 0.58], (0.35, 0.5), 0.0, Smooth, 6.0, 0.004),
+    // Plain "metal" (and "tin") is read as painted or coated metal: on the training assets a
+    // prompt or slot that says only "metal" (a toy car, a spray can, an oil can, a flashlight,
+    // a lamp) had a metallic map of mostly paint — 12–50 % metal by area — so bare metal cost
+    // more than paint on nearly every one. Named metals (steel, iron, chrome, …) stay bare.
+    def("painted metal", &["painted metal", "painted steel", "sci-fi metal", "scifi metal", "metal", "tin"], [0.35, 0.38, 0.4], [0.55, 0.56, 0.58], (0.35, 0.5), 0.0, Smooth, 6.0, 0.004),
     def("painted wood", &["painted wood", "painted wooden"], [0.78, 0.76, 0.7], [0.74, 0.72, 0.66], (0.45, 0.6), 0.0, PaintedWood, 10.0, 0.004),
     def("weathered wood", &["weathered wood", "driftwood", "old wood", "barn wood"], [0.55, 0.52, 0.47], [0.38, 0.35, 0.31], (0.7, 0.85), 0.0, Wood, 9.0, 0.012),
     def("terracotta", &["terracotta", "terra cotta", "clay", "earthenware"], [0.7, 0.4, 0.26], [0.6, 0.33, 0.22], (0.7, 0.88), 0.0, Stone, 9.0, 0.006),
@@ -92,7 +96,7 @@ pub const LIBRARY: &[MaterialDef] = &[
     def("aluminium", &["aluminium", "aluminum", "alloy"], [0.96, 0.96, 0.97], [0.93, 0.93, 0.94], (0.25, 0.4), 1.0, Smooth, 5.0, 0.001),
     def("chrome", &["chrome", "chromed", "nickel"], [0.78, 0.78, 0.78], [0.76, 0.76, 0.76], (0.03, 0.08), 1.0, Smooth, 4.0, 0.0),
     def("iron", &["iron", "cast iron", "wrought iron"], [0.77, 0.78, 0.78], [0.7, 0.71, 0.71], (0.4, 0.55), 1.0, Smooth, 6.0, 0.004),
-    def("steel", &["steel", "metal", "metallic", "tin"], [0.77, 0.78, 0.78], [0.72, 0.73, 0.73], (0.28, 0.42), 1.0, Smooth, 6.0, 0.002),
+    def("steel", &["steel", "metallic"], [0.77, 0.78, 0.78], [0.72, 0.73, 0.73], (0.28, 0.42), 1.0, Smooth, 6.0, 0.002),
     def("walnut", &["walnut", "dark wood", "ebony"], [0.36, 0.23, 0.15], [0.2, 0.12, 0.08], (0.5, 0.7), 0.0, Wood, 12.0, 0.006),
     def("mahogany", &["mahogany", "cherry", "teak", "rosewood"], [0.52, 0.27, 0.18], [0.33, 0.16, 0.1], (0.45, 0.65), 0.0, Wood, 12.0, 0.006),
     def("pine", &["pine", "birch", "light wood", "maple", "plywood", "bamboo"], [0.85, 0.7, 0.5], [0.68, 0.5, 0.32], (0.55, 0.75), 0.0, Wood, 10.0, 0.006),

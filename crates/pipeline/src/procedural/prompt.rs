@@ -195,7 +195,7 @@ pub fn read(prompt: &str) -> Reading {
                 material = "painted metal";
             }
             // Rust asked for on iron or steel is the rusty iron entry.
-            if pending.rust > 0.0 && matches!(d.name, "iron" | "steel") {
+            if pending.rust > 0.0 && (matches!(d.name, "iron" | "steel") || w == "metal") {
                 material = "rusty iron";
             }
             if material == "rusty iron" {

@@ -317,6 +317,16 @@ mod tests {
     }
 
     #[test]
+    fn plain_metal_is_paint_and_named_metals_are_bare() {
+        assert_eq!(read("a metal toy car").wanted[0].material, "painted metal");
+        assert_eq!(read("a small tin oil can").wanted[0].material, "painted metal");
+        assert_eq!(read("a rusty old metal bucket").wanted[0].material, "rusty iron");
+        assert_eq!(read("a steel knife").wanted[0].material, "steel");
+        assert_eq!(read("a chrome lamp").wanted[0].material, "chrome");
+        assert_eq!(read("a wooden barrel with iron bands").wanted[1].material, "iron");
+    }
+
+    #[test]
     fn unknown_words_are_reported_and_nothing_is_invented() {
         let r = read("a flumph");
         assert!(r.wanted.is_empty());

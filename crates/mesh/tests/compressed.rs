@@ -544,6 +544,16 @@ fn corrupt_draco_streams_are_errors_naming_the_file() {
 }
 
 /// Truncated and corrupted KTX2 files are errors naming the file and image, never a crash.
+/// The glb fuzz target's Draco find: a stream whose wrapped-difference range has its minimum
+/// above its maximum, where the decoder's clamp panicked. Refused as corrupt, by the decoder's
+/// own check rather than by catching the panic.
+#[test]
+fn a_draco_wrapped_range_with_min_above_max_is_refused_by_the_decoder() {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/regressions/glb/draco-wrapped-range-min-above-max.glb");
+    let e = load_err(&p, &LoadOptions::default()).to_string();
+    assert!(e.contains("KHR_draco_mesh_compression") && e.contains("wrapped prediction range is empty or too wide"), "{e}");
+}
+
 #[test]
 fn truncated_and_corrupt_ktx2_are_errors_naming_the_file() {
     let dir = tempfile::tempdir().unwrap();

@@ -100,12 +100,14 @@ fn from_slot(slot: Option<&matany_mesh::Material>) -> (MaterialDef, Modifiers, S
         return named;
     }
     let c = m.base_color_factor;
-    let srgb = [c[0], c[1], c[2]].map(|v| linear_to_srgb(v.clamp(0.0, 1.0)));
+    // Pure white is glTF's default factor (and what a file without colours has): no colour.
+    let srgb = (c[..3] != [1.0; 3]).then(|| [c[0], c[1], c[2]].map(|v| linear_to_srgb(v.clamp(0.0, 1.0))));
     if m.metallic_factor >= 0.5 {
         (find("steel").copied().unwrap_or(NEUTRAL), Modifiers::default(), format!("slot \"{}\" is metallic", m.name))
     } else {
         let shift = m.roughness_factor.clamp(0.0, 1.0) - 0.55;
-        (NEUTRAL, Modifiers { color: Some(srgb), roughness_shift: shift, ..Modifiers::default() }, format!("slot \"{}\"'s colour and roughness", m.name))
+        let what = if srgb.is_some() { "colour and roughness" } else { "roughness" };
+        (NEUTRAL, Modifiers { color: srgb, roughness_shift: shift, ..Modifiers::default() }, format!("slot \"{}\"'s {what}", m.name))
     }
 }
 
@@ -118,9 +120,12 @@ fn assign(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(Stri
     let what = if seg.method == "nodes" { "node" } else { "slot" };
     let mut out: Vec<Option<(MaterialDef, Modifiers, String)>> = vec![None; seg.parts.len()];
     let wanted: Vec<(MaterialDef, &prompt::Wanted)> = reading.wanted.iter().map(|w| (find(w.material).copied().unwrap_or(NEUTRAL), w)).collect();
+    // Materials named only after "with" are for some parts: with no body material, the parts
+    // they do not fit keep what their slot or node says (a neutral dielectric otherwise).
+    let all_secondary = wanted.first().is_some_and(|(_, w)| w.secondary) && seg.parts.len() >= 2;
     match wanted.as_slice() {
         [] => {}
-        [(d, w)] => {
+        [(d, w)] if !all_secondary => {
             // "a barrel" only implies wood: parts the file names after a material ("iron_bands")
             // keep theirs. "a wooden barrel" says wood, for everything.
             let implied = !slot_names(&w.words, d);
@@ -129,7 +134,8 @@ fn assign(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(Stri
                 *o = Some(named.unwrap_or_else(|| (*d, w.modifiers, format!("the prompt's only material (\"{}\")", w.words))));
             }
         }
-        [(main, mw), rest @ ..] => {
+        all => {
+            let (main, rest) = if all_secondary { (None, all) } else { (all.first(), &all[1..]) };
             // Part names first: a slot or node called "iron" takes the prompt's iron.
             if named_parts {
                 for (k, p) in seg.parts.iter().enumerate() {
@@ -160,8 +166,20 @@ fn assign(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(Stri
                     }
                 }
             }
-            for o in out.iter_mut().filter(|o| o.is_none()) {
-                *o = Some((*main, mw.modifiers, format!("the prompt's main material (\"{}\")", mw.words)));
+            match main {
+                Some((main, mw)) => {
+                    for o in out.iter_mut().filter(|o| o.is_none()) {
+                        *o = Some((*main, mw.modifiers, format!("the prompt's main material (\"{}\")", mw.words)));
+                    }
+                }
+                // Nothing fitted: the one material the prompt names is better than none.
+                None if out.iter().all(Option::is_none) => {
+                    let (d, w) = &all[0];
+                    for o in &mut out {
+                        *o = Some((*d, w.modifiers, format!("the prompt's only material (\"{}\"; no part fits \"{}\")", w.words, w.role.as_deref().unwrap_or(""))));
+                    }
+                }
+                None => {}
             }
         }
     }

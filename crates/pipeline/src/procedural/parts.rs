@@ -396,7 +396,13 @@ pub fn role_fit(part: &Part, role: &str) -> f32 {
     let stem = role.trim_end_matches('s');
     // A part the file names after the role ("table_leg_02", "Lid") is that part, whatever
     // its shape.
-    let named = stem.len() >= 3 && part.name.to_ascii_lowercase().split(|c: char| !c.is_ascii_alphanumeric()).any(|w| w.trim_end_matches('s') == stem);
+    // A grip is the handle, and a handle the grip.
+    let also = match stem {
+        "grip" => "handle",
+        "handle" => "grip",
+        _ => stem,
+    };
+    let named = stem.len() >= 3 && part.name.to_ascii_lowercase().split(|c: char| !c.is_ascii_alphanumeric()).any(|w| [stem, also].contains(&w.trim_end_matches('s')));
     if named {
         return 3.0 + small;
     }

@@ -17,6 +17,9 @@ pub struct Wanted {
     pub role: Option<String>,
     /// The words it was read from.
     pub words: String,
+    /// Named after "with" ("a racquet with a rubber grip"): a material for some parts, not
+    /// the body.
+    pub secondary: bool,
 }
 
 /// What the prompt says.
@@ -137,7 +140,7 @@ const OBJECTS: &[(&str, &str)] = &[
 
 /// Words that name parts, for "X with Y <part>".
 pub const PART_WORDS: &[&str] = &[
-    "band", "bands", "hoop", "hoops", "ring", "rings", "strap", "straps", "handle", "handles", "leg", "legs", "feet", "foot", "base", "trim", "trims", "edge", "edges", "rim", "frame", "frames", "lid", "lids", "cap", "caps", "top", "knob", "knobs", "hinge", "hinges", "rivet", "rivets", "details", "accents", "parts", "stand", "seat", "blade", "spout", "buttons", "wheels", "cushions",
+    "band", "bands", "hoop", "hoops", "ring", "rings", "strap", "straps", "handle", "handles", "leg", "legs", "feet", "foot", "base", "trim", "trims", "edge", "edges", "rim", "frame", "frames", "lid", "lids", "cap", "caps", "top", "knob", "knobs", "hinge", "hinges", "rivet", "rivets", "details", "accents", "parts", "stand", "seat", "blade", "spout", "buttons", "wheels", "cushions", "grip", "grips", "sole", "soles", "strings", "sails",
 ];
 
 fn tokens(prompt: &str) -> Vec<String> {
@@ -185,9 +188,11 @@ pub fn read(prompt: &str) -> Reading {
     let mut pending = Modifiers::default();
     let mut pending_words: Vec<String> = Vec::new();
     let mut object_material: Option<(&'static str, Modifiers, String)> = None;
+    let mut seen_with = false;
     let mut i = 0;
     while i < words.len() {
         let w = words[i].as_str();
+        seen_with |= w == "with";
         if let Some((d, n)) = material_at(&words, i) {
             // A colour word before a metal means paint over it ("a red metal box").
             let mut material = d.name;
@@ -204,7 +209,7 @@ pub fn read(prompt: &str) -> Reading {
             pending_words.extend(words[i..i + n].iter().cloned());
             // A part word right after the material names where it goes.
             let role = words.get(i + n).filter(|r| PART_WORDS.contains(&r.as_str())).cloned();
-            out.wanted.push(Wanted { material, modifiers: pending, role: role.clone(), words: pending_words.join(" ") });
+            out.wanted.push(Wanted { material, modifiers: pending, role: role.clone(), words: pending_words.join(" "), secondary: seen_with });
             pending = Modifiers::default();
             pending_words.clear();
             i += n + role.is_some() as usize;
@@ -255,10 +260,11 @@ pub fn read(prompt: &str) -> Reading {
         }
     }
     match object_material {
-        // No material named: the object's usual one, with the object's adjectives.
-        Some((mat, m, w)) if out.wanted.is_empty() => {
+        // No material named for the body: the object's usual one, with the object's
+        // adjectives ("a bookshelf with brass handles": wood, then brass for the handles).
+        Some((mat, m, w)) if out.wanted.first().is_none_or(|f| f.secondary) => {
             let d = find(mat).map_or(mat, |d| d.name);
-            out.wanted.push(Wanted { material: d, modifiers: m, role: None, words: w });
+            out.wanted.insert(0, Wanted { material: d, modifiers: m, role: None, words: w, secondary: false });
         }
         // A material named after the object's adjectives ("a worn bookshelf of oak"):
         // those adjectives belong to the main material.
@@ -314,6 +320,19 @@ mod tests {
         let statue = read("a marble statue");
         assert_eq!(statue.wanted[0].material, "marble");
         assert_eq!(read("a red metal box").wanted[0].material, "painted metal");
+    }
+
+    #[test]
+    fn a_material_after_with_is_for_parts_and_the_object_keeps_the_body() {
+        let shelf = read("a bookshelf with brass handles");
+        assert_eq!(shelf.wanted.iter().map(|w| (w.material, w.secondary)).collect::<Vec<_>>(), vec![("wood", false), ("brass", true)]);
+        assert_eq!(shelf.wanted[1].role.as_deref(), Some("handles"));
+        let racquet = read("a tennis racquet with a rubber grip");
+        assert_eq!(racquet.wanted.len(), 1);
+        assert!(racquet.wanted[0].secondary && racquet.wanted[0].role.as_deref() == Some("grip"));
+        // Named before "with", a material is the body's.
+        let barrel = read("a wooden barrel with rusty iron bands");
+        assert!(!barrel.wanted[0].secondary && barrel.wanted[1].secondary);
     }
 
     #[test]

@@ -207,3 +207,24 @@ fn a_part_the_file_names_after_the_prompt_s_part_word_takes_its_material() {
     // The hoops are small and as high up as the lids, but not named lids: wood.
     assert!(metal(1) < 0.05 && metal(0) < 0.05, "hoops {} / staves {} metal; {:?}", metal(1), metal(0), maps.report.assignments);
 }
+
+#[test]
+fn a_material_named_only_after_with_goes_to_its_parts_and_the_rest_keep_their_names() {
+    // "a … with copper lids" and no body material: only the lids are copper; the staves keep
+    // the oak their node names, the hoops the iron theirs.
+    let (mesh, atlas, label) = barrel_with_nodes(["oak_staves", "iron_hoops", "Lid"], 128);
+    let maps = texture(&mesh, &atlas, &ProceduralOptions { prompt: "a keg with copper lids".into(), ..Default::default() }).expect("texture");
+    let lab = texel_labels(&atlas, &label);
+    let metal = |l: u8| fraction((0..atlas.len()).filter(|&i| lab[i] == Some(l)).map(|i| maps.rm.pixels[i][2] > 0.7));
+    let part = |name: &str| maps.report.assignments.iter().find(|a| a.part == name).map(|a| a.material.clone()).unwrap_or_default();
+    assert!(part("Lid").contains("copper") && metal(2) > 0.8, "lids: {} metal; {:?}", metal(2), maps.report.assignments);
+    assert!(part("oak_staves").contains("oak") || part("oak_staves").contains("wood"), "{:?}", maps.report.assignments);
+    assert!(metal(0) < 0.05, "staves: {} metal; {:?}", metal(0), maps.report.assignments);
+    assert!(part("iron_hoops").contains("iron") && metal(1) > 0.5, "hoops: {} metal; {:?}", metal(1), maps.report.assignments);
+    // A grip is the part named handle; the other parts are not rubber.
+    let (mesh, atlas, _) = barrel_with_nodes(["frame", "handle", "plastic_cap"], 128);
+    let maps = texture(&mesh, &atlas, &ProceduralOptions { prompt: "a tennis racquet with a rubber grip".into(), ..Default::default() }).expect("texture");
+    let part = |name: &str| maps.report.assignments.iter().find(|a| a.part == name).map(|a| a.material.clone()).unwrap_or_default();
+    assert!(part("handle").contains("rubber"), "{:?}", maps.report.assignments);
+    assert!(!part("frame").contains("rubber") && part("plastic_cap").contains("plastic"), "{:?}", maps.report.assignments);
+}

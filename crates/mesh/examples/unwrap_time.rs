@@ -14,7 +14,7 @@ use matany_mesh::{LoadOptions, Mesh, load};
 /// The dilation `unwrap` runs (32 passes at 4096²) on the atlas of `m`, timed alone.
 fn time_dilation(m: &Mesh, size: u32, passes: u32) {
     let r = rasterize(m.uv0().unwrap(), &m.triangles, None, size, size);
-    let texels: Vec<Option<[f32; 4]>> = r.triangle.iter().enumerate().map(|(i, &t)| (t != EMPTY).then(|| [(i % 7) as f32, 0.5, 0.25, 1.0])).collect();
+    let texels: Vec<Option<[f32; 4]>> = r.triangle.iter().enumerate().map(|(i, &t)| (t != EMPTY).then_some([(i % 7) as f32, 0.5, 0.25, 1.0])).collect();
     let covered = texels.iter().filter(|t| t.is_some()).count();
     let t = Instant::now();
     let d = dilate_owned(texels, size, size, passes);

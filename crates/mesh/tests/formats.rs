@@ -399,3 +399,12 @@ fn gltf_meshopt_compressed_geometry_decodes_to_the_original() {
     let e = load(&bad_path, &LoadOptions::default()).err().map(|e| e.to_string()).unwrap_or_default();
     assert!(e.contains("bufferViews[0]"), "{e}");
 }
+
+/// The glb fuzz target's meshopt find: a TRIANGLES-mode view whose count is no multiple of 3,
+/// which meshoptimizer's C decoder asserts on (an abort no loader can catch). Refused first.
+#[test]
+fn a_meshopt_triangle_view_with_a_count_not_a_multiple_of_3_is_refused() {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/regressions/glb/meshopt-triangles-count-not-multiple-of-3.glb");
+    let e = load(&p, &LoadOptions::default()).err().expect("refused").to_string();
+    assert!(e.contains("EXT_meshopt_compression") && e.contains("not a multiple of 3"), "{e}");
+}

@@ -123,6 +123,10 @@ fn indices(
     stride: usize,
     mode: &str,
 ) -> std::result::Result<Vec<u8>, String> {
+    // meshoptimizer's C decoder asserts this (an abort, not an error): check it first.
+    if mode == "TRIANGLES" && !count.is_multiple_of(3) {
+        return Err(format!("TRIANGLES mode with count {count}, not a multiple of 3"));
+    }
     let out: std::result::Result<Vec<u8>, String> = match (stride, mode) {
         (2, "TRIANGLES") => meshopt::decode_index_buffer::<u16>(encoded, count)
             .map(|v| v.iter().flat_map(|x| x.to_le_bytes()).collect())

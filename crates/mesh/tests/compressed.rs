@@ -554,6 +554,15 @@ fn a_draco_wrapped_range_with_min_above_max_is_refused_by_the_decoder() {
     assert!(e.contains("KHR_draco_mesh_compression") && e.contains("wrapped prediction range is empty or too wide"), "{e}");
 }
 
+/// The glb fuzz target's second Draco find: edgebreaker symbols claimed beyond the stream's
+/// bits, where the bit reader indexed past its last byte. Refused as corrupt by the decoder.
+#[test]
+fn draco_symbols_past_the_end_of_their_bits_are_refused_by_the_decoder() {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/regressions/glb/draco-edgebreaker-bits-past-the-end.glb");
+    let e = load_err(&p, &LoadOptions::default()).to_string();
+    assert!(e.contains("KHR_draco_mesh_compression") && e.contains("the symbol bits end before the symbols do"), "{e}");
+}
+
 #[test]
 fn truncated_and_corrupt_ktx2_are_errors_naming_the_file() {
     let dir = tempfile::tempdir().unwrap();

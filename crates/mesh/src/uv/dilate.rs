@@ -18,7 +18,7 @@ const TILE: usize = 256;
 /// dilated in independent 256² tiles, each in a window with a halo of `iterations` texels of
 /// the given ones: a window that stays in cache, one per core. Growing the whole image's band
 /// at once was cache misses — at 4096² the band is ~350 K texels a pass spread over 320 MB of
-/// texels: 32 passes took 1.9–3.4 s, the tiles 0.85 s (tiles of 128²: 1.1 s, 512²: 1.0 s).
+/// texels: 32 passes took 1.9–3.4 s, the tiles 0.85–1.1 s (tiles of 128²: 1.1 s, 512²: 1.0 s).
 pub fn dilate_owned(texels: Vec<Option<[f32; 4]>>, width: u32, height: u32, iterations: u32) -> Vec<Option<[f32; 4]>> {
     let (w, h) = (width as usize, height as usize);
     let mut cur = texels;

@@ -405,6 +405,7 @@ fn gltf_meshopt_compressed_geometry_decodes_to_the_original() {
 #[test]
 fn a_meshopt_triangle_view_with_a_count_not_a_multiple_of_3_is_refused() {
     let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/regressions/glb/meshopt-triangles-count-not-multiple-of-3.glb");
-    let e = load(&p, &LoadOptions::default()).err().expect("refused").to_string();
+    let Err(e) = load(&p, &LoadOptions::default()) else { panic!("{}: loaded", p.display()) };
+    let e = e.to_string();
     assert!(e.contains("EXT_meshopt_compression") && e.contains("not a multiple of 3"), "{e}");
 }

@@ -11,11 +11,8 @@ use crate::limits::Limits;
 /// A container format recognised by its first bytes that the `image` crate does not decode;
 /// naming it gives a far better message than "unknown format".
 fn sniff_unsupported(bytes: &[u8]) -> Option<&'static str> {
-    const KTX2: &[u8] = b"\xABKTX 20\xBB\r\n\x1A\n";
     const KTX1: &[u8] = b"\xABKTX 11\xBB\r\n\x1A\n";
-    if bytes.starts_with(KTX2) {
-        Some("KTX2 (a GPU texture container; convert it to PNG, e.g. with `ktx extract`)")
-    } else if bytes.starts_with(KTX1) {
+    if bytes.starts_with(KTX1) {
         Some("KTX")
     } else if bytes.starts_with(b"DDS ") {
         Some("DDS")
@@ -33,6 +30,11 @@ fn sniff_unsupported(bytes: &[u8]) -> Option<&'static str> {
 ///
 /// `path` and `location` name where the bytes came from, for messages.
 pub fn decode_image(bytes: &[u8], path: &Path, location: &Location, limits: &Limits) -> Result<DynamicImage> {
+    // KTX2 (Basis Universal or uncompressed), wherever it is referenced from: a glTF's
+    // KHR_texture_basisu, an MTL's map_Kd, an FBX texture.
+    if crate::load::ktx2::is_ktx2(bytes) {
+        return crate::load::ktx2::decode(bytes, path, location, limits);
+    }
     if let Some(what) = sniff_unsupported(bytes) {
         return Err(MeshError::unsupported(path, location.clone(), format!("image format {what}")));
     }

@@ -307,6 +307,29 @@ fn load_ktx2(dir: &Path, name: &str, ktx2: &[u8]) -> RgbaImage {
     m.textures[t].image.to_rgba8()
 }
 
+/// KTX2 is decoded wherever a texture comes from: an MTL's `map_Kd` of a KTX2 file gives the
+/// very texels the glTF path gives, and a corrupt one is refused naming the file.
+#[test]
+fn ktx2_textures_named_by_an_mtl_decode_as_through_gltf() {
+    let dir = tempfile::tempdir().unwrap();
+    for file in ["basis-etc1s.ktx2", "basis-uastc-zstd.ktx2"] {
+        let ktx2 = std::fs::read(data(file)).unwrap();
+        let via_gltf = load_ktx2(dir.path(), "g", &ktx2);
+        std::fs::write(dir.path().join("t.ktx2"), &ktx2).unwrap();
+        std::fs::write(dir.path().join("quad.mtl"), "newmtl m\nKd 1 1 1\nmap_Kd t.ktx2\n").unwrap();
+        std::fs::write(dir.path().join("quad.obj"), "mtllib quad.mtl\nv 0 0 0\nv 1 0 0\nv 1 1 0\nvt 0 1\nvt 1 1\nvt 1 0\nusemtl m\nf 1/1 2/2 3/3\n").unwrap();
+        let l = load_ok(&dir.path().join("quad.obj"));
+        assert!(l.warnings.is_empty(), "{file}: {:?}", l.warnings);
+        let t = l.mesh.materials[0].base_color_texture.expect("a base colour texture").texture;
+        assert_eq!(l.mesh.textures[t].image.to_rgba8(), via_gltf, "{file}");
+    }
+    let mut bad = std::fs::read(data("basis-etc1s.ktx2")).unwrap();
+    bad.truncate(60);
+    std::fs::write(dir.path().join("t.ktx2"), &bad).unwrap();
+    let e = load_err(&dir.path().join("quad.obj"), &LoadOptions::default()).to_string();
+    assert!(e.contains("t.ktx2") && e.contains("corrupt KTX2"), "{e}");
+}
+
 fn assert_texels_close(name: &str, got: &RgbaImage, want: &RgbaImage, bound: f64) {
     let e = mean_abs_error(got, want);
     eprintln!("{name}: mean absolute error per channel {e:.2?} (bound {bound})");

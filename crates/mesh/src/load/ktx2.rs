@@ -25,7 +25,7 @@ use crate::limits::Limits;
 const MAGIC: &[u8; 12] = b"\xABKTX 20\xBB\r\n\x1A\n";
 
 /// Whether `bytes` start like a KTX2 file.
-pub(super) fn is_ktx2(bytes: &[u8]) -> bool {
+pub(crate) fn is_ktx2(bytes: &[u8]) -> bool {
     bytes.starts_with(MAGIC)
 }
 
@@ -37,7 +37,7 @@ enum Failure {
 }
 
 /// Decodes a KTX2 image's base level. `path` and `location` name where the bytes came from.
-pub(super) fn decode(bytes: &[u8], path: &Path, location: &Location, limits: &Limits) -> Result<DynamicImage> {
+pub(crate) fn decode(bytes: &[u8], path: &Path, location: &Location, limits: &Limits) -> Result<DynamicImage> {
     // The decoders check as they go; a panic on a malformed file is that file's fault.
     let result = std::panic::catch_unwind(|| decode_inner(bytes, limits.max_texture_pixels))
         .unwrap_or_else(|_| Err(Failure::Corrupt("the decoder stopped on an inconsistency".into())));

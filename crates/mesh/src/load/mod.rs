@@ -7,7 +7,7 @@
 mod draco;
 mod fbx;
 mod gltf;
-mod ktx2;
+pub(crate) mod ktx2;
 mod meshopt;
 mod mtl;
 mod obj;

@@ -233,12 +233,9 @@ impl Loader<'_> {
         };
         let result = match bytes {
             Some(bytes) => {
-                // KTX2 (KHR_texture_basisu) is told by its identifier, wherever it is referenced.
-                let image = if super::ktx2::is_ktx2(&bytes) {
-                    super::ktx2::decode(&bytes, self.path, &loc, self.limits)?
-                } else {
-                    decode_image(&bytes, self.path, &loc, self.limits)?
-                };
+                // KTX2 (KHR_texture_basisu) is told by its identifier, wherever it is referenced
+                // (decode_image reads it as it reads any texture).
+                let image = decode_image(&bytes, self.path, &loc, self.limits)?;
                 let i = self.mesh.textures.len();
                 self.mesh.textures.push(Texture { name, image: Arc::new(image), source });
                 Some(i)

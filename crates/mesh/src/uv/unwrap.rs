@@ -365,34 +365,26 @@ fn encode_atlas(filled: &[Option<[f32; 4]>], size: u32, srgb: bool, sixteen: boo
     let encode = |c: f32, k: usize| if srgb && k < 3 { linear_to_srgb(c.clamp(0.0, 1.0)) } else { c.clamp(0.0, 1.0) };
     let unusable = || MeshError::Unusable { path: "atlas".into(), message: "image size".into() };
     // Encoded in parallel: at 4096² the sRGB curve per channel is seconds on one core.
-    fn quantized<T: Copy + Default + Send>(filled: &[Option<[f32; 4]>], encode: &(dyn Fn(f32, usize) -> f32 + Sync), to: fn(f32) -> T) -> Vec<T> {
+    fn quantized<T: Copy + Default + Send>(filled: &[Option<[f32; 4]>], channel: &(dyn Fn(f32, usize) -> T + Sync)) -> Vec<T> {
         let mut raw = vec![T::default(); 4 * filled.len()];
         raw.par_chunks_mut(4).zip(filled.par_iter()).for_each(|(out, p)| {
             let p = p.unwrap_or([1.0; 4]);
             for k in 0..4 {
-                out[k] = to(encode(p[k], k));
+                out[k] = channel(p[k], k);
             }
         });
         raw
     }
     Ok(if sixteen {
-        let raw = quantized(filled, &encode, |c| (c * 65535.0).round() as u16);
+        let raw = quantized(filled, &|c, k| (encode(c, k) * 65535.0).round() as u16);
         DynamicImage::ImageRgba16(image::ImageBuffer::from_raw(size, size, raw).ok_or_else(unusable)?)
+    } else if srgb {
+        // The 8-bit sRGB codes from exact tables, not the curve per channel.
+        let srgb8 = Srgb8Encoder::default();
+        let raw = quantized(filled, &|c, k| if k < 3 { srgb8.encode(c) } else { (c.clamp(0.0, 1.0) * 255.0).round() as u8 });
+        DynamicImage::ImageRgba8(image::ImageBuffer::from_raw(size, size, raw).ok_or_else(unusable)?)
     } else {
-        let raw = if srgb {
-            let srgb8 = Srgb8Encoder::default();
-            let mut raw = vec![0u8; 4 * filled.len()];
-            raw.par_chunks_mut(4).zip(filled.par_iter()).for_each(|(out, p)| {
-                let p = p.unwrap_or([1.0; 4]);
-                for k in 0..3 {
-                    out[k] = srgb8.encode(p[k]);
-                }
-                out[3] = (p[3].clamp(0.0, 1.0) * 255.0).round() as u8;
-            });
-            raw
-        } else {
-            quantized(filled, &encode, |c| (c * 255.0).round() as u8)
-        };
+        let raw = quantized(filled, &|c, k| (encode(c, k) * 255.0).round() as u8);
         DynamicImage::ImageRgba8(image::ImageBuffer::from_raw(size, size, raw).ok_or_else(unusable)?)
     })
 }
@@ -412,7 +404,6 @@ fn attach(mat: &mut crate::mesh::Material, role: TextureRole, index: usize) {
         TextureRole::Emissive => mat.emissive_texture = r,
     }
 }
-
 
 #[cfg(test)]
 mod tests {

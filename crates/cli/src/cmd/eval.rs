@@ -208,6 +208,10 @@ fn run_paint(args: &Args) -> Result<()> {
     }
     println!("estimator: {}\nRMSE over covered pixels of the 10 reference views at 256², display-encoded values in [0, 1] (lower is better)\n", matany_pipeline::MaterialEstimator::id(&estimator));
     print!("{}", markdown(&outcomes));
+    let by_material = matany_train::fidelity::material_markdown(&outcomes);
+    if !by_material.is_empty() {
+        print!("\nTexture-less: each library material against the truth under it\n\n{by_material}");
+    }
     if let Some(path) = &args.fit_shrinkage {
         let fitted = matany_train::fidelity::fit_shrinkage(&outcomes);
         let v = serde_json::to_vec_pretty(&fitted)?;

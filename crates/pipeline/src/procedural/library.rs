@@ -68,6 +68,16 @@ const fn def(name: &'static str, words: &'static [&'static str], color: [f32; 3]
 use Pattern::*;
 
 /// Every material, in the order prompts are matched (multi-word names first).
+///
+/// Calibrated on real assets: `matany eval --paint` over the 29 training assets made
+/// texture-less (README → Real assets) measures each library material against the truth
+/// under the parts it was painted on. Where a material was painted on at least two of those
+/// assets, its roughness range (and for plain wood, its colour in CIELAB) moved toward the
+/// truth's mean over them by n / (n + 2) of the gap, the measured ranges above counting as
+/// two assets' worth: wood (11 assets: roughness −0.05, L* −13.6, a* −5.4, b* −14.8),
+/// painted metal (13: +0.08), plastic (6: −0.05), rubber (2: −0.16), fabric (2: −0.15).
+/// Materials seen on one asset or none keep their ranges: one asset is not a measurement of
+/// a material.
 pub const LIBRARY: &[MaterialDef] = &[
     def("rusty iron", &["rusty iron", "rusty metal", "rusted iron", "rusted metal", "rusty steel"], [0.6, 0.6, 0.61], [0.5, 0.5, 0.51], (0.45, 0.6), 1.0, Smooth, 5.0, 0.004),
     def("brushed metal", &["brushed metal", "brushed steel", "brushed aluminium", "brushed aluminum"], [0.86, 0.86, 0.87], [0.8, 0.8, 0.81], (0.3, 0.42), 1.0, Brushed, 60.0, 0.002),
@@ -77,7 +87,7 @@ pub const LIBRARY: &[MaterialDef] = &[
     // prompt or slot that says only "metal" (a toy car, a spray can, an oil can, a flashlight,
     // a lamp) had a metallic map of mostly paint — 12–50 % metal by area — so bare metal cost
     // more than paint on nearly every one. Named metals (steel, iron, chrome, …) stay bare.
-    def("painted metal", &["painted metal", "painted steel", "sci-fi metal", "scifi metal", "metal", "tin"], [0.35, 0.38, 0.4], [0.55, 0.56, 0.58], (0.35, 0.5), 0.0, Smooth, 6.0, 0.004),
+    def("painted metal", &["painted metal", "painted steel", "sci-fi metal", "scifi metal", "metal", "tin"], [0.35, 0.38, 0.4], [0.55, 0.56, 0.58], (0.43, 0.58), 0.0, Smooth, 6.0, 0.004),
     def("painted wood", &["painted wood", "painted wooden"], [0.78, 0.76, 0.7], [0.74, 0.72, 0.66], (0.45, 0.6), 0.0, PaintedWood, 10.0, 0.004),
     def("weathered wood", &["weathered wood", "driftwood", "old wood", "barn wood"], [0.55, 0.52, 0.47], [0.38, 0.35, 0.31], (0.7, 0.85), 0.0, Wood, 9.0, 0.012),
     def("terracotta", &["terracotta", "terra cotta", "clay", "earthenware"], [0.7, 0.4, 0.26], [0.6, 0.33, 0.22], (0.7, 0.88), 0.0, Stone, 9.0, 0.006),
@@ -100,13 +110,13 @@ pub const LIBRARY: &[MaterialDef] = &[
     def("walnut", &["walnut", "dark wood", "ebony"], [0.36, 0.23, 0.15], [0.2, 0.12, 0.08], (0.5, 0.7), 0.0, Wood, 12.0, 0.006),
     def("mahogany", &["mahogany", "cherry", "teak", "rosewood"], [0.52, 0.27, 0.18], [0.33, 0.16, 0.1], (0.45, 0.65), 0.0, Wood, 12.0, 0.006),
     def("pine", &["pine", "birch", "light wood", "maple", "plywood", "bamboo"], [0.85, 0.7, 0.5], [0.68, 0.5, 0.32], (0.55, 0.75), 0.0, Wood, 10.0, 0.006),
-    def("wood", &["wood", "wooden", "oak", "timber", "plank", "planks"], [0.66, 0.47, 0.3], [0.45, 0.3, 0.18], (0.55, 0.75), 0.0, Wood, 11.0, 0.008),
-    def("rubber", &["rubber", "tyre", "tire", "silicone"], [0.12, 0.12, 0.12], [0.1, 0.1, 0.1], (0.7, 0.88), 0.0, Smooth, 20.0, 0.003),
+    def("wood", &["wood", "wooden", "oak", "timber", "plank", "planks"], [0.47, 0.35, 0.27], [0.27, 0.19, 0.155], (0.5, 0.7), 0.0, Wood, 11.0, 0.008),
+    def("rubber", &["rubber", "tyre", "tire", "silicone"], [0.12, 0.12, 0.12], [0.1, 0.1, 0.1], (0.55, 0.73), 0.0, Smooth, 20.0, 0.003),
     def("matte plastic", &["matte plastic", "abs"], [0.45, 0.45, 0.45], [0.42, 0.42, 0.42], (0.55, 0.7), 0.0, Smooth, 8.0, 0.001),
-    def("plastic", &["plastic", "glossy plastic", "vinyl", "acrylic", "toy"], [0.5, 0.5, 0.5], [0.47, 0.47, 0.47], (0.3, 0.5), 0.0, Smooth, 5.0, 0.0005),
+    def("plastic", &["plastic", "glossy plastic", "vinyl", "acrylic", "toy"], [0.5, 0.5, 0.5], [0.47, 0.47, 0.47], (0.25, 0.45), 0.0, Smooth, 5.0, 0.0005),
     def("leather", &["leather", "suede"], [0.42, 0.25, 0.15], [0.3, 0.18, 0.1], (0.45, 0.65), 0.0, Leather, 30.0, 0.004),
     def("velvet", &["velvet", "plush"], [0.5, 0.12, 0.14], [0.35, 0.08, 0.1], (0.7, 0.9), 0.0, Weave, 80.0, 0.002),
-    def("fabric", &["fabric", "cloth", "cotton", "linen", "canvas", "textile", "wool", "denim", "upholstery", "fur", "felt"], [0.62, 0.58, 0.52], [0.5, 0.46, 0.41], (0.65, 0.85), 0.0, Weave, 70.0, 0.003),
+    def("fabric", &["fabric", "cloth", "cotton", "linen", "canvas", "textile", "wool", "denim", "upholstery", "fur", "felt"], [0.62, 0.58, 0.52], [0.5, 0.46, 0.41], (0.5, 0.7), 0.0, Weave, 70.0, 0.003),
     def("paper", &["paper", "cardboard", "carton"], [0.72, 0.6, 0.44], [0.65, 0.53, 0.38], (0.7, 0.88), 0.0, Fibre, 30.0, 0.002),
     def("glass", &["glass", "crystal"], [0.06, 0.07, 0.07], [0.05, 0.05, 0.05], (0.02, 0.06), 0.0, Smooth, 3.0, 0.0),
     def("fruit", &["fruit", "apple", "pear", "peach", "tomato", "cherry fruit", "orange fruit", "plum", "lemon", "pepper", "vegetable"], [0.68, 0.1, 0.08], [0.85, 0.6, 0.2], (0.3, 0.45), 0.0, Organic, 4.0, 0.002),

@@ -251,6 +251,14 @@ pub struct ProceduralOptions {
     pub seed: u64,
 }
 
+/// The library material of every triangle as [`texture`] chooses it: one name per part and
+/// each triangle's part (what an evaluation needs to measure each material against the truth).
+pub fn triangle_materials(mesh: &Mesh, options: &ProceduralOptions) -> Result<(Vec<&'static str>, Vec<u32>), PipelineError> {
+    let seg = segment(mesh);
+    let chosen = assign(mesh, &seg, &read(&options.prompt), &options.part_materials)?;
+    Ok((chosen.iter().map(|(d, _, _)| d.name).collect(), seg.part_of))
+}
+
 /// Strength of the normal map relative to the materials' heights: real normal maps are
 /// mostly subtle.
 const BUMP_GAIN: f32 = 0.5;

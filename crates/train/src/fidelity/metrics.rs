@@ -12,6 +12,8 @@ use matany_render::{Camera, GBuffer, Materials};
 pub struct MapView {
     /// Per pixel: (sRGB albedo, roughness, metallic, shading normal in object space).
     pub pixels: Vec<Option<Sample>>,
+    /// Per pixel: the triangle seen (meaningful where `pixels` has a sample).
+    pub triangle: Vec<u32>,
     /// Side in pixels.
     pub size: u32,
 }
@@ -44,7 +46,7 @@ impl MapView {
                 Some(Sample { albedo: s.base_color.map(|c| linear_to_srgb(c.clamp(0.0, 1.0))), roughness: s.roughness, metallic: s.metallic, normal: s.normal, geometric_normal: g.normal[i] })
             })
             .collect();
-        MapView { pixels, size }
+        MapView { pixels, triangle: g.triangle, size }
     }
 }
 
@@ -139,7 +141,7 @@ mod tests {
     fn view_of(size: u32, albedo: impl Fn(usize, usize) -> Vec3) -> MapView {
         let s = size as usize;
         let pixels = (0..s * s).map(|i| Some(Sample { albedo: albedo(i % s, i / s), roughness: 0.5, metallic: 0.0, normal: [0.0, 0.0, 1.0], geometric_normal: [0.0, 0.0, 1.0] })).collect();
-        MapView { pixels, size }
+        MapView { pixels, triangle: vec![0; s * s], size }
     }
 
     #[test]

@@ -15,6 +15,7 @@ use std::time::Instant;
 
 use matany_mesh::Mesh;
 use matany_mesh::rng::Rng;
+use matany_pipeline::procedural::ProceduralOptions;
 use matany_pipeline::{InputKind, MaterialEstimator, PaintOptions, PipelineError, Silent, UvRefiner, paint};
 use matany_render::camera::{REFERENCE_DISTANCE, View, reference_fov};
 use matany_render::env::Environment;
@@ -89,6 +90,9 @@ pub struct Outcome {
     pub pixels: u64,
     /// Per-pixel means relating the painted maps to the truth, for fitting a shrinkage.
     pub moments: Moments,
+    /// Texture-less input: per library material, the truth under it beside what was painted.
+    #[serde(default)]
+    pub materials: Vec<MaterialStats>,
     /// Seconds per paint stage.
     pub timings: Vec<(String, f64)>,
 }
@@ -282,16 +286,68 @@ pub struct Compared<'a> {
     pub painted: &'a Mesh,
 }
 
+/// What [`compare`] measured.
+#[derive(Clone, Debug, Default)]
+pub struct Comparison {
+    /// RMSE per map (albedo, roughness, metallic, bump) of the painted maps.
+    pub painted: [f64; 4],
+    /// The same for the constants baseline.
+    pub constants: [f64; 4],
+    /// High-frequency chroma: input, painted, truth.
+    pub chroma: [f64; 3],
+    /// CIELAB ΔE of the mean albedo to the truth's: painted, constants.
+    pub delta_e: [f64; 2],
+    /// Covered pixels compared.
+    pub pixels: u64,
+    /// Per-pixel means for a shrinkage fit.
+    pub moments: Moments,
+    /// Per labelled material (when labels were given), the truth beside what was painted.
+    pub materials: Vec<MaterialStats>,
+}
+
+/// One material's pixels on one asset: the truth under it beside what was painted there.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct MaterialStats {
+    /// The material's name.
+    pub material: String,
+    /// Covered pixels it was painted on.
+    pub pixels: u64,
+    /// Mean CIELAB of the truth's albedo there, and of the painted albedo.
+    pub truth_lab: [f64; 3],
+    /// See `truth_lab`.
+    pub painted_lab: [f64; 3],
+    /// Mean roughness of the truth there, and its mean square.
+    pub truth_roughness: [f64; 2],
+    /// Mean painted roughness there.
+    pub painted_roughness: f64,
+    /// Mean metallic of the truth there, and of the painted maps.
+    pub truth_metallic: f64,
+    /// See `truth_metallic`.
+    pub painted_metallic: f64,
+}
+
 /// Measures `painted` against `truth` (and the constants baseline from `input`) over the
 /// views: per-map RMSE (painted, constants), chroma noise (input, painted, truth), mean-colour ΔE
 /// (painted, constants) and the pixel count. `grey_input`: the constants' albedo is sRGB
 /// grey 0.5 instead of the input's (texture-less input has no colour of its own).
-pub fn compare(meshes: &Compared<'_>, views: &[View], size: u32, grey_input: bool) -> ([f64; 4], [f64; 4], [f64; 3], [f64; 2], u64, Moments) {
+/// `labels`: a material name per label and a label per triangle of the truth mesh, for
+/// per-material statistics.
+pub fn compare(meshes: &Compared<'_>, views: &[View], size: u32, grey_input: bool, labels: Option<(&[&str], &[u32])>) -> Comparison {
     let (mt, mi, mp) = (Materials::new(meshes.truth), Materials::new(meshes.input), Materials::new(meshes.painted));
     let (mut painted_e, mut constant_e) = (Errors::default(), Errors::default());
     let (mut chroma_in, mut chroma_out, mut chroma_truth) = (ChromaNoise::default(), ChromaNoise::default(), ChromaNoise::default());
     let mut lab_sum = [[0.0f64; 3]; 3];
     let mut moments = Moments::default();
+    // One entry per distinct name (several parts may have one material).
+    let mut materials: Vec<MaterialStats> = Vec::new();
+    let mut entry_of_label: Vec<usize> = Vec::new();
+    for name in labels.map_or(&[][..], |(names, _)| names) {
+        let k = materials.iter().position(|m| m.material == *name).unwrap_or_else(|| {
+            materials.push(MaterialStats { material: name.to_string(), ..MaterialStats::default() });
+            materials.len() - 1
+        });
+        entry_of_label.push(k);
+    }
     for v in views {
         let cam = Camera::orbit(v.azim, v.elev, REFERENCE_DISTANCE, reference_fov());
         let truth = MapView::render(meshes.truth, &mt, &cam, size);
@@ -307,18 +363,47 @@ pub fn compare(meshes: &Compared<'_>, views: &[View], size: u32, grey_input: boo
             painted_e.add(squared_errors(&p, &t));
             moments.add(&p, &t);
             constant_e.add(squared_errors(&constant, &t));
-            for (k, c) in [t.albedo, p.albedo, albedo].into_iter().enumerate() {
-                let l = lab(c);
+            let labs = [t.albedo, p.albedo, albedo].map(lab);
+            for (k, l) in labs.iter().enumerate() {
                 for ch in 0..3 {
                     lab_sum[k][ch] += l[ch] as f64;
                 }
             }
+            if let Some(s) = labels.and_then(|(_, of)| of.get(truth.triangle[i] as usize)).and_then(|&k| entry_of_label.get(k as usize)).and_then(|&k| materials.get_mut(k)) {
+                s.pixels += 1;
+                for ch in 0..3 {
+                    s.truth_lab[ch] += labs[0][ch] as f64;
+                    s.painted_lab[ch] += labs[1][ch] as f64;
+                }
+                let r = t.roughness as f64;
+                s.truth_roughness[0] += r;
+                s.truth_roughness[1] += r * r;
+                s.painted_roughness += p.roughness as f64;
+                s.truth_metallic += t.metallic as f64;
+                s.painted_metallic += p.metallic as f64;
+            }
         }
     }
+    for s in &mut materials {
+        let k = 1.0 / s.pixels.max(1) as f64;
+        s.truth_lab.iter_mut().chain(s.painted_lab.iter_mut()).chain(s.truth_roughness.iter_mut()).for_each(|v| *v *= k);
+        s.painted_roughness *= k;
+        s.truth_metallic *= k;
+        s.painted_metallic *= k;
+    }
+    materials.retain(|s| s.pixels > 0);
     let n = painted_e.pixels.max(1) as f64;
     let mean = |k: usize| lab_sum[k].map(|s| s / n);
     let delta = |a: [f64; 3], b: [f64; 3]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
-    (painted_e.rmse(), constant_e.rmse(), [chroma_in.value(), chroma_out.value(), chroma_truth.value()], [delta(mean(1), mean(0)), delta(mean(2), mean(0))], painted_e.pixels, moments.scaled(painted_e.pixels))
+    Comparison {
+        painted: painted_e.rmse(),
+        constants: constant_e.rmse(),
+        chroma: [chroma_in.value(), chroma_out.value(), chroma_truth.value()],
+        delta_e: [delta(mean(1), mean(0)), delta(mean(2), mean(0))],
+        pixels: painted_e.pixels,
+        moments: moments.scaled(painted_e.pixels),
+        materials,
+    }
 }
 
 /// Input, painted and ground truth under `environment`, one row each of `frames` turntable
@@ -351,7 +436,14 @@ pub fn evaluate_asset(
         let mut timings = painted.timings.clone();
         timings.push(("total".into(), t0.elapsed().as_secs_f64()));
         let meshes = Compared { truth: &asset.mesh, input: &input, painted: &painted.mesh };
-        let (p, c, chroma, de, pixels, moments) = compare(&meshes, &opts.views, opts.size, variant == Variant::TextureLess);
+        // Which library material each triangle got, for texture-less input.
+        let labels = if variant == Variant::TextureLess {
+            let popts = ProceduralOptions { prompt: options.prompt.clone(), part_materials: options.part_materials.clone(), seed: options.seed };
+            matany_pipeline::procedural::triangle_materials(&input, &popts).ok()
+        } else {
+            None
+        };
+        let c = compare(&meshes, &opts.views, opts.size, variant == Variant::TextureLess, labels.as_ref().map(|(n, of)| (n.as_slice(), of.as_slice())));
         on_painted(variant, &meshes);
         out.push(Outcome {
             asset: asset.name.clone(),
@@ -361,14 +453,15 @@ pub fn evaluate_asset(
             detection_reason: painted.detection.reason.clone(),
             lighting_r2: painted.detection.lighting_r2,
             directional_r2: painted.detection.directional_r2,
-            painted: p,
-            constants: c,
-            chroma_input: chroma[0],
-            chroma_painted: chroma[1],
-            chroma_truth: chroma[2],
-            mean_color_delta_e: de,
-            pixels,
-            moments,
+            painted: c.painted,
+            constants: c.constants,
+            chroma_input: c.chroma[0],
+            chroma_painted: c.chroma[1],
+            chroma_truth: c.chroma[2],
+            mean_color_delta_e: c.delta_e,
+            pixels: c.pixels,
+            moments: c.moments,
+            materials: c.materials,
             timings,
         });
     }
@@ -395,6 +488,37 @@ pub fn markdown(outcomes: &[Outcome]) -> String {
         let right = of.iter().filter(|o| o.detected_kind == o.expected_kind).count();
         s += &format!("| {} | {} | matany | {} | {right}/{} |\n", v.name(), of.len(), fmt(&mean(&|o| o.painted)), of.len());
         s += &format!("| {} | {} | constants | {} | |\n", v.name(), of.len(), fmt(&mean(&|o| o.constants)));
+    }
+    s
+}
+
+/// The library materials of texture-less outcomes against the truth under them, as
+/// Markdown: per material, the assets it was painted on, then means over those assets (each
+/// counting the same) of the truth's roughness and its spread within the asset, the painted
+/// roughness, the truth's and the painted metallic, and the CIELAB ΔE of the mean colours.
+/// Empty when no outcome has per-material statistics.
+pub fn material_markdown(outcomes: &[Outcome]) -> String {
+    let mut names: Vec<&str> = outcomes.iter().flat_map(|o| o.materials.iter().map(|m| m.material.as_str())).collect();
+    names.sort_unstable();
+    names.dedup();
+    if names.is_empty() {
+        return String::new();
+    }
+    let mut s = String::from("| material | assets | truth roughness | its spread | painted roughness | truth metallic | painted metallic | ΔE of mean colour |\n|---|---:|---:|---:|---:|---:|---:|---:|\n");
+    for name in names {
+        let of: Vec<&MaterialStats> = outcomes.iter().flat_map(|o| o.materials.iter().filter(|m| m.material == name)).collect();
+        let n = of.len() as f64;
+        let mean = |f: &dyn Fn(&MaterialStats) -> f64| of.iter().map(|m| f(m)).sum::<f64>() / n;
+        let spread = mean(&|m| (m.truth_roughness[1] - m.truth_roughness[0] * m.truth_roughness[0]).max(0.0).sqrt());
+        let de = mean(&|m| (0..3).map(|k| (m.truth_lab[k] - m.painted_lab[k]).powi(2)).sum::<f64>().sqrt());
+        s += &format!(
+            "| {name} | {} | {:.3} | {spread:.3} | {:.3} | {:.3} | {:.3} | {de:.1} |\n",
+            of.len(),
+            mean(&|m| m.truth_roughness[0]),
+            mean(&|m| m.painted_roughness),
+            mean(&|m| m.truth_metallic),
+            mean(&|m| m.painted_metallic)
+        );
     }
     s
 }

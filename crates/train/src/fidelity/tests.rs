@@ -29,7 +29,7 @@ fn the_rmse_of_known_constant_maps_is_their_difference() {
     painted.materials[0].normal_texture = Some(TextureRef::uv0(0));
     let views = ViewSet::Objaverse10.views();
     let meshes = Compared { truth: &truth, input: &input, painted: &painted };
-    let (p, c, chroma, de, pixels, moments) = compare(&meshes, &views[..3], 64, false);
+    let Comparison { painted: p, constants: c, chroma, delta_e: de, pixels, moments, .. } = compare(&meshes, &views[..3], 64, false, None);
     assert!(pixels > 3 * 1000, "{pixels} pixels");
     let albedo = (linear_to_srgb(0.5) - linear_to_srgb(0.2)) as f64;
     let t = [texel[0], texel[1], texel[2]].map(|b| 2.0 * b as f64 / 255.0 - 1.0);
@@ -107,7 +107,7 @@ fn the_fitted_shrinkage_recovers_a_known_linear_relation() {
             let bin = |v: f64| ((v * JOINT_BINS as f64) as usize).min(JOINT_BINS - 1);
             m.metallic_joint[bin(0.2) * JOINT_BINS + bin(0.0)] = 0.9;
             m.metallic_joint[bin(0.9) * JOINT_BINS + bin(1.0)] = 0.1;
-            Outcome { asset: format!("a{k}"), variant: Variant::AlbedoOnly, expected_kind: InputKind::Albedo, detected_kind: InputKind::Albedo, detection_reason: String::new(), lighting_r2: None, directional_r2: None, painted: [0.0; 4], constants: [0.0; 4], chroma_input: 0.0, chroma_painted: 0.0, chroma_truth: 0.0, mean_color_delta_e: [0.0; 2], pixels: 100, moments: m, timings: Vec::new() }
+            Outcome { asset: format!("a{k}"), variant: Variant::AlbedoOnly, expected_kind: InputKind::Albedo, detected_kind: InputKind::Albedo, detection_reason: String::new(), lighting_r2: None, directional_r2: None, painted: [0.0; 4], constants: [0.0; 4], chroma_input: 0.0, chroma_painted: 0.0, chroma_truth: 0.0, mean_color_delta_e: [0.0; 2], pixels: 100, moments: m, materials: Vec::new(), timings: Vec::new() }
         })
         .collect();
     let s = fit_shrinkage(&outcomes);
@@ -115,4 +115,31 @@ fn the_fitted_shrinkage_recovers_a_known_linear_relation() {
     // The haze is cut off by a threshold above it and the metal kept.
     assert!(s.metallic_threshold >= 0.2 && s.metallic_threshold < 0.9 && s.metallic > 0.8 && s.prior_metallic == 0.0, "{s:?}");
     assert!((s.bump - 0.5).abs() < 1e-6, "{s:?}");
+}
+
+#[test]
+fn per_material_statistics_follow_the_triangles_labels() {
+    // Truth: the upper hemisphere rough 0.2, the lower 0.8 (two slots); labels split the
+    // same triangles, so each label sees only its own half's truth.
+    let mut truth = sphere(flat(0.5, 0.2, 0.0));
+    truth.materials.push(flat(0.5, 0.8, 1.0));
+    let upper: Vec<bool> = (0..truth.triangles.len()).map(|t| truth.corners(t).iter().map(|c| c[1]).sum::<f32>() > 0.0).collect();
+    truth.material_ids = upper.iter().map(|&u| if u { 0 } else { 1 }).collect();
+    let input = sphere(flat(1.0, 0.5, 0.0));
+    let painted = sphere(flat(0.5, 0.4, 0.0));
+    // Labels 1 and 2 are two parts of one material: they count as one.
+    let labels: Vec<u32> = upper.iter().enumerate().map(|(t, &u)| if u { 1 + (t % 2) as u32 } else { 0 }).collect();
+    let views = ViewSet::Objaverse10.views();
+    let meshes = Compared { truth: &truth, input: &input, painted: &painted };
+    let c = compare(&meshes, &views, 64, true, Some((&["lower", "upper", "upper"], &labels)));
+    assert_eq!(c.materials.iter().map(|m| m.material.as_str()).collect::<Vec<_>>(), ["lower", "upper"]);
+    let (lower, upper) = (&c.materials[0], &c.materials[1]);
+    assert!((upper.truth_roughness[0] - 0.2).abs() < 1e-5 && (lower.truth_roughness[0] - 0.8).abs() < 1e-5, "{:?}", c.materials);
+    assert!((upper.truth_metallic - 0.0).abs() < 1e-6 && (lower.truth_metallic - 1.0).abs() < 1e-6);
+    assert!((upper.painted_roughness - 0.4).abs() < 1e-5 && (lower.painted_roughness - 0.4).abs() < 1e-5);
+    assert_eq!(upper.pixels + lower.pixels, c.pixels);
+    // Each label's truth roughness has no spread within its half.
+    assert!((upper.truth_roughness[1] - 0.04).abs() < 1e-5 && (lower.truth_roughness[1] - 0.64).abs() < 1e-5);
+    let table = material_markdown(&[Outcome { asset: "s".into(), variant: Variant::TextureLess, expected_kind: InputKind::TextureLess, detected_kind: InputKind::TextureLess, detection_reason: String::new(), lighting_r2: None, directional_r2: None, painted: [0.0; 4], constants: [0.0; 4], chroma_input: 0.0, chroma_painted: 0.0, chroma_truth: 0.0, mean_color_delta_e: [0.0; 2], pixels: c.pixels, moments: c.moments.clone(), materials: c.materials.clone(), timings: Vec::new() }]);
+    assert!(table.contains("| upper | 1 | 0.200 | 0.000 | 0.400 | 0.000 | 0.000 |"), "{table}");
 }

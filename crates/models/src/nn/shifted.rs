@@ -8,8 +8,9 @@
 //! per row, whose outputs are dropped (and whose gradients are zero).
 //!
 //! The kernel holds a register tile of outputs — 8 output channels × 48 grid positions with
-//! AVX-512 — and sums into it over every input channel and tap before storing it once: each
-//! step broadcasts 8 weights and loads 3 shifted input vectors for 24 fused multiply-adds.
+//! AVX-512, 6 × 16 with AVX2 — and sums into it over every input channel and tap before
+//! storing it once: each step broadcasts 8 weights and loads 3 shifted input vectors for 24
+//! fused multiply-adds (AVX2: 6 and 2 for 12).
 //! k² matrix products (one per tap, each summing over only C) read and wrote every output k²
 //! times instead; on the compact models' 32-channel layers at 64² that ran at 32 % of the
 //! CPU's peak, the tile at about 60 % (80 % inside the kernel).
@@ -349,9 +350,20 @@ const MIN_BLOCK_POSITIONS: usize = 384;
 const TILE_PIXELS: usize = 48;
 
 /// Output channels per register tile: 8 with AVX-512 (8 × 3 vector accumulators, 24 of the
-/// 32 registers), 4 with 16 registers or where a layer has at most 4 (the output heads).
+/// 32 registers), 6 with AVX2 (6 × 2 accumulators, 2 input vectors and a broadcast weight:
+/// 15 of 16), 4 with narrower vectors or where a layer has at most 4 (the output heads).
+///
+/// With AVX2, 4 × 3 (12 accumulators, 3 inputs, 1 weight: all 16 registers) left LLVM one
+/// short: it spilled an accumulator to the stack and rotated the others through ~20 register
+/// moves per tap. The compact models' six kinds of 3×3 layer (batch 4), each variant
+/// alternated in one process, best of 40: forward 40.2 → 29.6 ms (4 × 2) → 28.0 ms (6 × 2),
+/// backward 85.2 → 75.6 → 72.9 ms (`examples/conv_time.rs` times them).
 fn tile_channels(co: usize) -> usize {
-    if lanes() >= 16 && co > 4 { 8 } else { 4 }
+    match (lanes(), co > 4) {
+        (16.., true) => 8,
+        (8, true) => 6,
+        _ => 4,
+    }
 }
 
 /// One block of a direct convolution: one padded image [C, plane], the packed weights
@@ -387,7 +399,7 @@ impl pulp::WithSimd for DirectConv<'_> {
     fn with_simd<S: pulp::Simd>(self, simd: S) {
         match (self.r, lanes_of::<S>()) {
             (8, _) => self.tiles::<S, 8, 3>(simd),
-            (_, l) if l >= 8 => self.tiles::<S, 4, 3>(simd),
+            (6, _) => self.tiles::<S, 6, 2>(simd),
             _ => self.tiles::<S, 4, 2>(simd),
         }
     }
@@ -565,9 +577,9 @@ impl WeightGrad<'_> {
 /// `dyt` the task's ∂y [images, len, co_pad] and `x` the whole padded batch.
 ///
 /// The output channels lie along the vector lanes and x is broadcast, as in a matrix product
-/// over the positions: a register tile of 2 vectors of output channels × 4 input channels ×
-/// the 3 taps of one kernel row takes 2 vector loads and 12 broadcasts per position for 24
-/// fused multiply-adds, with no horizontal reduction. [`WeightGrad`], with the grid along the
+/// over the positions: a register tile of OV vectors of output channels × NC input channels ×
+/// the 3 taps of one kernel row (2 × 4 with AVX-512: 2 vector loads and 12 broadcasts per
+/// position for 24 fused multiply-adds), with no horizontal reduction. [`WeightGrad`], with the grid along the
 /// lanes, streams 3 channels of ∂y and 9 shifted windows of x per 27 multiply-adds.
 struct OuterWeightGrad<'a> {
     x: &'a [f32],
@@ -589,21 +601,31 @@ impl pulp::WithSimd for OuterWeightGrad<'_> {
     type Output = ();
     #[inline(always)]
     fn with_simd<S: pulp::Simd>(self, simd: S) {
-        // 2 × 12 accumulators take 24 of AVX-512's 32 registers; 1 × 12 of AVX2's 16.
-        if lanes_of::<S>() >= 16 { self.run::<S, 2>(simd) } else { self.run::<S, 1>(simd) }
+        // 2 × 12 accumulators take 24 of AVX-512's 32 registers. With AVX2's 16, 2 vectors of
+        // output channels × 2 input channels × 3 taps (12) load 2 vectors and broadcast 6
+        // values per 12 multiply-adds, where 1 × 4 × 3 took 13 loads for 12: the compact
+        // layers' backward 72.3 → 63.4 and 56.3 → 53.6 ms in two alternated runs.
+        let lanes = lanes_of::<S>();
+        if lanes >= 16 {
+            self.run::<S, 2, 4>(simd)
+        } else if self.co_pad % (2 * lanes) == 0 {
+            self.run::<S, 2, 2>(simd)
+        } else {
+            self.run::<S, 1, 4>(simd)
+        }
     }
 }
 
 impl OuterWeightGrad<'_> {
     #[inline(always)]
-    fn run<S: pulp::Simd, const OV: usize>(mut self, simd: S) {
+    fn run<S: pulp::Simd, const OV: usize, const NC: usize>(mut self, simd: S) {
         let lanes = lanes_of::<S>();
         for o0 in (0..self.co_pad).step_by(OV * lanes) {
             let whole = o0 + OV * lanes <= self.co_pad;
-            for c0 in (0..self.c).step_by(4) {
+            for c0 in (0..self.c).step_by(NC) {
                 for i in 0..3 {
                     for image in 0..self.images {
-                        if whole { self.tile::<S, OV>(simd, o0, c0, i, image) } else { self.tile::<S, 1>(simd, o0, c0, i, image) }
+                        if whole { self.tile::<S, OV, NC>(simd, o0, c0, i, image) } else { self.tile::<S, 1, NC>(simd, o0, c0, i, image) }
                     }
                 }
             }
@@ -615,8 +637,7 @@ impl OuterWeightGrad<'_> {
     /// image's positions only: carried over all of them (a loop nest deeper), LLVM stored 14
     /// of the 24 every step.
     #[inline(always)]
-    fn tile<S: pulp::Simd, const OV: usize>(&mut self, simd: S, o0: usize, c0: usize, i: usize, image: usize) {
-        const NC: usize = 4;
+    fn tile<S: pulp::Simd, const OV: usize, const NC: usize>(&mut self, simd: S, o0: usize, c0: usize, i: usize, image: usize) {
         let lanes = lanes_of::<S>();
         let (len, co_pad) = (self.len, self.co_pad);
         let channels = NC.min(self.c - c0);
@@ -627,12 +648,12 @@ impl OuterWeightGrad<'_> {
             &self.x[at..at + len + 2]
         });
         let dyi = &self.dyt[image * len * co_pad..(image + 1) * len * co_pad];
-        // acc[3n + j][v]: input channel c0 + n, tap (i, j), output-channel vector v.
-        let mut acc = [[simd.splat_f32s(0.0); OV]; 3 * NC];
+        // acc[n][j][v]: input channel c0 + n, tap (i, j), output-channel vector v.
+        let mut acc = [[[simd.splat_f32s(0.0); OV]; 3]; NC];
         for (row, q) in dyi.chunks_exact(co_pad).zip(0..len) {
             let row = &row[o0..o0 + OV * lanes];
             let d: [S::f32s; OV] = std::array::from_fn(|v| pulp::bytemuck::pod_read_unaligned(pulp::bytemuck::cast_slice(&row[v * lanes..(v + 1) * lanes])));
-            for (a3, xc) in acc.chunks_exact_mut(3).zip(&xs) {
+            for (a3, xc) in acc.iter_mut().zip(&xs) {
                 for (a, &x) in a3.iter_mut().zip(&xc[q..q + 3]) {
                     let b = simd.splat_f32s(x);
                     for (s, &dv) in a.iter_mut().zip(&d) {
@@ -643,7 +664,7 @@ impl OuterWeightGrad<'_> {
         }
         // Added as whole vectors into ∂W channels-last; one scalar per output channel cost
         // a third as much as the sums themselves on 16² images (72 positions per task).
-        for (t, sums) in acc.iter().enumerate().take(3 * channels) {
+        for (t, sums) in acc.iter().flatten().enumerate().take(3 * channels) {
             let (n, j) = (t / 3, t % 3);
             let at = ((c0 + n) * 9 + 3 * i + j) * co_pad + o0;
             let dst: &mut [f32] = &mut self.dwt[at..at + OV * lanes];

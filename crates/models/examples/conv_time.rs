@@ -12,13 +12,18 @@ use matany_models::nn::conv::{Conv2d, ConvConfig};
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
-fn best(reps: usize, mut f: impl FnMut()) -> f64 {
-    f();
-    (0..reps).map(|_| {
+/// Best forward and best backward time over `reps` runs of forward then backward.
+fn best(reps: usize, mut forward: impl FnMut() -> Tensor) -> (f64, f64) {
+    let (mut f, mut b) = (f64::INFINITY, f64::INFINITY);
+    for _ in 0..=reps {
         let t = Instant::now();
-        f();
-        t.elapsed().as_secs_f64()
-    }).fold(f64::INFINITY, f64::min)
+        let y = forward();
+        f = f.min(t.elapsed().as_secs_f64());
+        let t = Instant::now();
+        let _ = y.sum_all().unwrap().backward().unwrap();
+        b = b.min(t.elapsed().as_secs_f64());
+    }
+    (f, b)
 }
 
 #[allow(unsafe_code)]
@@ -35,14 +40,7 @@ fn main() {
             let w = Var::from_tensor(&Tensor::randn(0f32, 0.05, (co, c, 3, 3), &dev).unwrap()).unwrap();
             let bias = Var::from_tensor(&Tensor::zeros(co, DType::F32, &dev).unwrap()).unwrap();
             let conv = Conv2d::from_weights(w.as_tensor().clone(), Some(bias.as_tensor().clone()), ConvConfig { padding: 1, stride: 1 }).unwrap();
-            let f = best(30, || {
-                let _ = candle_core::Module::forward(&conv, x.as_tensor()).unwrap();
-            });
-            let total = best(30, || {
-                let y = candle_core::Module::forward(&conv, x.as_tensor()).unwrap();
-                let _ = y.sum_all().unwrap().backward().unwrap();
-            });
-            (f, (total - f).max(0.0))
+            best(40, || candle_core::Module::forward(&conv, x.as_tensor()).unwrap())
         });
         fwd_all += f;
         bwd_all += b;

@@ -12,7 +12,9 @@
 //!
 //! Run: `cargo bench -p matany-models --bench runtime`. MATANY_BENCH_NO_PEER=1 skips PyTorch;
 //! MATANY_BENCH_ROWS="sd256 sd512 compact train vae" picks rows (all by default);
-//! MATANY_BENCH_REPS=N times N runs of each row instead of its default (longer, for profiling).
+//! MATANY_BENCH_REPS=N times N runs of each row instead of its default (longer, for profiling);
+//! MATANY_BENCH_ROUNDS=N alternates the two sides of each row N times and keeps each side's best
+//! (this VM's speed drifts by tens of per cent within a minute).
 #![allow(clippy::unwrap_used, clippy::print_stdout, clippy::print_stderr, missing_docs)]
 
 use std::process::Command;
@@ -210,12 +212,25 @@ fn main() {
     let exe = std::env::current_exe().unwrap();
     let mut measured = Vec::new();
     let mut peer = Vec::new();
+    // Each side's best over `rounds` alternations (A B A B …), so that a slow minute of the VM
+    // falls on both sides rather than on one.
+    let rounds: usize = std::env::var("MATANY_BENCH_ROUNDS").ok().and_then(|r| r.parse().ok()).unwrap_or(1).max(1);
     for job in &jobs {
-        let out = Command::new(&exe).env("MATANY_BENCH_JOB", job.id).output().unwrap();
-        let text = String::from_utf8_lossy(&out.stdout);
-        let v: serde_json::Value = text.lines().find_map(|l| l.strip_prefix("MATANY_JOB ")).and_then(|j| serde_json::from_str(j).ok()).unwrap_or_else(|| panic!("job {} failed: {}", job.id, String::from_utf8_lossy(&out.stderr)));
-        let m = Measured { seconds: v["seconds"].as_f64().unwrap(), params: v["params"].as_u64().unwrap() as usize, peak_gb: v["peak_gb"].as_f64().unwrap() };
-        let p = run_peer(std::slice::from_ref(job), threads).pop().flatten();
+        let mut m: Option<Measured> = None;
+        let mut p: Option<(f64, f64)> = None;
+        for _ in 0..rounds {
+            let out = Command::new(&exe).env("MATANY_BENCH_JOB", job.id).output().unwrap();
+            let text = String::from_utf8_lossy(&out.stdout);
+            let v: serde_json::Value = text.lines().find_map(|l| l.strip_prefix("MATANY_JOB ")).and_then(|j| serde_json::from_str(j).ok()).unwrap_or_else(|| panic!("job {} failed: {}", job.id, String::from_utf8_lossy(&out.stderr)));
+            let this = Measured { seconds: v["seconds"].as_f64().unwrap(), params: v["params"].as_u64().unwrap() as usize, peak_gb: v["peak_gb"].as_f64().unwrap() };
+            if m.as_ref().is_none_or(|b| this.seconds < b.seconds) {
+                m = Some(Measured { peak_gb: this.peak_gb.max(m.as_ref().map_or(0.0, |b| b.peak_gb)), ..this });
+            }
+            if let Some(q) = run_peer(std::slice::from_ref(job), threads).pop().flatten() {
+                p = Some(p.map_or(q, |b| if q.0 < b.0 { q } else { b }));
+            }
+        }
+        let m = m.unwrap();
         eprintln!("{}: {:.3} s ({:.1} M parameters, peak RSS {:.2} GB); PyTorch {}", job.label, m.seconds, m.params as f64 / 1e6, m.peak_gb, p.map_or("—".into(), |(s, _)| format!("{s:.3} s")));
         measured.push(m);
         peer.push(p);

@@ -608,7 +608,7 @@ impl pulp::WithSimd for OuterWeightGrad<'_> {
         let lanes = lanes_of::<S>();
         if lanes >= 16 {
             self.run::<S, 2, 4>(simd)
-        } else if self.co_pad % (2 * lanes) == 0 {
+        } else if self.co_pad.is_multiple_of(2 * lanes) {
             self.run::<S, 2, 2>(simd)
         } else {
             self.run::<S, 1, 4>(simd)

@@ -77,7 +77,9 @@ use Pattern::*;
 /// two assets' worth: wood (11 assets: roughness −0.05, L* −13.6, a* −5.4, b* −14.8),
 /// painted metal (13: +0.08), plastic (6: −0.05), rubber (2: −0.16), fabric (2: −0.15).
 /// Materials seen on one asset or none keep their ranges: one asset is not a measurement of
-/// a material.
+/// a material. Only wood's colour moved: the other materials measured on several assets
+/// (plastic, paint, fabric, rubber) take whatever colour the object has, so their mean over
+/// a few assets says little about the next one.
 pub const LIBRARY: &[MaterialDef] = &[
     def("rusty iron", &["rusty iron", "rusty metal", "rusted iron", "rusted metal", "rusty steel"], [0.6, 0.6, 0.61], [0.5, 0.5, 0.51], (0.45, 0.6), 1.0, Smooth, 5.0, 0.004),
     def("brushed metal", &["brushed metal", "brushed steel", "brushed aluminium", "brushed aluminum"], [0.86, 0.86, 0.87], [0.8, 0.8, 0.81], (0.3, 0.42), 1.0, Brushed, 60.0, 0.002),

@@ -253,10 +253,13 @@ pub struct ProceduralOptions {
 
 /// The library material of every triangle as [`texture`] chooses it: one name per part and
 /// each triangle's part (what an evaluation needs to measure each material against the truth).
-pub fn triangle_materials(mesh: &Mesh, options: &ProceduralOptions) -> Result<(Vec<&'static str>, Vec<u32>), PipelineError> {
+/// A part whose colour the prompt or its slot set is named "MATERIAL (given colour)": its
+/// colour says nothing about the material's own.
+pub fn triangle_materials(mesh: &Mesh, options: &ProceduralOptions) -> Result<(Vec<String>, Vec<u32>), PipelineError> {
     let seg = segment(mesh);
     let chosen = assign(mesh, &seg, &read(&options.prompt), &options.part_materials)?;
-    Ok((chosen.iter().map(|(d, _, _)| d.name).collect(), seg.part_of))
+    let names = chosen.iter().map(|(d, m, _)| if m.color.is_some() { format!("{} (given colour)", d.name) } else { d.name.to_string() }).collect();
+    Ok((names, seg.part_of))
 }
 
 /// Strength of the normal map relative to the materials' heights: real normal maps are

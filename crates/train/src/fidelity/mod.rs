@@ -332,7 +332,7 @@ pub struct MaterialStats {
 /// grey 0.5 instead of the input's (texture-less input has no colour of its own).
 /// `labels`: a material name per label and a label per triangle of the truth mesh, for
 /// per-material statistics.
-pub fn compare(meshes: &Compared<'_>, views: &[View], size: u32, grey_input: bool, labels: Option<(&[&str], &[u32])>) -> Comparison {
+pub fn compare(meshes: &Compared<'_>, views: &[View], size: u32, grey_input: bool, labels: Option<(&[String], &[u32])>) -> Comparison {
     let (mt, mi, mp) = (Materials::new(meshes.truth), Materials::new(meshes.input), Materials::new(meshes.painted));
     let (mut painted_e, mut constant_e) = (Errors::default(), Errors::default());
     let (mut chroma_in, mut chroma_out, mut chroma_truth) = (ChromaNoise::default(), ChromaNoise::default(), ChromaNoise::default());
@@ -343,7 +343,7 @@ pub fn compare(meshes: &Compared<'_>, views: &[View], size: u32, grey_input: boo
     let mut entry_of_label: Vec<usize> = Vec::new();
     for name in labels.map_or(&[][..], |(names, _)| names) {
         let k = materials.iter().position(|m| m.material == *name).unwrap_or_else(|| {
-            materials.push(MaterialStats { material: name.to_string(), ..MaterialStats::default() });
+            materials.push(MaterialStats { material: name.clone(), ..MaterialStats::default() });
             materials.len() - 1
         });
         entry_of_label.push(k);

@@ -131,7 +131,7 @@ fn per_material_statistics_follow_the_triangles_labels() {
     let labels: Vec<u32> = upper.iter().enumerate().map(|(t, &u)| if u { 1 + (t % 2) as u32 } else { 0 }).collect();
     let views = ViewSet::Objaverse10.views();
     let meshes = Compared { truth: &truth, input: &input, painted: &painted };
-    let c = compare(&meshes, &views, 64, true, Some((&["lower", "upper", "upper"], &labels)));
+    let c = compare(&meshes, &views, 64, true, Some((&["lower".to_string(), "upper".to_string(), "upper".to_string()], &labels)));
     assert_eq!(c.materials.iter().map(|m| m.material.as_str()).collect::<Vec<_>>(), ["lower", "upper"]);
     let (lower, upper) = (&c.materials[0], &c.materials[1]);
     assert!((upper.truth_roughness[0] - 0.2).abs() < 1e-5 && (lower.truth_roughness[0] - 0.8).abs() < 1e-5, "{:?}", c.materials);

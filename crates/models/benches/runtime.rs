@@ -216,21 +216,23 @@ fn main() {
     // falls on both sides rather than on one.
     let rounds: usize = std::env::var("MATANY_BENCH_ROUNDS").ok().and_then(|r| r.parse().ok()).unwrap_or(1).max(1);
     for job in &jobs {
-        let mut m: Option<Measured> = None;
+        let (mut best, mut peak_gb): (Option<Measured>, f64) = (None, 0.0);
         let mut p: Option<(f64, f64)> = None;
         for _ in 0..rounds {
             let out = Command::new(&exe).env("MATANY_BENCH_JOB", job.id).output().unwrap();
             let text = String::from_utf8_lossy(&out.stdout);
             let v: serde_json::Value = text.lines().find_map(|l| l.strip_prefix("MATANY_JOB ")).and_then(|j| serde_json::from_str(j).ok()).unwrap_or_else(|| panic!("job {} failed: {}", job.id, String::from_utf8_lossy(&out.stderr)));
             let this = Measured { seconds: v["seconds"].as_f64().unwrap(), params: v["params"].as_u64().unwrap() as usize, peak_gb: v["peak_gb"].as_f64().unwrap() };
-            if m.as_ref().is_none_or(|b| this.seconds < b.seconds) {
-                m = Some(Measured { peak_gb: this.peak_gb.max(m.as_ref().map_or(0.0, |b| b.peak_gb)), ..this });
+            peak_gb = peak_gb.max(this.peak_gb);
+            if best.as_ref().is_none_or(|b| this.seconds < b.seconds) {
+                best = Some(this);
             }
             if let Some(q) = run_peer(std::slice::from_ref(job), threads).pop().flatten() {
                 p = Some(p.map_or(q, |b| if q.0 < b.0 { q } else { b }));
             }
         }
-        let m = m.unwrap();
+        // The best time, and the highest peak RSS of any round.
+        let m = Measured { peak_gb, ..best.unwrap() };
         eprintln!("{}: {:.3} s ({:.1} M parameters, peak RSS {:.2} GB); PyTorch {}", job.label, m.seconds, m.params as f64 / 1e6, m.peak_gb, p.map_or("—".into(), |(s, _)| format!("{s:.3} s")));
         measured.push(m);
         peer.push(p);

@@ -233,8 +233,7 @@ impl Loader<'_> {
         };
         let result = match bytes {
             Some(bytes) => {
-                // KTX2 (KHR_texture_basisu) is told by its identifier, wherever it is referenced
-                // (decode_image reads it as it reads any texture).
+                // KHR_texture_basisu's KTX2 too: decode_image tells it by its identifier.
                 let image = decode_image(&bytes, self.path, &loc, self.limits)?;
                 let i = self.mesh.textures.len();
                 self.mesh.textures.push(Texture { name, image: Arc::new(image), source });

@@ -120,8 +120,11 @@ pub const LIBRARY: &[MaterialDef] = &[
     def("velvet", &["velvet", "plush"], [0.5, 0.12, 0.14], [0.35, 0.08, 0.1], (0.7, 0.9), 0.0, Weave, 80.0, 0.002),
     def("fabric", &["fabric", "cloth", "cotton", "linen", "canvas", "textile", "wool", "denim", "upholstery", "fur", "felt"], [0.62, 0.58, 0.52], [0.5, 0.46, 0.41], (0.5, 0.7), 0.0, Weave, 70.0, 0.003),
     def("paper", &["paper", "cardboard", "carton"], [0.72, 0.6, 0.44], [0.65, 0.53, 0.38], (0.7, 0.88), 0.0, Fibre, 30.0, 0.002),
+    // Carbon fibre under its clear coat: a fine black twill, glossy (no training asset has it,
+    // so the range is the measured one).
+    def("carbon fibre", &["carbon fiber", "carbon fibre", "carbon"], [0.04, 0.04, 0.045], [0.1, 0.1, 0.11], (0.2, 0.35), 0.0, Weave, 120.0, 0.001),
     def("glass", &["glass", "crystal"], [0.06, 0.07, 0.07], [0.05, 0.05, 0.05], (0.02, 0.06), 0.0, Smooth, 3.0, 0.0),
-    def("fruit", &["fruit", "apple", "pear", "peach", "tomato", "cherry fruit", "orange fruit", "plum", "lemon", "pepper", "vegetable"], [0.68, 0.1, 0.08], [0.85, 0.6, 0.2], (0.3, 0.45), 0.0, Organic, 4.0, 0.002),
+    def("fruit", &["fruit", "apple", "pear", "peach", "tomato", "cherry fruit", "orange fruit", "plum", "lemon", "lime", "grape", "pepper", "vegetable"], [0.68, 0.1, 0.08], [0.85, 0.6, 0.2], (0.3, 0.45), 0.0, Organic, 4.0, 0.002),
     def("leaf", &["leaf", "leaves", "plant", "grass", "moss"], [0.25, 0.42, 0.15], [0.35, 0.5, 0.2], (0.5, 0.7), 0.0, Organic, 8.0, 0.003),
     def("bread", &["bread", "cake", "cookie", "pastry"], [0.72, 0.46, 0.24], [0.85, 0.7, 0.45], (0.7, 0.85), 0.0, Organic, 10.0, 0.006),
 ];

@@ -58,6 +58,28 @@ const COLOURS: &[(&str, [f32; 3])] = &[
     ("dark", [0.18, 0.18, 0.18]),
 ];
 
+/// The colour a noun implies when no colour word is given, sRGB: the fruit entry alone would
+/// paint a lemon apple-red.
+const NOUN_COLOURS: &[(&str, [f32; 3])] = &[
+    ("banana", [0.93, 0.8, 0.25]),
+    ("lemon", [0.95, 0.85, 0.2]),
+    ("orange", [0.93, 0.5, 0.1]),
+    ("orange fruit", [0.93, 0.5, 0.1]),
+    ("pear", [0.72, 0.74, 0.28]),
+    ("lime", [0.45, 0.68, 0.2]),
+    ("peach", [0.95, 0.62, 0.42]),
+    ("plum", [0.36, 0.12, 0.3]),
+    ("grape", [0.4, 0.15, 0.35]),
+    ("avocado", [0.2, 0.3, 0.1]),
+];
+
+/// `phrase` (singular or plural) in [`NOUN_COLOURS`].
+fn noun_colour(phrase: &str) -> Option<[f32; 3]> {
+    let singular = |w: &str| w.strip_suffix("es").filter(|s| NOUN_COLOURS.iter().any(|(n, _)| n == s)).or_else(|| w.strip_suffix('s')).unwrap_or(w).to_string();
+    let key = phrase.split(' ').map(singular).collect::<Vec<_>>().join(" ");
+    NOUN_COLOURS.iter().find(|(n, _)| *n == phrase || *n == key).map(|(_, c)| *c)
+}
+
 /// Object nouns and the material they are usually made of, when the prompt names none.
 const OBJECTS: &[(&str, &str)] = &[
     ("barrel", "wood"),
@@ -92,6 +114,13 @@ const OBJECTS: &[(&str, &str)] = &[
     ("banana", "fruit"),
     ("orange", "fruit"),
     ("lemon", "fruit"),
+    ("lime", "fruit"),
+    ("grape", "fruit"),
+    ("avocado", "fruit"),
+    ("log", "weathered wood"),
+    ("stump", "weathered wood"),
+    ("trunk", "weathered wood"),
+    ("branch", "weathered wood"),
     ("bread", "bread"),
     ("helmet", "painted metal"),
     ("armor", "steel"),
@@ -206,6 +235,9 @@ pub fn read(prompt: &str) -> Reading {
             if material == "rusty iron" {
                 pending.rust = pending.rust.max(0.6);
             }
+            if pending.color.is_none() {
+                pending.color = noun_colour(&words[i..i + n].join(" "));
+            }
             pending_words.extend(words[i..i + n].iter().cloned());
             // A part word right after the material names where it goes.
             let role = words.get(i + n).filter(|r| PART_WORDS.contains(&r.as_str())).cloned();
@@ -225,7 +257,10 @@ pub fn read(prompt: &str) -> Reading {
             "matte" | "rough" | "raw" => pending.roughness_shift += 0.15,
             _ => used = false,
         }
-        if !used && let Some((_, c)) = COLOURS.iter().find(|(n, _)| *n == w) {
+        // "an orange" is the fruit; "an orange cat" or "an orange plastic toy" the colour.
+        let names_what_follows = |k: usize| k < words.len() && (material_at(&words, k).is_some() || object_at(&words, k).is_some());
+        let colour_is_the_object = object_at(&words, i).is_some() && !names_what_follows(i + 1);
+        if !used && !colour_is_the_object && let Some((_, c)) = COLOURS.iter().find(|(n, _)| *n == w) {
             pending.color = Some(*c);
             used = true;
         }
@@ -236,6 +271,9 @@ pub fn read(prompt: &str) -> Reading {
         }
         if let Some((mat, n)) = object_at(&words, i) {
             if object_material.is_none() {
+                if pending.color.is_none() {
+                    pending.color = noun_colour(&words[i..i + n].join(" "));
+                }
                 let mut words_used = pending_words.clone();
                 words_used.extend(words[i..i + n].iter().cloned());
                 object_material = Some((mat, pending, words_used.join(" ")));
@@ -343,6 +381,30 @@ mod tests {
         assert_eq!(read("a steel knife").wanted[0].material, "steel");
         assert_eq!(read("a chrome lamp").wanted[0].material, "chrome");
         assert_eq!(read("a wooden barrel with iron bands").wanted[1].material, "iron");
+    }
+
+    #[test]
+    fn fruit_takes_its_own_colour_unless_one_is_given() {
+        let yellowish = |c: Option<[f32; 3]>| c.is_some_and(|c| c[0] > 0.8 && c[1] > 0.7 && c[2] < 0.35);
+        for p in ["a banana", "a lemon", "two ripe bananas"] {
+            let r = read(p);
+            assert_eq!(r.wanted[0].material, "fruit", "{p}");
+            assert!(yellowish(r.wanted[0].modifiers.color), "{p}: {:?}", r.wanted[0].modifiers.color);
+        }
+        let orange = read("an orange");
+        assert_eq!(orange.wanted[0].material, "fruit");
+        assert!(orange.wanted[0].modifiers.color.is_some_and(|c| c[0] > 0.8 && c[1] > 0.35 && c[1] < 0.6 && c[2] < 0.2));
+        // The colour word before a thing is still a colour.
+        let cat = read("an orange plastic toy");
+        assert_eq!(cat.wanted[0].material, "plastic");
+        assert!(cat.wanted[0].modifiers.color.is_some());
+        // A given colour wins over the fruit's own.
+        let green = read("a green banana");
+        assert!(green.wanted[0].modifiers.color.is_some_and(|c| c[1] > c[0]));
+        // No noun colour where the noun has none: an apple keeps the fruit entry's red.
+        assert!(read("an apple").wanted[0].modifiers.color.is_none());
+        assert_eq!(read("a tree stump").wanted[0].material, "weathered wood");
+        assert_eq!(read("a carbon fiber bike frame").wanted[0].material, "carbon fibre");
     }
 
     #[test]

@@ -324,6 +324,12 @@ pub struct MaterialStats {
     pub truth_metallic: f64,
     /// See `truth_metallic`.
     pub painted_metallic: f64,
+    /// Mean square departure of the truth's shading normal from the geometric one there, in
+    /// the bump metric's units (|n − n_g|² / 4 per channel, summed): the relief's strength,
+    /// and what a flat normal map's squared bump error is.
+    pub truth_bump: f64,
+    /// See `truth_bump`, for the painted maps.
+    pub painted_bump: f64,
 }
 
 /// Measures `painted` against `truth` (and the constants baseline from `input`) over the
@@ -381,6 +387,8 @@ pub fn compare(meshes: &Compared<'_>, views: &[View], size: u32, grey_input: boo
                 s.painted_roughness += p.roughness as f64;
                 s.truth_metallic += t.metallic as f64;
                 s.painted_metallic += p.metallic as f64;
+                s.truth_bump += relief(&t);
+                s.painted_bump += relief(&p);
             }
         }
     }
@@ -390,6 +398,8 @@ pub fn compare(meshes: &Compared<'_>, views: &[View], size: u32, grey_input: boo
         s.painted_roughness *= k;
         s.truth_metallic *= k;
         s.painted_metallic *= k;
+        s.truth_bump *= k;
+        s.painted_bump *= k;
     }
     materials.retain(|s| s.pixels > 0);
     let n = painted_e.pixels.max(1) as f64;
@@ -404,6 +414,12 @@ pub fn compare(meshes: &Compared<'_>, views: &[View], size: u32, grey_input: boo
         moments: moments.scaled(painted_e.pixels),
         materials,
     }
+}
+
+/// |n − n_g|² / 4 summed over the channels: a sample's squared bump error against a flat
+/// normal map on the same geometry.
+fn relief(s: &Sample) -> f64 {
+    (0..3).map(|k| ((s.normal[k] - s.geometric_normal[k]) as f64).powi(2) / 4.0).sum()
 }
 
 /// Input, painted and ground truth under `environment`, one row each of `frames` turntable
@@ -504,20 +520,23 @@ pub fn material_markdown(outcomes: &[Outcome]) -> String {
     if names.is_empty() {
         return String::new();
     }
-    let mut s = String::from("| material | assets | truth roughness | its spread | painted roughness | truth metallic | painted metallic | ΔE of mean colour |\n|---|---:|---:|---:|---:|---:|---:|---:|\n");
+    let mut s = String::from("| material | assets | truth roughness | its spread | painted roughness | truth metallic | painted metallic | ΔE of mean colour | truth relief | painted relief |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
     for name in names {
         let of: Vec<&MaterialStats> = outcomes.iter().flat_map(|o| o.materials.iter().filter(|m| m.material == name)).collect();
         let n = of.len() as f64;
         let mean = |f: &dyn Fn(&MaterialStats) -> f64| of.iter().map(|m| f(m)).sum::<f64>() / n;
         let spread = mean(&|m| (m.truth_roughness[1] - m.truth_roughness[0] * m.truth_roughness[0]).max(0.0).sqrt());
         let de = mean(&|m| (0..3).map(|k| (m.truth_lab[k] - m.painted_lab[k]).powi(2)).sum::<f64>().sqrt());
+        // Relief as the RMS of the normal's departure (the bump metric's units).
         s += &format!(
-            "| {name} | {} | {:.3} | {spread:.3} | {:.3} | {:.3} | {:.3} | {de:.1} |\n",
+            "| {name} | {} | {:.3} | {spread:.3} | {:.3} | {:.3} | {:.3} | {de:.1} | {:.4} | {:.4} |\n",
             of.len(),
             mean(&|m| m.truth_roughness[0]),
             mean(&|m| m.painted_roughness),
             mean(&|m| m.truth_metallic),
-            mean(&|m| m.painted_metallic)
+            mean(&|m| m.painted_metallic),
+            mean(&|m| (m.truth_bump / 3.0).sqrt()),
+            mean(&|m| (m.painted_bump / 3.0).sqrt())
         );
     }
     s

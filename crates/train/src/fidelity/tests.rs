@@ -126,7 +126,11 @@ fn per_material_statistics_follow_the_triangles_labels() {
     let upper: Vec<bool> = (0..truth.triangles.len()).map(|t| truth.corners(t).iter().map(|c| c[1]).sum::<f32>() > 0.0).collect();
     truth.material_ids = upper.iter().map(|&u| if u { 0 } else { 1 }).collect();
     let input = sphere(flat(1.0, 0.5, 0.0));
-    let painted = sphere(flat(0.5, 0.4, 0.0));
+    // The painted sphere has a constant tilted normal map: its relief is the tilt's.
+    let texel = [204u8, 128, 230, 255];
+    let mut painted = sphere(flat(0.5, 0.4, 0.0));
+    painted.textures = vec![Texture { name: "n".into(), image: Arc::new(image::DynamicImage::ImageRgba8(image::RgbaImage::from_pixel(4, 4, image::Rgba(texel)))), source: None }];
+    painted.materials[0].normal_texture = Some(TextureRef::uv0(0));
     // Labels 1 and 2 are two parts of one material: they count as one.
     let labels: Vec<u32> = upper.iter().enumerate().map(|(t, &u)| if u { 1 + (t % 2) as u32 } else { 0 }).collect();
     let views = ViewSet::Objaverse10.views();
@@ -140,6 +144,14 @@ fn per_material_statistics_follow_the_triangles_labels() {
     assert_eq!(upper.pixels + lower.pixels, c.pixels);
     // Each label's truth roughness has no spread within its half.
     assert!((upper.truth_roughness[1] - 0.04).abs() < 1e-5 && (lower.truth_roughness[1] - 0.64).abs() < 1e-5);
+    // Relief: none in the truth's flat normals; the painted tilt's |n − n_g|² / 4 everywhere.
+    let t = [texel[0], texel[1], texel[2]].map(|b| 2.0 * b as f64 / 255.0 - 1.0);
+    let len = (t[0] * t[0] + t[1] * t[1] + t[2] * t[2]).sqrt();
+    let tilt = ((t[0] / len).powi(2) + (t[1] / len).powi(2) + (t[2] / len - 1.0).powi(2)) / 4.0;
+    for m in [upper, lower] {
+        assert!(m.truth_bump.abs() < 1e-9, "{m:?}");
+        assert!((m.painted_bump - tilt).abs() < 2e-3 * tilt.max(1e-3) + 1e-4, "{} vs {tilt}", m.painted_bump);
+    }
     let table = material_markdown(&[Outcome { asset: "s".into(), variant: Variant::TextureLess, expected_kind: InputKind::TextureLess, detected_kind: InputKind::TextureLess, detection_reason: String::new(), lighting_r2: None, directional_r2: None, painted: [0.0; 4], constants: [0.0; 4], chroma_input: 0.0, chroma_painted: 0.0, chroma_truth: 0.0, mean_color_delta_e: [0.0; 2], pixels: c.pixels, moments: c.moments.clone(), materials: c.materials.clone(), timings: Vec::new() }]);
     assert!(table.contains("| upper | 1 | 0.200 | 0.000 | 0.400 | 0.000 | 0.000 |"), "{table}");
 }

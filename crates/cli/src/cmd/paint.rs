@@ -18,10 +18,21 @@ use matany_render::camera::View;
 use crate::common::{BadInput, LimitArgs, mesh_error, pipeline_error, warn_all};
 
 /// The compact models, compiled in so that the binary needs no files beside it.
+#[cfg(feature = "embedded-models")]
 const ESTIMATOR: &[u8] = include_bytes!("../../../../models/compact/estimator.safetensors");
 /// The estimator's earlier checkpoint that generates from prompts (README → Models).
+#[cfg(feature = "embedded-models")]
 const ESTIMATOR_PROMPT: &[u8] = include_bytes!("../../../../models/compact/estimator-prompt.safetensors");
+#[cfg(feature = "embedded-models")]
 const REFINER: &[u8] = include_bytes!("../../../../models/compact/refiner.safetensors");
+// A build without them (`--no-default-features`) is 28 MB smaller: the data-making binary
+// that tools/gpu-train carries to an accelerator machine, where what travels is limited.
+#[cfg(not(feature = "embedded-models"))]
+const ESTIMATOR: &[u8] = &[];
+#[cfg(not(feature = "embedded-models"))]
+const ESTIMATOR_PROMPT: &[u8] = &[];
+#[cfg(not(feature = "embedded-models"))]
+const REFINER: &[u8] = &[];
 /// How far the built-in estimator's maps of textured inputs are pulled toward a prior,
 /// fitted on the training assets (README → Models).
 const SHRINKAGE: &str = include_str!("../../../../models/compact/shrinkage.json");
@@ -219,6 +230,9 @@ pub fn compact_models(spec: &str) -> Result<CompactModels> {
     let built_in = |e: matany_models::ModelsError| anyhow::Error::new(e);
     let cpu = candle_core::Device::Cpu;
     if spec == "compact" {
+        if ESTIMATOR.is_empty() {
+            anyhow::bail!("this matany was built without its compact models (the embedded-models feature): pass --model FOLDER");
+        }
         let version = env!("CARGO_PKG_VERSION");
         let e = CompactModel::from_bytes(Role::Estimator, ESTIMATOR.to_vec(), "built-in compact estimator", &cpu).map_err(built_in)?;
         let p = CompactModel::from_bytes(Role::Estimator, ESTIMATOR_PROMPT.to_vec(), "built-in compact prompt estimator", &cpu).map_err(built_in)?;

@@ -263,6 +263,8 @@ struct Prepared {
     given: Mesh,
     /// With a unique UV0 atlas.
     mesh: Mesh,
+    /// After an unwrap, the vertex of `given` each vertex of `mesh` copies.
+    vertex_sources: Option<Vec<u32>>,
     /// The kind the estimator treats it as (a de-lit scan is an albedo input).
     estimate_kind: InputKind,
     shrinkage: Shrinkage,
@@ -336,15 +338,16 @@ fn prepare(mesh: &Mesh, estimator: &dyn MaterialEstimator, options: &PaintOption
     let shrinkage = estimator.shrinkage();
     let prior_only = estimate_kind == InputKind::Albedo && shrinkage.is_prior_only();
     let uv_size = options.uv_size.max(16);
-    let mesh = match &unwrapped {
+    let (mesh, vertex_sources) = match &unwrapped {
         Some(_) => {
             progress.stage("unwrap", 0);
-            unwrap(&given, &UnwrapOptions { base_color_only: prior_only, ..UnwrapOptions::for_mesh(uv_size, given.triangle_count()) }, &|_, _, _| true)?.0
+            let (m, stats) = unwrap(&given, &UnwrapOptions { base_color_only: prior_only, ..UnwrapOptions::for_mesh(uv_size, given.triangle_count()) }, &|_, _, _| true)?;
+            (m, Some(stats.vertex_sources))
         }
-        None => given.clone(),
+        None => (given.clone(), None),
     };
     watch.lap("unwrap");
-    Ok(Prepared { detection, delit, retiled, unwrapped, given, mesh, estimate_kind, shrinkage, prior_only })
+    Ok(Prepared { detection, delit, retiled, unwrapped, given, mesh, vertex_sources, estimate_kind, shrinkage, prior_only })
 }
 
 /// The prior's constant maps. The GLB keeps the input's own materials, textures and UVs —
@@ -529,7 +532,14 @@ fn paint_estimated(
     progress.stage("fill", 0);
     let [albedo, rm, bump] = finished_maps(&p, maps, &mut known, atlas, &materials, options)?;
     watch.lap("fill");
-    let out = with_maps(mesh, &albedo, &rm, &bump);
+    // An albedo the atlas would resample stays the very texture(s) in the GLB, on the
+    // input's own UVs; albedo.png is the atlas's copy.
+    let resampled = p.unwrapped.is_some() || kept_albedo_texture(mesh).is_none();
+    let out = if estimate_kind == InputKind::Albedo && !reference && resampled && p.given.material_ids.len() == mesh.triangles.len() {
+        with_maps_beside_given(&p.given, mesh, p.vertex_sources.as_deref(), &rm, &bump)
+    } else {
+        with_maps(mesh, &albedo, &rm, &bump)
+    };
     Ok(p.painted(out, [albedo, rm, bump], seen, reports, unseen_texels, steps, None, watch))
 }
 
@@ -1053,35 +1063,80 @@ pub fn with_prior(mesh: &Mesh, prior: &Shrinkage) -> Mesh {
         m.metallic_factor = prior.prior_metallic;
     }
     out.tangents.clear();
-    // Textures no material uses any more are dropped (a validator flags unused ones).
-    let used: std::collections::BTreeSet<usize> = out.materials.iter().flat_map(|m| m.texture_slots().map(|(_, r)| r.texture)).collect();
+    drop_unused_textures(&mut out);
+    out
+}
+
+/// Drops the textures no material uses any more (a validator flags unused ones).
+fn drop_unused_textures(mesh: &mut Mesh) {
+    let used: std::collections::BTreeSet<usize> = mesh.materials.iter().flat_map(|m| m.texture_slots().map(|(_, r)| r.texture)).collect();
     let remap: std::collections::HashMap<usize, usize> = used.iter().enumerate().map(|(new, &old)| (old, new)).collect();
-    out.textures = used.iter().map(|&t| out.textures[t].clone()).collect();
-    for m in &mut out.materials {
-        for r in [&mut m.base_color_texture, &mut m.emissive_texture].into_iter().flatten() {
+    mesh.textures = used.iter().map(|&t| mesh.textures[t].clone()).collect();
+    for m in &mut mesh.materials {
+        for r in [&mut m.base_color_texture, &mut m.metallic_roughness_texture, &mut m.normal_texture, &mut m.occlusion_texture, &mut m.emissive_texture].into_iter().flatten() {
             r.texture = remap[&r.texture];
         }
     }
+}
+
+/// The estimated maps as glTF textures: metallic-roughness (G roughness, B metallic) and the
+/// normal map, None when it is flat — its 8-bit texels (128, 128, 255) would tilt every
+/// normal by 0.2°, and no map is what flat means.
+fn map_textures(rm: &Image, bump: &Image) -> (matany_mesh::Texture, Option<matany_mesh::Texture>) {
+    let mut gltf_mr = rm.clone();
+    for p in &mut gltf_mr.pixels {
+        p[0] = 0.0;
+    }
+    let flat = bump.pixels.iter().all(|p| (p[0] - 0.5).abs() < 1e-6 && (p[1] - 0.5).abs() < 1e-6 && (p[2] - 1.0).abs() < 1e-6);
+    (rgb_texture("metallicRoughness", gltf_mr.to_rgba8(false)), (!flat).then(|| rgb_texture("normal", bump.to_rgba8(false))))
+}
+
+fn rgb_texture(name: &str, img: image::RgbaImage) -> matany_mesh::Texture {
+    matany_mesh::Texture { name: name.into(), image: std::sync::Arc::new(image::DynamicImage::ImageRgb8(image::DynamicImage::ImageRgba8(img).to_rgb8())), source: None }
+}
+
+/// An albedo input whose albedo the atlas would resample (its UVs overlap, or it has several
+/// textures): the input's own materials and base colours, every texel as given on its own
+/// UVs, with the estimated maps on the atlas as one more UV set. `atlas_mesh` is `given`
+/// with UV0 the atlas; `sources` names the vertex of `given` each of its vertices copies
+/// (None: the same vertices).
+pub fn with_maps_beside_given(given: &Mesh, atlas_mesh: &Mesh, sources: Option<&[u32]>, rm: &Image, bump: &Image) -> Mesh {
+    let carry = |v: &Vec<[f32; 2]>| -> Vec<[f32; 2]> { sources.map_or_else(|| v.clone(), |s| s.iter().map(|&i| v[i as usize]).collect()) };
+    let mut out = atlas_mesh.clone();
+    let atlas_set = given.uv_sets.len() as u32;
+    out.uv_sets = given.uv_sets.iter().map(carry).chain(atlas_mesh.uv_sets.first().cloned()).collect();
+    out.colors = sources.map_or_else(|| given.colors.clone(), |s| if given.colors.is_empty() { Vec::new() } else { s.iter().map(|&i| given.colors[i as usize]).collect() });
+    out.textures = given.textures.clone();
+    out.materials = given.materials.clone();
+    out.material_ids = given.material_ids.clone();
+    for m in &mut out.materials {
+        m.metallic_roughness_texture = None;
+        m.normal_texture = None;
+        m.occlusion_texture = None;
+    }
+    drop_unused_textures(&mut out);
+    let (mr, normal) = map_textures(rm, bump);
+    let at = |k: usize| Some(matany_mesh::TextureRef { texture: k, tex_coord: atlas_set });
+    let (mr_at, normal_at) = (out.textures.len(), out.textures.len() + 1);
+    let has_normal = normal.is_some();
+    out.textures.extend(std::iter::once(mr).chain(normal));
+    for m in &mut out.materials {
+        m.metallic_roughness_texture = at(mr_at);
+        (m.metallic_factor, m.roughness_factor) = (1.0, 1.0);
+        m.normal_texture = if has_normal { at(normal_at) } else { None };
+        m.normal_scale = 1.0;
+    }
+    out.tangents.clear();
     out
 }
 
 /// `mesh` with its materials replaced by one that uses the maps (glTF packing for
 /// metallic-roughness; MikkTSpace tangents are made at export).
 pub fn with_maps(mesh: &Mesh, albedo: &Image, rm: &Image, bump: &Image) -> Mesh {
-    use std::sync::Arc;
-    let tex = |name: &str, img: image::RgbaImage| matany_mesh::Texture { name: name.into(), image: Arc::new(image::DynamicImage::ImageRgb8(image::DynamicImage::ImageRgba8(img).to_rgb8())), source: None };
-    let mut gltf_mr = rm.clone();
-    for p in &mut gltf_mr.pixels {
-        p[0] = 0.0;
-    }
+    let (mr, normal) = map_textures(rm, bump);
+    let flat = normal.is_none();
     let mut out = mesh.clone();
-    out.textures = vec![tex("albedo", albedo.to_rgba8(false)), tex("metallicRoughness", gltf_mr.to_rgba8(false)), tex("normal", bump.to_rgba8(false))];
-    // A flat normal map is left off the material: its 8-bit texels (128, 128, 255) would
-    // tilt every normal by 0.2°, and no map is what flat means.
-    let flat = bump.pixels.iter().all(|p| (p[0] - 0.5).abs() < 1e-6 && (p[1] - 0.5).abs() < 1e-6 && (p[2] - 1.0).abs() < 1e-6);
-    if flat {
-        out.textures.truncate(2);
-    }
+    out.textures = std::iter::once(rgb_texture("albedo", albedo.to_rgba8(false))).chain(std::iter::once(mr)).chain(normal).collect();
     // Every material slot stays, by name and sidedness, on the same triangles: engines and
     // scripts look parts up by material name. They all read the one atlas.
     let painted = |name: &str, double_sided: bool| matany_mesh::Material {

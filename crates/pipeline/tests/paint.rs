@@ -228,3 +228,49 @@ fn an_albedo_input_keeps_every_texel_and_gets_the_prior() {
         }
     }
 }
+
+#[test]
+fn a_kept_estimator_leaves_an_albedo_the_atlas_would_resample_as_given() {
+    // Two spheres on the same UVs (the atlas must be new), each its own material and texture.
+    let (mut mesh, first) = albedo_sphere(true);
+    let second = image::RgbaImage::from_fn(32, 16, |x, y| image::Rgba([(x * 8) as u8, (y * 16) as u8, 77, 255]));
+    mesh.textures.push(matany_mesh::Texture { name: "ramp".into(), image: std::sync::Arc::new(image::DynamicImage::ImageRgba8(second.clone())), source: None });
+    mesh.materials.push(matany_mesh::Material { name: "ramp".into(), base_color_texture: Some(matany_mesh::TextureRef::uv0(1)), ..matany_mesh::Material::default() });
+    let half = mesh.triangles.len() / 2;
+    mesh.material_ids = (0..mesh.triangles.len()).map(|t| u32::from(t >= half)).collect();
+    let options = PaintOptions { kind: Some(InputKind::Albedo), uv_size: 64, views: vec![View { azim: 0.0, elev: 0.0 }, View { azim: 180.0, elev: 0.0 }], ..PaintOptions::default() };
+    let painted = paint(&mesh, &Echo::new(32), None, None, &options, &mut matany_pipeline::Silent).unwrap();
+    assert!(painted.unwrapped.is_some(), "overlapping UVs take a new atlas");
+    let out = &painted.mesh;
+    // Each slot keeps its own texture, byte for byte, on UV0 …
+    assert_eq!(out.materials.iter().map(|m| m.name.as_str()).collect::<Vec<_>>(), ["painted", "ramp"]);
+    for (m, img) in out.materials.iter().zip([&first, &second]) {
+        let r = m.base_color_texture.unwrap();
+        assert_eq!(r.tex_coord, 0);
+        assert!(out.textures[r.texture].image.to_rgba8().as_raw() == img.as_raw(), "{}: the albedo texture changed", m.name);
+        // … the estimated maps on the atlas, UV1.
+        assert_eq!((m.metallic_roughness_texture.unwrap().tex_coord, m.metallic_factor, m.roughness_factor), (1, 1.0, 1.0));
+    }
+    assert_eq!(out.material_ids, mesh.material_ids);
+    // Every corner's UV0 is the input's own at that corner (vertices split at the atlas's
+    // seams carry the UVs of the vertex they copy).
+    assert_eq!(out.uv_sets.len(), 2);
+    for (t, (a, b)) in out.triangles.iter().zip(&mesh.triangles).enumerate() {
+        for k in 0..3 {
+            assert_eq!(out.uv_sets[0][a[k] as usize], mesh.uv_sets[0][b[k] as usize], "triangle {t} corner {k}");
+        }
+    }
+    // The atlas UVs do not overlap, as the estimated maps need: a texel per triangle.
+    let raster = matany_mesh::uv::raster::rasterize(&out.uv_sets[1], &out.triangles, None, 256, 256);
+    let covered: std::collections::BTreeSet<u32> = raster.triangle.iter().copied().filter(|&t| t != matany_mesh::uv::raster::EMPTY).collect();
+    assert!(covered.len() > out.triangles.len() * 9 / 10, "{} of {} triangles in the atlas", covered.len(), out.triangles.len());
+    // And it goes through the GLB writer and back as it is.
+    let (bytes, _) = matany_mesh::export::glb_bytes(out, &matany_mesh::export::ExportOptions::default(), std::path::Path::new("out.glb")).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("out.glb"), &bytes).unwrap();
+    let back = matany_mesh::load(&dir.path().join("out.glb"), &matany_mesh::LoadOptions::default()).unwrap().mesh;
+    for (m, img) in back.materials.iter().zip([&first, &second]) {
+        assert!(back.textures[m.base_color_texture.unwrap().texture].image.to_rgba8().as_raw() == img.as_raw(), "{}: the GLB's albedo changed", m.name);
+        assert_eq!(m.metallic_roughness_texture.unwrap().tex_coord, 1);
+    }
+}

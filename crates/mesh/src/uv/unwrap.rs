@@ -77,6 +77,10 @@ pub struct UnwrapStats {
     pub vertices_after: usize,
     /// Textures re-baked into the new atlas.
     pub textures_rebaked: usize,
+    /// For each vertex of the unwrapped mesh, the input vertex it copies (seams duplicate
+    /// vertices): what carries any other per-vertex attribute of the input over.
+    #[serde(skip)]
+    pub vertex_sources: Vec<u32>,
 }
 
 /// Decides whether `mesh` needs a new atlas under `policy` for `purpose`; returns the reason
@@ -181,6 +185,7 @@ pub fn unwrap(
         vertices_before: mesh.positions.len(),
         vertices_after: new.positions.len(),
         textures_rebaked,
+        vertex_sources: xref.iter().map(|&i| i as u32).collect(),
     };
     new.check().map_err(|m| MeshError::Unusable { path: "unwrapped mesh".into(), message: m })?;
     Ok((new, stats))

@@ -2,7 +2,9 @@
 # Runs on the accelerator machine, from the repository root, with .gpu-kit carried
 # (tools/gpu-train/pack.sh made it): makes the training data with the carried `matany`
 # (the README's real-asset recipe, more of it), trains the estimator in PyTorch for
-# $MINUTES minutes, and leaves the model, its loss log and the run's log in $OUT.
+# $MINUTES minutes (learning rate down a cosine), and leaves the model with two earlier
+# snapshots (model-1 and model-2, a third and two thirds of the way), its loss log and the
+# run's log in $OUT.
 #   device run: tools/gpu-train/device.sh   (carry: .gpu-kit; MINUTES, BATCH, OBJECTS to change)
 set -euo pipefail
 MINUTES=${MINUTES:-6}
@@ -27,5 +29,5 @@ t0=$(date +%s)
   --mix light-less=0.5,de-lit=0.2,realistic=0.15,unrealistic=0.1,texture-less=0.05 --albedo-jitter 0.04 | tail -3
 echo "dataset: $(( $(date +%s) - t0 )) s, $(du -sh /tmp/data | cut -f1)"
 python3 tools/gpu-train/train.py estimator --data /tmp/data -o "$OUT" --init models/compact/estimator.safetensors \
-  --timesteps final --minutes "$MINUTES" --batch "$BATCH" --lr 2e-4 --seed 21 --bf16 --save-every 500
+  --timesteps final --minutes "$MINUTES" --batch "$BATCH" --lr "${LR:-5e-4}" --cosine --snapshots 3 --seed 21 --bf16 --save-every 500
 ls -la "$OUT"

@@ -113,6 +113,8 @@ def main():
     p.add_argument("--crop", type=int, default=0, help="random square crops of this size (the refiner's 64)")
     p.add_argument("--bf16", action="store_true", help="autocast the U-Net to bfloat16 (weights and AdamW stay f32)")
     p.add_argument("--save-every", type=int, default=1000)
+    p.add_argument("--cosine", action="store_true", help="decay the learning rate to 0 along a cosine over --minutes (or --steps)")
+    p.add_argument("--snapshots", type=int, default=0, help="split the run into this many parts in time and keep the model at the end of each but the last (model-1.safetensors …; the last is model.safetensors)")
     a = p.parse_args()
     device = "cuda" if torch.cuda.is_available() else "cpu"
     torch.manual_seed(a.seed)
@@ -133,6 +135,7 @@ def main():
     log.write("step,loss,v,x0,render,grad_norm,seconds\n")
     start = time.time()
     step = 0
+    snapped = 0
     while step < a.steps and time.time() - start < a.minutes * 60:
         ts = time.time()
         idx = torch.randint(0, n, (a.batch,), generator=gen, device=device)
@@ -168,10 +171,16 @@ def main():
         loss.backward()
         norm = torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
         if torch.isfinite(norm):
+            # Linear warm-up, then (with --cosine) down to 0 at the end of the run's time or steps.
+            done = max((time.time() - start) / (a.minutes * 60), step / a.steps)
+            decay = 0.5 * (1.0 + math.cos(math.pi * min(done, 1.0))) if a.cosine else 1.0
             for g in opt.param_groups:
-                g["lr"] = a.lr * min(1.0, (step + 1) / WARMUP_STEPS)
+                g["lr"] = a.lr * min(1.0, (step + 1) / WARMUP_STEPS) * decay
             opt.step()
         step += 1
+        if a.snapshots and snapped < a.snapshots - 1 and time.time() - start >= (snapped + 1) * a.minutes * 60 / a.snapshots:
+            snapped += 1
+            ct.save(model, os.path.join(a.out, f"model-{snapped}.safetensors"))
         if step % 50 == 0 or step == 1:
             log.write(f"{step},{loss.item():.6f},{loss_v.item():.6f},{loss_x0.item():.6f},{loss_r.item():.6f},{norm.item():.4f},{time.time() - ts:.4f}\n")
             log.flush()

@@ -28,6 +28,9 @@ t0=$(date +%s)
 /tmp/kit/matany dataset -o /tmp/data --objects "$OBJECTS" --seed 31 --asset-repeats "$REPEATS" $ASSETS $ENVS \
   --mix light-less=0.5,de-lit=0.2,realistic=0.15,unrealistic=0.1,texture-less=0.05 --albedo-jitter 0.04 | tail -3
 echo "dataset: $(( $(date +%s) - t0 )) s, $(du -sh /tmp/data | cut -f1)"
+# A command there runs at most 600 s: whatever the data took comes off the training time.
+MINUTES=$(python3 -c "print(max(0.5, min($MINUTES, (${BUDGET:-560} - $SECONDS - 45) / 60)))")
+echo "training for $MINUTES minutes"
 python3 tools/gpu-train/train.py estimator --data /tmp/data -o "$OUT" --init models/compact/estimator.safetensors \
   --timesteps final --minutes "$MINUTES" --batch "$BATCH" --lr "${LR:-5e-4}" --cosine --snapshots 3 --seed 21 --bf16 --save-every 500
 ls -la "$OUT"

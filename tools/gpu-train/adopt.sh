@@ -10,7 +10,8 @@ set -euo pipefail
 model=$1
 dir=$2
 mkdir -p "$dir"
-cargo build --release -p matany -p matany-models --example compact_forward
+cargo build --release -p matany
+cargo build --release -p matany-models --example compact_forward
 python3 tools/gpu-train/parity.py estimator "$model"
 cp "$model" "$dir/estimator.safetensors"
 cp models/compact/refiner.safetensors models/compact/estimator-prompt.safetensors "$dir/"

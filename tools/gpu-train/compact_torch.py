@@ -15,6 +15,12 @@ import numpy as np
 import torch
 from torch import nn
 
+# diffusers 0.28 imports transformers, accelerate and peft whenever they are installed. On the
+# accelerator machine those are versions made for a newer huggingface_hub than the one the kit
+# carries for diffusers, and its U-Net blocks need none of them: hidden, diffusers takes them
+# for absent.
+for _name in ("transformers", "accelerate", "peft"):
+    sys.modules.setdefault(_name, None)
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "bench"))
 from runtime_peer import TripleHeadUNet  # noqa: E402
 

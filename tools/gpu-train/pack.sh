@@ -15,13 +15,15 @@ xz -9 -T0 "$kit/matany"
 hold="barrel_03|MaterialsVariantsShoe|Television_01|security_light|round_wooden_table_01|TennisRacquet"
 for asset in $(grep -v -E "$hold" bench/training-assets.txt); do
   name=$(basename "$(dirname "$asset")")
-  target/release/matany convert "$asset" "$kit/assets/$name.glb" --unwrap always --texture-size 256 --no-occlusion >/dev/null 2>&1
+  target/release/matany convert "$asset" "$kit/assets/$name.glb" --unwrap always --texture-size 256 --no-occlusion >/dev/null 2>"$kit/convert.log" \
+    || { cat "$kit/convert.log"; echo "pack.sh: could not convert $asset" >&2; exit 1; }
 done
 for env in ../shared/assets/hdri-train/*.hdr ../shared/assets/hdri-studio_small_05_1k/*.hdr ../shared/assets/hdri-noon_grass_1k/*.hdr; do
   python3 tools/gpu-train/hdr_downscale.py "$env" "$kit/env/$(basename "$env")"
 done
 # Back to the usual build (cargo keeps both, so this only relinks).
 cargo build --release -p matany
+rm -f "$kit/convert.log"
 tar -C "$kit" -cf - assets env | xz -9 -T0 > "$kit/data.tar.xz"
 rm -rf "$kit/assets" "$kit/env"
 # The U-Net's blocks are diffusers'; the accelerator machine has PyTorch but not diffusers.

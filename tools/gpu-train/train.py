@@ -4,8 +4,9 @@
 maps shaded by GGX under a random light, after x / (1 + x)), coverage-weighted — and the same
 AdamW (weight decay 0.01, 200 warm-up steps, gradient norm clipped to 1, 20 % prompt dropout).
 What differs: batches and noise come from torch's generator (a run is repeatable on one
-machine, not bit for bit with the Rust trainer), the batch is as large as the accelerator
-likes, and a run stops after `--minutes` as well as after `--steps`.
+machine, not bit for bit with the Rust trainer), prompt dropout and the rendering loss's light
+are drawn per sample rather than per step, the batch is as large as the accelerator likes, and
+a run stops after `--minutes` as well as after `--steps`.
 
     python3 tools/gpu-train/train.py estimator --data data/real1 -o runs/gpu \\
         --init models/compact/estimator.safetensors --timesteps final --minutes 6 --batch 128
@@ -142,9 +143,11 @@ def main():
         x0, cond, weight, normal = (data[k][idx] for k in ("target", "cond", "weight", "normal"))
         tokens = data["tokens"][idx]
         if a.crop and a.crop < x0.shape[2]:
-            y = int(torch.randint(0, x0.shape[2] - a.crop + 1, (1,), generator=gen, device=device))
-            x = int(torch.randint(0, x0.shape[3] - a.crop + 1, (1,), generator=gen, device=device))
-            x0, cond, weight, normal = (t[:, :, y:y + a.crop, x:x + a.crop] for t in (x0, cond, weight, normal))
+            # Each sample at its own offset, as `random_crops`.
+            ys = torch.randint(0, x0.shape[2] - a.crop + 1, (a.batch,), generator=gen, device=device).tolist()
+            xs = torch.randint(0, x0.shape[3] - a.crop + 1, (a.batch,), generator=gen, device=device).tolist()
+            crop = lambda t: torch.stack([t[i, :, y:y + a.crop, x:x + a.crop] for i, (y, x) in enumerate(zip(ys, xs))])  # noqa: E731
+            x0, cond, weight, normal = (crop(t) for t in (x0, cond, weight, normal))
         t = torch.full((a.batch,), 999, device=device) if a.timesteps == "final" else torch.randint(0, 1000, (a.batch,), generator=gen, device=device)
         noise = torch.randn(x0.shape, generator=gen, device=device)
         sa = abar[t].sqrt().float()[:, None, None, None]

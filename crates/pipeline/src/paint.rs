@@ -535,7 +535,8 @@ fn paint_estimated(
     // An albedo the atlas would resample stays the very texture(s) in the GLB, on the
     // input's own UVs; albedo.png is the atlas's copy.
     let resampled = p.unwrapped.is_some() || kept_albedo_texture(mesh).is_none();
-    let out = if estimate_kind == InputKind::Albedo && !reference && resampled && p.given.material_ids.len() == mesh.triangles.len() {
+    let keeps_textures = !p.given.materials.is_empty() && p.given.material_ids.len() == mesh.triangles.len() && needs_unwrap(&p.given, UnwrapPolicy::Auto, UvPurpose::KeepTextures).is_none();
+    let out = if estimate_kind == InputKind::Albedo && !reference && resampled && keeps_textures {
         with_maps_beside_given(&p.given, mesh, p.vertex_sources.as_deref(), &rm, &bump)
     } else {
         with_maps(mesh, &albedo, &rm, &bump)
@@ -1097,15 +1098,13 @@ fn rgb_texture(name: &str, img: image::RgbaImage) -> matany_mesh::Texture {
 
 /// An albedo input whose albedo the atlas would resample (its UVs overlap, or it has several
 /// textures): the input's own materials and base colours, every texel as given on its own
-/// UVs, with the estimated maps on the atlas as one more UV set. `atlas_mesh` is `given`
-/// with UV0 the atlas; `sources` names the vertex of `given` each of its vertices copies
-/// (None: the same vertices).
+/// UVs, with the estimated maps on the atlas. `atlas_mesh` is `given` with UV0 the atlas;
+/// `sources` names the vertex of `given` each of its vertices copies (None: no unwrap, the
+/// same vertices, and the atlas is the input's own UV0). After an unwrap the UV sets the kept
+/// textures read come first, numbered from 0, and the atlas follows: TEXCOORD_1 for the
+/// usual one-set input, as engines that read two sets expect.
 pub fn with_maps_beside_given(given: &Mesh, atlas_mesh: &Mesh, sources: Option<&[u32]>, rm: &Image, bump: &Image) -> Mesh {
-    let carry = |v: &Vec<[f32; 2]>| -> Vec<[f32; 2]> { sources.map_or_else(|| v.clone(), |s| s.iter().map(|&i| v[i as usize]).collect()) };
     let mut out = atlas_mesh.clone();
-    let atlas_set = given.uv_sets.len() as u32;
-    out.uv_sets = given.uv_sets.iter().map(carry).chain(atlas_mesh.uv_sets.first().cloned()).collect();
-    out.colors = sources.map_or_else(|| given.colors.clone(), |s| if given.colors.is_empty() { Vec::new() } else { s.iter().map(|&i| given.colors[i as usize]).collect() });
     out.textures = given.textures.clone();
     out.materials = given.materials.clone();
     out.material_ids = given.material_ids.clone();
@@ -1115,6 +1114,26 @@ pub fn with_maps_beside_given(given: &Mesh, atlas_mesh: &Mesh, sources: Option<&
         m.occlusion_texture = None;
     }
     drop_unused_textures(&mut out);
+    let atlas_set = match sources {
+        None => {
+            out.uv_sets = given.uv_sets.clone();
+            out.colors = given.colors.clone();
+            0
+        }
+        Some(s) => {
+            let used: std::collections::BTreeSet<u32> = out.materials.iter().flat_map(|m| m.texture_slots().map(|(_, r)| r.tex_coord)).collect();
+            let renumber: std::collections::HashMap<u32, u32> = used.iter().enumerate().map(|(new, &old)| (old, new as u32)).collect();
+            for m in &mut out.materials {
+                for r in [&mut m.base_color_texture, &mut m.emissive_texture].into_iter().flatten() {
+                    r.tex_coord = renumber[&r.tex_coord];
+                }
+            }
+            out.uv_sets = used.iter().map(|&k| s.iter().map(|&i| given.uv_sets[k as usize][i as usize]).collect()).collect();
+            out.uv_sets.extend(atlas_mesh.uv_sets.first().cloned());
+            out.colors = if given.colors.is_empty() { Vec::new() } else { s.iter().map(|&i| given.colors[i as usize]).collect() };
+            out.uv_sets.len().saturating_sub(1) as u32
+        }
+    };
     let (mr, normal) = map_textures(rm, bump);
     let at = |k: usize| Some(matany_mesh::TextureRef { texture: k, tex_coord: atlas_set });
     let (mr_at, normal_at) = (out.textures.len(), out.textures.len() + 1);

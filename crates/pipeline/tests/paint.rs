@@ -274,3 +274,25 @@ fn a_kept_estimator_leaves_an_albedo_the_atlas_would_resample_as_given() {
         assert_eq!(m.metallic_roughness_texture.unwrap().tex_coord, 1);
     }
 }
+
+#[test]
+fn a_kept_estimator_carries_only_the_uv_sets_the_kept_textures_read() {
+    // The texture reads UV1; UV0 is a lightmap-style set no kept texture uses.
+    let (mut mesh, img) = albedo_sphere(true);
+    let own = mesh.uv_sets[0].clone();
+    mesh.uv_sets = vec![own.iter().map(|uv| [uv[1], uv[0]]).collect(), own.clone()];
+    mesh.materials[0].base_color_texture = Some(matany_mesh::TextureRef { texture: 0, tex_coord: 1 });
+    let options = PaintOptions { kind: Some(InputKind::Albedo), uv_size: 64, views: vec![View { azim: 0.0, elev: 0.0 }], ..PaintOptions::default() };
+    let painted = paint(&mesh, &Echo::new(32), None, None, &options, &mut matany_pipeline::Silent).unwrap();
+    let out = &painted.mesh;
+    let m = &out.materials[0];
+    // The texture's own set is now UV0 and the atlas UV1: two sets, as engines read them.
+    assert_eq!(out.uv_sets.len(), 2);
+    assert_eq!((m.base_color_texture.unwrap().tex_coord, m.metallic_roughness_texture.unwrap().tex_coord), (0, 1));
+    assert!(out.textures[m.base_color_texture.unwrap().texture].image.to_rgba8().as_raw() == img.as_raw());
+    for (a, b) in out.triangles.iter().zip(&mesh.triangles) {
+        for k in 0..3 {
+            assert_eq!(out.uv_sets[0][a[k] as usize], own[b[k] as usize]);
+        }
+    }
+}

@@ -532,11 +532,11 @@ fn paint_estimated(
     progress.stage("fill", 0);
     let [albedo, rm, bump] = finished_maps(&p, maps, &mut known, atlas, &materials, options)?;
     watch.lap("fill");
-    // An albedo the atlas would resample stays the very texture(s) in the GLB, on the
-    // input's own UVs; albedo.png is the atlas's copy.
-    let resampled = p.unwrapped.is_some() || kept_albedo_texture(mesh).is_none();
+    // An albedo input keeps its own materials and textures in the GLB, on its own UVs — the
+    // very files, alpha and all, however many — and the estimated maps join them on the
+    // atlas; albedo.png is the atlas's copy.
     let keeps_textures = !p.given.materials.is_empty() && p.given.material_ids.len() == mesh.triangles.len() && needs_unwrap(&p.given, UnwrapPolicy::Auto, UvPurpose::KeepTextures).is_none();
-    let out = if estimate_kind == InputKind::Albedo && !reference && resampled && keeps_textures {
+    let out = if estimate_kind == InputKind::Albedo && !reference && keeps_textures {
         with_maps_beside_given(&p.given, mesh, p.vertex_sources.as_deref(), &rm, &bump)
     } else {
         with_maps(mesh, &albedo, &rm, &bump)

@@ -296,3 +296,22 @@ fn a_kept_estimator_carries_only_the_uv_sets_the_kept_textures_read() {
         }
     }
 }
+
+#[test]
+fn a_kept_estimator_keeps_an_albedo_s_alpha_and_its_mode() {
+    // One texture on a unique UV0 (no new atlas), with a cut-out in its alpha.
+    let (mut mesh, _) = albedo_sphere(false);
+    let cutout = image::RgbaImage::from_fn(64, 32, |x, y| image::Rgba([200, 40, 30, if (x + y) % 3 == 0 { 0 } else { 255 }]));
+    mesh.textures[0].image = std::sync::Arc::new(image::DynamicImage::ImageRgba8(cutout.clone()));
+    mesh.materials[0].alpha_mode = matany_mesh::AlphaMode::Mask;
+    mesh.materials[0].alpha_cutoff = 0.4;
+    let options = PaintOptions { kind: Some(InputKind::Albedo), uv_size: 64, views: vec![View { azim: 0.0, elev: 0.0 }], ..PaintOptions::default() };
+    let painted = paint(&mesh, &Echo::new(32), None, None, &options, &mut matany_pipeline::Silent).unwrap();
+    assert!(painted.unwrapped.is_none());
+    let m = &painted.mesh.materials[0];
+    assert_eq!((m.alpha_mode, m.alpha_cutoff), (matany_mesh::AlphaMode::Mask, 0.4));
+    assert!(painted.mesh.textures[m.base_color_texture.unwrap().texture].image.to_rgba8().as_raw() == cutout.as_raw(), "the texture, alpha included, is the input's");
+    // Without an unwrap the atlas is the input's UV0: one set, the estimated maps on it.
+    assert_eq!((painted.mesh.uv_sets.len(), m.metallic_roughness_texture.unwrap().tex_coord), (1, 0));
+    assert_eq!(painted.mesh.uv_sets[0], mesh.uv_sets[0]);
+}

@@ -79,7 +79,7 @@ class CompactModel(nn.Module):
 
 # safetensors without the package: an 8-byte header length, a JSON header, raw little-endian
 # data. The device machine has the package, but this keeps the kit to PyTorch alone.
-DTYPES = {"F32": (np.float32, torch.float32), "F16": (np.float16, torch.float16), "U8": (np.uint8, torch.uint8), "U32": (np.uint32, None), "I64": (np.int64, torch.int64)}
+DTYPES = {"F32": np.float32, "F16": np.float16, "U8": np.uint8, "U32": np.uint32, "I64": np.int64}
 
 
 def read_safetensors(path):
@@ -92,7 +92,7 @@ def read_safetensors(path):
         if name == "__metadata__":
             continue
         lo, hi = meta["data_offsets"]
-        array = np.frombuffer(data[lo:hi], dtype=DTYPES[meta["dtype"]][0]).reshape(meta["shape"])
+        array = np.frombuffer(data[lo:hi], dtype=DTYPES[meta["dtype"]]).reshape(meta["shape"])
         out[name] = array
     return out
 
@@ -100,7 +100,7 @@ def read_safetensors(path):
 def write_safetensors(path, tensors):
     """`tensors`: name → numpy array (float16, float32, uint8 or uint32). Written to a
     temporary name first, then renamed."""
-    names = {np.dtype(np.float32): "F32", np.dtype(np.float16): "F16", np.dtype(np.uint8): "U8", np.dtype(np.uint32): "U32"}
+    names = {np.dtype(t): name for name, t in DTYPES.items()}
     header, blobs, at = {}, [], 0
     for name in sorted(tensors):
         a = np.ascontiguousarray(tensors[name])

@@ -3,6 +3,7 @@ kit tools/gpu-train carries to an accelerator machine stays within what travels 
 
     python3 tools/gpu-train/hdr_downscale.py IN.hdr OUT.hdr [WIDTH]
 """
+import os
 import sys
 
 import numpy as np
@@ -56,7 +57,6 @@ def write_hdr(path, rgb):
     with open(tmp, "wb") as f:
         f.write(b"#?RADIANCE\nFORMAT=32-bit_rle_rgbe\n\n" + f"-Y {h} +X {w}\n".encode())
         f.write(rgbe.tobytes())  # flat scanlines: valid wherever a line does not start 2, 2
-    import os
     os.replace(tmp, path)
 
 

@@ -1056,25 +1056,29 @@ fn kept_albedo_texture(mesh: &Mesh) -> Option<Image> {
 /// constants and no metallic-roughness, normal or occlusion map (the maps a painter replaces).
 pub fn with_prior(mesh: &Mesh, prior: &Shrinkage) -> Mesh {
     let mut out = mesh.clone();
+    without_replaced_maps(&mut out);
     for m in &mut out.materials {
-        m.metallic_roughness_texture = None;
-        m.normal_texture = None;
-        m.occlusion_texture = None;
         m.roughness_factor = prior.prior_roughness;
         m.metallic_factor = prior.prior_metallic;
     }
-    out.tangents.clear();
-    drop_unused_textures(&mut out);
     out
 }
 
-/// Drops the textures no material uses any more (a validator flags unused ones).
-fn drop_unused_textures(mesh: &mut Mesh) {
+/// Takes the maps a painter replaces — metallic-roughness, normal, occlusion, and the
+/// tangents of the normal map — off `mesh`'s materials, and the textures no material uses
+/// any more (a validator flags unused ones) out of it.
+fn without_replaced_maps(mesh: &mut Mesh) {
+    for m in &mut mesh.materials {
+        m.metallic_roughness_texture = None;
+        m.normal_texture = None;
+        m.occlusion_texture = None;
+    }
+    mesh.tangents.clear();
     let used: std::collections::BTreeSet<usize> = mesh.materials.iter().flat_map(|m| m.texture_slots().map(|(_, r)| r.texture)).collect();
     let remap: std::collections::HashMap<usize, usize> = used.iter().enumerate().map(|(new, &old)| (old, new)).collect();
     mesh.textures = used.iter().map(|&t| mesh.textures[t].clone()).collect();
     for m in &mut mesh.materials {
-        for r in [&mut m.base_color_texture, &mut m.metallic_roughness_texture, &mut m.normal_texture, &mut m.occlusion_texture, &mut m.emissive_texture].into_iter().flatten() {
+        for r in [&mut m.base_color_texture, &mut m.emissive_texture].into_iter().flatten() {
             r.texture = remap[&r.texture];
         }
     }
@@ -1096,9 +1100,9 @@ fn rgb_texture(name: &str, img: image::RgbaImage) -> matany_mesh::Texture {
     matany_mesh::Texture { name: name.into(), image: std::sync::Arc::new(image::DynamicImage::ImageRgb8(image::DynamicImage::ImageRgba8(img).to_rgb8())), source: None }
 }
 
-/// An albedo input whose albedo the atlas would resample (its UVs overlap, or it has several
-/// textures): the input's own materials and base colours, every texel as given on its own
-/// UVs, with the estimated maps on the atlas. `atlas_mesh` is `given` with UV0 the atlas;
+/// An albedo input with estimated maps: the input's own materials and base colours — every
+/// texel as given, alpha included, on its own UVs — with the estimated maps on the atlas.
+/// `atlas_mesh` is `given` with UV0 the atlas;
 /// `sources` names the vertex of `given` each of its vertices copies (None: no unwrap, the
 /// same vertices, and the atlas is the input's own UV0). After an unwrap the UV sets the kept
 /// textures read come first, numbered from 0, and the atlas follows: TEXCOORD_1 for the
@@ -1108,18 +1112,10 @@ pub fn with_maps_beside_given(given: &Mesh, atlas_mesh: &Mesh, sources: Option<&
     out.textures = given.textures.clone();
     out.materials = given.materials.clone();
     out.material_ids = given.material_ids.clone();
-    for m in &mut out.materials {
-        m.metallic_roughness_texture = None;
-        m.normal_texture = None;
-        m.occlusion_texture = None;
-    }
-    drop_unused_textures(&mut out);
+    without_replaced_maps(&mut out);
     let atlas_set = match sources {
-        None => {
-            out.uv_sets = given.uv_sets.clone();
-            out.colors = given.colors.clone();
-            0
-        }
+        // `atlas_mesh` is `given` itself, its own UV sets and colours.
+        None => 0,
         Some(s) => {
             let used: std::collections::BTreeSet<u32> = out.materials.iter().flat_map(|m| m.texture_slots().map(|(_, r)| r.tex_coord)).collect();
             let renumber: std::collections::HashMap<u32, u32> = used.iter().enumerate().map(|(new, &old)| (old, new as u32)).collect();
@@ -1145,7 +1141,6 @@ pub fn with_maps_beside_given(given: &Mesh, atlas_mesh: &Mesh, sources: Option<&
         m.normal_texture = if has_normal { at(normal_at) } else { None };
         m.normal_scale = 1.0;
     }
-    out.tangents.clear();
     out
 }
 

@@ -73,11 +73,9 @@ const NOUN_COLOURS: &[(&str, [f32; 3])] = &[
     ("avocado", [0.2, 0.3, 0.1]),
 ];
 
-/// `phrase` (singular or plural) in [`NOUN_COLOURS`].
-fn noun_colour(phrase: &str) -> Option<[f32; 3]> {
-    let singular = |w: &str| w.strip_suffix("es").filter(|s| NOUN_COLOURS.iter().any(|(n, _)| n == s)).or_else(|| w.strip_suffix('s')).unwrap_or(w).to_string();
-    let key = phrase.split(' ').map(singular).collect::<Vec<_>>().join(" ");
-    NOUN_COLOURS.iter().find(|(n, _)| *n == phrase || *n == key).map(|(_, c)| *c)
+/// The colour `noun` (a library word or an [`OBJECTS`] noun, as matched) implies, if any.
+fn noun_colour(noun: &str) -> Option<[f32; 3]> {
+    NOUN_COLOURS.iter().find(|(n, _)| *n == noun).map(|(_, c)| *c)
 }
 
 /// Object nouns and the material they are usually made of, when the prompt names none.
@@ -198,13 +196,15 @@ fn material_at(words: &[String], i: usize) -> Option<(&'static MaterialDef, usiz
     best
 }
 
-fn object_at(words: &[String], i: usize) -> Option<(&'static str, usize)> {
-    let mut best: Option<(&'static str, usize)> = None;
+/// The longest object noun (singular or plural) starting at `i`: (its material, the noun,
+/// words used).
+fn object_at(words: &[String], i: usize) -> Option<(&'static str, &'static str, usize)> {
+    let mut best: Option<(&'static str, &'static str, usize)> = None;
     for (noun, mat) in OBJECTS {
         let parts: Vec<&str> = noun.split(' ').collect();
         let plural = |w: &str, p: &str| w == p || w.strip_suffix('s') == Some(p) || w.strip_suffix("es") == Some(p);
-        if i + parts.len() <= words.len() && parts.iter().enumerate().all(|(k, p)| plural(&words[i + k], p)) && best.is_none_or(|(_, n)| parts.len() > n) {
-            best = Some((mat, parts.len()));
+        if i + parts.len() <= words.len() && parts.iter().enumerate().all(|(k, p)| plural(&words[i + k], p)) && best.is_none_or(|(_, _, n)| parts.len() > n) {
+            best = Some((mat, noun, parts.len()));
         }
     }
     best
@@ -269,10 +269,10 @@ pub fn read(prompt: &str) -> Reading {
             i += 1;
             continue;
         }
-        if let Some((mat, n)) = object_at(&words, i) {
+        if let Some((mat, noun, n)) = object_at(&words, i) {
             if object_material.is_none() {
                 if pending.color.is_none() {
-                    pending.color = noun_colour(&words[i..i + n].join(" "));
+                    pending.color = noun_colour(noun);
                 }
                 let mut words_used = pending_words.clone();
                 words_used.extend(words[i..i + n].iter().cloned());

@@ -61,8 +61,12 @@ impl MapView {
 pub fn squared_errors(pred: &Sample, truth: &Sample) -> [f64; 4] {
     let d2 = |a: f32, b: f32| ((a - b) as f64).powi(2);
     let albedo = (0..3).map(|k| d2(pred.albedo[k], truth.albedo[k])).sum();
-    let bump = (0..3).map(|k| d2(pred.normal[k], truth.normal[k]) / 4.0).sum();
-    [albedo, d2(pred.roughness, truth.roughness), d2(pred.metallic, truth.metallic), bump]
+    [albedo, d2(pred.roughness, truth.roughness), d2(pred.metallic, truth.metallic), normal_error(pred.normal, truth.normal)]
+}
+
+/// |n₁ − n₂|² / 4 summed over the channels: the bump part of [`squared_errors`].
+pub fn normal_error(a: Vec3, b: Vec3) -> f64 {
+    (0..3).map(|k| ((a[k] - b[k]) as f64).powi(2) / 4.0).sum()
 }
 
 /// Channels each map is measured on.

@@ -26,7 +26,7 @@ use matany_render::{Camera, Image, Materials};
 pub use metrics::{ChromaNoise, MapView, Sample};
 pub use variants::{ScanLight, Variant};
 
-use metrics::{CHANNELS, lab, squared_errors};
+use metrics::{CHANNELS, lab, normal_error, squared_errors};
 
 /// Settings for [`evaluate_asset`].
 #[derive(Clone, Debug)]
@@ -387,8 +387,9 @@ pub fn compare(meshes: &Compared<'_>, views: &[View], size: u32, grey_input: boo
                 s.painted_roughness += p.roughness as f64;
                 s.truth_metallic += t.metallic as f64;
                 s.painted_metallic += p.metallic as f64;
-                s.truth_bump += relief(&t);
-                s.painted_bump += relief(&p);
+                // The squared bump error a flat normal map would have here.
+                s.truth_bump += normal_error(t.normal, t.geometric_normal);
+                s.painted_bump += normal_error(p.normal, p.geometric_normal);
             }
         }
     }
@@ -414,12 +415,6 @@ pub fn compare(meshes: &Compared<'_>, views: &[View], size: u32, grey_input: boo
         moments: moments.scaled(painted_e.pixels),
         materials,
     }
-}
-
-/// |n − n_g|² / 4 summed over the channels: a sample's squared bump error against a flat
-/// normal map on the same geometry.
-fn relief(s: &Sample) -> f64 {
-    (0..3).map(|k| ((s.normal[k] - s.geometric_normal[k]) as f64).powi(2) / 4.0).sum()
 }
 
 /// Input, painted and ground truth under `environment`, one row each of `frames` turntable

@@ -63,6 +63,8 @@ struct Block {
     rows: std::ops::Range<usize>,
     /// The output channels it computes.
     channels: std::ops::Range<usize>,
+    /// The channel groups those are (the register tiles' groups, [`ChannelTiles`]).
+    groups: std::ops::Range<usize>,
 }
 
 impl Shifted {
@@ -97,22 +99,24 @@ impl Shifted {
 
     /// About two blocks per thread (so that an uneven one does not leave a thread idle), each
     /// of whole output rows of one image and, where the images have too few rows for that, of
-    /// a share of the `co` output channels (in multiples of `align`). A block keeps at least
-    /// [`MIN_BLOCK_POSITIONS`] grid positions where the image has them: short blocks waste
-    /// their rounded-up last tile and reread every weight for each few pixels.
-    fn blocks(&self, co: usize, align: usize) -> Vec<Block> {
+    /// a share of the output channels in whole groups (group g: channels `bounds[g]` to
+    /// `bounds[g + 1]`). A block keeps at least [`MIN_BLOCK_POSITIONS`] grid positions where
+    /// the image has them: short blocks waste their rounded-up last tile and reread every
+    /// weight for each few pixels.
+    fn blocks(&self, bounds: &[usize]) -> Vec<Block> {
         let (oh, target) = (self.out_h().max(1), 2 * rayon::current_num_threads());
         let per_image = target.div_ceil(self.images).clamp(1, oh);
         let rows = oh.div_ceil(per_image).max(MIN_BLOCK_POSITIONS / self.wp()).clamp(1, oh);
         let row_blocks = self.images * oh.div_ceil(rows);
-        let groups = co.div_ceil(align).max(1);
-        let parts = target.div_ceil(row_blocks).min(groups);
-        let per_part = groups.div_ceil(parts) * align;
+        let groups = bounds.len().saturating_sub(1);
+        let parts = target.div_ceil(row_blocks).min(groups.max(1));
+        let per_part = groups.div_ceil(parts).max(1);
         let mut blocks = Vec::new();
         for image in 0..self.images {
             for r in (0..self.out_h()).step_by(rows) {
-                for o in (0..co).step_by(per_part.max(1)) {
-                    blocks.push(Block { image, rows: r..(r + rows).min(self.out_h()), channels: o..(o + per_part).min(co) });
+                for g in (0..groups).step_by(per_part) {
+                    let g_end = (g + per_part).min(groups);
+                    blocks.push(Block { image, rows: r..(r + rows).min(self.out_h()), channels: bounds[g]..bounds[g_end], groups: g..g_end });
                 }
             }
         }
@@ -121,7 +125,10 @@ impl Shifted {
 
     /// `x` [B, C, H, W] → padded [B, C, plane] (at stride 2, each plane its four phases).
     fn pad_input(&self, x: &[f32]) -> Vec<f32> {
-        let (plane, wp, hw, s) = (self.plane(), self.wp(), self.h * self.w, self.stride);
+        if self.stride == 1 {
+            return self.pad_input_stride1(x);
+        }
+        let (plane, wp, hw) = (self.plane(), self.wp(), self.h * self.w);
         let phase = {
             let (ph, pw) = self.phase_size();
             ph * pw
@@ -131,19 +138,14 @@ impl Shifted {
         xp.par_chunks_mut(plane).zip(x.par_chunks(hw)).for_each(|(img, src)| {
             for (y, line) in src.chunks_exact(self.w).enumerate() {
                 let yp = y + self.pad;
-                if s == 1 {
-                    let at = yp * wp + self.pad;
-                    img[at..at + self.w].copy_from_slice(line);
-                } else {
-                    // Input column x lands in the phase of the parity of x + p, at (x + p) / 2:
-                    // every other input column, contiguous in its phase.
-                    for first in 0..2.min(self.w) {
-                        let xq = first + self.pad;
-                        let at = ((yp % 2) * 2 + xq % 2) * phase + (yp / 2) * wp + xq / 2;
-                        let n = (self.w - first).div_ceil(2);
-                        for (d, &v) in img[at..at + n].iter_mut().zip(line[first..].iter().step_by(2)) {
-                            *d = v;
-                        }
+                // Input column x lands in the phase of the parity of x + p, at (x + p) / 2:
+                // every other input column, contiguous in its phase.
+                for first in 0..2.min(self.w) {
+                    let xq = first + self.pad;
+                    let at = ((yp % 2) * 2 + xq % 2) * phase + (yp / 2) * wp + xq / 2;
+                    let n = (self.w - first).div_ceil(2);
+                    for (d, &v) in img[at..at + n].iter_mut().zip(line[first..].iter().step_by(2)) {
+                        *d = v;
                     }
                 }
             }
@@ -151,18 +153,53 @@ impl Shifted {
         xp
     }
 
-    /// W [co, C, k, k] → [co / r, C, k², r]: for each group of `r` output channels, the `r`
-    /// weights of every (input channel, tap) side by side, in the order the kernel reads them
-    /// (zeros for the channels past `co` in the last group).
-    fn pack_weights(&self, w: &[f32], co: usize, r: usize) -> Vec<f32> {
+    /// [`Shifted::pad_input`] at stride 1 in one pass: each value of the padded copy written
+    /// once, a zero or an input value, where zeroing it all and then copying the image in
+    /// went over it twice (the zeroing was 2 % of a training step's samples).
+    #[allow(unsafe_code)]
+    fn pad_input_stride1(&self, x: &[f32]) -> Vec<f32> {
+        use std::mem::MaybeUninit;
+        const ZERO: MaybeUninit<f32> = MaybeUninit::new(0.0);
+        let (plane, wp, hw, p, w) = (self.plane(), self.wp(), self.h * self.w, self.pad, self.w);
+        let images = self.images * self.c * plane;
+        let n = images + TILE_PIXELS;
+        let mut xp: Vec<f32> = Vec::with_capacity(n);
+        let (planes, slack) = xp.spare_capacity_mut()[..n].split_at_mut(images);
+        // One pixel tile of slack after the last image: the last tile's dropped outputs read it.
+        slack.fill(ZERO);
+        planes.par_chunks_mut(plane).zip(x.par_chunks(hw)).for_each(|(img, src)| {
+            // p padding rows, then each image row between p zeros either side, then p more
+            // rows and the plane's k values of slack.
+            let (top, rest) = img.split_at_mut(p * wp);
+            top.fill(ZERO);
+            let (rows, bottom) = rest.split_at_mut(self.h * wp);
+            for (row, line) in rows.chunks_exact_mut(wp).zip(src.chunks_exact(w)) {
+                row[..p].fill(ZERO);
+                // (`write_copy_of_slice` is newer than the workspace's Rust 1.89.)
+                for (d, &v) in row[p..p + w].iter_mut().zip(line) {
+                    d.write(v);
+                }
+                row[p + w..].fill(ZERO);
+            }
+            bottom.fill(ZERO);
+        });
+        // SAFETY: the first n values were all written above: the slack, and each plane's
+        // top rows, image rows (wp values each: p + w + p) and the rest after them.
+        unsafe { xp.set_len(n) };
+        xp
+    }
+
+    /// W [co, C, k, k] → for each group of output channels (`tiles`), the `width` weights of
+    /// every (input channel, tap) side by side, in the order the kernel reads them (zeros for
+    /// a group's lanes past its channels).
+    fn pack_weights(&self, w: &[f32], tiles: &ChannelTiles) -> Vec<f32> {
         let kk = self.k * self.k;
-        let groups = co.div_ceil(r);
-        let mut packed = vec![0f32; groups * self.c * kk * r];
-        for (o, filter) in w.chunks_exact(self.c * kk).enumerate() {
-            let (g, lane) = (o / r, o % r);
-            for (ch, taps) in filter.chunks_exact(kk).enumerate() {
-                for (tap, &v) in taps.iter().enumerate() {
-                    packed[((g * self.c + ch) * kk + tap) * r + lane] = v;
+        let mut packed = vec![0f32; tiles.packed_len(self.c * kk)];
+        for g in 0..tiles.len() {
+            let (at, width) = (tiles.packed_at(g, self.c * kk), tiles.widths[g]);
+            for (lane, filter) in w[tiles.bounds[g] * self.c * kk..tiles.bounds[g + 1] * self.c * kk].chunks_exact(self.c * kk).enumerate() {
+                for (i, &v) in filter.iter().enumerate() {
+                    packed[at + i * width + lane] = v;
                 }
             }
         }
@@ -181,11 +218,10 @@ impl Shifted {
         let (plane, wp, c) = (self.plane(), self.wp(), self.c);
         let (oh, ow) = (self.out_h(), self.out_w());
         let xp = self.pad_input(x);
-        let r = tile_channels(co);
-        let packed = self.pack_weights(w, co, r);
+        let tiles = ChannelTiles::new(co);
+        let packed = self.pack_weights(w, &tiles);
         let offsets: Vec<usize> = (0..self.k * self.k).map(|t| self.offset(t)).collect();
-        let blocks = self.blocks(co, r);
-        let groups = |b: &Block| b.channels.start / r..b.channels.end.div_ceil(r);
+        let blocks = self.blocks(&tiles.bounds);
         let mut out = Vec::with_capacity(self.images * co * oh * ow + room);
         crate::nn::extend_zeros(&mut out, self.images * co * oh * ow);
         let lanes = lanes();
@@ -206,7 +242,7 @@ impl Shifted {
             blocks.par_iter().zip(dst).for_each(|(b, out)| {
                 let image = &xp[b.image * c * plane..];
                 let vectors = b.rows.len() * ow / lanes;
-                pulp::Arch::new().dispatch(DirectConv { x: image, w: &packed, bias: &bias[(b.image * co) % bias.len()..], offsets: &offsets, c, co, r, groups: groups(b), plane, wp, row0: b.rows.start, width: ow, vectors, out });
+                pulp::Arch::new().dispatch(DirectConv { x: image, w: &packed, bias: &bias[(b.image * co) % bias.len()..], offsets: &offsets, c, tiles: &tiles, groups: b.groups.clone(), plane, wp, row0: b.rows.start, width: ow, vectors, out });
             });
             return out;
         }
@@ -220,7 +256,7 @@ impl Shifted {
                 let mut yb = vec![0f32; b.channels.len() * len];
                 let image = &xp[b.image * c * plane..];
                 let out = yb.chunks_mut(len).collect();
-                pulp::Arch::new().dispatch(DirectConv { x: image, w: &packed, bias: &bias[(b.image * co) % bias.len()..], offsets: &offsets, c, co, r, groups: groups(b), plane, wp, row0: b.rows.start, width: wp, vectors: len / lanes, out });
+                pulp::Arch::new().dispatch(DirectConv { x: image, w: &packed, bias: &bias[(b.image * co) % bias.len()..], offsets: &offsets, c, tiles: &tiles, groups: b.groups.clone(), plane, wp, row0: b.rows.start, width: wp, vectors: len / lanes, out });
                 (len, yb)
             })
             .collect();
@@ -319,7 +355,7 @@ impl Shifted {
         // all the images' positions before their one horizontal reduction.
         let all = Shifted { images: 1, ..*self };
         all
-            .blocks(co, 1)
+            .blocks(&(0..=co).collect::<Vec<_>>())
             .par_iter()
             .map(|b| {
                 // The task's ∂y on the padded grid, [images, channels, len], zero in the
@@ -349,25 +385,70 @@ const MIN_BLOCK_POSITIONS: usize = 384;
 /// slack after its last image, where the rounded-up tail's outputs (dropped) read.
 const TILE_PIXELS: usize = 48;
 
-/// Output channels per register tile: 8 with AVX-512 (8 × 3 vector accumulators, 24 of the
-/// 32 registers), 6 with AVX2 (6 × 2 accumulators, 2 input vectors and a broadcast weight:
-/// 15 of 16), 4 with narrower vectors or where a layer has at most 4 (the output heads).
+/// The output channels' register-tile groups: group g computes channels `bounds[g]` to
+/// `bounds[g + 1]` in a tile `widths[g]` channels wide. With AVX-512, tiles of 8 (8 × 3
+/// vector accumulators, 24 of the 32 registers); with AVX2, of 6 (6 × 2 accumulators, 2
+/// input vectors and a broadcast weight: 15 of 16) and, for what six do not divide, of 4
+/// (two for a remainder of 2, one for 4), so that a layer computes its channels rounded up
+/// to even only; with narrower vectors or at most 4 channels (the output heads), of 4.
 ///
 /// With AVX2, 4 × 3 (12 accumulators, 3 inputs, 1 weight: all 16 registers) left LLVM one
 /// short: it spilled an accumulator to the stack and rotated the others through ~20 register
 /// moves per tap. The compact models' six kinds of 3×3 layer (batch 4), each variant
 /// alternated in one process, best of 40: forward 40.2 → 29.6 ms (4 × 2) → 28.0 ms (6 × 2),
-/// backward 85.2 → 75.6 → 72.9 ms (`examples/conv_time.rs` times them).
-fn tile_channels(co: usize) -> usize {
-    match (lanes(), co > 4) {
-        (16.., true) => 8,
-        (8, true) => 6,
-        _ => 4,
+/// backward 85.2 → 75.6 → 72.9 ms (`examples/conv_time.rs` times them). Sixes alone had
+/// a 32-channel layer compute 36 (the last tile two thirds zeros), 12 % of its multiply-adds.
+#[derive(Debug, Clone)]
+struct ChannelTiles {
+    bounds: Vec<usize>,
+    widths: Vec<usize>,
+    /// The widths before each group, summed (group g's packed weights start at
+    /// `lanes_before[g]` times the weights of one output channel).
+    lanes_before: Vec<usize>,
+}
+
+impl ChannelTiles {
+    fn new(co: usize) -> Self {
+        Self::with_lanes(co, lanes())
+    }
+
+    fn with_lanes(co: usize, lanes: usize) -> Self {
+        let widths: Vec<usize> = match (lanes, co > 4) {
+            (16.., true) => vec![8; co.div_ceil(8)],
+            (8, true) => {
+                // co rounded up to even, as sixes and then as few fours as that takes.
+                let even = co.next_multiple_of(2);
+                let fours = [0, 2, 1][(even % 6) / 2];
+                let mut w = vec![6; (even - 4 * fours) / 6];
+                w.extend(std::iter::repeat_n(4, fours));
+                w
+            }
+            _ => vec![4; co.div_ceil(4)],
+        };
+        let mut lanes_before = vec![0];
+        for &w in &widths {
+            lanes_before.push(lanes_before[lanes_before.len() - 1] + w);
+        }
+        let bounds = lanes_before.iter().map(|&l| l.min(co)).collect();
+        Self { bounds, widths, lanes_before }
+    }
+
+    fn len(&self) -> usize {
+        self.widths.len()
+    }
+
+    /// Where group g's packed weights start, for `per_channel` weights per output channel.
+    fn packed_at(&self, g: usize, per_channel: usize) -> usize {
+        self.lanes_before[g] * per_channel
+    }
+
+    fn packed_len(&self, per_channel: usize) -> usize {
+        self.packed_at(self.len(), per_channel)
     }
 }
 
 /// One block of a direct convolution: one padded image [C, plane], the packed weights
-/// ([`Shifted::pack_weights`], `r` channels per group), the tap offsets on the padded grid,
+/// ([`Shifted::pack_weights`], in the groups of `tiles`), the tap offsets on the padded grid,
 /// and where the block's outputs go. Vector i of a channel's outputs starts at output
 /// position p = i·lanes, which is row row0 + p / width, column p % width (every vector lies
 /// in one row: width is a multiple of the lanes, or the padded rows run on into each other).
@@ -377,8 +458,7 @@ struct DirectConv<'a> {
     bias: &'a [f32],
     offsets: &'a [usize],
     c: usize,
-    co: usize,
-    r: usize,
+    tiles: &'a ChannelTiles,
     /// The channel groups computed; `out` holds their channels from the first on.
     groups: std::ops::Range<usize>,
     plane: usize,
@@ -397,11 +477,8 @@ impl pulp::WithSimd for DirectConv<'_> {
     type Output = ();
     #[inline(always)]
     fn with_simd<S: pulp::Simd>(self, simd: S) {
-        match (self.r, lanes_of::<S>()) {
-            (8, _) => self.tiles::<S, 8, 3>(simd),
-            (6, _) => self.tiles::<S, 6, 2>(simd),
-            _ => self.tiles::<S, 4, 2>(simd),
-        }
+        // Three vectors for the 8-channel tiles, two for the narrower ones ([`ChannelTiles`]).
+        if self.tiles.widths.first() == Some(&8) { self.tiles::<S, 3>(simd) } else { self.tiles::<S, 2>(simd) }
     }
 }
 
@@ -412,20 +489,30 @@ impl DirectConv<'_> {
     /// (Over all of a 96-channel layer's inputs at once it did not, and every group reread it
     /// from L2.) Vectors left over from whole V-vector tiles take one-vector tiles.
     #[inline(always)]
-    fn tiles<S: pulp::Simd, const R: usize, const V: usize>(mut self, simd: S) {
+    fn tiles<S: pulp::Simd, const V: usize>(mut self, simd: S) {
         let full = self.vectors / V * V;
         for c0 in (0..self.c).step_by(CHANNEL_CHUNK) {
             let chunk = c0..(c0 + CHANNEL_CHUNK).min(self.c);
             for i in (0..full).step_by(V) {
                 for group in self.groups.clone() {
-                    self.tile::<S, R, V>(simd, group, i, chunk.clone());
+                    self.group_tile::<S, V>(simd, group, i, chunk.clone());
                 }
             }
             for i in full..self.vectors {
                 for group in self.groups.clone() {
-                    self.tile::<S, R, 1>(simd, group, i, chunk.clone());
+                    self.group_tile::<S, 1>(simd, group, i, chunk.clone());
                 }
             }
+        }
+    }
+
+    /// [`DirectConv::tile`] at the width of `group`'s tile.
+    #[inline(always)]
+    fn group_tile<S: pulp::Simd, const V: usize>(&mut self, simd: S, group: usize, i0: usize, chunk: std::ops::Range<usize>) {
+        match self.tiles.widths[group] {
+            8 => self.tile::<S, 8, V>(simd, group, i0, chunk),
+            6 => self.tile::<S, 6, V>(simd, group, i0, chunk),
+            _ => self.tile::<S, 4, V>(simd, group, i0, chunk),
         }
     }
 
@@ -438,8 +525,8 @@ impl DirectConv<'_> {
     fn tile<S: pulp::Simd, const R: usize, const V: usize>(&mut self, simd: S, group: usize, i0: usize, chunk: std::ops::Range<usize>) {
         let lanes = lanes_of::<S>();
         let taps = self.offsets.len();
-        let rows = R.min(self.co - group * R);
-        let local = (group - self.groups.start) * R;
+        let (first, rows) = (self.tiles.bounds[group], self.tiles.bounds[group + 1] - self.tiles.bounds[group]);
+        let local = first - self.tiles.bounds[self.groups.start];
         let at = i0 * lanes;
         // Where each vector's tap (0, 0) reads the padded image.
         let base: [usize; V] = std::array::from_fn(|v| {
@@ -449,13 +536,14 @@ impl DirectConv<'_> {
         let mut acc = [[simd.splat_f32s(0.0); V]; R];
         for (r, a) in acc.iter_mut().enumerate().take(rows) {
             if chunk.start == 0 {
-                *a = [simd.splat_f32s(self.bias[group * R + r]); V];
+                *a = [simd.splat_f32s(self.bias[first + r]); V];
             } else {
                 let sums = &self.out[local + r][at..at + V * lanes];
                 *a = std::array::from_fn(|v| pulp::bytemuck::pod_read_unaligned(pulp::bytemuck::cast_slice(&sums[v * lanes..(v + 1) * lanes])));
             }
         }
-        let wg = &self.w[(group * self.c + chunk.start) * taps * R..(group * self.c + chunk.end) * taps * R];
+        let at_group = self.tiles.packed_at(group, self.c * taps);
+        let wg = &self.w[at_group + chunk.start * taps * R..at_group + chunk.end * taps * R];
         // Every tap reads within `reach` of a vector's base. Slicing each vector's window once
         // per channel leaves one bounds check per tap (the same for all V loads), where
         // checking each load's own range took 15 of the step's 54 instructions and made
@@ -682,6 +770,56 @@ mod tests {
 
     fn signal(n: usize, seed: f32) -> Vec<f32> {
         (0..n).map(|i| ((i as f32 * 0.7548 + seed).sin() * 43758.547).fract() - 0.5).collect()
+    }
+
+    #[test]
+    fn channel_tiles_cover_the_channels_in_order_with_tiles_the_kernel_has() {
+        for co in 0..=200 {
+            for lanes in [4, 8, 16] {
+                let t = ChannelTiles::with_lanes(co, lanes);
+                assert_eq!(t.bounds.len(), t.widths.len() + 1);
+                assert_eq!((t.bounds[0], t.bounds[t.len()]), (0, co), "{co} at {lanes} lanes");
+                for g in 0..t.len() {
+                    let count = t.bounds[g + 1] - t.bounds[g];
+                    // Every group has channels, and its tile holds them.
+                    assert!(count >= 1 && count <= t.widths[g], "{co} at {lanes}: {t:?}");
+                    assert_eq!(t.packed_at(g + 1, 5) - t.packed_at(g, 5), 5 * t.widths[g]);
+                }
+                let computed: usize = t.widths.iter().sum();
+                match (lanes, co > 4) {
+                    (16, true) => assert!(t.widths.iter().all(|&w| w == 8) && computed < co + 8),
+                    // Sixes, then at most two fours: the channels rounded up to even.
+                    (8, true) => {
+                        assert_eq!(computed, co.next_multiple_of(2), "{co}: {t:?}");
+                        assert!(t.widths.iter().filter(|&&w| w == 4).count() <= 2);
+                        assert!(t.widths.windows(2).all(|p| p[0] >= p[1]) && t.widths.iter().all(|&w| w == 6 || w == 4));
+                    }
+                    _ => assert!(t.widths.iter().all(|&w| w == 4) && computed < co + 4),
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_padded_copy_is_the_image_framed_by_zeros() {
+        // Stride 1 and 2, pads 0–2, odd and even sizes, several images and channels: every
+        // value of the copy is the input value the layout puts there or zero.
+        for (images, c, h, w, k, pad, stride) in [(2, 3, 5, 7, 3, 1, 1), (1, 2, 4, 4, 3, 0, 1), (3, 1, 6, 5, 5, 2, 1), (1, 1, 1, 1, 3, 2, 1), (2, 2, 7, 6, 3, 1, 2), (1, 3, 8, 8, 3, 1, 2)] {
+            let s = Shifted { images, c, h, w, k, pad, stride };
+            let x: Vec<f32> = (0..images * c * h * w).map(|i| i as f32 + 1.0).collect();
+            let (ph, pw) = s.phase_size();
+            let mut want = vec![0f32; images * c * s.plane() + TILE_PIXELS];
+            for plane in 0..images * c {
+                for y in 0..h {
+                    for xx in 0..w {
+                        let (yp, xq) = (y + pad, xx + pad);
+                        let at = ((yp % stride) * stride + xq % stride) * ph * pw + (yp / stride) * pw + xq / stride;
+                        want[plane * s.plane() + at] = x[(plane * h + y) * w + xx];
+                    }
+                }
+            }
+            assert_eq!(s.pad_input(&x), want, "{images}×{c}×{h}×{w} k{k} p{pad} s{stride}");
+        }
     }
 
     #[test]

@@ -97,14 +97,15 @@ impl Shifted {
         ((i % s) * s + j % s) * ph * pw + (i / s) * pw + j / s
     }
 
-    /// About two blocks per thread (so that an uneven one does not leave a thread idle), each
-    /// of whole output rows of one image and, where the images have too few rows for that, of
-    /// a share of the output channels in whole groups (group g: channels `bounds[g]` to
+    /// About [`BLOCKS_PER_THREAD`] blocks per thread (so that an uneven one, or a thread the
+    /// machine holds back for a moment, does not leave the others idle), each of whole output
+    /// rows of one image and, where the images have too few rows for that, of a share of the
+    /// output channels in whole groups (group g: channels `bounds[g]` to
     /// `bounds[g + 1]`). A block keeps at least [`MIN_BLOCK_POSITIONS`] grid positions where
     /// the image has them: short blocks waste their rounded-up last tile and reread every
     /// weight for each few pixels.
     fn blocks(&self, bounds: &[usize]) -> Vec<Block> {
-        let (oh, target) = (self.out_h().max(1), 2 * rayon::current_num_threads());
+        let (oh, target) = (self.out_h().max(1), BLOCKS_PER_THREAD * rayon::current_num_threads());
         let per_image = target.div_ceil(self.images).clamp(1, oh);
         let rows = oh.div_ceil(per_image).max(MIN_BLOCK_POSITIONS / self.wp()).clamp(1, oh);
         let row_blocks = self.images * oh.div_ceil(rows);
@@ -301,7 +302,7 @@ impl Shifted {
             // 3×3 kernels with at least a vector of output channels: ∂y channels-last, the
             // output channels along the vector lanes (see [`OuterWeightGrad`]).
             let co_pad = co.next_multiple_of(lanes);
-            let parts = (2 * rayon::current_num_threads()).min(oh);
+            let parts = (BLOCKS_PER_THREAD * rayon::current_num_threads()).min(oh);
             let rows = oh.div_ceil(parts);
             (0..oh)
                 .step_by(rows)
@@ -376,6 +377,14 @@ impl Shifted {
             .collect()
     }
 }
+
+/// Tasks per pool thread of a layer's direct kernel and of its weight gradient. With two, a
+/// thread that finished its share waited for the other's last block: 8.6 % of a training
+/// step's samples were idle threads, mostly while the other ran these kernels. Four against
+/// two (the benchmark's training step, alternated, best of 8 steps): faster in 6 of 6 pairs,
+/// by 2 % on a quiet machine and 3–10 % with another process taking a third of one core;
+/// eight was slower than four.
+const BLOCKS_PER_THREAD: usize = 4;
 
 /// Grid positions a block keeps where its image has them (8 tiles of 48).
 const MIN_BLOCK_POSITIONS: usize = 384;

@@ -8,17 +8,17 @@
 //! per row, whose outputs are dropped (and whose gradients are zero).
 //!
 //! The kernel holds a register tile of outputs — 8 output channels × 48 grid positions with
-//! AVX-512, 6 (or 4) × 16 with AVX2 — and sums into it over every input channel and tap before
-//! storing it once: each step broadcasts 8 weights and loads 3 shifted input vectors for 24
-//! fused multiply-adds (AVX2: 6 and 2 for 12).
+//! AVX-512, 6 (or 4) × 16 with AVX2 — and sums into it over every input channel and tap
+//! before storing it once: each step broadcasts 8 weights and loads 3 shifted input vectors
+//! for 24 fused multiply-adds (AVX2: 6 and 2 for 12).
 //! k² matrix products (one per tap, each summing over only C) read and wrote every output k²
 //! times instead; on the compact models' 32-channel layers at 64² that ran at 32 % of the
 //! CPU's peak, the tile at about 60 % (80 % inside the kernel).
 //!
 //! The grid is cut into blocks of whole output rows (or, for images of few rows, of output
-//! channels), one rayon task each, four per thread: one parallel region per layer. Where the rows are a whole
-//! number of vectors wide the tiles store straight into the output; otherwise into the padded
-//! grid, whose image columns are then copied out.
+//! channels), one rayon task each, about four per thread: one parallel region per layer.
+//! Where the rows are a whole number of vectors wide the tiles store straight into the
+//! output; otherwise into the padded grid, whose image columns are then copied out.
 //!
 //! Stride 2 (forward only) splits the padded input into its four phases (even and odd rows ×
 //! even and odd columns): tap (i, j) of output (y, x) reads phase (i mod 2, j mod 2) at

@@ -7,6 +7,7 @@
 use std::collections::HashMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::VarMap;
@@ -50,6 +51,9 @@ pub struct TrainOptions {
     /// Weights to start from when the output folder has no checkpoint (a model file such as
     /// models/compact/estimator.safetensors; the optimizer starts fresh).
     pub init: Option<PathBuf>,
+    /// Draw the next step's batch on another thread while this step runs (the same bytes
+    /// as drawing it in turn).
+    pub prefetch: bool,
 }
 
 /// The noise levels a run trains on.
@@ -66,7 +70,8 @@ pub enum Timesteps {
 /// Seconds a step spent per phase.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Phases {
-    /// Picking the batch: indexing, crops, noise, the noisy input.
+    /// Picking the batch: indexing, crops, noise, the noisy input (with prefetching, the
+    /// wait for the thread that drew it, and the prompt encoding).
     pub data: f64,
     /// The network's forward pass and the L2 losses.
     pub forward: f64,
@@ -306,14 +311,15 @@ fn weighted_mean(e: &Tensor, weight: &Tensor) -> candle_core::Result<Tensor> {
 struct Run<'a> {
     opts: &'a TrainOptions,
     dev: Device,
-    data: Examples,
+    /// Shared with the thread that draws the next step's batch.
+    data: Arc<Examples>,
     /// Number of examples.
     n: usize,
     varmap: VarMap,
     model: CompactModel,
     opt: AdamW,
     /// ᾱ of every timestep.
-    abar: Vec<f64>,
+    abar: Arc<Vec<f64>>,
     ckpt: PathBuf,
     state_path: PathBuf,
     /// Indices of the examples on every sample sheet.
@@ -402,6 +408,60 @@ fn random_light(rng: &mut Rng) -> [f32; 3] {
     v.map(|c| c / len)
 }
 
+/// What a step draws from its (seed, step) stream before the model sees it: the examples,
+/// their crops, timesteps and noise, and the prompt dropout. Nothing here depends on the
+/// weights, so the next step's draws are made on another thread while this step runs.
+struct Draws {
+    x0: Tensor,
+    weight: Tensor,
+    normal: Tensor,
+    xt: Tensor,
+    v_target: Tensor,
+    sa: Tensor,
+    sb: Tensor,
+    input: Tensor,
+    tt: Tensor,
+    /// Prompt ids, zeros where the prompt was dropped.
+    tokens: Tensor,
+    /// The step's stream after these draws (the rendering loss's light comes next).
+    rng: Rng,
+}
+
+/// Picks, crops and noises step `step`'s batch. The draws keep their order (indices, crops,
+/// timesteps, noise, prompt dropout), so a resumed run replays the same stream.
+fn draw(opts: &TrainOptions, data: &Examples, abar: &[f64], step: usize) -> Result<Draws, DatasetError> {
+    let dev = data.target.device();
+    let mut rng = Rng::child(opts.seed, step as u64);
+    let n = data.target.dim(0)?;
+    let idx: Vec<u32> = (0..opts.batch).map(|_| rng.below(n) as u32).collect();
+    let it = Tensor::from_vec(idx.clone(), idx.len(), dev)?;
+    let picked = [&data.target, &data.cond, &data.weight, &data.normal].map(|t| t.index_select(&it, 0));
+    let [x0, cond, weight, normal] = picked;
+    let mut cropped = random_crops(&[&x0?, &cond?, &weight?, &normal?], opts.crop, &mut rng)?.into_iter();
+    let mut next = || cropped.next().ok_or_else(|| DatasetError::Runtime("random_crops returned fewer tensors than it was given".into()));
+    let (x0, cond, weight, normal) = (next()?, next()?, next()?, next()?);
+    let tokens = data.tokens.index_select(&it, 0)?;
+    let b = idx.len();
+    let ts: Vec<usize> = (0..b)
+        .map(|_| match opts.timesteps {
+            Timesteps::All => rng.below(1000),
+            Timesteps::Final => abar.len() - 1,
+        })
+        .collect();
+    let noise = Tensor::from_vec(rng.normals(x0.elem_count()), x0.shape(), dev)?;
+    let sa: Vec<f32> = ts.iter().map(|&t| abar[t].sqrt() as f32).collect();
+    let sb: Vec<f32> = ts.iter().map(|&t| (1.0 - abar[t]).sqrt() as f32).collect();
+    let sa = Tensor::from_vec(sa, (b, 1, 1, 1), dev)?;
+    let sb = Tensor::from_vec(sb, (b, 1, 1, 1), dev)?;
+    let xt = (x0.broadcast_mul(&sa)? + noise.broadcast_mul(&sb)?)?;
+    let v_target = (noise.broadcast_mul(&sa)? - x0.broadcast_mul(&sb)?)?;
+    // Classifier-free-guidance-style prompt dropout keeps the unconditioned mode working.
+    let tokens = if rng.unit() < 0.2 { tokens.zeros_like()? } else { tokens };
+    let input = Tensor::cat(&[&xt, &cond], 1)?;
+    let tt = Tensor::from_vec(ts.iter().map(|&t| t as f32).collect::<Vec<_>>(), b, dev)?;
+    Ok(Draws { x0, weight, normal, xt, v_target, sa, sb, input, tt, tokens, rng })
+}
+
 impl<'a> Run<'a> {
     /// Loads the data and builds the model and its optimizer, resumed from the output
     /// folder's checkpoint or started from `opts.init`; returns the run and its first step.
@@ -426,42 +486,15 @@ impl<'a> Run<'a> {
         let abar = model.scheduler.alphas_cumprod().map_err(DatasetError::Runtime)?;
         // A fixed validation batch for sample images: the first examples.
         let fixed: Vec<u32> = (0..4.min(n) as u32).collect();
-        Ok((Self { opts, dev, data, n, varmap, model, opt, abar, ckpt, state_path, fixed }, start))
+        Ok((Self { opts, dev, data: Arc::new(data), n, varmap, model, opt, abar: Arc::new(abar), ckpt, state_path, fixed }, start))
     }
 
-    /// Picks, crops and noises one step's batch and encodes its prompts. The draws from
-    /// `rng` keep their order (indices, crops, timesteps, noise, prompt dropout): a resumed
-    /// run replays the same stream.
-    fn batch(&self, rng: &mut Rng) -> Result<Batch, DatasetError> {
-        let (opts, data, dev) = (self.opts, &self.data, &self.dev);
-        let idx: Vec<u32> = (0..opts.batch).map(|_| rng.below(self.n) as u32).collect();
-        let it = Tensor::from_vec(idx.clone(), idx.len(), dev)?;
-        let picked = [&data.target, &data.cond, &data.weight, &data.normal].map(|t| t.index_select(&it, 0));
-        let [x0, cond, weight, normal] = picked;
-        let mut cropped = random_crops(&[&x0?, &cond?, &weight?, &normal?], opts.crop, rng)?.into_iter();
-        let mut next = || cropped.next().ok_or_else(|| DatasetError::Runtime("random_crops returned fewer tensors than it was given".into()));
-        let (x0, cond, weight, normal) = (next()?, next()?, next()?, next()?);
-        let tokens = data.tokens.index_select(&it, 0)?;
-        let b = idx.len();
-        let ts: Vec<usize> = (0..b)
-            .map(|_| match opts.timesteps {
-                Timesteps::All => rng.below(1000),
-                Timesteps::Final => self.abar.len() - 1,
-            })
-            .collect();
-        let noise = Tensor::from_vec(rng.normals(x0.elem_count()), x0.shape(), dev)?;
-        let sa: Vec<f32> = ts.iter().map(|&t| self.abar[t].sqrt() as f32).collect();
-        let sb: Vec<f32> = ts.iter().map(|&t| (1.0 - self.abar[t]).sqrt() as f32).collect();
-        let sa = Tensor::from_vec(sa, (b, 1, 1, 1), dev)?;
-        let sb = Tensor::from_vec(sb, (b, 1, 1, 1), dev)?;
-        let xt = (x0.broadcast_mul(&sa)? + noise.broadcast_mul(&sb)?)?;
-        let v_target = (noise.broadcast_mul(&sa)? - x0.broadcast_mul(&sb)?)?;
-        // Classifier-free-guidance-style prompt dropout keeps the unconditioned mode working.
-        let drop = rng.unit() < 0.2;
-        let context = self.model.text.forward(&if drop { tokens.zeros_like()? } else { tokens })?;
-        let input = Tensor::cat(&[&xt, &cond], 1)?;
-        let tt = Tensor::from_vec(ts.iter().map(|&t| t as f32).collect::<Vec<_>>(), b, dev)?;
-        Ok(Batch { x0, weight, normal, xt, v_target, sa, sb, input, tt, context })
+    /// Encodes the prompts of `draws` with the model as it is now (the word encoder trains
+    /// with the U-Net, so this part cannot be made ahead) and completes the step's batch.
+    fn batch(&self, draws: Draws) -> Result<(Batch, Rng), DatasetError> {
+        let Draws { x0, weight, normal, xt, v_target, sa, sb, input, tt, tokens, rng } = draws;
+        let context = self.model.text.forward(&tokens)?;
+        Ok((Batch { x0, weight, normal, xt, v_target, sa, sb, input, tt, context }, rng))
     }
 
     /// The network's forward pass and the L2 losses on v and on the x₀ it implies.
@@ -534,6 +567,7 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn FnMut(&StepReport) -> bool)
     std::fs::create_dir_all(&opts.out).map_err(|source| DatasetError::Io { path: opts.out.clone(), source })?;
     let (mut run, start) = Run::start(opts)?;
     let mut log = open_log(&opts.out.join("loss.csv"), start)?;
+    let mut ahead: Option<std::thread::JoinHandle<Result<Draws, DatasetError>>> = None;
     for step in start..opts.steps {
         let t0 = std::time::Instant::now();
         let mut phases = Phases::default();
@@ -542,9 +576,17 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn FnMut(&StepReport) -> bool)
             *slot += clock.elapsed().as_secs_f64();
             clock = std::time::Instant::now();
         };
-        // Every choice of this step comes from (seed, step): resuming replays the same stream.
-        let mut rng = Rng::child(opts.seed, step as u64);
-        let batch = run.batch(&mut rng)?;
+        // Every choice of this step comes from (seed, step): resuming replays the same stream,
+        // and draws made ahead are the ones this step would have made.
+        let draws = match ahead.take() {
+            Some(thread) => thread.join().map_err(|_| DatasetError::Runtime("the thread drawing the next batch panicked".into()))??,
+            None => draw(opts, &run.data, &run.abar, step)?,
+        };
+        if opts.prefetch && step + 1 < opts.steps {
+            let (o, data, abar) = (opts.clone(), Arc::clone(&run.data), Arc::clone(&run.abar));
+            ahead = Some(std::thread::spawn(move || draw(&o, &data, &abar, step + 1)));
+        }
+        let (batch, mut rng) = run.batch(draws)?;
         lap(&mut phases.data);
         let mut losses = run.forward(&batch)?;
         lap(&mut phases.forward);

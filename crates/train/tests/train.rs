@@ -29,6 +29,7 @@ fn options(data: &Path, out: &Path, steps: usize) -> TrainOptions {
         crop: 0,
         timesteps: Timesteps::Final,
         init: None,
+        prefetch: true,
     }
 }
 
@@ -68,6 +69,27 @@ fn the_loss_falls_and_a_resumed_run_is_the_uninterrupted_one() {
     // The model file is a working estimator.
     let model = CompactModel::load(Role::Estimator, &whole.join("model.safetensors"), &candle_core::Device::Cpu).expect("loads");
     assert_eq!(model.role, Role::Estimator);
+}
+
+#[test]
+fn batches_drawn_ahead_on_another_thread_are_the_batches_drawn_in_turn() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    dataset(&data);
+    let run = |name: &str, prefetch: bool| {
+        let out = dir.path().join(name);
+        // Several timesteps and crops, so that a batch drawn for the wrong step, or from a
+        // stream left in another state, changes the losses.
+        let opts = TrainOptions { prefetch, timesteps: Timesteps::All, crop: 24, ..options(&data, &out, 6) };
+        train(&opts, &mut |_| true).expect("training");
+        (losses(&out), std::fs::read(out.join("model.safetensors")).expect("model file"))
+    };
+    let (ahead, in_turn) = (run("ahead", true), run("in-turn", false));
+    assert_eq!(ahead.0, in_turn.0, "the same losses step by step");
+    assert!(ahead.1 == in_turn.1, "the same weights, bit for bit");
+    // The steps differ from each other: a run that drew one batch for every step would
+    // still agree with itself.
+    assert!(ahead.0.windows(2).all(|w| w[0] != w[1]), "losses {:?}", ahead.0);
 }
 
 #[test]

@@ -55,6 +55,10 @@ pub struct Args {
     /// models/compact/estimator.safetensors); the optimizer starts fresh.
     #[arg(long)]
     init: Option<PathBuf>,
+    /// Draw each batch in turn instead of on a second thread while the previous step runs
+    /// (the same batches either way).
+    #[arg(long)]
+    no_prefetch: bool,
 }
 
 #[allow(clippy::print_stderr)]
@@ -80,6 +84,7 @@ pub fn run(args: Args) -> Result<()> {
         }),
         timesteps: if args.timesteps == "final" { Timesteps::Final } else { Timesteps::All },
         init: args.init,
+        prefetch: !args.no_prefetch,
     };
     let bar = indicatif::ProgressBar::new(opts.steps as u64).with_message("training");
     bar.set_style(indicatif::ProgressStyle::with_template("{msg} {bar:30} {pos}/{len} loss {prefix} [{elapsed} / ~{duration}]").unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()));

@@ -14,7 +14,7 @@ use candle_core::{CpuStorage, CustomOp3, DType, Layout, Module, Result, Shape, T
 use candle_nn::VarBuilder;
 use rayon::prelude::*;
 
-use crate::nn::{bias_gradient, contiguous_f32, transpose_window_par, unpack_gradients};
+use crate::nn::{bias_gradient, contiguous_f32, transpose_window_into, transpose_window_par, unpack_gradients};
 use crate::nn::matmul::{Mat, MatMut, matmul_into};
 use crate::nn::shifted::Shifted;
 use crate::nn::winograd;
@@ -149,6 +149,15 @@ impl Geometry {
         if self.pointwise() { self.out_h() } else { (BAND_ELEMENTS / (self.c * self.k * self.k * self.out_w()).max(1)).clamp(1, self.out_h()) }
     }
 
+    /// Whether a batch of `images` runs one image per task, each image's product on one
+    /// thread: when every image is one band and there are images enough to go round the pool.
+    /// Otherwise the bands run one after another, each product split over the pool, whose
+    /// threads then meet at the end of every small product (an 8² layer's is a few hundred
+    /// microseconds).
+    fn one_image_per_task(&self, images: usize) -> bool {
+        images >= rayon::current_num_threads() && self.band_rows() == self.out_h()
+    }
+
     /// The bands of output rows.
     fn bands(&self) -> impl Iterator<Item = std::ops::Range<usize>> + '_ {
         let (oh, rows) = (self.out_h(), self.band_rows());
@@ -229,8 +238,16 @@ impl Geometry {
         let mut out = crate::nn::zeros(images * co * plane);
         // One bias per channel, or per (image, channel).
         out.par_chunks_mut(plane).enumerate().for_each(|(i, p)| p.fill(bias[i % bias.len()]));
-        let threads = rayon::current_num_threads();
         let weights = Mat::row_major(w, co, kk);
+        if self.one_image_per_task(images) {
+            x.par_chunks_exact(self.c * self.h * self.w).zip(out.par_chunks_exact_mut(co * plane)).for_each(|(xb, yb)| {
+                let mut cols = Vec::new();
+                let rhs = self.band_columns(xb, 0..self.out_h(), &mut cols);
+                matmul_into(MatMut { data: yb, rows: co, cols: plane, row_stride: plane, col_stride: 1 }, weights, rhs, true, 1);
+            });
+            return out;
+        }
+        let threads = rayon::current_num_threads();
         let mut cols = Vec::new();
         for (xb, yb) in x.chunks_exact(self.c * self.h * self.w).zip(out.chunks_exact_mut(co * plane)) {
             for oys in self.bands() {
@@ -266,6 +283,11 @@ impl Geometry {
         let wt = Mat { data: w, rows: kk, cols: co, row_stride: 1, col_stride: kk };
         // ∂W accumulates transposed, [kk, co] (see the band loop).
         let mut dwt = vec![0f32; kk * co];
+        if self.one_image_per_task(x.len() / image) {
+            self.backward_per_image(dy, x, w, co, input_gradient.then_some(dx), &mut dwt);
+            transpose_window_par(&dwt, kk, co, co, dw, DW_TRANSPOSE_SPAN);
+            return packed;
+        }
         let (mut cols, mut dcols, mut dyt) = (Vec::new(), Vec::new(), Vec::new());
         for (i, (xb, dyb)) in x.chunks_exact(image).zip(dy.chunks_exact(co * plane)).enumerate() {
             for oys in self.bands() {
@@ -300,6 +322,53 @@ impl Geometry {
         // its own, and a 1152 × 128 ∂W took a tenth of an 8² layer's backward.
         transpose_window_par(&dwt, kk, co, co, dw, DW_TRANSPOSE_SPAN);
         packed
+    }
+
+    /// The band loop of [`Geometry::backward`] with one image per task
+    /// ([`Geometry::one_image_per_task`]): each image's ∂x, and its share of ∂Wᵀ ([kk, co]),
+    /// added into `dwt` in image order whatever the pool's size.
+    fn backward_per_image(&self, dy: &[f32], x: &[f32], w: &[f32], co: usize, dx: Option<&mut [f32]>, dwt: &mut [f32]) {
+        let (plane, kk, image) = (self.out_h() * self.out_w(), self.c * self.k * self.k, self.c * self.h * self.w);
+        let wt = Mat { data: w, rows: kk, cols: co, row_stride: 1, col_stride: kk };
+        let images = x.len() / image;
+        let dxs: Vec<Option<&mut [f32]>> = match dx {
+            Some(dx) => dx.chunks_exact_mut(image).map(Some).collect(),
+            None => (0..images).map(|_| None).collect(),
+        };
+        let shares: Vec<Vec<f32>> = x
+            .par_chunks_exact(image)
+            .zip(dy.par_chunks_exact(co * plane))
+            .zip(dxs)
+            .map(|((xb, dyb), dxb)| {
+                let mut cols = Vec::new();
+                let c = self.band_columns(xb, 0..self.out_h(), &mut cols);
+                // ∂W = ∂y · colsᵀ, kept transposed as in the band loop.
+                let mut dyt = vec![0f32; co * plane];
+                transpose_window_into(dyb, co, plane, plane, &mut dyt, co);
+                let dyt_view = Mat { data: &dyt, rows: co, cols: plane, row_stride: 1, col_stride: co };
+                let ct = Mat { data: c.data, rows: plane, cols: kk, row_stride: c.col_stride, col_stride: c.row_stride };
+                let mut share = vec![0f32; kk * co];
+                matmul_into(MatMut { data: &mut share, rows: co, cols: kk, row_stride: 1, col_stride: co }, dyt_view, ct, true, 1);
+                if let Some(dxb) = dxb {
+                    let dyv = Mat { data: dyb, rows: co, cols: plane, row_stride: plane, col_stride: 1 };
+                    if self.pointwise() {
+                        matmul_into(MatMut { data: dxb, rows: kk, cols: plane, row_stride: plane, col_stride: 1 }, wt, dyv, false, 1);
+                    } else {
+                        let mut dcols = vec![0f32; kk * plane];
+                        matmul_into(MatMut { data: &mut dcols, rows: kk, cols: plane, row_stride: plane, col_stride: 1 }, wt, dyv, false, 1);
+                        for (dst, src) in dxb.chunks_mut(self.h * self.w).zip(dcols.chunks(self.k * self.k * plane)) {
+                            self.col2im_band(src, 0..self.out_h(), dst);
+                        }
+                    }
+                }
+                share
+            })
+            .collect();
+        for share in &shares {
+            for (a, &v) in dwt.iter_mut().zip(share) {
+                *a += v;
+            }
+        }
     }
 }
 
@@ -557,6 +626,41 @@ mod tests {
             let (a, c) = (g1.get(v.as_tensor()).unwrap(), g2.get(v.as_tensor()).unwrap());
             let scale = c.abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap().max(1.0);
             assert!(max_diff(a, c) / scale < 1e-4, "∂{name}: {} (scale {scale})", max_diff(a, c));
+        }
+    }
+
+    #[test]
+    fn one_image_per_task_gives_the_banded_loop_s_outputs_and_gradients() {
+        // Two images take one image per task in a pool of one or two threads and the band
+        // loop in a pool of four; both must be the convolution and its gradients.
+        let dev = Device::Cpu;
+        for (c, h, co, k, stride, pad) in [(8, 8, 24, 3, 1, 1), (12, 16, 8, 1, 1, 0), (6, 9, 5, 3, 2, 1)] {
+            let g = Geometry { c, h, w: h, k, stride, pad };
+            assert!(g.shifted(2, co).is_none() && g.band_rows() == g.out_h(), "c{c} h{h} k{k} s{stride} should run on im2col in one band");
+            let x = Var::from_tensor(&crate::seeded::randn(0f32, 1.0, (2, c, h, h), &dev).unwrap()).unwrap();
+            let w = Var::from_tensor(&crate::seeded::randn(0f32, 1.0, (co, c, k, k), &dev).unwrap()).unwrap();
+            let b = Var::from_tensor(&crate::seeded::randn(0f32, 1.0, co, &dev).unwrap()).unwrap();
+            let conv = Conv2d::from_weights(w.as_tensor().clone(), Some(b.as_tensor().clone()), ConvConfig { padding: pad, stride }).unwrap();
+            let oh = g.out_h();
+            let wts = crate::seeded::randn(0f32, 1.0, (2, co, oh, oh), &dev).unwrap();
+            let run = |threads: usize| {
+                let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+                pool.install(|| {
+                    assert_eq!(g.one_image_per_task(2), threads <= 2);
+                    let y = conv.forward(x.as_tensor()).unwrap();
+                    let grads = (&y * &wts).unwrap().sum_all().unwrap().backward().unwrap();
+                    let [gx, gw, gb] = [&x, &w, &b].map(|v| grads.get(v.as_tensor()).unwrap().clone());
+                    (y, gx, gw, gb)
+                })
+            };
+            let (per_image, banded) = (run(1), run(4));
+            assert_eq!(max_diff(&per_image.0, &run(2).0), 0.0, "the same outputs in pools of one and two");
+            assert!(max_diff(&per_image.0, &banded.0) < 1e-5, "forward c{c} k{k} s{stride}");
+            for (name, a, e) in [("x", &per_image.1, &banded.1), ("w", &per_image.2, &banded.2), ("b", &per_image.3, &banded.3)] {
+                assert!(max_diff(a, e) < 1e-3, "∂{name} c{c} k{k} s{stride}: {}", max_diff(a, e));
+            }
+            let reference = x.as_tensor().conv2d(w.as_tensor(), pad, stride, 1, 1).unwrap().broadcast_add(&b.as_tensor().reshape((1, co, 1, 1)).unwrap()).unwrap();
+            assert!(max_diff(&per_image.0, &reference) < 1e-4, "candle's forward c{c} k{k} s{stride}");
         }
     }
 

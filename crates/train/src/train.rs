@@ -548,7 +548,14 @@ impl<'a> Run<'a> {
         let ctx = infer.text.forward(&tok)?;
         let mut nrng = Rng::child(opts.seed ^ 0xFEED, 0);
         let nz = Tensor::from_vec(nrng.normals(fixed.len() * 9 * c.dim(2)? * c.dim(3)?), (fixed.len(), 9, c.dim(2)?, c.dim(3)?), dev)?;
-        let pred = infer.sample(&c, &ctx, &nz, 8, None)?;
+        // A run on the final noise level trains a one-step estimator: sampled in one step, as
+        // `paint` runs it (eight steps would ask it about noise levels it never saw, at eight
+        // times the cost: 1.5 s a sheet, 1.5 % of a run's time at the default interval).
+        let steps = match opts.timesteps {
+            Timesteps::All => 8,
+            Timesteps::Final => 1,
+        };
+        let pred = infer.sample(&c, &ctx, &nz, steps, None)?;
         let gt = self.data.target.index_select(&it, 0)?;
         let rows: Vec<Vec<Tensor>> = (0..fixed.len())
             .map(|i| -> candle_core::Result<Vec<Tensor>> {

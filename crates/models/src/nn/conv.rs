@@ -284,38 +284,15 @@ impl Geometry {
         // ∂W accumulates transposed, [kk, co] (see the band loop).
         let mut dwt = vec![0f32; kk * co];
         if self.one_image_per_task(x.len() / image) {
-            self.backward_per_image(dy, x, w, co, input_gradient.then_some(dx), &mut dwt);
+            self.backward_per_image(dy, x, wt, input_gradient.then_some(dx), &mut dwt);
             transpose_window_par(&dwt, kk, co, co, dw, DW_TRANSPOSE_SPAN);
             return packed;
         }
-        let (mut cols, mut dcols, mut dyt) = (Vec::new(), Vec::new(), Vec::new());
+        let mut scratch = BandScratch::default();
         for (i, (xb, dyb)) in x.chunks_exact(image).zip(dy.chunks_exact(co * plane)).enumerate() {
             for oys in self.bands() {
-                let pixels = oys.len() * self.out_w();
-                let start = oys.start * self.out_w();
-                let dyv = Mat { data: &dyb[start..], rows: co, cols: pixels, row_stride: plane, col_stride: 1 };
-                let c = self.band_columns(xb, oys.clone(), &mut cols);
-                // ∂W += ∂y · colsᵀ. Both factors are contiguous along the pixels the product
-                // sums over, and gemm wants its left factor contiguous along its rows, so
-                // one factor has to be transposed: ∂y (co × pixels) is 9× smaller than the
-                // column matrix, which gemm would otherwise transpose while packing it.
-                dyt.resize(co * pixels, 0.0);
-                transpose_window_par(&dyb[start..], co, pixels, plane, &mut dyt, TRANSPOSE_SPAN);
-                let dyt_view = Mat { data: &dyt, rows: co, cols: pixels, row_stride: 1, col_stride: co };
-                let ct = Mat { data: c.data, rows: pixels, cols: kk, row_stride: c.col_stride, col_stride: c.row_stride };
-                matmul_into(MatMut { data: &mut dwt, rows: co, cols: kk, row_stride: 1, col_stride: co }, dyt_view, ct, true, threads);
-                // ∂cols = Wᵀ · ∂y, folded back onto the input.
-                if !input_gradient {
-                    continue;
-                }
-                let dxb = &mut dx[i * image..(i + 1) * image];
-                if self.pointwise() {
-                    matmul_into(MatMut { data: &mut dxb[start..], rows: kk, cols: pixels, row_stride: plane, col_stride: 1 }, wt, dyv, false, threads);
-                } else {
-                    dcols.resize(kk * pixels, 0.0);
-                    matmul_into(MatMut { data: &mut dcols, rows: kk, cols: pixels, row_stride: pixels, col_stride: 1 }, wt, dyv, false, threads);
-                    dxb.par_chunks_mut(self.h * self.w).zip(dcols.par_chunks(self.k * self.k * pixels)).for_each(|(dst, src)| self.col2im_band(src, oys.clone(), dst));
-                }
+                let dxb = if input_gradient { Some(&mut dx[i * image..(i + 1) * image]) } else { None };
+                self.band_backward(xb, dyb, oys, wt, dxb, &mut dwt, &mut scratch, threads);
             }
         }
         // Tiled and on the pool: element by element, each write landed on a cache line of
@@ -324,12 +301,49 @@ impl Geometry {
         packed
     }
 
-    /// The band loop of [`Geometry::backward`] with one image per task
-    /// ([`Geometry::one_image_per_task`]): each image's ∂x, and its share of ∂Wᵀ ([kk, co]),
-    /// added into `dwt` in image order whatever the pool's size.
-    fn backward_per_image(&self, dy: &[f32], x: &[f32], w: &[f32], co: usize, dx: Option<&mut [f32]>, dwt: &mut [f32]) {
-        let (plane, kk, image) = (self.out_h() * self.out_w(), self.c * self.k * self.k, self.c * self.h * self.w);
-        let wt = Mat { data: w, rows: kk, cols: co, row_stride: 1, col_stride: kk };
+    /// One band `oys` of one image's backward (`xb` its input, `dyb` its output gradient):
+    /// ∂Wᵀ += (∂y · colsᵀ)ᵀ into `dwt` [kk, co], and where `dxb` is given ∂x from
+    /// ∂cols = Wᵀ · ∂y folded back onto the input; products on `threads` threads.
+    #[allow(clippy::too_many_arguments)]
+    fn band_backward(&self, xb: &[f32], dyb: &[f32], oys: std::ops::Range<usize>, wt: Mat<'_>, dxb: Option<&mut [f32]>, dwt: &mut [f32], scratch: &mut BandScratch, threads: usize) {
+        let (plane, kk, co) = (self.out_h() * self.out_w(), self.c * self.k * self.k, wt.cols);
+        let pixels = oys.len() * self.out_w();
+        let start = oys.start * self.out_w();
+        let c = self.band_columns(xb, oys.clone(), &mut scratch.cols);
+        // ∂W += ∂y · colsᵀ. Both factors are contiguous along the pixels the product sums
+        // over, and gemm wants its left factor contiguous along its rows, so one factor has
+        // to be transposed: ∂y (co × pixels) is 9× smaller than the column matrix, which gemm
+        // would otherwise transpose while packing it.
+        scratch.dyt.resize(co * pixels, 0.0);
+        if threads == 1 {
+            transpose_window_into(&dyb[start..], co, pixels, plane, &mut scratch.dyt, co);
+        } else {
+            transpose_window_par(&dyb[start..], co, pixels, plane, &mut scratch.dyt, TRANSPOSE_SPAN);
+        }
+        let dyt_view = Mat { data: &scratch.dyt, rows: co, cols: pixels, row_stride: 1, col_stride: co };
+        let ct = Mat { data: c.data, rows: pixels, cols: kk, row_stride: c.col_stride, col_stride: c.row_stride };
+        matmul_into(MatMut { data: dwt, rows: co, cols: kk, row_stride: 1, col_stride: co }, dyt_view, ct, true, threads);
+        let Some(dxb) = dxb else { return };
+        let dyv = Mat { data: &dyb[start..], rows: co, cols: pixels, row_stride: plane, col_stride: 1 };
+        if self.pointwise() {
+            matmul_into(MatMut { data: &mut dxb[start..], rows: kk, cols: pixels, row_stride: plane, col_stride: 1 }, wt, dyv, false, threads);
+            return;
+        }
+        scratch.dcols.resize(kk * pixels, 0.0);
+        matmul_into(MatMut { data: &mut scratch.dcols, rows: kk, cols: pixels, row_stride: pixels, col_stride: 1 }, wt, dyv, false, threads);
+        let taps = self.k * self.k * pixels;
+        if threads == 1 {
+            dxb.chunks_mut(self.h * self.w).zip(scratch.dcols.chunks(taps)).for_each(|(dst, src)| self.col2im_band(src, oys.clone(), dst));
+        } else {
+            dxb.par_chunks_mut(self.h * self.w).zip(scratch.dcols.par_chunks(taps)).for_each(|(dst, src)| self.col2im_band(src, oys.clone(), dst));
+        }
+    }
+
+    /// [`Geometry::backward`] with one image per task ([`Geometry::one_image_per_task`]):
+    /// each image's ∂x, and its share of ∂Wᵀ ([kk, co]), added into `dwt` in image order
+    /// whatever the pool's size.
+    fn backward_per_image(&self, dy: &[f32], x: &[f32], wt: Mat<'_>, dx: Option<&mut [f32]>, dwt: &mut [f32]) {
+        let (plane, image, co) = (self.out_h() * self.out_w(), self.c * self.h * self.w, wt.cols);
         let images = x.len() / image;
         let dxs: Vec<Option<&mut [f32]>> = match dx {
             Some(dx) => dx.chunks_exact_mut(image).map(Some).collect(),
@@ -340,27 +354,8 @@ impl Geometry {
             .zip(dy.par_chunks_exact(co * plane))
             .zip(dxs)
             .map(|((xb, dyb), dxb)| {
-                let mut cols = Vec::new();
-                let c = self.band_columns(xb, 0..self.out_h(), &mut cols);
-                // ∂W = ∂y · colsᵀ, kept transposed as in the band loop.
-                let mut dyt = vec![0f32; co * plane];
-                transpose_window_into(dyb, co, plane, plane, &mut dyt, co);
-                let dyt_view = Mat { data: &dyt, rows: co, cols: plane, row_stride: 1, col_stride: co };
-                let ct = Mat { data: c.data, rows: plane, cols: kk, row_stride: c.col_stride, col_stride: c.row_stride };
-                let mut share = vec![0f32; kk * co];
-                matmul_into(MatMut { data: &mut share, rows: co, cols: kk, row_stride: 1, col_stride: co }, dyt_view, ct, true, 1);
-                if let Some(dxb) = dxb {
-                    let dyv = Mat { data: dyb, rows: co, cols: plane, row_stride: plane, col_stride: 1 };
-                    if self.pointwise() {
-                        matmul_into(MatMut { data: dxb, rows: kk, cols: plane, row_stride: plane, col_stride: 1 }, wt, dyv, false, 1);
-                    } else {
-                        let mut dcols = vec![0f32; kk * plane];
-                        matmul_into(MatMut { data: &mut dcols, rows: kk, cols: plane, row_stride: plane, col_stride: 1 }, wt, dyv, false, 1);
-                        for (dst, src) in dxb.chunks_mut(self.h * self.w).zip(dcols.chunks(self.k * self.k * plane)) {
-                            self.col2im_band(src, 0..self.out_h(), dst);
-                        }
-                    }
-                }
+                let mut share = vec![0f32; dwt.len()];
+                self.band_backward(xb, dyb, 0..self.out_h(), wt, dxb, &mut share, &mut BandScratch::default(), 1);
                 share
             })
             .collect();
@@ -370,6 +365,15 @@ impl Geometry {
             }
         }
     }
+}
+
+/// The buffers one band of the backward reuses from band to band: its column matrix, ∂y
+/// transposed, and ∂cols.
+#[derive(Default)]
+struct BandScratch {
+    cols: Vec<f32>,
+    dyt: Vec<f32>,
+    dcols: Vec<f32>,
 }
 
 /// The convolution as one operation (x, W, b) → y: the banded forward, and a backward that

@@ -1,4 +1,5 @@
-//! sRGB transfer functions (IEC 61966-2-1), the one place colour-space conversion lives.
+//! sRGB transfer functions (IEC 61966-2-1) and CIELAB, the one place colour-space conversion
+//! lives.
 
 /// Decodes one sRGB-encoded value in [0, 1] to linear light.
 pub fn srgb_to_linear(c: f32) -> f32 {
@@ -8,6 +9,36 @@ pub fn srgb_to_linear(c: f32) -> f32 {
 /// Encodes one linear value in [0, 1] as sRGB.
 pub fn linear_to_srgb(c: f32) -> f32 {
     if c <= 0.003_130_8 { c * 12.92 } else { 1.055 * c.powf(1.0 / 2.4) - 0.055 }
+}
+
+/// D65 white in XYZ, the reference white of sRGB and of CIELAB here.
+const WHITE: [f32; 3] = [0.950_47, 1.0, 1.088_83];
+/// CIELAB's ε = (6/29)³ and κ = (29/3)³: where the cube root meets its linear toe.
+const LAB_EPSILON: f32 = 216.0 / 24_389.0;
+const LAB_KAPPA: f32 = 24_389.0 / 27.0;
+
+/// CIELAB (D65) of a linear sRGB colour.
+pub fn linear_to_lab(lin: [f32; 3]) -> [f32; 3] {
+    let x = (0.412_456_4 * lin[0] + 0.357_576_1 * lin[1] + 0.180_437_5 * lin[2]) / WHITE[0];
+    let y = 0.212_672_9 * lin[0] + 0.715_152_2 * lin[1] + 0.072_175 * lin[2];
+    let z = (0.019_333_9 * lin[0] + 0.119_192 * lin[1] + 0.950_304_1 * lin[2]) / WHITE[2];
+    let f = |t: f32| if t > LAB_EPSILON { t.cbrt() } else { (LAB_KAPPA * t + 16.0) / 116.0 };
+    let (fx, fy, fz) = (f(x), f(y), f(z));
+    [116.0 * fy - 16.0, 500.0 * (fx - fy), 200.0 * (fy - fz)]
+}
+
+/// Linear sRGB of a CIELAB (D65) colour, the inverse of [`linear_to_lab`] (not clamped:
+/// colours outside the sRGB gamut come out below 0 or above 1).
+pub fn lab_to_linear(lab: [f32; 3]) -> [f32; 3] {
+    let fy = (lab[0] + 16.0) / 116.0;
+    let (fx, fz) = (fy + lab[1] / 500.0, fy - lab[2] / 200.0);
+    let f_inv = |f: f32| if f.powi(3) > LAB_EPSILON { f.powi(3) } else { (116.0 * f - 16.0) / LAB_KAPPA };
+    let (x, y, z) = (f_inv(fx) * WHITE[0], f_inv(fy), f_inv(fz) * WHITE[2]);
+    [
+        3.240_454_2 * x - 1.537_138_5 * y - 0.498_531_4 * z,
+        -0.969_266 * x + 1.876_010_8 * y + 0.041_556 * z,
+        0.055_643_4 * x - 0.204_025_9 * y + 1.057_225_2 * z,
+    ]
 }
 
 /// Linear values → 8-bit sRGB codes, `round(255 · linear_to_srgb(clamp(c, 0, 1)))`, without a
@@ -93,5 +124,27 @@ mod tests {
         }
         // Mid-grey 0.5 sRGB is about 21.4 % linear.
         assert!((srgb_to_linear(0.5) - 0.214_041).abs() < 1e-5);
+    }
+
+    #[test]
+    fn lab_hits_known_values_and_inverts() {
+        let lab = |srgb: [f32; 3]| linear_to_lab(srgb.map(srgb_to_linear));
+        let white = lab([1.0, 1.0, 1.0]);
+        assert!((white[0] - 100.0).abs() < 0.01 && white[1].abs() < 0.01 && white[2].abs() < 0.01, "{white:?}");
+        // sRGB red is L* 53.24, a* 80.09, b* 67.20 (D65); blue L* 32.30, a* 79.19, b* −107.86.
+        let red = lab([1.0, 0.0, 0.0]);
+        assert!((red[0] - 53.24).abs() < 0.05 && (red[1] - 80.09).abs() < 0.1 && (red[2] - 67.20).abs() < 0.1, "{red:?}");
+        let blue = lab([0.0, 0.0, 1.0]);
+        assert!((blue[0] - 32.30).abs() < 0.05 && (blue[1] - 79.19).abs() < 0.1 && (blue[2] + 107.86).abs() < 0.1, "{blue:?}");
+        // Round trips over the cube, dark toe included.
+        for r in 0..=8 {
+            for g in 0..=8 {
+                for b in 0..=8 {
+                    let c = [r, g, b].map(|v| (v as f32 / 8.0).powi(3));
+                    let back = lab_to_linear(linear_to_lab(c));
+                    assert!((0..3).all(|k| (back[k] - c[k]).abs() < 2e-5), "{c:?} → {back:?}");
+                }
+            }
+        }
     }
 }

@@ -9,7 +9,8 @@
 //! the light up to the mean albedo. The key light's direction is searched over the sphere
 //! (each candidate ray-cast for shadows), then refined. Dividing the texture by the fitted
 //! shading gives the albedo, scaled so that a surface facing the light in the open keeps its
-//! scanned colour: a capture is exposed for its lit side.
+//! scanned colour: a capture is exposed for its lit side. Its fine colour detail stays the
+//! scan's (`chroma`).
 //!
 //! The fit's R² also tells a lit texture from an albedo one (`kind`): light explains much of
 //! a lit texture's luminance, little of an albedo's.
@@ -24,7 +25,7 @@ use matany_render::bvh::Bvh;
 use matany_render::env::sh9;
 use matany_render::math::{Vec3, dot, length, normalize};
 use matany_texture::TexelMap;
-use matany_texture::light::{FactorRaster, light_visibility, sky_visibility};
+use matany_texture::light::{FactorRaster, light_visibility, replace_linear, sky_visibility};
 
 use crate::lsq::NormalEquations;
 
@@ -309,7 +310,8 @@ fn delight_gathered(mesh: &Mesh, bvh: &Bvh, lights: &[TextureLight], fit: &Light
             .collect();
         let raster = FactorRaster { width: t.map.width, height: t.map.height, factor };
         let Some(tex) = mesh.textures.get(t.texture) else { continue };
-        let albedo = raster.modulate(&tex.image, &|c, f| std::array::from_fn(|k| c[k] / f[k]));
+        let divided = raster.apply_linear(&tex.image, &|c, f| std::array::from_fn(|k| c[k] / f[k]));
+        let albedo = replace_linear(&tex.image, &chroma::keep_chroma_detail(&tex.image, &divided));
         out.textures[t.texture] = Texture { name: format!("{} (de-lit)", tex.name), image: Arc::new(albedo), source: None };
     }
     out
@@ -322,6 +324,8 @@ pub fn fit_and_delight(mesh: &Mesh) -> Option<(Mesh, LightFit)> {
     let fit = fit_gathered(mesh, &bvh, &lights)?;
     Some((delight_gathered(mesh, &bvh, &lights, &fit), fit))
 }
+
+mod chroma;
 
 #[cfg(test)]
 mod tests;

@@ -53,39 +53,56 @@ impl FactorRaster {
         FactorRaster { width: self.width, height: self.height, factor: grown.into_iter().map(|c| c.map(|c| [c[0], c[1], c[2]])).collect() }
     }
 
+    /// Per texel of the sRGB texture `image` (row-major), `apply(c, factor)` of its linear
+    /// colour c, clamped to [0, 1]; `None` for texels far from every chart.
+    pub fn apply_linear(&self, image: &image::DynamicImage, apply: &(dyn Fn(Vec3, Vec3) -> Vec3 + Sync)) -> Vec<Option<Vec3>> {
+        let (w, h) = (image.width(), image.height());
+        let linear = linear_texels(image);
+        let grown = self.grown(4);
+        linear
+            .par_chunks(w.max(1) as usize)
+            .enumerate()
+            .flat_map_iter(|(y, row)| {
+                let grown = &grown;
+                row.iter().enumerate().map(move |(x, &c)| grown.at(x as u32, y as u32, w, h).map(|f| apply(c, f).map(|c| c.clamp(0.0, 1.0))))
+            })
+            .collect()
+    }
+
     /// A copy of the sRGB texture `image` with each texel's linear colour c replaced by
     /// `apply(c, factor)` (clamped to [0, 1]; alpha kept). Texels far from every chart
     /// keep their colour.
     pub fn modulate(&self, image: &image::DynamicImage, apply: &(dyn Fn(Vec3, Vec3) -> Vec3 + Sync)) -> image::DynamicImage {
-        use matany_mesh::color::{linear_to_srgb, srgb_to_linear};
-        let src = image.to_rgba32f();
-        let (w, h) = (src.width(), src.height());
-        let grown = self.grown(4);
-        let rows: Vec<Vec<[f32; 4]>> = (0..h)
-            .into_par_iter()
-            .map(|y| {
-                (0..w)
-                    .map(|x| {
-                        let a = src.get_pixel(x, y).0;
-                        match grown.at(x, y, w, h) {
-                            Some(f) => {
-                                let c = apply([a[0], a[1], a[2]].map(srgb_to_linear), f);
-                                [linear_to_srgb(c[0].clamp(0.0, 1.0)), linear_to_srgb(c[1].clamp(0.0, 1.0)), linear_to_srgb(c[2].clamp(0.0, 1.0)), a[3]]
-                            }
-                            None => a,
-                        }
-                    })
-                    .collect()
-            })
-            .collect();
-        let mut out = image::Rgba32FImage::new(w, h);
-        for (y, row) in rows.into_iter().enumerate() {
-            for (x, p) in row.into_iter().enumerate() {
-                out.put_pixel(x as u32, y as u32, image::Rgba(p));
-            }
-        }
-        image::DynamicImage::ImageRgba8(image::DynamicImage::ImageRgba32F(out).to_rgba8())
+        let applied = self.apply_linear(image, apply);
+        replace_linear(image, &applied)
     }
+}
+
+/// The linear RGB of every texel of the sRGB image `image`, row-major: 8-bit images through
+/// a table of the 256 codes (a `powf` per channel is most of the time of a 4096² texture),
+/// others through the curve.
+pub fn linear_texels(image: &image::DynamicImage) -> Vec<Vec3> {
+    use matany_mesh::color::srgb_to_linear;
+    match image {
+        image::DynamicImage::ImageRgb8(_) | image::DynamicImage::ImageRgba8(_) | image::DynamicImage::ImageLuma8(_) | image::DynamicImage::ImageLumaA8(_) => {
+            let table: [f32; 256] = std::array::from_fn(|c| srgb_to_linear(c as f32 / 255.0));
+            image.to_rgb8().as_raw().par_chunks(3).map(|p| [table[p[0] as usize], table[p[1] as usize], table[p[2] as usize]]).collect()
+        }
+        _ => image.to_rgb32f().as_raw().par_chunks(3).map(|p| [p[0], p[1], p[2]].map(srgb_to_linear)).collect(),
+    }
+}
+
+/// `image` (sRGB) with the texels that `linear` has a colour for set to it, encoded as
+/// 8-bit sRGB; alpha and the other texels kept.
+pub fn replace_linear(image: &image::DynamicImage, linear: &[Option<Vec3>]) -> image::DynamicImage {
+    let encode = matany_mesh::color::Srgb8Encoder::default();
+    let mut out = image.to_rgba8();
+    for (p, c) in out.pixels_mut().zip(linear) {
+        if let Some(c) = c {
+            p.0 = [encode.encode(c[0]), encode.encode(c[1]), encode.encode(c[2]), p.0[3]];
+        }
+    }
+    image::DynamicImage::ImageRgba8(out)
 }
 
 /// The ray origin for a point: pushed off the surface along the face normal, on the side

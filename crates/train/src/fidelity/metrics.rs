@@ -74,13 +74,7 @@ pub const CHANNELS: [u64; 4] = [3, 1, 1, 3];
 
 /// CIELAB (D65) of an sRGB colour.
 pub fn lab(srgb: Vec3) -> Vec3 {
-    let lin = srgb.map(matany_mesh::color::srgb_to_linear);
-    let x = (0.412_456_4 * lin[0] + 0.357_576_1 * lin[1] + 0.180_437_5 * lin[2]) / 0.950_47;
-    let y = 0.212_672_9 * lin[0] + 0.715_152_2 * lin[1] + 0.072_175 * lin[2];
-    let z = (0.019_333_9 * lin[0] + 0.119_192 * lin[1] + 0.950_304_1 * lin[2]) / 1.088_83;
-    let f = |t: f32| if t > 216.0 / 24_389.0 { t.cbrt() } else { (24_389.0 / 27.0 * t + 16.0) / 116.0 };
-    let (fx, fy, fz) = (f(x), f(y), f(z));
-    [116.0 * fy - 16.0, 500.0 * (fx - fy), 200.0 * (fy - fz)]
+    matany_mesh::color::linear_to_lab(srgb.map(matany_mesh::color::srgb_to_linear))
 }
 
 /// Running sums for the high-frequency chroma of albedo images: per pixel whose 9×9
@@ -146,15 +140,6 @@ mod tests {
         let s = size as usize;
         let pixels = (0..s * s).map(|i| Some(Sample { albedo: albedo(i % s, i / s), roughness: 0.5, metallic: 0.0, normal: [0.0, 0.0, 1.0], geometric_normal: [0.0, 0.0, 1.0] })).collect();
         MapView { pixels, triangle: vec![0; s * s], size }
-    }
-
-    #[test]
-    fn lab_matches_known_values() {
-        let white = lab([1.0, 1.0, 1.0]);
-        assert!((white[0] - 100.0).abs() < 0.01 && white[1].abs() < 0.01 && white[2].abs() < 0.01, "{white:?}");
-        // sRGB red is L* 53.24, a* 80.09, b* 67.20 (D65).
-        let red = lab([1.0, 0.0, 0.0]);
-        assert!((red[0] - 53.24).abs() < 0.05 && (red[1] - 80.09).abs() < 0.1 && (red[2] - 67.20).abs() < 0.1, "{red:?}");
     }
 
     #[test]

@@ -25,7 +25,7 @@ use matany_render::bvh::Bvh;
 use matany_render::env::sh9;
 use matany_render::math::{Vec3, dot, length, normalize};
 use matany_texture::TexelMap;
-use matany_texture::light::{FactorRaster, light_visibility, replace_linear, sky_visibility};
+use matany_texture::light::{FactorRaster, LitTexels, encode_texels, light_visibility, sky_visibility};
 
 use crate::lsq::NormalEquations;
 
@@ -310,8 +310,10 @@ fn delight_gathered(mesh: &Mesh, bvh: &Bvh, lights: &[TextureLight], fit: &Light
             .collect();
         let raster = FactorRaster { width: t.map.width, height: t.map.height, factor };
         let Some(tex) = mesh.textures.get(t.texture) else { continue };
-        let divided = raster.apply_linear(&tex.image, &|c, f| std::array::from_fn(|k| c[k] / f[k]));
-        let albedo = replace_linear(&tex.image, &chroma::keep_chroma_detail(&tex.image, &divided));
+        let lit = LitTexels::new(&raster, &tex.image);
+        let divided = |i: usize| lit.factor(i).map(|f| std::array::from_fn(|k| (lit.linear[i][k] / f[k]).clamp(0.0, 1.0)));
+        let kept = chroma::ChromaKept::new(&lit.linear, lit.width as usize, &divided);
+        let albedo = encode_texels(&tex.image, &|i| kept.colour(i));
         out.textures[t.texture] = Texture { name: format!("{} (de-lit)", tex.name), image: Arc::new(albedo), source: None };
     }
     out

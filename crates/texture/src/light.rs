@@ -53,28 +53,37 @@ impl FactorRaster {
         FactorRaster { width: self.width, height: self.height, factor: grown.into_iter().map(|c| c.map(|c| [c[0], c[1], c[2]])).collect() }
     }
 
-    /// Per texel of the sRGB texture `image` (row-major), `apply(c, factor)` of its linear
-    /// colour c, clamped to [0, 1]; `None` for texels far from every chart.
-    pub fn apply_linear(&self, image: &image::DynamicImage, apply: &(dyn Fn(Vec3, Vec3) -> Vec3 + Sync)) -> Vec<Option<Vec3>> {
-        let (w, h) = (image.width(), image.height());
-        let linear = linear_texels(image);
-        let grown = self.grown(4);
-        linear
-            .par_chunks(w.max(1) as usize)
-            .enumerate()
-            .flat_map_iter(|(y, row)| {
-                let grown = &grown;
-                row.iter().enumerate().map(move |(x, &c)| grown.at(x as u32, y as u32, w, h).map(|f| apply(c, f).map(|c| c.clamp(0.0, 1.0))))
-            })
-            .collect()
-    }
-
     /// A copy of the sRGB texture `image` with each texel's linear colour c replaced by
     /// `apply(c, factor)` (clamped to [0, 1]; alpha kept). Texels far from every chart
     /// keep their colour.
     pub fn modulate(&self, image: &image::DynamicImage, apply: &(dyn Fn(Vec3, Vec3) -> Vec3 + Sync)) -> image::DynamicImage {
-        let applied = self.apply_linear(image, apply);
-        replace_linear(image, &applied)
+        let lit = LitTexels::new(self, image);
+        encode_texels(image, &|i| lit.factor(i).map(|f| apply(lit.linear[i], f)))
+    }
+}
+
+/// A texture's texels, linear, with the light of a [`FactorRaster`] looked up per texel on
+/// demand (a 4096² texture's factors would be 200 MB held).
+pub struct LitTexels {
+    /// Width in texels.
+    pub width: u32,
+    /// Height in texels.
+    pub height: u32,
+    /// Linear RGB per texel, row-major.
+    pub linear: Vec<Vec3>,
+    grown: FactorRaster,
+}
+
+impl LitTexels {
+    /// The texels of the sRGB texture `image` under `raster`'s light.
+    pub fn new(raster: &FactorRaster, image: &image::DynamicImage) -> LitTexels {
+        LitTexels { width: image.width(), height: image.height(), linear: linear_texels(image), grown: raster.grown(4) }
+    }
+
+    /// The factor at texel `i` (row-major), `None` far from every chart.
+    pub fn factor(&self, i: usize) -> Option<Vec3> {
+        let w = self.width.max(1) as usize;
+        self.grown.at((i % w) as u32, (i / w) as u32, self.width, self.height)
     }
 }
 
@@ -92,16 +101,19 @@ pub fn linear_texels(image: &image::DynamicImage) -> Vec<Vec3> {
     }
 }
 
-/// `image` (sRGB) with the texels that `linear` has a colour for set to it, encoded as
-/// 8-bit sRGB; alpha and the other texels kept.
-pub fn replace_linear(image: &image::DynamicImage, linear: &[Option<Vec3>]) -> image::DynamicImage {
+/// `image` (sRGB) as 8-bit RGBA with each texel i that `colour(i)` gives a linear colour
+/// for set to it (clamped to [0, 1]); alpha and the other texels kept. Rows in parallel.
+pub fn encode_texels(image: &image::DynamicImage, colour: &(dyn Fn(usize) -> Option<Vec3> + Sync)) -> image::DynamicImage {
     let encode = matany_mesh::color::Srgb8Encoder::default();
     let mut out = image.to_rgba8();
-    for (p, c) in out.pixels_mut().zip(linear) {
-        if let Some(c) = c {
-            p.0 = [encode.encode(c[0]), encode.encode(c[1]), encode.encode(c[2]), p.0[3]];
+    let w = out.width().max(1) as usize;
+    out.par_chunks_mut(4 * w).enumerate().for_each(|(y, row)| {
+        for (x, p) in row.chunks_exact_mut(4).enumerate() {
+            if let Some(c) = colour(y * w + x) {
+                p[..3].copy_from_slice(&c.map(|c| encode.encode(c)));
+            }
         }
-    }
+    });
     image::DynamicImage::ImageRgba8(out)
 }
 

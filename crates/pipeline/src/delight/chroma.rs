@@ -11,7 +11,6 @@ use rayon::prelude::*;
 
 use matany_mesh::color::{lab_to_linear, linear_to_lab};
 use matany_render::math::Vec3;
-use matany_texture::light::linear_texels;
 
 /// The box radius, as a share of the texture's larger side, over which the change in colour
 /// is averaged (two passes: a tent about a 32nd of the texture wide). Chosen on the training
@@ -22,27 +21,42 @@ use matany_texture::light::linear_texels;
 /// smeared across charts for little less chroma.
 const RADIUS_SHARE: u32 = 64;
 
-/// The de-lit linear colours `delit` (per texel of `lit`, `None` where no light was
-/// fitted) with a*, b* replaced by `lit`'s plus the local mean of their change, L* kept.
-pub fn keep_chroma_detail(lit: &image::DynamicImage, delit: &[Option<Vec3>]) -> Vec<Option<Vec3>> {
-    let (w, h) = (lit.width() as usize, lit.height() as usize);
-    let lit = linear_texels(lit);
-    // L* and the change in a*, b* of the de-lit texel; computed twice (for the mean, then
-    // for the texel) rather than stored: a 4096² texture's would be 200 MB.
-    let change = |i: usize| -> Option<(Vec3, Vec3)> {
-        delit[i].map(|d| {
+/// De-lit colours with the scan's fine chroma: for texel i, L* of `delit(i)` (the division;
+/// `None` where no light was fitted) and a*, b* of the scan's `lit[i]` plus the local mean
+/// of their change. The texels are computed on demand (twice: for the mean, then for
+/// [`ChromaKept::colour`]) rather than stored: a 4096² texture's would be 200 MB held.
+pub struct ChromaKept<'a> {
+    lit: &'a [Vec3],
+    delit: &'a (dyn Fn(usize) -> Option<Vec3> + Sync),
+    width: usize,
+    mean: LocalMean,
+}
+
+impl<'a> ChromaKept<'a> {
+    /// Over a `width`-wide row-major texture whose scan texels (linear) are `lit`.
+    pub fn new(lit: &'a [Vec3], width: usize, delit: &'a (dyn Fn(usize) -> Option<Vec3> + Sync)) -> ChromaKept<'a> {
+        let width = width.max(1);
+        let height = lit.len() / width;
+        let change = |i: usize| Self::change(lit, delit, i).map(|(_, d)| d);
+        let mean = LocalMean::of(&change, width, height, (width.max(height) / RADIUS_SHARE as usize).max(2));
+        ChromaKept { lit, delit, width, mean }
+    }
+
+    /// The scan's Lab at texel `i` and the de-lit (L*, Δa*, Δb*), where de-lit.
+    fn change(lit: &[Vec3], delit: &(dyn Fn(usize) -> Option<Vec3> + Sync), i: usize) -> Option<(Vec3, Vec3)> {
+        delit(i).map(|d| {
             let (l, d) = (linear_to_lab(lit[i]), linear_to_lab(d));
             (l, [d[0], d[1] - l[1], d[2] - l[2]])
         })
-    };
-    let mean = LocalMean::of(&change, w, h, (w.max(h) / RADIUS_SHARE as usize).max(2));
-    (0..w * h)
-        .into_par_iter()
-        .map(|i| change(i).map(|(l, d)| {
-            let m = mean.at(i % w, i / w);
+    }
+
+    /// The de-lit linear colour of texel `i` (clamped to [0, 1]), `None` where not de-lit.
+    pub fn colour(&self, i: usize) -> Option<Vec3> {
+        Self::change(self.lit, self.delit, i).map(|(l, d)| {
+            let m = self.mean.at(i % self.width, i / self.width);
             lab_to_linear([d[0], l[1] + m[0], l[2] + m[1]]).map(|c| c.clamp(0.0, 1.0))
-        }))
-        .collect()
+        })
+    }
 }
 
 /// The mean change in a*, b* around each texel over the texels that have one: weighted
@@ -61,18 +75,21 @@ struct LocalMean {
 const MEAN_GRID: usize = 512;
 
 impl LocalMean {
-    /// From `change(i)`, texel i's (scan's Lab, (L*, Δa*, Δb*)) where it has one.
-    fn of(change: &(dyn Fn(usize) -> Option<(Vec3, Vec3)> + Sync), w: usize, h: usize, radius: usize) -> LocalMean {
+    /// From `change(i)`, texel i's (L*, Δa*, Δb*) where it has one.
+    fn of(change: &(dyn Fn(usize) -> Option<Vec3> + Sync), w: usize, h: usize, radius: usize) -> LocalMean {
         let block = w.max(h).div_ceil(MEAN_GRID).max(1);
         let (cw, ch) = (w.div_ceil(block), h.div_ceil(block));
-        // One row of cells per task: the band of `block` texel rows it covers.
+        // One row of cells per task: the band of `block` texel rows it covers. Cells of 4 or
+        // more texels a side are sampled at every other texel each way: the mean is taken over
+        // hundreds of cells, and the change costs two CIELAB conversions a texel.
+        let stride = if block >= 4 { 2 } else { 1 };
         let sums: Vec<Vec3> = (0..ch)
             .into_par_iter()
             .flat_map_iter(|cy| {
                 let mut row = vec![[0.0f32; 3]; cw];
-                for y in cy * block..((cy + 1) * block).min(h) {
-                    for x in 0..w {
-                        if let Some((_, d)) = change(y * w + x) {
+                for y in (cy * block..((cy + 1) * block).min(h)).step_by(stride) {
+                    for x in (0..w).step_by(stride) {
+                        if let Some(d) = change(y * w + x) {
                             let s = &mut row[x / block];
                             s[0] += d[1];
                             s[1] += d[2];
@@ -146,6 +163,14 @@ mod tests {
             p.0 = [c[0], c[1], c[2], 1.0];
         }
         image::DynamicImage::ImageRgba32F(img)
+    }
+
+    /// Every texel's colour with the chroma kept, for a scan and its division.
+    fn keep_chroma_detail(lit: &image::DynamicImage, divided: &[Option<Vec3>]) -> Vec<Option<Vec3>> {
+        let linear = matany_texture::light::linear_texels(lit);
+        let delit = |i: usize| divided[i];
+        let kept = ChromaKept::new(&linear, lit.width() as usize, &delit);
+        (0..divided.len()).map(|i| kept.colour(i)).collect()
     }
 
     #[test]

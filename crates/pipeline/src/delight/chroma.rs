@@ -126,6 +126,9 @@ impl LocalMean {
 /// of a `w × h` row-major image, rows then columns. Hand-written because the change is
 /// blurred with its weight in the third channel, which no image crate's filter takes.
 fn box_blur(img: &[Vec3], w: usize, h: usize, r: usize) -> Vec<Vec3> {
+    if w == 0 || h == 0 {
+        return Vec::new();
+    }
     let rows: Vec<Vec3> = img.par_chunks(w).flat_map_iter(|row| running_sums(row, r)).collect();
     let mut columns = vec![[0.0f32; 3]; w * h];
     let transposed: Vec<Vec<Vec3>> = (0..w).into_par_iter().map(|x| running_sums(&(0..h).map(|y| rows[y * w + x]).collect::<Vec<_>>(), r)).collect();
@@ -180,6 +183,7 @@ mod tests {
         assert_eq!(s[0][0], 4.0); // corner: 2 × 2
         assert_eq!(s[7 + 3][0], 9.0); // inside: 3 × 3
         assert_eq!(s[3][1], 6.0); // top edge: 3 × 2
+        assert!(box_blur(&[], 0, 0, 1).is_empty());
     }
 
     #[test]

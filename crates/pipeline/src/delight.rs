@@ -9,7 +9,8 @@
 //! the light up to the mean albedo. The key light's direction is searched over the sphere
 //! (each candidate ray-cast for shadows), then refined. Dividing the texture by the fitted
 //! shading gives the albedo, scaled so that a surface facing the light in the open keeps its
-//! scanned colour: a capture is exposed for its lit side. Its fine colour detail stays the
+//! scanned colour: a capture is exposed for its lit side. The light's colour comes from
+//! each channel fitted the same way, bounded (`MAX_CAST`). Its fine colour detail stays the
 //! scan's (`chroma`).
 //!
 //! The fit's R² also tells a lit texture from an albedo one (`kind`): light explains much of
@@ -40,6 +41,14 @@ const SEARCH_DIRECTIONS: usize = 160;
 /// The fitted shading never drops below this share of its peak: deeper shadow is mostly
 /// noise and texture, and dividing by it would blow up.
 const MIN_SHADING: f32 = 0.12;
+/// How far a channel's shading may stray from the luminance's, as a factor either way. A
+/// channel's own fit sees the light's colour (a blue sky on the shaded side, a warm key on
+/// the lit one) but also an albedo whose colour follows orientation (a green stem on top),
+/// so the cast it removes is bounded. Chosen on the training assets' scans (`matany eval
+/// --paint`, 22 de-lit; mean albedo RMSE of the 29 with grey light 0.1338): 1.1 → 0.1332,
+/// 1.25 → 0.1330, 1.5 → 0.1333, 2 → 0.1335, unbounded 0.1336 (better than grey on 13,
+/// worse on 2, the worst by 0.0031 at 1.25 and 0.0123 unbounded).
+const MAX_CAST: f32 = 1.25;
 
 /// The light fitted to a mesh's base colour.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
@@ -63,13 +72,20 @@ pub struct LightFit {
     /// The peak shading over open orientations (what divides the albedo's scale out).
     #[serde(skip)]
     peak: f64,
+    /// Per RGB channel, the ten coefficients of that channel's own fit (the key light held),
+    /// scaled to 1 at the peak's orientation: the light's colour. None when a channel's fit
+    /// fails (the light is then grey).
+    #[serde(skip)]
+    channels: Option<[Vec<f64>; 3]>,
 }
 
 /// One base-colour texture's texels with what the fit needs.
 struct TextureLight {
     texture: usize,
     map: TexelMap,
-    /// Linear luminance of the texture at the light raster's texels.
+    /// Linear colour of the texture at the light raster's texels.
+    colour: Vec<Vec3>,
+    /// Their luminance.
     luminance: Vec<f32>,
     sky: Vec<f32>,
 }
@@ -99,9 +115,10 @@ fn gather(mesh: &Mesh, bvh: &Bvh) -> Vec<TextureLight> {
             // The texture averaged down to the light raster (a box-like filter: the light
             // raster's texel covers many of the texture's).
             let small = tex.image.resize_exact(lw, lh, FilterType::Triangle).to_rgba32f();
-            let luminance = small.pixels().map(|p| luminance([p.0[0], p.0[1], p.0[2]].map(srgb_to_linear))).collect();
+            let colour: Vec<Vec3> = small.pixels().map(|p| [p.0[0], p.0[1], p.0[2]].map(srgb_to_linear)).collect();
+            let luminance = colour.iter().map(|&c| luminance(c)).collect();
             let sky = sky_visibility(bvh, &map.points, SKY_RAYS, eps);
-            Some(TextureLight { texture: t, map, luminance, sky })
+            Some(TextureLight { texture: t, map, colour, luminance, sky })
         })
         .collect()
 }
@@ -240,10 +257,11 @@ fn fit_gathered(mesh: &Mesh, bvh: &Bvh, lights: &[TextureLight]) -> Option<Light
     let (f, shading) = result?;
     let mut coefficients = f.beta.clone();
     coefficients.resize(10, 0.0);
-    let peak = sphere(2048).map(|n| open_shading(&coefficients, n, key)).fold(0.0f64, f64::max);
+    let (peak, peak_normal) = sphere(2048).map(|n| (open_shading(&coefficients, n, key), n)).fold((0.0f64, [0.0, 1.0, 0.0]), |a, b| if b.0 > a.0 { b } else { a });
     if !(peak > 0.0) {
         return None;
     }
+    let channels = channel_fits(lights, &all, key, &vis_all, weights.as_deref().unwrap_or(&[]), peak_normal);
     // R² on the unweighted luminance, for the kind test.
     let (mut ss_res, mut sum, mut sum2) = (0.0f64, 0.0f64, 0.0f64);
     for (j, &(k, i)) in all.iter().enumerate() {
@@ -274,7 +292,35 @@ fn fit_gathered(mesh: &Mesh, bvh: &Bvh, lights: &[TextureLight]) -> Option<Light
         texels: all.len(),
         coefficients,
         peak,
+        channels,
     })
+}
+
+/// Each channel fitted on its own with the luminance fit's key light, visibilities and
+/// weights, scaled to 1 at `peak_normal` (the open orientation where the luminance peaks):
+/// the albedo's mean colour divides out, the light's colour remains.
+fn channel_fits(lights: &[TextureLight], all: &[(usize, usize)], key: Option<Vec3>, vis: &[f32], weights: &[f64], peak_normal: Vec3) -> Option<[Vec<f64>; 3]> {
+    let cols = if key.is_some() { 10 } else { 9 };
+    let mut eqs: [NormalEquations; 3] = std::array::from_fn(|_| NormalEquations::new(cols));
+    for (j, &(k, i)) in all.iter().enumerate() {
+        let t = &lights[k];
+        let Some(p) = t.map.points[i] else { continue };
+        let r = row(p.normal, t.sky[i], vis[j], key);
+        for (c, eq) in eqs.iter_mut().enumerate() {
+            eq.add(&r[..cols], t.colour[i][c] as f64, weights.get(j).copied().unwrap_or(1.0));
+        }
+    }
+    let mut out: [Vec<f64>; 3] = Default::default();
+    for (c, eq) in eqs.iter().enumerate() {
+        let mut beta = eq.solve(1e-6)?.beta;
+        beta.resize(10, 0.0);
+        let at_peak = open_shading(&beta, peak_normal, key);
+        if !(at_peak > 0.0) {
+            return None;
+        }
+        out[c] = beta.iter().map(|b| b / at_peak).collect();
+    }
+    Some(out)
 }
 
 /// `mesh` with the light of `fit` divided out of every base-colour texture. Texels no
@@ -283,6 +329,22 @@ pub fn delight(mesh: &Mesh, fit: &LightFit) -> Mesh {
     let bvh = Bvh::new(&mesh.positions, &mesh.triangles);
     let lights = gather(mesh, &bvh);
     delight_gathered(mesh, &bvh, &lights, fit)
+}
+
+/// The fitted shading per channel at normal `n` with sky visibility `sky` and key-light
+/// visibility `key`, relative to the open, light-facing peak: the luminance's, tinted by
+/// each channel's own fit within `MAX_CAST` of it.
+fn channel_shading(fit: &LightFit, n: Vec3, sky: f32, key: f32) -> Vec3 {
+    let r = row(n, sky, key, fit.toward_key);
+    let s: f64 = fit.coefficients.iter().zip(r.iter()).map(|(c, x)| c * x).sum();
+    let rel = ((s / fit.peak) as f32).max(MIN_SHADING);
+    match &fit.channels {
+        Some(channels) => std::array::from_fn(|c| {
+            let own = (channels[c].iter().zip(r.iter()).map(|(a, x)| a * x).sum::<f64>() as f32).max(MIN_SHADING);
+            rel * (own / rel).clamp(1.0 / MAX_CAST, MAX_CAST)
+        }),
+        None => [rel; 3],
+    }
 }
 
 fn delight_gathered(mesh: &Mesh, bvh: &Bvh, lights: &[TextureLight], fit: &LightFit) -> Mesh {
@@ -299,13 +361,7 @@ fn delight_gathered(mesh: &Mesh, bvh: &Bvh, lights: &[TextureLight], fit: &Light
             .iter()
             .enumerate()
             .map(|(i, p)| {
-                p.map(|p| {
-                    let r = row(p.normal, t.sky[i], vis[i], fit.toward_key);
-                    let s: f64 = fit.coefficients.iter().zip(r.iter()).map(|(c, x)| c * x).sum();
-                    // Shading relative to the open, light-facing peak.
-                    let rel = ((s / fit.peak) as f32).max(MIN_SHADING);
-                    [rel; 3]
-                })
+                p.map(|p| channel_shading(fit, p.normal, t.sky[i], vis[i]))
             })
             .collect();
         let raster = FactorRaster { width: t.map.width, height: t.map.height, factor };

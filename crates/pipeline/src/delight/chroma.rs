@@ -14,11 +14,15 @@ use matany_render::math::Vec3;
 
 /// The box radius, as a share of the texture's larger side, over which the change in colour
 /// is averaged (two passes: a tent about a 32nd of the texture wide). Chosen on the training
-/// assets' scans (`matany eval --paint`, 21 de-lit): as a 128th, 64th and 32nd of the side,
+/// assets' scans (`matany eval --paint`, 21 de-lit, grey light): as a 128th, 64th and 32nd of the side,
 /// and none (the scan's own a*, b*), the painted high-frequency chroma sits at a median
 /// 0.95, 0.89, 0.87 and 0.70 of the truth's (1.08 per texel, without this pass) while the
 /// albedo error is 0.1337, 0.1338, 0.1340 and 0.1395 (0.1337): past a 64th the change is
-/// smeared across charts for little less chroma.
+/// smeared across charts for little less chroma. (Taking the texel's departure from the
+/// local mean from the division, over the lightness gain, instead of from the scan: albedo
+/// 0.1329 against 0.1330 with the per-channel light, but the gain is the cube root's only
+/// above CIELAB's linear toe, and a dark scan's 8-bit steps came back: BoomBox 0.22 against
+/// the scan's 0.09.)
 const RADIUS_SHARE: u32 = 64;
 
 /// De-lit colours with the scan's fine chroma: for texel i, L* of `delit(i)` (the division;

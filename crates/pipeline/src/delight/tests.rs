@@ -121,3 +121,26 @@ fn an_albedo_texture_is_not_explained_by_light() {
 fn no_texture_gives_no_fit() {
     assert!(fit_light(&matany_mesh::procedural::uv_sphere(8, 16, 0.45)).is_none());
 }
+
+#[test]
+fn a_coloured_light_is_fitted_per_channel() {
+    // A bluish sky everywhere and a warm key from one side: the shaded side's light is
+    // bluer than the lit side's by B / R 1.42, which grey light would leave in the albedo.
+    let l = normalize([0.5, 0.6, 0.4]);
+    let (sky, key) = ([0.24, 0.26, 0.32], [0.72, 0.66, 0.58]);
+    let light = |n: [f32; 3]| -> [f32; 3] { std::array::from_fn(|c| sky[c] + key[c] * dot(n, l).max(0.0)) };
+    let lit = textured_sphere(|x, y| {
+        let (a, s) = (albedo(x, y), light(normal_at(x, y)));
+        std::array::from_fn(|c| a[c] * s[c])
+    });
+    let fit = fit_light(&lit).expect("a textured mesh has a fit");
+    let blue_over_red = |s: [f32; 3]| s[2] / s[0];
+    let away = l.map(|c| -c);
+    let truth = blue_over_red(light(away)) / blue_over_red(light(l));
+    let fitted = blue_over_red(channel_shading(&fit, away, 1.0, 0.0)) / blue_over_red(channel_shading(&fit, l, 1.0, 1.0));
+    assert!((truth - 1.42).abs() < 0.01, "{truth}");
+    assert!((fitted / truth).ln().abs() < 0.1, "the shaded side's light is bluer by {fitted:.3}, truly {truth:.3}");
+    let grey = LightFit { channels: None, ..fit.clone() };
+    let g = blue_over_red(channel_shading(&grey, away, 1.0, 0.0)) / blue_over_red(channel_shading(&grey, l, 1.0, 1.0));
+    assert!((g - 1.0).abs() < 1e-6, "grey light has no cast: {g}");
+}

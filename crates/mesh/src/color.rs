@@ -11,6 +11,41 @@ pub fn linear_to_srgb(c: f32) -> f32 {
     if c <= 0.003_130_8 { c * 12.92 } else { 1.055 * c.powf(1.0 / 2.4) - 0.055 }
 }
 
+/// A texture in linear float RGBA (the colour channels decoded from sRGB for colour roles).
+///
+/// 8-bit textures, nearly all of them, decode through a 256-entry table: the same values as
+/// the sRGB curve per channel, without its `powf` on every channel of every source texel
+/// (FlightHelmet's six 2048² textures are 75 M of them).
+pub fn decode_linear(img: &image::DynamicImage, srgb: bool) -> image::Rgba32FImage {
+    let color = img.color();
+    if srgb && color.bytes_per_pixel() == color.channel_count() {
+        let table: [f32; 256] = std::array::from_fn(|v| srgb_to_linear(v as f32 / 255.0));
+        let rgba8 = img.to_rgba8();
+        let (w, h) = rgba8.dimensions();
+        let mut out = vec![0.0f32; rgba8.as_raw().len()];
+        use rayon::prelude::*;
+        out.par_chunks_mut(4).zip(rgba8.as_raw().par_chunks(4)).for_each(|(o, p)| {
+            for k in 0..3 {
+                o[k] = table[p[k] as usize];
+            }
+            o[3] = p[3] as f32 / 255.0;
+        });
+        if let Some(f) = image::ImageBuffer::from_raw(w, h, out) {
+            return f;
+        }
+    }
+    let mut f = img.to_rgba32f();
+    if srgb {
+        use rayon::prelude::*;
+        f.par_chunks_mut(4).for_each(|p| {
+            for c in &mut p[..3] {
+                *c = srgb_to_linear(*c);
+            }
+        });
+    }
+    f
+}
+
 /// D65 white in XYZ, the reference white of sRGB and of CIELAB here.
 const WHITE: [f32; 3] = [0.950_47, 1.0, 1.088_83];
 /// CIELAB's ε = (6/29)³ and κ = (29/3)³: where the cube root meets its linear toe.
@@ -125,6 +160,21 @@ mod tests {
         // Mid-grey 0.5 sRGB is about 21.4 % linear.
         assert!((srgb_to_linear(0.5) - 0.214_041).abs() < 1e-5);
     }
+
+    #[test]
+    fn the_8_bit_srgb_table_gives_the_curve_s_values() {
+        let raw: Vec<u8> = (0..=255u8).flat_map(|v| [v, 255 - v, v / 3, v]).collect();
+        let img = image::DynamicImage::ImageRgba8(image::ImageBuffer::from_raw(16, 16, raw).expect("16×16"));
+        let mut plain = img.to_rgba32f();
+        plain.pixels_mut().for_each(|p| p.0[..3].iter_mut().for_each(|c| *c = srgb_to_linear(*c)));
+        assert_eq!(decode_linear(&img, true), plain);
+        let rgb = image::DynamicImage::ImageRgb8(img.to_rgb8());
+        let mut plain = rgb.to_rgba32f();
+        plain.pixels_mut().for_each(|p| p.0[..3].iter_mut().for_each(|c| *c = srgb_to_linear(*c)));
+        assert_eq!(decode_linear(&rgb, true), plain);
+        assert_eq!(decode_linear(&img, false), img.to_rgba32f());
+    }
+
 
     #[test]
     fn lab_hits_known_values_and_inverts() {

@@ -87,18 +87,9 @@ impl LitTexels {
     }
 }
 
-/// The linear RGB of every texel of the sRGB image `image`, row-major: 8-bit images through
-/// a table of the 256 codes (a `powf` per channel is most of the time of a 4096² texture),
-/// others through the curve.
+/// The linear RGB of every texel of the sRGB image `image`, row-major.
 pub fn linear_texels(image: &image::DynamicImage) -> Vec<Vec3> {
-    use matany_mesh::color::srgb_to_linear;
-    match image {
-        image::DynamicImage::ImageRgb8(_) | image::DynamicImage::ImageRgba8(_) | image::DynamicImage::ImageLuma8(_) | image::DynamicImage::ImageLumaA8(_) => {
-            let table: [f32; 256] = std::array::from_fn(|c| srgb_to_linear(c as f32 / 255.0));
-            image.to_rgb8().as_raw().par_chunks(3).map(|p| [table[p[0] as usize], table[p[1] as usize], table[p[2] as usize]]).collect()
-        }
-        _ => image.to_rgb32f().as_raw().par_chunks(3).map(|p| [p[0], p[1], p[2]].map(srgb_to_linear)).collect(),
-    }
+    matany_mesh::color::decode_linear(image, true).as_raw().par_chunks(4).map(|p| [p[0], p[1], p[2]]).collect()
 }
 
 /// `image` (sRGB) as 8-bit RGBA with each texel i that `colour(i)` gives a linear colour

@@ -9,7 +9,7 @@ use std::sync::Arc;
 use image::DynamicImage;
 use rayon::prelude::*;
 
-use crate::color::{Srgb8Encoder, linear_to_srgb, srgb_to_linear};
+use crate::color::{Srgb8Encoder, decode_linear, linear_to_srgb};
 use crate::error::{MeshError, Result};
 use crate::mesh::{Mesh, Texture, TextureRef, TextureRole};
 use crate::math::{dot, normalized, sub};
@@ -228,39 +228,6 @@ fn sample_bilinear(img: &image::Rgba32FImage, uv: [f32; 2]) -> [f32; 4] {
     std::array::from_fn(|k| (a[k] * (1.0 - fx) + b[k] * fx) * (1.0 - fy) + (c[k] * (1.0 - fx) + d[k] * fx) * fy)
 }
 
-/// A texture in linear float RGBA (the colour channels decoded from sRGB for colour roles).
-///
-/// 8-bit textures, nearly all of them, decode through a 256-entry table: the same values as
-/// the sRGB curve per channel, without its `powf` on every channel of every source texel
-/// (FlightHelmet's six 2048² textures are 75 M of them).
-fn to_linear_f32(img: &DynamicImage, srgb: bool) -> image::Rgba32FImage {
-    let color = img.color();
-    if srgb && color.bytes_per_pixel() == color.channel_count() {
-        let table: [f32; 256] = std::array::from_fn(|v| srgb_to_linear(v as f32 / 255.0));
-        let rgba8 = img.to_rgba8();
-        let (w, h) = rgba8.dimensions();
-        let mut out = vec![0.0f32; rgba8.as_raw().len()];
-        out.par_chunks_mut(4).zip(rgba8.as_raw().par_chunks(4)).for_each(|(o, p)| {
-            for k in 0..3 {
-                o[k] = table[p[k] as usize];
-            }
-            o[3] = p[3] as f32 / 255.0;
-        });
-        if let Some(f) = image::ImageBuffer::from_raw(w, h, out) {
-            return f;
-        }
-    }
-    let mut f = img.to_rgba32f();
-    if srgb {
-        f.par_chunks_mut(4).for_each(|p| {
-            for c in &mut p[..3] {
-                *c = srgb_to_linear(*c);
-            }
-        });
-    }
-    f
-}
-
 /// Re-bakes every texture role into the atlas; returns how many atlas textures were made.
 fn rebake_textures(old: &Mesh, new: &mut Mesh, old_sets: &[Vec<[f32; 2]>], size: u32, padding: u32, base_color_only: bool) -> Result<usize> {
     let roles = [
@@ -299,7 +266,7 @@ fn rebake_textures(old: &Mesh, new: &mut Mesh, old_sets: &[Vec<[f32; 2]>], size:
                 slot(m, role).map(|TextureRef { texture, tex_coord }| {
                     let img = linear_cache
                         .entry((texture, srgb))
-                        .or_insert_with(|| Arc::new(to_linear_f32(&old.textures[texture].image, srgb)))
+                        .or_insert_with(|| Arc::new(decode_linear(&old.textures[texture].image, srgb)))
                         .clone();
                     (img, tex_coord as usize)
                 })
@@ -410,21 +377,3 @@ fn attach(mat: &mut crate::mesh::Material, role: TextureRole, index: usize) {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_8_bit_srgb_table_gives_the_curve_s_values() {
-        let raw: Vec<u8> = (0..=255u8).flat_map(|v| [v, 255 - v, v / 3, v]).collect();
-        let img = DynamicImage::ImageRgba8(image::ImageBuffer::from_raw(16, 16, raw).expect("16×16"));
-        let mut plain = img.to_rgba32f();
-        plain.pixels_mut().for_each(|p| p.0[..3].iter_mut().for_each(|c| *c = srgb_to_linear(*c)));
-        assert_eq!(to_linear_f32(&img, true), plain);
-        let rgb = DynamicImage::ImageRgb8(img.to_rgb8());
-        let mut plain = rgb.to_rgba32f();
-        plain.pixels_mut().for_each(|p| p.0[..3].iter_mut().for_each(|c| *c = srgb_to_linear(*c)));
-        assert_eq!(to_linear_f32(&rgb, true), plain);
-        assert_eq!(to_linear_f32(&img, false), img.to_rgba32f());
-    }
-}

@@ -24,8 +24,9 @@ use matany_mesh::color::srgb_to_linear;
 use matany_mesh::{Mesh, Texture};
 use matany_render::bvh::Bvh;
 use matany_render::env::sh9;
-use matany_render::math::{Vec3, dot, length, normalize};
-use matany_texture::TexelMap;
+use matany_mesh::math::normalized;
+use matany_render::math::{Vec3, cross, dot, length, normalize, sub};
+use matany_texture::{SurfacePoint, TexelMap};
 use matany_texture::light::{FactorRaster, LitTexels, encode_texels, light_visibility, sky_visibility};
 
 use crate::lsq::NormalEquations;
@@ -79,15 +80,34 @@ pub struct LightFit {
     channels: Option<[Vec<f64>; 3]>,
 }
 
-/// One base-colour texture's texels with what the fit needs.
+/// Where a set of lit samples lives.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Source {
+    /// A base-colour texture's texels, on the light raster.
+    Texture(usize),
+    /// The mesh's vertex colours (a `vertices × 1` map of vertex points).
+    Vertices,
+}
+
+/// One base-colour texture's texels, or the vertex colours, with what the fit needs.
 struct TextureLight {
-    texture: usize,
+    source: Source,
     map: TexelMap,
     /// Linear colour of the texture at the light raster's texels.
     colour: Vec<Vec3>,
     /// Their luminance.
     luminance: Vec<f32>,
     sky: Vec<f32>,
+    /// How much of the surface each sample stands for, relative to the mean (None: all
+    /// alike, as a texture's texels nearly are; a vertex stands for a third of the area of
+    /// the triangles around it, and scanned meshes are dense where the detail is).
+    area: Option<Vec<f32>>,
+}
+
+impl TextureLight {
+    fn weight(&self, i: usize) -> f64 {
+        self.area.as_ref().map_or(1.0, |a| a[i] as f64)
+    }
 }
 
 fn luminance(c: [f32; 3]) -> f32 {
@@ -103,8 +123,57 @@ fn epsilon(mesh: &Mesh) -> f32 {
     mesh.bounds().map_or(1e-4, |b| length(b.extent()) * 2e-4)
 }
 
-/// The base-colour textures of `mesh` with their texels on the surface.
+/// The base-colour textures of `mesh` with their texels on the surface; its vertex colours
+/// when it has no base-colour texture (a scanner's PLY or OBJ).
 fn gather(mesh: &Mesh, bvh: &Bvh) -> Vec<TextureLight> {
+    let textures = gather_textures(mesh, bvh);
+    if textures.is_empty() && !mesh.colors.is_empty() {
+        return vec![gather_vertices(mesh, bvh)];
+    }
+    textures
+}
+
+/// Every vertex a triangle uses as a surface point (at that triangle's corner), with its
+/// colour. Unlike a texture's texels, vertices are not resampled to a light raster: each
+/// has its own colour to divide.
+fn gather_vertices(mesh: &Mesh, bvh: &Bvh) -> TextureLight {
+    let n = mesh.positions.len();
+    let mut points: Vec<Option<SurfacePoint>> = vec![None; n];
+    for (t, tri) in mesh.triangles.iter().enumerate() {
+        let [a, b, c] = tri.map(|v| mesh.positions[v as usize]);
+        let face = normalized(cross(sub(b, a), sub(c, a)));
+        for (corner, &v) in tri.iter().enumerate() {
+            let slot = &mut points[v as usize];
+            if slot.is_none() {
+                let normal = mesh.normals.get(v as usize).copied().or(face).unwrap_or([0.0, 1.0, 0.0]);
+                let mut bary = [0.0; 3];
+                bary[corner] = 1.0;
+                *slot = Some(SurfacePoint { triangle: t as u32, bary, position: mesh.positions[v as usize], normal, face_normal: face.unwrap_or(normal) });
+            }
+        }
+    }
+    let mut area = vec![0.0f32; n];
+    for tri in &mesh.triangles {
+        let [a, b, c] = tri.map(|v| mesh.positions[v as usize]);
+        let third = length(cross(sub(b, a), sub(c, a))) / 6.0;
+        for &v in tri {
+            area[v as usize] += third;
+        }
+    }
+    let used = points.iter().filter(|p| p.is_some()).count().max(1);
+    let mean = area.iter().sum::<f32>() / used as f32;
+    if mean > 0.0 {
+        area.iter_mut().for_each(|a| *a /= mean);
+    }
+    let colour: Vec<Vec3> = (0..n).map(|v| mesh.colors.get(v).map_or([0.0; 3], |c| [c[0], c[1], c[2]])).collect();
+    let luminance = colour.iter().map(|&c| luminance(c)).collect();
+    let map = TexelMap { width: n as u32, height: 1, points };
+    let sky = sky_visibility(bvh, &map.points, SKY_RAYS, epsilon(mesh));
+    TextureLight { source: Source::Vertices, map, colour, luminance, sky, area: (mean > 0.0).then_some(area) }
+}
+
+/// The base-colour textures of `mesh` with their texels on the surface.
+fn gather_textures(mesh: &Mesh, bvh: &Bvh) -> Vec<TextureLight> {
     let used: BTreeSet<usize> = mesh.materials.iter().filter_map(|m| m.base_color_texture.map(|r| r.texture)).collect();
     let eps = epsilon(mesh);
     used.into_iter()
@@ -118,7 +187,7 @@ fn gather(mesh: &Mesh, bvh: &Bvh) -> Vec<TextureLight> {
             let colour: Vec<Vec3> = small.pixels().map(|p| [p.0[0], p.0[1], p.0[2]].map(srgb_to_linear)).collect();
             let luminance = colour.iter().map(|&c| luminance(c)).collect();
             let sky = sky_visibility(bvh, &map.points, SKY_RAYS, eps);
-            Some(TextureLight { texture: t, map, colour, luminance, sky })
+            Some(TextureLight { source: Source::Texture(t), map, colour, luminance, sky, area: None })
         })
         .collect()
 }
@@ -151,7 +220,7 @@ fn fit(lights: &[TextureLight], picked: &[(usize, usize)], l: Option<Vec3>, vis:
         let t = &lights[k];
         let Some(p) = t.map.points[i] else { continue };
         let r = row(p.normal, t.sky[i], vis[j], l);
-        eq.add(&r[..cols], t.luminance[i] as f64, weights.map_or(1.0, |w| w[j]));
+        eq.add(&r[..cols], t.luminance[i] as f64, weights.map_or(1.0, |w| w[j]) * t.weight(i));
     }
     eq.solve(1e-6)
 }
@@ -262,25 +331,25 @@ fn fit_gathered(mesh: &Mesh, bvh: &Bvh, lights: &[TextureLight]) -> Option<Light
         return None;
     }
     let channels = channel_fits(lights, &all, key, &vis_all, weights.as_deref().unwrap_or(&[]), peak_normal);
-    // R² on the unweighted luminance, for the kind test.
-    let (mut ss_res, mut sum, mut sum2) = (0.0f64, 0.0f64, 0.0f64);
+    // R² on the luminance (not reweighted toward relative error), for the kind test.
+    let (mut ss_res, mut sum, mut sum2, mut n) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
     for (j, &(k, i)) in all.iter().enumerate() {
-        let y = lights[k].luminance[i] as f64;
-        ss_res += (y - shading[j]).powi(2);
-        sum += y;
-        sum2 += y * y;
+        let (y, w) = (lights[k].luminance[i] as f64, lights[k].weight(i));
+        ss_res += w * (y - shading[j]).powi(2);
+        sum += w * y;
+        sum2 += w * y * y;
+        n += w;
     }
-    let n = all.len() as f64;
     let ss_tot = sum2 - sum * sum / n;
     let r2 = if ss_tot > 1e-12 { (1.0 - ss_res / ss_tot).clamp(0.0, 1.0) } else { 0.0 };
     let key_part: f64 = match key {
-        Some(l) => all.iter().enumerate().map(|(j, &(k, i))| lights[k].map.points[i].map_or(0.0, |p| coefficients[9] * (vis_all[j] * dot(p.normal, l).max(0.0)) as f64)).sum(),
+        Some(l) => all.iter().enumerate().map(|(j, &(k, i))| lights[k].weight(i) * lights[k].map.points[i].map_or(0.0, |p| coefficients[9] * (vis_all[j] * dot(p.normal, l).max(0.0)) as f64)).sum(),
         None => 0.0,
     };
-    let total: f64 = shading.iter().sum();
+    let total: f64 = all.iter().zip(&shading).map(|(&(k, i), s)| lights[k].weight(i) * s).sum();
     let mut sky_eq = NormalEquations::new(2);
     for &(k, i) in &all {
-        sky_eq.add(&[1.0, lights[k].sky[i] as f64], lights[k].luminance[i] as f64, 1.0);
+        sky_eq.add(&[1.0, lights[k].sky[i] as f64], lights[k].luminance[i] as f64, lights[k].weight(i));
     }
     let r2_sky = sky_eq.solve(1e-9).map_or(0.0, |f| f.r2) as f32;
     Some(LightFit {
@@ -307,7 +376,7 @@ fn channel_fits(lights: &[TextureLight], all: &[(usize, usize)], key: Option<Vec
         let Some(p) = t.map.points[i] else { continue };
         let r = row(p.normal, t.sky[i], vis[j], key);
         for (c, eq) in eqs.iter_mut().enumerate() {
-            eq.add(&r[..cols], t.colour[i][c] as f64, weights.get(j).copied().unwrap_or(1.0));
+            eq.add(&r[..cols], t.colour[i][c] as f64, weights.get(j).copied().unwrap_or(1.0) * t.weight(i));
         }
     }
     let mut out: [Vec<f64>; 3] = Default::default();
@@ -351,6 +420,10 @@ fn delight_gathered(mesh: &Mesh, bvh: &Bvh, lights: &[TextureLight], fit: &Light
     let eps = epsilon(mesh);
     let mut out = mesh.clone();
     for t in lights {
+        if t.source == Source::Vertices {
+            out.colors = delit_vertex_colours(mesh, bvh, t, fit, eps);
+            continue;
+        }
         let vis = match fit.toward_key {
             Some(l) => light_visibility(bvh, &t.map.points, l, eps),
             None => vec![0.0; t.map.len()],
@@ -365,14 +438,30 @@ fn delight_gathered(mesh: &Mesh, bvh: &Bvh, lights: &[TextureLight], fit: &Light
             })
             .collect();
         let raster = FactorRaster { width: t.map.width, height: t.map.height, factor };
-        let Some(tex) = mesh.textures.get(t.texture) else { continue };
+        let Source::Texture(texture) = t.source else { continue };
+        let Some(tex) = mesh.textures.get(texture) else { continue };
         let lit = LitTexels::new(&raster, &tex.image);
         let divided = |i: usize| lit.factor(i).map(|f| std::array::from_fn(|k| (lit.linear[i][k] / f[k]).clamp(0.0, 1.0)));
-        let kept = chroma::ChromaKept::new(&lit.linear, lit.width as usize, &divided);
+        let kept = chroma::ChromaKept::new(&lit.linear, chroma::Layout::Texture { width: lit.width as usize }, &divided);
         let albedo = encode_texels(&tex.image, &|i| kept.colour(i));
-        out.textures[t.texture] = Texture { name: format!("{} (de-lit)", tex.name), image: Arc::new(albedo), source: None };
+        out.textures[texture] = Texture { name: format!("{} (de-lit)", tex.name), image: Arc::new(albedo), source: None };
     }
     out
+}
+
+/// The vertex colours of `mesh` with the light of `fit` divided out, the scan's fine chroma
+/// kept as a texture's is (over the surface's neighbourhood instead of the texel grid).
+/// Vertices no triangle uses keep their colour; alpha stays.
+fn delit_vertex_colours(mesh: &Mesh, bvh: &Bvh, t: &TextureLight, fit: &LightFit, eps: f32) -> Vec<[f32; 4]> {
+    let vis = match fit.toward_key {
+        Some(l) => light_visibility(bvh, &t.map.points, l, eps),
+        None => vec![0.0; t.map.len()],
+    };
+    let factor: Vec<Option<Vec3>> = t.map.points.iter().enumerate().map(|(i, p)| p.map(|p| channel_shading(fit, p.normal, t.sky[i], vis[i]))).collect();
+    let divided = |i: usize| factor[i].map(|f| std::array::from_fn(|k| (t.colour[i][k] / f[k]).clamp(0.0, 1.0)));
+    let positions: Vec<Option<Vec3>> = t.map.points.iter().map(|p| p.map(|p| p.position)).collect();
+    let kept = chroma::ChromaKept::new(&t.colour, chroma::Layout::Points(&positions), &divided);
+    mesh.colors.iter().enumerate().map(|(i, c)| kept.colour(i).map_or(*c, |d| [d[0], d[1], d[2], c[3]])).collect()
 }
 
 /// Fits and removes the light in one pass (the rays for sky visibility are cast once).

@@ -87,6 +87,9 @@ pub fn detect(mesh: &Mesh) -> (Detection, Option<LightFit>) {
         return (d, None);
     }
     let fit = fit_light(mesh);
+    // The light is fitted to the base-colour textures, or to the vertex colours of a mesh
+    // that has none (as scanners export them).
+    let appearance = if mesh.materials.iter().any(|m| m.base_color_texture.is_some()) { "an albedo texture" } else { "albedo vertex colours" };
     let r2 = fit.as_ref().map_or(0.0, |f| f.r2);
     let directional = fit.as_ref().map_or(0.0, |f| (f.r2 - f.r2_sky).max(0.0));
     let d = if directional >= LIT_R2 {
@@ -99,7 +102,7 @@ pub fn detect(mesh: &Mesh) -> (Detection, Option<LightFit>) {
     } else {
         Detection {
             kind: InputKind::Albedo,
-            reason: format!("directional light does not explain its brightness (R² = {r2:.2}, {directional:.2} of it from where surfaces face < {LIT_R2}): an albedo texture"),
+            reason: format!("directional light does not explain its brightness (R² = {r2:.2}, {directional:.2} of it from where surfaces face < {LIT_R2}): {appearance}"),
             lighting_r2: Some(r2),
             directional_r2: Some(directional),
         }

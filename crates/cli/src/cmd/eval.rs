@@ -24,7 +24,9 @@ pub struct Args {
     #[arg(long = "paint", num_args = 1.., conflicts_with_all = ["data", "assets"])]
     paint: Vec<PathBuf>,
     /// Inputs made of each --paint asset: albedo-only, scan (light baked into the base
-    /// colour on the asset's UVs), texture-less (painted from the asset's prompt).
+    /// colour on the asset's UVs), vertex-scan and vertex-albedo (that scan's or the true
+    /// base colour in vertex colours, no texture, as scanners export), texture-less (painted
+    /// from the asset's prompt).
     #[arg(long, value_delimiter = ',', default_value = "albedo-only,scan")]
     variants: Vec<String>,
     /// Prompts for texture-less variants: a file of lines "NAME<TAB>PROMPT", NAME being the
@@ -158,7 +160,7 @@ fn read_prompts(path: &std::path::Path) -> Result<std::collections::HashMap<Stri
 #[allow(clippy::print_stderr, clippy::print_stdout)]
 fn run_paint(args: &Args) -> Result<()> {
     use matany_train::fidelity::{Asset, FidelityOptions, Variant, evaluate_asset, markdown, side_by_side};
-    let variants = args.variants.iter().map(|v| Variant::parse(v).ok_or_else(|| anyhow::Error::new(BadInput(format!("--variants: unknown variant '{v}' (albedo-only, scan, texture-less)"))))).collect::<Result<Vec<_>>>()?;
+    let variants = args.variants.iter().map(|v| Variant::parse(v).ok_or_else(|| anyhow::Error::new(BadInput(format!("--variants: unknown variant '{v}' (albedo-only, scan, vertex-scan, vertex-albedo, texture-less)"))))).collect::<Result<Vec<_>>>()?;
     let prompts = match &args.prompts {
         Some(p) => read_prompts(p)?,
         None => Default::default(),

@@ -32,18 +32,35 @@ const RADIUS_SHARE: u32 = 64;
 pub struct ChromaKept<'a> {
     lit: &'a [Vec3],
     delit: &'a (dyn Fn(usize) -> Option<Vec3> + Sync),
-    width: usize,
-    mean: LocalMean,
+    mean: Mean<'a>,
+}
+
+/// How the samples lie, which decides what "local" means.
+pub enum Layout<'a> {
+    /// A row-major texture this many texels wide.
+    Texture { width: usize },
+    /// Points on the surface (object space; `None`: on no triangle), as vertex colours are.
+    Points(&'a [Option<Vec3>]),
+}
+
+enum Mean<'a> {
+    Texture { width: usize, mean: LocalMean },
+    Points { positions: &'a [Option<Vec3>], mean: SpaceMean },
 }
 
 impl<'a> ChromaKept<'a> {
-    /// Over a `width`-wide row-major texture whose scan texels (linear) are `lit`.
-    pub fn new(lit: &'a [Vec3], width: usize, delit: &'a (dyn Fn(usize) -> Option<Vec3> + Sync)) -> ChromaKept<'a> {
-        let width = width.max(1);
-        let height = lit.len() / width;
+    /// Over samples laid out as `layout` whose scan colours (linear) are `lit`.
+    pub fn new(lit: &'a [Vec3], layout: Layout<'a>, delit: &'a (dyn Fn(usize) -> Option<Vec3> + Sync)) -> ChromaKept<'a> {
         let change = |i: usize| Self::change(lit, delit, i).map(|(_, d)| d);
-        let mean = LocalMean::of(&change, width, height, (width.max(height) / RADIUS_SHARE as usize).max(2));
-        ChromaKept { lit, delit, width, mean }
+        let mean = match layout {
+            Layout::Texture { width } => {
+                let width = width.max(1);
+                let height = lit.len() / width;
+                Mean::Texture { width, mean: LocalMean::of(&change, width, height, (width.max(height) / RADIUS_SHARE as usize).max(2)) }
+            }
+            Layout::Points(positions) => Mean::Points { positions, mean: SpaceMean::of(&change, positions) },
+        };
+        ChromaKept { lit, delit, mean }
     }
 
     /// The scan's Lab at texel `i` and the de-lit (L*, Δa*, Δb*), where de-lit.
@@ -57,7 +74,10 @@ impl<'a> ChromaKept<'a> {
     /// The de-lit linear colour of texel `i` (clamped to [0, 1]), `None` where not de-lit.
     pub fn colour(&self, i: usize) -> Option<Vec3> {
         Self::change(self.lit, self.delit, i).map(|(l, d)| {
-            let m = self.mean.at(i % self.width, i / self.width);
+            let m = match &self.mean {
+                Mean::Texture { width, mean } => mean.at(i % width, i / width),
+                Mean::Points { positions, mean } => positions[i].map_or([0.0; 2], |p| mean.at(p)),
+            };
             lab_to_linear([d[0], l[1] + m[0], l[2] + m[1]]).map(|c| c.clamp(0.0, 1.0))
         })
     }
@@ -126,6 +146,98 @@ impl LocalMean {
     }
 }
 
+/// Cells along the longest side of the points' bounding box for [`SpaceMean`]: the change is
+/// averaged over a box of 3 cells, twice (a tent about a sixth of the object wide). A mesh
+/// has far fewer vertices than a texture texels, so its neighbourhood is taken wider than a
+/// texture's. Measured on the training assets' scans moved into 8-bit vertex colours
+/// (`matany eval --paint … --variants vertex-scan`, 20 de-lit): 16, 32, 64 and 128 cells,
+/// and the plain division, give albedo 0.1454, 0.1450, 0.1446, 0.1443 and 0.1437, and
+/// painted high-frequency chroma at most 1.12, 1.21, 1.29, 1.44 and 1.93 times the input's
+/// (a median 0.54–0.78 of the truth's): the colour noise a division makes of dark 8-bit
+/// vertices is held near the scan's for a 1 % larger error.
+const SPACE_CELLS: f32 = 32.0;
+
+/// [`LocalMean`] for points on a surface: the change summed into a coarse grid of the
+/// points' bounding box, blurred by two boxes along each axis, read back trilinearly.
+struct SpaceMean {
+    sums: Vec<Vec3>,
+    dims: [usize; 3],
+    origin: Vec3,
+    cell: f32,
+}
+
+impl SpaceMean {
+    fn of(change: &(dyn Fn(usize) -> Option<Vec3> + Sync), positions: &[Option<Vec3>]) -> SpaceMean {
+        let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+        for p in positions.iter().flatten() {
+            for k in 0..3 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+        }
+        if !(lo[0] <= hi[0]) {
+            return SpaceMean { sums: vec![[0.0; 3]], dims: [1; 3], origin: [0.0; 3], cell: 1.0 };
+        }
+        let longest = (0..3).map(|k| hi[k] - lo[k]).fold(0.0f32, f32::max);
+        let cell = (longest / SPACE_CELLS).max(1e-6);
+        let dims: [usize; 3] = std::array::from_fn(|k| (((hi[k] - lo[k]) / cell).floor() as usize + 1).min(SPACE_CELLS as usize + 1));
+        let mut sums = vec![[0.0f32; 3]; dims[0] * dims[1] * dims[2]];
+        for (i, p) in positions.iter().enumerate() {
+            let (Some(p), Some(d)) = (p, change(i)) else { continue };
+            let c: [usize; 3] = std::array::from_fn(|k| (((p[k] - lo[k]) / cell) as usize).min(dims[k] - 1));
+            let s = &mut sums[(c[2] * dims[1] + c[1]) * dims[0] + c[0]];
+            s[0] += d[1];
+            s[1] += d[2];
+            s[2] += 1.0;
+        }
+        for _ in 0..2 {
+            for axis in 0..3 {
+                sums = box_along(&sums, dims, axis, 1);
+            }
+        }
+        SpaceMean { sums, dims, origin: lo, cell }
+    }
+
+    /// The mean change at `p`, trilinear over the cells' sums (centres at half cells).
+    fn at(&self, p: Vec3) -> [f32; 2] {
+        let f: [f32; 3] = std::array::from_fn(|k| ((p[k] - self.origin[k]) / self.cell - 0.5).clamp(0.0, (self.dims[k] - 1) as f32));
+        let c0: [usize; 3] = std::array::from_fn(|k| f[k] as usize);
+        let mut s = [0.0f32; 3];
+        for corner in 0..8 {
+            let mut w = 1.0;
+            let mut idx = [0usize; 3];
+            for k in 0..3 {
+                let up = corner >> k & 1 == 1;
+                let t = f[k] - c0[k] as f32;
+                idx[k] = if up { (c0[k] + 1).min(self.dims[k] - 1) } else { c0[k] };
+                w *= if up { t } else { 1.0 - t };
+            }
+            let v = self.sums[(idx[2] * self.dims[1] + idx[1]) * self.dims[0] + idx[0]];
+            for k in 0..3 {
+                s[k] += w * v[k];
+            }
+        }
+        if s[2] > 0.0 { [s[0] / s[2], s[1] / s[2]] } else { [0.0, 0.0] }
+    }
+}
+
+/// Box sums of radius `r` along one `axis` of a grid of `dims` (x fastest).
+fn box_along(grid: &[Vec3], dims: [usize; 3], axis: usize, r: usize) -> Vec<Vec3> {
+    let stride = [1, dims[0], dims[0] * dims[1]];
+    let mut out = vec![[0.0f32; 3]; grid.len()];
+    for start in 0..grid.len() {
+        // Each line once, from its first cell.
+        if (start / stride[axis]) % dims[axis] != 0 {
+            continue;
+        }
+        let line: Vec<Vec3> = (0..dims[axis]).map(|j| grid[start + j * stride[axis]]).collect();
+        for (j, v) in running_sums(&line, r).into_iter().enumerate() {
+            out[start + j * stride[axis]] = v;
+        }
+    }
+    out
+}
+
 /// A box blur of radius `r` (window 2r + 1, clipped at the borders, not normalised: sums)
 /// of a `w × h` row-major image, rows then columns. Hand-written because the change is
 /// blurred with its weight in the third channel, which no image crate's filter takes.
@@ -176,7 +288,7 @@ mod tests {
     fn keep_chroma_detail(lit: &image::DynamicImage, divided: &[Option<Vec3>]) -> Vec<Option<Vec3>> {
         let linear = matany_texture::light::linear_texels(lit);
         let delit = |i: usize| divided[i];
-        let kept = ChromaKept::new(&linear, lit.width() as usize, &delit);
+        let kept = ChromaKept::new(&linear, Layout::Texture { width: lit.width() as usize }, &delit);
         (0..divided.len()).map(|i| kept.colour(i)).collect()
     }
 
@@ -233,6 +345,32 @@ mod tests {
                     // A uniform change is carried whole up to the chart's edge.
                     Some(c) => assert!((0..3).all(|k| (c[k] - red[k]).abs() < 1e-3), "{w} wide, texel {i}: {c:?}"),
                 }
+            }
+        }
+    }
+    #[test]
+    fn on_points_a_uniform_change_is_carried_and_points_without_one_do_not_pull() {
+        // Two interleaved sheets of points a hundredth apart (in the same cells): the even
+        // ones de-lit to a redder colour, the odd ones outside every fit; two points have no
+        // position (on no triangle).
+        let mut positions: Vec<Option<Vec3>> = (0..400)
+            .map(|k| {
+                let (a, b) = ((k / 2 % 20) as f32 / 19.0, (k / 40) as f32 / 9.0);
+                Some([0.01 * (k % 2) as f32, a, b])
+            })
+            .collect();
+        positions.extend([None, None]);
+        let lit: Vec<Vec3> = (0..positions.len()).map(|i| if i % 2 == 0 { [0.3, 0.2, 0.2] } else { [0.1, 0.6, 0.1] }).collect();
+        let red = [0.5, 0.1, 0.1];
+        let delit = |i: usize| (positions[i].is_some() && i % 2 == 0).then_some(red);
+        let kept = ChromaKept::new(&lit, Layout::Points(&positions), &delit);
+        for (i, p) in positions.iter().enumerate() {
+            match kept.colour(i) {
+                Some(c) => {
+                    assert!(p.is_some() && i % 2 == 0, "point {i} was de-lit");
+                    assert!((0..3).all(|k| (c[k] - red[k]).abs() < 1e-3), "point {i}: {c:?}");
+                }
+                None => assert!(p.is_none() || i % 2 == 1, "point {i} lost its colour"),
             }
         }
     }

@@ -144,3 +144,50 @@ fn a_coloured_light_is_fitted_per_channel() {
     let g = blue_over_red(channel_shading(&grey, away, 1.0, 0.0)) / blue_over_red(channel_shading(&grey, l, 1.0, 1.0));
     assert!((g - 1.0).abs() < 1e-6, "grey light has no cast: {g}");
 }
+
+/// The sphere's vertices coloured by `colour(normal)`, with no texture: a scanner's export.
+fn vertex_coloured_sphere(colour: impl Fn([f32; 3]) -> [f32; 3]) -> Mesh {
+    let mut m = matany_mesh::procedural::uv_sphere(48, 96, 0.45);
+    m.colors = m.normals.iter().map(|&n| {
+        let c = colour(n);
+        [c[0], c[1], c[2], 1.0]
+    }).collect();
+    m.textures.clear();
+    m.materials = vec![Material::default()];
+    m
+}
+
+/// Stripes of two colours along the azimuth (as `albedo`'s), which ignore where the surface
+/// faces.
+fn banded(n: [f32; 3]) -> [f32; 3] {
+    let azimuth = n[2].atan2(n[0]) + std::f32::consts::PI;
+    if (azimuth / std::f32::consts::TAU * 16.0) as i32 % 2 == 0 { [0.55, 0.35, 0.2] } else { [0.15, 0.3, 0.45] }
+}
+
+/// RMSE in sRGB of `mesh`'s vertex colours against `banded`, up to one exposure (the
+/// least-squares scale: de-lighting keeps the lit side's brightness, not the albedo's).
+fn vertex_rmse(mesh: &Mesh) -> f64 {
+    let pairs: Vec<([f32; 3], [f32; 3])> = mesh.colors.iter().zip(&mesh.normals).map(|(c, &n)| ([c[0], c[1], c[2]], banded(n))).collect();
+    let (num, den) = pairs.iter().fold((0.0f64, 0.0f64), |(a, b), (c, t)| (a + (0..3).map(|k| (c[k] * t[k]) as f64).sum::<f64>(), b + (0..3).map(|k| (t[k] * t[k]) as f64).sum::<f64>()));
+    let s = (num / den) as f32;
+    let sum: f64 = pairs.iter().map(|(c, t)| (0..3).map(|k| (linear_to_srgb(c[k].clamp(0.0, 1.0)) - linear_to_srgb((s * t[k]).clamp(0.0, 1.0))).powi(2) as f64).sum::<f64>()).sum();
+    (sum / (3 * pairs.len()) as f64).sqrt()
+}
+
+#[test]
+fn lit_vertex_colours_are_detected_and_divided_out() {
+    let l = normalize([0.5, 0.7, 0.3]);
+    let lit = vertex_coloured_sphere(|n| banded(n).map(|a| a * shading(n, l)));
+    let (detection, _) = crate::kind::detect(&lit);
+    assert_eq!(detection.kind, crate::kind::InputKind::Scanned, "{}", detection.reason);
+    let (delit, fit) = fit_and_delight(&lit).expect("vertex colours have a fit");
+    assert!(fit.r2 > 0.5, "light explains lit vertex colours: R² {}", fit.r2);
+    assert_eq!(delit.colors.len(), lit.colors.len());
+    assert!(delit.textures.is_empty(), "no texture is made up");
+    let (before, after) = (vertex_rmse(&lit), vertex_rmse(&delit));
+    assert!(after < 0.4 * before, "vertex colour RMSE {after:.4} after de-lighting vs {before:.4} lit");
+    // Unlit vertex colours are an albedo, and say so.
+    let (detection, _) = crate::kind::detect(&vertex_coloured_sphere(banded));
+    assert_eq!(detection.kind, crate::kind::InputKind::Albedo, "{}", detection.reason);
+    assert!(detection.reason.contains("vertex colours"), "{}", detection.reason);
+}

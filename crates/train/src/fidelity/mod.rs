@@ -153,6 +153,11 @@ pub fn make_variant(asset: &Asset, variant: Variant, opts: &FidelityOptions) -> 
             let light = scan_light(&asset.name, &opts.environments, opts.seed).ok_or_else(|| FidelityError::Invalid("scan variants need at least one environment".into()))?;
             (variants::scan(&asset.mesh, &light), InputKind::Scanned)
         }
+        Variant::VertexScan => {
+            let light = scan_light(&asset.name, &opts.environments, opts.seed).ok_or_else(|| FidelityError::Invalid("scan variants need at least one environment".into()))?;
+            (variants::vertex_scan(&asset.mesh, &light), InputKind::Scanned)
+        }
+        Variant::VertexAlbedo => (variants::into_vertex_colours(&variants::albedo_only(&asset.mesh)), InputKind::Albedo),
         Variant::TextureLess => (variants::texture_less(&asset.mesh), InputKind::TextureLess),
     })
 }

@@ -4,9 +4,11 @@
 
 use std::sync::Arc;
 
+use matany_mesh::color::{linear_to_srgb, srgb_to_linear};
 use matany_mesh::{Mesh, Texture};
 use matany_render::bvh::Bvh;
 use matany_render::env::Environment;
+use matany_render::material::Materials;
 use matany_render::math::{Vec3, dot, normalize};
 use matany_texture::TexelMap;
 use matany_texture::light::{FactorRaster, light_visibility, sky_visibility};
@@ -20,6 +22,11 @@ pub enum Variant {
     /// The base colour with an environment and a key light (with shadows and sky
     /// occlusion) baked in on the asset's own UVs, as a photogrammetry scan has it.
     Scan,
+    /// The scan's colour in vertex colours instead of a texture, as phone and photogrammetry
+    /// scanners export meshes (PLY, OBJ): each vertex the mean of the lit base colour around it.
+    VertexScan,
+    /// The true base colour in vertex colours (an albedo-only mesh as a PLY carries it).
+    VertexAlbedo,
     /// No texture and neutral factors: only geometry, material names and a prompt.
     TextureLess,
 }
@@ -30,13 +37,15 @@ impl Variant {
         match self {
             Variant::AlbedoOnly => "albedo-only",
             Variant::Scan => "scan",
+            Variant::VertexScan => "vertex-scan",
+            Variant::VertexAlbedo => "vertex-albedo",
             Variant::TextureLess => "texture-less",
         }
     }
 
     /// Parses [`Variant::name`].
     pub fn parse(s: &str) -> Option<Variant> {
-        [Variant::AlbedoOnly, Variant::Scan, Variant::TextureLess].into_iter().find(|v| v.name() == s)
+        [Variant::AlbedoOnly, Variant::Scan, Variant::VertexScan, Variant::VertexAlbedo, Variant::TextureLess].into_iter().find(|v| v.name() == s)
     }
 }
 
@@ -164,6 +173,45 @@ pub fn scan(mesh: &Mesh, light: &ScanLight) -> Mesh {
     out
 }
 
+/// The scan of `mesh` under `light` with its base colour in vertex colours.
+pub fn vertex_scan(mesh: &Mesh, light: &ScanLight) -> Mesh {
+    into_vertex_colours(&scan(mesh, light))
+}
+
+/// `lit`'s base colour moved into vertex colours: each vertex takes the mean base colour
+/// over its corner of every triangle around it (the corner itself and a point a third of the
+/// way to each triangle's centre), in 8 bits, and the textures go.
+pub fn into_vertex_colours(lit: &Mesh) -> Mesh {
+    let materials = Materials::new(lit);
+    let mut sums = vec![[0.0f64; 4]; lit.positions.len()];
+    for (t, tri) in lit.triangles.iter().enumerate() {
+        for (corner, &v) in tri.iter().enumerate() {
+            let n = lit.normals.get(v as usize).copied().unwrap_or([0.0, 1.0, 0.0]);
+            let mut at_corner = [0.0; 3];
+            at_corner[corner] = 1.0;
+            let inward: [f32; 3] = std::array::from_fn(|k| if k == corner { 7.0 / 9.0 } else { 1.0 / 9.0 });
+            for b in [at_corner, inward] {
+                let c = materials.surface(t as u32, b, n).base_color;
+                let s = &mut sums[v as usize];
+                for k in 0..3 {
+                    s[k] += c[k] as f64;
+                }
+                s[3] += 1.0;
+            }
+        }
+    }
+    let mut out = lit.clone();
+    // Stored as 8-bit sRGB, as PLY and OBJ files carry vertex colours.
+    let eight_bit = |c: f64| srgb_to_linear((linear_to_srgb(c.clamp(0.0, 1.0) as f32) * 255.0).round() / 255.0);
+    out.colors = sums.iter().map(|s| if s[3] > 0.0 { [eight_bit(s[0] / s[3]), eight_bit(s[1] / s[3]), eight_bit(s[2] / s[3]), 1.0] } else { [1.0; 4] }).collect();
+    for m in &mut out.materials {
+        m.base_color_texture = None;
+        m.base_color_factor = [1.0, 1.0, 1.0, m.base_color_factor[3]];
+    }
+    out.textures.clear();
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -182,5 +230,36 @@ mod tests {
 
     fn scale_neg(v: Vec3) -> Vec3 {
         v.map(|c| -c)
+    }
+
+    #[test]
+    fn vertex_colours_take_the_base_colour_around_each_vertex_in_eight_bits() {
+        // A quad textured left half red, right half blue (u from 0.1 to 0.9 along x, away
+        // from the texture's wrapping edge), tinted by its factor.
+        let mut mesh = Mesh {
+            positions: vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 0.0]],
+            normals: vec![[0.0, 0.0, 1.0]; 4],
+            uv_sets: vec![vec![[0.1, 0.1], [0.9, 0.1], [0.9, 0.9], [0.1, 0.9]]],
+            triangles: vec![[0, 1, 2], [0, 2, 3]],
+            material_ids: vec![0, 0],
+            ..Mesh::default()
+        };
+        let img = image::RgbaImage::from_fn(64, 64, |x, _| if x < 32 { image::Rgba([200, 40, 40, 255]) } else { image::Rgba([40, 40, 200, 255]) });
+        mesh.textures = vec![Texture { name: "t".into(), image: Arc::new(image::DynamicImage::ImageRgba8(img)), source: None }];
+        mesh.materials = vec![matany_mesh::Material { base_color_texture: Some(matany_mesh::TextureRef::uv0(0)), base_color_factor: [0.5, 1.0, 1.0, 1.0], ..Default::default() }];
+        let out = into_vertex_colours(&mesh);
+        assert!(out.textures.is_empty() && out.materials[0].base_color_texture.is_none() && out.materials[0].base_color_factor == [1.0; 4]);
+        let eight_bit = |srgb: f32| (0..=255).any(|q| (srgb - q as f32 / 255.0).abs() < 1e-4);
+        for (v, c) in out.colors.iter().enumerate() {
+            // Every sample around a vertex lies on its side of the quad: one colour, the
+            // factor applied in linear light.
+            let red = mesh.positions[v][0] < 0.5;
+            let texel = if red { [200.0f32, 40.0, 40.0] } else { [40.0, 40.0, 200.0] }.map(|t| srgb_to_linear(t / 255.0));
+            let want = [0.5 * texel[0], texel[1], texel[2]];
+            for k in 0..3 {
+                assert!((c[k] - want[k]).abs() < 0.004, "vertex {v} channel {k}: {} vs {}", c[k], want[k]);
+                assert!(eight_bit(linear_to_srgb(c[k])), "vertex {v} is stored in 8 bits");
+            }
+        }
     }
 }

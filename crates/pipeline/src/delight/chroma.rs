@@ -227,7 +227,7 @@ fn box_along(grid: &[Vec3], dims: [usize; 3], axis: usize, r: usize) -> Vec<Vec3
     let mut out = vec![[0.0f32; 3]; grid.len()];
     for start in 0..grid.len() {
         // Each line once, from its first cell.
-        if (start / stride[axis]) % dims[axis] != 0 {
+        if !(start / stride[axis]).is_multiple_of(dims[axis]) {
             continue;
         }
         let line: Vec<Vec3> = (0..dims[axis]).map(|j| grid[start + j * stride[axis]]).collect();
@@ -362,7 +362,7 @@ mod tests {
         positions.extend([None, None]);
         let lit: Vec<Vec3> = (0..positions.len()).map(|i| if i % 2 == 0 { [0.3, 0.2, 0.2] } else { [0.1, 0.6, 0.1] }).collect();
         let red = [0.5, 0.1, 0.1];
-        let delit = |i: usize| (positions[i].is_some() && i % 2 == 0).then_some(red);
+        let delit = |i: usize| (positions[i].is_some() && i.is_multiple_of(2)).then_some(red);
         let kept = ChromaKept::new(&lit, Layout::Points(&positions), &delit);
         for (i, p) in positions.iter().enumerate() {
             match kept.colour(i) {

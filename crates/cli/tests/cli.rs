@@ -417,6 +417,58 @@ fn paint_writes_every_output_deterministically_and_a_valid_glb() {
     assert_eq!(std::fs::read_dir(d.path()).unwrap().filter(|e| e.as_ref().unwrap().file_name().to_string_lossy().starts_with('.')).count(), 0);
 }
 
+/// A sphere as an ASCII PLY with 8-bit vertex colours lit from one side (stripes of two
+/// colours along the azimuth times 0.25 + 0.75·max(0, n·l)), or unlit: a scanner's export.
+fn vertex_coloured_sphere_ply(path: &Path, lit: bool) {
+    let (rows, cols) = (40usize, 80usize);
+    let l = [0.4f32, 0.8, 0.45];
+    let norm = (l[0] * l[0] + l[1] * l[1] + l[2] * l[2]).sqrt();
+    let mut vertices = String::new();
+    for i in 0..rows {
+        for j in 0..cols {
+            let (theta, phi) = (0.02 + (std::f32::consts::PI - 0.04) * i as f32 / (rows - 1) as f32, std::f32::consts::TAU * j as f32 / cols as f32);
+            let n = [theta.sin() * phi.cos(), theta.cos(), theta.sin() * phi.sin()];
+            let shade = if lit { 0.25 + 0.75 * ((n[0] * l[0] + n[1] * l[1] + n[2] * l[2]) / norm).max(0.0) } else { 1.0 };
+            let albedo: [f32; 3] = if (j / 5) % 2 == 0 { [0.7, 0.5, 0.3] } else { [0.5, 0.6, 0.7] };
+            let c = albedo.map(|a| (a * shade).powf(1.0 / 2.2) * 255.0);
+            vertices += &format!("{} {} {} {} {} {}\n", 0.5 * n[0], 0.5 * n[1], 0.5 * n[2], c[0].round(), c[1].round(), c[2].round());
+        }
+    }
+    let mut faces = Vec::new();
+    for i in 0..rows - 1 {
+        for j in 0..cols {
+            let (a, b, c, d) = (i * cols + j, (i + 1) * cols + j, (i + 1) * cols + (j + 1) % cols, i * cols + (j + 1) % cols);
+            faces.push(format!("3 {a} {c} {b}"));
+            faces.push(format!("3 {a} {d} {c}"));
+        }
+    }
+    let header = format!(
+        "ply\nformat ascii 1.0\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\nelement face {}\nproperty list uchar int vertex_indices\nend_header\n",
+        rows * cols,
+        faces.len()
+    );
+    std::fs::write(path, header + &vertices + &faces.join("\n") + "\n").unwrap();
+}
+
+#[test]
+fn paint_de_lights_a_vertex_coloured_scan_and_keeps_unlit_vertex_colours() {
+    let d = tempfile::tempdir().unwrap();
+    for (lit, kind) in [(true, "scanned"), (false, "albedo")] {
+        let ply = d.path().join(format!("{kind}.ply"));
+        vertex_coloured_sphere_ply(&ply, lit);
+        let out = d.path().join(kind);
+        let o = matany(&["paint", ply.to_str().unwrap(), "-o", out.to_str().unwrap(), "--uv-size", "128"]);
+        assert!(o.status.success(), "{}", text(&o));
+        assert!(text(&o).contains(&format!("input kind: {kind}")), "{}", text(&o));
+        let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+        assert_eq!(report["input_kind"], kind);
+        assert_eq!(report["delit"].is_null(), !lit, "a fitted light is reported for the scan only: {}", report["delit"]);
+        if let Some(errors) = validator_errors(&out.join("model.glb")) {
+            assert_eq!(errors, 0);
+        }
+    }
+}
+
 #[test]
 fn paint_rejects_bad_input_with_exit_2_and_writes_nothing() {
     let d = tempfile::tempdir().unwrap();

@@ -33,6 +33,8 @@ use crate::lsq::NormalEquations;
 
 /// Texels per side at which light is fitted and computed, at most.
 const LIGHT_SIZE: u32 = 256;
+/// Vertices the light is fitted to, at most (about as many as texels in the light raster).
+const FIT_VERTICES: usize = 65_536;
 /// Rays per texel for sky visibility.
 const SKY_RAYS: u32 = 16;
 /// Texels used while searching the key light's direction.
@@ -128,15 +130,17 @@ fn epsilon(mesh: &Mesh) -> f32 {
 fn gather(mesh: &Mesh, bvh: &Bvh) -> Vec<TextureLight> {
     let textures = gather_textures(mesh, bvh);
     if textures.is_empty() && !mesh.colors.is_empty() {
-        return vec![gather_vertices(mesh, bvh)];
+        // The fit needs no more samples than a texture's light raster gives it.
+        let every = mesh.positions.len().div_ceil(FIT_VERTICES).max(1);
+        return vec![gather_vertices(mesh, bvh, every)];
     }
     textures
 }
 
-/// Every vertex a triangle uses as a surface point (at that triangle's corner), with its
-/// colour. Unlike a texture's texels, vertices are not resampled to a light raster: each
-/// has its own colour to divide.
-fn gather_vertices(mesh: &Mesh, bvh: &Bvh) -> TextureLight {
+/// Every `every`-th vertex that a triangle uses, as a surface point (at that triangle's
+/// corner), with its colour. Unlike a texture's texels, vertices are not resampled to a
+/// light raster: each has its own colour to divide, so de-lighting takes them all.
+fn gather_vertices(mesh: &Mesh, bvh: &Bvh, every: usize) -> TextureLight {
     let n = mesh.positions.len();
     let mut points: Vec<Option<SurfacePoint>> = vec![None; n];
     for (t, tri) in mesh.triangles.iter().enumerate() {
@@ -144,7 +148,7 @@ fn gather_vertices(mesh: &Mesh, bvh: &Bvh) -> TextureLight {
         let face = normalized(cross(sub(b, a), sub(c, a)));
         for (corner, &v) in tri.iter().enumerate() {
             let slot = &mut points[v as usize];
-            if slot.is_none() {
+            if slot.is_none() && (v as usize).is_multiple_of(every) {
                 let normal = mesh.normals.get(v as usize).copied().or(face).unwrap_or([0.0, 1.0, 0.0]);
                 let mut bary = [0.0; 3];
                 bary[corner] = 1.0;
@@ -421,7 +425,7 @@ fn delight_gathered(mesh: &Mesh, bvh: &Bvh, lights: &[TextureLight], fit: &Light
     let mut out = mesh.clone();
     for t in lights {
         if t.source == Source::Vertices {
-            out.colors = delit_vertex_colours(mesh, bvh, t, fit, eps);
+            out.colors = delit_vertex_colours(mesh, bvh, fit, eps);
             continue;
         }
         let vis = match fit.toward_key {
@@ -452,7 +456,8 @@ fn delight_gathered(mesh: &Mesh, bvh: &Bvh, lights: &[TextureLight], fit: &Light
 /// The vertex colours of `mesh` with the light of `fit` divided out, the scan's fine chroma
 /// kept as a texture's is (over the surface's neighbourhood instead of the texel grid).
 /// Vertices no triangle uses keep their colour; alpha stays.
-fn delit_vertex_colours(mesh: &Mesh, bvh: &Bvh, t: &TextureLight, fit: &LightFit, eps: f32) -> Vec<[f32; 4]> {
+fn delit_vertex_colours(mesh: &Mesh, bvh: &Bvh, fit: &LightFit, eps: f32) -> Vec<[f32; 4]> {
+    let t = &gather_vertices(mesh, bvh, 1);
     let vis = match fit.toward_key {
         Some(l) => light_visibility(bvh, &t.map.points, l, eps),
         None => vec![0.0; t.map.len()],

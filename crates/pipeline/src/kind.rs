@@ -63,6 +63,16 @@ pub struct Detection {
 /// variants, mean albedo RMSE 0.080 at 0.15, 0.078 at 0.2, 0.069 at 0.33–0.35, 0.073 at 0.4).
 pub const LIT_R2: f32 = 0.33;
 
+/// [`LIT_R2`] for vertex colours, which a scanner averages over the surface around each
+/// vertex: smoother than texels, so light explains more of them, lit or not. Chosen on the
+/// training assets' vertex-scan and vertex-albedo variants (`matany eval --paint
+/// --variants vertex-scan,vertex-albedo`; mean albedo RMSE over those 58): 0.1013 at 0.15
+/// and 0.2, 0.1028 at 0.22–0.25, 0.1068 at 0.28–0.3, 0.1034 at 0.33. The upper end of the
+/// near-flat low: below 0.25 one more scan is caught on the training assets, and on the
+/// validation assets an albedo (the Fox's) loses its exact colours (0.1070 at 0.2, 0.0973
+/// at 0.25, 0.1153 at 0.33).
+pub const LIT_R2_VERTICES: f32 = 0.25;
+
 /// Whether `mesh` has no appearance to keep (no base-colour texture, no vertex colours): a
 /// cheap test that needs no light fit.
 pub fn is_texture_less(mesh: &Mesh) -> bool {
@@ -89,20 +99,21 @@ pub fn detect(mesh: &Mesh) -> (Detection, Option<LightFit>) {
     let fit = fit_light(mesh);
     // The light is fitted to the base-colour textures, or to the vertex colours of a mesh
     // that has none (as scanners export them).
-    let appearance = if mesh.materials.iter().any(|m| m.base_color_texture.is_some()) { "an albedo texture" } else { "albedo vertex colours" };
+    let textured = mesh.materials.iter().any(|m| m.base_color_texture.is_some());
+    let (appearance, threshold) = if textured { ("an albedo texture", LIT_R2) } else { ("albedo vertex colours", LIT_R2_VERTICES) };
     let r2 = fit.as_ref().map_or(0.0, |f| f.r2);
     let directional = fit.as_ref().map_or(0.0, |f| (f.r2 - f.r2_sky).max(0.0));
-    let d = if directional >= LIT_R2 {
+    let d = if directional >= threshold {
         Detection {
             kind: InputKind::Scanned,
-            reason: format!("directional light explains its brightness (R² = {r2:.2}, {directional:.2} of it from where surfaces face ≥ {LIT_R2}): lighting is baked in; pass --input-kind generated if it came from a generator"),
+            reason: format!("directional light explains its brightness (R² = {r2:.2}, {directional:.2} of it from where surfaces face ≥ {threshold}): lighting is baked in; pass --input-kind generated if it came from a generator"),
             lighting_r2: Some(r2),
             directional_r2: Some(directional),
         }
     } else {
         Detection {
             kind: InputKind::Albedo,
-            reason: format!("directional light does not explain its brightness (R² = {r2:.2}, {directional:.2} of it from where surfaces face < {LIT_R2}): {appearance}"),
+            reason: format!("directional light does not explain its brightness (R² = {r2:.2}, {directional:.2} of it from where surfaces face < {threshold}): {appearance}"),
             lighting_r2: Some(r2),
             directional_r2: Some(directional),
         }

@@ -1,4 +1,5 @@
-//! Taking baked light out of a scan's base colour, on the asset's own textures.
+//! Taking baked light out of a scan's base colour, on the asset's own textures (or its vertex
+//! colours, when it has no texture: scanners export PLY and OBJ that way).
 //!
 //! A scan's texel is albedo × shading, and the shading of a real capture is low-frequency
 //! light that depends on where the surface faces and what it can see: an environment
@@ -21,10 +22,10 @@ use std::sync::Arc;
 
 use image::imageops::FilterType;
 use matany_mesh::color::srgb_to_linear;
+use matany_mesh::math::normalized;
 use matany_mesh::{Mesh, Texture};
 use matany_render::bvh::Bvh;
 use matany_render::env::sh9;
-use matany_mesh::math::normalized;
 use matany_render::math::{Vec3, cross, dot, length, normalize, sub};
 use matany_texture::{SurfacePoint, TexelMap};
 use matany_texture::light::{FactorRaster, LitTexels, encode_texels, light_visibility, sky_visibility};
@@ -95,7 +96,7 @@ enum Source {
 struct TextureLight {
     source: Source,
     map: TexelMap,
-    /// Linear colour of the texture at the light raster's texels.
+    /// Linear colour of the texture at the light raster's texels (or of each vertex).
     colour: Vec<Vec3>,
     /// Their luminance.
     luminance: Vec<f32>,
@@ -164,8 +165,8 @@ fn gather_vertices(mesh: &Mesh, bvh: &Bvh, every: usize) -> TextureLight {
             area[v as usize] += third;
         }
     }
-    let used = points.iter().filter(|p| p.is_some()).count().max(1);
-    let mean = area.iter().sum::<f32>() / used as f32;
+    let (used, total) = points.iter().zip(&area).filter(|(p, _)| p.is_some()).fold((0usize, 0.0f32), |(n, s), (_, a)| (n + 1, s + a));
+    let mean = total / used.max(1) as f32;
     if mean > 0.0 {
         area.iter_mut().for_each(|a| *a /= mean);
     }
@@ -469,7 +470,8 @@ fn delit_vertex_colours(mesh: &Mesh, bvh: &Bvh, fit: &LightFit, eps: f32) -> Vec
     mesh.colors.iter().enumerate().map(|(i, c)| kept.colour(i).map_or(*c, |d| [d[0], d[1], d[2], c[3]])).collect()
 }
 
-/// Fits and removes the light in one pass (the rays for sky visibility are cast once).
+/// Fits and removes the light in one pass (a texture's rays for sky visibility are cast
+/// once; vertex colours are fitted on a subset and divided at every vertex).
 pub fn fit_and_delight(mesh: &Mesh) -> Option<(Mesh, LightFit)> {
     let bvh = Bvh::new(&mesh.positions, &mesh.triangles);
     let lights = gather(mesh, &bvh);

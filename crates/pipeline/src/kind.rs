@@ -6,7 +6,8 @@
 //! sky and out of shadow brighter. Albedo varies with the material, not with where it faces.
 //! [`crate::delight::fit_light`] fits luminance to a model of the light (environment terms of
 //! the normal times sky visibility, and a shadowing key light) and we call the texture lit
-//! when that fit explains a large share of the variance (R²). Generated (inconsistent)
+//! when that fit explains a large share of the variance (R²); a mesh with vertex colours and
+//! no texture is tested on its vertex colours. Generated (inconsistent)
 //! lighting cannot be told from real lighting by this test; the user says so with
 //! `--input-kind generated`.
 

@@ -469,6 +469,27 @@ fn paint_de_lights_a_vertex_coloured_scan_and_keeps_unlit_vertex_colours() {
     }
 }
 
+/// A real asset made into a vertex-coloured scan and vertex-coloured albedo by `eval --paint`:
+/// the scan's light comes out of its vertex colours, the albedo's colours are kept.
+#[test]
+fn eval_paint_de_lights_a_real_vertex_coloured_scan_and_keeps_a_vertex_coloured_albedo() {
+    let Some(assets) = matany_testdata::shared(env!("CARGO_MANIFEST_DIR"), "assets", "MATANY_ASSETS", "matany cli eval vertex colours") else { return };
+    let d = tempfile::tempdir().unwrap();
+    let json = d.path().join("real.json");
+    let asset = assets.join("polyhaven-painted_wooden_cabinet/painted_wooden_cabinet_1k.gltf");
+    let o = matany(&["eval", "--paint", asset.to_str().unwrap(), "--variants", "vertex-scan,vertex-albedo", "--json", json.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    let outcomes = v["outcomes"].as_array().unwrap();
+    let albedo = |o: &serde_json::Value, k: &str| o[k][0].as_f64().unwrap();
+    let scan = outcomes.iter().find(|o| o["variant"] == "vertex-scan").unwrap();
+    assert_eq!(scan["detected_kind"], "scanned", "{scan}");
+    assert!(albedo(scan, "painted") < 0.75 * albedo(scan, "constants"), "de-lit albedo {} vs the lit vertex colours' {}", albedo(scan, "painted"), albedo(scan, "constants"));
+    let kept = outcomes.iter().find(|o| o["variant"] == "vertex-albedo").unwrap();
+    assert_eq!(kept["detected_kind"], "albedo", "{kept}");
+    assert!((albedo(kept, "painted") - albedo(kept, "constants")).abs() < 1e-9, "vertex-coloured albedo kept: {kept}");
+}
+
 #[test]
 fn paint_rejects_bad_input_with_exit_2_and_writes_nothing() {
     let d = tempfile::tempdir().unwrap();

@@ -1,6 +1,6 @@
 //! Real-asset fidelity: what a user gets from `paint` on real meshes. Each asset with known
 //! maps is turned into the inputs users have ([`variants`]: albedo-only, a scan with light
-//! baked in on its own UVs, texture-less with a prompt), painted with the options `paint`
+//! baked in on its own UVs, either of them in vertex colours, texture-less with a prompt), painted with the options `paint`
 //! runs with, and the painted maps, the ground truth and the input are rendered unlit from
 //! the reference views. Per map, the RMSE over covered pixels (display-encoded values in
 //! [0, 1]) stands beside the *constants* baseline — the input as it is: its texture as

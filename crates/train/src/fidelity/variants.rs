@@ -1,6 +1,7 @@
 //! The inputs a user actually has, made from an asset whose maps are known: its base colour
 //! alone (albedo-only), that base colour with light baked in on the asset's own UVs (a scan),
-//! or nothing at all (texture-less, to be painted from a prompt).
+//! either of them moved into vertex colours (as scanners export), or nothing at all
+//! (texture-less, to be painted from a prompt).
 
 use std::sync::Arc;
 

@@ -175,7 +175,6 @@ mod tests {
         assert_eq!(decode_linear(&img, false), img.to_rgba32f());
     }
 
-
     #[test]
     fn lab_hits_known_values_and_inverts() {
         let lab = |srgb: [f32; 3]| linear_to_lab(srgb.map(srgb_to_linear));

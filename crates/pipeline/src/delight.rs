@@ -144,10 +144,14 @@ fn gather(mesh: &Mesh, bvh: &Bvh) -> Vec<TextureLight> {
 fn gather_vertices(mesh: &Mesh, bvh: &Bvh, every: usize) -> TextureLight {
     let n = mesh.positions.len();
     let mut points: Vec<Option<SurfacePoint>> = vec![None; n];
+    let mut area = vec![0.0f32; n];
     for (t, tri) in mesh.triangles.iter().enumerate() {
         let [a, b, c] = tri.map(|v| mesh.positions[v as usize]);
-        let face = normalized(cross(sub(b, a), sub(c, a)));
+        let twice_area = cross(sub(b, a), sub(c, a));
+        let face = normalized(twice_area);
+        let third = length(twice_area) / 6.0;
         for (corner, &v) in tri.iter().enumerate() {
+            area[v as usize] += third;
             let slot = &mut points[v as usize];
             if slot.is_none() && (v as usize).is_multiple_of(every) {
                 let normal = mesh.normals.get(v as usize).copied().or(face).unwrap_or([0.0, 1.0, 0.0]);
@@ -155,14 +159,6 @@ fn gather_vertices(mesh: &Mesh, bvh: &Bvh, every: usize) -> TextureLight {
                 bary[corner] = 1.0;
                 *slot = Some(SurfacePoint { triangle: t as u32, bary, position: mesh.positions[v as usize], normal, face_normal: face.unwrap_or(normal) });
             }
-        }
-    }
-    let mut area = vec![0.0f32; n];
-    for tri in &mesh.triangles {
-        let [a, b, c] = tri.map(|v| mesh.positions[v as usize]);
-        let third = length(cross(sub(b, a), sub(c, a))) / 6.0;
-        for &v in tri {
-            area[v as usize] += third;
         }
     }
     let (used, total) = points.iter().zip(&area).filter(|(p, _)| p.is_some()).fold((0usize, 0.0f32), |(n, s), (_, a)| (n + 1, s + a));

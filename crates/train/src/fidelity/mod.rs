@@ -1,7 +1,7 @@
 //! Real-asset fidelity: what a user gets from `paint` on real meshes. Each asset with known
 //! maps is turned into the inputs users have ([`variants`]: albedo-only, a scan with light
-//! baked in on its own UVs, either of them in vertex colours, texture-less with a prompt), painted with the options `paint`
-//! runs with, and the painted maps, the ground truth and the input are rendered unlit from
+//! baked in on its own UVs, either of them in vertex colours, texture-less with a prompt),
+//! painted with the options `paint` runs with, and the painted maps, the ground truth and the input are rendered unlit from
 //! the reference views. Per map, the RMSE over covered pixels (display-encoded values in
 //! [0, 1]) stands beside the *constants* baseline — the input as it is: its texture as
 //! albedo (sRGB grey 0.5 for texture-less input), roughness 0.5, metallic 0, flat normal —
@@ -149,13 +149,10 @@ pub fn scan_light(asset: &str, environments: &[Environment], seed: u64) -> Optio
 pub fn make_variant(asset: &Asset, variant: Variant, opts: &FidelityOptions) -> Result<(Mesh, InputKind), FidelityError> {
     Ok(match variant {
         Variant::AlbedoOnly => (variants::albedo_only(&asset.mesh), InputKind::Albedo),
-        Variant::Scan => {
+        Variant::Scan | Variant::VertexScan => {
             let light = scan_light(&asset.name, &opts.environments, opts.seed).ok_or_else(|| FidelityError::Invalid("scan variants need at least one environment".into()))?;
-            (variants::scan(&asset.mesh, &light), InputKind::Scanned)
-        }
-        Variant::VertexScan => {
-            let light = scan_light(&asset.name, &opts.environments, opts.seed).ok_or_else(|| FidelityError::Invalid("scan variants need at least one environment".into()))?;
-            (variants::vertex_scan(&asset.mesh, &light), InputKind::Scanned)
+            let scan = variants::scan(&asset.mesh, &light);
+            (if variant == Variant::VertexScan { variants::into_vertex_colours(&scan) } else { scan }, InputKind::Scanned)
         }
         Variant::VertexAlbedo => (variants::into_vertex_colours(&variants::albedo_only(&asset.mesh)), InputKind::Albedo),
         Variant::TextureLess => (variants::texture_less(&asset.mesh), InputKind::TextureLess),

@@ -5,7 +5,7 @@
 
 use std::sync::Arc;
 
-use matany_mesh::color::{linear_to_srgb, srgb_to_linear};
+use matany_mesh::color::{Srgb8Encoder, srgb_to_linear};
 use matany_mesh::{Mesh, Texture};
 use matany_render::bvh::Bvh;
 use matany_render::env::Environment;
@@ -174,11 +174,6 @@ pub fn scan(mesh: &Mesh, light: &ScanLight) -> Mesh {
     out
 }
 
-/// The scan of `mesh` under `light` with its base colour in vertex colours.
-pub fn vertex_scan(mesh: &Mesh, light: &ScanLight) -> Mesh {
-    into_vertex_colours(&scan(mesh, light))
-}
-
 /// `lit`'s base colour moved into vertex colours: each vertex takes the mean base colour
 /// over its corner of every triangle around it (the corner itself and a point a third of the
 /// way to each triangle's centre), in 8 bits, and the textures go.
@@ -203,7 +198,8 @@ pub fn into_vertex_colours(lit: &Mesh) -> Mesh {
     }
     let mut out = lit.clone();
     // Stored as 8-bit sRGB, as PLY and OBJ files carry vertex colours.
-    let eight_bit = |c: f64| srgb_to_linear((linear_to_srgb(c.clamp(0.0, 1.0) as f32) * 255.0).round() / 255.0);
+    let encoder = Srgb8Encoder::default();
+    let eight_bit = |c: f64| srgb_to_linear(encoder.encode(c as f32) as f32 / 255.0);
     out.colors = sums.iter().map(|s| if s[3] > 0.0 { [eight_bit(s[0] / s[3]), eight_bit(s[1] / s[3]), eight_bit(s[2] / s[3]), 1.0] } else { [1.0; 4] }).collect();
     for m in &mut out.materials {
         m.base_color_texture = None;
@@ -215,6 +211,8 @@ pub fn into_vertex_colours(lit: &Mesh) -> Mesh {
 
 #[cfg(test)]
 mod tests {
+    use matany_mesh::color::linear_to_srgb;
+
     use super::*;
 
     #[test]

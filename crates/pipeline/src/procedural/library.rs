@@ -113,7 +113,7 @@ pub const LIBRARY: &[MaterialDef] = &[
     def("mahogany", &["mahogany", "cherry", "teak", "rosewood"], [0.52, 0.27, 0.18], [0.33, 0.16, 0.1], (0.45, 0.65), 0.0, Wood, 12.0, 0.006),
     def("pine", &["pine", "birch", "light wood", "maple", "plywood", "bamboo"], [0.85, 0.7, 0.5], [0.68, 0.5, 0.32], (0.55, 0.75), 0.0, Wood, 10.0, 0.006),
     def("wood", &["wood", "wooden", "oak", "timber", "plank", "planks"], [0.47, 0.35, 0.27], [0.27, 0.19, 0.155], (0.5, 0.7), 0.0, Wood, 11.0, 0.008),
-    def("rubber", &["rubber", "tyre", "tire", "silicone"], [0.12, 0.12, 0.12], [0.1, 0.1, 0.1], (0.55, 0.73), 0.0, Smooth, 20.0, 0.003),
+    def("rubber", &["rubber", "tyre", "tire", "silicone", "hose"], [0.12, 0.12, 0.12], [0.1, 0.1, 0.1], (0.55, 0.73), 0.0, Smooth, 20.0, 0.003),
     def("matte plastic", &["matte plastic", "abs"], [0.45, 0.45, 0.45], [0.42, 0.42, 0.42], (0.55, 0.7), 0.0, Smooth, 8.0, 0.001),
     def("plastic", &["plastic", "glossy plastic", "vinyl", "acrylic", "toy"], [0.5, 0.5, 0.5], [0.47, 0.47, 0.47], (0.25, 0.45), 0.0, Smooth, 5.0, 0.0005),
     def("leather", &["leather", "suede"], [0.42, 0.25, 0.15], [0.3, 0.18, 0.1], (0.45, 0.65), 0.0, Leather, 30.0, 0.004),
@@ -123,7 +123,7 @@ pub const LIBRARY: &[MaterialDef] = &[
     // Carbon fibre under its clear coat: a fine black twill, glossy (no training asset has it,
     // so the range is the measured one).
     def("carbon fibre", &["carbon fiber", "carbon fibre", "carbon"], [0.04, 0.04, 0.045], [0.1, 0.1, 0.11], (0.2, 0.35), 0.0, Weave, 120.0, 0.001),
-    def("glass", &["glass", "crystal"], [0.06, 0.07, 0.07], [0.05, 0.05, 0.05], (0.02, 0.06), 0.0, Smooth, 3.0, 0.0),
+    def("glass", &["glass", "crystal", "lens", "lenses"], [0.06, 0.07, 0.07], [0.05, 0.05, 0.05], (0.02, 0.06), 0.0, Smooth, 3.0, 0.0),
     def("fruit", &["fruit", "apple", "pear", "peach", "tomato", "cherry fruit", "orange fruit", "plum", "lemon", "lime", "grape", "pepper", "vegetable"], [0.68, 0.1, 0.08], [0.85, 0.6, 0.2], (0.3, 0.45), 0.0, Organic, 4.0, 0.002),
     def("leaf", &["leaf", "leaves", "plant", "grass", "moss"], [0.25, 0.42, 0.15], [0.35, 0.5, 0.2], (0.5, 0.7), 0.0, Organic, 8.0, 0.003),
     def("bread", &["bread", "cake", "cookie", "pastry"], [0.72, 0.46, 0.24], [0.85, 0.7, 0.45], (0.7, 0.85), 0.0, Organic, 10.0, 0.006),

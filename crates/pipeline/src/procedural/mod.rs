@@ -25,7 +25,7 @@ use matany_texture::{SurfacePoint, UvAtlas};
 
 use crate::PipelineError;
 use library::{Instance, MaterialDef, Modifiers, NEUTRAL, Point, find};
-use parts::{Segmentation, role_fit, segment};
+use parts::{Segmentation, name_words, role_fit, segment};
 use prompt::{Reading, read};
 
 /// What a part was given, and why.
@@ -79,9 +79,8 @@ const CONDITION_WORDS: &[&str] = &["rusty", "rusted", "brushed", "polished", "pa
 /// Whether a slot name names `def`: a word of its name or of one of its phrases, other than
 /// a condition word, is a word of the slot's name ("iron" in "iron_bands").
 fn slot_names(slot: &str, def: &MaterialDef) -> bool {
-    let s = slot.to_ascii_lowercase();
-    let words: Vec<&str> = s.split(|c: char| !c.is_ascii_alphanumeric()).filter(|w| !w.is_empty()).collect();
-    std::iter::once(def.name).chain(def.words.iter().copied()).flat_map(|w| w.split(' ')).filter(|w| w.len() >= 3 && !CONDITION_WORDS.contains(w)).any(|w| words.contains(&w))
+    let words = name_words(slot);
+    std::iter::once(def.name).chain(def.words.iter().copied()).flat_map(|w| w.split(' ')).filter(|w| w.len() >= 3 && !CONDITION_WORDS.contains(w)).any(|w| words.iter().any(|s| s == w))
 }
 
 /// The library material a slot or node name names (the longest library word it contains).
@@ -144,6 +143,10 @@ fn assign(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(Stri
                     }
                 }
             }
+            // A part the file names after a material the prompt does not mention
+            // ("RubberWoodMat" under "a leather helmet with metal parts") keeps it: the file
+            // says more about that part than the prompt's fill does.
+            let kept: Vec<bool> = seg.parts.iter().enumerate().map(|(k, p)| named_parts && out[k].is_none() && named_material(&p.name, what).is_some()).collect();
             // Then each secondary material to the parts its part word fits best, among those
             // still free (all parts but the largest may take one).
             for (d, w) in rest {
@@ -151,7 +154,7 @@ fn assign(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(Stri
                     continue;
                 }
                 let role = w.role.clone().unwrap_or_default();
-                let free: Vec<usize> = (1..seg.parts.len()).filter(|&k| out[k].is_none()).collect();
+                let free: Vec<usize> = (1..seg.parts.len()).filter(|&k| out[k].is_none() && !kept[k]).collect();
                 let fits: Vec<(usize, f32)> = free.iter().map(|&k| (k, role_fit(&seg.parts[k], &role))).collect();
                 let best = fits.iter().map(|f| f.1).fold(0.0f32, f32::max);
                 if best <= 0.0 {
@@ -168,12 +171,12 @@ fn assign(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(Stri
             }
             match main {
                 Some((main, mw)) => {
-                    for o in out.iter_mut().filter(|o| o.is_none()) {
+                    for (_, o) in out.iter_mut().enumerate().filter(|(k, o)| o.is_none() && !kept[*k]) {
                         *o = Some((*main, mw.modifiers, format!("the prompt's main material (\"{}\")", mw.words)));
                     }
                 }
                 // Nothing fitted: the one material the prompt names is better than none.
-                None if out.iter().all(Option::is_none) => {
+                None if out.iter().all(Option::is_none) && !kept.contains(&true) => {
                     let (d, w) = &all[0];
                     for o in &mut out {
                         *o = Some((*d, w.modifiers, format!("the prompt's only material (\"{}\"; no part fits \"{}\")", w.words, w.role.as_deref().unwrap_or(""))));

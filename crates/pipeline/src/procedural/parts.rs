@@ -390,6 +390,33 @@ pub fn segment(mesh: &Mesh) -> Segmentation {
     Segmentation { pieces, parts, piece_of, part_of, method }
 }
 
+/// The words of a name as files spell them: split at anything not a letter or digit and at
+/// camel-case and digit boundaries ("LeatherPartsMat", "iron_bands2" → leather, parts, mat;
+/// iron, bands, 2), lower case.
+pub fn name_words(name: &str) -> Vec<String> {
+    let mut words = Vec::new();
+    let mut word = String::new();
+    let mut prev: Option<char> = None;
+    for c in name.chars() {
+        let boundary = match prev {
+            _ if !c.is_ascii_alphanumeric() => true,
+            Some(p) => (p.is_ascii_lowercase() && c.is_ascii_uppercase()) || (p.is_ascii_digit() != c.is_ascii_digit()),
+            None => false,
+        };
+        if boundary && !word.is_empty() {
+            words.push(std::mem::take(&mut word));
+        }
+        if c.is_ascii_alphanumeric() {
+            word.push(c.to_ascii_lowercase());
+        }
+        prev = Some(c);
+    }
+    if !word.is_empty() {
+        words.push(word);
+    }
+    words
+}
+
 /// How well `part` fits a part word ("bands", "legs", …): higher is better, 0 = not at all.
 pub fn role_fit(part: &Part, role: &str) -> f32 {
     let small = (1.0 - part.area_share).max(0.0);
@@ -402,7 +429,9 @@ pub fn role_fit(part: &Part, role: &str) -> f32 {
         "handle" => "grip",
         _ => stem,
     };
-    let named = stem.len() >= 3 && part.name.to_ascii_lowercase().split(|c: char| !c.is_ascii_alphanumeric()).any(|w| [stem, also].contains(&w.trim_end_matches('s')));
+    // Words for any part ("parts", "details") name none: "MetalPartsMat" is not the glass.
+    let generic = matches!(stem, "part" | "detail" | "accent");
+    let named = stem.len() >= 3 && !generic && name_words(&part.name).iter().any(|w| [stem, also].contains(&w.trim_end_matches('s')));
     if named {
         return 3.0 + small;
     }
@@ -441,6 +470,16 @@ mod tests {
         let hoop_tris: usize = bands[0].triangles;
         assert_eq!(hoop_tris, barrel.material_ids.iter().filter(|&&m| m == 1).count());
         assert!(role_fit(bands[0], "bands") > role_fit(&s.parts[0], "bands"));
+    }
+
+    #[test]
+    fn names_split_into_words_at_separators_case_and_digits() {
+        assert_eq!(name_words("LeatherPartsMat"), ["leather", "parts", "mat"]);
+        assert_eq!(name_words("iron_bands2"), ["iron", "bands", "2"]);
+        assert_eq!(name_words("Material.001"), ["material", "001"]);
+        // An all-capitals word stays one word.
+        assert_eq!(name_words("WOOD-top"), ["wood", "top"]);
+        assert!(name_words("").is_empty() && name_words("__").is_empty());
     }
 
     #[test]

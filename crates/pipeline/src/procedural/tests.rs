@@ -228,3 +228,18 @@ fn a_material_named_only_after_with_goes_to_its_parts_and_the_rest_keep_their_na
     assert!(part("handle").contains("rubber"), "{:?}", maps.report.assignments);
     assert!(!part("frame").contains("rubber") && part("plastic_cap").contains("plastic"), "{:?}", maps.report.assignments);
 }
+
+#[test]
+fn camel_case_names_are_read_and_a_part_named_after_another_material_keeps_it() {
+    // Names as modelling tools write them: "LeatherStaves" is the prompt's leather;
+    // "CopperHoops" names a material the prompt does not mention and keeps it rather than
+    // taking the prompt's fill or its "metal parts"; "LidMat" names nothing and gets the
+    // metal the prompt gives the smaller parts.
+    let (mesh, atlas, label) = barrel_with_nodes(["LeatherStaves", "CopperHoops", "LidMat"], 128);
+    let maps = texture(&mesh, &atlas, &ProceduralOptions { prompt: "a leather drum with steel parts".into(), ..Default::default() }).expect("texture");
+    let part = |name: &str| maps.report.assignments.iter().find(|a| a.part == name).map(|a| a.material.clone()).unwrap_or_default();
+    assert_eq!((part("LeatherStaves").as_str(), part("CopperHoops").as_str(), part("LidMat").as_str()), ("leather", "copper", "steel"), "{:?}", maps.report.assignments);
+    let lab = texel_labels(&atlas, &label);
+    let metal = |l: u8| fraction((0..atlas.len()).filter(|&i| lab[i] == Some(l)).map(|i| maps.rm.pixels[i][2] > 0.7));
+    assert!(metal(0) < 0.05 && metal(1) > 0.9 && metal(2) > 0.9, "staves {} hoops {} lids {}", metal(0), metal(1), metal(2));
+}

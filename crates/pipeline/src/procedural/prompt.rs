@@ -228,6 +228,12 @@ pub fn read(prompt: &str) -> Reading {
             if d.metallic > 0.5 && pending.color.is_some() && !matches!(d.name, "gold" | "silver" | "copper" | "brass" | "bronze") {
                 material = "painted metal";
             }
+            // Plain "metal" for parts ("with metal details", "and metal legs") is bare: small
+            // metal parts are plated or bare far more often than painted, while a body said
+            // to be metal is mostly paint (the library's note on "painted metal").
+            if d.name == "painted metal" && seen_with && n == 1 && w == "metal" && pending.color.is_none() {
+                material = "steel";
+            }
             // Rust asked for on iron or steel is the rusty iron entry.
             if pending.rust > 0.0 && (matches!(d.name, "iron" | "steel") || w == "metal") {
                 material = "rusty iron";
@@ -381,6 +387,11 @@ mod tests {
         assert_eq!(read("a steel knife").wanted[0].material, "steel");
         assert_eq!(read("a chrome lamp").wanted[0].material, "chrome");
         assert_eq!(read("a wooden barrel with iron bands").wanted[1].material, "iron");
+        // Metal for parts is bare, unless painted or coloured.
+        assert_eq!(read("a plastic boombox with metal details").wanted[1].material, "steel");
+        assert_eq!(read("a wicker chair with a fabric cushion and metal legs").wanted[2].material, "steel");
+        assert_eq!(read("a wooden chair with red metal legs").wanted[1].material, "painted metal");
+        assert_eq!(read("a metal and plastic kitchen mixer").wanted[0].material, "painted metal");
     }
 
     #[test]

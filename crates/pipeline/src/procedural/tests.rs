@@ -243,3 +243,16 @@ fn camel_case_names_are_read_and_a_part_named_after_another_material_keeps_it() 
     let metal = |l: u8| fraction((0..atlas.len()).filter(|&i| lab[i] == Some(l)).map(|i| maps.rm.pixels[i][2] > 0.7));
     assert!(metal(0) < 0.05 && metal(1) > 0.9 && metal(2) > 0.9, "staves {} hoops {} lids {}", metal(0), metal(1), metal(2));
 }
+
+#[test]
+fn metal_named_for_parts_is_bare_and_finds_the_part_the_file_calls_metal() {
+    // "with metal parts" reads as bare steel (small metal parts are rarely painted), and the
+    // node the file calls "MetalHoops" is the one it names, though "steel" is not in its name.
+    let (mesh, atlas, label) = barrel_with_nodes(["LeatherStaves", "MetalHoops", "LidMat"], 128);
+    let maps = texture(&mesh, &atlas, &ProceduralOptions { prompt: "a leather drum with metal parts".into(), ..Default::default() }).expect("texture");
+    let part = |name: &str| maps.report.assignments.iter().find(|a| a.part == name).map(|a| a.material.clone()).unwrap_or_default();
+    assert_eq!((part("LeatherStaves").as_str(), part("MetalHoops").as_str(), part("LidMat").as_str()), ("leather", "steel", "leather"), "{:?}", maps.report.assignments);
+    let lab = texel_labels(&atlas, &label);
+    let metal = |l: u8| fraction((0..atlas.len()).filter(|&i| lab[i] == Some(l)).map(|i| maps.rm.pixels[i][2] > 0.7));
+    assert!(metal(1) > 0.9 && metal(0) < 0.05 && metal(2) < 0.05, "staves {} hoops {} lids {}", metal(0), metal(1), metal(2));
+}

@@ -184,6 +184,9 @@ pub struct Point {
     pub openness: f32,
     /// Convexity: positive on edges and ridges, where paint wears first.
     pub convexity: f32,
+    /// The width of the map's texel here, in object units (0: a point, nothing filtered).
+    /// Pattern detail finer than the texel is faded to its mean rather than sampled.
+    pub footprint: f32,
 }
 
 /// A material at one point: linear albedo, roughness, metalness and a height for bumps.
@@ -210,6 +213,43 @@ fn mix(a: Vec3, b: Vec3, t: f32) -> Vec3 {
 fn smoothstep(e0: f32, e1: f32, x: f32) -> f32 {
     let t = ((x - e0) / (e1 - e0)).clamp(0.0, 1.0);
     t * t * (3.0 - 2.0 * t)
+}
+
+/// How much of a pattern's contrast a map whose texels are `footprint` wide can hold, for a
+/// pattern that changes `rate` times per unit (lattice cells of value noise, half periods of
+/// a sine): all of it up to 0.6 changes per texel, none from 1.2 on (0.3 and 0.6 periods: the
+/// Nyquist limit is 0.5). Point-sampling finer detail aliases into per-texel noise, which a
+/// relit view shows as glitter on a wooden table top.
+fn keep(rate: f32, footprint: f32) -> f32 {
+    1.0 - smoothstep(0.8, 1.6, rate * footprint)
+}
+
+/// How fast a coordinate `dot(p, g)` changes along the surface with normal `n`: the length
+/// of `g` in the tangent plane.
+fn across_surface(g: Vec3, n: Vec3) -> f32 {
+    let along_n = dot(g, n);
+    (dot(g, g) - along_n * along_n).max(0.0).sqrt()
+}
+
+/// A pattern value `x` around `mean`, with the contrast [`keep`] allows at `rate`.
+fn band(x: f32, mean: f32, rate: f32, footprint: f32) -> f32 {
+    let k = keep(rate, footprint);
+    if k >= 1.0 { x } else { mean + (x - mean) * k }
+}
+
+/// [`fbm`] of `p` scaled by `freq`, each octave kept as far as [`keep`] allows and the rest
+/// replaced by its mean: the same values as `fbm` where the map is fine enough.
+fn fbm_band(seed: u32, p: Vec3, freq: f32, octaves: u32, footprint: f32) -> f32 {
+    let (mut sum, mut amp, mut norm, mut scale) = (0.0, 1.0, 0.0, 1.0);
+    for o in 0..octaves {
+        let k = keep(freq * scale, footprint);
+        let v = if k > 0.0 { value(seed.wrapping_add(o * 1013), p.map(|c| c * freq * scale)) } else { 0.5 };
+        sum += amp * if k >= 1.0 { v } else { 0.5 + (v - 0.5) * k };
+        norm += amp;
+        amp *= 0.5;
+        scale *= 2.0;
+    }
+    sum / norm
 }
 
 /// Brightness of a colour (mean of channels), for keeping a pattern's contrast when a
@@ -250,7 +290,8 @@ impl Instance {
         let f = d.frequency;
         let p = pt.position;
         let q = p.map(|c| c * f);
-        let n1 = fbm(s, q, 4);
+        let fp = pt.footprint;
+        let n1 = fbm_band(s, p, f, 4, fp);
         let r = self.roughness;
         let (albedo, roughness, height) = match d.pattern {
             Wood => {
@@ -260,9 +301,15 @@ impl Instance {
                 let along = dot(rel, pt.axis);
                 let radial = (dot(rel, rel) - along * along).max(0.0).sqrt();
                 let warp = 1.5 * fbm(s ^ 5, p.map(|c| c * 3.0), 3);
-                let rings = ((radial * f + warp) * std::f32::consts::TAU).sin() * 0.5 + 0.5;
-                let grain = value(s ^ 7, [along * 3.0, radial * f * 6.0, (radial * 40.0).sin()]);
-                let fine = value(s ^ 9, [along * 12.0, radial * f * 30.0, 0.0]);
+                // How fast `along` and `radial` change across the surface here: on a face
+                // tangent to the rings the radial distance barely changes, and its detail
+                // stays; across the rings (end grain) it changes fully.
+                let out = if radial > 1e-6 { sub(rel, pt.axis.map(|c| c * along)).map(|c| c / radial) } else { [0.0; 3] };
+                let (ga, gr) = (across_surface(pt.axis, pt.normal), across_surface(out, pt.normal));
+                let rate = |ka: f32, kr: f32| ((ka * ga).powi(2) + (kr * gr).powi(2)).sqrt();
+                let rings = band(((radial * f + warp) * std::f32::consts::TAU).sin() * 0.5 + 0.5, 0.5, rate(0.0, 2.0 * f), fp);
+                let grain = band(value(s ^ 7, [along * 3.0, radial * f * 6.0, (radial * 40.0).sin()]), 0.5, rate(3.0, 6.0 * f), fp);
+                let fine = band(value(s ^ 9, [along * 12.0, radial * f * 30.0, 0.0]), 0.5, rate(12.0, 30.0 * f), fp);
                 let t = (0.55 * rings + 0.3 * grain + 0.15 * fine).clamp(0.0, 1.0);
                 (mix(self.color, self.color2, t), r + 0.08 * (grain - 0.5), d.bump * (0.6 * grain + 0.4 * fine))
             }
@@ -270,20 +317,21 @@ impl Instance {
             PaintedWood => {
                 // Grain under the paint: streaks along the axis, felt in the relief only.
                 let rel = sub(p, pt.centre);
-                let grain = value(s ^ 7, [dot(rel, pt.axis) * 3.0, dot(rel, self.swirl) * f * 6.0, 0.0]);
+                let rate = ((3.0 * across_surface(pt.axis, pt.normal)).powi(2) + (6.0 * f * across_surface(self.swirl, pt.normal)).powi(2)).sqrt();
+                let grain = band(value(s ^ 7, [dot(rel, pt.axis) * 3.0, dot(rel, self.swirl) * f * 6.0, 0.0]), 0.5, rate, fp);
                 (mix(self.color, self.color2, 0.4 * n1), r + 0.04 * (n1 - 0.5), d.bump * grain)
             }
             Brushed => {
                 let along = dot(p, pt.axis);
                 let across: Vec3 = std::array::from_fn(|k| p[k] - pt.axis[k] * along);
-                let streak = value(s, [across[0] * f, across[1] * f, across[2] * f + along * 0.5]);
+                let streak = band(value(s, [across[0] * f, across[1] * f, across[2] * f + along * 0.5]), 0.5, f, fp);
                 (mix(self.color, self.color2, 0.5 * streak), r + 0.12 * (streak - 0.5), d.bump * streak)
             }
             Marble => {
                 // Veins: thin level sets of a strongly turbulent field, fading in and out,
                 // with a finer second family across them.
-                let turb = fbm(s, p.map(|c| c * 2.2), 6);
-                let warp = fbm(s ^ 21, p.map(|c| c * 5.0), 4);
+                let turb = fbm_band(s, p, 2.2, 6, fp);
+                let warp = fbm_band(s ^ 21, p, 5.0, 4, fp);
                 let v = ((dot(p, self.swirl) * f + 3.5 * turb + 0.6 * warp) * std::f32::consts::PI).sin().abs();
                 let strength = smoothstep(0.35, 0.7, fbm(s ^ 17, p.map(|c| c * 1.7), 3));
                 let vein = (1.0 - v).powi(14) * strength;
@@ -293,8 +341,8 @@ impl Instance {
                 (mix(mix(self.color, self.color2, 0.12 * soft), self.color2, t), r + 0.08 * t, d.bump * t)
             }
             Stone => {
-                let cell = cellular(s, q);
-                let speck = value(s ^ 11, q.map(|c| c * 4.0));
+                let cell = band(cellular(s, q), 0.5, f, fp);
+                let speck = band(value(s ^ 11, q.map(|c| c * 4.0)), 0.5, 4.0 * f, fp);
                 let t = (0.55 * n1 + 0.25 * cell + 0.2 * speck).clamp(0.0, 1.0);
                 (mix(self.color, self.color2, t), r + 0.06 * (speck - 0.5), d.bump * (0.6 * n1 + 0.4 * cell))
             }
@@ -317,20 +365,21 @@ impl Instance {
             Weave => {
                 let u = (q[0] + q[2]) * std::f32::consts::PI;
                 let v = (q[1] - q[2]) * std::f32::consts::PI;
-                let w = 0.5 + 0.25 * (u.sin() + v.sin());
+                // sin(π(x + z)f) changes sign up to √2 f times per unit.
+                let w = band(0.5 + 0.25 * (u.sin() + v.sin()), 0.5, 1.4 * f, fp);
                 (mix(self.color, self.color2, (0.5 * w + 0.3 * n1).clamp(0.0, 1.0)), r, d.bump * w)
             }
             Leather => {
-                let cell = cellular(s, q);
+                let cell = band(cellular(s, q), 0.5, f, fp);
                 (mix(self.color, self.color2, (0.6 * cell + 0.4 * n1).clamp(0.0, 1.0)), r + 0.08 * cell, d.bump * (1.0 - cell))
             }
             Organic => {
-                let patch = fbm(s, p.map(|c| c * f), 4);
-                let speck = (value(s ^ 13, p.map(|c| c * 60.0)) > 0.93) as u8 as f32;
+                let patch = fbm_band(s, p, f, 4, fp);
+                let speck = (value(s ^ 13, p.map(|c| c * 60.0)) > 0.93) as u8 as f32 * keep(60.0, fp);
                 (mix(mix(self.color, self.color2, smoothstep(0.45, 0.8, patch) * 0.6), self.color2, 0.5 * speck), r + 0.06 * (patch - 0.5), d.bump * patch)
             }
             Fibre => {
-                let fibre = value(s, q.map(|c| c * 3.0));
+                let fibre = band(value(s, q.map(|c| c * 3.0)), 0.5, 3.0 * f, fp);
                 (mix(self.color, self.color2, 0.4 * fibre + 0.3 * n1), r, d.bump * fibre)
             }
         };
@@ -345,16 +394,17 @@ impl Instance {
         let s = self.seed;
         let p = pt.position;
         let cavity = (1.0 - pt.openness).clamp(0.0, 1.0);
+        let fp = pt.footprint;
         if m.rust > 0.0 {
             // Rust: patches of noise grown toward cavities, a dielectric orange-brown with
             // a rough, raised surface.
             // fbm is about 0.5 ± 0.12: asking for rust 0.7 covers about a third of the open
             // surface, more in cavities, less on edges.
-            let field = fbm(s ^ 0x5157, p.map(|c| c * 7.0), 5) + 0.3 * (cavity - 0.3) - 0.1 * pt.convexity;
+            let field = fbm_band(s ^ 0x5157, p, 7.0, 5, fp) + 0.3 * (cavity - 0.3) - 0.1 * pt.convexity;
             let threshold = 0.63 - 0.15 * m.rust;
             let rust = smoothstep(threshold - 0.03, threshold + 0.03, field);
             if rust > 0.0 {
-                let tone = fbm(s ^ 0x77, p.map(|c| c * 25.0), 3);
+                let tone = fbm_band(s ^ 0x77, p, 25.0, 3, fp);
                 let colour = mix(lin([0.45, 0.2, 0.08]), lin([0.62, 0.33, 0.13]), tone);
                 out.albedo = mix(out.albedo, colour, rust);
                 out.metallic *= 1.0 - rust;
@@ -364,7 +414,7 @@ impl Instance {
         }
         if m.wear > 0.0 && self.def.name.starts_with("painted") {
             // Chipped paint shows what is under it: bare metal, or the wood.
-            let chip = smoothstep(0.55, 0.62, fbm(s ^ 0xc4, p.map(|c| c * 14.0), 4) + 0.35 * pt.convexity.max(0.0) + 0.25 * m.wear - 0.2);
+            let chip = smoothstep(0.55, 0.62, fbm_band(s ^ 0xc4, p, 14.0, 4, fp) + 0.35 * pt.convexity.max(0.0) + 0.25 * m.wear - 0.2);
             if chip > 0.0 {
                 let under = find(if self.def.name == "painted metal" { "steel" } else { "wood" }).copied().unwrap_or(NEUTRAL);
                 let inner = Instance { def: under, modifiers: Modifiers::default(), seed: s ^ 0xc5, color: lin(under.color), color2: lin(under.color2), roughness: under.roughness.0, swirl: self.swirl }.base(pt);
@@ -376,15 +426,15 @@ impl Instance {
         }
         if m.wear > 0.0 {
             // Worn edges: the surface lightens and polishes where edges rub.
-            let edge = smoothstep(0.1, 0.6, pt.convexity + 0.3 * fbm(s ^ 0x3a, p.map(|c| c * 20.0), 3) - 0.15) * m.wear;
+            let edge = smoothstep(0.1, 0.6, pt.convexity + 0.3 * fbm_band(s ^ 0x3a, p, 20.0, 3, fp) - 0.15) * m.wear;
             out.albedo = out.albedo.map(|c| (c * (1.0 + 0.5 * edge)).min(1.0));
             out.roughness -= 0.15 * edge * out.metallic;
             // And scratches.
-            let scratch = (value(s ^ 0x99, [p[0] * 90.0, p[1] * 4.0, p[2] * 90.0]) > 0.965) as u8 as f32 * m.wear;
+            let scratch = (value(s ^ 0x99, [p[0] * 90.0, p[1] * 4.0, p[2] * 90.0]) > 0.965) as u8 as f32 * m.wear * keep(90.0, fp);
             out.albedo = mix(out.albedo, out.albedo.map(|c| (c * 1.4).min(1.0)), 0.5 * scratch);
         }
         let amount = (m.dirt + 0.25 * m.wear).min(1.0);
-        let dirt = if amount > 0.0 { amount * smoothstep(0.15, 0.7, cavity + 0.2 * fbm(s ^ 0xd1, p.map(|c| c * 9.0), 3)) } else { 0.0 };
+        let dirt = if amount > 0.0 { amount * smoothstep(0.15, 0.7, cavity + 0.2 * fbm_band(s ^ 0xd1, p, 9.0, 3, fp)) } else { 0.0 };
         if dirt > 0.0 {
             out.albedo = out.albedo.map(|c| c * (1.0 - 0.45 * dirt));
             out.roughness += (0.9 - out.roughness).max(0.0) * 0.5 * dirt;
@@ -401,7 +451,7 @@ mod tests {
     use super::*;
 
     fn point(p: Vec3) -> Point {
-        Point { position: p, normal: [0.0, 0.0, 1.0], axis: [0.0, 1.0, 0.0], centre: [0.0; 3], openness: 1.0, convexity: 0.0 }
+        Point { position: p, normal: [0.0, 0.0, 1.0], axis: [0.0, 1.0, 0.0], centre: [0.0; 3], openness: 1.0, convexity: 0.0, footprint: 0.0 }
     }
 
     #[test]
@@ -444,6 +494,45 @@ mod tests {
         let bare: Vec<&Sample> = samples.iter().filter(|s| s.metallic >= 0.5).collect();
         let mean = |v: &[&Sample]| v.iter().map(|s| s.roughness).sum::<f32>() / v.len().max(1) as f32;
         assert!(mean(&rusted) > mean(&bare) + 0.2, "rust {} vs bare {}", mean(&rusted), mean(&bare));
+    }
+
+    #[test]
+    fn a_coarse_map_holds_the_detail_it_can_and_no_finer_detail_that_would_glitter() {
+        // Maps of a plane whose texels are coarser than a material's finest detail: wood's
+        // fine grain at 128 texels across the object, the threads, fibres and streaks of the
+        // others at 16. A viewer shows the interpolation of two neighbouring texels between
+        // them; detail finer than the texels is not that, so the height halfway between
+        // texel centres differs at random from the mean of the two: glitter in the normal
+        // map. Filtered by the footprint, that difference is at most half as large; the
+        // detail the map can hold (the mean of the surface under each texel) stays; a map
+        // fine enough for every detail is unchanged.
+        for (name, across) in [("wood", 128.0), ("fabric", 16.0), ("velvet", 16.0), ("carbon fibre", 16.0), ("paper", 16.0), ("brushed metal", 16.0), ("granite", 16.0)] {
+            let inst = Instance::new(find(name).unwrap_or(&NEUTRAL), Modifiers::default(), &mut Rng::new(9));
+            let h = |x: f32, y: f32, footprint: f32| inst.sample(&Point { footprint, ..point([x, y, 0.31]) }).height as f64;
+            let fp = 1.0 / across;
+            let (mut point_gap, mut filtered_gap) = (0.0f64, 0.0f64);
+            let (mut area, mut filtered) = (Vec::new(), Vec::new());
+            for ty in 0..16 {
+                for tx in 0..16 {
+                    let (x, y) = (0.1 + tx as f32 * fp, 0.2 + ty as f32 * fp);
+                    let gap = |footprint: f32| h(x + 0.5 * fp, y, footprint) - 0.5 * (h(x, y, footprint) + h(x + fp, y, footprint));
+                    point_gap += gap(0.0).powi(2);
+                    filtered_gap += gap(fp).powi(2);
+                    let mean = (0..64).map(|k| h(x + ((k % 8) as f32 - 3.5) * fp / 8.0, y + ((k / 8) as f32 - 3.5) * fp / 8.0, 0.0)).sum::<f64>() / 64.0;
+                    area.push(mean);
+                    filtered.push(h(x, y, fp));
+                }
+            }
+            assert!(filtered_gap < 0.5 * point_gap, "{name}: between texels {filtered_gap:.3e} filtered vs {point_gap:.3e} point-sampled");
+            if name == "wood" {
+                let var = |v: &[f64]| {
+                    let m = v.iter().sum::<f64>() / v.len() as f64;
+                    v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / v.len() as f64
+                };
+                assert!(var(&filtered) > 0.5 * var(&area), "{name}: filtered texels vary {:.3e}, the surface under them {:.3e}", var(&filtered), var(&area));
+            }
+            assert_eq!(h(0.4, 0.3, 1.0 / 16384.0), h(0.4, 0.3, 0.0), "{name}");
+        }
     }
 
     #[test]

@@ -271,6 +271,36 @@ pub fn triangle_materials(mesh: &Mesh, options: &ProceduralOptions) -> Result<(V
     Ok((names, seg.part_of))
 }
 
+/// Per texel of `atlas`: how wide it is on the surface, in object units — the larger step to
+/// its right or lower neighbour where that lies on the same surface, else the mean over the
+/// atlas (texels at a chart's edge).
+fn texel_footprints(atlas: &UvAtlas) -> Vec<f32> {
+    let s = atlas.size as usize;
+    let n = atlas.len();
+    let near = 8.0 / atlas.size as f32;
+    let step = |i: usize, j: usize| -> Option<f32> {
+        let d = length(sub(atlas.position[j], atlas.position[i]));
+        (j < n && atlas.in_chart(j) && d > 0.0 && d < near).then_some(d)
+    };
+    let own: Vec<Option<f32>> = (0..n)
+        .into_par_iter()
+        .map(|i| {
+            if !atlas.in_chart(i) {
+                return None;
+            }
+            let right = if (i + 1) % s != 0 { step(i, i + 1) } else { None };
+            let down = if i + s < n { step(i, i + s) } else { None };
+            match (right, down) {
+                (Some(a), Some(b)) => Some(a.max(b)),
+                (a, b) => a.or(b),
+            }
+        })
+        .collect();
+    let (sum, count) = own.iter().flatten().fold((0.0f64, 0usize), |(s, c), &d| (s + d as f64, c + 1));
+    let mean = if count > 0 { (sum / count as f64) as f32 } else { 0.0 };
+    own.into_iter().map(|d| d.unwrap_or(mean)).collect()
+}
+
 /// Strength of the normal map relative to the materials' heights: real normal maps are
 /// mostly subtle.
 const BUMP_GAIN: f32 = 0.5;
@@ -294,6 +324,7 @@ pub fn texture(mesh: &Mesh, atlas: &UvAtlas, options: &ProceduralOptions) -> Res
     let (openness, convexity) = vertex_terms(mesh);
     let size = atlas.size;
     let n = atlas.len();
+    let footprint = texel_footprints(atlas);
     let samples: Vec<Option<library::Sample>> = (0..n)
         .into_par_iter()
         .map(|i| {
@@ -305,7 +336,7 @@ pub fn texture(mesh: &Mesh, atlas: &UvAtlas, options: &ProceduralOptions) -> Res
             let b = atlas.bary[i];
             let interp = |v: &[f32]| tri.iter().zip(b).map(|(&k, w)| v[k as usize] * w).sum::<f32>();
             let piece = &seg.pieces[seg.piece_of[t] as usize];
-            let pt = Point { position: atlas.position[i], normal: atlas.normal[i], axis: piece.axis, centre: piece.centre, openness: interp(&openness), convexity: interp(&convexity) };
+            let pt = Point { position: atlas.position[i], normal: atlas.normal[i], axis: piece.axis, centre: piece.centre, openness: interp(&openness), convexity: interp(&convexity), footprint: footprint[i] };
             Some(instances[seg.part_of[t] as usize].sample(&pt))
         })
         .collect();

@@ -90,7 +90,7 @@ fn grain_runs_along_the_planks() {
     // On a stave (a piece whose axis runs up through its own centre line), wood changes more
     // across its length than along it.
     let wood = Instance::new(find("wood").unwrap_or(&NEUTRAL), Modifiers::default(), &mut Rng::new(4));
-    let at = |x: f32, y: f32| wood.sample(&Point { position: [0.38, y, x], normal: [1.0, 0.0, 0.0], axis: [0.0, 1.0, 0.0], centre: [0.38, 0.5, 0.0], openness: 1.0, convexity: 0.0 }).albedo[0];
+    let at = |x: f32, y: f32| wood.sample(&Point { position: [0.38, y, x], normal: [1.0, 0.0, 0.0], axis: [0.0, 1.0, 0.0], centre: [0.38, 0.5, 0.0], openness: 1.0, convexity: 0.0, footprint: 0.0 }).albedo[0];
     let (mut along, mut across) = (0.0, 0.0);
     for k in 0..200 {
         let (x, y) = (-0.05 + 0.0005 * k as f32, 0.1 + 0.004 * k as f32);

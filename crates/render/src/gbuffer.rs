@@ -112,6 +112,20 @@ impl GBuffer {
         self.mask.is_empty()
     }
 
+    /// How long a stretch of surface pixel `i` covers (object units): its width on a plane
+    /// square to the view axis at its depth, lengthened by how much more slanted the surface
+    /// is to the pixel's ray than that plane (up to 4×: a mipmapped sampler takes the longer
+    /// axis of the footprint). 0 where nothing is seen.
+    pub fn footprint(&self, i: usize) -> f32 {
+        if self.mask[i] == 0.0 {
+            return 0.0;
+        }
+        let width = self.depth[i] / (0.5 * self.height as f32 * self.camera.focal());
+        let to_cam = normalize(sub(self.camera.eye, self.position[i]));
+        let stretch = dot(to_cam, self.camera.back).abs() / self.similarity[i].max(1e-6);
+        width * stretch.clamp(1.0, 4.0)
+    }
+
     /// Row-major index of pixel (x, y).
     #[inline]
     pub fn index(&self, x: u32, y: u32) -> usize {

@@ -1,9 +1,10 @@
 //! Evaluating a mesh's metallic-roughness materials at a surface point: textures decoded once
-//! to linear float, sampled bilinearly with repeat wrapping, factors and vertex colours
+//! to linear float, sampled bilinearly with repeat wrapping (or, for views meant to be
+//! looked at, trilinearly from a mip chain as a viewer does), factors and vertex colours
 //! applied as glTF defines them, normal maps decoded through MikkTSpace tangents.
 
 use std::collections::HashMap;
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 use matany_mesh::color::srgb_to_linear;
 use matany_mesh::{Mesh, TextureRef};
@@ -16,6 +17,8 @@ pub struct LinearTexture {
     width: u32,
     height: u32,
     texels: Vec<[f32; 4]>,
+    /// Halved copies down to 1×1 (2×2 box filter), made when first sampled at a level.
+    mips: OnceLock<Vec<LinearTexture>>,
 }
 
 impl LinearTexture {
@@ -33,7 +36,47 @@ impl LinearTexture {
                 c
             })
             .collect();
-        LinearTexture { width: f.width(), height: f.height(), texels }
+        LinearTexture { width: f.width(), height: f.height(), texels, mips: OnceLock::new() }
+    }
+
+    /// This texture at half the size (odd sizes round up; the last row or column repeats).
+    fn half(&self) -> LinearTexture {
+        let (w, h) = ((self.width as usize).div_ceil(2), (self.height as usize).div_ceil(2));
+        let at = |x: usize, y: usize| self.texels[y.min(self.height as usize - 1) * self.width as usize + x.min(self.width as usize - 1)];
+        let texels = (0..w * h)
+            .map(|i| {
+                let (x, y) = (2 * (i % w), 2 * (i / w));
+                let q = [at(x, y), at(x + 1, y), at(x, y + 1), at(x + 1, y + 1)];
+                std::array::from_fn(|k| 0.25 * (q[0][k] + q[1][k] + q[2][k] + q[3][k]))
+            })
+            .collect();
+        LinearTexture { width: w as u32, height: h as u32, texels, mips: OnceLock::new() }
+    }
+
+    /// Trilinear sample at mip level `lod` (0 = this texture; each level halves it), as a
+    /// viewer's mipmapped sampler: detail finer than a pixel averages instead of aliasing.
+    pub fn sample_lod(&self, uv: [f32; 2], lod: f32) -> [f32; 4] {
+        if lod.is_nan() || lod <= 0.0 {
+            return self.sample(uv);
+        }
+        let mips = self.mips.get_or_init(|| {
+            let mut chain: Vec<LinearTexture> = Vec::new();
+            while chain.last().map_or(self.width.max(self.height), |m| m.width.max(m.height)) > 1 {
+                let next = chain.last().map_or_else(|| self.half(), LinearTexture::half);
+                chain.push(next);
+            }
+            chain
+        });
+        let lod = lod.min(mips.len() as f32);
+        let l0 = lod.floor() as usize;
+        let f = lod - l0 as f32;
+        let level = |l: usize| if l == 0 { self.sample(uv) } else { mips[l - 1].sample(uv) };
+        let a = level(l0);
+        if f <= 0.0 || l0 >= mips.len() {
+            return a;
+        }
+        let b = level(l0 + 1);
+        std::array::from_fn(|k| a[k] + (b[k] - a[k]) * f)
     }
 
     /// Bilinear sample with repeat wrapping; texel centres at (i + ½)/size.
@@ -80,6 +123,9 @@ pub struct Materials<'a> {
     /// Per texture index: (linear, sRGB-decoded) versions, made on demand.
     textures: HashMap<(usize, bool), Arc<LinearTexture>>,
     tangents: Vec<[f32; 4]>,
+    /// Per triangle: UV0 length per unit of surface length (√(UV area / area)), when
+    /// textures are filtered by the pixel's footprint ([`Materials::filtered`]).
+    uv_scale: Option<Vec<f32>>,
 }
 
 impl<'a> Materials<'a> {
@@ -101,7 +147,30 @@ impl<'a> Materials<'a> {
             }
             _ => mesh.tangents.clone(),
         };
-        Materials { mesh, textures, tangents }
+        Materials { mesh, textures, tangents, uv_scale: None }
+    }
+
+    /// Samples textures through mip chains by each pixel's footprint
+    /// ([`Materials::surface_seen`]), as a real-time viewer does: for views meant to be looked
+    /// at (turntables). Measurements and bakes read the texels themselves.
+    pub fn filtered(mut self) -> Materials<'a> {
+        let mesh = self.mesh;
+        let uv0 = mesh.uv0();
+        self.uv_scale = Some(
+            mesh.triangles
+                .iter()
+                .map(|tri| {
+                    let p = tri.map(|v| mesh.positions[v as usize]);
+                    let area = crate::math::length(cross(crate::math::sub(p[1], p[0]), crate::math::sub(p[2], p[0])));
+                    let uv_area = uv0.map_or(0.0, |uv| {
+                        let c = tri.map(|v| uv[v as usize]);
+                        ((c[1][0] - c[0][0]) * (c[2][1] - c[0][1]) - (c[2][0] - c[0][0]) * (c[1][1] - c[0][1])).abs()
+                    });
+                    if area > 0.0 { (uv_area / area).sqrt() } else { 0.0 }
+                })
+                .collect(),
+        );
+        self
     }
 
     fn uv(&self, set: u32, tri: [u32; 3], b: [f32; 3]) -> [f32; 2] {
@@ -114,19 +183,36 @@ impl<'a> Materials<'a> {
         }
     }
 
-    fn tex(&self, r: Option<TextureRef>, srgb: bool, tri: [u32; 3], b: [f32; 3]) -> Option<[f32; 4]> {
+    /// Texture `r` at barycentrics `b` of `tri`; `footprint` is the UV length one pixel
+    /// covers there (0: point-sampled, bilinear).
+    fn tex(&self, r: Option<TextureRef>, srgb: bool, tri: [u32; 3], b: [f32; 3], footprint: f32) -> Option<[f32; 4]> {
         let r = r?;
         let t = self.textures.get(&(r.texture, srgb))?;
-        Some(t.sample(self.uv(r.tex_coord, tri, b)))
+        let uv = self.uv(r.tex_coord, tri, b);
+        Some(if footprint > 0.0 { t.sample_lod(uv, (footprint * t.width.max(t.height) as f32).log2()) } else { t.sample(uv) })
     }
 
     /// The material of triangle `t` at barycentrics `b`, with interpolated normal `n`.
     pub fn surface(&self, t: u32, b: [f32; 3], n: Vec3) -> Surface {
+        self.surface_at(t, b, n, 0.0)
+    }
+
+    /// [`Materials::surface`] as a pixel sees it: where textures are [`filtered`], through
+    /// mip levels for a pixel `footprint` long on the surface (object units); as `surface`
+    /// otherwise.
+    ///
+    /// [`filtered`]: Materials::filtered
+    pub fn surface_seen(&self, t: u32, b: [f32; 3], n: Vec3, footprint: f32) -> Surface {
+        let uv_footprint = self.uv_scale.as_ref().and_then(|s| s.get(t as usize)).map_or(0.0, |s| s * footprint);
+        self.surface_at(t, b, n, uv_footprint)
+    }
+
+    fn surface_at(&self, t: u32, b: [f32; 3], n: Vec3, fp: f32) -> Surface {
         let mesh = self.mesh;
         let tri = mesh.triangles[t as usize];
         let m = &mesh.materials[mesh.material_ids[t as usize] as usize];
         let mut base = m.base_color_factor;
-        if let Some(c) = self.tex(m.base_color_texture, true, tri, b) {
+        if let Some(c) = self.tex(m.base_color_texture, true, tri, b, fp) {
             base = std::array::from_fn(|k| base[k] * c[k]);
         }
         if !mesh.colors.is_empty() {
@@ -136,18 +222,18 @@ impl<'a> Materials<'a> {
             }
         }
         let (mut roughness, mut metallic) = (m.roughness_factor, m.metallic_factor);
-        if let Some(mr) = self.tex(m.metallic_roughness_texture, false, tri, b) {
+        if let Some(mr) = self.tex(m.metallic_roughness_texture, false, tri, b, fp) {
             roughness *= mr[1];
             metallic *= mr[2];
         }
-        let occlusion = self.tex(m.occlusion_texture, false, tri, b).map_or(1.0, |o| 1.0 + m.occlusion_strength * (o[0] - 1.0));
+        let occlusion = self.tex(m.occlusion_texture, false, tri, b, fp).map_or(1.0, |o| 1.0 + m.occlusion_strength * (o[0] - 1.0));
         let mut emissive = m.emissive_factor;
-        if let Some(e) = self.tex(m.emissive_texture, true, tri, b) {
+        if let Some(e) = self.tex(m.emissive_texture, true, tri, b, fp) {
             emissive = std::array::from_fn(|k| emissive[k] * e[k]);
         }
         let mut normal_ts = [0.0, 0.0, 1.0];
         let mut normal = n;
-        if let Some(tn) = self.tex(m.normal_texture, false, tri, b) {
+        if let Some(tn) = self.tex(m.normal_texture, false, tri, b, fp) {
             let s = m.normal_scale;
             normal_ts = normalize_or([(2.0 * tn[0] - 1.0) * s, (2.0 * tn[1] - 1.0) * s, 2.0 * tn[2] - 1.0], [0.0, 0.0, 1.0]);
             if self.tangents.len() == mesh.positions.len() {

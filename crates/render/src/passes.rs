@@ -120,7 +120,7 @@ impl Default for ViewOptions {
 pub fn surfaces(materials: &Materials<'_>, g: &GBuffer) -> Vec<Option<Surface>> {
     (0..g.len())
         .into_par_iter()
-        .map(|i| (g.mask[i] > 0.0).then(|| materials.surface(g.triangle[i], g.bary[i], g.normal[i])))
+        .map(|i| (g.mask[i] > 0.0).then(|| materials.surface_seen(g.triangle[i], g.bary[i], g.normal[i], g.footprint(i))))
         .collect()
 }
 

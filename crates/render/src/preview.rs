@@ -47,7 +47,8 @@ pub fn turntable(
     options: &Turntable,
     progress: &mut dyn FnMut(usize, usize) -> ControlFlow<()>,
 ) -> Result<Vec<Image>> {
-    let materials = Materials::new(mesh);
+    // Filtered as a viewer filters: a turntable is for looking at.
+    let materials = Materials::new(mesh).filtered();
     let bvh = (lighting.shadows && !lighting.lights.is_empty()).then(|| Bvh::new(&mesh.positions, &mesh.triangles));
     let n = options.frames.max(1);
     let mut frames = Vec::with_capacity(n as usize);

@@ -58,7 +58,7 @@ pub fn shade(mesh: &Mesh, materials: &Materials<'_>, g: &GBuffer, lighting: &Lig
             // Two-sided: a surface seen from behind is lit as its other side.
             let flip = dot(g.face_normal[i], v) < 0.0;
             let (n_interp, n_face) = if flip { (scale(g.normal[i], -1.0), scale(g.face_normal[i], -1.0)) } else { (g.normal[i], g.face_normal[i]) };
-            let s = materials.surface(t, g.bary[i], n_interp);
+            let s = materials.surface_seen(t, g.bary[i], n_interp, g.footprint(i));
             let n = s.normal;
             let origin = add(p, scale(n_face, eps));
             let brdf = ShadingPoint::new(s.base_color, s.metallic, s.roughness, n, v);

@@ -420,3 +420,30 @@ fn textured_quad_albedo_is_the_texture_through_srgb() {
         }
     }
 }
+
+#[test]
+fn a_filtered_view_shows_a_checkerboard_finer_than_its_pixels_as_its_mean() {
+    // A 256² black-and-white checkerboard of single texels on a quad that fills a 29² view:
+    // about 9 texels per pixel (not a whole number, so pixel centres fall at every phase). Point-sampled, each pixel shows one texel, black or white; through
+    // the mip chain (filtered materials, as turntables use) every pixel shows the mean grey.
+    // Head-on at 256², a texel per pixel, filtering keeps the texels.
+    let tex = image::RgbaImage::from_fn(256, 256, |x, y| if (x + y) % 2 == 0 { image::Rgba([255, 255, 255, 255]) } else { image::Rgba([0, 0, 0, 255]) });
+    let mut mesh = plane_z(0.5, 0.0, Material { base_color_texture: Some(TextureRef::uv0(0)), ..matte(1.0) });
+    mesh.textures.push(Texture { name: "checker".into(), image: Arc::new(image::DynamicImage::ImageRgba8(tex.clone())), source: None });
+    let cam = Camera::orbit(0.0, 0.0, 1.0, reference_fov());
+    let albedo = |materials: &Materials<'_>, size: u32| render_view(&mesh, materials, &cam, &[Pass::Albedo], &Lighting::default(), None, &ViewOptions { size, ..ViewOptions::default() }).remove(0).1;
+    let spread = |img: &matany_render::Image| {
+        let v: Vec<f32> = img.pixels.iter().map(|p| p[0]).collect();
+        let m = v.iter().sum::<f32>() / v.len() as f32;
+        (m, (v.iter().map(|x| (x - m).powi(2)).sum::<f32>() / v.len() as f32).sqrt())
+    };
+    let (point, filtered) = (Materials::new(&mesh), Materials::new(&mesh).filtered());
+    let (_, point_sd) = spread(&albedo(&point, 29));
+    let (mean, filtered_sd) = spread(&albedo(&filtered, 29));
+    assert!(point_sd > 0.1, "point-sampled pixels show single texels: sd {point_sd}");
+    assert!(filtered_sd < 0.05 && (mean - 0.5).abs() < 0.05, "filtered pixels are the mean: {mean} ± {filtered_sd}");
+    // A texel per pixel: the filtered view is the point-sampled one.
+    let (a, b) = (albedo(&point, 256), albedo(&filtered, 256));
+    let worst = a.pixels.iter().zip(&b.pixels).map(|(p, q)| (p[0] - q[0]).abs()).fold(0.0f32, f32::max);
+    assert!(worst < 0.02, "head-on at a texel per pixel, filtering changes a pixel by {worst}");
+}

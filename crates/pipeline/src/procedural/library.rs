@@ -217,9 +217,9 @@ fn smoothstep(e0: f32, e1: f32, x: f32) -> f32 {
 
 /// How much of a pattern's contrast a map whose texels are `footprint` wide can hold, for a
 /// pattern that changes `rate` times per unit (lattice cells of value noise, half periods of
-/// a sine): all of it up to 0.6 changes per texel, none from 1.2 on (0.3 and 0.6 periods: the
-/// Nyquist limit is 0.5). Point-sampling finer detail aliases into per-texel noise, which a
-/// relit view shows as glitter on a wooden table top.
+/// a sine): all of it up to 0.8 changes per texel, none from 1.6 on (0.4 and 0.8 periods, about
+/// the Nyquist limit of 0.5). Point-sampling finer detail aliases into per-texel noise, which
+/// a relit view shows as glitter on a wooden table top.
 fn keep(rate: f32, footprint: f32) -> f32 {
     1.0 - smoothstep(0.8, 1.6, rate * footprint)
 }

@@ -138,10 +138,9 @@ fn assign(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(Stri
             // Part names first: a slot or node called "iron" takes the prompt's iron.
             if named_parts {
                 for (k, p) in seg.parts.iter().enumerate() {
-                    // By the entry's words or the prompt's own ("metal parts" read as steel
-                    // still names "MetalPartsMat").
-                    // Only the prompt's material words count: "chair" in "a wicker chair"
-                    // is the object, and "WickerChair" names no material.
+                    // By the entry's words or the prompt's own material words ("metal parts"
+                    // read as steel still names "MetalPartsMat"; "chair" in "a wicker chair"
+                    // is the object, and "WickerChair" names no material).
                     let material_word = |x: &str| x.len() >= 3 && !CONDITION_WORDS.contains(&x) && library::LIBRARY.iter().any(|d| std::iter::once(d.name).chain(d.words.iter().copied()).flat_map(|w| w.split(' ')).any(|w| w == x));
                     let says = |d: &MaterialDef, w: &prompt::Wanted| slot_names(&p.name, d) || name_words(&w.words).iter().any(|x| material_word(x) && name_words(&p.name).contains(x));
                     if let Some((d, w)) = wanted.iter().find(|(d, w)| says(d, w)) {

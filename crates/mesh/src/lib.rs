@@ -19,6 +19,7 @@ pub mod procedural;
 pub mod rng;
 pub mod scene;
 pub mod normals;
+pub mod orient;
 mod tangents;
 pub mod uv;
 

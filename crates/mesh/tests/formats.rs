@@ -409,3 +409,33 @@ fn a_meshopt_triangle_view_with_a_count_not_a_multiple_of_3_is_refused() {
     let e = e.to_string();
     assert!(e.contains("EXT_meshopt_compression") && e.contains("not a multiple of 3"), "{e}");
 }
+
+#[test]
+fn a_closed_obj_wound_inside_out_without_normals_is_turned_outward_with_a_warning() {
+    // A cube whose faces all wind clockwise seen from outside, and no normals: computed from
+    // the winding, every normal would point into the cube. The loader reverses it and says so;
+    // the same cube wound outward loads untouched and without the warning.
+    let cube = |reverse: bool| {
+        let faces = [[1, 2, 3, 4], [5, 8, 7, 6], [1, 5, 6, 2], [2, 6, 7, 3], [3, 7, 8, 4], [5, 1, 4, 8]];
+        let mut s = String::from("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 1\nv 1 0 1\nv 1 1 1\nv 0 1 1\n");
+        for f in faces {
+            // Listed clockwise from outside: the inside-out cube as given.
+            let f = if reverse { f } else { [f[3], f[2], f[1], f[0]] };
+            s += &format!("f {} {} {} {}\n", f[0], f[1], f[2], f[3]);
+        }
+        s
+    };
+    let dir = tempfile::tempdir().unwrap();
+    for (name, inside_out) in [("inside_out.obj", true), ("outward.obj", false)] {
+        std::fs::write(dir.path().join(name), cube(inside_out)).unwrap();
+        let l = load_ok(&dir.path().join(name));
+        let m = &l.mesh;
+        let turned = l.warnings.iter().any(|w| w.contains("wound inside out"));
+        assert_eq!(turned, inside_out, "{name}: {:?}", l.warnings);
+        // Every normal points away from the cube's centre.
+        for (p, n) in m.positions.iter().zip(&m.normals) {
+            let d = [p[0] - 0.5, p[1] - 0.5, p[2] - 0.5];
+            assert!(d[0] * n[0] + d[1] * n[1] + d[2] * n[2] > 0.0, "{name}: normal {n:?} at {p:?}");
+        }
+    }
+}

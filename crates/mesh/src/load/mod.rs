@@ -136,6 +136,15 @@ fn finish(mesh: &mut Mesh, path: &Path, warnings: &mut Vec<String>) -> Result<()
         }
     }
     mesh.check().map_err(|m| MeshError::invalid(path, Location::File, m))?;
+    // Normals that follow the winding (none in the file, or computed by its loader) point in
+    // on a closed piece wound inside out: such pieces are turned first.
+    if mesh.normals.is_empty() || mesh.normals_computed {
+        let turned = mesh.orient_closed_pieces_outward();
+        if turned > 0 {
+            warnings.push(format!("{}: {turned} closed piece(s) wound inside out (faces toward the inside); their triangles were reversed so that normals face out", path.display()));
+            mesh.normals.clear();
+        }
+    }
     if mesh.normals.is_empty() {
         mesh.recompute_normals();
     } else {

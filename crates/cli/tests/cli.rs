@@ -491,6 +491,53 @@ fn eval_paint_de_lights_a_real_vertex_coloured_scan_and_keeps_a_vertex_coloured_
 }
 
 #[test]
+fn paint_turns_an_open_mesh_wound_inside_out_and_paints_it_as_the_one_wound_outward() {
+    // The example barrel without normals, as given and with every face reversed. Its staves
+    // and hoops are open surfaces (no volume says where their outside is), so the loader
+    // leaves them; `paint` finds them facing in by looking along and against their normals,
+    // turns them and says so. Before, every point of the reversed barrel looked enclosed and
+    // its iron bands rusted all over.
+    let d = tempfile::tempdir().unwrap();
+    let obj = d.path().join("barrel.obj");
+    assert!(matany(&["example", "barrel", obj.to_str().unwrap()]).status.success());
+    let src = std::fs::read_to_string(&obj).unwrap();
+    let rewrite = |reverse: bool| -> String {
+        let mut out = String::new();
+        for line in src.lines().filter(|l| !l.starts_with("vn ")) {
+            if let Some(rest) = line.strip_prefix("f ") {
+                // Keep position and texture indices, drop the normal's.
+                let mut corners: Vec<String> = rest.split_whitespace().map(|c| c.split('/').take(2).filter(|p| !p.is_empty()).collect::<Vec<_>>().join("/")).collect();
+                if reverse {
+                    corners.reverse();
+                }
+                out += &format!("f {}\n", corners.join(" "));
+            } else {
+                out += line;
+                out.push('\n');
+            }
+        }
+        out
+    };
+    let metal = |name: &str, text_of: String| -> (f64, serde_json::Value, String) {
+        let mesh = d.path().join(format!("{name}.obj"));
+        std::fs::write(&mesh, text_of).unwrap();
+        let out = d.path().join(name);
+        let o = matany(&["paint", mesh.to_str().unwrap(), "--prompt", "a wooden barrel with rusty iron bands", "-o", out.to_str().unwrap(), "--uv-size", "256"]);
+        assert!(o.status.success(), "{}", text(&o));
+        let rm = image::open(out.join("metallic.png")).unwrap().to_luma8();
+        let fraction = rm.pixels().filter(|p| p[0] > 178).count() as f64 / rm.pixels().len() as f64;
+        let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+        (fraction, report["turned_inside_out"].clone(), text(&o))
+    };
+    let (outward, none, _) = metal("outward", rewrite(false));
+    let (reversed, turned, said) = metal("reversed", rewrite(true));
+    assert_eq!(none, 0, "nothing to turn in the barrel as made");
+    assert!(turned.as_u64().unwrap_or(0) > 0 && said.contains("wound inside out"), "{turned}: {said}");
+    assert!(outward > 0.1, "the bands are mostly bare iron: {outward}");
+    assert!((reversed - outward).abs() < 0.01, "metal fraction {reversed} reversed vs {outward} as made");
+}
+
+#[test]
 fn paint_rejects_bad_input_with_exit_2_and_writes_nothing() {
     let d = tempfile::tempdir().unwrap();
     let obj = octahedron(d.path());

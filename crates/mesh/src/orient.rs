@@ -20,12 +20,12 @@ fn find(parent: &mut [u32], mut x: u32) -> u32 {
     x
 }
 
-/// The triangles of every closed, consistently wound piece of `positions`/`triangles` whose
-/// winding encloses a negative volume (faces toward the inside) and that lies in no outward
-/// piece's bounding box (where it may be a cavity's wall). Vertices at the same position are
-/// one (UV seams split vertices, not surfaces); a piece is closed when each of its edges joins
-/// exactly two of its triangles, traversed in opposite directions.
-pub fn inside_out_pieces(positions: &[[f32; 3]], triangles: &[[u32; 3]]) -> Vec<Vec<usize>> {
+/// The consistently wound pieces of `positions`/`triangles`: each piece's triangles (in
+/// order) and whether it is closed. Vertices at the same position are one (UV seams split
+/// vertices, not surfaces); triangles join across an edge they share with no third and
+/// traverse in opposite directions, and a piece is closed when every edge of it is such an
+/// edge. Pieces come in the order of their first triangle.
+pub fn consistent_pieces(positions: &[[f32; 3]], triangles: &[[u32; 3]]) -> Vec<(Vec<usize>, bool)> {
     let mut weld: HashMap<[u32; 3], u32> = HashMap::with_capacity(positions.len());
     let id: Vec<u32> = positions
         .iter()
@@ -60,19 +60,31 @@ pub fn inside_out_pieces(positions: &[[f32; 3]], triangles: &[[u32; 3]]) -> Vec<
             _ => sides.iter().for_each(|&(_, t, _)| open[t as usize] = true),
         }
     }
-    let mut pieces: HashMap<u32, (Vec<usize>, bool)> = HashMap::new();
+    let mut index: HashMap<u32, usize> = HashMap::new();
+    let mut pieces: Vec<(Vec<usize>, bool)> = Vec::new();
     for t in 0..triangles.len() {
         let root = find(&mut parent, t as u32);
-        let piece = pieces.entry(root).or_insert_with(|| (Vec::new(), false));
-        piece.0.push(t);
-        piece.1 |= open[t];
+        let k = *index.entry(root).or_insert_with(|| {
+            pieces.push((Vec::new(), true));
+            pieces.len() - 1
+        });
+        pieces[k].0.push(t);
+        pieces[k].1 &= !open[t];
     }
+    pieces
+}
+
+/// The triangles of every closed, consistently wound piece of `positions`/`triangles` whose
+/// winding encloses a negative volume (faces toward the inside) and that lies in no outward
+/// piece's bounding box (where it may be a cavity's wall); pieces as [`consistent_pieces`]
+/// finds them.
+pub fn inside_out_pieces(positions: &[[f32; 3]], triangles: &[[u32; 3]]) -> Vec<Vec<usize>> {
     // Per closed piece: its triangles, six times its signed volume (about its first vertex:
     // smaller terms than about an origin far from it) and its bounding box.
     type Closed = (Vec<usize>, f64, [[f32; 3]; 2]);
-    let closed: Vec<Closed> = pieces
-        .into_values()
-        .filter(|(tris, open)| !*open && tris.len() >= 4)
+    let closed: Vec<Closed> = consistent_pieces(positions, triangles)
+        .into_iter()
+        .filter(|(tris, closed)| *closed && tris.len() >= 4)
         .map(|(tris, _)| {
             let o = positions[triangles[tris[0]][0] as usize];
             let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);

@@ -11,6 +11,7 @@ pub mod delight;
 pub mod kind;
 pub mod lsq;
 pub mod model;
+pub mod orient;
 pub mod output;
 pub mod paint;
 pub mod preset;

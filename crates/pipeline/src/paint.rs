@@ -154,6 +154,9 @@ pub struct Painted {
     pub procedural: Option<crate::procedural::ProceduralReport>,
     /// Where the released weights' run left the reference's path, and how.
     pub fallbacks: Vec<String>,
+    /// Open pieces found wound inside out (normals from the winding, facing in) and turned
+    /// before painting ([`crate::orient`]).
+    pub turned_inside_out: usize,
 }
 
 /// The texture-less input's light: upper left, toward the camera.
@@ -278,7 +281,7 @@ impl Prepared {
     fn painted(self, out: Mesh, maps: [Image; 3], seen: Vec<bool>, views: Vec<ViewReport>, unseen_texels: usize, steps: usize, procedural: Option<crate::procedural::ProceduralReport>, watch: Stopwatch) -> Painted {
         let [albedo, rm, bump] = maps;
         let shrinkage = (self.estimate_kind != InputKind::TextureLess).then_some(self.shrinkage);
-        Painted { mesh: out, albedo, rm, bump, detection: self.detection, delit: self.delit, unwrapped: self.unwrapped, retiled: self.retiled, views, timings: watch.timings, unseen_texels, seen, steps, shrinkage, procedural, fallbacks: Vec::new() }
+        Painted { mesh: out, albedo, rm, bump, detection: self.detection, delit: self.delit, unwrapped: self.unwrapped, retiled: self.retiled, views, timings: watch.timings, unseen_texels, seen, steps, shrinkage, procedural, fallbacks: Vec::new(), turned_inside_out: 0 }
     }
 }
 
@@ -407,9 +410,17 @@ pub fn paint(
     }
     check_surface(mesh)?;
     let mut watch = Stopwatch::new();
+    // Normals computed from a winding that faces in would make every stage look at the
+    // inside (the loader turns closed pieces; open ones are found here by looking).
+    let turned = crate::orient::turn_open_pieces_outward(mesh);
+    if mesh.normals_computed {
+        watch.lap("orient");
+    }
+    let mesh = turned.as_ref().map_or(mesh, |(m, _)| m);
     let p = prepare(mesh, estimator, options, progress, &mut watch)?;
     let released_without_texturer = options.preset.is_some() && p.detection.kind == InputKind::TextureLess && texturer.is_none();
     let mut painted = paint_prepared(p, estimator, refiner, texturer, options, progress, watch)?;
+    painted.turned_inside_out = turned.map_or(0, |(_, n)| n);
     // The reference always textures a texture-less mesh from its prompt first; say so when
     // that could not happen here.
     if released_without_texturer {

@@ -602,6 +602,9 @@ fn print_findings(painted: &Painted) {
             eprintln!("  {:<12} {:>6} triangles, {:>4.1} % of the surface → {} ({})", a.part, a.triangles, 100.0 * a.area_share, a.material, a.reason);
         }
     }
+    if painted.turned_inside_out > 0 {
+        eprintln!("turned {} open piece(s) wound inside out (their normals faced the object's inside)", painted.turned_inside_out);
+    }
     if let Some(r) = &painted.unwrapped {
         eprintln!("unwrapped UVs: {r}");
     }
@@ -652,6 +655,7 @@ fn report_json(args: &Args, setup: &Setup, painted: &Painted, timings: serde_jso
         "estimator_sampler": estimator.sampler(),
         "refiner_sampler": refiner.as_ref().and_then(|r| r.sampler()),
         "fallbacks": painted.fallbacks,
+        "turned_inside_out": painted.turned_inside_out,
         "steps": painted.steps,
         "coarse_steps": texturer.as_ref().map(|_| options.coarse_steps()),
         "refine_steps": options.refine_steps,

@@ -87,6 +87,15 @@ pub fn normalized(a: Vec3) -> Option<Vec3> {
     let l = length(a);
     (l > 1e-20 && l.is_finite()).then(|| a.map(|c| c / l))
 }
+/// The root of `x` in a union-find forest held as parent links, halving the path on the way.
+pub(crate) fn union_root(parent: &mut [u32], mut x: u32) -> u32 {
+    while parent[x as usize] != x {
+        parent[x as usize] = parent[parent[x as usize] as usize];
+        x = parent[x as usize];
+    }
+    x
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

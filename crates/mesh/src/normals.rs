@@ -11,22 +11,30 @@ pub fn area_weighted_face_normal(a: [f32; 3], b: [f32; 3], c: [f32; 3]) -> [f32;
     cross(sub(b, a), sub(c, a))
 }
 
+/// Vertices grouped by exact position: each vertex's group and the number of groups. Keyed
+/// by bit patterns (±0 as one) so that it is deterministic and merges no distinct positions:
+/// vertices split only for UV seams are one point of the surface.
+pub fn position_groups(positions: &[[f32; 3]]) -> (Vec<u32>, usize) {
+    let mut groups: HashMap<[u32; 3], u32> = HashMap::with_capacity(positions.len());
+    let group_of = positions
+        .iter()
+        .map(|p| {
+            let key = p.map(|c| if c == 0.0 { 0 } else { c.to_bits() });
+            let next = groups.len() as u32;
+            *groups.entry(key).or_insert(next)
+        })
+        .collect();
+    (group_of, groups.len())
+}
+
 /// Area-weighted vertex normals.
 ///
 /// Vertices at the same position share one normal, so that vertices split only for UV seams
 /// (as in most exported meshes) do not show a shading seam. Vertices that touch no triangle or
 /// only degenerate ones get +Y.
 pub fn compute_vertex_normals(positions: &[[f32; 3]], triangles: &[[u32; 3]]) -> Vec<[f32; 3]> {
-    // Group vertices by exact position; the map is keyed by bit patterns so that it is
-    // deterministic and does not merge distinct positions.
-    let mut group_of = vec![0u32; positions.len()];
-    let mut groups: HashMap<[u32; 3], u32> = HashMap::with_capacity(positions.len());
-    for (i, p) in positions.iter().enumerate() {
-        let key = p.map(|c| if c == 0.0 { 0 } else { c.to_bits() });
-        let next = groups.len() as u32;
-        group_of[i] = *groups.entry(key).or_insert(next);
-    }
-    let mut sums = vec![[0.0f64; 3]; groups.len()];
+    let (group_of, groups) = position_groups(positions);
+    let mut sums = vec![[0.0f64; 3]; groups];
     for tri in triangles {
         let [a, b, c] = tri.map(|i| positions[i as usize]);
         let n = area_weighted_face_normal(a, b, c);

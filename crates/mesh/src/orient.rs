@@ -9,16 +9,9 @@ use std::collections::HashMap;
 
 use rayon::slice::ParallelSliceMut;
 
-use crate::math::{cross, sub};
+use crate::math::{cross, sub, union_root};
 use crate::mesh::Mesh;
-
-fn find(parent: &mut [u32], mut x: u32) -> u32 {
-    while parent[x as usize] != x {
-        parent[x as usize] = parent[parent[x as usize] as usize];
-        x = parent[x as usize];
-    }
-    x
-}
+use crate::normals::position_groups;
 
 /// The consistently wound pieces of `positions`/`triangles`: each piece's triangles (in
 /// order) and whether it is closed. Vertices at the same position are one (UV seams split
@@ -26,15 +19,7 @@ fn find(parent: &mut [u32], mut x: u32) -> u32 {
 /// traverse in opposite directions, and a piece is closed when every edge of it is such an
 /// edge. Pieces come in the order of their first triangle.
 pub fn consistent_pieces(positions: &[[f32; 3]], triangles: &[[u32; 3]]) -> Vec<(Vec<usize>, bool)> {
-    let mut weld: HashMap<[u32; 3], u32> = HashMap::with_capacity(positions.len());
-    let id: Vec<u32> = positions
-        .iter()
-        .map(|p| {
-            let key = p.map(|c| if c == 0.0 { 0 } else { c.to_bits() });
-            let next = weld.len() as u32;
-            *weld.entry(key).or_insert(next)
-        })
-        .collect();
+    let (id, _) = position_groups(positions);
     // Every directed edge as (undirected key, triangle, runs low → high), sorted by key so
     // that the triangles on an edge sit together (a sort is several times quicker than a map
     // of lists on multi-million-triangle scans).
@@ -53,7 +38,7 @@ pub fn consistent_pieces(positions: &[[f32; 3]], triangles: &[[u32; 3]]) -> Vec<
     for sides in edges.chunk_by(|x, y| x.0 == y.0) {
         match sides {
             [(_, s, ds), (_, t, dt)] if ds != dt => {
-                let (a, b) = (find(&mut parent, *s), find(&mut parent, *t));
+                let (a, b) = (union_root(&mut parent, *s), union_root(&mut parent, *t));
                 parent[a as usize] = b;
             }
             // A border, a fold of three or more faces, or two faces wound against each other.
@@ -63,7 +48,7 @@ pub fn consistent_pieces(positions: &[[f32; 3]], triangles: &[[u32; 3]]) -> Vec<
     let mut index: HashMap<u32, usize> = HashMap::new();
     let mut pieces: Vec<(Vec<usize>, bool)> = Vec::new();
     for t in 0..triangles.len() {
-        let root = find(&mut parent, t as u32);
+        let root = union_root(&mut parent, t as u32);
         let k = *index.entry(root).or_insert_with(|| {
             pieces.push((Vec::new(), true));
             pieces.len() - 1

@@ -30,17 +30,10 @@ pub fn retile(mesh: &Mesh) -> Option<(Mesh, Retiled)> {
     }
     // Charts: vertices joined through triangles (union-find over vertex indices).
     let mut parent: Vec<u32> = (0..uv.len() as u32).collect();
-    fn find(p: &mut [u32], mut x: u32) -> u32 {
-        while p[x as usize] != x {
-            p[x as usize] = p[p[x as usize] as usize];
-            x = p[x as usize];
-        }
-        x
-    }
     for t in &mesh.triangles {
-        let r0 = find(&mut parent, t[0]);
+        let r0 = crate::math::union_root(&mut parent, t[0]);
         for &v in &t[1..] {
-            let r = find(&mut parent, v);
+            let r = crate::math::union_root(&mut parent, v);
             if r != r0 {
                 parent[r as usize] = r0;
             }
@@ -56,7 +49,7 @@ pub fn retile(mesh: &Mesh) -> Option<(Mesh, Retiled)> {
         if !used[v as usize] {
             continue;
         }
-        let r = find(&mut parent, v);
+        let r = crate::math::union_root(&mut parent, v);
         let p = uv[v as usize];
         let b = boxes.entry(r).or_insert([f32::INFINITY, f32::INFINITY, f32::NEG_INFINITY, f32::NEG_INFINITY]);
         *b = [b[0].min(p[0]), b[1].min(p[1]), b[2].max(p[0]), b[3].max(p[1])];
@@ -78,7 +71,7 @@ pub fn retile(mesh: &Mesh) -> Option<(Mesh, Retiled)> {
         if !used[v as usize] {
             continue;
         }
-        let s = shift[&find(&mut parent, v)];
+        let s = shift[&crate::math::union_root(&mut parent, v)];
         set[v as usize] = [set[v as usize][0] - s[0], set[v as usize][1] - s[1]];
     }
     let moved = shift.values().filter(|s| **s != [0.0, 0.0]).count();

@@ -137,13 +137,14 @@ fn assign(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(Stri
             let (main, rest) = if all_secondary { (None, all) } else { (all.first(), &all[1..]) };
             // Part names first: a slot or node called "iron" takes the prompt's iron.
             if named_parts {
+                // By the entry's words or the prompt's own material words ("metal parts" read
+                // as steel still names "MetalPartsMat"; "chair" in "a wicker chair" is the
+                // object, and "WickerChair" names no material).
+                let material_word = |x: &str| x.len() >= 3 && !CONDITION_WORDS.contains(&x) && library::LIBRARY.iter().any(|d| std::iter::once(d.name).chain(d.words.iter().copied()).flat_map(|w| w.split(' ')).any(|w| w == x));
+                let prompt_words: Vec<Vec<String>> = wanted.iter().map(|(_, w)| name_words(&w.words).into_iter().filter(|x| material_word(x)).collect()).collect();
                 for (k, p) in seg.parts.iter().enumerate() {
-                    // By the entry's words or the prompt's own material words ("metal parts"
-                    // read as steel still names "MetalPartsMat"; "chair" in "a wicker chair"
-                    // is the object, and "WickerChair" names no material).
-                    let material_word = |x: &str| x.len() >= 3 && !CONDITION_WORDS.contains(&x) && library::LIBRARY.iter().any(|d| std::iter::once(d.name).chain(d.words.iter().copied()).flat_map(|w| w.split(' ')).any(|w| w == x));
-                    let says = |d: &MaterialDef, w: &prompt::Wanted| slot_names(&p.name, d) || name_words(&w.words).iter().any(|x| material_word(x) && name_words(&p.name).contains(x));
-                    if let Some((d, w)) = wanted.iter().find(|(d, w)| says(d, w)) {
+                    let part_words = name_words(&p.name);
+                    if let Some(((d, w), _)) = wanted.iter().zip(&prompt_words).find(|((d, _), pw)| slot_names(&p.name, d) || pw.iter().any(|x| part_words.contains(x))) {
                         out[k] = Some((*d, w.modifiers, format!("{what} name \"{}\" matches \"{}\"", p.name, w.words)));
                     }
                 }

@@ -197,6 +197,12 @@ impl<'a> Materials<'a> {
         self.surface_at(t, b, n, 0.0)
     }
 
+    /// Whether textures are sampled by footprint ([`Materials::filtered`]): callers need
+    /// not work a footprint out otherwise.
+    pub fn is_filtered(&self) -> bool {
+        self.uv_scale.is_some()
+    }
+
     /// [`Materials::surface`] as a pixel sees it: where textures are [`filtered`], through
     /// mip levels for a pixel `footprint` long on the surface (object units); as `surface`
     /// otherwise.

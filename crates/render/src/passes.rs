@@ -118,9 +118,10 @@ impl Default for ViewOptions {
 
 /// The material at every covered pixel of `g` (None where empty), for the unlit passes.
 pub fn surfaces(materials: &Materials<'_>, g: &GBuffer) -> Vec<Option<Surface>> {
+    let filtered = materials.is_filtered();
     (0..g.len())
         .into_par_iter()
-        .map(|i| (g.mask[i] > 0.0).then(|| materials.surface_seen(g.triangle[i], g.bary[i], g.normal[i], g.footprint(i))))
+        .map(|i| (g.mask[i] > 0.0).then(|| materials.surface_seen(g.triangle[i], g.bary[i], g.normal[i], if filtered { g.footprint(i) } else { 0.0 })))
         .collect()
 }
 

@@ -37,6 +37,7 @@ pub fn shade(mesh: &Mesh, materials: &Materials<'_>, g: &GBuffer, lighting: &Lig
     let side = (lighting.light_samples.max(1) as f32).sqrt().ceil() as u32;
     let samples = side * side;
     let (w, h) = (g.width, g.height);
+    let filtered = materials.is_filtered();
     let pixels: Vec<[f32; 4]> = (0..g.len())
         .into_par_iter()
         .map(|i| {
@@ -58,7 +59,7 @@ pub fn shade(mesh: &Mesh, materials: &Materials<'_>, g: &GBuffer, lighting: &Lig
             // Two-sided: a surface seen from behind is lit as its other side.
             let flip = dot(g.face_normal[i], v) < 0.0;
             let (n_interp, n_face) = if flip { (scale(g.normal[i], -1.0), scale(g.face_normal[i], -1.0)) } else { (g.normal[i], g.face_normal[i]) };
-            let s = materials.surface_seen(t, g.bary[i], n_interp, g.footprint(i));
+            let s = materials.surface_seen(t, g.bary[i], n_interp, if filtered { g.footprint(i) } else { 0.0 });
             let n = s.normal;
             let origin = add(p, scale(n_face, eps));
             let brdf = ShadingPoint::new(s.base_color, s.metallic, s.roughness, n, v);

@@ -17,6 +17,7 @@ pub mod paint;
 pub mod preset;
 pub mod procedural;
 pub mod released;
+pub mod textured;
 
 pub use coarse::{CoarseTexturer, CoarseView, DepthControlTexturer};
 pub use kind::{Detection, InputKind, detect, is_texture_less};

@@ -152,6 +152,9 @@ pub struct Painted {
     pub shrinkage: Option<Shrinkage>,
     /// What the procedural texturer did (texture-less inputs painted procedurally).
     pub procedural: Option<crate::procedural::ProceduralReport>,
+    /// Textured inputs: each part's class, roughness and metalness and the cue behind them
+    /// (None when nothing named a material and the constants were kept everywhere).
+    pub materials: Option<crate::textured::TexturedReport>,
     /// Where the released weights' run left the reference's path, and how.
     pub fallbacks: Vec<String>,
     /// Open pieces found wound inside out (normals from the winding, facing in) and turned
@@ -281,7 +284,7 @@ impl Prepared {
     fn painted(self, out: Mesh, maps: [Image; 3], seen: Vec<bool>, views: Vec<ViewReport>, unseen_texels: usize, steps: usize, procedural: Option<crate::procedural::ProceduralReport>, watch: Stopwatch) -> Painted {
         let [albedo, rm, bump] = maps;
         let shrinkage = (self.estimate_kind != InputKind::TextureLess).then_some(self.shrinkage);
-        Painted { mesh: out, albedo, rm, bump, detection: self.detection, delit: self.delit, unwrapped: self.unwrapped, retiled: self.retiled, views, timings: watch.timings, unseen_texels, seen, steps, shrinkage, procedural, fallbacks: Vec::new(), turned_inside_out: 0 }
+        Painted { mesh: out, albedo, rm, bump, detection: self.detection, delit: self.delit, unwrapped: self.unwrapped, retiled: self.retiled, views, timings: watch.timings, unseen_texels, seen, steps, shrinkage, procedural, materials: None, fallbacks: Vec::new(), turned_inside_out: 0 }
     }
 }
 
@@ -376,6 +379,27 @@ fn paint_prior(p: Prepared, atlas: Option<&UvAtlas>, options: &PaintOptions, pro
     p.painted(out, [albedo, rm, bump], seen, Vec::new(), 0, 0, None, watch)
 }
 
+/// A textured input whose parts the prompt, names or overrides speak for: its albedo as
+/// given, each part's roughness and metalness from its class (`textured.rs`), a flat normal.
+fn paint_understood(p: Prepared, understood: crate::textured::Understood, atlas: &UvAtlas, options: &PaintOptions, progress: &mut dyn Progress, mut watch: Stopwatch) -> Painted {
+    progress.stage("materials", 0);
+    let uv_size = atlas.size;
+    let (mut rm, mut known) = understood.rm_map(atlas);
+    let seen = known.clone();
+    let bump = Image::new(uv_size, uv_size, [0.5, 0.5, 1.0, 1.0]);
+    fill_all_maps(&mut [&mut rm], &mut known, atlas, options.padding);
+    for px in &mut rm.pixels {
+        (px[0], px[3]) = (1.0, 1.0);
+    }
+    let albedo = kept_albedo(&p.mesh, p.unwrapped.is_none(), atlas, &Materials::new(&p.mesh), options.padding).unwrap_or_else(|| Image::new(uv_size, uv_size, [1.0; 4]));
+    watch.lap("materials");
+    let keeps_textures = !p.given.materials.is_empty() && p.given.material_ids.len() == p.mesh.triangles.len() && needs_unwrap(&p.given, UnwrapPolicy::Auto, UvPurpose::KeepTextures).is_none();
+    let out = if keeps_textures { with_maps_beside_given(&p.given, &p.mesh, p.vertex_sources.as_deref(), &rm, &bump) } else { with_maps(&p.mesh, &albedo, &rm, &bump) };
+    let mut painted = p.painted(out, [albedo, rm, bump], seen, Vec::new(), 0, 0, None, watch);
+    painted.materials = Some(understood.report);
+    painted
+}
+
 /// Texture-less meshes without an image model to texture them: the procedural library's
 /// materials, written straight into the atlas (README → texture-less meshes).
 fn paint_procedural(p: Prepared, atlas: &UvAtlas, options: &PaintOptions, progress: &mut dyn Progress, mut watch: Stopwatch) -> Result<Painted, PipelineError> {
@@ -442,6 +466,15 @@ fn paint_prepared(
     progress: &mut dyn Progress,
     watch: Stopwatch,
 ) -> Result<Painted, PipelineError> {
+    // Textured parts that the prompt, their names or an override give a material get its
+    // roughness and metalness; the rest keep the prior's constants.
+    if p.prior_only {
+        let s = &p.shrinkage;
+        if let Some(understood) = crate::textured::understand(&p.mesh, &options.prompt, &options.part_materials, (s.prior_roughness, s.prior_metallic))? {
+            let atlas = UvAtlas::new(&p.mesh, options.uv_size.max(16));
+            return Ok(paint_understood(p, understood, &atlas, options, progress, watch));
+        }
+    }
     // The prior's constant maps need no atlas when the albedo is the atlas texture itself.
     if p.prior_only && kept_albedo_texture(&p.mesh).is_some() {
         return Ok(paint_prior(p, None, options, progress, watch));
@@ -452,6 +485,13 @@ fn paint_prepared(
     }
     if p.prior_only {
         return Ok(paint_prior(p, Some(&atlas), options, progress, watch));
+    }
+    // An estimator paints every part from what it sees: a pinned material would be dropped.
+    if !options.part_materials.is_empty() {
+        return Err(PipelineError::Invalid(format!(
+            "--part-material: the estimator \"{}\" paints every part from its views and cannot pin one; pinned materials apply to the compact models' textured and procedural paths",
+            estimator.id()
+        )));
     }
     paint_estimated(p, &atlas, estimator, refiner, texturer, options, progress, watch)
 }

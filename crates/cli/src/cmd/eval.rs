@@ -23,13 +23,14 @@ pub struct Args {
     /// truth from the 10 reference views beside the constants baseline (the input as it is).
     #[arg(long = "paint", num_args = 1.., conflicts_with_all = ["data", "assets"])]
     paint: Vec<PathBuf>,
-    /// Inputs made of each --paint asset: albedo-only, scan (light baked into the base
+    /// Inputs made of each --paint asset: albedo-only (also albedo-prompt: the same, painted
+    /// with the asset's prompt from --prompts), scan (light baked into the base
     /// colour on the asset's UVs), vertex-scan and vertex-albedo (that scan's or the true
     /// base colour in vertex colours, no texture, as scanners export), texture-less (painted
     /// from the asset's prompt).
     #[arg(long, value_delimiter = ',', default_value = "albedo-only,scan")]
     variants: Vec<String>,
-    /// Prompts for texture-less variants: a file of lines "NAME<TAB>PROMPT", NAME being the
+    /// Prompts for texture-less and albedo-prompt variants: a file of lines "NAME<TAB>PROMPT", NAME being the
     /// asset's folder name (default prompt: the folder name in words).
     #[arg(long)]
     prompts: Option<PathBuf>,
@@ -50,6 +51,11 @@ pub struct Args {
     /// lighting set otherwise).
     #[arg(long = "env")]
     envs: Vec<PathBuf>,
+    /// The HDR environment the relit error of --paint is measured under (image-based light
+    /// alone, the standard view transform); one the models and the scans' light never saw.
+    /// Default: a built-in overcast sky with a low sun, used for nothing else.
+    #[arg(long = "relit-env")]
+    relit_env: Option<PathBuf>,
     /// Training data, for the train-mean baseline (the held-out data's own means otherwise).
     #[arg(long)]
     train: Option<PathBuf>,
@@ -160,7 +166,7 @@ fn read_prompts(path: &std::path::Path) -> Result<std::collections::HashMap<Stri
 #[allow(clippy::print_stderr, clippy::print_stdout)]
 fn run_paint(args: &Args) -> Result<()> {
     use matany_train::fidelity::{Asset, FidelityOptions, Variant, evaluate_asset, markdown, side_by_side};
-    let variants = args.variants.iter().map(|v| Variant::parse(v).ok_or_else(|| anyhow::Error::new(BadInput(format!("--variants: unknown variant '{v}' (albedo-only, scan, vertex-scan, vertex-albedo, texture-less)"))))).collect::<Result<Vec<_>>>()?;
+    let variants = args.variants.iter().map(|v| Variant::parse(v).ok_or_else(|| anyhow::Error::new(BadInput(format!("--variants: unknown variant '{v}' (albedo-only, albedo-prompt, scan, vertex-scan, vertex-albedo, texture-less)"))))).collect::<Result<Vec<_>>>()?;
     let prompts = match &args.prompts {
         Some(p) => read_prompts(p)?,
         None => Default::default(),
@@ -180,7 +186,14 @@ fn run_paint(args: &Args) -> Result<()> {
     let (estimator, (r, rid)) = models.paint_estimator().map_err(crate::common::pipeline_error)?;
     let refiner = matany_pipeline::CompactRefiner::new(r, rid).map_err(crate::common::pipeline_error)?;
     let paint = matany_pipeline::PaintOptions { uv_size: args.uv_size, seed: args.seed, steps: args.steps, refine_steps: args.refine_steps, ..Default::default() };
-    let opts = FidelityOptions { views: matany_render::ViewSet::Objaverse10.views(), size: 256, paint, environments: environments.clone(), variants, seed: args.seed };
+    let relit = match &args.relit_env {
+        Some(p) => {
+            let map = matany_render::env::EquirectMap::open(p, matany_mesh::Limits::default().max_texture_pixels).map_err(crate::common::render_error)?;
+            matany_render::env::Environment::from_map(map, 1.0)
+        }
+        None => matany_train::fidelity::relit_environment().map_err(|e| anyhow::anyhow!("{e}"))?,
+    };
+    let opts = FidelityOptions { views: matany_render::ViewSet::Objaverse10.views(), size: 256, paint, environments: environments.clone(), variants, seed: args.seed, relit: Some(relit) };
     if let Some(dir) = &args.previews {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }

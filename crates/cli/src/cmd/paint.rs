@@ -602,6 +602,13 @@ fn print_findings(painted: &Painted) {
             eprintln!("  {:<12} {:>6} triangles, {:>4.1} % of the surface → {} ({})", a.part, a.triangles, 100.0 * a.area_share, a.material, a.reason);
         }
     }
+    if let Some(m) = &painted.materials {
+        eprintln!("parts ({}):", m.segmentation);
+        for p in &m.parts {
+            let class = p.material.as_deref().unwrap_or("constants");
+            eprintln!("  {:<12} {:>6} triangles, {:>4.1} % of the surface → {class}: roughness {:.2}, metallic {:.2} ({})", p.part, p.triangles, 100.0 * p.area_share, p.roughness, p.metallic, p.reason);
+        }
+    }
     if painted.turned_inside_out > 0 {
         eprintln!("turned {} open piece(s) wound inside out (their normals faced the object's inside)", painted.turned_inside_out);
     }
@@ -641,6 +648,7 @@ fn report_json(args: &Args, setup: &Setup, painted: &Painted, timings: serde_jso
         "delit": painted.delit,
         "shrinkage": painted.shrinkage,
         "procedural": painted.procedural,
+        "part_materials": painted.materials,
         "unwrapped": painted.unwrapped,
         "retiled_charts": painted.retiled.map(|r| r.moved),
         "prompt": args.prompt,

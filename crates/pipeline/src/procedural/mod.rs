@@ -110,14 +110,26 @@ fn from_slot(slot: Option<&matany_mesh::Material>) -> (MaterialDef, Modifiers, S
     }
 }
 
-/// Decides each part's material.
-fn assign(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(String, String)]) -> Result<Vec<(MaterialDef, Modifiers, String)>, PipelineError> {
+/// A part's material, its modifiers and why.
+pub type Choice = (MaterialDef, Modifiers, String);
+
+/// Decides each part's material: what the prompt, the names and the overrides say
+/// ([`cues`]), else what its slot's factors say.
+fn assign(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(String, String)]) -> Result<Vec<Choice>, PipelineError> {
+    let slot_of = |p: &parts::Part| seg.pieces.get(p.pieces[0]).and_then(|pc| mesh.materials.get(pc.slot as usize));
+    Ok(cues(mesh, seg, reading, overrides)?.into_iter().enumerate().map(|(k, o)| o.unwrap_or_else(|| from_slot(slot_of(&seg.parts[k])))).collect())
+}
+
+/// Each part's material where the prompt, the part's slot or node name, or a
+/// `--part-material` override names one; None where nothing does (a texture-less part then
+/// goes by its slot's factors; a textured one keeps the constants).
+pub fn cues(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(String, String)]) -> Result<Vec<Option<Choice>>, PipelineError> {
     let lookup = |name: &str| find(name).copied().ok_or_else(|| PipelineError::Invalid(format!("--part-material: unknown material \"{name}\" (one of: {})", library::LIBRARY.iter().map(|d| d.name).collect::<Vec<_>>().join(", "))));
     let slot_of = |p: &parts::Part| seg.pieces.get(p.pieces[0]).and_then(|pc| mesh.materials.get(pc.slot as usize));
     // Parts named by the file (slots, nodes) may name their material.
     let named_parts = seg.method == "material slots" || seg.method == "nodes";
     let what = if seg.method == "nodes" { "node" } else { "slot" };
-    let mut out: Vec<Option<(MaterialDef, Modifiers, String)>> = vec![None; seg.parts.len()];
+    let mut out: Vec<Option<Choice>> = vec![None; seg.parts.len()];
     let wanted: Vec<(MaterialDef, &prompt::Wanted)> = reading.wanted.iter().map(|w| (find(w.material).copied().unwrap_or(NEUTRAL), w)).collect();
     // Materials named only after "with" are for some parts: with no body material, the parts
     // they do not fit keep what their slot or node says (a neutral dielectric otherwise).
@@ -192,14 +204,17 @@ fn assign(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(Stri
             }
         }
     }
-    let mut done: Vec<(MaterialDef, Modifiers, String)> = out
+    let mut done: Vec<Option<Choice>> = out
         .into_iter()
         .enumerate()
-        .map(|(k, o)| o.or_else(|| (seg.method == "nodes").then(|| named_material(&seg.parts[k].name, "node")).flatten()).unwrap_or_else(|| from_slot(slot_of(&seg.parts[k]))))
+        .map(|(k, o)| {
+            o.or_else(|| (seg.method == "nodes").then(|| named_material(&seg.parts[k].name, "node")).flatten())
+                .or_else(|| slot_of(&seg.parts[k]).and_then(|m| named_material(&m.name, "slot")))
+        })
         .collect();
     for (part, material) in overrides {
         let k = seg.parts.iter().position(|p| p.name.eq_ignore_ascii_case(part)).ok_or_else(|| PipelineError::Invalid(format!("--part-material: no part \"{part}\" (parts: {})", seg.parts.iter().map(|p| p.name.as_str()).collect::<Vec<_>>().join(", "))))?;
-        done[k] = (lookup(material)?, Modifiers::default(), "chosen with --part-material".into());
+        done[k] = Some((lookup(material)?, Modifiers::default(), "chosen with --part-material".into()));
     }
     Ok(done)
 }

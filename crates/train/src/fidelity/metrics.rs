@@ -4,8 +4,10 @@
 use matany_mesh::Mesh;
 use matany_mesh::color::linear_to_srgb;
 use matany_render::math::Vec3;
+use matany_render::env::Environment;
 use matany_render::passes::surfaces;
-use matany_render::{Camera, GBuffer, Materials};
+use matany_render::shade::shade;
+use matany_render::{Background, Camera, GBuffer, Lighting, Materials};
 
 /// A mesh's materials seen from one camera, unlit, per pixel (`None` where the mesh does
 /// not cover the pixel).
@@ -48,6 +50,16 @@ impl MapView {
             .collect();
         MapView { pixels, triangle: g.triangle, size }
     }
+}
+
+/// `mesh` as a viewer shows it under `environment` alone (image-based light, no other light,
+/// exposure 0, the standard view transform: clamped, then sRGB-encoded), per pixel; `None`
+/// where the mesh does not wholly cover the pixel.
+pub fn relit_view(mesh: &Mesh, materials: &Materials<'_>, camera: &Camera, size: u32, environment: &Environment) -> Vec<Option<Vec3>> {
+    let g = GBuffer::render(mesh, camera, size, size);
+    let lighting = Lighting { lights: Vec::new(), environment: Some(environment.clone()), shadows: false, light_samples: 1 };
+    let radiance = shade(mesh, materials, &g, &lighting, None, Background::Transparent, 0);
+    radiance.pixels.iter().enumerate().map(|(i, p)| (g.mask[i] >= 1.0).then(|| [0, 1, 2].map(|k| linear_to_srgb(p[k].clamp(0.0, 1.0))))).collect()
 }
 
 /// Squared errors of one pixel per map (albedo, roughness, metallic, bump), each summed

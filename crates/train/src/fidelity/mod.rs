@@ -26,7 +26,7 @@ use matany_render::{Camera, Image, Materials};
 pub use metrics::{ChromaNoise, MapView, Sample};
 pub use variants::{ScanLight, Variant};
 
-use metrics::{CHANNELS, lab, normal_error, squared_errors};
+use metrics::{CHANNELS, lab, normal_error, relit_view, squared_errors};
 
 /// Settings for [`evaluate_asset`].
 #[derive(Clone, Debug)]
@@ -43,6 +43,9 @@ pub struct FidelityOptions {
     pub variants: Vec<Variant>,
     /// Seed of the scan lights.
     pub seed: u64,
+    /// The environment the relit error is measured under: one that neither the models nor
+    /// the scan variants' light saw.
+    pub relit: Option<Environment>,
 }
 
 /// An asset to evaluate on.
@@ -76,6 +79,10 @@ pub struct Outcome {
     pub painted: [f64; 4],
     /// The same for the constants baseline.
     pub constants: [f64; 4],
+    /// RMSE of the relit views (display values under the held-out environment): painted,
+    /// constants. NaN when no relit environment was given.
+    #[serde(default)]
+    pub relit: [f64; 2],
     /// High-frequency chroma (RMS of a*, b* minus their 9×9 mean) of the input's albedo
     /// and of the painted albedo, over the views.
     pub chroma_input: f64,
@@ -145,10 +152,31 @@ pub fn scan_light(asset: &str, environments: &[Environment], seed: u64) -> Optio
     Some(ScanLight { environment, toward_key, key_share: rng.range(0.45, 0.75), exposure: rng.range(0.8, 1.2) })
 }
 
+/// The default environment of the relit error: an overcast sky (brighter toward the zenith,
+/// a dim brown ground) with a soft low sun — unlike the preview environments, the scans'
+/// built-in light and the training renders, so that no model or threshold saw it.
+pub fn relit_environment() -> Result<Environment, matany_render::RenderError> {
+    let (w, h) = (256u32, 128u32);
+    let sun = normalize([-0.55, 0.35, -0.75]);
+    let texels = (0..w * h)
+        .map(|i| {
+            let d = matany_render::env::uv_to_direction(((i % w) as f32 + 0.5) / w as f32, ((i / w) as f32 + 0.5) / h as f32);
+            if d[1] < 0.0 {
+                return [0.16, 0.13, 0.1];
+            }
+            let cos = matany_render::math::dot(d, sun).clamp(-1.0, 1.0);
+            let glow = 6.0 * ((cos - 0.96) / 0.04).max(0.0).powi(2);
+            let sky = 0.55 + 0.45 * d[1];
+            [sky * 0.95 + glow, sky * 0.97 + glow * 0.9, sky + glow * 0.75]
+        })
+        .collect();
+    Ok(Environment::from_map(matany_render::env::EquirectMap::new(w, h, texels)?, 1.0))
+}
+
 /// The input mesh of `variant`, and the kind it is.
 pub fn make_variant(asset: &Asset, variant: Variant, opts: &FidelityOptions) -> Result<(Mesh, InputKind), FidelityError> {
     Ok(match variant {
-        Variant::AlbedoOnly => (variants::albedo_only(&asset.mesh), InputKind::Albedo),
+        Variant::AlbedoOnly | Variant::AlbedoPrompt => (variants::albedo_only(&asset.mesh), InputKind::Albedo),
         Variant::Scan | Variant::VertexScan => {
             let light = scan_light(&asset.name, &opts.environments, opts.seed).ok_or_else(|| FidelityError::Invalid("scan variants need at least one environment".into()))?;
             let scan = variants::scan(&asset.mesh, &light);
@@ -295,6 +323,8 @@ pub struct Comparison {
     pub painted: [f64; 4],
     /// The same for the constants baseline.
     pub constants: [f64; 4],
+    /// RMSE of the relit views: painted, constants (NaN without an environment).
+    pub relit: [f64; 2],
     /// High-frequency chroma: input, painted, truth.
     pub chroma: [f64; 3],
     /// CIELAB ΔE of the mean albedo to the truth's: painted, constants.
@@ -340,8 +370,15 @@ pub struct MaterialStats {
 /// grey 0.5 instead of the input's (texture-less input has no colour of its own).
 /// `labels`: a material name per label and a label per triangle of the truth mesh, for
 /// per-material statistics.
-pub fn compare(meshes: &Compared<'_>, views: &[View], size: u32, grey_input: bool, labels: Option<(&[String], &[u32])>) -> Comparison {
+pub fn compare(meshes: &Compared<'_>, views: &[View], size: u32, grey_input: bool, labels: Option<(&[String], &[u32])>, relit: Option<&Environment>) -> Comparison {
     let (mt, mi, mp) = (Materials::new(meshes.truth), Materials::new(meshes.input), Materials::new(meshes.painted));
+    // Relit, the truth shows its materials without its emission (no input keeps it), and the
+    // constants are the input as it is: its albedo (grey when texture-less), 0.5, 0, flat.
+    let lit_truth = variants::without_emission(meshes.truth);
+    let lit_constants = variants::constants(meshes.input, grey_input);
+    let (mlt, mlc) = (Materials::new(&lit_truth), Materials::new(&lit_constants));
+    let mut relit_sum = [0.0f64; 2];
+    let mut relit_pixels = 0u64;
     let (mut painted_e, mut constant_e) = (Errors::default(), Errors::default());
     let (mut chroma_in, mut chroma_out, mut chroma_truth) = (ChromaNoise::default(), ChromaNoise::default(), ChromaNoise::default());
     let mut lab_sum = [[0.0f64; 3]; 3];
@@ -364,6 +401,16 @@ pub fn compare(meshes: &Compared<'_>, views: &[View], size: u32, grey_input: boo
         chroma_in.add(&input);
         chroma_out.add(&painted);
         chroma_truth.add(&truth);
+        if let Some(env) = relit {
+            let (t, p, c) = (relit_view(&lit_truth, &mlt, &cam, size, env), relit_view(meshes.painted, &mp, &cam, size, env), relit_view(&lit_constants, &mlc, &cam, size, env));
+            for i in 0..t.len() {
+                let (Some(t), Some(p), Some(c)) = (t[i], p[i], c[i]) else { continue };
+                let d2 = |a: [f32; 3]| (0..3).map(|k| ((a[k] - t[k]) as f64).powi(2)).sum::<f64>();
+                relit_sum[0] += d2(p);
+                relit_sum[1] += d2(c);
+                relit_pixels += 1;
+            }
+        }
         for i in 0..truth.pixels.len() {
             let (Some(t), Some(p), Some(inp)) = (truth.pixels[i], painted.pixels[i], input.pixels[i]) else { continue };
             let albedo = if grey_input { [0.5; 3] } else { inp.albedo };
@@ -408,9 +455,11 @@ pub fn compare(meshes: &Compared<'_>, views: &[View], size: u32, grey_input: boo
     let n = painted_e.pixels.max(1) as f64;
     let mean = |k: usize| lab_sum[k].map(|s| s / n);
     let delta = |a: [f64; 3], b: [f64; 3]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
+    let relit = relit_sum.map(|e| if relit_pixels == 0 { f64::NAN } else { (e / (3 * relit_pixels) as f64).sqrt() });
     Comparison {
         painted: painted_e.rmse(),
         constants: constant_e.rmse(),
+        relit,
         chroma: [chroma_in.value(), chroma_out.value(), chroma_truth.value()],
         delta_e: [delta(mean(1), mean(0)), delta(mean(2), mean(0))],
         pixels: painted_e.pixels,
@@ -441,7 +490,7 @@ pub fn evaluate_asset(
         let (input, expected_kind) = make_variant(asset, variant, opts)?;
         let mut options = opts.paint.clone();
         options.kind = None;
-        if variant == Variant::TextureLess {
+        if matches!(variant, Variant::TextureLess | Variant::AlbedoPrompt) {
             options.prompt = asset.prompt.clone();
         }
         let t0 = Instant::now();
@@ -456,7 +505,7 @@ pub fn evaluate_asset(
         } else {
             None
         };
-        let c = compare(&meshes, &opts.views, opts.size, variant == Variant::TextureLess, labels.as_ref().map(|(n, of)| (n.as_slice(), of.as_slice())));
+        let c = compare(&meshes, &opts.views, opts.size, variant == Variant::TextureLess, labels.as_ref().map(|(n, of)| (n.as_slice(), of.as_slice())), opts.relit.as_ref());
         on_painted(variant, &meshes);
         out.push(Outcome {
             asset: asset.name.clone(),
@@ -468,6 +517,7 @@ pub fn evaluate_asset(
             directional_r2: painted.detection.directional_r2,
             painted: c.painted,
             constants: c.constants,
+            relit: c.relit,
             chroma_input: c.chroma[0],
             chroma_painted: c.chroma[1],
             chroma_truth: c.chroma[2],
@@ -484,23 +534,24 @@ pub fn evaluate_asset(
 /// The outcomes as Markdown: one row per asset and variant, then per variant the mean over
 /// assets (of each asset's RMSE, as every asset counts the same) and the detection score.
 pub fn markdown(outcomes: &[Outcome]) -> String {
-    let mut s = String::from("| asset | input | method | albedo | roughness | metallic | bump | detected | chroma in / out / truth |\n|---|---|---|---:|---:|---:|---:|---|---|\n");
+    let mut s = String::from("| asset | input | method | albedo | roughness | metallic | bump | relit | detected | chroma in / out / truth |\n|---|---|---|---:|---:|---:|---:|---:|---|---|\n");
     let fmt = |v: &[f64; 4]| v.iter().map(|x| format!("{x:.4}")).collect::<Vec<_>>().join(" | ");
     for o in outcomes {
         let ok = if o.detected_kind == o.expected_kind { "✓" } else { "✗" };
-        s += &format!("| {} | {} | matany | {} | {} {} | {:.2} / {:.2} / {:.2} |\n", o.asset, o.variant.name(), fmt(&o.painted), o.detected_kind.name(), ok, o.chroma_input, o.chroma_painted, o.chroma_truth);
-        s += &format!("| {} | {} | constants | {} | | |\n", o.asset, o.variant.name(), fmt(&o.constants));
+        s += &format!("| {} | {} | matany | {} | {:.4} | {} {} | {:.2} / {:.2} / {:.2} |\n", o.asset, o.variant.name(), fmt(&o.painted), o.relit[0], o.detected_kind.name(), ok, o.chroma_input, o.chroma_painted, o.chroma_truth);
+        s += &format!("| {} | {} | constants | {} | {:.4} | | |\n", o.asset, o.variant.name(), fmt(&o.constants), o.relit[1]);
     }
     let mut variants: Vec<Variant> = outcomes.iter().map(|o| o.variant).collect();
     variants.sort();
     variants.dedup();
-    s += "\n| input | assets | method | albedo | roughness | metallic | bump | detection right |\n|---|---:|---|---:|---:|---:|---:|---:|\n";
+    s += "\n| input | assets | method | albedo | roughness | metallic | bump | relit | detection right |\n|---|---:|---|---:|---:|---:|---:|---:|---:|\n";
     for v in variants {
         let of: Vec<&Outcome> = outcomes.iter().filter(|o| o.variant == v).collect();
         let mean = |f: &dyn Fn(&Outcome) -> [f64; 4]| -> [f64; 4] { std::array::from_fn(|m| of.iter().map(|o| f(o)[m]).sum::<f64>() / of.len() as f64) };
         let right = of.iter().filter(|o| o.detected_kind == o.expected_kind).count();
-        s += &format!("| {} | {} | matany | {} | {right}/{} |\n", v.name(), of.len(), fmt(&mean(&|o| o.painted)), of.len());
-        s += &format!("| {} | {} | constants | {} | |\n", v.name(), of.len(), fmt(&mean(&|o| o.constants)));
+        let relit = |k: usize| of.iter().map(|o| o.relit[k]).sum::<f64>() / of.len() as f64;
+        s += &format!("| {} | {} | matany | {} | {:.4} | {right}/{} |\n", v.name(), of.len(), fmt(&mean(&|o| o.painted)), relit(0), of.len());
+        s += &format!("| {} | {} | constants | {} | {:.4} | |\n", v.name(), of.len(), fmt(&mean(&|o| o.constants)), relit(1));
     }
     s
 }

@@ -29,7 +29,7 @@ fn the_rmse_of_known_constant_maps_is_their_difference() {
     painted.materials[0].normal_texture = Some(TextureRef::uv0(0));
     let views = ViewSet::Objaverse10.views();
     let meshes = Compared { truth: &truth, input: &input, painted: &painted };
-    let Comparison { painted: p, constants: c, chroma, delta_e: de, pixels, moments, .. } = compare(&meshes, &views[..3], 64, false, None);
+    let Comparison { painted: p, constants: c, chroma, delta_e: de, pixels, moments, .. } = compare(&meshes, &views[..3], 64, false, None, None);
     assert!(pixels > 3 * 1000, "{pixels} pixels");
     let albedo = (linear_to_srgb(0.5) - linear_to_srgb(0.2)) as f64;
     let t = [texel[0], texel[1], texel[2]].map(|b| 2.0 * b as f64 / 255.0 - 1.0);
@@ -107,7 +107,7 @@ fn the_fitted_shrinkage_recovers_a_known_linear_relation() {
             let bin = |v: f64| ((v * JOINT_BINS as f64) as usize).min(JOINT_BINS - 1);
             m.metallic_joint[bin(0.2) * JOINT_BINS + bin(0.0)] = 0.9;
             m.metallic_joint[bin(0.9) * JOINT_BINS + bin(1.0)] = 0.1;
-            Outcome { asset: format!("a{k}"), variant: Variant::AlbedoOnly, expected_kind: InputKind::Albedo, detected_kind: InputKind::Albedo, detection_reason: String::new(), lighting_r2: None, directional_r2: None, painted: [0.0; 4], constants: [0.0; 4], chroma_input: 0.0, chroma_painted: 0.0, chroma_truth: 0.0, mean_color_delta_e: [0.0; 2], pixels: 100, moments: m, materials: Vec::new(), timings: Vec::new() }
+            Outcome { asset: format!("a{k}"), variant: Variant::AlbedoOnly, expected_kind: InputKind::Albedo, detected_kind: InputKind::Albedo, detection_reason: String::new(), lighting_r2: None, directional_r2: None, painted: [0.0; 4], constants: [0.0; 4], relit: [0.0; 2], chroma_input: 0.0, chroma_painted: 0.0, chroma_truth: 0.0, mean_color_delta_e: [0.0; 2], pixels: 100, moments: m, materials: Vec::new(), timings: Vec::new() }
         })
         .collect();
     let s = fit_shrinkage(&outcomes);
@@ -135,7 +135,7 @@ fn per_material_statistics_follow_the_triangles_labels() {
     let labels: Vec<u32> = upper.iter().enumerate().map(|(t, &u)| if u { 1 + (t % 2) as u32 } else { 0 }).collect();
     let views = ViewSet::Objaverse10.views();
     let meshes = Compared { truth: &truth, input: &input, painted: &painted };
-    let c = compare(&meshes, &views, 64, true, Some((&["lower".to_string(), "upper".to_string(), "upper".to_string()], &labels)));
+    let c = compare(&meshes, &views, 64, true, Some((&["lower".to_string(), "upper".to_string(), "upper".to_string()], &labels)), None);
     assert_eq!(c.materials.iter().map(|m| m.material.as_str()).collect::<Vec<_>>(), ["lower", "upper"]);
     let (lower, upper) = (&c.materials[0], &c.materials[1]);
     assert!((upper.truth_roughness[0] - 0.2).abs() < 1e-5 && (lower.truth_roughness[0] - 0.8).abs() < 1e-5, "{:?}", c.materials);
@@ -152,6 +152,6 @@ fn per_material_statistics_follow_the_triangles_labels() {
         assert!(m.truth_bump.abs() < 1e-9, "{m:?}");
         assert!((m.painted_bump - tilt).abs() < 2e-3 * tilt.max(1e-3) + 1e-4, "{} vs {tilt}", m.painted_bump);
     }
-    let table = material_markdown(&[Outcome { asset: "s".into(), variant: Variant::TextureLess, expected_kind: InputKind::TextureLess, detected_kind: InputKind::TextureLess, detection_reason: String::new(), lighting_r2: None, directional_r2: None, painted: [0.0; 4], constants: [0.0; 4], chroma_input: 0.0, chroma_painted: 0.0, chroma_truth: 0.0, mean_color_delta_e: [0.0; 2], pixels: c.pixels, moments: c.moments.clone(), materials: c.materials.clone(), timings: Vec::new() }]);
+    let table = material_markdown(&[Outcome { asset: "s".into(), variant: Variant::TextureLess, expected_kind: InputKind::TextureLess, detected_kind: InputKind::TextureLess, detection_reason: String::new(), lighting_r2: None, directional_r2: None, painted: [0.0; 4], constants: [0.0; 4], relit: [0.0; 2], chroma_input: 0.0, chroma_painted: 0.0, chroma_truth: 0.0, mean_color_delta_e: [0.0; 2], pixels: c.pixels, moments: c.moments.clone(), materials: c.materials.clone(), timings: Vec::new() }]);
     assert!(table.contains("| upper | 1 | 0.200 | 0.000 | 0.400 | 0.000 | 0.000 |"), "{table}");
 }

@@ -20,6 +20,8 @@ use matany_texture::light::{FactorRaster, light_visibility, sky_visibility};
 pub enum Variant {
     /// The true base colour, no metallic-roughness, normal or occlusion map.
     AlbedoOnly,
+    /// The albedo-only mesh painted with the prompt a user would type for it.
+    AlbedoPrompt,
     /// The base colour with an environment and a key light (with shadows and sky
     /// occlusion) baked in on the asset's own UVs, as a photogrammetry scan has it.
     Scan,
@@ -37,6 +39,7 @@ impl Variant {
     pub fn name(self) -> &'static str {
         match self {
             Variant::AlbedoOnly => "albedo-only",
+            Variant::AlbedoPrompt => "albedo-prompt",
             Variant::Scan => "scan",
             Variant::VertexScan => "vertex-scan",
             Variant::VertexAlbedo => "vertex-albedo",
@@ -46,7 +49,7 @@ impl Variant {
 
     /// Parses [`Variant::name`].
     pub fn parse(s: &str) -> Option<Variant> {
-        [Variant::AlbedoOnly, Variant::Scan, Variant::VertexScan, Variant::VertexAlbedo, Variant::TextureLess].into_iter().find(|v| v.name() == s)
+        [Variant::AlbedoOnly, Variant::AlbedoPrompt, Variant::Scan, Variant::VertexScan, Variant::VertexAlbedo, Variant::TextureLess].into_iter().find(|v| v.name() == s)
     }
 }
 
@@ -64,6 +67,30 @@ pub fn albedo_only(mesh: &Mesh) -> Mesh {
         m.roughness_factor = 0.5;
     }
     out.tangents.clear();
+    out
+}
+
+/// The asset without its emission (what relit comparisons compare: the materials under light).
+pub fn without_emission(mesh: &Mesh) -> Mesh {
+    let mut out = mesh.clone();
+    for m in &mut out.materials {
+        m.emissive_texture = None;
+        m.emissive_factor = [0.0; 3];
+    }
+    out
+}
+
+/// The constants baseline as a mesh: the input as it is — its base colour (sRGB grey 0.5 when
+/// `grey`, for texture-less input), roughness 0.5, metallic 0, no normal map.
+pub fn constants(input: &Mesh, grey: bool) -> Mesh {
+    let mut out = albedo_only(input);
+    if grey {
+        out = texture_less(&out);
+        let g = srgb_to_linear(0.5);
+        for m in &mut out.materials {
+            m.base_color_factor = [g, g, g, m.base_color_factor[3]];
+        }
+    }
     out
 }
 

@@ -1,0 +1,162 @@
+//! Textured inputs read their prompt, slot names and overrides: each part gets its class's
+//! roughness and metalness from the procedural library while the albedo stays as given.
+#![allow(clippy::unwrap_used, missing_docs)]
+
+use matany_mesh::rng::Rng;
+use matany_mesh::{Mesh, procedural};
+use matany_pipeline::procedural::library::find;
+use matany_pipeline::textured::Cue;
+use matany_pipeline::{InputKind, MaterialEstimator, MaterialMaps, PaintOptions, Painted, PipelineError, ViewCondition, paint};
+use matany_texture::UvAtlas;
+
+/// An estimator whose estimates are all replaced by the prior (what the compact models are
+/// for albedo inputs): `paint` never runs it.
+struct PriorOnly;
+
+impl MaterialEstimator for PriorOnly {
+    fn id(&self) -> String {
+        "prior".into()
+    }
+
+    fn view_size(&self) -> u32 {
+        32
+    }
+
+    fn estimate(&self, _view: &ViewCondition<'_>, _steps: usize, _rng: &mut Rng) -> Result<MaterialMaps, PipelineError> {
+        panic!("a prior-only estimator is never asked to estimate");
+    }
+
+    fn shrinkage(&self) -> matany_pipeline::Shrinkage {
+        matany_pipeline::Shrinkage { prior_roughness: 0.61, prior_metallic: 0.0, roughness: 0.0, metallic: 0.0, metallic_threshold: 0.0, bump: 0.0 }
+    }
+}
+
+/// Spheres side by side, sphere k at height `heights[k]` with radius `radii[k]`, each in its
+/// own cell of a 3×2 UV grid (no overlap: the input's UVs are the atlas), all reading one
+/// checker texture. `slots` gives each sphere's material slot name; one name for all puts
+/// every sphere in that one slot.
+fn spheres(slots: &[&str], heights: &[f32], radii: &[f32]) -> (Mesh, image::RgbaImage) {
+    let mut m = Mesh::default();
+    for (k, (&y, &r)) in heights.iter().zip(radii).enumerate() {
+        let s = procedural::uv_sphere(12, 24, r);
+        let base = m.positions.len() as u32;
+        let (cx, cy) = ((k % 3) as f32, (k / 3) as f32);
+        m.positions.extend(s.positions.iter().map(|p| [p[0] + k as f32 * 0.7, p[1] + y, p[2]]));
+        m.normals.extend(&s.normals);
+        if m.uv_sets.is_empty() {
+            m.uv_sets.push(Vec::new());
+        }
+        m.uv_sets[0].extend(s.uv_sets[0].iter().map(|uv| [(cx + 0.05 + 0.9 * uv[0]) / 3.0, (cy + 0.05 + 0.9 * uv[1]) / 2.0]));
+        m.triangles.extend(s.triangles.iter().map(|t| t.map(|v| v + base)));
+        let slot = if slots.len() == 1 { 0 } else { k as u32 };
+        m.material_ids.extend(std::iter::repeat_n(slot, s.triangles.len()));
+    }
+    let img = image::RgbaImage::from_fn(96, 64, |x, y| if (x / 6 + y / 6) % 2 == 0 { image::Rgba([180, 120, 60, 255]) } else { image::Rgba([70, 90, 140, 255]) });
+    m.textures = vec![matany_mesh::Texture { name: "checker".into(), image: std::sync::Arc::new(image::DynamicImage::ImageRgba8(img.clone())), source: None }];
+    m.materials = slots.iter().map(|&name| matany_mesh::Material { name: name.into(), base_color_texture: Some(matany_mesh::TextureRef::uv0(0)), ..matany_mesh::Material::default() }).collect();
+    m.normalize();
+    (m, img)
+}
+
+fn run(mesh: &Mesh, prompt: &str, overrides: &[(&str, &str)]) -> Painted {
+    let options = PaintOptions {
+        kind: Some(InputKind::Albedo),
+        uv_size: 128,
+        prompt: prompt.into(),
+        part_materials: overrides.iter().map(|&(p, m)| (p.to_string(), m.to_string())).collect(),
+        ..PaintOptions::default()
+    };
+    paint(mesh, &PriorOnly, None, None, &options, &mut matany_pipeline::Silent).unwrap()
+}
+
+/// The painted map's mean (roughness, metallic) over the texels of the triangles `of` picks,
+/// read through the input's UVs (which are the atlas: they do not overlap).
+fn values(painted: &Painted, mesh: &Mesh, of: impl Fn(usize) -> bool) -> (f32, f32) {
+    let atlas = UvAtlas::new(mesh, painted.rm.width);
+    let (mut r, mut m, mut n) = (0.0, 0.0, 0.0);
+    for i in 0..atlas.len() {
+        if atlas.in_chart(i) && of(atlas.triangle[i] as usize) {
+            let p = painted.rm.pixels[i];
+            (r, m, n) = (r + p[1], m + p[2], n + 1.0);
+        }
+    }
+    assert!(n > 50.0, "{n} texels");
+    (r / n, m / n)
+}
+
+/// The texels of the output's base colour, as the GLB carries them.
+fn albedo_bytes(painted: &Painted) -> Vec<Vec<u8>> {
+    painted.mesh.materials.iter().map(|m| painted.mesh.textures[m.base_color_texture.unwrap().texture].image.to_rgba8().into_raw()).collect()
+}
+
+#[test]
+fn slots_named_for_materials_get_their_class_values_with_the_albedo_kept() {
+    let names = ["steel", "gold", "wood", "glass", "leather", "rubber"];
+    let (mesh, img) = spheres(&names, &[0.0; 6], &[0.3; 6]);
+    let painted = run(&mesh, "", &[]);
+    for (k, name) in names.iter().enumerate() {
+        let def = find(name).unwrap();
+        let (r, m) = values(&painted, &mesh, |t| mesh.material_ids[t] == k as u32);
+        let (lo, hi) = def.roughness;
+        assert!((lo..=hi).contains(&r), "{name}: roughness {r} outside {lo}..{hi}");
+        assert!((m - def.metallic).abs() < 0.02, "{name}: metallic {m}, the class has {}", def.metallic);
+    }
+    // Metals and dielectrics apart, as the classes say.
+    let metal = |k: u32| values(&painted, &mesh, |t| mesh.material_ids[t] == k).1;
+    assert!(metal(0) > 0.98 && metal(1) > 0.98 && metal(2) < 0.02 && metal(3) < 0.02);
+    // The albedo is the user's, byte for byte, and every slot keeps its name.
+    assert!(albedo_bytes(&painted).iter().all(|b| b == img.as_raw()));
+    assert_eq!(painted.mesh.materials.iter().map(|m| m.name.as_str()).collect::<Vec<_>>(), names);
+    // report.json's parts: each slot's class and the cue it came from.
+    let report = painted.materials.as_ref().unwrap();
+    for (part, name) in report.parts.iter().zip(names) {
+        assert_eq!((part.part.as_str(), part.material.as_deref(), part.cue), (name, Some(find(name).unwrap().name), Cue::SlotName));
+    }
+}
+
+#[test]
+fn a_prompts_metal_base_lands_on_the_bottom_piece_of_a_one_slot_mesh() {
+    // A large shade above, a small base below, one material for both.
+    let (mesh, img) = spheres(&["lamp"], &[0.9, -0.4], &[0.45, 0.25]);
+    let painted = run(&mesh, "a stained glass lamp with a metal base", &[]);
+    let half = mesh.triangles.len() / 2;
+    let (top_r, top_m) = values(&painted, &mesh, |t| t < half);
+    let (base_r, base_m) = values(&painted, &mesh, |t| t >= half);
+    let glass = find("glass").unwrap();
+    // Plain "metal" for a part after "with" is bare metal (the prompt reader's rule).
+    let metal = find("steel").unwrap();
+    assert!(top_r <= glass.roughness.1 && top_m < 0.02, "shade: roughness {top_r}, metallic {top_m}");
+    assert!((metal.roughness.0..=metal.roughness.1).contains(&base_r) && (base_m - metal.metallic).abs() < 0.02, "base: roughness {base_r}, metallic {base_m}");
+    let report = painted.materials.as_ref().unwrap();
+    let class_of = |k: usize| report.parts[k].material.clone();
+    assert_eq!((class_of(0).as_deref(), class_of(1).as_deref()), (Some("glass"), Some(metal.name)));
+    assert!(report.parts.iter().all(|p| p.cue == Cue::Prompt));
+    assert!(albedo_bytes(&painted).iter().all(|b| b == img.as_raw()));
+}
+
+#[test]
+fn part_material_overrides_apply_to_a_textured_input() {
+    let (mesh, img) = spheres(&["shade", "base"], &[0.9, -0.4], &[0.45, 0.25]);
+    let painted = run(&mesh, "", &[("base", "brass"), ("shade", "porcelain")]);
+    let (r, m) = values(&painted, &mesh, |t| mesh.material_ids[t] == 1);
+    let brass = find("brass").unwrap();
+    assert!((brass.roughness.0..=brass.roughness.1).contains(&r) && m > 0.98, "base: roughness {r}, metallic {m}");
+    let (r, m) = values(&painted, &mesh, |t| mesh.material_ids[t] == 0);
+    assert!(r <= find("porcelain").unwrap().roughness.1 && m < 0.02, "shade: roughness {r}, metallic {m}");
+    let report = painted.materials.as_ref().unwrap();
+    assert!(report.parts.iter().all(|p| p.cue == Cue::Override));
+    assert!(albedo_bytes(&painted).iter().all(|b| b == img.as_raw()));
+    // An override naming no part is refused, not dropped.
+    let options = PaintOptions { kind: Some(InputKind::Albedo), uv_size: 64, part_materials: vec![("handle".into(), "brass".into())], ..PaintOptions::default() };
+    let err = paint(&mesh, &PriorOnly, None, None, &options, &mut matany_pipeline::Silent).err().unwrap();
+    assert!(err.to_string().contains("no part \"handle\""), "{err}");
+}
+
+#[test]
+fn without_a_cue_a_textured_input_gets_the_constants_as_before() {
+    let (mesh, _) = spheres(&["lambert1", "Material.001"], &[0.0, 0.0], &[0.3, 0.3]);
+    let painted = run(&mesh, "", &[]);
+    assert!(painted.materials.is_none());
+    assert!(painted.rm.pixels.iter().all(|p| p[1] == 0.61 && p[2] == 0.0));
+    assert!(painted.mesh.materials.iter().all(|m| (m.roughness_factor, m.metallic_factor, m.metallic_roughness_texture) == (0.61, 0.0, None)));
+}

@@ -54,6 +54,9 @@ const MIN_SHADING: f32 = 0.12;
 /// worse on 2, the worst by 0.0031 at 1.25 and 0.0123 unbounded).
 const MAX_CAST: f32 = 1.25;
 
+/// The even spherical-harmonic terms of [`sh9`] (bands 0 and 2: f(n) = f(−n)).
+const EVEN_BANDS: [usize; 6] = [0, 4, 5, 6, 7, 8];
+
 /// The light fitted to a mesh's base colour.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct LightFit {
@@ -66,6 +69,10 @@ pub struct LightFit {
     /// The same for sky visibility alone (luminance ≈ a + b·visibility): what an albedo
     /// with ambient occlusion painted in already shows, with no direction to it.
     pub r2_sky: f32,
+    /// The same for the environment's even part alone (bands 0 and 2 times sky visibility):
+    /// shading alike on opposite sides — painted-in darkening toward an object's silhouette
+    /// or its poles, as albedo textures made from photographs carry — has no direction to it.
+    pub r2_even: f32,
     /// The key light's share of the mean shading over the surface.
     pub key_share: f32,
     /// Texels the fit used.
@@ -353,11 +360,23 @@ fn fit_gathered(mesh: &Mesh, bvh: &Bvh, lights: &[TextureLight]) -> Option<Light
         sky_eq.add(&[1.0, lights[k].sky[i] as f64], lights[k].luminance[i] as f64, lights[k].weight(i));
     }
     let r2_sky = sky_eq.solve(1e-9).map_or(0.0, |f| f.r2) as f32;
+    // With a constant beside them, so that it holds the sky-alone fit too (r2_even ≥ r2_sky),
+    // and the key's axis both ways, |n·l|: the sharp even shading a key light's own term
+    // could otherwise pass off as direction.
+    let mut even_eq = NormalEquations::new(EVEN_BANDS.len() + 1 + usize::from(key.is_some()));
+    for &(k, i) in &all {
+        let Some(p) = lights[k].map.points[i] else { continue };
+        let b = sh9(p.normal);
+        let r: Vec<f64> = std::iter::once(1.0).chain(EVEN_BANDS.map(|j| (b[j] * lights[k].sky[i]) as f64)).chain(key.map(|l| dot(p.normal, l).abs() as f64)).collect();
+        even_eq.add(&r, lights[k].luminance[i] as f64, lights[k].weight(i));
+    }
+    let r2_even = even_eq.solve(1e-9).map_or(0.0, |f| f.r2) as f32;
     Some(LightFit {
         toward_key: key,
         r2: r2 as f32,
         r2_ambient: ambient.r2 as f32,
         r2_sky,
+        r2_even,
         key_share: if total > 0.0 { (key_part / total) as f32 } else { 0.0 },
         texels: all.len(),
         coefficients,

@@ -103,7 +103,9 @@ pub fn detect(mesh: &Mesh) -> (Detection, Option<LightFit>) {
     let textured = mesh.materials.iter().any(|m| m.base_color_texture.is_some());
     let (appearance, threshold) = if textured { ("an albedo texture", LIT_R2) } else { ("albedo vertex colours", LIT_R2_VERTICES) };
     let r2 = fit.as_ref().map_or(0.0, |f| f.r2);
-    let directional = fit.as_ref().map_or(0.0, |f| (f.r2 - f.r2_sky).max(0.0));
+    // What only a direction explains: beyond sky visibility and beyond any shading alike on
+    // opposite sides (an albedo made from photographs darkens toward its silhouette all round).
+    let directional = fit.as_ref().map_or(0.0, |f| (f.r2 - f.r2_sky.max(f.r2_even)).max(0.0));
     let d = if directional >= threshold {
         Detection {
             kind: InputKind::Scanned,
@@ -165,6 +167,19 @@ mod tests {
         let plain = sphere(|_, x| stripes(x));
         let (d, _) = detect(&plain);
         assert_eq!(d.kind, InputKind::Albedo, "{}", d.reason);
+    }
+
+    #[test]
+    fn an_albedo_darkened_toward_its_silhouette_all_round_is_not_a_scan() {
+        // As photographed fruit is textured: each side projected from a photograph, darker
+        // where the surface turns away from the camera, on the front and the back alike.
+        let toward_camera = |n: [f32; 3]| n[2].abs();
+        let painted = sphere(|n, x| stripes(x).map(|c| c * (0.3 + 0.7 * toward_camera(n).sqrt())));
+        let (d, fit) = detect(&painted);
+        assert_eq!(d.kind, InputKind::Albedo, "{}", d.reason);
+        // The light fit does explain it — the even part alone nearly as well as the whole.
+        let fit = fit.unwrap();
+        assert!(fit.r2 > 0.5 && fit.r2 - fit.r2_even < 0.05, "R² {} even {} sky {}", fit.r2, fit.r2_even, fit.r2_sky);
     }
 
     #[test]

@@ -88,11 +88,22 @@ pub struct Understood {
     pub report: TexturedReport,
 }
 
+/// How far a textured part's roughness moves from the constants' toward its class's.
+/// Chosen on the training assets by leave-one-asset-out cross-validation over 1, 0.75, 0.5
+/// (`matany eval --paint`, albedo-only and albedo-prompt variants): every fold picked 0.5;
+/// held-out roughness RMSE, with the prompt, 0.2204 at 1, 0.2132 at 0.75, 0.2091 at 0.5
+/// against the constants' 0.2140. A class says less about one asset's finish than its
+/// range suggests: a "wood" is varnished or raw, a "plastic" glossy or matte.
+pub const ROUGHNESS_WEIGHT: f32 = 0.5;
+
 /// A class's roughness and metalness on a textured part: the middle of its measured range,
-/// moved as the prompt's condition words ask ("polished", "matte").
-pub fn class_values(def: &MaterialDef, modifiers: &Modifiers) -> (f32, f32) {
+/// moved as the prompt's condition words ask ("polished", "matte"), taken
+/// [`ROUGHNESS_WEIGHT`] of the way from `prior` (the constants' roughness); metalness is
+/// the class's own (a part is metal or not).
+pub fn class_values(def: &MaterialDef, modifiers: &Modifiers, prior: f32) -> (f32, f32) {
     let (lo, hi) = def.roughness;
-    ((0.5 * (lo + hi) + modifiers.roughness_shift).clamp(0.02, 1.0), def.metallic)
+    let class = (0.5 * (lo + hi) + modifiers.roughness_shift).clamp(0.02, 1.0);
+    (prior + ROUGHNESS_WEIGHT * (class - prior), def.metallic)
 }
 
 /// Reads the prompt, the names and the overrides for `mesh`'s parts. None when nothing
@@ -101,7 +112,18 @@ pub fn class_values(def: &MaterialDef, modifiers: &Modifiers) -> (f32, f32) {
 pub fn understand(mesh: &Mesh, prompt: &str, overrides: &[(String, String)], prior: (f32, f32)) -> Result<Option<Understood>, PipelineError> {
     let reading = read(prompt);
     let seg = segment(mesh);
-    let chosen: Vec<Option<Choice>> = cues(mesh, &seg, &reading, overrides)?;
+    let mut chosen: Vec<Option<Choice>> = cues(mesh, &seg, &reading, overrides)?;
+    // Without a prompt, a name speaks for its part only when it names nothing but materials.
+    let mut notes: Vec<Option<String>> = vec![None; chosen.len()];
+    if reading.wanted.is_empty() {
+        for (k, c) in chosen.iter_mut().enumerate() {
+            let name = &seg.parts[k].name;
+            if c.as_ref().is_some_and(|(_, _, why)| Cue::of(why) != Cue::Override) && !names_only_materials(name) {
+                *c = None;
+                notes[k] = Some(format!("\"{name}\" names an object, not its material, and no prompt says more: the constants"));
+            }
+        }
+    }
     if chosen.iter().all(Option::is_none) {
         return Ok(None);
     }
@@ -109,15 +131,31 @@ pub fn understand(mesh: &Mesh, prompt: &str, overrides: &[(String, String)], pri
         .parts
         .iter()
         .zip(&chosen)
-        .map(|(p, c)| {
+        .zip(notes)
+        .map(|((p, c), note)| {
             let (material, (roughness, metallic), cue, reason) = match c {
-                Some((d, m, why)) => (Some(d.name.to_string()), class_values(d, m), Cue::of(why), why.clone()),
-                None => (None, prior, Cue::Default, "nothing names its material: the constants".to_string()),
+                Some((d, m, why)) => (Some(d.name.to_string()), class_values(d, m, prior.0), Cue::of(why), why.clone()),
+                None => (None, prior, Cue::Default, note.unwrap_or_else(|| "nothing names its material: the constants".to_string())),
             };
             PartMaterial { part: p.name.clone(), triangles: p.triangles, area_share: p.area_share, material, roughness, metallic, cue, reason }
         })
         .collect();
     Ok(Some(Understood { part_of: seg.part_of, report: TexturedReport { segmentation: seg.method.to_string(), parts, reading } }))
+}
+
+/// Words of material slot names that say nothing about the part: tools' suffixes and the
+/// words artists add to a material's name.
+const NAME_FILLERS: &[&str] = &["m", "mat", "mtl", "material", "materials", "part", "parts", "surface", "shader", "default", "new"];
+
+/// Whether every word of `name` is a material word of the library, a condition word, a
+/// filler or a number ("Steel.001", "M_Gold", "RubberWoodMat", "LeatherPartsMat"), not an
+/// object whose material is only an adjective ("wooden_table_02", "cardboard_box_01",
+/// "yellow_bell_pepper"): on the training assets, object names read as materials cost
+/// roughness on three of four (a cardboard box's "paper" 0.24 against the constants' 0.10).
+fn names_only_materials(name: &str) -> bool {
+    let material_word = |w: &str| crate::procedural::library::LIBRARY.iter().any(|d| std::iter::once(d.name).chain(d.words.iter().copied()).flat_map(|x| x.split(' ')).any(|x| x == w));
+    let words = crate::procedural::parts::name_words(name);
+    words.iter().any(|w| material_word(w)) && words.iter().all(|w| material_word(w) || crate::procedural::CONDITION_WORDS.contains(&w.as_str()) || NAME_FILLERS.contains(&w.as_str()) || w.chars().all(|c| c.is_ascii_digit()))
 }
 
 impl Understood {
@@ -144,3 +182,18 @@ impl Understood {
     }
 }
 
+
+#[cfg(test)]
+mod tests {
+    use super::names_only_materials;
+
+    #[test]
+    fn material_names_are_told_from_object_names() {
+        for name in ["steel", "Steel.001", "M_Gold", "RubberWoodMat", "LeatherPartsMat", "glass_mat", "brushed_steel"] {
+            assert!(names_only_materials(name), "{name}");
+        }
+        for name in ["wooden_table_02", "cardboard_box_01", "yellow_bell_pepper", "lambert1", "Material.001", "security_light"] {
+            assert!(!names_only_materials(name), "{name}");
+        }
+    }
+}

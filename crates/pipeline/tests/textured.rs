@@ -5,7 +5,7 @@
 use matany_mesh::rng::Rng;
 use matany_mesh::{Mesh, procedural};
 use matany_pipeline::procedural::library::find;
-use matany_pipeline::textured::Cue;
+use matany_pipeline::textured::{Cue, ROUGHNESS_WEIGHT};
 use matany_pipeline::{InputKind, MaterialEstimator, MaterialMaps, PaintOptions, Painted, PipelineError, ViewCondition, paint};
 use matany_texture::UvAtlas;
 
@@ -94,13 +94,20 @@ fn slots_named_for_materials_get_their_class_values_with_the_albedo_kept() {
     let names = ["steel", "gold", "wood", "glass", "leather", "rubber"];
     let (mesh, img) = spheres(&names, &[0.0; 6], &[0.3; 6]);
     let painted = run(&mesh, "", &[]);
+    let mut roughness = Vec::new();
     for (k, name) in names.iter().enumerate() {
         let def = find(name).unwrap();
         let (r, m) = values(&painted, &mesh, |t| mesh.material_ids[t] == k as u32);
+        // Between the constants' 0.61 and the class's range, on the range's side.
         let (lo, hi) = def.roughness;
-        assert!((lo..=hi).contains(&r), "{name}: roughness {r} outside {lo}..{hi}");
+        let toward = 0.61 + ROUGHNESS_WEIGHT * ((lo + hi) / 2.0 - 0.61);
+        assert!((r - toward).abs() < 0.01, "{name}: roughness {r}, its class's range {lo}..{hi}");
         assert!((m - def.metallic).abs() < 0.02, "{name}: metallic {m}, the class has {}", def.metallic);
+        roughness.push(r);
     }
+    // Glass glossier than gold, gold than steel, steel than wood; rubber matte.
+    let [steel, gold, wood, glass, _, rubber] = roughness[..] else { unreachable!() };
+    assert!(glass < gold && gold < steel && steel < wood && wood < 0.61 && rubber > steel, "{roughness:?}");
     // Metals and dielectrics apart, as the classes say.
     let metal = |k: u32| values(&painted, &mesh, |t| mesh.material_ids[t] == k).1;
     assert!(metal(0) > 0.98 && metal(1) > 0.98 && metal(2) < 0.02 && metal(3) < 0.02);
@@ -125,8 +132,9 @@ fn a_prompts_metal_base_lands_on_the_bottom_piece_of_a_one_slot_mesh() {
     let glass = find("glass").unwrap();
     // Plain "metal" for a part after "with" is bare metal (the prompt reader's rule).
     let metal = find("steel").unwrap();
-    assert!(top_r <= glass.roughness.1 && top_m < 0.02, "shade: roughness {top_r}, metallic {top_m}");
-    assert!((metal.roughness.0..=metal.roughness.1).contains(&base_r) && (base_m - metal.metallic).abs() < 0.02, "base: roughness {base_r}, metallic {base_m}");
+    let toward = |d: &matany_pipeline::procedural::library::MaterialDef| 0.61 + ROUGHNESS_WEIGHT * ((d.roughness.0 + d.roughness.1) / 2.0 - 0.61);
+    assert!((top_r - toward(glass)).abs() < 0.01 && top_m < 0.02, "shade: roughness {top_r}, metallic {top_m}");
+    assert!((base_r - toward(metal)).abs() < 0.01 && (base_m - metal.metallic).abs() < 0.02, "base: roughness {base_r}, metallic {base_m}");
     let report = painted.materials.as_ref().unwrap();
     let class_of = |k: usize| report.parts[k].material.clone();
     assert_eq!((class_of(0).as_deref(), class_of(1).as_deref()), (Some("glass"), Some(metal.name)));
@@ -140,9 +148,9 @@ fn part_material_overrides_apply_to_a_textured_input() {
     let painted = run(&mesh, "", &[("base", "brass"), ("shade", "porcelain")]);
     let (r, m) = values(&painted, &mesh, |t| mesh.material_ids[t] == 1);
     let brass = find("brass").unwrap();
-    assert!((brass.roughness.0..=brass.roughness.1).contains(&r) && m > 0.98, "base: roughness {r}, metallic {m}");
+    assert!(r < 0.5 && m > 0.98, "base: roughness {r}, metallic {m} (brass {:?})", brass.roughness);
     let (r, m) = values(&painted, &mesh, |t| mesh.material_ids[t] == 0);
-    assert!(r <= find("porcelain").unwrap().roughness.1 && m < 0.02, "shade: roughness {r}, metallic {m}");
+    assert!(r < 0.4 && m < 0.02, "shade: roughness {r}, metallic {m} (porcelain)");
     let report = painted.materials.as_ref().unwrap();
     assert!(report.parts.iter().all(|p| p.cue == Cue::Override));
     assert!(albedo_bytes(&painted).iter().all(|b| b == img.as_raw()));

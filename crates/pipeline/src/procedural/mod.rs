@@ -74,7 +74,7 @@ pub struct ProceduralMaps {
 
 /// Words that say how a material looks, not what it is: a slot called "iron" is the
 /// prompt's "rusty iron".
-const CONDITION_WORDS: &[&str] = &["rusty", "rusted", "brushed", "polished", "painted", "stainless", "weathered", "old", "light", "dark", "matte", "glossy", "cast", "wrought", "sci-fi", "scifi", "terra"];
+pub(crate) const CONDITION_WORDS: &[&str] = &["rusty", "rusted", "brushed", "polished", "painted", "stainless", "weathered", "old", "light", "dark", "matte", "glossy", "cast", "wrought", "sci-fi", "scifi", "terra"];
 
 /// Whether a slot name names `def`: a word of its name or of one of its phrases, other than
 /// a condition word, is a word of the slot's name ("iron" in "iron_bands").
@@ -116,7 +116,7 @@ pub type Choice = (MaterialDef, Modifiers, String);
 /// Decides each part's material: what the prompt, the names and the overrides say
 /// ([`cues`]), else what its slot's factors say.
 fn assign(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(String, String)]) -> Result<Vec<Choice>, PipelineError> {
-    let slot_of = |p: &parts::Part| seg.pieces.get(p.pieces[0]).and_then(|pc| mesh.materials.get(pc.slot as usize));
+    let slot_of = |p: &parts::Part| p.pieces.first().and_then(|&i| seg.pieces.get(i)).and_then(|pc| mesh.materials.get(pc.slot as usize));
     Ok(cues(mesh, seg, reading, overrides)?.into_iter().enumerate().map(|(k, o)| o.unwrap_or_else(|| from_slot(slot_of(&seg.parts[k])))).collect())
 }
 
@@ -125,7 +125,7 @@ fn assign(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(Stri
 /// goes by its slot's factors; a textured one keeps the constants).
 pub fn cues(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(String, String)]) -> Result<Vec<Option<Choice>>, PipelineError> {
     let lookup = |name: &str| find(name).copied().ok_or_else(|| PipelineError::Invalid(format!("--part-material: unknown material \"{name}\" (one of: {})", library::LIBRARY.iter().map(|d| d.name).collect::<Vec<_>>().join(", "))));
-    let slot_of = |p: &parts::Part| seg.pieces.get(p.pieces[0]).and_then(|pc| mesh.materials.get(pc.slot as usize));
+    let slot_of = |p: &parts::Part| p.pieces.first().and_then(|&i| seg.pieces.get(i)).and_then(|pc| mesh.materials.get(pc.slot as usize));
     // Parts named by the file (slots, nodes) may name their material.
     let named_parts = seg.method == "material slots" || seg.method == "nodes";
     let what = if seg.method == "nodes" { "node" } else { "slot" };

@@ -326,7 +326,10 @@ pub fn segment(mesh: &Mesh) -> Segmentation {
     } else if method == "nodes" {
         for name in &named_nodes {
             let ps: Vec<usize> = (0..components.len()).filter(|&i| components[i].triangles.first().and_then(|&t| node_name(t)).as_ref() == Some(name)).collect();
-            part_pieces.push((name.clone(), ps));
+            // A node whose triangles all went to pieces led by another node's is no part.
+            if !ps.is_empty() {
+                part_pieces.push((name.clone(), ps));
+            }
         }
     } else {
         let mut order: Vec<usize> = (0..components.len()).collect();

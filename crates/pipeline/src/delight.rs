@@ -360,14 +360,12 @@ fn fit_gathered(mesh: &Mesh, bvh: &Bvh, lights: &[TextureLight]) -> Option<Light
         sky_eq.add(&[1.0, lights[k].sky[i] as f64], lights[k].luminance[i] as f64, lights[k].weight(i));
     }
     let r2_sky = sky_eq.solve(1e-9).map_or(0.0, |f| f.r2) as f32;
-    // With a constant beside them, so that it holds the sky-alone fit too (r2_even ≥ r2_sky),
-    // and the key's axis both ways, |n·l|: the sharp even shading a key light's own term
-    // could otherwise pass off as direction.
-    let mut even_eq = NormalEquations::new(EVEN_BANDS.len() + 1 + usize::from(key.is_some()));
+    // With a constant beside them, so that they hold the sky-alone fit too (r2_even ≥ r2_sky).
+    let mut even_eq = NormalEquations::new(EVEN_BANDS.len() + 1);
     for &(k, i) in &all {
         let Some(p) = lights[k].map.points[i] else { continue };
         let b = sh9(p.normal);
-        let r: Vec<f64> = std::iter::once(1.0).chain(EVEN_BANDS.map(|j| (b[j] * lights[k].sky[i]) as f64)).chain(key.map(|l| dot(p.normal, l).abs() as f64)).collect();
+        let r: Vec<f64> = std::iter::once(1.0).chain(EVEN_BANDS.map(|j| (b[j] * lights[k].sky[i]) as f64)).collect();
         even_eq.add(&r, lights[k].luminance[i] as f64, lights[k].weight(i));
     }
     let r2_even = even_eq.solve(1e-9).map_or(0.0, |f| f.r2) as f32;

@@ -54,6 +54,9 @@ pub struct Detection {
     /// How much of that the light's direction adds over sky visibility alone (ambient
     /// occlusion painted into an albedo has no direction).
     pub directional_r2: Option<f32>,
+    /// How much more of it the light explains than its even part alone (bands 0 and 2 of the
+    /// environment: shading alike on opposite sides).
+    pub beyond_even_r2: Option<f32>,
 }
 
 /// Share of the luminance variance that the light's direction must explain, beyond sky
@@ -74,6 +77,16 @@ pub const LIT_R2: f32 = 0.33;
 /// at 0.25, 0.1153 at 0.33).
 pub const LIT_R2_VERTICES: f32 = 0.25;
 
+/// How much more of a texture's luminance its light must explain than the light's even part
+/// (f(n) = f(−n)) explains, for the texture to be taken as lit: an albedo made from
+/// photographs darkens toward its silhouette on every side, which a key light can pass for.
+/// Chosen on the training assets' albedo-only and scan variants (`matany eval --paint
+/// --variants albedo-only,scan`; mean albedo RMSE over those 58): 0.0766 without it, 0.0730
+/// from 0.05 to 0.15 (the ExplodingBarrel's albedo, whose shading is all even, kept as
+/// given), 0.0745 at 0.18–0.25, 0.0774 at 0.3. Vertex colours are not held to it: their
+/// variants were not measured for it.
+pub const EVEN_MARGIN: f32 = 0.1;
+
 /// Whether `mesh` has no appearance to keep (no base-colour texture, no vertex colours): a
 /// cheap test that needs no light fit.
 pub fn is_texture_less(mesh: &Mesh) -> bool {
@@ -89,12 +102,13 @@ pub fn detect(mesh: &Mesh) -> (Detection, Option<LightFit>) {
             reason: "no base-colour texture or vertex colours (flat material factors are not an appearance to keep)".into(),
             lighting_r2: None,
             directional_r2: None,
+            beyond_even_r2: None,
         };
         return (d, None);
     }
     let pbr_maps = mesh.materials.iter().any(|m| m.metallic_roughness_texture.is_some() || m.normal_texture.is_some());
     if pbr_maps {
-        let d = Detection { kind: InputKind::Albedo, reason: "has metallic-roughness or normal maps, so its base colour is an albedo".into(), lighting_r2: None, directional_r2: None };
+        let d = Detection { kind: InputKind::Albedo, reason: "has metallic-roughness or normal maps, so its base colour is an albedo".into(), lighting_r2: None, directional_r2: None, beyond_even_r2: None };
         return (d, None);
     }
     let fit = fit_light(mesh);
@@ -103,15 +117,27 @@ pub fn detect(mesh: &Mesh) -> (Detection, Option<LightFit>) {
     let textured = mesh.materials.iter().any(|m| m.base_color_texture.is_some());
     let (appearance, threshold) = if textured { ("an albedo texture", LIT_R2) } else { ("albedo vertex colours", LIT_R2_VERTICES) };
     let r2 = fit.as_ref().map_or(0.0, |f| f.r2);
-    // What only a direction explains: beyond sky visibility and beyond any shading alike on
-    // opposite sides (an albedo made from photographs darkens toward its silhouette all round).
-    let directional = fit.as_ref().map_or(0.0, |f| (f.r2 - f.r2_sky.max(f.r2_even)).max(0.0));
-    let d = if directional >= threshold {
+    // What only the light's direction explains, beyond sky visibility alone …
+    let directional = fit.as_ref().map_or(0.0, |f| (f.r2 - f.r2_sky).max(0.0));
+    // … and beyond shading alike on opposite sides: painted-in darkening toward an object's
+    // silhouette all round, as albedos made from photographs carry, is even.
+    let beyond_even = fit.as_ref().map_or(0.0, |f| (f.r2 - f.r2_even).max(0.0));
+    let lit = directional >= threshold && (!textured || beyond_even >= EVEN_MARGIN);
+    let d = if lit {
         Detection {
             kind: InputKind::Scanned,
             reason: format!("directional light explains its brightness (R² = {r2:.2}, {directional:.2} of it from where surfaces face ≥ {threshold}): lighting is baked in; pass --input-kind generated if it came from a generator"),
             lighting_r2: Some(r2),
             directional_r2: Some(directional),
+            beyond_even_r2: fit.as_ref().map(|_| beyond_even),
+        }
+    } else if directional >= threshold {
+        Detection {
+            kind: InputKind::Albedo,
+            reason: format!("its brightness follows where surfaces face (R² = {r2:.2}, {directional:.2} beyond sky visibility) but alike on opposite sides ({beyond_even:.2} beyond that < {EVEN_MARGIN}): shading painted into {appearance}, not a light"),
+            lighting_r2: Some(r2),
+            directional_r2: Some(directional),
+            beyond_even_r2: Some(beyond_even),
         }
     } else {
         Detection {
@@ -119,6 +145,7 @@ pub fn detect(mesh: &Mesh) -> (Detection, Option<LightFit>) {
             reason: format!("directional light does not explain its brightness (R² = {r2:.2}, {directional:.2} of it from where surfaces face < {threshold}): {appearance}"),
             lighting_r2: Some(r2),
             directional_r2: Some(directional),
+            beyond_even_r2: fit.as_ref().map(|_| beyond_even),
         }
     };
     (d, fit)
@@ -173,13 +200,21 @@ mod tests {
     fn an_albedo_darkened_toward_its_silhouette_all_round_is_not_a_scan() {
         // As photographed fruit is textured: each side projected from a photograph, darker
         // where the surface turns away from the camera, on the front and the back alike.
-        let toward_camera = |n: [f32; 3]| n[2].abs();
-        let painted = sphere(|n, x| stripes(x).map(|c| c * (0.3 + 0.7 * toward_camera(n).sqrt())));
+        let painted = sphere(|n, x| stripes(x).map(|c| c * (0.3 + 0.7 * n[2].abs())));
         let (d, fit) = detect(&painted);
         assert_eq!(d.kind, InputKind::Albedo, "{}", d.reason);
-        // The light fit does explain it — the even part alone nearly as well as the whole.
+        // Where surfaces face explains it well beyond sky visibility — the direction test
+        // alone would call it lit — but nearly all of that the even part explains.
         let fit = fit.unwrap();
-        assert!(fit.r2 > 0.5 && fit.r2 - fit.r2_even < 0.05, "R² {} even {} sky {}", fit.r2, fit.r2_even, fit.r2_sky);
+        assert!(fit.r2 - fit.r2_sky >= LIT_R2 && fit.r2 - fit.r2_even < EVEN_MARGIN, "R² {} even {} sky {}", fit.r2, fit.r2_even, fit.r2_sky);
+        // Lit from one side on top of that, it is a scan again.
+        let l = [0.4f32, 0.8, 0.45];
+        let len = (l[0] * l[0] + l[1] * l[1] + l[2] * l[2]).sqrt();
+        let lit = sphere(|n, x| {
+            let s = 0.25 + 0.75 * ((n[0] * l[0] + n[1] * l[1] + n[2] * l[2]) / len).max(0.0);
+            stripes(x).map(|c| c * (0.3 + 0.7 * n[2].abs()) * s)
+        });
+        assert_eq!(detect(&lit).0.kind, InputKind::Scanned, "{}", detect(&lit).0.reason);
     }
 
     #[test]

@@ -307,7 +307,7 @@ fn check_surface(mesh: &Mesh) -> Result<(), PipelineError> {
 fn prepare(mesh: &Mesh, estimator: &dyn MaterialEstimator, options: &PaintOptions, progress: &mut dyn Progress, watch: &mut Stopwatch) -> Result<Prepared, PipelineError> {
     // The input kind, from the textures as the user made them.
     let (detection, fit) = match options.kind {
-        Some(kind) => (Detection { kind, reason: "chosen with --input-kind".into(), lighting_r2: None, directional_r2: None }, None),
+        Some(kind) => (Detection { kind, reason: "chosen with --input-kind".into(), lighting_r2: None, directional_r2: None, beyond_even_r2: None }, None),
         None => detect(mesh),
     };
     watch.lap("detect");

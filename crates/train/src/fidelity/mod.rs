@@ -75,6 +75,9 @@ pub struct Outcome {
     pub lighting_r2: Option<f32>,
     /// See `lighting_r2`.
     pub directional_r2: Option<f32>,
+    /// What it explains beyond the light's even part (`Detection::beyond_even_r2`).
+    #[serde(default)]
+    pub beyond_even_r2: Option<f32>,
     /// RMSE per map (albedo, roughness, metallic, bump) of the painted maps.
     pub painted: [f64; 4],
     /// The same for the constants baseline.
@@ -515,6 +518,7 @@ pub fn evaluate_asset(
             detection_reason: painted.detection.reason.clone(),
             lighting_r2: painted.detection.lighting_r2,
             directional_r2: painted.detection.directional_r2,
+            beyond_even_r2: painted.detection.beyond_even_r2,
             painted: c.painted,
             constants: c.constants,
             relit: c.relit,

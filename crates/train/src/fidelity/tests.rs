@@ -107,7 +107,7 @@ fn the_fitted_shrinkage_recovers_a_known_linear_relation() {
             let bin = |v: f64| ((v * JOINT_BINS as f64) as usize).min(JOINT_BINS - 1);
             m.metallic_joint[bin(0.2) * JOINT_BINS + bin(0.0)] = 0.9;
             m.metallic_joint[bin(0.9) * JOINT_BINS + bin(1.0)] = 0.1;
-            Outcome { asset: format!("a{k}"), variant: Variant::AlbedoOnly, expected_kind: InputKind::Albedo, detected_kind: InputKind::Albedo, detection_reason: String::new(), lighting_r2: None, directional_r2: None, painted: [0.0; 4], constants: [0.0; 4], relit: [0.0; 2], chroma_input: 0.0, chroma_painted: 0.0, chroma_truth: 0.0, mean_color_delta_e: [0.0; 2], pixels: 100, moments: m, materials: Vec::new(), timings: Vec::new() }
+            Outcome { asset: format!("a{k}"), variant: Variant::AlbedoOnly, expected_kind: InputKind::Albedo, detected_kind: InputKind::Albedo, detection_reason: String::new(), lighting_r2: None, directional_r2: None, beyond_even_r2: None, painted: [0.0; 4], constants: [0.0; 4], relit: [0.0; 2], chroma_input: 0.0, chroma_painted: 0.0, chroma_truth: 0.0, mean_color_delta_e: [0.0; 2], pixels: 100, moments: m, materials: Vec::new(), timings: Vec::new() }
         })
         .collect();
     let s = fit_shrinkage(&outcomes);
@@ -152,6 +152,6 @@ fn per_material_statistics_follow_the_triangles_labels() {
         assert!(m.truth_bump.abs() < 1e-9, "{m:?}");
         assert!((m.painted_bump - tilt).abs() < 2e-3 * tilt.max(1e-3) + 1e-4, "{} vs {tilt}", m.painted_bump);
     }
-    let table = material_markdown(&[Outcome { asset: "s".into(), variant: Variant::TextureLess, expected_kind: InputKind::TextureLess, detected_kind: InputKind::TextureLess, detection_reason: String::new(), lighting_r2: None, directional_r2: None, painted: [0.0; 4], constants: [0.0; 4], relit: [0.0; 2], chroma_input: 0.0, chroma_painted: 0.0, chroma_truth: 0.0, mean_color_delta_e: [0.0; 2], pixels: c.pixels, moments: c.moments.clone(), materials: c.materials.clone(), timings: Vec::new() }]);
+    let table = material_markdown(&[Outcome { asset: "s".into(), variant: Variant::TextureLess, expected_kind: InputKind::TextureLess, detected_kind: InputKind::TextureLess, detection_reason: String::new(), lighting_r2: None, directional_r2: None, beyond_even_r2: None, painted: [0.0; 4], constants: [0.0; 4], relit: [0.0; 2], chroma_input: 0.0, chroma_painted: 0.0, chroma_truth: 0.0, mean_color_delta_e: [0.0; 2], pixels: c.pixels, moments: c.moments.clone(), materials: c.materials.clone(), timings: Vec::new() }]);
     assert!(table.contains("| upper | 1 | 0.200 | 0.000 | 0.400 | 0.000 | 0.000 |"), "{table}");
 }

@@ -125,19 +125,33 @@ pub fn sky_visibility(bvh: &Bvh, points: &[Option<SurfacePoint>], rays: u32, eps
 /// [`sky_visibility`] counting only what blocks a ray within `reach` (object units): local
 /// occlusion — cavities and creases — at a fraction of the cost, since open rays stop early.
 pub fn sky_visibility_within(bvh: &Bvh, points: &[Option<SurfacePoint>], rays: u32, eps: f32, reach: f32) -> Vec<f32> {
+    cosine_rays(bvh, points, rays, eps, reach, &|_| [1.0; 3]).into_iter().map(|v| v[0]).collect()
+}
+
+/// Per point, the mean over the cosine-weighted hemisphere around its normal of
+/// `radiance(direction)` where the ray escapes the mesh and 0 where it is blocked: the
+/// irradiance over π of a distant environment, each direction's own occlusion counted (a
+/// cavity sees the sky above it, not around it). `rays` stratified rays per point,
+/// deterministic per point index.
+pub fn sky_light(bvh: &Bvh, points: &[Option<SurfacePoint>], rays: u32, eps: f32, radiance: &(dyn Fn(Vec3) -> Vec3 + Sync)) -> Vec<Vec3> {
+    cosine_rays(bvh, points, rays, eps, f32::INFINITY, radiance)
+}
+
+/// The mean of `radiance` over the open cosine-weighted directions around each point
+/// (blocked within `reach`: 0).
+fn cosine_rays(bvh: &Bvh, points: &[Option<SurfacePoint>], rays: u32, eps: f32, reach: f32, radiance: &(dyn Fn(Vec3) -> Vec3 + Sync)) -> Vec<Vec3> {
     let side = (rays.max(1) as f32).sqrt().ceil() as u32;
     let rays = side * side;
     points
         .par_iter()
         .enumerate()
         .map(|(i, p)| {
-            let Some(p) = p else { return 0.0 };
+            let Some(p) = p else { return [0.0; 3] };
             let (o, f) = origin(p, eps);
             let n = p.normal;
             let (t, b) = basis(n);
             let seed = hash(i as u32 ^ 0x5bd1_e995);
-            let mut open = 0u32;
-            let mut counted = 0u32;
+            let mut sum = [0.0f32; 3];
             for k in 0..rays {
                 // Cosine-weighted direction from a jittered stratum (Malley's method).
                 let (sx, sy) = (k % side, k / side);
@@ -152,12 +166,11 @@ pub fn sky_visibility_within(bvh: &Bvh, points: &[Option<SurfacePoint>], rays: u
                 if dot(d, f) <= 0.0 {
                     continue;
                 }
-                counted += 1;
                 if !bvh.occluded(o, d, reach) {
-                    open += 1;
+                    sum = add(sum, radiance(d));
                 }
             }
-            if counted == 0 { 0.0 } else { open as f32 / rays as f32 }
+            scale(sum, 1.0 / rays as f32)
         })
         .collect()
 }
@@ -200,6 +213,19 @@ mod tests {
         let pts = vec![point([0.0, 0.0, 0.0], [0.0, 0.0, 1.0]), None];
         assert_eq!(sky_visibility(&scene(None), &pts, 16, 1e-4), vec![1.0, 0.0]);
         assert_eq!(sky_visibility(&scene(Some(0.5)), &pts, 16, 1e-4), vec![0.0, 0.0]);
+    }
+
+    #[test]
+    fn sky_light_integrates_the_radiance_over_the_open_cosine_lobe() {
+        let pts = vec![point([0.0, 0.0, 0.0], [0.0, 0.0, 1.0])];
+        // Radiance cos θ toward the zenith: the cosine-weighted mean of cos θ is 2/3.
+        let zenith = |d: Vec3| [d[2].max(0.0), 2.0 * d[2].max(0.0), 0.0];
+        let open = sky_light(&scene(None), &pts, 256, 1e-4, &zenith)[0];
+        assert!((open[0] - 2.0 / 3.0).abs() < 0.01 && (open[1] - 4.0 / 3.0).abs() < 0.02 && open[2] == 0.0, "{open:?}");
+        // A roof takes all of it; a half-open wall (radiance only from x > 0) half of a uniform sky.
+        assert_eq!(sky_light(&scene(Some(0.5)), &pts, 64, 1e-4, &zenith)[0], [0.0; 3]);
+        let half = sky_light(&scene(None), &pts, 256, 1e-4, &|d: Vec3| if d[0] > 0.0 { [1.0; 3] } else { [0.0; 3] })[0];
+        assert!((half[0] - 0.5).abs() < 0.02, "{half:?}");
     }
 
     #[test]

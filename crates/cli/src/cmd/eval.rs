@@ -25,7 +25,9 @@ pub struct Args {
     paint: Vec<PathBuf>,
     /// Inputs made of each --paint asset: albedo-only (also albedo-prompt: the same, painted
     /// with the asset's prompt from --prompts), scan (light baked into the base
-    /// colour on the asset's UVs), vertex-scan and vertex-albedo (that scan's or the true
+    /// colour on the asset's UVs), scan-traced (light the de-lighter does not model: every
+    /// direction of the environment ray-cast, a sun with shadows, a colour cast, exposure
+    /// ×0.5 to ×2), vertex-scan and vertex-albedo (that scan's or the true
     /// base colour in vertex colours, no texture, as scanners export), texture-less (painted
     /// from the asset's prompt).
     #[arg(long, value_delimiter = ',', default_value = "albedo-only,scan")]

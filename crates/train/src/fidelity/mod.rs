@@ -155,6 +155,21 @@ pub fn scan_light(asset: &str, environments: &[Environment], seed: u64) -> Optio
     Some(ScanLight { environment, toward_key, key_share: rng.range(0.45, 0.75), exposure: rng.range(0.8, 1.2) })
 }
 
+/// The traced scan light of `asset`: an environment from `environments` turned at random, a
+/// sun 10–70° above the horizon sharing 30–80 % of the open light, a colour cast of up to
+/// ±15 % between red and blue, an exposure of ×0.5 to ×2 (log-uniform). Drawn apart from
+/// [`scan_light`]'s stream.
+pub fn traced_light(asset: &str, environments: &[Environment], seed: u64) -> Option<variants::TracedLight> {
+    let mut rng = Rng::child(seed ^ 0x7261_6365_6421, name_hash(asset));
+    let mut environment = environments.get(rng.below(environments.len()))?.clone();
+    environment.rotation = rng.range(0.0, std::f32::consts::TAU);
+    let azim = rng.range(0.0, std::f32::consts::TAU);
+    let elev = rng.range(10f32, 70.0).to_radians();
+    let toward_sun = normalize([elev.cos() * azim.sin(), elev.sin(), elev.cos() * azim.cos()]);
+    let warm = rng.range(-0.15, 0.15);
+    Some(variants::TracedLight { environment, toward_sun, sun_share: rng.range(0.3, 0.8), cast: [1.0 + warm, 1.0, 1.0 - warm], exposure: 2f32.powf(rng.range(-1.0, 1.0)) })
+}
+
 /// The default environment of the relit error: an overcast sky (brighter toward the zenith,
 /// a dim brown ground) with a soft low sun — unlike the preview environments, the scans'
 /// built-in light and the training renders, so that no model or threshold saw it.
@@ -184,6 +199,10 @@ pub fn make_variant(asset: &Asset, variant: Variant, opts: &FidelityOptions) -> 
             let light = scan_light(&asset.name, &opts.environments, opts.seed).ok_or_else(|| FidelityError::Invalid("scan variants need at least one environment".into()))?;
             let scan = variants::scan(&asset.mesh, &light);
             (if variant == Variant::VertexScan { variants::into_vertex_colours(&scan) } else { scan }, InputKind::Scanned)
+        }
+        Variant::ScanTraced => {
+            let light = traced_light(&asset.name, &opts.environments, opts.seed).ok_or_else(|| FidelityError::Invalid("scan variants need at least one environment".into()))?;
+            (variants::traced_scan(&asset.mesh, &light), InputKind::Scanned)
         }
         Variant::VertexAlbedo => (variants::into_vertex_colours(&variants::albedo_only(&asset.mesh)), InputKind::Albedo),
         Variant::TextureLess => (variants::texture_less(&asset.mesh), InputKind::TextureLess),

@@ -25,6 +25,11 @@ pub enum Variant {
     /// The base colour with an environment and a key light (with shadows and sky
     /// occlusion) baked in on the asset's own UVs, as a photogrammetry scan has it.
     Scan,
+    /// The base colour lit by light the de-lighter does not model, as a capture under a real
+    /// sky carries it: an HDR environment whose every direction is ray-cast for occlusion
+    /// (cavities see the sky above them, not a share of all of it), a sun with ray-cast
+    /// shadows, a colour cast and an exposure of ×0.5 to ×2.
+    ScanTraced,
     /// The scan's colour in vertex colours instead of a texture, as phone and photogrammetry
     /// scanners export meshes (PLY, OBJ): each vertex the mean of the lit base colour around it.
     VertexScan,
@@ -41,6 +46,7 @@ impl Variant {
             Variant::AlbedoOnly => "albedo-only",
             Variant::AlbedoPrompt => "albedo-prompt",
             Variant::Scan => "scan",
+            Variant::ScanTraced => "scan-traced",
             Variant::VertexScan => "vertex-scan",
             Variant::VertexAlbedo => "vertex-albedo",
             Variant::TextureLess => "texture-less",
@@ -49,7 +55,7 @@ impl Variant {
 
     /// Parses [`Variant::name`].
     pub fn parse(s: &str) -> Option<Variant> {
-        [Variant::AlbedoOnly, Variant::AlbedoPrompt, Variant::Scan, Variant::VertexScan, Variant::VertexAlbedo, Variant::TextureLess].into_iter().find(|v| v.name() == s)
+        [Variant::AlbedoOnly, Variant::AlbedoPrompt, Variant::Scan, Variant::ScanTraced, Variant::VertexScan, Variant::VertexAlbedo, Variant::TextureLess].into_iter().find(|v| v.name() == s)
     }
 }
 
@@ -179,11 +185,62 @@ const SKY_RAYS: u32 = 16;
 /// stores it. Texels no triangle maps keep the albedo. Materials without a base-colour
 /// texture stay unlit (there is nothing of theirs to bake into).
 pub fn scan(mesh: &Mesh, light: &ScanLight) -> Mesh {
+    let norm = light.normalisation();
+    let toward = normalize(light.toward_key);
+    bake(mesh, &|bvh, points, eps| {
+        let sky = sky_visibility(bvh, points, SKY_RAYS, eps);
+        let key = light_visibility(bvh, points, toward, eps);
+        points.iter().enumerate().map(|(i, p)| p.map(|p| light.factor(p.normal, sky[i], key[i], norm))).collect()
+    })
+}
+
+/// Light the de-lighter does not model (`Variant::ScanTraced`).
+#[derive(Clone, Debug)]
+pub struct TracedLight {
+    /// The environment, every direction of it ray-cast.
+    pub environment: Environment,
+    /// Unit direction toward the sun (object space, +Y up).
+    pub toward_sun: Vec3,
+    /// The sun's share of the open shading where it shines straight on, in [0, 1).
+    pub sun_share: f32,
+    /// A colour cast on all of it (linear RGB multiplier, luminance about 1).
+    pub cast: Vec3,
+    /// The shading factor of the brightest open orientation.
+    pub exposure: f32,
+}
+
+/// Rays per texel for the traced sky: each carries the environment's radiance, so it needs
+/// more than visibility alone.
+const TRACED_RAYS: u32 = 64;
+
+/// The albedo-only asset lit by `light` on its own UVs, texel = albedo × shading, clipped to
+/// 8 bits: the environment integrated over each texel's open directions (Monte Carlo,
+/// cosine-weighted) plus the sun where it is not shadowed, normalised so that the brightest
+/// open orientation has shading `exposure`.
+pub fn traced_scan(mesh: &Mesh, light: &TracedLight) -> Mesh {
+    let env = &light.environment;
+    let sun = normalize(light.toward_sun);
+    // Open irradiance over π and its mean over normals, from the environment's own SH.
+    let open_sky = |n: Vec3| env.irradiance(n).map(|c| c / std::f32::consts::PI);
+    let sky_mean = sphere(512).map(|n| luminance(open_sky(n))).sum::<f32>() / 512.0;
+    let shading = |sky: Vec3, n: Vec3, vis: f32| -> Vec3 {
+        let direct = vis * dot(n, sun).max(0.0);
+        std::array::from_fn(|k| light.cast[k] * ((1.0 - light.sun_share) * sky[k] / sky_mean.max(1e-6) + light.sun_share * 4.0 * direct))
+    };
+    let peak = sphere(2048).map(|n| luminance(shading(open_sky(n), n, 1.0))).fold(0.0f32, f32::max).max(1e-6);
+    bake(mesh, &|bvh, points, eps| {
+        let sky = matany_texture::light::sky_light(bvh, points, TRACED_RAYS, eps, &|d| env.background(d));
+        let vis = light_visibility(bvh, points, sun, eps);
+        points.iter().enumerate().map(|(i, p)| p.map(|p| shading(sky[i], p.normal, vis[i]).map(|c| c * light.exposure / peak))).collect()
+    })
+}
+
+/// The albedo-only asset with each base-colour texture multiplied by `shading` of its
+/// texels (on a light raster of at most [`LIGHT_SIZE`] per side).
+fn bake(mesh: &Mesh, shading: &dyn Fn(&Bvh, &[Option<matany_texture::SurfacePoint>], f32) -> Vec<Option<Vec3>>) -> Mesh {
     let mut out = albedo_only(mesh);
     let bvh = Bvh::new(&mesh.positions, &mesh.triangles);
     let eps = mesh.bounds().map_or(1e-4, |b| matany_render::math::length(b.extent()) * 2e-4);
-    let norm = light.normalisation();
-    let toward = normalize(light.toward_key);
     let used: std::collections::BTreeSet<usize> = mesh.materials.iter().filter_map(|m| m.base_color_texture.map(|r| r.texture)).collect();
     for t in used {
         let Some(tex) = mesh.textures.get(t) else { continue };
@@ -191,9 +248,7 @@ pub fn scan(mesh: &Mesh, light: &ScanLight) -> Mesh {
         let scale = (LIGHT_SIZE as f32 / w.max(h) as f32).min(1.0);
         let (lw, lh) = (((w as f32 * scale).round() as u32).max(1), ((h as f32 * scale).round() as u32).max(1));
         let map = TexelMap::base_color(mesh, t, lw, lh);
-        let sky = sky_visibility(&bvh, &map.points, SKY_RAYS, eps);
-        let key = light_visibility(&bvh, &map.points, toward, eps);
-        let factor = map.points.iter().enumerate().map(|(i, p)| p.map(|p| light.factor(p.normal, sky[i], key[i], norm))).collect();
+        let factor = shading(&bvh, &map.points, eps);
         let raster = FactorRaster { width: lw, height: lh, factor };
         let lit = raster.modulate(&tex.image, &|c, f| std::array::from_fn(|k| c[k] * f[k]));
         out.textures[t] = Texture { name: format!("{} (lit)", tex.name), image: Arc::new(lit), source: None };
@@ -252,6 +307,26 @@ mod tests {
         // environment's share remains: (1 − 0.6)/(0.4 + 0.6·4) of the peak.
         let away = luminance(light.factor(scale_neg(light.toward_key), 1.0, 1.0, norm));
         assert!((away - 0.9 * 0.4 / 2.8).abs() < 0.005, "away {away}");
+    }
+
+    #[test]
+    fn a_traced_scan_of_a_convex_mesh_under_a_uniform_sky_is_the_albedo_times_the_exposure() {
+        // A sphere textured in one grey: nothing occludes it, so a uniform sky lights every
+        // texel alike, and the sun brightens the side that faces it.
+        let mut mesh = matany_mesh::procedural::uv_sphere(24, 48, 0.5);
+        let img = image::RgbaImage::from_pixel(64, 32, image::Rgba([128, 128, 128, 255]));
+        mesh.textures = vec![Texture { name: "grey".into(), image: Arc::new(image::DynamicImage::ImageRgba8(img)), source: None }];
+        mesh.materials = vec![matany_mesh::Material { base_color_texture: Some(matany_mesh::TextureRef::uv0(0)), ..Default::default() }];
+        let albedo = srgb_to_linear(128.0 / 255.0);
+        let texel = |m: &Mesh, x: u32, y: u32| srgb_to_linear(m.textures[0].image.to_rgba8().get_pixel(x, y).0[0] as f32 / 255.0);
+        let sky = |sun_share: f32| TracedLight { environment: Environment::uniform([0.4, 0.4, 0.4], 1.0), toward_sun: [0.0, 1.0, 0.0], sun_share, cast: [1.0; 3], exposure: 1.5 };
+        let lit = traced_scan(&mesh, &sky(0.0));
+        for (x, y) in [(5, 16), (40, 10), (20, 25)] {
+            assert!((texel(&lit, x, y) - albedo * 1.5).abs() < 0.01, "texel ({x}, {y}): {} vs {}", texel(&lit, x, y), albedo * 1.5);
+        }
+        // With a sun overhead: the top (v near 0 in the sphere's UVs) brighter than the bottom.
+        let sunny = traced_scan(&mesh, &sky(0.6));
+        assert!(texel(&sunny, 10, 2) > 2.0 * texel(&sunny, 10, 29), "top {} bottom {}", texel(&sunny, 10, 2), texel(&sunny, 10, 29));
     }
 
     fn scale_neg(v: Vec3) -> Vec3 {

@@ -235,9 +235,13 @@ pub fn traced_scan(mesh: &Mesh, light: &TracedLight) -> Mesh {
     })
 }
 
+/// Per texel of a light raster, the linear shading factor (given the mesh's BVH, the texels'
+/// surface points and the rays' offset from the surface).
+type Shading<'a> = dyn Fn(&Bvh, &[Option<matany_texture::SurfacePoint>], f32) -> Vec<Option<Vec3>> + 'a;
+
 /// The albedo-only asset with each base-colour texture multiplied by `shading` of its
 /// texels (on a light raster of at most [`LIGHT_SIZE`] per side).
-fn bake(mesh: &Mesh, shading: &dyn Fn(&Bvh, &[Option<matany_texture::SurfacePoint>], f32) -> Vec<Option<Vec3>>) -> Mesh {
+fn bake(mesh: &Mesh, shading: &Shading<'_>) -> Mesh {
     let mut out = albedo_only(mesh);
     let bvh = Bvh::new(&mesh.positions, &mesh.triangles);
     let eps = mesh.bounds().map_or(1e-4, |b| matany_render::math::length(b.extent()) * 2e-4);

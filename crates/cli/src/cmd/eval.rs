@@ -27,7 +27,7 @@ pub struct Args {
     /// with the asset's prompt from --prompts), scan (light baked into the base
     /// colour on the asset's UVs), scan-traced (light the de-lighter does not model: every
     /// direction of the environment ray-cast, a sun with shadows, a colour cast, exposure
-    /// ×0.5 to ×2), vertex-scan and vertex-albedo (that scan's or the true
+    /// ×0.5 to ×2; vertex-scan-traced: the same in vertex colours), vertex-scan and vertex-albedo (that scan's or the true
     /// base colour in vertex colours, no texture, as scanners export), texture-less (painted
     /// from the asset's prompt).
     #[arg(long, value_delimiter = ',', default_value = "albedo-only,scan")]

@@ -200,9 +200,10 @@ pub fn make_variant(asset: &Asset, variant: Variant, opts: &FidelityOptions) -> 
             let scan = variants::scan(&asset.mesh, &light);
             (if variant == Variant::VertexScan { variants::into_vertex_colours(&scan) } else { scan }, InputKind::Scanned)
         }
-        Variant::ScanTraced => {
+        Variant::ScanTraced | Variant::VertexScanTraced => {
             let light = traced_light(&asset.name, &opts.environments, opts.seed).ok_or_else(|| FidelityError::Invalid("scan variants need at least one environment".into()))?;
-            (variants::traced_scan(&asset.mesh, &light), InputKind::Scanned)
+            let scan = variants::traced_scan(&asset.mesh, &light);
+            (if variant == Variant::VertexScanTraced { variants::into_vertex_colours(&scan) } else { scan }, InputKind::Scanned)
         }
         Variant::VertexAlbedo => (variants::into_vertex_colours(&variants::albedo_only(&asset.mesh)), InputKind::Albedo),
         Variant::TextureLess => (variants::texture_less(&asset.mesh), InputKind::TextureLess),

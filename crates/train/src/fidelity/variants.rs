@@ -30,6 +30,8 @@ pub enum Variant {
     /// (cavities see the sky above them, not a share of all of it), a sun with ray-cast
     /// shadows, a colour cast and an exposure of ×0.5 to ×2.
     ScanTraced,
+    /// That traced scan's colour in vertex colours, no texture (a scanner's PLY or OBJ).
+    VertexScanTraced,
     /// The scan's colour in vertex colours instead of a texture, as phone and photogrammetry
     /// scanners export meshes (PLY, OBJ): each vertex the mean of the lit base colour around it.
     VertexScan,
@@ -47,6 +49,7 @@ impl Variant {
             Variant::AlbedoPrompt => "albedo-prompt",
             Variant::Scan => "scan",
             Variant::ScanTraced => "scan-traced",
+            Variant::VertexScanTraced => "vertex-scan-traced",
             Variant::VertexScan => "vertex-scan",
             Variant::VertexAlbedo => "vertex-albedo",
             Variant::TextureLess => "texture-less",
@@ -55,7 +58,7 @@ impl Variant {
 
     /// Parses [`Variant::name`].
     pub fn parse(s: &str) -> Option<Variant> {
-        [Variant::AlbedoOnly, Variant::AlbedoPrompt, Variant::Scan, Variant::ScanTraced, Variant::VertexScan, Variant::VertexAlbedo, Variant::TextureLess].into_iter().find(|v| v.name() == s)
+        [Variant::AlbedoOnly, Variant::AlbedoPrompt, Variant::Scan, Variant::ScanTraced, Variant::VertexScanTraced, Variant::VertexScan, Variant::VertexAlbedo, Variant::TextureLess].into_iter().find(|v| v.name() == s)
     }
 }
 

@@ -417,6 +417,36 @@ fn paint_writes_every_output_deterministically_and_a_valid_glb() {
     assert_eq!(std::fs::read_dir(d.path()).unwrap().filter(|e| e.as_ref().unwrap().file_name().to_string_lossy().starts_with('.')).count(), 0);
 }
 
+#[test]
+fn a_textured_input_takes_its_slot_names_and_overrides_and_reports_them() {
+    // The painted barrel is a textured mesh whose slots are called "wood" and "iron".
+    let d = tempfile::tempdir().unwrap();
+    let obj = d.path().join("barrel.obj");
+    assert!(matany(&["example", "barrel", obj.to_str().unwrap()]).status.success());
+    let first = d.path().join("first");
+    let o = matany(&["paint", obj.to_str().unwrap(), "-o", first.to_str().unwrap(), "--prompt", "a wooden barrel with iron bands", "--views", "0:0", "--uv-size", "64", "--refine-size", "0"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let glb = first.join("model.glb");
+    let out = d.path().join("second");
+    let o = matany(&["paint", glb.to_str().unwrap(), "-o", out.to_str().unwrap(), "--input-kind", "albedo", "--part-material", "iron=brass", "--uv-size", "64", "--refine-size", "0"]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("brass"), "the parts are printed: {}", text(&o));
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    let parts: Vec<(String, String, String)> = report["part_materials"]["parts"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| (p["part"].as_str().unwrap().to_string(), p["material"].as_str().unwrap_or("").to_string(), p["cue"].as_str().unwrap().to_string()))
+        .collect();
+    assert_eq!(parts, vec![("wood".into(), "wood".into(), "slot-name".into()), ("iron".into(), "brass".into(), "override".into())]);
+    // Brass is metal: the metallic map is not the constants' 0 everywhere.
+    let metallic = image::open(out.join("metallic.png")).unwrap().to_luma8();
+    assert!(metallic.pixels().any(|p| p.0[0] == 255) && metallic.pixels().any(|p| p.0[0] == 0));
+    if let Some(errors) = validator_errors(&out.join("model.glb")) {
+        assert_eq!(errors, 0);
+    }
+}
+
 /// A sphere as an ASCII PLY with 8-bit vertex colours lit from one side (stripes of two
 /// colours along the azimuth times 0.25 + 0.75·max(0, n·l)), or unlit: a scanner's export.
 fn vertex_coloured_sphere_ply(path: &Path, lit: bool) {

@@ -336,6 +336,49 @@ mod tests {
         assert!(texel(&sunny, 10, 2) > 2.0 * texel(&sunny, 10, 29), "top {} bottom {}", texel(&sunny, 10, 2), texel(&sunny, 10, 29));
     }
 
+    #[test]
+    fn a_scan_lit_by_light_the_de_lighter_does_not_model_is_de_lit_toward_its_albedo() {
+        // The barrel (staves under raised hoops) in a two-colour checker, lit by a sky that
+        // is bright at the zenith and dark below the horizon, every direction ray-cast, and a
+        // sun with shadows: not the de-lighter's nine SH terms times a scalar sky visibility.
+        let barrel = matany_mesh::procedural::barrel();
+        let options = matany_mesh::uv::UnwrapOptions::for_mesh(256, barrel.triangle_count());
+        let mut mesh = matany_mesh::uv::unwrap(&barrel, &options, &|_, _, _| true).unwrap().0;
+        let img = image::RgbaImage::from_fn(128, 128, |x, y| if (x / 16 + y / 16) % 2 == 0 { image::Rgba([190, 120, 70, 255]) } else { image::Rgba([90, 110, 150, 255]) });
+        mesh.textures = vec![Texture { name: "checker".into(), image: Arc::new(image::DynamicImage::ImageRgba8(img)), source: None }];
+        for m in &mut mesh.materials {
+            m.base_color_texture = Some(matany_mesh::TextureRef::uv0(0));
+        }
+        mesh.normalize();
+        let (w, h) = (64u32, 32u32);
+        let sky: Vec<Vec3> = (0..w * h)
+            .map(|i| {
+                let d = matany_render::env::uv_to_direction(((i % w) as f32 + 0.5) / w as f32, ((i / w) as f32 + 0.5) / h as f32);
+                if d[1] < 0.0 { [0.05, 0.04, 0.03] } else { [0.4 + 0.6 * d[1], 0.45 + 0.6 * d[1], 0.5 + 0.6 * d[1]] }
+            })
+            .collect();
+        let environment = Environment::from_map(matany_render::env::EquirectMap::new(w, h, sky).unwrap(), 1.0);
+        let light = TracedLight { environment, toward_sun: normalize([0.5, 0.6, 0.4]), sun_share: 0.5, cast: [1.0; 3], exposure: 0.9 };
+        let lit = traced_scan(&mesh, &light);
+        let (delit, fit) = matany_pipeline::delight::fit_and_delight(&lit).unwrap();
+        assert!(fit.toward_key.is_some(), "the sun is found");
+        // Linear-light RMSE against the true albedo over the texels the mesh maps, the de-lit
+        // texture's overall scale divided out (a scan's exposure is not knowable).
+        let map = TexelMap::base_color(&mesh, 0, 128, 128);
+        let texels = |m: &Mesh| m.textures[0].image.to_rgba8().pixels().map(|p| [0, 1, 2].map(|k| srgb_to_linear(p.0[k] as f32 / 255.0))).collect::<Vec<Vec3>>();
+        let (truth, lit_t, delit_t) = (texels(&mesh), texels(&lit), texels(&delit));
+        let mapped: Vec<usize> = (0..map.points.len()).filter(|&i| map.points[i].is_some()).collect();
+        let rmse = |est: &[Vec3]| {
+            let scale = mapped.iter().map(|&i| luminance(truth[i])).sum::<f32>() / mapped.iter().map(|&i| luminance(est[i]).max(1e-6)).sum::<f32>();
+            (mapped.iter().map(|&i| (0..3).map(|k| (est[i][k] * scale - truth[i][k]).powi(2)).sum::<f32>()).sum::<f32>() / (3 * mapped.len()) as f32).sqrt()
+        };
+        // The stated error: at least 40 % of the lit texture's removed (measured 0.123 against
+        // 0.248; the rest is mostly the ray-cast occlusion under the hoops, which the fit's
+        // scalar sky visibility and nine terms cannot follow, the issue-37 gap).
+        let (before, after) = (rmse(&lit_t), rmse(&delit_t));
+        assert!(after < 0.6 * before && after < 0.15, "de-lit {after} against the lit texture's {before}");
+    }
+
     fn scale_neg(v: Vec3) -> Vec3 {
         v.map(|c| -c)
     }

@@ -184,6 +184,28 @@ fn gltf_nodes_are_flattened_with_world_transforms() {
 }
 
 #[test]
+fn gltf_extras_of_any_json_type_and_application_attributes_load() {
+    // glTF 2.0 allows any JSON value in "extras", and attributes named "_…" for applications.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("extras.gltf");
+    write_gltf(
+        &path,
+        &triangle_buffer(),
+        json!({
+            "bufferViews": triangle_views(),
+            "accessors": triangle_accessors(),
+            "meshes": [{ "primitives": [{ "attributes": { "POSITION": 0, "NORMAL": 1, "_SCALAR_FIELD": 2 }, "indices": 4, "extras": "x" }], "extras": 5 }],
+            "nodes": [{ "mesh": 0, "extras": [1, 2] }],
+            "scenes": [{ "nodes": [0], "extras": null }],
+            "scene": 0,
+            "extras": { "author": "someone", "tags": ["a", "b"] }
+        }),
+    );
+    let m = load_ok(&path).mesh;
+    assert_eq!(m.triangle_count(), 1);
+}
+
+#[test]
 fn gltf_strips_fans_and_texcoord_sets() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("modes.gltf");

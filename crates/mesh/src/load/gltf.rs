@@ -532,6 +532,8 @@ fn allowed_layout(semantic: &gltf::Semantic, acc: &gltf::Accessor<'_>, quantized
         S::Colors(_) => matches!(t, D::F32 | D::U8 | D::U16) && matches!(n, N::Vec3 | N::Vec4),
         S::Joints(_) => matches!(t, D::U8 | D::U16) && n == N::Vec4,
         S::Weights(_) => matches!(t, D::F32 | D::U8 | D::U16) && n == N::Vec4,
+        // Application-specific attributes ("_TEMPERATURE"): any layout, and never read.
+        S::Extras(_) => true,
     };
     if ok {
         Ok(())

@@ -592,6 +592,20 @@ fn paint_rejects_bad_input_with_exit_2_and_writes_nothing() {
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     assert!(text(&o).contains("estimator.safetensors") && text(&o).contains("not a readable safetensors file"), "{}", text(&o));
     assert!(!out.exists());
+    // An -o that is a file, or a folder of someone else's files: a bad argument, refused
+    // before painting, the file and the folder left as they were.
+    let file = d.path().join("taken.txt");
+    std::fs::write(&file, b"mine").unwrap();
+    let theirs = d.path().join("theirs");
+    std::fs::create_dir(&theirs).unwrap();
+    std::fs::write(theirs.join("notes.txt"), b"mine").unwrap();
+    for taken in [&file, &theirs] {
+        let o = matany(&["paint", obj.to_str().unwrap(), "-o", taken.to_str().unwrap()]);
+        assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+        assert!(text(&o).contains("is not a matany output folder"), "{}", text(&o));
+    }
+    assert_eq!(std::fs::read(&file).unwrap(), b"mine");
+    assert_eq!(std::fs::read_dir(&theirs).unwrap().count(), 1);
 }
 
 /// The reference's tiny random-weight models, when ../shared is beside the checkout.

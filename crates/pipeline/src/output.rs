@@ -91,25 +91,48 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> PipelineError + '_ {
     move |source| PipelineError::Io { path: path.to_path_buf(), source }
 }
 
+/// Whether `dir` can be an output folder: absent, empty, or an earlier matany output (has
+/// `report.json`). Anything else is the user's argument at fault (exit 2), and is best
+/// known before painting.
+pub fn check_output_dir(dir: &Path) -> Result<(), PipelineError> {
+    let refused = || PipelineError::Invalid(format!("{}: exists and is not a matany output folder; choose another -o", dir.display()));
+    if dir.exists() {
+        if !dir.is_dir() {
+            return Err(refused());
+        }
+        let empty = std::fs::read_dir(dir).map_err(|e| output_fault(dir, dir, e))?.next().is_none();
+        if !empty && !dir.join("report.json").is_file() {
+            return Err(refused());
+        }
+    }
+    Ok(())
+}
+
+/// An error making the output folder: a folder the user may not write to is their argument
+/// at fault (exit 2), anything else (a full disk, a read-only file system) a fault while
+/// running; either way named by the user's `-o`.
+fn output_fault(dir: &Path, at: &Path, e: std::io::Error) -> PipelineError {
+    if e.kind() == std::io::ErrorKind::PermissionDenied {
+        PipelineError::Invalid(format!("{}: cannot write into {} (permission denied); choose another -o", dir.display(), at.display()))
+    } else {
+        PipelineError::Io { path: dir.to_path_buf(), source: e }
+    }
+}
+
 /// Writes the output folder `dir`: every file lands in a staging folder first and the folder
 /// is renamed into place at the end, so an interrupted run leaves nothing half-written. An
 /// existing `dir` is replaced only if it is empty or an earlier matany output (has
 /// `report.json`); `export` says how model.glb is laid out. Returns the final paths.
 pub fn write_outputs(painted: &Painted, dir: &Path, preview: &Image, report: &serde_json::Value, export: &ExportOptions) -> Result<Vec<PathBuf>, PipelineError> {
-    if dir.exists() {
-        let empty = std::fs::read_dir(dir).map_err(io(dir))?.next().is_none();
-        if !dir.is_dir() || (!empty && !dir.join("report.json").is_file()) {
-            return Err(PipelineError::Invalid(format!("{}: exists and is not a matany output folder; choose another -o", dir.display())));
-        }
-    }
+    check_output_dir(dir)?;
     let name = dir.file_name().and_then(|n| n.to_str()).unwrap_or("out").to_string();
     let parent = dir.parent().filter(|p| !p.as_os_str().is_empty()).map_or_else(|| PathBuf::from("."), Path::to_path_buf);
-    std::fs::create_dir_all(&parent).map_err(io(&parent))?;
+    std::fs::create_dir_all(&parent).map_err(|e| output_fault(dir, &parent, e))?;
     let staging = parent.join(format!(".{name}.partial-{}", std::process::id()));
     if staging.exists() {
         std::fs::remove_dir_all(&staging).map_err(io(&staging))?;
     }
-    std::fs::create_dir(&staging).map_err(io(&staging))?;
+    std::fs::create_dir(&staging).map_err(|e| output_fault(dir, &parent, e))?;
     let result = (|| -> Result<Vec<String>, PipelineError> {
         let mut files = vec!["model.glb".to_string()];
         write_glb(&painted.mesh, &staging.join("model.glb"), export)?;

@@ -9,7 +9,7 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use matany_mesh::LoadOptions;
 use matany_models::compact::{CompactModel, Role};
-use matany_pipeline::output::{PreviewEnvironment, builtin_environments, preview_sheet, write_outputs};
+use matany_pipeline::output::{PreviewEnvironment, builtin_environments, check_output_dir, preview_sheet, write_outputs};
 use candle_core::DType;
 use matany_pipeline::{Preset, CoarseTexturer, DepthControlTexturer, CompactEstimator, CompactRefiner, InputKind, LatentEstimator, LatentRefiner, MaterialEstimator, PaintOptions, Painted, PipelineError, Progress, UvRefiner, paint};
 use matany_render::ViewSet;
@@ -683,6 +683,8 @@ fn report_json(args: &Args, setup: &Setup, painted: &Painted, timings: serde_jso
 #[allow(clippy::print_stderr)]
 pub fn run_with(args: Args, stop: Arc<AtomicBool>, quiet: bool) -> Result<()> {
     let start = Instant::now();
+    // A -o that cannot be an output folder is known before any work.
+    check_output_dir(&args.output).map_err(pipeline_error)?;
     let setup = set_up(&args, quiet)?;
     let mut bars = Bars { bar: None, stop: stop.clone(), quiet };
     let painted = paint_mesh(&args, &setup, &mut bars)?;

@@ -232,3 +232,23 @@ fn non_utf8_names_and_unknown_formats() {
     let e = load(&d.path().join("absent.obj"), &LoadOptions::default()).unwrap_err();
     assert!(e.is_bad_input() && e.to_string().contains("absent.obj"), "{e}");
 }
+
+#[cfg(unix)]
+#[test]
+fn only_regular_files_are_read() {
+    let dir = tempfile::tempdir().unwrap();
+    // A link to an endless device: its metadata says 0 bytes, and a read never ends.
+    let zero = dir.path().join("zero.glb");
+    std::os::unix::fs::symlink("/dev/zero", &zero).unwrap();
+    assert!(err(&zero).to_string().contains("not a regular file"));
+    // A pipe nobody writes to: opening it for reading would block forever.
+    let fifo = dir.path().join("pipe.obj");
+    if std::process::Command::new("mkfifo").arg(&fifo).status().is_ok_and(|s| s.success()) {
+        assert!(err(&fifo).to_string().contains("not a regular file"));
+    }
+    // A link to a regular file is followed.
+    let obj = write(dir.path(), "tri.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n");
+    let link = dir.path().join("link.obj");
+    std::os::unix::fs::symlink(&obj, &link).unwrap();
+    assert_eq!(load(&link, &LoadOptions::default()).unwrap().mesh.triangle_count(), 1);
+}

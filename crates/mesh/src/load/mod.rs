@@ -165,15 +165,22 @@ pub(crate) fn read_file(path: &Path, limits: &Limits) -> Result<Vec<u8>> {
     if meta.is_dir() {
         return Err(MeshError::invalid(path, Location::File, "is a directory, not a file"));
     }
-    if meta.len() > limits.max_file_bytes {
-        return Err(MeshError::Limit {
-            path: path.to_path_buf(),
-            what: "file size in bytes",
-            actual: meta.len(),
-            limit: limits.max_file_bytes,
-        });
+    // Devices, pipes and sockets (or a link to one): reading may never end, or never start.
+    if !meta.is_file() {
+        return Err(MeshError::invalid(path, Location::File, "is not a regular file (a device, a pipe or a socket)"));
     }
-    std::fs::read(path).map_err(|e| MeshError::io(path, e))
+    let too_big = |actual: u64| MeshError::Limit { path: path.to_path_buf(), what: "file size in bytes", actual, limit: limits.max_file_bytes };
+    if meta.len() > limits.max_file_bytes {
+        return Err(too_big(meta.len()));
+    }
+    // The limit holds on what is read, not only on what the metadata says (a file that grows).
+    use std::io::Read;
+    let mut bytes = Vec::with_capacity(meta.len() as usize);
+    std::fs::File::open(path).and_then(|f| f.take(limits.max_file_bytes.saturating_add(1)).read_to_end(&mut bytes)).map_err(|e| MeshError::io(path, e))?;
+    if bytes.len() as u64 > limits.max_file_bytes {
+        return Err(too_big(bytes.len() as u64));
+    }
+    Ok(bytes)
 }
 
 /// Resolves a reference written inside `file` (an MTL name, a texture path, a glTF URI already

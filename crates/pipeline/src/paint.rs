@@ -432,6 +432,9 @@ pub fn paint(
     if options.views.is_empty() {
         return Err(PipelineError::Invalid("no views to paint from".into()));
     }
+    // A library caller's mesh gets the checks a loaded one had (lengths, indices, finite
+    // values), so that no stage indexes out of bounds on it.
+    mesh.check().map_err(|m| PipelineError::Invalid(format!("the mesh is not usable: {m}")))?;
     check_surface(mesh)?;
     let mut watch = Stopwatch::new();
     // Normals computed from a winding that faces in would make every stage look at the

@@ -168,3 +168,13 @@ fn without_a_cue_a_textured_input_gets_the_constants_as_before() {
     assert!(painted.rm.pixels.iter().all(|p| p[1] == 0.61 && p[2] == 0.0));
     assert!(painted.mesh.materials.iter().all(|m| (m.roughness_factor, m.metallic_factor, m.metallic_roughness_texture) == (0.61, 0.0, None)));
 }
+
+#[test]
+fn paint_refuses_a_mesh_that_breaks_the_mesh_invariants() {
+    // A library caller's mesh with an index past its vertices: an error, not a panic.
+    let (mut mesh, _) = spheres(&["steel"], &[0.0], &[0.3]);
+    mesh.triangles[0][1] = mesh.positions.len() as u32 + 5;
+    let options = PaintOptions { kind: Some(InputKind::Albedo), uv_size: 64, ..PaintOptions::default() };
+    let err = paint(&mesh, &PriorOnly, None, None, &options, &mut matany_pipeline::Silent).err().unwrap();
+    assert!(matches!(err, PipelineError::Invalid(_)) && err.to_string().contains("not usable"), "{err}");
+}

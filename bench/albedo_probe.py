@@ -1,5 +1,5 @@
 """Does a real asset's albedo say where its metal and its rough parts are? A probe for the
-prior that `paint` gives textured inputs (README → Models → On real assets).
+prior that `paint` gives textured inputs (docs/models.md → On real assets).
 
 Renders every training and validation asset unlit from the 10 reference views with
 `matany render` (albedo and roughness-metallic passes, 128²), then fits a gradient-boosted

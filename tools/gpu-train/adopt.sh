@@ -2,7 +2,7 @@
 # After a run of device.sh: checks the returned estimator against candle, makes a model
 # folder of it (the shipped refiner and prompt estimator beside it), fits its shrinkage on
 # the six training assets the run held out, and measures the validation assets with it —
-# README → Models → Training on an accelerator. Run from the repository root with ../shared
+# docs/models.md → Training on an accelerator. Run from the repository root with ../shared
 # beside it:   tools/gpu-train/adopt.sh RETURNED/model.safetensors runs/gpu1
 # (and likewise for the snapshots model-1, model-2, each into its own folder, to see which
 # point of the run generalizes best: the held-out fit says, not the loss).

@@ -1,5 +1,5 @@
 """The compact models of `matany` in PyTorch, with candle's key names, for training where an
-accelerator is at hand (README → Models → Training on an accelerator).
+accelerator is at hand (docs/models.md → Training on an accelerator).
 
 The U-Net is the benchmark peer's (`bench/runtime_peer.py`: diffusers' blocks around the
 triple-head routing); this file adds the word encoder, the configs of `crates/models/src/

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Makes .gpu-kit/, what a training run on an accelerator machine needs beside the repository
-# (README → Models → Training on an accelerator): a `matany` built without its compiled-in
+# (docs/models.md → Training on an accelerator): a `matany` built without its compiled-in
 # models (28 MB less), the real training assets re-baked into 256² atlases as GLB, and the
 # HDR environments box-filtered to 256 × 128 — within the 64 MiB that travels with the
 # repository. Run from the repository root with ../shared beside it.
@@ -11,7 +11,7 @@ cargo build --release -p matany --no-default-features
 strip -o "$kit/matany" target/release/matany
 # xz, since Python's standard library unpacks it wherever the kit lands.
 xz -9 -T0 "$kit/matany"
-# The training assets, less the six held out for fitting the shrinkage (README → Models).
+# The training assets, less the six held out for fitting the shrinkage (docs/models.md).
 hold="barrel_03|MaterialsVariantsShoe|Television_01|security_light|round_wooden_table_01|TennisRacquet"
 for asset in $(grep -v -E "$hold" bench/training-assets.txt); do
   name=$(basename "$(dirname "$asset")")

@@ -61,7 +61,7 @@ pub struct Detection {
 
 /// Share of the luminance variance that the light's direction must explain, beyond sky
 /// visibility alone, for a base-colour texture to be taken as lit. Chosen on the training
-/// assets (README → Real assets) for the least albedo error, not the most right calls: a
+/// assets (docs/real-assets.md) for the least albedo error, not the most right calls: a
 /// texture wrongly called lit loses its exact albedo to de-lighting, while a scan wrongly
 /// called albedo only keeps its light (over the 28 training assets' albedo-only and scan
 /// variants, mean albedo RMSE 0.080 at 0.15, 0.078 at 0.2, 0.069 at 0.33–0.35, 0.073 at 0.4).

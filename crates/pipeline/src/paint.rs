@@ -401,7 +401,7 @@ fn paint_understood(p: Prepared, understood: crate::textured::Understood, atlas:
 }
 
 /// Texture-less meshes without an image model to texture them: the procedural library's
-/// materials, written straight into the atlas (README → texture-less meshes).
+/// materials, written straight into the atlas (docs/texture-less.md).
 fn paint_procedural(p: Prepared, atlas: &UvAtlas, options: &PaintOptions, progress: &mut dyn Progress, mut watch: Stopwatch) -> Result<Painted, PipelineError> {
     progress.stage("procedural materials", 0);
     let popts = ProceduralOptions { prompt: options.prompt.clone(), part_materials: options.part_materials.clone(), seed: options.seed };
@@ -556,7 +556,7 @@ fn paint_estimated(
     // UV refinement: the refiner sees the whole atlas (coarse maps + CCM) and fills the texels
     // no view saw. Where a texture was given, seen texels keep the per-view estimates: adding
     // the refiner's change there measured worse — on held-out UV data its roughness and bump
-    // are further from the truth than the coarse maps it was given (README → Models), and on
+    // are further from the truth than the coarse maps it was given (docs/models.md), and on
     // the scanned-style WaterBottle test (step-1,500 estimator) the albedo RMSE went from 0.151
     // without it to 0.202 with it. Texture-less maps have no input to stay faithful to: there the refiner's change
     // is added to seen texels too, which ties the views' generated content together.

@@ -20,7 +20,7 @@ use crate::common::{BadInput, LimitArgs, mesh_error, pipeline_error, warn_all};
 /// The compact models, compiled in so that the binary needs no files beside it.
 #[cfg(feature = "embedded-models")]
 const ESTIMATOR: &[u8] = include_bytes!("../../../../models/compact/estimator.safetensors");
-/// The estimator's earlier checkpoint that generates from prompts (README → Models).
+/// The estimator's earlier checkpoint that generates from prompts (docs/models.md).
 #[cfg(feature = "embedded-models")]
 const ESTIMATOR_PROMPT: &[u8] = include_bytes!("../../../../models/compact/estimator-prompt.safetensors");
 #[cfg(feature = "embedded-models")]
@@ -34,7 +34,7 @@ const ESTIMATOR_PROMPT: &[u8] = &[];
 #[cfg(not(feature = "embedded-models"))]
 const REFINER: &[u8] = &[];
 /// How far the built-in estimator's maps of textured inputs are pulled toward a prior,
-/// fitted on the training assets (README → Models).
+/// fitted on the training assets (docs/models.md).
 const SHRINKAGE: &str = include_str!("../../../../models/compact/shrinkage.json");
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
@@ -125,7 +125,7 @@ pub struct Args {
     view_size: Option<u32>,
     /// How the released weights run: "reference" (the default with them: the reference
     /// implementation's settings — 10 views, 50 estimator steps, the refiner at 1024² with
-    /// 50 steps, README → Released weights) or "fast" (6 views, 10 steps, the refiner at 256²
+    /// 50 steps, docs/models.md → Released weights) or "fast" (6 views, 10 steps, the refiner at 256²
     /// with 4 steps, filling only unseen texels). The compact models keep their own settings.
     #[arg(long, value_parser = ["reference", "fast"])]
     preset: Option<String>,

@@ -101,7 +101,7 @@ pub struct CompactModel {
 
 /// Denoising steps when a texture is given and its maps are estimated: one step from pure
 /// noise is the model's x₀ prediction, the conditional mean — the estimate with the least
-/// squared error, and ten times cheaper (measured in README → Models; single-step estimation
+/// squared error, and ten times cheaper (measured in docs/models.md; single-step estimation
 /// is also what fine-tuned diffusion depth/normal estimators settle on).
 pub const ESTIMATION_STEPS: usize = 1;
 

@@ -70,7 +70,7 @@ use Pattern::*;
 /// Every material, in the order prompts are matched (multi-word names first).
 ///
 /// Calibrated on real assets: `matany eval --paint` over the 29 training assets made
-/// texture-less (README → Real assets) measures each library material against the truth
+/// texture-less (docs/real-assets.md) measures each library material against the truth
 /// under the parts it was painted on. Where a material was painted on at least two of those
 /// assets, its roughness range (and for plain wood, its colour in CIELAB) moved toward the
 /// truth's mean over them by n / (n + 2) of the gap, the measured ranges above counting as

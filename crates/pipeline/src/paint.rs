@@ -281,6 +281,12 @@ struct Prepared {
 impl Prepared {
     /// The result with these maps and the mesh `out` (with the maps attached).
     #[allow(clippy::too_many_arguments)]
+    /// Whether the GLB can keep the input's own materials and textures on its own UVs, the
+    /// painted maps beside them on the atlas.
+    fn keeps_textures(&self) -> bool {
+        !self.given.materials.is_empty() && self.given.material_ids.len() == self.mesh.triangles.len() && needs_unwrap(&self.given, UnwrapPolicy::Auto, UvPurpose::KeepTextures).is_none()
+    }
+
     fn painted(self, out: Mesh, maps: [Image; 3], seen: Vec<bool>, views: Vec<ViewReport>, unseen_texels: usize, steps: usize, procedural: Option<crate::procedural::ProceduralReport>, watch: Stopwatch) -> Painted {
         let [albedo, rm, bump] = maps;
         let shrinkage = (self.estimate_kind != InputKind::TextureLess).then_some(self.shrinkage);
@@ -393,8 +399,7 @@ fn paint_understood(p: Prepared, understood: crate::textured::Understood, atlas:
     }
     let albedo = kept_albedo(&p.mesh, p.unwrapped.is_none(), atlas, &Materials::new(&p.mesh), options.padding).unwrap_or_else(|| Image::new(uv_size, uv_size, [1.0; 4]));
     watch.lap("materials");
-    let keeps_textures = !p.given.materials.is_empty() && p.given.material_ids.len() == p.mesh.triangles.len() && needs_unwrap(&p.given, UnwrapPolicy::Auto, UvPurpose::KeepTextures).is_none();
-    let out = if keeps_textures { with_maps_beside_given(&p.given, &p.mesh, p.vertex_sources.as_deref(), &rm, &bump) } else { with_maps(&p.mesh, &albedo, &rm, &bump) };
+    let out = if p.keeps_textures() { with_maps_beside_given(&p.given, &p.mesh, p.vertex_sources.as_deref(), &rm, &bump) } else { with_maps(&p.mesh, &albedo, &rm, &bump) };
     let mut painted = p.painted(out, [albedo, rm, bump], seen, Vec::new(), 0, 0, None, watch);
     painted.materials = Some(understood.report);
     painted
@@ -589,8 +594,7 @@ fn paint_estimated(
     // An albedo input keeps its own materials and textures in the GLB, on its own UVs — the
     // very files, alpha and all, however many — and the estimated maps join them on the
     // atlas; albedo.png is the atlas's copy.
-    let keeps_textures = !p.given.materials.is_empty() && p.given.material_ids.len() == mesh.triangles.len() && needs_unwrap(&p.given, UnwrapPolicy::Auto, UvPurpose::KeepTextures).is_none();
-    let out = if estimate_kind == InputKind::Albedo && !reference && keeps_textures {
+    let out = if estimate_kind == InputKind::Albedo && !reference && p.keeps_textures() {
         with_maps_beside_given(&p.given, mesh, p.vertex_sources.as_deref(), &rm, &bump)
     } else {
         with_maps(mesh, &albedo, &rm, &bump)

@@ -153,7 +153,7 @@ const NAME_FILLERS: &[&str] = &["m", "mat", "mtl", "material", "materials", "par
 /// "yellow_bell_pepper"): on the training assets, object names read as materials cost
 /// roughness on three of four (a cardboard box's "paper" 0.24 against the constants' 0.10).
 fn names_only_materials(name: &str) -> bool {
-    let material_word = |w: &str| crate::procedural::library::LIBRARY.iter().any(|d| std::iter::once(d.name).chain(d.words.iter().copied()).flat_map(|x| x.split(' ')).any(|x| x == w));
+    let material_word = crate::procedural::library::is_material_word;
     let words = crate::procedural::parts::name_words(name);
     words.iter().any(|w| material_word(w)) && words.iter().all(|w| material_word(w) || crate::procedural::CONDITION_WORDS.contains(&w.as_str()) || NAME_FILLERS.contains(&w.as_str()) || w.chars().all(|c| c.is_ascii_digit()))
 }

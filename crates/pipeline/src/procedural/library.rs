@@ -133,6 +133,11 @@ pub const LIBRARY: &[MaterialDef] = &[
 /// dielectric (the middle of real libraries' roughness, no metal).
 pub const NEUTRAL: MaterialDef = def("neutral", &[], [0.5, 0.5, 0.5], [0.47, 0.47, 0.47], (0.5, 0.6), 0.0, Smooth, 5.0, 0.001);
 
+/// Whether `word` is a word of some entry's name or phrases ("iron", "rusty", "fibre").
+pub fn is_material_word(word: &str) -> bool {
+    LIBRARY.iter().any(|d| std::iter::once(d.name).chain(d.words.iter().copied()).flat_map(|w| w.split(' ')).any(|w| w == word))
+}
+
 /// The library entry called `name` (or one of whose words it is).
 pub fn find(name: &str) -> Option<&'static MaterialDef> {
     let n = name.trim().to_ascii_lowercase();

@@ -152,7 +152,7 @@ pub fn cues(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(St
                 // By the entry's words or the prompt's own material words ("metal parts" read
                 // as steel still names "MetalPartsMat"; "chair" in "a wicker chair" is the
                 // object, and "WickerChair" names no material).
-                let material_word = |x: &str| x.len() >= 3 && !CONDITION_WORDS.contains(&x) && library::LIBRARY.iter().any(|d| std::iter::once(d.name).chain(d.words.iter().copied()).flat_map(|w| w.split(' ')).any(|w| w == x));
+                let material_word = |x: &str| x.len() >= 3 && !CONDITION_WORDS.contains(&x) && library::is_material_word(x);
                 let prompt_words: Vec<Vec<String>> = wanted.iter().map(|(_, w)| name_words(&w.words).into_iter().filter(|x| material_word(x)).collect()).collect();
                 for (k, p) in seg.parts.iter().enumerate() {
                     let part_words = name_words(&p.name);

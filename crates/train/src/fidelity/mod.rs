@@ -20,7 +20,7 @@ use matany_pipeline::{InputKind, MaterialEstimator, PaintOptions, PipelineError,
 use matany_render::camera::{REFERENCE_DISTANCE, View, reference_fov};
 use matany_render::env::Environment;
 use matany_render::image::contact_sheet;
-use matany_render::math::normalize;
+use matany_render::math::{Vec3, normalize};
 use matany_render::{Camera, Image, Materials};
 
 pub use metrics::{ChromaNoise, MapView, Sample};
@@ -83,7 +83,7 @@ pub struct Outcome {
     /// The same for the constants baseline.
     pub constants: [f64; 4],
     /// RMSE of the relit views (display values under the held-out environment): painted,
-    /// constants. NaN when no relit environment was given.
+    /// constants. NaN when no relit environment was given (0 in JSON written before it).
     #[serde(default)]
     pub relit: [f64; 2],
     /// High-frequency chroma (RMS of a*, b* minus their 9×9 mean) of the input's albedo
@@ -147,12 +147,18 @@ fn name_hash(s: &str) -> u64 {
 /// 0.8–1.2 so that no single brightness is built into what the evaluation rewards.
 pub fn scan_light(asset: &str, environments: &[Environment], seed: u64) -> Option<ScanLight> {
     let mut rng = Rng::child(seed, name_hash(asset));
+    let (environment, toward_key) = environment_and_direction(&mut rng, environments, (20.0, 65.0))?;
+    Some(ScanLight { environment, toward_key, key_share: rng.range(0.45, 0.75), exposure: rng.range(0.8, 1.2) })
+}
+
+/// One of `environments`, turned about +Y at random, and a direction from any side at an
+/// elevation in `degrees` above the horizon (None without environments).
+fn environment_and_direction(rng: &mut Rng, environments: &[Environment], degrees: (f32, f32)) -> Option<(Environment, Vec3)> {
     let mut environment = environments.get(rng.below(environments.len()))?.clone();
     environment.rotation = rng.range(0.0, std::f32::consts::TAU);
     let azim = rng.range(0.0, std::f32::consts::TAU);
-    let elev = rng.range(20f32, 65.0).to_radians();
-    let toward_key = normalize([elev.cos() * azim.sin(), elev.sin(), elev.cos() * azim.cos()]);
-    Some(ScanLight { environment, toward_key, key_share: rng.range(0.45, 0.75), exposure: rng.range(0.8, 1.2) })
+    let elev = rng.range(degrees.0, degrees.1).to_radians();
+    Some((environment, normalize([elev.cos() * azim.sin(), elev.sin(), elev.cos() * azim.cos()])))
 }
 
 /// The traced scan light of `asset`: an environment from `environments` turned at random, a
@@ -161,11 +167,7 @@ pub fn scan_light(asset: &str, environments: &[Environment], seed: u64) -> Optio
 /// [`scan_light`]'s stream.
 pub fn traced_light(asset: &str, environments: &[Environment], seed: u64) -> Option<variants::TracedLight> {
     let mut rng = Rng::child(seed ^ 0x7261_6365_6421, name_hash(asset));
-    let mut environment = environments.get(rng.below(environments.len()))?.clone();
-    environment.rotation = rng.range(0.0, std::f32::consts::TAU);
-    let azim = rng.range(0.0, std::f32::consts::TAU);
-    let elev = rng.range(10f32, 70.0).to_radians();
-    let toward_sun = normalize([elev.cos() * azim.sin(), elev.sin(), elev.cos() * azim.cos()]);
+    let (environment, toward_sun) = environment_and_direction(&mut rng, environments, (10.0, 70.0))?;
     let warm = rng.range(-0.15, 0.15);
     Some(variants::TracedLight { environment, toward_sun, sun_share: rng.range(0.3, 0.8), cast: [1.0 + warm, 1.0, 1.0 - warm], exposure: 2f32.powf(rng.range(-1.0, 1.0)) })
 }
@@ -397,9 +399,8 @@ pub fn compare(meshes: &Compared<'_>, views: &[View], size: u32, grey_input: boo
     let (mt, mi, mp) = (Materials::new(meshes.truth), Materials::new(meshes.input), Materials::new(meshes.painted));
     // Relit, the truth shows its materials without its emission (no input keeps it), and the
     // constants are the input as it is: its albedo (grey when texture-less), 0.5, 0, flat.
-    let lit_truth = variants::without_emission(meshes.truth);
-    let lit_constants = variants::constants(meshes.input, grey_input);
-    let (mlt, mlc) = (Materials::new(&lit_truth), Materials::new(&lit_constants));
+    let lit = relit.map(|env| (env, variants::without_emission(meshes.truth), variants::constants(meshes.input, grey_input)));
+    let lit_materials = lit.as_ref().map(|(_, t, c)| (Materials::new(t), Materials::new(c)));
     let mut relit_sum = [0.0f64; 2];
     let mut relit_pixels = 0u64;
     let (mut painted_e, mut constant_e) = (Errors::default(), Errors::default());
@@ -424,8 +425,8 @@ pub fn compare(meshes: &Compared<'_>, views: &[View], size: u32, grey_input: boo
         chroma_in.add(&input);
         chroma_out.add(&painted);
         chroma_truth.add(&truth);
-        if let Some(env) = relit {
-            let (t, p, c) = (relit_view(&lit_truth, &mlt, &cam, size, env), relit_view(meshes.painted, &mp, &cam, size, env), relit_view(&lit_constants, &mlc, &cam, size, env));
+        if let (Some((env, lit_truth, lit_constants)), Some((mlt, mlc))) = (&lit, &lit_materials) {
+            let (t, p, c) = (relit_view(lit_truth, mlt, &cam, size, env), relit_view(meshes.painted, &mp, &cam, size, env), relit_view(lit_constants, mlc, &cam, size, env));
             for i in 0..t.len() {
                 let (Some(t), Some(p), Some(c)) = (t[i], p[i], c[i]) else { continue };
                 let d2 = |a: [f32; 3]| (0..3).map(|k| ((a[k] - t[k]) as f64).powi(2)).sum::<f64>();

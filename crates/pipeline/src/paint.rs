@@ -279,14 +279,14 @@ struct Prepared {
 }
 
 impl Prepared {
-    /// The result with these maps and the mesh `out` (with the maps attached).
-    #[allow(clippy::too_many_arguments)]
     /// Whether the GLB can keep the input's own materials and textures on its own UVs, the
     /// painted maps beside them on the atlas.
     fn keeps_textures(&self) -> bool {
         !self.given.materials.is_empty() && self.given.material_ids.len() == self.mesh.triangles.len() && needs_unwrap(&self.given, UnwrapPolicy::Auto, UvPurpose::KeepTextures).is_none()
     }
 
+    /// The result with these maps and the mesh `out` (with the maps attached).
+    #[allow(clippy::too_many_arguments)]
     fn painted(self, out: Mesh, maps: [Image; 3], seen: Vec<bool>, views: Vec<ViewReport>, unseen_texels: usize, steps: usize, procedural: Option<crate::procedural::ProceduralReport>, watch: Stopwatch) -> Painted {
         let [albedo, rm, bump] = maps;
         let shrinkage = (self.estimate_kind != InputKind::TextureLess).then_some(self.shrinkage);

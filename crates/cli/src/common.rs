@@ -16,6 +16,10 @@ pub struct LimitArgs {
     /// Refuse textures with more pixels than this (checked before decoding).
     #[arg(long, value_name = "N", default_value_t = Limits::default().max_texture_pixels)]
     pub max_texture_pixels: u64,
+    /// Most memory a run may plan for, in GiB (default: half of this machine's, or of its
+    /// container's limit): decoding and `paint`'s estimate are checked against it first.
+    #[arg(long, value_name = "GIB", default_value_t = Limits::default().max_memory_bytes as f64 / (1u64 << 30) as f64)]
+    pub max_memory: f64,
 }
 
 impl LimitArgs {
@@ -25,6 +29,8 @@ impl LimitArgs {
             max_triangles: self.max_triangles,
             max_vertices: Limits::default().max_vertices.max(self.max_triangles.saturating_mul(3)),
             max_texture_pixels: self.max_texture_pixels,
+            // Whole MiB: a fraction of a GiB is allowed, a negative or NaN one is none.
+            max_memory_bytes: ((self.max_memory.max(0.0) * 1024.0) as u64).saturating_mul(1 << 20),
             ..Limits::default()
         }
     }
@@ -94,13 +100,41 @@ pub fn warn_all(warnings: &[String]) {
     }
 }
 
+/// Writes `text` to standard output; a reader that has gone (a closed pipe: `| head`) is
+/// not an error.
+pub fn print_out(text: &str) -> anyhow::Result<()> {
+    use std::io::Write as _;
+    let mut stdout = std::io::stdout().lock();
+    match stdout.write_all(text.as_bytes()).and_then(|()| stdout.flush()) {
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+        r => Ok(r?),
+    }
+}
+
+/// The error and its causes, each said once: a cause whose text its wrapper already
+/// carries (an I/O error inside "path: error") is not repeated.
+pub fn message(e: &anyhow::Error) -> String {
+    let mut out = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if out.contains(&text) {
+            continue;
+        }
+        if !out.is_empty() {
+            out.push_str(": ");
+        }
+        out.push_str(&text);
+    }
+    out
+}
+
 /// Ends the process: 0 on success, 2 for bad input, 1 for anything else.
 #[allow(clippy::print_stderr)]
 pub fn exit(result: anyhow::Result<()>) -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", message(&e));
             if is_bad_input(&e) { ExitCode::from(2) } else { ExitCode::from(1) }
         }
     }
@@ -112,6 +146,17 @@ mod tests {
     use super::*;
     use matany_models::ModelsError;
     use matany_pipeline::PipelineError;
+
+    #[test]
+    fn an_os_error_is_said_once() {
+        let io = std::io::Error::from_raw_os_error(28);
+        let e = pipeline_error(PipelineError::Io { path: "out/model.glb".into(), source: io });
+        let text = message(&e);
+        assert_eq!(text.matches("os error 28").count(), 1, "{text}");
+        assert!(text.starts_with("out/model.glb: "), "{text}");
+        let e = anyhow::Error::new(std::io::Error::other("disk gone")).context("writing out/");
+        assert_eq!(message(&e), "writing out/: disk gone");
+    }
 
     /// Files and settings the user gave exit 2; tensor failures, model outputs the pipeline
     /// cannot use and failed writes exit 1 — through every layer that wraps them.

@@ -58,7 +58,7 @@ pub enum MeshError {
         what: String,
     },
     /// The input exceeds a configured resource limit.
-    #[error("{}: {what} is {actual}, above the limit of {limit} (see --help to raise it)", path.display())]
+    #[error("{}: {what} is {actual}, above the limit of {limit} ({})", path.display(), crate::limits::flag_for(what).map_or_else(|| "see --help".to_string(), |f| format!("raise it with {f}")))]
     Limit {
         /// The file.
         path: PathBuf,

@@ -69,6 +69,12 @@ pub fn decode_image(bytes: &[u8], path: &Path, location: &Location, limits: &Lim
     if pixels == 0 {
         return Err(MeshError::invalid(path, location.clone(), "image has zero width or height"));
     }
+    // What the decoded texels will hold (4 bytes a pixel for 8-bit layouts, more for deeper
+    // ones), against the memory limit's share for decoding.
+    let decoded = pixels.saturating_mul(4);
+    if decoded > limits.max_decoded_bytes() {
+        return Err(MeshError::Limit { path: path.to_path_buf(), what: "decoded texture bytes", actual: decoded, limit: limits.max_decoded_bytes() });
+    }
     let mut reader = ImageReader::with_format(Cursor::new(bytes), format);
     let mut image_limits = image::Limits::default();
     image_limits.max_image_width = Some(w);

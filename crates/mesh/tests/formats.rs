@@ -429,7 +429,9 @@ fn a_meshopt_triangle_view_with_a_count_not_a_multiple_of_3_is_refused() {
     let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/regressions/glb/meshopt-triangles-count-not-multiple-of-3.glb");
     let Err(e) = load(&p, &LoadOptions::default()) else { panic!("{}: loaded", p.display()) };
     let e = e.to_string();
-    assert!(e.contains("EXT_meshopt_compression") && e.contains("not a multiple of 3"), "{e}");
+    // Its count (2881) is both no multiple of 3 and more than the view holds (5760 bytes of
+    // u16): either refusal comes before the decoder is called.
+    assert!(e.contains("EXT_meshopt_compression") && (e.contains("not a multiple of 3") || e.contains("more than the view's byteLength")), "{e}");
 }
 
 #[test]

@@ -349,7 +349,10 @@ fn fit_gathered(mesh: &Mesh, bvh: &Bvh, lights: &[TextureLight]) -> Option<Light
         n += w;
     }
     let ss_tot = sum2 - sum * sum / n;
-    let r2 = if ss_tot > 1e-12 { (1.0 - ss_res / ss_tot).clamp(0.0, 1.0) } else { 0.0 };
+    // Relative to Σwy², as in `lsq`: one colour all over leaves only rounding in ss_tot,
+    // which must not read as brightness a light explains (a flat-coloured quad was
+    // "scanned" at R² 0.99).
+    let r2 = if ss_tot > 1e-8 * sum2 { (1.0 - ss_res / ss_tot).clamp(0.0, 1.0) } else { 0.0 };
     let key_part: f64 = match key {
         Some(l) => all.iter().enumerate().map(|(j, &(k, i))| lights[k].weight(i) * lights[k].map.points[i].map_or(0.0, |p| coefficients[9] * (vis_all[j] * dot(p.normal, l).max(0.0)) as f64)).sum(),
         None => 0.0,

@@ -197,6 +197,25 @@ mod tests {
     }
 
     #[test]
+    fn a_flat_textured_quad_of_one_colour_is_an_albedo() {
+        // One brightness everywhere leaves nothing for a light to explain: the rounding in
+        // its variance once read as R² 0.99 and the quad was de-lit as a scan.
+        let mut m = Mesh {
+            positions: vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 0.0]],
+            triangles: vec![[0, 1, 2], [0, 2, 3]],
+            uv_sets: vec![vec![[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]],
+            material_ids: vec![0, 0],
+            ..Mesh::default()
+        };
+        let img = image::RgbImage::from_pixel(1024, 1024, image::Rgb([180, 120, 60]));
+        m.textures = vec![Texture { name: "flat".into(), image: Arc::new(image::DynamicImage::ImageRgb8(img)), source: None }];
+        m.materials = vec![Material { base_color_texture: Some(TextureRef::uv0(0)), ..Material::default() }];
+        m.normalize();
+        let (d, _) = detect(&m);
+        assert_eq!(d.kind, InputKind::Albedo, "{}", d.reason);
+    }
+
+    #[test]
     fn an_albedo_darkened_toward_its_silhouette_all_round_is_not_a_scan() {
         // As photographed fruit is textured: each side projected from a photograph, darker
         // where the surface turns away from the camera, on the front and the back alike.

@@ -6,6 +6,7 @@
 //! The models are traits ([`model::MaterialEstimator`], [`model::UvRefiner`]): the compact
 //! models compiled into the binary implement them, and so can the released weights.
 
+pub mod budget;
 pub mod coarse;
 pub mod delight;
 pub mod kind;

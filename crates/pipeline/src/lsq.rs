@@ -80,7 +80,11 @@ impl NormalEquations {
         let cross: f64 = (0..n).map(|i| beta[i] * self.aty[i]).sum();
         let ss_res = (self.syy - 2.0 * cross + quad).max(0.0);
         let ss_tot = self.syy - self.sy * self.sy / self.sw;
-        let r2 = if ss_tot <= 1e-12 * self.syy.max(1e-300) { 0.0 } else { (1.0 - ss_res / ss_tot).clamp(0.0, 1.0) };
+        // A target with (next to) no variance has nothing to explain. Σwy² − (Σwy)²/Σw loses
+        // about rows × ε of Σwy² to rounding, which over millions of texels of one colour is
+        // 10⁻¹⁰ of it: that noise must not read as variance that a light "explains". 10⁻⁸
+        // is a relative spread of 10⁻⁴, far below one 8-bit step (4·10⁻³).
+        let r2 = if ss_tot <= 1e-8 * self.syy.max(1e-300) { 0.0 } else { (1.0 - ss_res / ss_tot).clamp(0.0, 1.0) };
         Some(Fit { beta, r2 })
     }
 }
@@ -140,6 +144,23 @@ mod tests {
         }
         assert!((fit.r2 - 1.0).abs() < 1e-9);
         assert!(noise.solve(0.0).expect("solvable").r2 < 0.05);
+    }
+
+    #[test]
+    fn a_constant_target_over_millions_of_rows_is_explained_by_nothing() {
+        // One colour over a 2048² texture, seen under normals that vary: rounding in the
+        // moments must not become an R² (it was 0.99 on a flat-coloured quad).
+        let mut e = NormalEquations::new(4);
+        let y = srgb_like(0.6);
+        for k in 0..(2048 * 2048) {
+            let t = k as f64 * 1e-6;
+            e.add(&[1.0, t.sin(), t.cos(), (0.5 * t).sin()], y, 1.0 + (k % 7) as f64 * 0.1);
+        }
+        assert_eq!(e.solve(1e-6).expect("solvable").r2, 0.0);
+    }
+
+    fn srgb_like(v: f64) -> f64 {
+        ((v + 0.055) / 1.055).powf(2.4)
     }
 
     #[test]

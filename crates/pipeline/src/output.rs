@@ -108,6 +108,77 @@ pub fn check_output_dir(dir: &Path) -> Result<(), PipelineError> {
     Ok(())
 }
 
+/// A failed write into the staging folder, named by the user's `-o` rather than the hidden
+/// folder it happened in: the OS error kept (its kind and text), said once.
+fn named_by_output(e: PipelineError, dir: &Path) -> PipelineError {
+    let mut cause: Option<&(dyn std::error::Error + 'static)> = Some(&e);
+    while let Some(c) = cause {
+        if let Some(os) = c.downcast_ref::<std::io::Error>() {
+            return PipelineError::Io { path: dir.to_path_buf(), source: std::io::Error::new(os.kind(), os.to_string()) };
+        }
+        cause = c.source();
+    }
+    e
+}
+
+/// A claim on an output folder for one run: `.NAME.lock` beside it, made with
+/// create-new so that of two runs into the same `-o` the second is refused (exit 2) instead
+/// of silently replacing the first's output. Released when dropped; a lock left by a run
+/// that no longer exists (killed, crashed) is taken over.
+#[derive(Debug)]
+pub struct OutputLock {
+    path: PathBuf,
+}
+
+impl OutputLock {
+    /// Claims `dir` for this process.
+    pub fn claim(dir: &Path) -> Result<OutputLock, PipelineError> {
+        let name = dir.file_name().and_then(|n| n.to_str()).unwrap_or("out");
+        let parent = dir.parent().filter(|p| !p.as_os_str().is_empty()).map_or_else(|| PathBuf::from("."), Path::to_path_buf);
+        std::fs::create_dir_all(&parent).map_err(|e| output_fault(dir, &parent, e))?;
+        let path = parent.join(format!(".{name}.lock"));
+        for _ in 0..2 {
+            match std::fs::OpenOptions::new().write(true).create_new(true).open(&path) {
+                Ok(mut f) => {
+                    use std::io::Write as _;
+                    f.write_all(std::process::id().to_string().as_bytes()).map_err(io(&path))?;
+                    return Ok(OutputLock { path });
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                    let holder = std::fs::read_to_string(&path).ok().and_then(|t| t.trim().parse::<u32>().ok());
+                    match holder {
+                        Some(pid) if process_exists(pid) => {
+                            return Err(PipelineError::Invalid(format!(
+                                "{}: another matany run (process {pid}) is writing this output folder; wait for it or choose another -o (if no run is, remove {})",
+                                dir.display(),
+                                path.display()
+                            )));
+                        }
+                        // The run that made it is gone: the claim is stale.
+                        _ => {
+                            let _ = std::fs::remove_file(&path);
+                        }
+                    }
+                }
+                Err(e) => return Err(output_fault(dir, &parent, e)),
+            }
+        }
+        Err(PipelineError::Invalid(format!("{}: could not claim the output folder (remove {})", dir.display(), path.display())))
+    }
+}
+
+impl Drop for OutputLock {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
+    }
+}
+
+/// Whether process `pid` is running (Linux: `/proc/PID`). Where that cannot be known, a
+/// lock is taken as held: refusing wrongly costs the user a rerun, replacing wrongly a run.
+fn process_exists(pid: u32) -> bool {
+    if Path::new("/proc/self").exists() { Path::new(&format!("/proc/{pid}")).exists() } else { true }
+}
+
 /// An error making the output folder: a folder the user may not write to is their argument
 /// at fault (exit 2), anything else (a full disk, a read-only file system) a fault while
 /// running; either way named by the user's `-o`.
@@ -137,27 +208,24 @@ pub fn write_outputs(painted: &Painted, dir: &Path, preview: &Image, report: &se
         let mut files = vec!["model.glb".to_string()];
         write_glb(&painted.mesh, &staging.join("model.glb"), export)?;
         // Albedo is already sRGB-encoded; the other maps are linear: none goes through a curve.
-        // Made one at a time: at 4096² each is a 256 MB float image, and all six at once
-        // were 1.1 GB above the rest of the run's peak.
-        let maps: [(&str, &dyn Fn() -> Image); 6] = [
-            ("albedo.png", &|| painted.albedo.clone()),
-            ("roughness.png", &|| channel(&painted.rm, 1)),
-            ("metallic.png", &|| channel(&painted.rm, 2)),
-            ("bump.png", &|| painted.bump.clone()),
-            ("rm.png", &|| painted.rm.clone()),
-            ("preview.png", &|| preview.clone()),
-        ];
-        for (file, make) in maps {
-            let encoding = if file == "preview.png" { Encoding::Srgb8 } else { Encoding::Linear8 };
-            let mut img = make();
-            if file != "preview.png" {
-                for p in &mut img.pixels {
-                    p[3] = 1.0;
-                }
+        // Each is encoded straight from the painted image, and the single channels are made
+        // one at a time: at 4096² each is a 256 MB float image.
+        use std::borrow::Cow;
+        let map = |file: &str| -> Cow<'_, Image> {
+            match file {
+                "roughness.png" => Cow::Owned(channel(&painted.rm, 1)),
+                "metallic.png" => Cow::Owned(channel(&painted.rm, 2)),
+                "bump.png" => Cow::Borrowed(&painted.bump),
+                "rm.png" => Cow::Borrowed(&painted.rm),
+                _ => Cow::Borrowed(&painted.albedo),
             }
-            img.save(&staging.join(file), encoding)?;
+        };
+        for file in ["albedo.png", "roughness.png", "metallic.png", "bump.png", "rm.png"] {
+            map(file).save_opaque(&staging.join(file), false)?;
             files.push(file.to_string());
         }
+        preview.save(&staging.join("preview.png"), Encoding::Srgb8)?;
+        files.push("preview.png".to_string());
         let text = serde_json::to_string_pretty(report).map_err(|e| PipelineError::Invalid(e.to_string()))?;
         std::fs::write(staging.join("report.json"), text).map_err(io(&staging))?;
         files.push("report.json".into());
@@ -167,7 +235,7 @@ pub fn write_outputs(painted: &Painted, dir: &Path, preview: &Image, report: &se
         Ok(f) => f,
         Err(e) => {
             let _ = std::fs::remove_dir_all(&staging);
-            return Err(e);
+            return Err(named_by_output(e, dir));
         }
     };
     if dir.exists() {

@@ -303,6 +303,9 @@ fn check_surface(mesh: &Mesh) -> Result<(), PipelineError> {
             0.5 * ((n[0] * n[0] + n[1] * n[1] + n[2] * n[2]) as f64).sqrt()
         })
         .sum();
+    if area.is_infinite() {
+        return Err(PipelineError::Invalid("the mesh's surface area overflows: its coordinates are too large to paint (near the largest float); rescale it".into()));
+    }
     if !(area > 1e-12) {
         return Err(PipelineError::Invalid(format!("the mesh has no surface to paint: its {} triangles all have zero area", mesh.triangle_count())));
     }

@@ -87,12 +87,25 @@ impl Image {
 
     /// The image as 8-bit RGBA, RGB through the sRGB curve when `srgb`.
     pub fn to_rgba8(&self, srgb: bool) -> image::RgbaImage {
+        self.to_rgba8_with(srgb, None)
+    }
+
+    /// [`Image::to_rgba8`] with every alpha set to `alpha` when given: maps written opaque
+    /// without a float copy of the image (at 8192² a copy is 1 GiB).
+    pub fn to_rgba8_with(&self, srgb: bool, alpha: Option<f32>) -> image::RgbaImage {
         let q = |v: f32| (v.clamp(0.0, 1.0) * 255.0).round() as u8;
         image::RgbaImage::from_fn(self.width, self.height, |x, y| {
             let p = self.get(x, y);
             let rgb = |c: f32| if srgb { matany_mesh::color::linear_to_srgb(c.clamp(0.0, 1.0)) } else { c };
-            image::Rgba([q(rgb(p[0])), q(rgb(p[1])), q(rgb(p[2])), q(p[3])])
+            image::Rgba([q(rgb(p[0])), q(rgb(p[1])), q(rgb(p[2])), q(alpha.unwrap_or(p[3]))])
         })
+    }
+
+    /// Writes the image as an 8-bit PNG with every alpha set to 1 (atomically).
+    pub fn save_opaque(&self, path: &Path, srgb: bool) -> Result<()> {
+        let dynamic = image::DynamicImage::ImageRgba8(self.to_rgba8_with(srgb, Some(1.0)));
+        let bytes = matany_mesh::image_io::encode_png(&dynamic, path).map_err(|e| RenderError::Encode(e.to_string()))?;
+        matany_mesh::export::write_atomic(path, &bytes).map_err(RenderError::Mesh)
     }
 
     /// Encodes the image in memory.

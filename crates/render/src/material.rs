@@ -11,46 +11,89 @@ use matany_mesh::{Mesh, TextureRef};
 
 use crate::math::{Vec3, bary3, cross, normalize_or, scale};
 
-/// A linear float RGBA texture.
+/// A texture sampled as linear float RGBA.
 #[derive(Debug)]
 pub struct LinearTexture {
     width: u32,
     height: u32,
-    texels: Vec<[f32; 4]>,
-    /// Halved copies down to 1×1 (2×2 box filter), made when first sampled at a level.
+    texels: Texels,
+    /// Halved copies down to 1×1 (2×2 box filter in linear light), made when first sampled
+    /// at a level.
     mips: OnceLock<Vec<LinearTexture>>,
+}
+
+/// How the texels are held. 8-bit sources, nearly all textures, stay 8-bit and are decoded
+/// through a table when read: a quarter of float's memory, so a 16K² texture holds 1 GiB
+/// instead of 4 while a view samples it. Deeper sources (16-bit normal maps, EXR) keep
+/// float precision.
+#[derive(Debug)]
+enum Texels {
+    /// RGBA bytes, row-major, with the linear value of each code for the colour channels
+    /// (the sRGB curve for colour roles, code / 255 otherwise); alpha is always code / 255.
+    Bytes { rgba: Vec<u8>, srgb: bool },
+    /// Linear RGBA floats, row-major.
+    Float(Vec<[f32; 4]>),
+}
+
+/// Linear value of each 8-bit code: `[plain, sRGB-decoded]`.
+fn code_tables() -> &'static [[f32; 256]; 2] {
+    static TABLES: OnceLock<[[f32; 256]; 2]> = OnceLock::new();
+    TABLES.get_or_init(|| [std::array::from_fn(|v| v as f32 / 255.0), std::array::from_fn(|v| srgb_to_linear(v as f32 / 255.0))])
+}
+
+impl Texels {
+    #[inline]
+    fn get(&self, i: usize) -> [f32; 4] {
+        match self {
+            Texels::Bytes { rgba, srgb } => {
+                let [plain, curve] = code_tables();
+                let colour = if *srgb { curve } else { plain };
+                let p = &rgba[4 * i..4 * i + 4];
+                [colour[p[0] as usize], colour[p[1] as usize], colour[p[2] as usize], plain[p[3] as usize]]
+            }
+            Texels::Float(t) => t[i],
+        }
+    }
+
+    /// Texels of the same kind holding `linear` (8-bit ones re-encoded, as a GPU stores an
+    /// sRGB texture's mips).
+    fn like(&self, linear: Vec<[f32; 4]>) -> Texels {
+        match self {
+            Texels::Bytes { srgb, .. } => {
+                let plain = |v: f32| (v.clamp(0.0, 1.0) * 255.0).round() as u8;
+                let encoder = srgb.then(matany_mesh::color::Srgb8Encoder::default);
+                let colour = |v: f32| encoder.as_ref().map_or_else(|| plain(v), |e| e.encode(v));
+                let rgba = linear.iter().flat_map(|c| [colour(c[0]), colour(c[1]), colour(c[2]), plain(c[3])]).collect();
+                Texels::Bytes { rgba, srgb: *srgb }
+            }
+            Texels::Float(_) => Texels::Float(linear),
+        }
+    }
 }
 
 impl LinearTexture {
     fn from_image(img: &image::DynamicImage, srgb: bool) -> LinearTexture {
-        let f = img.to_rgba32f();
-        let texels = f
-            .pixels()
-            .map(|p| {
-                let mut c = p.0;
-                if srgb {
-                    for v in &mut c[..3] {
-                        *v = srgb_to_linear(*v);
-                    }
-                }
-                c
-            })
-            .collect();
-        LinearTexture { width: f.width(), height: f.height(), texels, mips: OnceLock::new() }
+        let color = img.color();
+        let texels = if color.bytes_per_pixel() == color.channel_count() {
+            Texels::Bytes { rgba: img.to_rgba8().into_raw(), srgb }
+        } else {
+            Texels::Float(matany_mesh::color::decode_linear(img, srgb).as_raw().chunks_exact(4).map(|p| [p[0], p[1], p[2], p[3]]).collect())
+        };
+        LinearTexture { width: img.width(), height: img.height(), texels, mips: OnceLock::new() }
     }
 
     /// This texture at half the size (odd sizes round up; the last row or column repeats).
     fn half(&self) -> LinearTexture {
         let (w, h) = ((self.width as usize).div_ceil(2), (self.height as usize).div_ceil(2));
-        let at = |x: usize, y: usize| self.texels[y.min(self.height as usize - 1) * self.width as usize + x.min(self.width as usize - 1)];
-        let texels = (0..w * h)
+        let at = |x: usize, y: usize| self.texels.get(y.min(self.height as usize - 1) * self.width as usize + x.min(self.width as usize - 1));
+        let linear = (0..w * h)
             .map(|i| {
                 let (x, y) = (2 * (i % w), 2 * (i / w));
                 let q = [at(x, y), at(x + 1, y), at(x, y + 1), at(x + 1, y + 1)];
                 std::array::from_fn(|k| 0.25 * (q[0][k] + q[1][k] + q[2][k] + q[3][k]))
             })
             .collect();
-        LinearTexture { width: w as u32, height: h as u32, texels, mips: OnceLock::new() }
+        LinearTexture { width: w as u32, height: h as u32, texels: self.texels.like(linear), mips: OnceLock::new() }
     }
 
     /// Trilinear sample at mip level `lod` (0 = this texture; each level halves it), as a
@@ -85,11 +128,11 @@ impl LinearTexture {
         let x = uv[0] * w as f32 - 0.5;
         let y = uv[1] * h as f32 - 0.5;
         if !(x.is_finite() && y.is_finite()) {
-            return self.texels[0];
+            return self.texels.get(0);
         }
         let (x0, y0) = (x.floor(), y.floor());
         let (fx, fy) = (x - x0, y - y0);
-        let at = |xi: i64, yi: i64| self.texels[(yi.rem_euclid(h) * w + xi.rem_euclid(w)) as usize];
+        let at = |xi: i64, yi: i64| self.texels.get((yi.rem_euclid(h) * w + xi.rem_euclid(w)) as usize);
         let (xi, yi) = (x0 as i64, y0 as i64);
         let (a, b, c, d) = (at(xi, yi), at(xi + 1, yi), at(xi, yi + 1), at(xi + 1, yi + 1));
         std::array::from_fn(|k| (a[k] * (1.0 - fx) + b[k] * fx) * (1.0 - fy) + (c[k] * (1.0 - fx) + d[k] * fx) * fy)
@@ -267,5 +310,38 @@ impl<'a> Materials<'a> {
             emissive,
             occlusion,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    #[test]
+    fn an_8_bit_texture_is_held_in_bytes_and_reads_back_each_code_s_linear_value() {
+        let img = image::DynamicImage::ImageRgba8(image::RgbaImage::from_fn(4, 2, |x, y| image::Rgba([(x * 60) as u8, (y * 200) as u8, 17, 128])));
+        let t = LinearTexture::from_image(&img, true);
+        let Texels::Bytes { rgba, .. } = &t.texels else { panic!("an 8-bit source must stay 8-bit") };
+        assert_eq!(rgba.len(), 4 * 4 * 2);
+        // A texel centre reads that texel alone: exactly the sRGB curve of its codes.
+        let c = t.sample([(2.0 + 0.5) / 4.0, (1.0 + 0.5) / 2.0]);
+        assert_eq!(c, [srgb_to_linear(120.0 / 255.0), srgb_to_linear(200.0 / 255.0), srgb_to_linear(17.0 / 255.0), 128.0 / 255.0]);
+        let plain = LinearTexture::from_image(&img, false).sample([(2.0 + 0.5) / 4.0, (1.0 + 0.5) / 2.0]);
+        assert_eq!(plain, [120.0 / 255.0, 200.0 / 255.0, 17.0 / 255.0, 128.0 / 255.0]);
+    }
+
+    #[test]
+    fn a_16_bit_texture_keeps_its_precision_and_mips_average_in_linear_light() {
+        let img = image::DynamicImage::ImageRgba16(image::ImageBuffer::from_fn(2, 2, |_, _| image::Rgba([1000u16, 30000, 65535, 65535])));
+        let t = LinearTexture::from_image(&img, false);
+        assert!(matches!(t.texels, Texels::Float(_)));
+        assert!((t.sample([0.25, 0.25])[0] - 1000.0 / 65535.0).abs() < 1e-7);
+        // Black and white halves: the 1×1 mip is their mean in linear light (0.5), stored as
+        // the sRGB code nearest it (188), not the mean of the codes (128).
+        let bw = image::DynamicImage::ImageRgba8(image::RgbaImage::from_fn(2, 2, |x, _| image::Rgba([if x == 0 { 0 } else { 255 }; 4])));
+        let t = LinearTexture::from_image(&bw, true);
+        let top = t.sample_lod([0.5, 0.5], 1.0)[0];
+        assert!((top - srgb_to_linear(188.0 / 255.0)).abs() < 1e-6, "{top}");
     }
 }

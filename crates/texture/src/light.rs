@@ -89,6 +89,18 @@ impl LitTexels {
 
 /// The linear RGB of every texel of the sRGB image `image`, row-major.
 pub fn linear_texels(image: &image::DynamicImage) -> Vec<Vec3> {
+    // 8-bit sources (nearly all) go straight from their bytes through the curve's table:
+    // no float RGBA copy of the whole texture on the way (16 bytes a texel).
+    let from_codes = |raw: &[u8], channels: usize| {
+        let table: [f32; 256] = std::array::from_fn(|v| matany_mesh::color::srgb_to_linear(v as f32 / 255.0));
+        raw.par_chunks(channels).map(|p| [table[p[0] as usize], table[p[1] as usize], table[p[2] as usize]]).collect()
+    };
+    if let Some(rgb) = image.as_rgb8() {
+        return from_codes(rgb.as_raw(), 3);
+    }
+    if let Some(rgba) = image.as_rgba8() {
+        return from_codes(rgba.as_raw(), 4);
+    }
     matany_mesh::color::decode_linear(image, true).as_raw().par_chunks(4).map(|p| [p[0], p[1], p[2]]).collect()
 }
 
@@ -191,6 +203,15 @@ pub fn light_visibility(bvh: &Bvh, points: &[Option<SurfacePoint>], toward_light
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn linear_texels_of_every_8_bit_layout_are_the_curve_s_values() {
+        let rgba = image::RgbaImage::from_fn(7, 3, |x, y| image::Rgba([(x * 37) as u8, (y * 90) as u8, (x * y * 11) as u8, 200]));
+        let reference = |img: &image::DynamicImage| -> Vec<Vec3> { matany_mesh::color::decode_linear(img, true).as_raw().chunks(4).map(|p| [p[0], p[1], p[2]]).collect() };
+        for img in [image::DynamicImage::ImageRgba8(rgba.clone()), image::DynamicImage::ImageRgb8(image::DynamicImage::ImageRgba8(rgba.clone()).to_rgb8()), image::DynamicImage::ImageLuma8(image::DynamicImage::ImageRgba8(rgba).to_luma8())] {
+            assert_eq!(linear_texels(&img), reference(&img), "{:?}", img.color());
+        }
+    }
 
     fn point(position: Vec3, normal: Vec3) -> Option<SurfacePoint> {
         Some(SurfacePoint { triangle: 0, bary: [1.0, 0.0, 0.0], position, normal, face_normal: normal })

@@ -306,9 +306,9 @@ fn process(job: Job, item: &Item, extra: &[String], out: &Path, stop: Arc<Atomic
             let error = if timed_out.load(Ordering::Relaxed) {
                 format!("timed out after {} s", timeout.map_or(0, |t| t.as_secs()))
             } else if stop.load(Ordering::Relaxed) {
-                format!("stopped ({e:#})")
+                format!("stopped ({})", crate::common::message(&e))
             } else {
-                format!("{e:#}")
+                crate::common::message(&e)
             };
             Status { state: "failed".into(), error: Some(error), seconds }
         }
@@ -461,7 +461,7 @@ impl Workers<'_> {
         if !self.stop_all.load(Ordering::Relaxed)
             && let Err(e) = write_status(&self.args.output, &item.id, &status)
         {
-            eprintln!("{}: could not record its status: {e:#}", item.id);
+            eprintln!("{}: could not record its status: {}", item.id, crate::common::message(&e));
         }
         let n = self.finished.fetch_add(1, Ordering::Relaxed) + 1;
         match &status.error {

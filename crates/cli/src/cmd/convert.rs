@@ -57,6 +57,13 @@ pub fn run(args: Args) -> Result<()> {
             args.output.display()
         ))));
     }
+    // Writing over the input would lose it if anything failed halfway (and an OBJ's textures
+    // are written beside it): a different path is asked for.
+    if let (Ok(a), Ok(b)) = (args.input.canonicalize(), args.output.canonicalize())
+        && a == b
+    {
+        return Err(anyhow::Error::new(crate::common::BadInput(format!("{}: the output is the input; choose another output path", args.output.display()))));
+    }
     let start = Instant::now();
     let loaded = matany_mesh::load(&args.input, &LoadOptions { limits: args.limits.limits() }).map_err(mesh_error)?;
     warn_all(&loaded.warnings);

@@ -134,25 +134,32 @@ fn report(args: &Args, loaded: Loaded) -> Report {
     }
 }
 
-#[allow(clippy::print_stdout)]
 pub fn run(args: Args) -> Result<()> {
     let loaded = matany_mesh::load(&args.mesh, &LoadOptions { limits: args.limits.limits() }).map_err(mesh_error)?;
     let r = report(&args, loaded);
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&r)?);
-        return Ok(());
+        return crate::common::print_out(&format!("{}\n", serde_json::to_string_pretty(&r)?));
+    }
+    let mut out = String::new();
+    // Lines are gathered and written at once: a reader that stops early (`| head`) ends
+    // the write, not the process with a panic.
+    macro_rules! say {
+        ($($t:tt)*) => {{
+            out.push_str(&format!($($t)*));
+            out.push('\n');
+        }};
     }
     warn_all(&r.warnings);
-    println!("{} ({:?})", r.file.display(), r.format);
-    println!("  vertices   {}", r.vertices);
-    println!("  triangles  {}", r.triangles);
-    println!("  normals    {}", r.normals);
-    println!("  colours    {}", if r.vertex_colors { "per vertex" } else { "none" });
+    say!("{} ({:?})", r.file.display(), r.format);
+    say!("  vertices   {}", r.vertices);
+    say!("  triangles  {}", r.triangles);
+    say!("  normals    {}", r.normals);
+    say!("  colours    {}", if r.vertex_colors { "per vertex" } else { "none" });
     let [x, y, z] = r.size;
-    println!("  bounds     {:?} .. {:?}  (size {x} × {y} × {z})", r.bounds_min, r.bounds_max);
+    say!("  bounds     {:?} .. {:?}  (size {x} × {y} × {z})", r.bounds_min, r.bounds_max);
     if r.uv.present {
         let [u0, v0, u1, v1] = r.uv.range;
-        println!(
+        say!(
             "  UVs        {} set(s); range u {u0:.3}..{u1:.3}, v {v0:.3}..{v1:.3}; {:.1} % covered; {:.2} % overlap ({:.2} % within a material); {} degenerate",
             r.uv_sets,
             100.0 * r.uv.coverage,
@@ -161,24 +168,24 @@ pub fn run(args: Args) -> Result<()> {
             r.uv.degenerate_triangles
         );
     } else {
-        println!("  UVs        none");
+        say!("  UVs        none");
     }
     let verdict = |p: &Option<String>| p.as_ref().map_or("usable".to_string(), |p| format!("needs unwrapping: {p}"));
-    println!("  for convert   {}", verdict(&r.uv_problem_for_conversion));
-    println!("  for painting  {}", verdict(&r.uv_problem_for_painting));
+    say!("  for convert   {}", verdict(&r.uv_problem_for_conversion));
+    say!("  for painting  {}", verdict(&r.uv_problem_for_painting));
     if !r.nodes.is_empty() {
-        println!("  nodes      {}", r.nodes.len());
+        say!("  nodes      {}", r.nodes.len());
         for (i, n) in r.nodes.iter().enumerate() {
             let depth = std::iter::successors(n.parent, |&p| r.nodes.get(p as usize).and_then(|p| p.parent)).count();
             let mesh = if n.mesh.is_empty() { String::new() } else { format!(", mesh {:?}", n.mesh) };
-            println!("    {}#{i} {:?}: {} triangles{mesh}", "  ".repeat(depth), n.name, n.triangles);
+            say!("    {}#{i} {:?}: {} triangles{mesh}", "  ".repeat(depth), n.name, n.triangles);
         }
     }
-    println!("  materials  {}", r.materials.len());
+    say!("  materials  {}", r.materials.len());
     for m in &r.materials {
         let tex: Vec<String> = m.textures.iter().map(|(role, t)| format!("{role}=#{t}")).collect();
         let [cr, cg, cb, ca] = m.base_color_factor;
-        println!(
+        say!(
             "    {:?}: {} triangles, base colour ({cr:.3}, {cg:.3}, {cb:.3}, {ca:.3}), metallic {:.3}, roughness {:.3}, {}{}",
             m.name,
             m.triangles,
@@ -188,9 +195,9 @@ pub fn run(args: Args) -> Result<()> {
             if tex.is_empty() { String::new() } else { format!(", textures {}", tex.join(" ")) }
         );
     }
-    println!("  textures   {}", r.textures.len());
+    say!("  textures   {}", r.textures.len());
     for (i, t) in r.textures.iter().enumerate() {
-        println!("    #{i} {:?}: {}×{} {}", t.name, t.width, t.height, t.color);
+        say!("    #{i} {:?}: {}×{} {}", t.name, t.width, t.height, t.color);
     }
-    Ok(())
+    crate::common::print_out(&out)
 }

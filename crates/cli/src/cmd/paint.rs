@@ -9,7 +9,7 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use matany_mesh::LoadOptions;
 use matany_models::compact::{CompactModel, Role};
-use matany_pipeline::output::{PreviewEnvironment, builtin_environments, check_output_dir, preview_sheet, write_outputs};
+use matany_pipeline::output::{OutputLock, PreviewEnvironment, builtin_environments, check_output_dir, preview_sheet, write_outputs};
 use candle_core::DType;
 use matany_pipeline::{Preset, CoarseTexturer, DepthControlTexturer, CompactEstimator, CompactRefiner, InputKind, LatentEstimator, LatentRefiner, MaterialEstimator, PaintOptions, Painted, PipelineError, Progress, UvRefiner, paint};
 use matany_render::ViewSet;
@@ -550,9 +550,10 @@ fn set_up(args: &Args, quiet: bool) -> Result<Setup> {
     let environments = preview_environments(args)?;
     let device = parse_device(&args.device)?;
     let finder = Finder { download: args.download, quiet };
-    let models = load_models(&args.model, &args.refiner, args.view_size, args.dtype.dtype(), &device, finder)?;
     let released = !(args.model == "compact" || Path::new(&args.model).join("estimator.safetensors").is_file());
     let (options, preset) = paint_options(args, views, released)?;
+    check_memory(args, &mesh, &options)?;
+    let models = load_models(&args.model, &args.refiner, args.view_size, args.dtype.dtype(), &device, finder)?;
     // The coarse texturer is large: loaded only when the mesh will be painted as texture-less.
     let textureless = options.kind.map_or_else(|| matany_pipeline::is_texture_less(&mesh), |k| k == InputKind::TextureLess);
     let texturer = if textureless { load_texturer(&args.texture_model, &args.controlnet, released, quiet, args.dtype.dtype(), &device, finder)? } else { None };
@@ -561,6 +562,20 @@ fn set_up(args: &Args, quiet: bool) -> Result<Setup> {
         note_released_estimate(args, &setup);
     }
     Ok(setup)
+}
+
+/// Refuses a run whose estimated memory is above `--max-memory` before any of it starts.
+fn check_memory(args: &Args, mesh: &matany_mesh::Mesh, options: &PaintOptions) -> Result<()> {
+    let estimate = matany_pipeline::budget::paint_memory(mesh, options);
+    let limit = args.limits.limits().max_memory_bytes;
+    if estimate.total() > limit {
+        return Err(anyhow::Error::new(BadInput(format!(
+            "{}: painting it needs {estimate}, above the memory limit of {:.1} GiB (raise it with --max-memory, or paint smaller textures or a smaller --uv-size)",
+            args.mesh.display(),
+            limit as f64 / (1u64 << 30) as f64
+        ))));
+    }
+    Ok(())
 }
 
 /// The released weights take minutes to hours on a CPU: say roughly how long first.
@@ -685,6 +700,8 @@ pub fn run_with(args: Args, stop: Arc<AtomicBool>, quiet: bool) -> Result<()> {
     let start = Instant::now();
     // A -o that cannot be an output folder is known before any work.
     check_output_dir(&args.output).map_err(pipeline_error)?;
+    // One run per output folder: a second one into the same -o is refused, not raced.
+    let _claim = OutputLock::claim(&args.output).map_err(pipeline_error)?;
     let setup = set_up(&args, quiet)?;
     let mut bars = Bars { bar: None, stop: stop.clone(), quiet };
     let painted = paint_mesh(&args, &setup, &mut bars)?;

@@ -49,7 +49,10 @@ fn read_uri(uri: &str, path: &Path, loc: &Location, limits: &Limits) -> Result<O
     }
     let decoded = percent_encoding::percent_decode_str(uri).decode_utf8_lossy();
     let file = super::resolve_resource(path, &decoded, loc)?;
-    if !file.is_file() {
+    if file.is_dir() {
+        return Err(MeshError::invalid(path, loc.clone(), format!("{uri:?} is a folder, not a file")));
+    }
+    if !file.exists() {
         return Ok(None);
     }
     super::read_file(&file, limits).map(Some)
@@ -438,6 +441,63 @@ impl Loader<'_> {
     }
 }
 
+/// A `.glb` must start with the GLB magic and a `.gltf` must be JSON: said plainly, not as a
+/// JSON syntax error at line 1. Files of the other container under the wrong extension load.
+fn check_container(path: &Path, bytes: &[u8]) -> Result<()> {
+    let glb = bytes.starts_with(b"glTF");
+    let json = bytes.iter().find(|b| !b.is_ascii_whitespace() && **b != 0xEF && **b != 0xBB && **b != 0xBF) == Some(&b'{');
+    if !glb && !json {
+        let head: Vec<String> = bytes.iter().take(4).map(|b| format!("{b:02x}")).collect();
+        return Err(MeshError::invalid(path, Location::File, format!("not a glTF file: it starts with bytes {} (a GLB starts with \"glTF\", a .gltf with a JSON object)", head.join(" "))));
+    }
+    Ok(())
+}
+
+/// Bytes the loaded mesh holds per vertex (position, normal, two UV sets, tangent, colour)
+/// and per triangle (indices, material, node, part), for the estimate below.
+const VERTEX_BYTES: u64 = 80;
+const TRIANGLE_BYTES: u64 = 24;
+
+/// Checks the triangles and vertices the scene will hold once every instance is expanded,
+/// counted from the accessors' declared counts before anything is read or copied: a small
+/// file that instances one mesh on 20,000 nodes, or reuses one mesh's accessors in 2,000
+/// primitives, is refused here rather than after the copies are built.
+fn check_planned_geometry(path: &Path, roots: &[gltf::Node<'_>], limits: &Limits) -> Result<()> {
+    let (mut triangles, mut vertices) = (0u64, 0u64);
+    let mut stack: Vec<gltf::Node<'_>> = roots.to_vec();
+    let mut seen = std::collections::HashSet::new();
+    while let Some(node) = stack.pop() {
+        // A cycle is reported by the walk that follows; here it only must not loop.
+        if !seen.insert(node.index()) {
+            continue;
+        }
+        for prim in node.mesh().iter().flat_map(|m| m.primitives()) {
+            use gltf::mesh::Mode;
+            let Some(position) = prim.get(&gltf::Semantic::Positions) else { continue };
+            let corners = prim.indices().map_or(position.count(), |a| a.count()) as u64;
+            triangles = triangles.saturating_add(match prim.mode() {
+                Mode::Triangles => corners / 3,
+                Mode::TriangleStrip | Mode::TriangleFan => corners.saturating_sub(2),
+                _ => 0,
+            });
+            vertices = vertices.saturating_add(position.count() as u64);
+        }
+        stack.extend(node.children());
+    }
+    let limit = |what, actual, limit| MeshError::Limit { path: path.to_path_buf(), what, actual, limit };
+    if triangles > limits.max_triangles {
+        return Err(limit("triangle count", triangles, limits.max_triangles));
+    }
+    if vertices > limits.max_vertices {
+        return Err(limit("vertex count", vertices, limits.max_vertices));
+    }
+    let bytes = vertices.saturating_mul(VERTEX_BYTES).saturating_add(triangles.saturating_mul(TRIANGLE_BYTES));
+    if bytes > limits.max_decoded_bytes() {
+        return Err(limit("mesh bytes after instancing", bytes, limits.max_decoded_bytes()));
+    }
+    Ok(())
+}
+
 /// The node as kept for export: names and its transform as translation, rotation and scale
 /// (a matrix node is decomposed, as engines do on import).
 fn kept_node(node: &gltf::Node<'_>, parent: Option<u32>) -> Node {
@@ -594,6 +654,7 @@ fn precheck_positions(path: &Path, bytes: &[u8]) -> Result<()> {
 
 pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> Result<Mesh> {
     let bytes = super::read_file(path, limits)?;
+    check_container(path, &bytes)?;
     precheck_positions(path, &bytes)?;
     // The crate's validator indexes some references before checking them (found by fuzzing):
     // a panic in it is a malformed file, not a crash.
@@ -605,6 +666,10 @@ pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> 
     .map_err(|_| MeshError::invalid(path, Location::File, "malformed glTF: a reference points outside its array"))?;
     let Gltf { document: doc, blob } = parsed.map_err(|e| validation_error(path, e))?;
     drop(bytes);
+    let version = &doc.as_json().asset.version;
+    if !version.starts_with("2.") {
+        return Err(MeshError::unsupported(path, json_loc("asset.version"), format!("glTF version {version:?} (matany reads glTF 2.0; re-export the asset as glTF 2.0)")));
+    }
 
     for ext in doc.extensions_used() {
         if ext.starts_with("KHR_materials_") && ext != "KHR_materials_emissive_strength" {
@@ -614,13 +679,16 @@ pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> 
 
     // Buffers, in index order.
     let mut buffers = Vec::new();
+    let mut decompressed = 0u64;
     for buffer in doc.buffers() {
         let loc = json_loc(format!("buffers[{}]", buffer.index()));
         // A meshopt file's fallback buffer holds nothing: its views are decoded into it.
         let fallback = doc.as_json().buffers[buffer.index()].extensions.as_ref().and_then(|e| e.others.get("EXT_meshopt_compression")).and_then(|m| m.get("fallback")).and_then(|f| f.as_bool()).unwrap_or(false);
         if fallback {
-            if buffer.length() as u64 > limits.max_file_bytes {
-                return Err(MeshError::Limit { path: path.to_path_buf(), what: "decompressed buffer bytes", actual: buffer.length() as u64, limit: limits.max_file_bytes });
+            decompressed = decompressed.saturating_add(buffer.length() as u64);
+            let limit = limits.max_file_bytes.min(limits.max_decoded_bytes());
+            if decompressed > limit {
+                return Err(MeshError::Limit { path: path.to_path_buf(), what: "decompressed buffer bytes", actual: decompressed, limit });
             }
             buffers.push(vec![0u8; buffer.length()]);
             continue;
@@ -659,6 +727,7 @@ pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> 
             doc.nodes().filter(|n| !is_child[n.index()]).collect()
         }
     };
+    check_planned_geometry(path, &roots, limits)?;
     let mut visited = vec![false; doc.nodes().len()];
     // Each entry: the node, its parent's world transform, and its parent's index in the kept
     // node list (nodes are kept in the order visited, so parents come first).

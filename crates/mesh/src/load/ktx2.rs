@@ -197,7 +197,12 @@ fn transcode(bytes: &[u8], w: u32, h: u32) -> std::result::Result<DynamicImage, 
     if transcoder.base_dimensions() != (w, h) {
         return Err(Failure::Corrupt(format!("the Basis payload is {:?}, the KTX2 header says {w}×{h}", transcoder.base_dimensions())));
     }
-    let rgba = transcoder.transcode(0, TargetFormat::Rgba32, DecodeFlags::NONE).map_err(describe)?;
+    // RGBA32 is implemented for every codec the transcoder opened, so its "not implemented"
+    // here is the transcoder giving up on the data: corrupt, not unsupported.
+    let rgba = transcoder.transcode(0, TargetFormat::Rgba32, DecodeFlags::NONE).map_err(|e| match e {
+        Error::UnsupportedFeature(_) => Failure::Corrupt("the Basis Universal data does not decode (corrupt or truncated)".into()),
+        e => describe(e),
+    })?;
     let image = RgbaImage::from_raw(w, h, rgba).ok_or_else(|| Failure::Corrupt("the transcoder returned too few texels".into()))?;
     Ok(if transcoder.has_alpha() { DynamicImage::ImageRgba8(image) } else { DynamicImage::ImageRgb8(DynamicImage::ImageRgba8(image).to_rgb8()) })
 }

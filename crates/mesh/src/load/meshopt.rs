@@ -48,12 +48,17 @@ impl<const N: usize> Default for Vertex<N> {
     }
 }
 
+/// The decoder's refusal, said as what it means for the file.
+fn corrupt(e: meshopt::Error) -> String {
+    format!("the compressed data is corrupt (meshoptimizer: {e})")
+}
+
 /// Decodes `count` vertices of `stride` bytes (a multiple of 4, at most 64).
 fn vertices(encoded: &[u8], count: usize, stride: usize) -> std::result::Result<Vec<u8>, String> {
     macro_rules! by_stride {
         ($($n:literal)*) => {
             match stride {
-                $($n => meshopt::decode_vertex_buffer::<Vertex<$n>>(encoded, count).map(|v| v.iter().flat_map(|x| x.0).collect()).map_err(|e| e.to_string()),)*
+                $($n => meshopt::decode_vertex_buffer::<Vertex<$n>>(encoded, count).map(|v| v.iter().flat_map(|x| x.0).collect()).map_err(corrupt),)*
                 _ => Err(format!("byteStride {stride} is not a multiple of 4 up to 64")),
             }
         };
@@ -130,16 +135,16 @@ fn indices(
     let out: std::result::Result<Vec<u8>, String> = match (stride, mode) {
         (2, "TRIANGLES") => meshopt::decode_index_buffer::<u16>(encoded, count)
             .map(|v| v.iter().flat_map(|x| x.to_le_bytes()).collect())
-            .map_err(|e| e.to_string()),
+            .map_err(corrupt),
         (4, "TRIANGLES") => meshopt::decode_index_buffer::<u32>(encoded, count)
             .map(|v| v.iter().flat_map(|x| x.to_le_bytes()).collect())
-            .map_err(|e| e.to_string()),
+            .map_err(corrupt),
         (2, _) => meshopt::decode_index_sequence::<u16>(encoded, count)
             .map(|v| v.iter().flat_map(|x| x.to_le_bytes()).collect())
-            .map_err(|e| e.to_string()),
+            .map_err(corrupt),
         (4, _) => meshopt::decode_index_sequence::<u32>(encoded, count)
             .map(|v| v.iter().flat_map(|x| x.to_le_bytes()).collect())
-            .map_err(|e| e.to_string()),
+            .map_err(corrupt),
         _ => Err(format!("index byteStride {stride} (2 or 4)")),
     };
     out
@@ -179,6 +184,25 @@ pub(super) fn decode_views(
                 format!("buffer {} does not exist", c.buffer),
             )
         })?;
+        // The decoded bytes fill the view (the extension's rule), so the view's declared
+        // length, already inside its bounded buffer, bounds what decoding allocates: a count
+        // of 2³¹ in a small file is refused here, not attempted.
+        let decoded_len = c.count.checked_mul(c.stride);
+        if decoded_len.is_none_or(|n| n > view.byte_length.0 as usize) {
+            return Err(MeshError::invalid(
+                path,
+                loc,
+                format!(
+                    "count {} × byteStride {} is more than the view's byteLength {}",
+                    c.count, c.stride, view.byte_length.0
+                ),
+            ));
+        }
+        let target = view.buffer.value();
+        let start = view.byte_offset.map_or(0, |o| o.0 as usize);
+        if buffers.get(target).is_none_or(|b| start.saturating_add(view.byte_length.0 as usize) > b.len()) {
+            return Err(MeshError::invalid(path, loc, "the view lies outside its buffer"));
+        }
         let encoded = src
             .get(c.offset..c.offset.saturating_add(c.length))
             .ok_or_else(|| {
@@ -207,8 +231,6 @@ pub(super) fn decode_views(
                 ));
             }
         };
-        let target = view.buffer.value();
-        let start = view.byte_offset.map_or(0, |o| o.0 as usize);
         let dst = buffers.get_mut(target).ok_or_else(|| {
             MeshError::invalid(
                 path,

@@ -11,6 +11,7 @@ pub(crate) mod ktx2;
 mod meshopt;
 mod mtl;
 mod obj;
+mod polygon;
 mod ply;
 mod texture_transform;
 

@@ -306,71 +306,26 @@ fn intern(index: &mut HashMap<String, u32>, names: &mut Vec<String>, name: &str)
     i
 }
 
-/// Ear-clipping triangulation of a planar-ish polygon given by its 3D corners; returns index
-/// triples into `pts`. Falls back to a fan when no ear can be found (self-intersecting input).
-pub(crate) fn triangulate_polygon(pts: &[[f64; 3]]) -> Vec<[usize; 3]> {
-    let n = pts.len();
-    if n == 3 {
-        return vec![[0, 1, 2]];
-    }
-    let fan = || (1..n - 1).map(|i| [0, i, i + 1]).collect::<Vec<_>>();
-    // Newell's normal gives the polygon's orientation even when it is concave.
-    let mut normal = [0.0f64; 3];
-    for i in 0..n {
-        let (a, b) = (pts[i], pts[(i + 1) % n]);
-        normal[0] += (a[1] - b[1]) * (a[2] + b[2]);
-        normal[1] += (a[2] - b[2]) * (a[0] + b[0]);
-        normal[2] += (a[0] - b[0]) * (a[1] + b[1]);
-    }
-    let len = (normal[0] * normal[0] + normal[1] * normal[1] + normal[2] * normal[2]).sqrt();
-    if !(len > 0.0) {
-        return fan();
-    }
-    // Project onto the plane: drop the dominant axis of the normal.
-    let axis = (0..3).max_by(|&a, &b| normal[a].abs().total_cmp(&normal[b].abs())).unwrap_or(2);
-    let (u, v) = match axis {
-        0 => (1, 2),
-        1 => (2, 0),
-        _ => (0, 1),
-    };
-    let sign = if normal[axis] >= 0.0 { 1.0 } else { -1.0 };
-    let p2: Vec<[f64; 2]> = pts.iter().map(|p| [p[u], p[v] * sign]).collect();
-    let cross2 = |a: [f64; 2], b: [f64; 2], c: [f64; 2]| (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
-    let mut remaining: Vec<usize> = (0..n).collect();
-    let mut out = Vec::with_capacity(n - 2);
-    while remaining.len() > 3 {
-        let m = remaining.len();
-        let ear = (0..m).find(|&i| {
-            let (a, b, c) = (remaining[(i + m - 1) % m], remaining[i], remaining[(i + 1) % m]);
-            if cross2(p2[a], p2[b], p2[c]) <= 0.0 {
-                return false;
-            }
-            remaining.iter().all(|&k| {
-                if k == a || k == b || k == c {
-                    return true;
-                }
-                let q = p2[k];
-                !(cross2(p2[a], p2[b], q) >= 0.0 && cross2(p2[b], p2[c], q) >= 0.0 && cross2(p2[c], p2[a], q) >= 0.0)
-            })
-        });
-        let Some(i) = ear else { return fan() };
-        let m = remaining.len();
-        out.push([remaining[(i + m - 1) % m], remaining[i], remaining[(i + 1) % m]]);
-        remaining.remove(i);
-    }
-    out.push([remaining[0], remaining[1], remaining[2]]);
-    out
-}
-
 pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> Result<Mesh> {
     let bytes = super::read_file(path, limits)?;
+    // OBJ is text: NUL bytes near the start mean another format under the wrong name (a GLB,
+    // an FBX), which would otherwise parse to "no triangles".
+    if bytes.iter().take(4096).any(|&b| b == 0) {
+        let kind = if bytes.starts_with(b"glTF") { " (it is a GLB; name it .glb)" } else if bytes.starts_with(b"Kaydara FBX Binary") { " (it is a binary FBX; name it .fbx)" } else { "" };
+        return Err(MeshError::invalid(path, Location::File, format!("not an OBJ text file: it holds binary data{kind}")));
+    }
     let text = String::from_utf8_lossy(&bytes);
     let parsed = parse(&text, path, limits)?;
 
-    // Materials: every MTL library in order; later definitions of a name win.
+    // Materials: every MTL library in order; later definitions of a name win. A library
+    // named again changes only which of its definitions win, so each is read once, at its
+    // last mention (20,000 `mtllib` lines naming one file read it once, not 20,000 times).
     let mut library = mtl::Library::default();
-    for (name, line) in &parsed.mtllibs {
-        library.load_reference(path, name, *line, limits, warnings)?;
+    let last_mention: HashMap<&str, usize> = parsed.mtllibs.iter().enumerate().map(|(i, (name, _))| (name.as_str(), i)).collect();
+    for (i, (name, line)) in parsed.mtllibs.iter().enumerate() {
+        if last_mention.get(name.as_str()) == Some(&i) {
+            library.load_reference(path, name, *line, limits, warnings)?;
+        }
     }
     let mut mesh = Mesh::default();
     let mut textures = mtl::TextureCache::default();
@@ -443,7 +398,7 @@ pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> 
             polygon.push(id);
         }
         let pts: Vec<[f64; 3]> = corners.iter().map(|c| parsed.positions[c.v as usize - 1]).collect();
-        for [a, b, c] in triangulate_polygon(&pts) {
+        for [a, b, c] in super::polygon::triangulate(&pts) {
             mesh.triangles.push([polygon[a], polygon[b], polygon[c]]);
             mesh.material_ids.push(face.material);
             triangle_parts.push(face.part);
@@ -514,27 +469,6 @@ fn srgb_to_linear4(c: [f32; 4]) -> [f32; 4] {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn concave_polygon_triangulates_inside() {
-        // An L-shaped hexagon: a fan from corner 0 would put a triangle outside it.
-        let pts = [[0., 0., 0.], [2., 0., 0.], [2., 1., 0.], [1., 1., 0.], [1., 2., 0.], [0., 2., 0.]];
-        let tris = triangulate_polygon(&pts);
-        assert_eq!(tris.len(), 4);
-        let area: f64 = tris
-            .iter()
-            .map(|t| {
-                let [a, b, c] = t.map(|i| pts[i]);
-                0.5 * ((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]))
-            })
-            .sum();
-        // The L has area 3, and every triangle keeps the polygon's (counter-clockwise) winding.
-        assert!((area - 3.0).abs() < 1e-12, "{area}");
-        for t in &tris {
-            let [a, b, c] = t.map(|i| pts[i]);
-            assert!((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]) > 0.0);
-        }
-    }
 
     #[test]
     fn negative_indices_are_relative() {

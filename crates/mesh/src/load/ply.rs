@@ -201,7 +201,7 @@ pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> 
             return Err(invalid(format!("face {f} refers to vertex {bad}, but there are {n} vertices")));
         }
         let pts: Vec<[f64; 3]> = face.indices.iter().map(|&i| vertices[i as usize].p).collect();
-        for [a, b, c] in super::obj::triangulate_polygon(&pts) {
+        for [a, b, c] in super::polygon::triangulate(&pts) {
             triangles.push([face.indices[a] as u32, face.indices[b] as u32, face.indices[c] as u32]);
             if wedge_uv {
                 for k in [a, b, c] {

@@ -364,7 +364,7 @@ fn add_polygon(
         (1..ids.len() - 1).map(|i| [0, i, i + 1]).collect()
     } else {
         let pts: Vec<[f64; 3]> = corners.iter().map(|&(_, cp)| point(cp)).collect();
-        crate::load::obj::triangulate_polygon(&pts)
+        crate::load::polygon::triangulate(&pts)
     };
     for t in local {
         let tri = t.map(|i| ids[i]);

@@ -152,12 +152,13 @@ pub(super) fn check(bytes: &[u8], path: &Path, limits: &Limits) -> Result<u32> {
                         0 => {}
                         1 => {
                             inflated = inflated.saturating_add(raw);
-                            if inflated > limits.max_file_bytes {
+                            let limit = limits.max_file_bytes.min(limits.max_decoded_bytes());
+                            if inflated > limit {
                                 return Err(MeshError::Limit {
                                     path: path.to_path_buf(),
                                     what: "decompressed FBX array bytes",
                                     actual: inflated,
-                                    limit: limits.max_file_bytes,
+                                    limit,
                                 });
                             }
                         }

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use anyhow::{Result, bail};
-use matany_render::env::{EquirectMap, Environment};
+use matany_render::env::{Environment, EquirectMap};
 use matany_render::{Camera, Light, Lighting, ViewSet};
 
 use crate::common::BadInput;
@@ -39,10 +39,7 @@ fn bad(msg: String) -> anyhow::Error {
 }
 
 fn floats(s: &str, n: usize, what: &str) -> Result<Vec<f32>> {
-    let v: Vec<f32> = s
-        .split(',')
-        .map(|t| t.trim().parse::<f32>().map_err(|_| bad(format!("{what}: {t:?} is not a number"))))
-        .collect::<Result<_>>()?;
+    let v: Vec<f32> = s.split(',').map(|t| t.trim().parse::<f32>().map_err(|_| bad(format!("{what}: {t:?} is not a number")))).collect::<Result<_>>()?;
     if v.len() != n || v.iter().any(|x| !x.is_finite()) {
         return Err(bad(format!("{what}: expected {n} finite numbers, got {s:?}")));
     }

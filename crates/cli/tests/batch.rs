@@ -18,7 +18,8 @@ fn text(o: &Output) -> String {
 const FAST: [&str; 9] = ["--", "--views", "0:0,180:0", "--steps", "1", "--uv-size", "64", "--refine-size", "0"];
 
 fn octahedron(path: &Path) {
-    std::fs::write(path, "v 1 0 0\nv -1 0 0\nv 0 1 0\nv 0 -1 0\nv 0 0 1\nv 0 0 -1\nf 1 3 5\nf 3 2 5\nf 2 4 5\nf 4 1 5\nf 3 1 6\nf 2 3 6\nf 4 2 6\nf 1 4 6\n").unwrap();
+    std::fs::write(path, "v 1 0 0\nv -1 0 0\nv 0 1 0\nv 0 -1 0\nv 0 0 1\nv 0 0 -1\nf 1 3 5\nf 3 2 5\nf 2 4 5\nf 4 1 5\nf 3 1 6\nf 2 3 6\nf 4 2 6\nf 1 4 6\n")
+        .unwrap();
 }
 
 fn status(out: &Path, id: &str) -> Option<serde_json::Value> {
@@ -98,7 +99,11 @@ fn shards_run_in_parallel_cover_the_manifest_exactly_once() {
         assert_eq!(status(&out, &format!("item-{i}")).unwrap()["state"], "done");
     }
     // A Kubernetes Indexed Job must say how many completions there are.
-    let o = Command::new(env!("CARGO_BIN_EXE_matany")).args(["batch", m.to_str().unwrap(), "-o", out.to_str().unwrap()]).env("JOB_COMPLETION_INDEX", "0").output().unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_matany"))
+        .args(["batch", m.to_str().unwrap(), "-o", out.to_str().unwrap()])
+        .env("JOB_COMPLETION_INDEX", "0")
+        .output()
+        .unwrap();
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     assert!(text(&o).contains("--shards"));
     // Bad manifests are refused with the line named.
@@ -113,7 +118,21 @@ fn a_batch_killed_mid_item_finishes_every_item_exactly_once_when_rerun() {
     let d = tempfile::tempdir().unwrap();
     let m = manifest(d.path(), 3);
     let out = d.path().join("out");
-    let args = ["batch", m.to_str().unwrap(), "-o", out.to_str().unwrap(), "--", "--views", "0:0,90:0,180:0,270:0", "--steps", "4", "--uv-size", "128", "--refine-size", "32"];
+    let args = [
+        "batch",
+        m.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "--",
+        "--views",
+        "0:0,90:0,180:0,270:0",
+        "--steps",
+        "4",
+        "--uv-size",
+        "128",
+        "--refine-size",
+        "32",
+    ];
     let mut child = Command::new(env!("CARGO_BIN_EXE_matany")).args(args).spawn().unwrap();
     // Kill it while the second item runs: once the first is done and the second's staging
     // folder exists (not after a guessed delay, which depends on the machine's speed).
@@ -203,7 +222,14 @@ fn a_generated_bad_input_corpus_gets_exit_2_a_message_naming_the_file_and_no_out
     std::fs::write(&non_utf8, b"v 0 0 0\nv 1 0 0\nf 1 2 3\n").unwrap();
     let out = d.path().join("out");
     for input in corpus.iter().chain([&non_utf8]) {
-        let o = Command::new(env!("CARGO_BIN_EXE_matany")).arg("paint").arg(input).arg("-o").arg(&out).args(["--views", "0:0", "--steps", "1", "--uv-size", "64", "--refine-size", "0"]).output().unwrap();
+        let o = Command::new(env!("CARGO_BIN_EXE_matany"))
+            .arg("paint")
+            .arg(input)
+            .arg("-o")
+            .arg(&out)
+            .args(["--views", "0:0", "--steps", "1", "--uv-size", "64", "--refine-size", "0"])
+            .output()
+            .unwrap();
         let name = input.file_name().unwrap().to_string_lossy().to_string();
         assert_eq!(o.status.code(), Some(2), "{name}: {}", text(&o));
         // The whole name of the file at fault ("htt" would match the refused URI itself): the
@@ -211,7 +237,8 @@ fn a_generated_bad_input_corpus_gets_exit_2_a_message_naming_the_file_and_no_out
         let at_fault = if name == "bomb.obj" { "bomb.png".to_string() } else { name.clone() };
         assert!(text(&o).contains(&at_fault), "{name}: the message names {at_fault}: {}", text(&o));
         assert!(!out.exists(), "{name}: wrote output");
-        let strays: Vec<String> = std::fs::read_dir(d.path()).unwrap().flatten().map(|e| e.file_name().to_string_lossy().to_string()).filter(|n| n != "corpus").collect();
+        let strays: Vec<String> =
+            std::fs::read_dir(d.path()).unwrap().flatten().map(|e| e.file_name().to_string_lossy().to_string()).filter(|n| n != "corpus").collect();
         assert!(strays.is_empty(), "{name}: left {strays:?}");
     }
 }

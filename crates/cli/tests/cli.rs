@@ -88,11 +88,7 @@ fn bad_input_exits_with_2_and_writes_nothing() {
     let http = d.path().join("net.gltf");
     std::fs::write(&http, r#"{"asset":{"version":"2.0"},"buffers":[{"byteLength":4,"uri":"https://example.com/x.bin"}]}"#).unwrap();
     let out = d.path().join("out.glb");
-    for (input, expect) in [
-        (broken.to_str().unwrap(), "broken.obj:4"),
-        (http.to_str().unwrap(), "refused URI"),
-        ("/nonexistent/model.obj", "model.obj"),
-    ] {
+    for (input, expect) in [(broken.to_str().unwrap(), "broken.obj:4"), (http.to_str().unwrap(), "refused URI"), ("/nonexistent/model.obj", "model.obj")] {
         let o = matany(&["convert", input, out.to_str().unwrap()]);
         assert_eq!(o.status.code(), Some(2), "{input}: {}", text(&o));
         assert!(text(&o).contains(expect), "{input}: {}", text(&o));
@@ -112,7 +108,8 @@ fn render_writes_every_pass_of_every_view_and_preview_writes_a_turntable() {
     let d = tempfile::tempdir().unwrap();
     let obj = octahedron(d.path());
     let out = d.path().join("views");
-    let o = matany(&["render", obj.to_str().unwrap(), "--views", "default6", "--passes", "albedo,normal,depth,lit", "--size", "32", "-o", out.to_str().unwrap()]);
+    let o =
+        matany(&["render", obj.to_str().unwrap(), "--views", "default6", "--passes", "albedo,normal,depth,lit", "--size", "32", "-o", out.to_str().unwrap()]);
     assert!(o.status.success(), "{}", text(&o));
     for v in 0..6 {
         for p in ["albedo", "normal", "depth", "lit"] {
@@ -125,7 +122,8 @@ fn render_writes_every_pass_of_every_view_and_preview_writes_a_turntable() {
     let n = image::open(out.join("00_normal.png")).unwrap().to_rgba8();
     let c = n.get_pixel(16, 16);
     assert!(c[2] > 200 && c[3] == 255, "{c:?}");
-    let exr = matany(&["render", obj.to_str().unwrap(), "--views", "0,0", "--passes", "position", "--linear", "exr", "--size", "16", "-o", out.to_str().unwrap()]);
+    let exr =
+        matany(&["render", obj.to_str().unwrap(), "--views", "0,0", "--passes", "position", "--linear", "exr", "--size", "16", "-o", out.to_str().unwrap()]);
     assert!(exr.status.success() && out.join("00_position.exr").is_file(), "{}", text(&exr));
 
     let sheet = d.path().join("turn.png");
@@ -163,7 +161,8 @@ fn render_rejects_bad_passes_lights_and_environments_with_exit_2() {
 fn blender_report(file: &Path) -> Option<serde_json::Value> {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tools/blender-check/report.py");
     let report = file.with_extension("blender.json");
-    let run = Command::new("blender").args(["-b", "--factory-startup", "--python-exit-code", "1", "--python"]).arg(&script).arg("--").arg(file).arg(&report).output();
+    let run =
+        Command::new("blender").args(["-b", "--factory-startup", "--python-exit-code", "1", "--python"]).arg(&script).arg("--").arg(file).arg(&report).output();
     match run {
         Ok(o) => {
             assert!(o.status.success() && report.is_file(), "Blender could not import {}: {}", file.display(), text(&o));
@@ -237,7 +236,22 @@ fn painted_glbs_import_into_blender_and_threejs_with_every_map_wired() {
     }
     for (k, input) in inputs.iter().enumerate() {
         let out = d.path().join(format!("out{k}"));
-        let o = matany(&["paint", input.to_str().unwrap(), "-o", out.to_str().unwrap(), "--views", "0:0,180:0", "--steps", "1", "--uv-size", "128", "--refine-size", "32", "--refine-steps", "1"]);
+        let o = matany(&[
+            "paint",
+            input.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+            "--views",
+            "0:0,180:0",
+            "--steps",
+            "1",
+            "--uv-size",
+            "128",
+            "--refine-size",
+            "32",
+            "--refine-steps",
+            "1",
+        ]);
         assert!(o.status.success(), "{}", text(&o));
         let glb = out.join("model.glb");
         let mut written = glb_materials(&glb);
@@ -334,9 +348,11 @@ struct Consumer {
 }
 
 /// Blender (tools/blender-check/report.py).
-const BLENDER: Consumer = Consumer { name: "Blender", keys: ["base_color", "roughness", "metallic", "normal"], space: "colorspace", id: "name", srgb: "sRGB", data: "Non-Color" };
+const BLENDER: Consumer =
+    Consumer { name: "Blender", keys: ["base_color", "roughness", "metallic", "normal"], space: "colorspace", id: "name", srgb: "sRGB", data: "Non-Color" };
 /// three.js: colour textures "srgb", data textures "" (NoColorSpace).
-const THREEJS: Consumer = Consumer { name: "three.js", keys: ["map", "roughnessMap", "metalnessMap", "normalMap"], space: "colorSpace", id: "uuid", srgb: "srgb", data: "" };
+const THREEJS: Consumer =
+    Consumer { name: "three.js", keys: ["map", "roughnessMap", "metalnessMap", "normalMap"], space: "colorSpace", id: "uuid", srgb: "srgb", data: "" };
 
 impl Consumer {
     /// Checks that the consumer sees exactly the GLB's materials (`written`, sorted by name),
@@ -346,7 +362,13 @@ impl Consumer {
     fn check<'a>(&self, report: &'a serde_json::Value, written: &[(String, MapSizes)], input: &Path) -> Vec<(&'a serde_json::Value, MapSizes)> {
         let mut seen: Vec<&serde_json::Value> = report["materials"].as_array().unwrap().iter().collect();
         seen.sort_by_key(|m| m["name"].as_str().unwrap().to_string());
-        assert_eq!(seen.iter().map(|m| m["name"].as_str().unwrap()).collect::<Vec<_>>(), written.iter().map(|w| w.0.as_str()).collect::<Vec<_>>(), "{}: {}: {report}", self.name, input.display());
+        assert_eq!(
+            seen.iter().map(|m| m["name"].as_str().unwrap()).collect::<Vec<_>>(),
+            written.iter().map(|w| w.0.as_str()).collect::<Vec<_>>(),
+            "{}: {}: {report}",
+            self.name,
+            input.display()
+        );
         let texture = |m: &serde_json::Value, key: &str| -> Option<(String, (u32, u32))> {
             let t = m.get(key).filter(|t| !t.is_null())?;
             Some((t[self.space].as_str().unwrap().to_string(), (t["size"][0].as_u64().unwrap() as u32, t["size"][1].as_u64().unwrap() as u32)))
@@ -379,8 +401,24 @@ fn paint_writes_every_output_deterministically_and_a_valid_glb() {
     assert!(o.status.success(), "{}", text(&o));
     let run = |out: &Path| {
         let o = matany(&[
-            "paint", obj.to_str().unwrap(), "-o", out.to_str().unwrap(), "--prompt", "a wooden barrel with rusty iron bands",
-            "--views", "0:0,180:0", "--steps", "2", "--uv-size", "128", "--refine-size", "32", "--refine-steps", "1", "--seed", "5",
+            "paint",
+            obj.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+            "--prompt",
+            "a wooden barrel with rusty iron bands",
+            "--views",
+            "0:0,180:0",
+            "--steps",
+            "2",
+            "--uv-size",
+            "128",
+            "--refine-size",
+            "32",
+            "--refine-steps",
+            "1",
+            "--seed",
+            "5",
         ]);
         assert!(o.status.success(), "{}", text(&o));
         text(&o)
@@ -398,7 +436,12 @@ fn paint_writes_every_output_deterministically_and_a_valid_glb() {
     assert_eq!(report["input_kind"], "textureless");
     assert_eq!(report["seed"], 5);
     // Texture-less: painted procedurally, each slot's material and why in the report.
-    let parts: Vec<(String, String)> = report["procedural"]["assignments"].as_array().unwrap().iter().map(|a| (a["part"].as_str().unwrap().to_string(), a["material"].as_str().unwrap().to_string())).collect();
+    let parts: Vec<(String, String)> = report["procedural"]["assignments"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| (a["part"].as_str().unwrap().to_string(), a["material"].as_str().unwrap().to_string()))
+        .collect();
     assert_eq!(parts, vec![("wood".to_string(), "wood".to_string()), ("iron".to_string(), "rusty iron".to_string())]);
     assert!(log.contains("rusty iron"), "the parts are printed: {log}");
     assert!(report["seconds"]["total"].as_f64().unwrap() > 0.0);
@@ -424,11 +467,37 @@ fn a_textured_input_takes_its_slot_names_and_overrides_and_reports_them() {
     let obj = d.path().join("barrel.obj");
     assert!(matany(&["example", "barrel", obj.to_str().unwrap()]).status.success());
     let first = d.path().join("first");
-    let o = matany(&["paint", obj.to_str().unwrap(), "-o", first.to_str().unwrap(), "--prompt", "a wooden barrel with iron bands", "--views", "0:0", "--uv-size", "64", "--refine-size", "0"]);
+    let o = matany(&[
+        "paint",
+        obj.to_str().unwrap(),
+        "-o",
+        first.to_str().unwrap(),
+        "--prompt",
+        "a wooden barrel with iron bands",
+        "--views",
+        "0:0",
+        "--uv-size",
+        "64",
+        "--refine-size",
+        "0",
+    ]);
     assert!(o.status.success(), "{}", text(&o));
     let glb = first.join("model.glb");
     let out = d.path().join("second");
-    let o = matany(&["paint", glb.to_str().unwrap(), "-o", out.to_str().unwrap(), "--input-kind", "albedo", "--part-material", "iron=brass", "--uv-size", "64", "--refine-size", "0"]);
+    let o = matany(&[
+        "paint",
+        glb.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "--input-kind",
+        "albedo",
+        "--part-material",
+        "iron=brass",
+        "--uv-size",
+        "64",
+        "--refine-size",
+        "0",
+    ]);
     assert!(o.status.success(), "{}", text(&o));
     assert!(text(&o).contains("brass"), "the parts are printed: {}", text(&o));
     let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
@@ -514,7 +583,12 @@ fn eval_paint_de_lights_a_real_vertex_coloured_scan_and_keeps_a_vertex_coloured_
     let albedo = |o: &serde_json::Value, k: &str| o[k][0].as_f64().unwrap();
     let scan = outcomes.iter().find(|o| o["variant"] == "vertex-scan").unwrap();
     assert_eq!(scan["detected_kind"], "scanned", "{scan}");
-    assert!(albedo(scan, "painted") < 0.75 * albedo(scan, "constants"), "de-lit albedo {} vs the lit vertex colours' {}", albedo(scan, "painted"), albedo(scan, "constants"));
+    assert!(
+        albedo(scan, "painted") < 0.75 * albedo(scan, "constants"),
+        "de-lit albedo {} vs the lit vertex colours' {}",
+        albedo(scan, "painted"),
+        albedo(scan, "constants")
+    );
     let kept = outcomes.iter().find(|o| o["variant"] == "vertex-albedo").unwrap();
     assert_eq!(kept["detected_kind"], "albedo", "{kept}");
     assert!((albedo(kept, "painted") - albedo(kept, "constants")).abs() < 1e-9, "vertex-coloured albedo kept: {kept}");
@@ -536,7 +610,8 @@ fn paint_turns_an_open_mesh_wound_inside_out_and_paints_it_as_the_one_wound_outw
         for line in src.lines().filter(|l| !l.starts_with("vn ")) {
             if let Some(rest) = line.strip_prefix("f ") {
                 // Keep position and texture indices, drop the normal's.
-                let mut corners: Vec<String> = rest.split_whitespace().map(|c| c.split('/').take(2).filter(|p| !p.is_empty()).collect::<Vec<_>>().join("/")).collect();
+                let mut corners: Vec<String> =
+                    rest.split_whitespace().map(|c| c.split('/').take(2).filter(|p| !p.is_empty()).collect::<Vec<_>>().join("/")).collect();
                 if reverse {
                     corners.reverse();
                 }
@@ -552,7 +627,8 @@ fn paint_turns_an_open_mesh_wound_inside_out_and_paints_it_as_the_one_wound_outw
         let mesh = d.path().join(format!("{name}.obj"));
         std::fs::write(&mesh, text_of).unwrap();
         let out = d.path().join(name);
-        let o = matany(&["paint", mesh.to_str().unwrap(), "--prompt", "a wooden barrel with rusty iron bands", "-o", out.to_str().unwrap(), "--uv-size", "256"]);
+        let o =
+            matany(&["paint", mesh.to_str().unwrap(), "--prompt", "a wooden barrel with rusty iron bands", "-o", out.to_str().unwrap(), "--uv-size", "256"]);
         assert!(o.status.success(), "{}", text(&o));
         let rm = image::open(out.join("metallic.png")).unwrap().to_luma8();
         let fraction = rm.pixels().filter(|p| p[0] > 178).count() as f64 / rm.pixels().len() as f64;
@@ -638,8 +714,26 @@ fn paint_runs_the_released_pipeline_layout_from_diffusers_folders() {
     assert!(matany(&["example", "barrel", obj.to_str().unwrap()]).status.success());
     let out = d.path().join("out");
     let o = matany(&[
-        "paint", obj.to_str().unwrap(), "-o", out.to_str().unwrap(), "--model", est.to_str().unwrap(), "--refiner", refi.to_str().unwrap(),
-        "--view-size", "32", "--views", "0:0,180:0", "--steps", "2", "--uv-size", "64", "--refine-size", "32", "--refine-steps", "2",
+        "paint",
+        obj.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "--model",
+        est.to_str().unwrap(),
+        "--refiner",
+        refi.to_str().unwrap(),
+        "--view-size",
+        "32",
+        "--views",
+        "0:0,180:0",
+        "--steps",
+        "2",
+        "--uv-size",
+        "64",
+        "--refine-size",
+        "32",
+        "--refine-steps",
+        "2",
     ]);
     assert!(o.status.success(), "{}", text(&o));
     let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
@@ -671,10 +765,27 @@ fn paint_runs_the_released_pipeline_layout_from_diffusers_folders() {
     let sd15 = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../models/tests/fixtures/sd15_tiny");
     let sd = folder_around("sd15", sd15.join("unet"), fx.join("ddim_vpred.scheduler_config.json"));
     let base = |out: &Path| -> Vec<String> {
-        ["paint", obj.to_str().unwrap(), "-o", out.to_str().unwrap(), "--model", est.to_str().unwrap(), "--refiner", "none", "--view-size", "32", "--views", "0:0,180:0", "--steps", "2", "--uv-size", "64"]
-            .iter()
-            .map(|s| s.to_string())
-            .collect()
+        [
+            "paint",
+            obj.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+            "--model",
+            est.to_str().unwrap(),
+            "--refiner",
+            "none",
+            "--view-size",
+            "32",
+            "--views",
+            "0:0,180:0",
+            "--steps",
+            "2",
+            "--uv-size",
+            "64",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect()
     };
     let out = d.path().join("coarse");
     let mut args = base(&out);
@@ -687,7 +798,12 @@ fn paint_runs_the_released_pipeline_layout_from_diffusers_folders() {
     assert_eq!((report["steps"].as_u64(), report["coarse_steps"].as_u64(), report["views"].as_array().map(|v| v.len())), (Some(2), Some(2), Some(2)));
     assert_eq!(report["fallbacks"].as_array().map(|f| f.len()), Some(0));
     // Bad coarse-texture models and devices: exit 2, nothing written.
-    for extra in [vec!["--texture-model", "/nonexistent/sd15"], vec!["--texture-model", sd.to_str().unwrap(), "--controlnet", "/nonexistent/cn"], vec!["--device", "tpu"], vec!["--device", "cuda:x"]] {
+    for extra in [
+        vec!["--texture-model", "/nonexistent/sd15"],
+        vec!["--texture-model", sd.to_str().unwrap(), "--controlnet", "/nonexistent/cn"],
+        vec!["--device", "tpu"],
+        vec!["--device", "cuda:x"],
+    ] {
         let out = d.path().join("refused");
         let mut args = base(&out);
         args.extend(extra.iter().map(|s| s.to_string()));
@@ -702,7 +818,8 @@ fn dataset_then_eval_reports_every_map_for_the_model_and_both_baselines() {
     let d = tempfile::tempdir().unwrap();
     let data = d.path().join("data");
     // Every view light-less, so the light-less rows exist whichever views are picked.
-    let o = matany(&["dataset", "-o", data.to_str().unwrap(), "--objects", "2", "--seed", "3", "--view-size", "32", "--uv-size", "32", "--mix", "light-less=1"]);
+    let o =
+        matany(&["dataset", "-o", data.to_str().unwrap(), "--objects", "2", "--seed", "3", "--view-size", "32", "--uv-size", "32", "--mix", "light-less=1"]);
     assert!(o.status.success(), "{}", text(&o));
     let json = d.path().join("eval.json");
     let o = matany(&["eval", "--data", data.to_str().unwrap(), "--views", "4", "--steps", "1", "--refine-steps", "1", "--json", json.to_str().unwrap()]);
@@ -711,7 +828,10 @@ fn dataset_then_eval_reports_every_map_for_the_model_and_both_baselines() {
     let rows = v["rows"].as_array().unwrap();
     for space in ["image", "uv"] {
         for method in ["matany", "train-mean", "input-as-albedo"] {
-            let row = rows.iter().find(|r| r["space"] == space && r["split"] == "all" && r["method"] == method).unwrap_or_else(|| panic!("no {space}/{method} row: {v}"));
+            let row = rows
+                .iter()
+                .find(|r| r["space"] == space && r["split"] == "all" && r["method"] == method)
+                .unwrap_or_else(|| panic!("no {space}/{method} row: {v}"));
             let rmse = row["rmse"].as_array().unwrap();
             assert_eq!(rmse.len(), 4);
             assert!(rmse.iter().all(|x| x.as_f64().is_some_and(|x| (0.0..=1.0).contains(&x))), "{row}");
@@ -719,7 +839,11 @@ fn dataset_then_eval_reports_every_map_for_the_model_and_both_baselines() {
     }
     // Light-less views show the albedo itself: taking the input as albedo is exact there,
     // and the training mean is not.
-    let row = |method: &str| rows.iter().find(|r| r["space"] == "image" && r["split"] == "light-less" && r["method"] == method).unwrap_or_else(|| panic!("no light-less {method} row: {v}"));
+    let row = |method: &str| {
+        rows.iter()
+            .find(|r| r["space"] == "image" && r["split"] == "light-less" && r["method"] == method)
+            .unwrap_or_else(|| panic!("no light-less {method} row: {v}"))
+    };
     assert!(row("input-as-albedo")["rmse"][0].as_f64().unwrap() < 1e-6, "{}", row("input-as-albedo"));
     assert!(row("train-mean")["rmse"][0].as_f64().unwrap() > 0.01, "{}", row("train-mean"));
 }

@@ -49,11 +49,11 @@ fn refused(args: &[&str], code: i32, says: &[&str], out: &Path) {
 /// A GLB of `doc` with `bin` as its binary chunk.
 fn glb(doc: &serde_json::Value, bin: &[u8]) -> Vec<u8> {
     let mut j = serde_json::to_vec(doc).unwrap();
-    while j.len() % 4 != 0 {
+    while !j.len().is_multiple_of(4) {
         j.push(b' ');
     }
     let mut b = bin.to_vec();
-    while b.len() % 4 != 0 {
+    while !b.len().is_multiple_of(4) {
         b.push(0);
     }
     let total = 12 + 8 + j.len() + if b.is_empty() { 0 } else { 8 + b.len() };
@@ -227,7 +227,7 @@ fn obj_work_grows_with_the_file_not_faster() {
     assert!(o.status.success(), "{}", text(&o));
     assert!(took.as_secs_f64() < REFUSAL_SECONDS, "{took:?}");
     // One 100,000-corner face (a star: nearly every corner reflex) and a 20,000-corner one:
-    // triangulated and loaded in a second, not the minutes plain ear clipping took.
+    // triangulated and loaded in seconds, not the minutes plain ear clipping took.
     for (n, name) in [(100_000usize, "star100k.obj"), (20_000, "star20k.obj")] {
         let mut text_obj = String::new();
         for i in 0..n {

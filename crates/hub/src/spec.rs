@@ -133,7 +133,21 @@ mod tests {
 
     #[test]
     fn refuses_malformed_ids() {
-        for bad in ["", "name", "org/", "/name", "a/b/c", "org/na me", "org/..", "org/a--b", "-org/name", "org/name@", "org/name@../x", "org/name@a//b", "org/name@x y"] {
+        for bad in [
+            "",
+            "name",
+            "org/",
+            "/name",
+            "a/b/c",
+            "org/na me",
+            "org/..",
+            "org/a--b",
+            "-org/name",
+            "org/name@",
+            "org/name@../x",
+            "org/name@a//b",
+            "org/name@x y",
+        ] {
             let e = bad.parse::<RepoSpec>().unwrap_err();
             assert!(e.is_bad_input(), "{bad}");
             assert!(e.to_string().contains("ORG/NAME"), "{e}");

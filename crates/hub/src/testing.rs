@@ -338,9 +338,7 @@ fn resolve(req: &Request, st: &State, id: &str, rev: &str, path: &str) -> Answer
             .header("X-Linked-Size", file.bytes.len().to_string())
             .header("ETag", format!("\"{}\"", file.blob_id()));
     }
-    ranged(&file.bytes, None, &st.behaviour, req)
-        .header("X-Repo-Commit", repo.commit.clone())
-        .header("ETag", format!("\"{}\"", file.blob_id()))
+    ranged(&file.bytes, None, &st.behaviour, req).header("X-Repo-Commit", repo.commit.clone()).header("ETag", format!("\"{}\"", file.blob_id()))
 }
 
 fn serve_lfs(req: &Request, st: &mut State, sha: &str) -> Answer {

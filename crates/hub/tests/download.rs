@@ -179,7 +179,13 @@ fn broken_connections_are_resumed_within_a_call_when_retries_are_allowed() {
     let log = progress.0.into_inner();
     let total: usize = files().iter().map(|f| f.bytes.len()).sum();
     assert_eq!(log[0], format!("listed 3 {total}"));
-    for want in ["start model.safetensors Some(300000)", "retry model.safetensors", "resumed model.safetensors 70000", "resumed model.safetensors 140000", "done model.safetensors"] {
+    for want in [
+        "start model.safetensors Some(300000)",
+        "retry model.safetensors",
+        "resumed model.safetensors 70000",
+        "resumed model.safetensors 140000",
+        "done model.safetensors",
+    ] {
         assert!(log.iter().any(|l| l == want), "{want} in {log:?}");
     }
 }

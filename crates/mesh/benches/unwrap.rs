@@ -88,8 +88,8 @@ struct Row {
 
 fn run_peer(rows: &[Row]) -> Vec<Option<(f64, u64, f64)>> {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../bench/unwrap_peer.py");
-    let available = std::env::var_os("MATANY_BENCH_NO_PEER").is_none()
-        && Command::new("python3").args(["-c", "import xatlas, numpy"]).status().is_ok_and(|s| s.success());
+    let available =
+        std::env::var_os("MATANY_BENCH_NO_PEER").is_none() && Command::new("python3").args(["-c", "import xatlas, numpy"]).status().is_ok_and(|s| s.success());
     if !available {
         eprintln!("xatlas peer skipped (pip install xatlas numpy to compare)");
         return rows.iter().map(|_| None).collect();
@@ -153,13 +153,6 @@ fn main() {
             Some((s, c, u)) => (format!("{s:.2}"), c.to_string(), format!("{:.1} %", 100.0 * u), format!("{:.0}×", s / r.seconds)),
             None => ("—".into(), "—".into(), "—".into(), "—".into()),
         };
-        println!(
-            "| {} | {} | {:.2} | {} | {:.1} % | {ps} | {pc} | {pu} | {ratio} |",
-            r.name,
-            r.triangles,
-            r.seconds,
-            r.charts,
-            100.0 * r.utilization
-        );
+        println!("| {} | {} | {:.2} | {} | {:.1} % | {ps} | {pc} | {pu} | {ratio} |", r.name, r.triangles, r.seconds, r.charts, 100.0 * r.utilization);
     }
 }

@@ -69,11 +69,7 @@ pub fn lab_to_linear(lab: [f32; 3]) -> [f32; 3] {
     let (fx, fz) = (fy + lab[1] / 500.0, fy - lab[2] / 200.0);
     let f_inv = |f: f32| if f.powi(3) > LAB_EPSILON { f.powi(3) } else { (116.0 * f - 16.0) / LAB_KAPPA };
     let (x, y, z) = (f_inv(fx) * WHITE[0], f_inv(fy), f_inv(fz) * WHITE[2]);
-    [
-        3.240_454_2 * x - 1.537_138_5 * y - 0.498_531_4 * z,
-        -0.969_266 * x + 1.876_010_8 * y + 0.041_556 * z,
-        0.055_643_4 * x - 0.204_025_9 * y + 1.057_225_2 * z,
-    ]
+    [3.240_454_2 * x - 1.537_138_5 * y - 0.498_531_4 * z, -0.969_266 * x + 1.876_010_8 * y + 0.041_556 * z, 0.055_643_4 * x - 0.204_025_9 * y + 1.057_225_2 * z]
 }
 
 /// Linear values → 8-bit sRGB codes, `round(255 · linear_to_srgb(clamp(c, 0, 1)))`, without a

@@ -134,11 +134,9 @@ impl MeshError {
                     | std::io::ErrorKind::PermissionDenied
                     | std::io::ErrorKind::IsADirectory
             ),
-            MeshError::Invalid { .. }
-            | MeshError::Unsupported { .. }
-            | MeshError::Limit { .. }
-            | MeshError::RefusedUri { .. }
-            | MeshError::Unusable { .. } => true,
+            MeshError::Invalid { .. } | MeshError::Unsupported { .. } | MeshError::Limit { .. } | MeshError::RefusedUri { .. } | MeshError::Unusable { .. } => {
+                true
+            }
             MeshError::Unwrap(_) | MeshError::Encode { .. } | MeshError::Cancelled => false,
         }
     }

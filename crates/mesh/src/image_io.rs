@@ -38,33 +38,18 @@ pub fn decode_image(bytes: &[u8], path: &Path, location: &Location, limits: &Lim
     if let Some(what) = sniff_unsupported(bytes) {
         return Err(MeshError::unsupported(path, location.clone(), format!("image format {what}")));
     }
-    let reader = ImageReader::new(Cursor::new(bytes))
-        .with_guessed_format()
-        .map_err(|e| MeshError::invalid(path, location.clone(), format!("unreadable image: {e}")))?;
+    let reader =
+        ImageReader::new(Cursor::new(bytes)).with_guessed_format().map_err(|e| MeshError::invalid(path, location.clone(), format!("unreadable image: {e}")))?;
     let Some(format) = reader.format() else {
-        return Err(MeshError::unsupported(
-            path,
-            location.clone(),
-            "image format (not PNG, JPEG, WebP, BMP or TGA)".to_string(),
-        ));
+        return Err(MeshError::unsupported(path, location.clone(), "image format (not PNG, JPEG, WebP, BMP or TGA)".to_string()));
     };
-    if !matches!(
-        format,
-        ImageFormat::Png | ImageFormat::Jpeg | ImageFormat::WebP | ImageFormat::Bmp | ImageFormat::Tga
-    ) {
+    if !matches!(format, ImageFormat::Png | ImageFormat::Jpeg | ImageFormat::WebP | ImageFormat::Bmp | ImageFormat::Tga) {
         return Err(MeshError::unsupported(path, location.clone(), format!("image format {format:?}")));
     }
-    let (w, h) = reader
-        .into_dimensions()
-        .map_err(|e| MeshError::invalid(path, location.clone(), format!("unreadable {format:?} image header: {e}")))?;
+    let (w, h) = reader.into_dimensions().map_err(|e| MeshError::invalid(path, location.clone(), format!("unreadable {format:?} image header: {e}")))?;
     let pixels = w as u64 * h as u64;
     if pixels > limits.max_texture_pixels {
-        return Err(MeshError::Limit {
-            path: path.to_path_buf(),
-            what: "texture pixel count",
-            actual: pixels,
-            limit: limits.max_texture_pixels,
-        });
+        return Err(MeshError::Limit { path: path.to_path_buf(), what: "texture pixel count", actual: pixels, limit: limits.max_texture_pixels });
     }
     if pixels == 0 {
         return Err(MeshError::invalid(path, location.clone(), "image has zero width or height"));
@@ -82,9 +67,7 @@ pub fn decode_image(bytes: &[u8], path: &Path, location: &Location, limits: &Lim
     // 16 bytes per pixel covers every decoded layout (RGBA f32) plus the decoder's buffers.
     image_limits.max_alloc = Some(pixels.saturating_mul(16).saturating_add(1 << 20));
     reader.limits(image_limits);
-    reader
-        .decode()
-        .map_err(|e| MeshError::invalid(path, location.clone(), format!("corrupt {format:?} image: {e}")))
+    reader.decode().map_err(|e| MeshError::invalid(path, location.clone(), format!("corrupt {format:?} image: {e}")))
 }
 
 /// Reads and decodes an image file.
@@ -111,9 +94,7 @@ pub fn encode_png(image: &DynamicImage, path_for_errors: &Path) -> Result<Vec<u8
     };
     let mut out = Vec::new();
     let encoder = PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Adaptive);
-    image
-        .write_with_encoder(encoder)
-        .map_err(|source| MeshError::Encode { path: path_for_errors.to_path_buf(), source })?;
+    image.write_with_encoder(encoder).map_err(|source| MeshError::Encode { path: path_for_errors.to_path_buf(), source })?;
     Ok(out)
 }
 

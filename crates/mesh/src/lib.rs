@@ -15,11 +15,11 @@ pub mod load;
 pub mod math;
 mod mesh;
 mod normalize;
+pub mod normals;
+pub mod orient;
 pub mod procedural;
 pub mod rng;
 pub mod scene;
-pub mod normals;
-pub mod orient;
 mod tangents;
 pub mod uv;
 

@@ -330,11 +330,7 @@ impl Mesh {
             attr(&format!("TEXCOORD_{i}"), set.len())?;
         }
         if self.material_ids.len() != self.triangles.len() {
-            return Err(format!(
-                "{} material ids for {} triangles",
-                self.material_ids.len(),
-                self.triangles.len()
-            ));
+            return Err(format!("{} material ids for {} triangles", self.material_ids.len(), self.triangles.len()));
         }
         if self.node_ids.len() != if self.nodes.is_empty() { 0 } else { self.triangles.len() } {
             return Err(format!("{} node ids for {} triangles and {} nodes", self.node_ids.len(), self.triangles.len(), self.nodes.len()));
@@ -354,17 +350,11 @@ impl Mesh {
                 return Err(format!("texture coordinate {i} is not finite: {:?}", set[i]));
             }
         }
-        if let Some((t, tri)) =
-            self.triangles.iter().enumerate().find(|(_, tri)| tri.iter().any(|&v| v as usize >= n))
-        {
+        if let Some((t, tri)) = self.triangles.iter().enumerate().find(|(_, tri)| tri.iter().any(|&v| v as usize >= n)) {
             return Err(format!("triangle {t} uses vertex {tri:?}, but there are only {n} vertices"));
         }
         if let Some(t) = self.material_ids.iter().position(|&m| m as usize >= self.materials.len()) {
-            return Err(format!(
-                "triangle {t} uses material {}, but there are {}",
-                self.material_ids[t],
-                self.materials.len()
-            ));
+            return Err(format!("triangle {t} uses material {}, but there are {}", self.material_ids[t], self.materials.len()));
         }
         for (m, mat) in self.materials.iter().enumerate() {
             for (role, r) in mat.texture_slots() {
@@ -372,11 +362,7 @@ impl Mesh {
                     return Err(format!("material {m} {} texture {} does not exist", role.name(), r.texture));
                 }
                 if r.tex_coord as usize >= self.uv_sets.len() {
-                    return Err(format!(
-                        "material {m} samples its {} texture with TEXCOORD_{}, which the mesh lacks",
-                        role.name(),
-                        r.tex_coord
-                    ));
+                    return Err(format!("material {m} samples its {} texture with TEXCOORD_{}, which the mesh lacks", role.name(), r.tex_coord));
                 }
             }
         }

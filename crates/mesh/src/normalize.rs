@@ -30,11 +30,7 @@ mod tests {
 
     #[test]
     fn normalized_box_is_centred_with_longest_side_one_and_inverts() {
-        let mut m = Mesh {
-            positions: vec![[1.0, 2.0, 3.0], [5.0, 3.0, 4.0], [3.0, 2.5, 3.5]],
-            triangles: vec![[0, 1, 2]],
-            ..Mesh::default()
-        };
+        let mut m = Mesh { positions: vec![[1.0, 2.0, 3.0], [5.0, 3.0, 4.0], [3.0, 2.5, 3.5]], triangles: vec![[0, 1, 2]], ..Mesh::default() };
         let original = m.positions.clone();
         m.normalize();
         let b = m.bounds().unwrap();

@@ -50,11 +50,7 @@ pub fn compute_vertex_normals(positions: &[[f32; 3]], triangles: &[[u32; 3]]) ->
         .map(|&g| {
             let s = sums[g as usize];
             let l = (s[0] * s[0] + s[1] * s[1] + s[2] * s[2]).sqrt();
-            if l > 0.0 && l.is_finite() {
-                [(s[0] / l) as f32, (s[1] / l) as f32, (s[2] / l) as f32]
-            } else {
-                [0.0, 1.0, 0.0]
-            }
+            if l > 0.0 && l.is_finite() { [(s[0] / l) as f32, (s[1] / l) as f32, (s[2] / l) as f32] } else { [0.0, 1.0, 0.0] }
         })
         .collect()
 }
@@ -79,8 +75,7 @@ impl Mesh {
             match normalized(self.normals[i]) {
                 Some(n) => self.normals[i] = n,
                 None => {
-                    let c = computed
-                        .get_or_insert_with(|| compute_vertex_normals(&self.positions, &self.triangles));
+                    let c = computed.get_or_insert_with(|| compute_vertex_normals(&self.positions, &self.triangles));
                     self.normals[i] = c[i];
                     repaired += 1;
                 }
@@ -113,30 +108,8 @@ mod tests {
     fn cube_corner_normal_is_the_diagonal() {
         // A unit cube with 8 shared vertices: every corner touches three faces of equal area,
         // so the area-weighted normal is the normalized diagonal.
-        let p = [
-            [0., 0., 0.],
-            [1., 0., 0.],
-            [1., 1., 0.],
-            [0., 1., 0.],
-            [0., 0., 1.],
-            [1., 0., 1.],
-            [1., 1., 1.],
-            [0., 1., 1.],
-        ];
-        let t = [
-            [0, 2, 1],
-            [0, 3, 2],
-            [4, 5, 6],
-            [4, 6, 7],
-            [0, 1, 5],
-            [0, 5, 4],
-            [3, 6, 2],
-            [3, 7, 6],
-            [0, 4, 7],
-            [0, 7, 3],
-            [1, 2, 6],
-            [1, 6, 5],
-        ];
+        let p = [[0., 0., 0.], [1., 0., 0.], [1., 1., 0.], [0., 1., 0.], [0., 0., 1.], [1., 0., 1.], [1., 1., 1.], [0., 1., 1.]];
+        let t = [[0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7], [0, 1, 5], [0, 5, 4], [3, 6, 2], [3, 7, 6], [0, 4, 7], [0, 7, 3], [1, 2, 6], [1, 6, 5]];
         let n = compute_vertex_normals(&p, &t);
         let d = 1.0 / 3f32.sqrt();
         assert!(n[6].iter().all(|c| (c - d).abs() < 1e-6), "{:?}", n[6]);

@@ -1,8 +1,8 @@
 //! Meshes matany generates itself, so that examples and tests run on a fresh clone with no
 //! downloads.
 
-use crate::mesh::{Material, Mesh};
 use crate::math::normalized;
+use crate::mesh::{Material, Mesh};
 
 /// A wooden barrel: 16 bulging staves (each its own flat-shaded strip, so planks show), two
 /// lids, and three iron hoops. Two materials, "wood" and "iron"; no UVs and no textures (the
@@ -22,20 +22,8 @@ pub fn barrel() -> Mesh {
     };
     let mut m = Mesh {
         materials: vec![
-            Material {
-                name: "wood".into(),
-                base_color_factor: [0.42, 0.26, 0.13, 1.0],
-                metallic_factor: 0.0,
-                roughness_factor: 0.75,
-                ..Material::default()
-            },
-            Material {
-                name: "iron".into(),
-                base_color_factor: [0.32, 0.32, 0.34, 1.0],
-                metallic_factor: 1.0,
-                roughness_factor: 0.45,
-                ..Material::default()
-            },
+            Material { name: "wood".into(), base_color_factor: [0.42, 0.26, 0.13, 1.0], metallic_factor: 0.0, roughness_factor: 0.75, ..Material::default() },
+            Material { name: "iron".into(), base_color_factor: [0.32, 0.32, 0.34, 1.0], metallic_factor: 1.0, roughness_factor: 0.45, ..Material::default() },
         ],
         ..Mesh::default()
     };

@@ -33,8 +33,7 @@ pub fn transform_vector(m: &Mat4, v: [f32; 3]) -> [f32; 3] {
 
 /// The determinant of the upper-left 3×3 block (negative: the transform mirrors).
 pub fn det3(m: &Mat4) -> f32 {
-    m[0][0] * (m[1][1] * m[2][2] - m[2][1] * m[1][2]) - m[1][0] * (m[0][1] * m[2][2] - m[2][1] * m[0][2])
-        + m[2][0] * (m[0][1] * m[1][2] - m[1][1] * m[0][2])
+    m[0][0] * (m[1][1] * m[2][2] - m[2][1] * m[1][2]) - m[1][0] * (m[0][1] * m[2][2] - m[2][1] * m[0][2]) + m[2][0] * (m[0][1] * m[1][2] - m[1][1] * m[0][2])
 }
 
 /// The cofactor matrix of the upper-left 3×3 block (= det · inverse-transpose).
@@ -169,9 +168,10 @@ pub fn world_matrices(nodes: &[Node]) -> Vec<Mat4> {
 pub(crate) fn check_nodes(nodes: &[Node]) -> std::result::Result<(), String> {
     for (i, node) in nodes.iter().enumerate() {
         if let Some(p) = node.parent
-            && p as usize >= i {
-                return Err(format!("node {i} has parent {p}, which does not come before it"));
-            }
+            && p as usize >= i
+        {
+            return Err(format!("node {i} has parent {p}, which does not come before it"));
+        }
         if !node.transform.is_finite() {
             return Err(format!("node {i} ({:?}) has a non-finite transform", node.name));
         }

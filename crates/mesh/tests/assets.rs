@@ -24,12 +24,44 @@ const EXPECTED: &[Expect] = &[
     Expect { file: "BoomBox/BoomBox.gltf", format: Format::Gltf, triangles: 6036, materials: 1, uvs: true, normals_in_file: true, textured: true },
     Expect { file: "FlightHelmet/FlightHelmet.gltf", format: Format::Gltf, triangles: 94722, materials: 6, uvs: true, normals_in_file: true, textured: true },
     Expect { file: "Fox/Fox.glb", format: Format::Glb, triangles: 576, materials: 1, uvs: true, normals_in_file: false, textured: true },
-    Expect { file: "polyhaven-painted_wooden_cabinet/painted_wooden_cabinet_1k.gltf", format: Format::Gltf, triangles: 2227, materials: 1, uvs: true, normals_in_file: true, textured: true },
+    Expect {
+        file: "polyhaven-painted_wooden_cabinet/painted_wooden_cabinet_1k.gltf",
+        format: Format::Gltf,
+        triangles: 2227,
+        materials: 1,
+        uvs: true,
+        normals_in_file: true,
+        textured: true,
+    },
     Expect { file: "polyhaven-sofa_03/sofa_03_1k.gltf", format: Format::Gltf, triangles: 8004, materials: 2, uvs: true, normals_in_file: true, textured: true },
-    Expect { file: "polyhaven-wooden_table_02/wooden_table_02_1k.gltf", format: Format::Gltf, triangles: 196, materials: 1, uvs: true, normals_in_file: true, textured: true },
-    Expect { file: "yellow_bell_pepper/yellow_bell_pepper_no_stem_low.gltf", format: Format::Gltf, triangles: 968, materials: 1, uvs: true, normals_in_file: true, textured: true },
+    Expect {
+        file: "polyhaven-wooden_table_02/wooden_table_02_1k.gltf",
+        format: Format::Gltf,
+        triangles: 196,
+        materials: 1,
+        uvs: true,
+        normals_in_file: true,
+        textured: true,
+    },
+    Expect {
+        file: "yellow_bell_pepper/yellow_bell_pepper_no_stem_low.gltf",
+        format: Format::Gltf,
+        triangles: 968,
+        materials: 1,
+        uvs: true,
+        normals_in_file: true,
+        textured: true,
+    },
     Expect { file: "untextured-spot/spot.obj", format: Format::Obj, triangles: 5856, materials: 1, uvs: true, normals_in_file: false, textured: false },
-    Expect { file: "untextured-stanford-bunny/stanford-bunny.obj", format: Format::Obj, triangles: 69451, materials: 1, uvs: false, normals_in_file: false, textured: false },
+    Expect {
+        file: "untextured-stanford-bunny/stanford-bunny.obj",
+        format: Format::Obj,
+        triangles: 69451,
+        materials: 1,
+        uvs: false,
+        normals_in_file: false,
+        textured: false,
+    },
 ];
 
 #[test]
@@ -136,11 +168,7 @@ fn assets_round_trip_through_glb_and_validate() {
         for (m0, m1) in original.materials.iter().zip(&back.materials) {
             for ((r0, t0), (r1, t1)) in m0.texture_slots().zip(m1.texture_slots()) {
                 assert_eq!(r0, r1);
-                assert!(
-                    *original.textures[t0.texture].image == *back.textures[t1.texture].image,
-                    "{name}: {} texels changed",
-                    r0.name()
-                );
+                assert!(*original.textures[t0.texture].image == *back.textures[t1.texture].image, "{name}: {} texels changed", r0.name());
             }
         }
         written.push(glb);

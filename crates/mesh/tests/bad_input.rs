@@ -130,7 +130,13 @@ fn gltf_structural_errors_name_the_json_path() {
     assert!(e.contains("attributes") && e.contains("buffer view"), "{e}");
 
     // (Draco, once the example here, is decoded now: tests/compressed.rs.)
-    let e = err(&gltf_triangle(d.path(), "unknown.gltf", [0, 1, 2], json!({ "extensionsUsed": ["EXT_matany_unknown"], "extensionsRequired": ["EXT_matany_unknown"] }))).to_string();
+    let e = err(&gltf_triangle(
+        d.path(),
+        "unknown.gltf",
+        [0, 1, 2],
+        json!({ "extensionsUsed": ["EXT_matany_unknown"], "extensionsRequired": ["EXT_matany_unknown"] }),
+    ))
+    .to_string();
     assert!(e.contains("unsupported") && e.contains("extensionsRequired"), "{e}");
 
     let e = err(&gltf_triangle(d.path(), "nan.gltf", [0, 1, 2], json!({ "nodes": [{ "mesh": 0, "translation": [0, 1e39, 0] }] }))).to_string();
@@ -158,12 +164,17 @@ fn gltf_uris_outside_the_folder_or_on_the_network_are_refused() {
         assert!(e.to_string().contains("buffers[0].uri"), "{name}: {e}");
     }
     // The same for images, and for MTL files and textures referenced by OBJ.
-    let p = gltf_triangle(&inner, "img.gltf", [0, 1, 2], json!({
-        "materials": [{ "pbrMetallicRoughness": { "baseColorTexture": { "index": 0 } } }],
-        "textures": [{ "source": 0 }],
-        "images": [{ "uri": "../../etc/x.png" }],
-        "meshes": [{ "primitives": [{ "attributes": { "POSITION": 0 }, "indices": 1, "material": 0 }] }]
-    }));
+    let p = gltf_triangle(
+        &inner,
+        "img.gltf",
+        [0, 1, 2],
+        json!({
+            "materials": [{ "pbrMetallicRoughness": { "baseColorTexture": { "index": 0 } } }],
+            "textures": [{ "source": 0 }],
+            "images": [{ "uri": "../../etc/x.png" }],
+            "meshes": [{ "primitives": [{ "attributes": { "POSITION": 0 }, "indices": 1, "material": 0 }] }]
+        }),
+    );
     assert!(matches!(err(&p), MeshError::RefusedUri { .. }));
     std::fs::write(inner.join("m.mtl"), "newmtl a\nmap_Kd ../secret.png\n").unwrap();
     let p = write(&inner, "tex.obj", "mtllib m.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nusemtl a\nf 1 2 3\n");
@@ -178,12 +189,17 @@ fn gltf_uris_outside_the_folder_or_on_the_network_are_refused() {
 fn unsupported_and_oversized_images_are_refused_missing_ones_warn() {
     let d = tempfile::tempdir().unwrap();
     let with_image = |name: &str, uri: &str| {
-        gltf_triangle(d.path(), name, [0, 1, 2], json!({
-            "materials": [{ "pbrMetallicRoughness": { "baseColorTexture": { "index": 0 } } }],
-            "textures": [{ "source": 0 }],
-            "images": [{ "uri": uri }],
-            "meshes": [{ "primitives": [{ "attributes": { "POSITION": 0 }, "indices": 1, "material": 0 }] }]
-        }))
+        gltf_triangle(
+            d.path(),
+            name,
+            [0, 1, 2],
+            json!({
+                "materials": [{ "pbrMetallicRoughness": { "baseColorTexture": { "index": 0 } } }],
+                "textures": [{ "source": 0 }],
+                "images": [{ "uri": uri }],
+                "meshes": [{ "primitives": [{ "attributes": { "POSITION": 0 }, "indices": 1, "material": 0 }] }]
+            }),
+        )
     };
     let mut ktx = b"\xABKTX 20\xBB\r\n\x1A\n".to_vec();
     ktx.extend([0u8; 100]);

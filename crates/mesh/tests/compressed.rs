@@ -225,7 +225,10 @@ fn assert_draco_matches(name: &str, original: &Mesh, decoded: &Mesh, bits: Bits)
     let mut unmatched = 0;
     for t in &decoded.triangles {
         let [a, b, c] = t.map(|i| &candidates[i as usize]);
-        let found = a.iter().flat_map(|&x| b.iter().flat_map(move |&y| c.iter().map(move |&z| canonical([x, y, z])))).find(|k| remaining.get(k).is_some_and(|&n| n > 0));
+        let found = a
+            .iter()
+            .flat_map(|&x| b.iter().flat_map(move |&y| c.iter().map(move |&z| canonical([x, y, z]))))
+            .find(|k| remaining.get(k).is_some_and(|&n| n > 0));
         match found {
             Some(k) => *remaining.get_mut(&k).unwrap() -= 1,
             None => unmatched += 1,
@@ -233,7 +236,10 @@ fn assert_draco_matches(name: &str, original: &Mesh, decoded: &Mesh, bits: Bits)
     }
     assert_eq!(unmatched, 0, "{name}: {unmatched} of {} decoded triangles are no original triangle", decoded.triangles.len());
     let want = original.triangles.len();
-    eprintln!("{name}: {want} triangles; worst position error {worst_p:.2e} (bound {pos_tol:.2e}), UV {:.0}% of its bound, normal {worst_n:.3}° (bound {normal_tol:.2}°)", worst_uv * 100.0);
+    eprintln!(
+        "{name}: {want} triangles; worst position error {worst_p:.2e} (bound {pos_tol:.2e}), UV {:.0}% of its bound, normal {worst_n:.3}° (bound {normal_tol:.2}°)",
+        worst_uv * 100.0
+    );
 }
 
 // ---------------------------------------------------------------------------------------
@@ -415,10 +421,19 @@ fn plain_ktx2(format: ktx2::Format, w: u32, h: u32, texels: &[u8], zstd: bool) -
         face_count: 1,
         level_count: 1,
         supercompression_scheme: zstd.then_some(ktx2::SupercompressionScheme::Zstandard),
-        index: ktx2::Index { dfd_byte_offset: dfd_offset as u32, dfd_byte_length: dfd.len() as u32, kvd_byte_offset: 0, kvd_byte_length: 0, sgd_byte_offset: 0, sgd_byte_length: 0 },
+        index: ktx2::Index {
+            dfd_byte_offset: dfd_offset as u32,
+            dfd_byte_length: dfd.len() as u32,
+            kvd_byte_offset: 0,
+            kvd_byte_length: 0,
+            sgd_byte_offset: 0,
+            sgd_byte_length: 0,
+        },
     };
     let mut out = header.as_bytes().to_vec();
-    out.extend(ktx2::LevelIndex { byte_offset: level_offset as u64, byte_length: level.len() as u64, uncompressed_byte_length: texels.len() as u64 }.as_bytes());
+    out.extend(
+        ktx2::LevelIndex { byte_offset: level_offset as u64, byte_length: level.len() as u64, uncompressed_byte_length: texels.len() as u64 }.as_bytes(),
+    );
     out.extend(dfd);
     out.resize(level_offset, 0);
     out.extend(level);

@@ -194,10 +194,7 @@ fn geometry(id: i64, name: &str, points: &[[f64; 3]], polygons: &[&[i32]], uv: O
             pvi.push(if k + 1 == poly.len() { -i - 1 } else { i });
         }
     }
-    let mut children = vec![
-        n("Vertices", vec![P::Ds(points.iter().flatten().copied().collect())], vec![]),
-        n("PolygonVertexIndex", vec![P::Is(pvi)], vec![]),
-    ];
+    let mut children = vec![n("Vertices", vec![P::Ds(points.iter().flatten().copied().collect())], vec![]), n("PolygonVertexIndex", vec![P::Is(pvi)], vec![])];
     if let Some((uvs, index)) = uv {
         children.push(n(
             "LayerElementUV",
@@ -239,7 +236,11 @@ fn document(settings: N, objects: Vec<N>, connections: Vec<N>) -> Vec<N> {
         n("FBXHeaderExtension", vec![], vec![n("FBXHeaderVersion", vec![P::I(1003)], vec![]), n("FBXVersion", vec![P::I(7400)], vec![])]),
         n("Creator", vec![s("matany tests")], vec![]),
         settings,
-        n("Documents", vec![], vec![n("Count", vec![P::I(1)], vec![]), n("Document", vec![P::L(1), s(""), s("Scene")], vec![n("RootNode", vec![P::L(0)], vec![])])]),
+        n(
+            "Documents",
+            vec![],
+            vec![n("Count", vec![P::I(1)], vec![]), n("Document", vec![P::L(1), s(""), s("Scene")], vec![n("RootNode", vec![P::L(0)], vec![])])],
+        ),
         n("References", vec![], vec![]),
         n("Definitions", vec![], vec![n("Version", vec![P::I(100)], vec![])]),
         n("Objects", vec![], objects),
@@ -475,7 +476,13 @@ fn original() -> Mesh {
     m.uv_sets[0].extend_from_slice(&small.uv_sets[0]);
     m.triangles.extend(small.triangles.iter().map(|t| t.map(|i| i + base)));
     m.material_ids.extend(std::iter::repeat_n(1, small.triangles.len()));
-    m.materials.push(Material { name: "painted".into(), base_color_factor: [0.8, 0.2, 0.1, 1.0], roughness_factor: 0.3, metallic_factor: 0.7, ..Material::default() });
+    m.materials.push(Material {
+        name: "painted".into(),
+        base_color_factor: [0.8, 0.2, 0.1, 1.0],
+        roughness_factor: 0.3,
+        metallic_factor: 0.7,
+        ..Material::default()
+    });
     for p in &mut m.positions {
         *p = [p[0] * 3.0 + 5.0, p[1] * 3.0 - 2.0, p[2] * 3.0 + 10.0];
     }
@@ -728,4 +735,3 @@ fn embedded_textures_are_read_from_the_file() {
     assert!(t.source.is_none(), "read from {:?}", t.source);
     assert!(Arc::clone(&t.image).to_rgba8() == m.textures[0].image.to_rgba8());
 }
-

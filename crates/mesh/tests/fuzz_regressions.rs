@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
-use matany_mesh::{LoadOptions, Limits, Location, image_io, load};
+use matany_mesh::{Limits, LoadOptions, Location, image_io, load};
 
 fn files(dir: &Path) -> Vec<PathBuf> {
     let mut v: Vec<PathBuf> = std::fs::read_dir(dir).map(|rd| rd.flatten().map(|e| e.path()).filter(|p| p.is_file()).collect()).unwrap_or_default();
@@ -19,7 +19,9 @@ fn fuzz_dir() -> PathBuf {
 /// Runs `bytes` through the decoder of `target` (a copy under the right extension).
 fn decode(target: &str, bytes: &[u8], scratch: &Path) -> Result<(), String> {
     match target {
-        "image" => image_io::decode_image(bytes, Path::new("regression.png"), &Location::File, &Limits { max_texture_pixels: 1 << 22, ..Limits::default() }).map(|_| ()).map_err(|e| e.to_string()),
+        "image" => image_io::decode_image(bytes, Path::new("regression.png"), &Location::File, &Limits { max_texture_pixels: 1 << 22, ..Limits::default() })
+            .map(|_| ())
+            .map_err(|e| e.to_string()),
         "hdr" => Ok(()),
         ext => {
             let p = scratch.join(format!("input.{ext}"));

@@ -19,9 +19,19 @@ fn robot() -> Mesh {
     let h = std::f32::consts::FRAC_1_SQRT_2;
     let nodes = vec![
         Node { name: "Robot".into(), transform: Trs { translation: [1.0, 2.0, -3.0], rotation: [0.0, h, 0.0, h], scale: [1.0; 3] }, ..Node::default() },
-        Node { name: "Body".into(), mesh_name: "BodyMesh".into(), parent: Some(0), transform: Trs { translation: [0.5, 0.0, 0.0], scale: [2.0, 1.0, 0.5], ..Trs::IDENTITY } },
+        Node {
+            name: "Body".into(),
+            mesh_name: "BodyMesh".into(),
+            parent: Some(0),
+            transform: Trs { translation: [0.5, 0.0, 0.0], scale: [2.0, 1.0, 0.5], ..Trs::IDENTITY },
+        },
         Node { name: "Camera".into(), parent: Some(0), ..Node::default() },
-        Node { name: "Mirror".into(), mesh_name: "BodyMesh".into(), parent: Some(0), transform: Trs { translation: [-0.5, 0.0, 0.0], scale: [-2.0, 1.0, 0.5], ..Trs::IDENTITY } },
+        Node {
+            name: "Mirror".into(),
+            mesh_name: "BodyMesh".into(),
+            parent: Some(0),
+            transform: Trs { translation: [-0.5, 0.0, 0.0], scale: [-2.0, 1.0, 0.5], ..Trs::IDENTITY },
+        },
     ];
     let sphere = common::textured_sphere();
     let world = world_matrices(&nodes);
@@ -165,11 +175,7 @@ fn obj_keeps_object_names() {
 fn obj_groups_before_and_after_the_first_name() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("groups.obj");
-    std::fs::write(
-        &path,
-        "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 3\ng lid hinge\nf 2 4 3\no handle\nf 1 2 4\ng lid hinge\nf 1 3 4\n",
-    )
-    .unwrap();
+    std::fs::write(&path, "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 3\ng lid hinge\nf 2 4 3\no handle\nf 1 2 4\ng lid hinge\nf 1 3 4\n").unwrap();
     let m = load_mesh(&path);
     assert_eq!(m.nodes.iter().map(|n| n.name.as_str()).collect::<Vec<_>>(), ["default", "lid hinge", "handle"]);
     assert_eq!(m.node_ids, [0, 1, 2, 1]);

@@ -123,11 +123,7 @@ fn normal_maps_are_rebaked_into_the_new_tangent_frames() {
     };
     let ts = [0.4f32, -0.3, (1.0f32 - 0.25).sqrt()];
     let texel = ts.map(|c| ((c * 0.5 + 0.5) * 255.0).round() as u8);
-    m.textures.push(Texture {
-        name: "n".into(),
-        image: Arc::new(DynamicImage::ImageRgb8(image::RgbImage::from_pixel(8, 8, image::Rgb(texel)))),
-        source: None,
-    });
+    m.textures.push(Texture { name: "n".into(), image: Arc::new(DynamicImage::ImageRgb8(image::RgbImage::from_pixel(8, 8, image::Rgb(texel)))), source: None });
     m.materials[0].normal_texture = Some(TextureRef::uv0(0));
     // Object-space normal through the old frame: T = dP/du, B = −dP/dv (glTF, v down).
     // Old UVs: u grows along +y, v grows along +x, so T = +y and B = −x.

@@ -41,7 +41,11 @@ fn configure_runtime() {
 
 fn peak_rss_gb() -> f64 {
     let s = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
-    s.lines().find(|l| l.starts_with("VmHWM:")).and_then(|l| l.split_whitespace().nth(1)).and_then(|v| v.parse::<f64>().ok()).map_or(0.0, |kb| kb / 1024.0 / 1024.0)
+    s.lines()
+        .find(|l| l.starts_with("VmHWM:"))
+        .and_then(|l| l.split_whitespace().nth(1))
+        .and_then(|v| v.parse::<f64>().ok())
+        .map_or(0.0, |kb| kb / 1024.0 / 1024.0)
 }
 
 /// One row: what runs, on which network and shapes.
@@ -137,12 +141,14 @@ fn count_unet_params(cfg: &UNetConfig) -> usize {
 /// (seconds, operations) per job from the PyTorch peer, when it runs.
 fn run_peer(jobs: &[Job], threads: usize) -> Vec<Option<(f64, f64)>> {
     let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../bench/runtime_peer.py");
-    let ok = std::env::var_os("MATANY_BENCH_NO_PEER").is_none() && Command::new("python3").args(["-c", "import torch, diffusers"]).output().is_ok_and(|o| o.status.success());
+    let ok = std::env::var_os("MATANY_BENCH_NO_PEER").is_none()
+        && Command::new("python3").args(["-c", "import torch, diffusers"]).output().is_ok_and(|o| o.status.success());
     if !ok {
         eprintln!("PyTorch peer skipped (pip install torch==2.4.1 diffusers==0.28.2 to compare)");
         return jobs.iter().map(|_| None).collect();
     }
-    let spec: Vec<serde_json::Value> = jobs.iter().map(|j| serde_json::json!({"kind": j.kind, "config": j.config, "size": j.size, "batch": j.batch, "reps": j.reps})).collect();
+    let spec: Vec<serde_json::Value> =
+        jobs.iter().map(|j| serde_json::json!({"kind": j.kind, "config": j.config, "size": j.size, "batch": j.batch, "reps": j.reps})).collect();
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("jobs.json");
     std::fs::write(&path, serde_json::Value::from(spec).to_string()).unwrap();
@@ -187,10 +193,42 @@ fn main() {
     let estimator = compact::unet_config(compact::Role::Estimator);
     let vae = serde_json::json!({ "block_out_channels": [128, 256, 512, 512], "layers_per_block": 2, "latent_channels": 4, "norm_num_groups": 32 });
     let all = vec![
-        Job { id: "sd256", label: "SD-2.1-size U-Net forward, 256² image (32² latents), batch 1".into(), kind: "unet", config: sd21.clone(), size: 32, batch: 1, reps: 3 },
-        Job { id: "sd512", label: "SD-2.1-size U-Net forward, 512² image (64² latents), batch 1".into(), kind: "unet", config: sd21, size: 64, batch: 1, reps: 2 },
-        Job { id: "compact", label: "compact estimator forward, 64² view, batch 1".into(), kind: "unet", config: estimator.clone(), size: 64, batch: 1, reps: 20 },
-        Job { id: "train", label: "compact estimator training step (forward, MSE, backward, AdamW), 64², batch 4".into(), kind: "train", config: estimator, size: 64, batch: 4, reps: 8 },
+        Job {
+            id: "sd256",
+            label: "SD-2.1-size U-Net forward, 256² image (32² latents), batch 1".into(),
+            kind: "unet",
+            config: sd21.clone(),
+            size: 32,
+            batch: 1,
+            reps: 3,
+        },
+        Job {
+            id: "sd512",
+            label: "SD-2.1-size U-Net forward, 512² image (64² latents), batch 1".into(),
+            kind: "unet",
+            config: sd21,
+            size: 64,
+            batch: 1,
+            reps: 2,
+        },
+        Job {
+            id: "compact",
+            label: "compact estimator forward, 64² view, batch 1".into(),
+            kind: "unet",
+            config: estimator.clone(),
+            size: 64,
+            batch: 1,
+            reps: 20,
+        },
+        Job {
+            id: "train",
+            label: "compact estimator training step (forward, MSE, backward, AdamW), 64², batch 4".into(),
+            kind: "train",
+            config: estimator,
+            size: 64,
+            batch: 4,
+            reps: 8,
+        },
         Job { id: "vae", label: "SD VAE decode, 512² image (64² latents), batch 1".into(), kind: "vae", config: vae, size: 64, batch: 1, reps: 2 },
     ];
     let rows: Option<Vec<String>> = std::env::var("MATANY_BENCH_ROWS").ok().map(|s| s.split_whitespace().map(String::from).collect());
@@ -221,8 +259,13 @@ fn main() {
         for _ in 0..rounds {
             let out = Command::new(&exe).env("MATANY_BENCH_JOB", job.id).output().unwrap();
             let text = String::from_utf8_lossy(&out.stdout);
-            let v: serde_json::Value = text.lines().find_map(|l| l.strip_prefix("MATANY_JOB ")).and_then(|j| serde_json::from_str(j).ok()).unwrap_or_else(|| panic!("job {} failed: {}", job.id, String::from_utf8_lossy(&out.stderr)));
-            let this = Measured { seconds: v["seconds"].as_f64().unwrap(), params: v["params"].as_u64().unwrap() as usize, peak_gb: v["peak_gb"].as_f64().unwrap() };
+            let v: serde_json::Value = text
+                .lines()
+                .find_map(|l| l.strip_prefix("MATANY_JOB "))
+                .and_then(|j| serde_json::from_str(j).ok())
+                .unwrap_or_else(|| panic!("job {} failed: {}", job.id, String::from_utf8_lossy(&out.stderr)));
+            let this =
+                Measured { seconds: v["seconds"].as_f64().unwrap(), params: v["params"].as_u64().unwrap() as usize, peak_gb: v["peak_gb"].as_f64().unwrap() };
             peak_gb = peak_gb.max(this.peak_gb);
             if best.as_ref().is_none_or(|b| this.seconds < b.seconds) {
                 best = Some(this);
@@ -233,7 +276,14 @@ fn main() {
         }
         // The best time, and the highest peak RSS of any round.
         let m = Measured { peak_gb, ..best.unwrap() };
-        eprintln!("{}: {:.3} s ({:.1} M parameters, peak RSS {:.2} GB); PyTorch {}", job.label, m.seconds, m.params as f64 / 1e6, m.peak_gb, p.map_or("—".into(), |(s, _)| format!("{s:.3} s")));
+        eprintln!(
+            "{}: {:.3} s ({:.1} M parameters, peak RSS {:.2} GB); PyTorch {}",
+            job.label,
+            m.seconds,
+            m.params as f64 / 1e6,
+            m.peak_gb,
+            p.map_or("—".into(), |(s, _)| format!("{s:.3} s"))
+        );
         measured.push(m);
         peer.push(p);
     }
@@ -243,10 +293,22 @@ fn main() {
     println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|");
     for ((job, m), p) in jobs.iter().zip(&measured).zip(&peer) {
         let (ps, ratio, gflop, ours_pct, peer_pct) = match p {
-            Some((s, f)) => (format!("{s:.3}"), format!("{:.2}×", s / m.seconds), format!("{:.1}", f / 1e9), format!("{:.0} %", 100.0 * f / m.seconds / peak), format!("{:.0} %", 100.0 * f / s / peak)),
+            Some((s, f)) => (
+                format!("{s:.3}"),
+                format!("{:.2}×", s / m.seconds),
+                format!("{:.1}", f / 1e9),
+                format!("{:.0} %", 100.0 * f / m.seconds / peak),
+                format!("{:.0} %", 100.0 * f / s / peak),
+            ),
             None => ("—".into(), "—".into(), "—".into(), "—".into(), "—".into()),
         };
-        println!("| {} | {:.1} M | {gflop} | {:.3} | {ps} | {ratio} | {ours_pct} | {peer_pct} | {:.2} GB |", job.label, m.params as f64 / 1e6, m.seconds, m.peak_gb);
+        println!(
+            "| {} | {:.1} M | {gflop} | {:.3} | {ps} | {ratio} | {ours_pct} | {peer_pct} | {:.2} GB |",
+            job.label,
+            m.params as f64 / 1e6,
+            m.seconds,
+            m.peak_gb
+        );
     }
     println!("\nPeak: {:.0} GFLOP/s ({peak_how}). Operations counted by PyTorch's FlopCounterMode (a multiply-add is 2), attention included.", peak / 1e9);
 }

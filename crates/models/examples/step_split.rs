@@ -58,7 +58,12 @@ fn main() {
         // short to time apart from them.
         println!("matany: forward {f:.4} s, backward {bw:.4} s, update {:.4} s, step {step:.4} s", (step - f - bw).max(0.0));
         let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../bench/step_split_peer.py");
-        let peer = std::process::Command::new("python3").arg(script).arg(json.to_string()).arg(reps.to_string()).arg(rayon::current_num_threads().to_string()).output();
+        let peer = std::process::Command::new("python3")
+            .arg(script)
+            .arg(json.to_string())
+            .arg(reps.to_string())
+            .arg(rayon::current_num_threads().to_string())
+            .output();
         match peer {
             Ok(o) if o.status.success() => print!("{}", String::from_utf8_lossy(&o.stdout)),
             _ => println!("PyTorch peer skipped (pip install torch==2.4.1 diffusers==0.28.2 to compare)"),

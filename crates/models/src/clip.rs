@@ -115,7 +115,10 @@ impl ClipTextModel {
         let text = std::fs::read_to_string(&path).map_err(|source| ModelsError::Io { path: path.clone(), source })?;
         let cfg: ClipConfig = serde_json::from_str(&text).map_err(|e| ModelsError::Config { path: path.clone(), message: e.to_string() })?;
         if cfg.num_attention_heads == 0 || !cfg.hidden_size.is_multiple_of(cfg.num_attention_heads) {
-            return Err(ModelsError::Config { path, message: format!("unsupported text encoder (hidden {} with {} heads)", cfg.hidden_size, cfg.num_attention_heads) });
+            return Err(ModelsError::Config {
+                path,
+                message: format!("unsupported text encoder (hidden {} with {} heads)", cfg.hidden_size, cfg.num_attention_heads),
+            });
         }
         let weights = crate::weights::find_weights(dir)?;
         crate::weights::load_checked(&weights, dtype, device, |vb| ClipTextModel::new(vb, &cfg))

@@ -48,7 +48,6 @@ fn d_scale() -> f64 {
     1.0
 }
 
-
 /// A down block of diffusers' U-Net, by its class name; other classes are refused when the
 /// config is read.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
@@ -203,7 +202,10 @@ mod tests {
         // the U-Net does not build, is refused by name when the file is read.
         let blocks = parse(base.clone());
         assert_eq!((blocks.down_block_types[1], blocks.up_block_types[1]), (DownBlock::CrossAttention, UpBlock::Plain));
-        for (key, list) in [("up_block_types", serde_json::json!(["CrossAttnDownBlock2D", "UpBlock2D"])), ("down_block_types", serde_json::json!(["AttnDownBlock2D", "DownBlock2D"]))] {
+        for (key, list) in [
+            ("up_block_types", serde_json::json!(["CrossAttnDownBlock2D", "UpBlock2D"])),
+            ("down_block_types", serde_json::json!(["AttnDownBlock2D", "DownBlock2D"])),
+        ] {
             let mut bad = base.clone();
             bad[key] = list;
             let e = serde_json::from_value::<UNetConfig>(bad).err().map(|e| e.to_string()).unwrap_or_default();

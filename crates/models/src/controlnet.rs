@@ -106,7 +106,10 @@ impl ControlNet {
         let path = dir.join("config.json");
         let text = std::fs::read_to_string(&path).map_err(|source| ModelsError::Io { path: path.clone(), source })?;
         let cfg: ControlNetConfig = serde_json::from_str(&text).map_err(|e| ModelsError::Config { path: path.clone(), message: e.to_string() })?;
-        if cfg.conditioning_embedding_out_channels.is_empty() || cfg.unet.block_out_channels.is_empty() || cfg.unet.down_block_types.len() != cfg.unet.block_out_channels.len() {
+        if cfg.conditioning_embedding_out_channels.is_empty()
+            || cfg.unet.block_out_channels.is_empty()
+            || cfg.unet.down_block_types.len() != cfg.unet.block_out_channels.len()
+        {
             return Err(ModelsError::Config { path, message: "inconsistent block lists".into() });
         }
         let weights = crate::weights::find_weights(dir)?;

@@ -35,7 +35,10 @@ impl AdamWStep {
     /// Updates `theta` with gradient `g`, and its moments `m` and `v`: in place for contiguous
     /// f32 tensors on the CPU, with candle's ops (replacing `m` and `v`) otherwise.
     pub fn update(&self, theta: &Var, m: &mut Tensor, v: &mut Tensor, g: &Tensor) -> Result<()> {
-        let fast = [theta.as_tensor(), &*m, &*v, g].iter().all(|t| t.device().is_cpu() && t.dtype() == DType::F32 && t.is_contiguous()) && m.shape() == theta.shape() && v.shape() == theta.shape() && g.shape() == theta.shape();
+        let fast = [theta.as_tensor(), &*m, &*v, g].iter().all(|t| t.device().is_cpu() && t.dtype() == DType::F32 && t.is_contiguous())
+            && m.shape() == theta.shape()
+            && v.shape() == theta.shape()
+            && g.shape() == theta.shape();
         if fast {
             m.inplace_op2(g, &FirstMoment(*self))?;
             v.inplace_op2(g, &SecondMoment(*self))?;
@@ -171,7 +174,8 @@ mod tests {
         let ours: Vec<Var> = init.iter().map(|t| Var::from_tensor(t).unwrap()).collect();
         let theirs: Vec<Var> = init.iter().map(|t| Var::from_tensor(t).unwrap()).collect();
         let mut a = AdamW::new(ours.clone(), 1e-2, (0.9, 0.999), 1e-8, 0.01).unwrap();
-        let mut b = candle_nn::AdamW::new(theirs.clone(), candle_nn::ParamsAdamW { lr: 1e-2, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 0.01 }).unwrap();
+        let mut b =
+            candle_nn::AdamW::new(theirs.clone(), candle_nn::ParamsAdamW { lr: 1e-2, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 0.01 }).unwrap();
         let targets: Vec<Tensor> = init.iter().map(|t| crate::seeded::randn(0f32, 1.0, t.shape(), &dev).unwrap()).collect();
         let loss = |vars: &[Var]| -> Tensor {
             let terms: Vec<Tensor> = vars.iter().zip(&targets).map(|(v, t)| (v.as_tensor() - t).unwrap().sqr().unwrap().sum_all().unwrap()).collect();

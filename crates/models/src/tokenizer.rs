@@ -51,7 +51,12 @@ impl ClipTokenizer {
     }
 
     /// Builds the tokenizer from a vocabulary and merge list.
-    pub fn from_parts(vocab: serde_json::Map<String, serde_json::Value>, merges: Vec<String>, pad_token: Option<&str>, max_len: usize) -> std::result::Result<Self, String> {
+    pub fn from_parts(
+        vocab: serde_json::Map<String, serde_json::Value>,
+        merges: Vec<String>,
+        pad_token: Option<&str>,
+        max_len: usize,
+    ) -> std::result::Result<Self, String> {
         let id = |t: &str| vocab.get(t).and_then(|v| v.as_u64()).map(|v| v as u32);
         let bos = id("<|startoftext|>").ok_or("vocabulary lacks <|startoftext|>")?;
         let eos = id("<|endoftext|>").ok_or("vocabulary lacks <|endoftext|>")?;
@@ -111,12 +116,11 @@ mod tests {
 
     fn tiny() -> ClipTokenizer {
         // Byte-level symbols for "a", "b", "!" and a merge that makes "ab</w>".
-        let vocab: serde_json::Map<String, serde_json::Value> = [
-            ("!", 0), ("a", 1), ("b", 2), ("a</w>", 3), ("b</w>", 4), ("ab</w>", 5), ("!</w>", 6), ("<|startoftext|>", 7), ("<|endoftext|>", 8),
-        ]
-        .into_iter()
-        .map(|(k, v)| (k.to_string(), json!(v)))
-        .collect();
+        let vocab: serde_json::Map<String, serde_json::Value> =
+            [("!", 0), ("a", 1), ("b", 2), ("a</w>", 3), ("b</w>", 4), ("ab</w>", 5), ("!</w>", 6), ("<|startoftext|>", 7), ("<|endoftext|>", 8)]
+                .into_iter()
+                .map(|(k, v)| (k.to_string(), json!(v)))
+                .collect();
         ClipTokenizer::from_parts(vocab, vec!["a b</w>".into()], Some("!"), 8).unwrap()
     }
 

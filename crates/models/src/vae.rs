@@ -195,7 +195,21 @@ impl Vae {
         }
         let dec_norm_out = group_norm(g, rev[n - 1], EPS, d.pp("conv_norm_out"))?;
         let dec_conv_out = conv2d(rev[n - 1], cfg.out_channels, 3, PAD1, d.pp("conv_out"))?;
-        Ok(Self { enc_conv_in, enc_blocks, enc_mid, enc_norm_out, enc_conv_out, quant_conv, post_quant_conv, dec_conv_in, dec_mid, dec_blocks, dec_norm_out, dec_conv_out, config: cfg.clone() })
+        Ok(Self {
+            enc_conv_in,
+            enc_blocks,
+            enc_mid,
+            enc_norm_out,
+            enc_conv_out,
+            quant_conv,
+            post_quant_conv,
+            dec_conv_in,
+            dec_mid,
+            dec_blocks,
+            dec_norm_out,
+            dec_conv_out,
+            config: cfg.clone(),
+        })
     }
 
     /// Loads a diffusers-layout `vae/` folder.

@@ -13,7 +13,8 @@ use candle_nn::{Init, VarBuilder};
 use crate::error::{ModelsError, Result};
 
 /// Weight files in a diffusers model folder, in order of preference.
-const CANDIDATES: [&str; 4] = ["diffusion_pytorch_model.safetensors", "model.safetensors", "diffusion_pytorch_model.fp16.safetensors", "model.fp16.safetensors"];
+const CANDIDATES: [&str; 4] =
+    ["diffusion_pytorch_model.safetensors", "model.safetensors", "diffusion_pytorch_model.fp16.safetensors", "model.fp16.safetensors"];
 
 /// Finds the safetensors weights in a model folder; a folder holding only pickle weights gets
 /// a message saying how to convert them.
@@ -122,13 +123,21 @@ pub fn load_checked<T>(path: &Path, dtype: DType, device: &Device, build: impl F
     // Model files are treated as read-only while loaded, as every memory-mapping loader
     // (safetensors, candle, PyTorch's mmap=True) assumes.
     #[allow(unsafe_code)]
-    let st = unsafe { MmapedSafetensors::new(path) }.map_err(|e| ModelsError::Weights { path: path.to_path_buf(), message: format!("not a readable safetensors file: {e}") })?;
+    let st = unsafe { MmapedSafetensors::new(path) }
+        .map_err(|e| ModelsError::Weights { path: path.to_path_buf(), message: format!("not a readable safetensors file: {e}") })?;
     build_checked(Source::Mapped(st), path, dtype, device, build)
 }
 
 /// [`load_checked`] for safetensors bytes in memory; `name` stands for the path in messages.
-pub fn load_checked_bytes<T>(bytes: Vec<u8>, name: &Path, dtype: DType, device: &Device, build: impl FnOnce(VarBuilder) -> candle_core::Result<T>) -> Result<T> {
-    let st = BufferedSafetensors::new(bytes).map_err(|e| ModelsError::Weights { path: name.to_path_buf(), message: format!("not a readable safetensors buffer: {e}") })?;
+pub fn load_checked_bytes<T>(
+    bytes: Vec<u8>,
+    name: &Path,
+    dtype: DType,
+    device: &Device,
+    build: impl FnOnce(VarBuilder) -> candle_core::Result<T>,
+) -> Result<T> {
+    let st = BufferedSafetensors::new(bytes)
+        .map_err(|e| ModelsError::Weights { path: name.to_path_buf(), message: format!("not a readable safetensors buffer: {e}") })?;
     build_checked(Source::Buffered(st), name, dtype, device, build)
 }
 
@@ -145,12 +154,7 @@ fn build_checked<T>(st: Source, path: &Path, dtype: DType, device: &Device, buil
     let unexpected: Vec<&String> = all.difference(&used).collect();
     if !unexpected.is_empty() {
         let shown: Vec<&str> = unexpected.iter().take(10).map(|s| s.as_str()).collect();
-        problems.push(format!(
-            "{} unexpected tensor(s): {}{}",
-            unexpected.len(),
-            shown.join(", "),
-            if unexpected.len() > 10 { ", …" } else { "" }
-        ));
+        problems.push(format!("{} unexpected tensor(s): {}{}", unexpected.len(), shown.join(", "), if unexpected.len() > 10 { ", …" } else { "" }));
     }
     if !problems.is_empty() {
         let n = problems.len();

@@ -102,7 +102,13 @@ fn ddpm_x0_blend_steps_match_the_reference() {
     assert_eq!(s.timesteps, expect);
     for k in 0..4 {
         let out = s
-            .step(&t[&format!("s{k}_model_output")], scalar_t(&t[&format!("s{k}_t")]), &t[&format!("s{k}_sample")], Some(&t[&format!("s{k}_noise")]), Some((&t["init_latents"], &t["masks"])))
+            .step(
+                &t[&format!("s{k}_model_output")],
+                scalar_t(&t[&format!("s{k}_t")]),
+                &t[&format!("s{k}_sample")],
+                Some(&t[&format!("s{k}_noise")]),
+                Some((&t["init_latents"], &t["masks"])),
+            )
             .unwrap();
         let err = max_abs_diff(&out, &t[&format!("s{k}_prev")]);
         eprintln!("ddpm step {k}: {err:e}");

@@ -41,7 +41,14 @@ impl MemoryEstimate {
 impl std::fmt::Display for MemoryEstimate {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let gib = |b: u64| b as f64 / (1u64 << 30) as f64;
-        write!(f, "about {:.1} GiB ({:.1} for textures, {:.1} for geometry, {:.1} for the maps and models)", gib(self.total()), gib(self.textures), gib(self.geometry), gib(self.rest))
+        write!(
+            f,
+            "about {:.1} GiB ({:.1} for textures, {:.1} for geometry, {:.1} for the maps and models)",
+            gib(self.total()),
+            gib(self.textures),
+            gib(self.geometry),
+            gib(self.rest)
+        )
     }
 }
 

@@ -17,8 +17,8 @@ use matany_render::camera::View;
 use matany_render::{GBuffer, Image};
 
 use crate::PipelineError;
-use crate::preset::{A_PROMPT, OBJAVERSE_SECTORS};
 use crate::model::{normals, signed_planes};
+use crate::preset::{A_PROMPT, OBJAVERSE_SECTORS};
 
 /// One view's inputs to the coarse texture.
 pub struct CoarseView<'a> {
@@ -91,7 +91,11 @@ fn sector_by_angle(view: &View) -> &'static str {
 /// rule of [`view_prompt`] for any other.
 pub fn reference_view_prompt(view: &View, prompt: &str) -> String {
     let same = |a: f32, b: f32| ((a - b).rem_euclid(360.0)).min((b - a).rem_euclid(360.0)) < 0.5;
-    let sector = OBJAVERSE_SECTORS.iter().find(|((a, e), _)| (view.elev - e).abs() < 0.5 && (same(view.azim, *a) || e.abs() == 90.0)).map(|(_, name)| name.to_string()).unwrap_or_else(|| sector_by_angle(view).to_string());
+    let sector = OBJAVERSE_SECTORS
+        .iter()
+        .find(|((a, e), _)| (view.elev - e).abs() < 0.5 && (same(view.azim, *a) || e.abs() == 90.0))
+        .map(|(_, name)| name.to_string())
+        .unwrap_or_else(|| sector_by_angle(view).to_string());
     format!("the {sector} view of {prompt}, {A_PROMPT}")
 }
 
@@ -181,7 +185,11 @@ impl DepthControlTexturer {
         let folder = ModelFolder::open(sd)?;
         let unet = ConditionUNet::load(&folder.component("unet")?, dtype, device)?;
         if unet.config.in_channels != 4 {
-            return Err(PipelineError::Model(format!("{}: the U-Net takes {} channels; the coarse texture needs a plain text-to-image U-Net (4)", sd.display(), unet.config.in_channels)));
+            return Err(PipelineError::Model(format!(
+                "{}: the U-Net takes {} channels; the coarse texture needs a plain text-to-image U-Net (4)",
+                sd.display(),
+                unet.config.in_channels
+            )));
         }
         let vae = Vae::load(&folder.component("vae")?, dtype, device)?;
         let text = ClipTextModel::load(&folder.component("text_encoder")?, dtype, device)?;
@@ -260,7 +268,9 @@ impl CoarseTexturer for DepthControlTexturer {
         let reference = matches!(view.sampling, CoarseSampling::Reference { .. });
         let keep = match view.sampling {
             CoarseSampling::Inpaint => self.keep_latent(view.keep, w, h)?,
-            CoarseSampling::Reference { .. } => Tensor::from_vec(crate::released::centre_samples(view.keep, w, h, f), (1, 1, lh, lw), d).and_then(|t| t.to_dtype(dt))?,
+            CoarseSampling::Reference { .. } => {
+                Tensor::from_vec(crate::released::centre_samples(view.keep, w, h, f), (1, 1, lh, lw), d).and_then(|t| t.to_dtype(dt))?
+            }
         };
         let ddim = match view.sampling {
             CoarseSampling::Inpaint => Ddim::new(&self.scheduler, steps.max(1)),

@@ -27,8 +27,8 @@ use matany_mesh::{Mesh, Texture};
 use matany_render::bvh::Bvh;
 use matany_render::env::sh9;
 use matany_render::math::{Vec3, cross, dot, length, normalize, sub};
-use matany_texture::{SurfacePoint, TexelMap};
 use matany_texture::light::{FactorRaster, LitTexels, encode_texels, light_visibility, sky_visibility};
+use matany_texture::{SurfacePoint, TexelMap};
 
 use crate::lsq::NormalEquations;
 
@@ -334,7 +334,8 @@ fn fit_gathered(mesh: &Mesh, bvh: &Bvh, lights: &[TextureLight]) -> Option<Light
     let (f, shading) = result?;
     let mut coefficients = f.beta.clone();
     coefficients.resize(10, 0.0);
-    let (peak, peak_normal) = sphere(2048).map(|n| (open_shading(&coefficients, n, key), n)).fold((0.0f64, [0.0, 1.0, 0.0]), |a, b| if b.0 > a.0 { b } else { a });
+    let (peak, peak_normal) =
+        sphere(2048).map(|n| (open_shading(&coefficients, n, key), n)).fold((0.0f64, [0.0, 1.0, 0.0]), |a, b| if b.0 > a.0 { b } else { a });
     if !(peak > 0.0) {
         return None;
     }
@@ -354,7 +355,13 @@ fn fit_gathered(mesh: &Mesh, bvh: &Bvh, lights: &[TextureLight]) -> Option<Light
     // "scanned" at R² 0.99).
     let r2 = if ss_tot > 1e-8 * sum2 { (1.0 - ss_res / ss_tot).clamp(0.0, 1.0) } else { 0.0 };
     let key_part: f64 = match key {
-        Some(l) => all.iter().enumerate().map(|(j, &(k, i))| lights[k].weight(i) * lights[k].map.points[i].map_or(0.0, |p| coefficients[9] * (vis_all[j] * dot(p.normal, l).max(0.0)) as f64)).sum(),
+        Some(l) => all
+            .iter()
+            .enumerate()
+            .map(|(j, &(k, i))| {
+                lights[k].weight(i) * lights[k].map.points[i].map_or(0.0, |p| coefficients[9] * (vis_all[j] * dot(p.normal, l).max(0.0)) as f64)
+            })
+            .sum(),
         None => 0.0,
     };
     let total: f64 = all.iter().zip(&shading).map(|(&(k, i), s)| lights[k].weight(i) * s).sum();
@@ -449,15 +456,7 @@ fn delight_gathered(mesh: &Mesh, bvh: &Bvh, lights: &[TextureLight], fit: &Light
             Some(l) => light_visibility(bvh, &t.map.points, l, eps),
             None => vec![0.0; t.map.len()],
         };
-        let factor = t
-            .map
-            .points
-            .iter()
-            .enumerate()
-            .map(|(i, p)| {
-                p.map(|p| channel_shading(fit, p.normal, t.sky[i], vis[i]))
-            })
-            .collect();
+        let factor = t.map.points.iter().enumerate().map(|(i, p)| p.map(|p| channel_shading(fit, p.normal, t.sky[i], vis[i]))).collect();
         let raster = FactorRaster { width: t.map.width, height: t.map.height, factor };
         let Source::Texture(texture) = t.source else { continue };
         let Some(tex) = mesh.textures.get(texture) else { continue };

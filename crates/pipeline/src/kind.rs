@@ -108,7 +108,13 @@ pub fn detect(mesh: &Mesh) -> (Detection, Option<LightFit>) {
     }
     let pbr_maps = mesh.materials.iter().any(|m| m.metallic_roughness_texture.is_some() || m.normal_texture.is_some());
     if pbr_maps {
-        let d = Detection { kind: InputKind::Albedo, reason: "has metallic-roughness or normal maps, so its base colour is an albedo".into(), lighting_r2: None, directional_r2: None, beyond_even_r2: None };
+        let d = Detection {
+            kind: InputKind::Albedo,
+            reason: "has metallic-roughness or normal maps, so its base colour is an albedo".into(),
+            lighting_r2: None,
+            directional_r2: None,
+            beyond_even_r2: None,
+        };
         return (d, None);
     }
     let fit = fit_light(mesh);
@@ -126,7 +132,9 @@ pub fn detect(mesh: &Mesh) -> (Detection, Option<LightFit>) {
     let d = if lit {
         Detection {
             kind: InputKind::Scanned,
-            reason: format!("directional light explains its brightness (R² = {r2:.2}, {directional:.2} of it from where surfaces face ≥ {threshold}): lighting is baked in; pass --input-kind generated if it came from a generator"),
+            reason: format!(
+                "directional light explains its brightness (R² = {r2:.2}, {directional:.2} of it from where surfaces face ≥ {threshold}): lighting is baked in; pass --input-kind generated if it came from a generator"
+            ),
             lighting_r2: Some(r2),
             directional_r2: Some(directional),
             beyond_even_r2: fit.as_ref().map(|_| beyond_even),
@@ -134,7 +142,9 @@ pub fn detect(mesh: &Mesh) -> (Detection, Option<LightFit>) {
     } else if directional >= threshold {
         Detection {
             kind: InputKind::Albedo,
-            reason: format!("its brightness follows where surfaces face (R² = {r2:.2}, {directional:.2} beyond sky visibility) but alike on opposite sides ({beyond_even:.2} beyond that < {EVEN_MARGIN}): shading painted into {appearance}, not a light"),
+            reason: format!(
+                "its brightness follows where surfaces face (R² = {r2:.2}, {directional:.2} beyond sky visibility) but alike on opposite sides ({beyond_even:.2} beyond that < {EVEN_MARGIN}): shading painted into {appearance}, not a light"
+            ),
             lighting_r2: Some(r2),
             directional_r2: Some(directional),
             beyond_even_r2: Some(beyond_even),
@@ -142,7 +152,9 @@ pub fn detect(mesh: &Mesh) -> (Detection, Option<LightFit>) {
     } else {
         Detection {
             kind: InputKind::Albedo,
-            reason: format!("directional light does not explain its brightness (R² = {r2:.2}, {directional:.2} of it from where surfaces face < {threshold}): {appearance}"),
+            reason: format!(
+                "directional light does not explain its brightness (R² = {r2:.2}, {directional:.2} of it from where surfaces face < {threshold}): {appearance}"
+            ),
             lighting_r2: Some(r2),
             directional_r2: Some(directional),
             beyond_even_r2: fit.as_ref().map(|_| beyond_even),

@@ -174,7 +174,8 @@ pub(crate) fn maps_from(x0: &Tensor) -> Result<MaterialMaps, PipelineError> {
         let mut img = Image::new(w as u32, h as u32, [0.0, 0.0, 0.0, 1.0]);
         for y in 0..h {
             for x in 0..w {
-                img.pixels[y * w + x] = [0, 1, 2].map(|k| (v[c + k][y][x] * 0.5 + 0.5).clamp(0.0, 1.0)).into_iter().chain([1.0]).collect::<Vec<_>>().try_into().unwrap_or([0.0; 4]);
+                img.pixels[y * w + x] =
+                    [0, 1, 2].map(|k| (v[c + k][y][x] * 0.5 + 0.5).clamp(0.0, 1.0)).into_iter().chain([1.0]).collect::<Vec<_>>().try_into().unwrap_or([0.0; 4]);
             }
         }
         img

@@ -111,7 +111,8 @@ mod tests {
         for q in quads.iter().chain(std::iter::once(&[[3.0, 0.0, 0.0], [4.0, 0.0, 0.0], [4.0, 0.0, 1.0], [3.0, 0.0, 1.0]])) {
             let base = m.positions.len() as u32;
             m.positions.extend_from_slice(q);
-            let (a, b) = if inward { ([base, base + 2, base + 1], [base, base + 3, base + 2]) } else { ([base, base + 1, base + 2], [base, base + 2, base + 3]) };
+            let (a, b) =
+                if inward { ([base, base + 2, base + 1], [base, base + 3, base + 2]) } else { ([base, base + 1, base + 2], [base, base + 2, base + 3]) };
             m.triangles.extend([a, b]);
         }
         m.material_ids = vec![0; m.triangles.len()];

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 use matany_mesh::Mesh;
 use matany_mesh::export::{ExportOptions, write_glb};
-use matany_render::env::{EquirectMap, Environment, uv_to_direction};
+use matany_render::env::{Environment, EquirectMap, uv_to_direction};
 use matany_render::image::contact_sheet;
 use matany_render::math::{Vec3, dot, normalize};
 use matany_render::preview::{Turntable, turntable};
@@ -194,7 +194,13 @@ fn output_fault(dir: &Path, at: &Path, e: std::io::Error) -> PipelineError {
 /// is renamed into place at the end, so an interrupted run leaves nothing half-written. An
 /// existing `dir` is replaced only if it is empty or an earlier matany output (has
 /// `report.json`); `export` says how model.glb is laid out. Returns the final paths.
-pub fn write_outputs(painted: &Painted, dir: &Path, preview: &Image, report: &serde_json::Value, export: &ExportOptions) -> Result<Vec<PathBuf>, PipelineError> {
+pub fn write_outputs(
+    painted: &Painted,
+    dir: &Path,
+    preview: &Image,
+    report: &serde_json::Value,
+    export: &ExportOptions,
+) -> Result<Vec<PathBuf>, PipelineError> {
     check_output_dir(dir)?;
     let name = dir.file_name().and_then(|n| n.to_str()).unwrap_or("out").to_string();
     let parent = dir.parent().filter(|p| !p.as_os_str().is_empty()).map_or_else(|| PathBuf::from("."), Path::to_path_buf);

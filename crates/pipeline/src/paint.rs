@@ -9,16 +9,16 @@ use matany_mesh::uv::{UnwrapOptions, UnwrapPolicy, UvPurpose, needs_unwrap, unwr
 use matany_mesh::{Mesh, color};
 use matany_render::camera::{REFERENCE_DISTANCE, View, reference_fov};
 use matany_render::{Camera, GBuffer, Image, Lighting, Materials, Pass, ViewOptions, render_view};
-use matany_texture::project::{project, sample_uv};
-use matany_texture::masks::{blend_mask, dilate};
 use matany_texture::bake::visibility_above;
+use matany_texture::masks::{blend_mask, dilate};
+use matany_texture::project::{project, sample_uv};
 use matany_texture::{BakeOptions, BakeView, MaskOptions, UvAtlas, bake, best_views, erode, fill_all_maps, region_masks};
 use rayon::prelude::*;
 
 use crate::coarse::{CoarseSampling, CoarseTexturer, CoarseView, NEGATIVE, reference_view_prompt, view_prompt};
-use crate::preset::{self, Preset};
 use crate::kind::{Detection, InputKind, detect};
 use crate::model::{MaterialEstimator, MaterialMaps, Shrinkage, UvRefiner, ViewCondition};
+use crate::preset::{self, Preset};
 use crate::procedural::{ProceduralMaps, ProceduralOptions};
 use crate::{PipelineError, Progress};
 
@@ -282,15 +282,46 @@ impl Prepared {
     /// Whether the GLB can keep the input's own materials and textures on its own UVs, the
     /// painted maps beside them on the atlas.
     fn keeps_textures(&self) -> bool {
-        !self.given.materials.is_empty() && self.given.material_ids.len() == self.mesh.triangles.len() && needs_unwrap(&self.given, UnwrapPolicy::Auto, UvPurpose::KeepTextures).is_none()
+        !self.given.materials.is_empty()
+            && self.given.material_ids.len() == self.mesh.triangles.len()
+            && needs_unwrap(&self.given, UnwrapPolicy::Auto, UvPurpose::KeepTextures).is_none()
     }
 
     /// The result with these maps and the mesh `out` (with the maps attached).
     #[allow(clippy::too_many_arguments)]
-    fn painted(self, out: Mesh, maps: [Image; 3], seen: Vec<bool>, views: Vec<ViewReport>, unseen_texels: usize, steps: usize, procedural: Option<crate::procedural::ProceduralReport>, watch: Stopwatch) -> Painted {
+    fn painted(
+        self,
+        out: Mesh,
+        maps: [Image; 3],
+        seen: Vec<bool>,
+        views: Vec<ViewReport>,
+        unseen_texels: usize,
+        steps: usize,
+        procedural: Option<crate::procedural::ProceduralReport>,
+        watch: Stopwatch,
+    ) -> Painted {
         let [albedo, rm, bump] = maps;
         let shrinkage = (self.estimate_kind != InputKind::TextureLess).then_some(self.shrinkage);
-        Painted { mesh: out, albedo, rm, bump, detection: self.detection, delit: self.delit, unwrapped: self.unwrapped, retiled: self.retiled, views, timings: watch.timings, unseen_texels, seen, steps, shrinkage, procedural, materials: None, fallbacks: Vec::new(), turned_inside_out: 0 }
+        Painted {
+            mesh: out,
+            albedo,
+            rm,
+            bump,
+            detection: self.detection,
+            delit: self.delit,
+            unwrapped: self.unwrapped,
+            retiled: self.retiled,
+            views,
+            timings: watch.timings,
+            unseen_texels,
+            seen,
+            steps,
+            shrinkage,
+            procedural,
+            materials: None,
+            fallbacks: Vec::new(),
+            turned_inside_out: 0,
+        }
     }
 }
 
@@ -304,7 +335,9 @@ fn check_surface(mesh: &Mesh) -> Result<(), PipelineError> {
         })
         .sum();
     if area.is_infinite() {
-        return Err(PipelineError::Invalid("the mesh's surface area overflows: its coordinates are too large to paint (near the largest float); rescale it".into()));
+        return Err(PipelineError::Invalid(
+            "the mesh's surface area overflows: its coordinates are too large to paint (near the largest float); rescale it".into(),
+        ));
     }
     if !(area > 1e-12) {
         return Err(PipelineError::Invalid(format!("the mesh has no surface to paint: its {} triangles all have zero area", mesh.triangle_count())));
@@ -313,7 +346,13 @@ fn check_surface(mesh: &Mesh) -> Result<(), PipelineError> {
 }
 
 /// Detects the kind, de-lights a scan, moves tiled UV charts home or unwraps.
-fn prepare(mesh: &Mesh, estimator: &dyn MaterialEstimator, options: &PaintOptions, progress: &mut dyn Progress, watch: &mut Stopwatch) -> Result<Prepared, PipelineError> {
+fn prepare(
+    mesh: &Mesh,
+    estimator: &dyn MaterialEstimator,
+    options: &PaintOptions,
+    progress: &mut dyn Progress,
+    watch: &mut Stopwatch,
+) -> Result<Prepared, PipelineError> {
     // The input kind, from the textures as the user made them.
     let (detection, fit) = match options.kind {
         Some(kind) => (Detection { kind, reason: "chosen with --input-kind".into(), lighting_r2: None, directional_r2: None, beyond_even_r2: None }, None),
@@ -356,7 +395,8 @@ fn prepare(mesh: &Mesh, estimator: &dyn MaterialEstimator, options: &PaintOption
     let (mesh, vertex_sources) = match &unwrapped {
         Some(_) => {
             progress.stage("unwrap", 0);
-            let (m, stats) = unwrap(&given, &UnwrapOptions { base_color_only: prior_only, ..UnwrapOptions::for_mesh(uv_size, given.triangle_count()) }, &|_, _, _| true)?;
+            let (m, stats) =
+                unwrap(&given, &UnwrapOptions { base_color_only: prior_only, ..UnwrapOptions::for_mesh(uv_size, given.triangle_count()) }, &|_, _, _| true)?;
             (m, Some(stats.vertex_sources))
         }
         None => (given.clone(), None),
@@ -381,16 +421,31 @@ fn paint_prior(p: Prepared, atlas: Option<&UvAtlas>, options: &PaintOptions, pro
         .unwrap_or_else(|| Image::new(uv_size, uv_size, [1.0; 4]));
     let seen = match atlas {
         Some(a) => a.chart_mask(),
-        None => matany_mesh::uv::raster::rasterize(p.mesh.uv0().unwrap_or(&[]), &p.mesh.triangles, None, uv_size, uv_size).triangle.iter().map(|&t| t != matany_mesh::uv::raster::EMPTY).collect(),
+        None => matany_mesh::uv::raster::rasterize(p.mesh.uv0().unwrap_or(&[]), &p.mesh.triangles, None, uv_size, uv_size)
+            .triangle
+            .iter()
+            .map(|&t| t != matany_mesh::uv::raster::EMPTY)
+            .collect(),
     };
     watch.lap("prior");
-    let out = if needs_unwrap(&p.given, UnwrapPolicy::Auto, UvPurpose::KeepTextures).is_none() { with_prior(&p.given, s) } else { with_maps(&p.mesh, &albedo, &rm, &bump) };
+    let out = if needs_unwrap(&p.given, UnwrapPolicy::Auto, UvPurpose::KeepTextures).is_none() {
+        with_prior(&p.given, s)
+    } else {
+        with_maps(&p.mesh, &albedo, &rm, &bump)
+    };
     p.painted(out, [albedo, rm, bump], seen, Vec::new(), 0, 0, None, watch)
 }
 
 /// A textured input whose parts the prompt, names or overrides speak for: its albedo as
 /// given, each part's roughness and metalness from its class (`textured.rs`), a flat normal.
-fn paint_understood(p: Prepared, understood: crate::textured::Understood, atlas: &UvAtlas, options: &PaintOptions, progress: &mut dyn Progress, mut watch: Stopwatch) -> Painted {
+fn paint_understood(
+    p: Prepared,
+    understood: crate::textured::Understood,
+    atlas: &UvAtlas,
+    options: &PaintOptions,
+    progress: &mut dyn Progress,
+    mut watch: Stopwatch,
+) -> Painted {
     progress.stage("materials", 0);
     let uv_size = atlas.size;
     let (mut rm, mut known) = understood.rm_map(atlas);
@@ -400,9 +455,14 @@ fn paint_understood(p: Prepared, understood: crate::textured::Understood, atlas:
     for px in &mut rm.pixels {
         (px[0], px[3]) = (1.0, 1.0);
     }
-    let albedo = kept_albedo(&p.mesh, p.unwrapped.is_none(), atlas, &Materials::new(&p.mesh), options.padding).unwrap_or_else(|| Image::new(uv_size, uv_size, [1.0; 4]));
+    let albedo =
+        kept_albedo(&p.mesh, p.unwrapped.is_none(), atlas, &Materials::new(&p.mesh), options.padding).unwrap_or_else(|| Image::new(uv_size, uv_size, [1.0; 4]));
     watch.lap("materials");
-    let out = if p.keeps_textures() { with_maps_beside_given(&p.given, &p.mesh, p.vertex_sources.as_deref(), &rm, &bump) } else { with_maps(&p.mesh, &albedo, &rm, &bump) };
+    let out = if p.keeps_textures() {
+        with_maps_beside_given(&p.given, &p.mesh, p.vertex_sources.as_deref(), &rm, &bump)
+    } else {
+        with_maps(&p.mesh, &albedo, &rm, &bump)
+    };
     let mut painted = p.painted(out, [albedo, rm, bump], seen, Vec::new(), 0, 0, None, watch);
     painted.materials = Some(understood.report);
     painted
@@ -626,7 +686,14 @@ fn transfer_detail(maps: &mut [Image], input_hi: &[Option<[f32; 3]>], seen: &[bo
 
 /// Seam padding and hole filling (every texel ends up with a value), the packing conventions
 /// (opaque, rm's unused R = 1), then what textured inputs keep of their own.
-fn finished_maps(p: &Prepared, mut maps: Vec<Image>, known: &mut [bool], atlas: &UvAtlas, materials: &Materials, options: &PaintOptions) -> Result<[Image; 3], PipelineError> {
+fn finished_maps(
+    p: &Prepared,
+    mut maps: Vec<Image>,
+    known: &mut [bool],
+    atlas: &UvAtlas,
+    materials: &Materials,
+    options: &PaintOptions,
+) -> Result<[Image; 3], PipelineError> {
     let reference = options.reference();
     maps.truncate(3);
     let [mut albedo, mut rm, mut bump]: [Image; 3] = maps.try_into().map_err(|_| PipelineError::Invalid("bake returned too few maps".into()))?;
@@ -653,7 +720,6 @@ fn finished_maps(p: &Prepared, mut maps: Vec<Image>, known: &mut [bool], atlas: 
     };
     Ok([albedo, rm, bump])
 }
-
 
 /// The progressive loop's fixed settings.
 struct Progressive<'a> {
@@ -706,11 +772,19 @@ impl Progressive<'_> {
         let white = [1.0f32; 4];
         let mut st = ProgressState {
             outputs: Vec::new(),
-            state: MaterialMaps { albedo: Image::new(state_size, state_size, white), rm: Image::new(state_size, state_size, white), bump: Image::new(state_size, state_size, white) },
+            state: MaterialMaps {
+                albedo: Image::new(state_size, state_size, white),
+                rm: Image::new(state_size, state_size, white),
+                bump: Image::new(state_size, state_size, white),
+            },
             known_uv: vec![false; (state_size * state_size) as usize],
             coarse_uv: Image::new(state_size, state_size, white),
             update_region: vec![false; state_atlas.len()],
-            grown_charts: if self.options.reference() { dilate(&state_atlas.chart_mask(), state_size, state_size, 3, preset::REFINED_GROW) } else { Vec::new() },
+            grown_charts: if self.options.reference() {
+                dilate(&state_atlas.chart_mask(), state_size, state_size, 3, preset::REFINED_GROW)
+            } else {
+                Vec::new()
+            },
         };
         let mut reports = Vec::new();
         for k in 0..inputs.len() {
@@ -735,7 +809,8 @@ impl Progressive<'_> {
         let n = inputs[k].g.len();
         let white = [1.0f32; 4];
         // The coarse texture rides along as a fourth map when there is one.
-        let uv_maps: Vec<&Image> = if self.texturer.is_some() { vec![&st.state.albedo, &st.state.rm, &st.state.bump, &st.coarse_uv] } else { st.state.as_array().to_vec() };
+        let uv_maps: Vec<&Image> =
+            if self.texturer.is_some() { vec![&st.state.albedo, &st.state.rm, &st.state.bump, &st.coarse_uv] } else { st.state.as_array().to_vec() };
         let (mut projected, known_px) = project(&uv_maps, &st.known_uv, &inputs[k].g, white);
         let regions = region_masks(&inputs[k].g, &known_px, self.best, self.state_atlas.size, k as u16, &MaskOptions::default());
         let covered: Vec<bool> = inputs[k].mask.iter().map(|&m| m > 0.0).collect();
@@ -750,7 +825,14 @@ impl Progressive<'_> {
         let keep_mask: Vec<f32> = keep.iter().map(|&b| if b { 1.0 } else { 0.0 }).collect();
         let known_maps = MaterialMaps { albedo: projected[0].clone(), rm: projected[1].clone(), bump: projected[2].clone() };
         let view = &inputs[k];
-        let cond = ViewCondition { image: &view.image, normal: &view.normal, confidence: &confidence, known: Some((&known_maps, &keep_mask)), prompt: &options.prompt, from_prompt: self.from_prompt };
+        let cond = ViewCondition {
+            image: &view.image,
+            normal: &view.normal,
+            confidence: &confidence,
+            known: Some((&known_maps, &keep_mask)),
+            prompt: &options.prompt,
+            from_prompt: self.from_prompt,
+        };
         let mut view_rng = Rng::child(rng.next_u64(), k as u64);
         let maps = self.estimator.estimate(&cond, self.steps, &mut view_rng)?;
         st.outputs.push(maps);
@@ -767,23 +849,44 @@ impl Progressive<'_> {
             blur_edges(&mut st.state.albedo, &st.update_region, &st.grown_charts);
             if let Some(texturer) = self.texturer {
                 let mut pass = UpdatePass { state: &mut st.state, coarse_uv: &mut st.coarse_uv, known_uv: &st.known_uv };
-                updated_pixels = self.update(k, texturer, &mut inputs[k], &masks.regions, &update_uv, &mut pass, &mut st.outputs[k], options.coarse_steps(), rng)?;
+                updated_pixels =
+                    self.update(k, texturer, &mut inputs[k], &masks.regions, &update_uv, &mut pass, &mut st.outputs[k], options.coarse_steps(), rng)?;
             }
         }
         let new_pixels = masks.regions.new.iter().filter(|&&b| b).count();
         let known_pixels = (0..n).filter(|&i| masks.covered[i] && masks.known_px[i]).count();
-        Ok(ViewReport { azim: options.views[k].azim, elev: options.views[k].elev, new_pixels, known_pixels, updated_pixels, seconds: t0.elapsed().as_secs_f64() })
+        Ok(ViewReport {
+            azim: options.views[k].azim,
+            elev: options.views[k].elev,
+            new_pixels,
+            known_pixels,
+            updated_pixels,
+            seconds: t0.elapsed().as_secs_f64(),
+        })
     }
 
     /// View `k`'s coarse texture: generated where no earlier view textured it, `known` (the
     /// coarse texture so far, projected) kept elsewhere.
-    fn coarse_texture(&self, k: usize, texturer: &dyn CoarseTexturer, g: &GBuffer, known: &Image, masks: &ViewMasks, rng: &mut Rng) -> Result<Image, PipelineError> {
+    fn coarse_texture(
+        &self,
+        k: usize,
+        texturer: &dyn CoarseTexturer,
+        g: &GBuffer,
+        known: &Image,
+        masks: &ViewMasks,
+        rng: &mut Rng,
+    ) -> Result<Image, PipelineError> {
         let (options, size, n) = (self.options, self.estimator.view_size(), g.len());
         let (keep, prompt, negative, sampling) = if options.reference() {
             // gradio_depth2image.py:129-163: new ∪ background is generated, dilated.
             let generate: Vec<bool> = (0..n).map(|i| masks.regions.new[i] || !masks.covered[i]).collect();
             let generate = dilate(&generate, size, size, preset::UNKNOWN_DILATE.0, preset::UNKNOWN_DILATE.1);
-            (generate.iter().map(|&g| if g { 0.0 } else { 1.0 }).collect::<Vec<f32>>(), reference_view_prompt(&options.views[k], &options.prompt), preset::N_PROMPT, CoarseSampling::Reference { strength: preset::NEW_STRENGTH })
+            (
+                generate.iter().map(|&g| if g { 0.0 } else { 1.0 }).collect::<Vec<f32>>(),
+                reference_view_prompt(&options.views[k], &options.prompt),
+                preset::N_PROMPT,
+                CoarseSampling::Reference { strength: preset::NEW_STRENGTH },
+            )
         } else {
             // Only pixels no earlier view textured are generated; the rest keep the
             // coarse texture, eroded so new content overlaps their rim.
@@ -825,7 +928,12 @@ impl Progressive<'_> {
     fn bake_state(&self, k: usize, inputs: &[ViewInputs], st: &mut ProgressState) {
         let state_size = self.state_atlas.size;
         let with_coarse = self.texturer.is_some();
-        let images: Vec<Vec<&Image>> = st.outputs.iter().zip(inputs.iter()).map(|(m, v)| if with_coarse { vec![&m.albedo, &m.rm, &m.bump, &v.image] } else { m.as_array().to_vec() }).collect();
+        let images: Vec<Vec<&Image>> = st
+            .outputs
+            .iter()
+            .zip(inputs.iter())
+            .map(|(m, v)| if with_coarse { vec![&m.albedo, &m.rm, &m.bump, &v.image] } else { m.as_array().to_vec() })
+            .collect();
         let bake_views: Vec<BakeView<'_>> = images.iter().zip(inputs.iter()).map(|(im, v)| BakeView { gbuffer: &v.g, images: im }).collect();
         let bake_options = BakeOptions { exponents: vec![1.0, 1.0, 6.0, 1.0], ..BakeOptions::default() };
         if self.options.reference() {
@@ -870,7 +978,18 @@ impl Progressive<'_> {
     /// roughness-metallic, bump and the coarse texture replaced. The view's estimate becomes
     /// the new one. Returns the update region's pixels (0: no pass).
     #[allow(clippy::too_many_arguments)]
-    fn update(&self, k: usize, texturer: &dyn CoarseTexturer, view: &mut ViewInputs, regions: &matany_texture::RegionMasks, update_uv: &[bool], pass: &mut UpdatePass<'_>, output: &mut MaterialMaps, coarse_steps: usize, rng: &mut Rng) -> Result<usize, PipelineError> {
+    fn update(
+        &self,
+        k: usize,
+        texturer: &dyn CoarseTexturer,
+        view: &mut ViewInputs,
+        regions: &matany_texture::RegionMasks,
+        update_uv: &[bool],
+        pass: &mut UpdatePass<'_>,
+        output: &mut MaterialMaps,
+        coarse_steps: usize,
+        rng: &mut Rng,
+    ) -> Result<usize, PipelineError> {
         let size = self.estimator.view_size();
         let covered: Vec<bool> = view.mask.iter().map(|&m| m > 0.0).collect();
         let update_n = regions.update.iter().filter(|&&u| u).count();
@@ -882,9 +1001,17 @@ impl Progressive<'_> {
         let (mut projected, _) = project(&[&pass.state.albedo, &pass.state.rm, &pass.state.bump, &*pass.coarse_uv], pass.known_uv, &view.g, white);
         let current = projected.pop().unwrap_or_else(|| Image::new(size, size, white));
         let generate: Vec<bool> = (0..view.g.len()).map(|i| regions.update[i] || !covered[i]).collect();
-        let keep: Vec<f32> = dilate(&generate, size, size, preset::UNKNOWN_DILATE.0, preset::UNKNOWN_DILATE.1).iter().map(|&g| if g { 0.0 } else { 1.0 }).collect();
+        let keep: Vec<f32> =
+            dilate(&generate, size, size, preset::UNKNOWN_DILATE.0, preset::UNKNOWN_DILATE.1).iter().map(|&g| if g { 0.0 } else { 1.0 }).collect();
         let prompt = reference_view_prompt(&self.options.views[k], &self.options.prompt);
-        let cv = CoarseView { gbuffer: &view.g, known: &current, keep: &keep, prompt: &prompt, negative: preset::N_PROMPT, sampling: CoarseSampling::Reference { strength: preset::UPDATE_STRENGTH } };
+        let cv = CoarseView {
+            gbuffer: &view.g,
+            known: &current,
+            keep: &keep,
+            prompt: &prompt,
+            negative: preset::N_PROMPT,
+            sampling: CoarseSampling::Reference { strength: preset::UPDATE_STRENGTH },
+        };
         let mut tex_rng = Rng::child(rng.next_u64(), 0xD0 + k as u64);
         let diffused = texturer.texture(&cv, coarse_steps, &mut tex_rng)?;
         view.image = on_white(&diffused, &view.mask);
@@ -892,11 +1019,22 @@ impl Progressive<'_> {
         let blend: Vec<f32> = blend_mask(&regions.new, size, size).iter().map(|&b| if b { 1.0 } else { 0.0 }).collect();
         let confidence: Vec<f32> = regions.new.iter().map(|&b| if b { 0.0 } else { 1.0 }).collect();
         let known_maps = MaterialMaps { albedo: projected[0].clone(), rm: projected[1].clone(), bump: projected[2].clone() };
-        let cond = ViewCondition { image: &view.image, normal: &view.normal, confidence: &confidence, known: Some((&known_maps, &blend)), prompt: &self.options.prompt, from_prompt: false };
+        let cond = ViewCondition {
+            image: &view.image,
+            normal: &view.normal,
+            confidence: &confidence,
+            known: Some((&known_maps, &blend)),
+            prompt: &self.options.prompt,
+            from_prompt: false,
+        };
         let mut view_rng = Rng::child(rng.next_u64(), 0x100 + k as u64);
         *output = self.estimator.estimate(&cond, self.steps, &mut view_rng)?;
         let images = [&output.albedo, &output.rm, &output.bump, &view.image];
-        let baked = bake(self.state_atlas, &[BakeView { gbuffer: &view.g, images: &images }], &BakeOptions { exponents: vec![1.0, 1.0, 6.0, 1.0], ..BakeOptions::default() });
+        let baked = bake(
+            self.state_atlas,
+            &[BakeView { gbuffer: &view.g, images: &images }],
+            &BakeOptions { exponents: vec![1.0, 1.0, 6.0, 1.0], ..BakeOptions::default() },
+        );
         let baked_known = baked.known_mask();
         for i in 0..update_uv.len() {
             if !(update_uv[i] && baked_known[i]) {
@@ -928,7 +1066,11 @@ fn texels_hit(atlas: &UvAtlas, g: &GBuffer, pixels: &[bool]) -> Vec<bool> {
     let w = g.width as usize;
     (0..atlas.len())
         .into_par_iter()
-        .map(|i| atlas.in_chart(i) && visibility_above(g, atlas.triangle[i], atlas.position[i], atlas.normal[i], 2.5, 0.1).is_some_and(|(px, _)| pixels[px[1] as usize * w + px[0] as usize]))
+        .map(|i| {
+            atlas.in_chart(i)
+                && visibility_above(g, atlas.triangle[i], atlas.position[i], atlas.normal[i], 2.5, 0.1)
+                    .is_some_and(|(px, _)| pixels[px[1] as usize * w + px[0] as usize])
+        })
         .collect()
 }
 
@@ -940,7 +1082,10 @@ fn blur_edges(albedo: &mut Image, region: &[bool], within: &[bool]) {
     let edge: Vec<bool> = (0..region.len())
         .map(|i| {
             let (x, y) = ((i % s) as i64, (i / s) as i64);
-            region[i] && (-1..=1).flat_map(|dy| (-1..=1).map(move |dx| (x + dx, y + dy))).any(|(nx, ny)| nx >= 0 && ny >= 0 && nx < s as i64 && ny < s as i64 && !region[ny as usize * s + nx as usize])
+            region[i]
+                && (-1..=1)
+                    .flat_map(|dy| (-1..=1).map(move |dx| (x + dx, y + dy)))
+                    .any(|(nx, ny)| nx >= 0 && ny >= 0 && nx < s as i64 && ny < s as i64 && !region[ny as usize * s + nx as usize])
         })
         .collect();
     let edge = dilate(&edge, s as u32, s as u32, preset::EDGE_DILATE.0, preset::EDGE_DILATE.1);
@@ -960,7 +1105,16 @@ fn blur_edges(albedo: &mut Image, region: &[bool], within: &[bool]) {
 /// fills the chart texels no view saw; with `correct_seen` its change is added to seen texels
 /// too. `maps` are albedo, rm, bump (and the input image) at the atlas size.
 #[allow(clippy::too_many_arguments)]
-fn refine_into(mesh: &Mesh, refiner: &dyn UvRefiner, options: &PaintOptions, maps: &mut [Image], known: &mut [bool], chart: &[bool], correct_seen: bool, rng: &mut Rng) -> Result<(), PipelineError> {
+fn refine_into(
+    mesh: &Mesh,
+    refiner: &dyn UvRefiner,
+    options: &PaintOptions,
+    maps: &mut [Image],
+    known: &mut [bool],
+    chart: &[bool],
+    correct_seen: bool,
+    rng: &mut Rng,
+) -> Result<(), PipelineError> {
     let uv_size = maps[0].width;
     let r = options.refine_size.div_ceil(8) * 8;
     let r_atlas = UvAtlas::new(mesh, r);
@@ -1026,7 +1180,15 @@ fn refine_into(mesh: &Mesh, refiner: &dyn UvRefiner, options: &PaintOptions, map
 /// lib/projection_helper.py:807-810): every texel no view saw enters the refiner white in
 /// all three maps, and the refined maps are the result on the charts grown by
 /// [`preset::REFINED_GROW`] texels; the fill that follows extends them beyond.
-fn refine_everywhere(mesh: &Mesh, refiner: &dyn UvRefiner, options: &PaintOptions, maps: &mut [Image], known: &mut [bool], chart: &[bool], rng: &mut Rng) -> Result<(), PipelineError> {
+fn refine_everywhere(
+    mesh: &Mesh,
+    refiner: &dyn UvRefiner,
+    options: &PaintOptions,
+    maps: &mut [Image],
+    known: &mut [bool],
+    chart: &[bool],
+    rng: &mut Rng,
+) -> Result<(), PipelineError> {
     let uv_size = maps[0].width;
     let r = options.refine_size.div_ceil(8) * 8;
     let r_atlas = UvAtlas::new(mesh, r);
@@ -1067,7 +1229,10 @@ fn refine_everywhere(mesh: &Mesh, refiner: &dyn UvRefiner, options: &PaintOption
 
 /// The base colour (factors, texture and vertex colours; linear) at every chart texel.
 fn base_colors(atlas: &UvAtlas, materials: &Materials<'_>) -> Vec<Option<[f32; 3]>> {
-    (0..atlas.len()).into_par_iter().map(|i| atlas.in_chart(i).then(|| materials.surface(atlas.triangle[i], atlas.bary[i], atlas.normal[i]).base_color)).collect()
+    (0..atlas.len())
+        .into_par_iter()
+        .map(|i| atlas.in_chart(i).then(|| materials.surface(atlas.triangle[i], atlas.bary[i], atlas.normal[i]).base_color))
+        .collect()
 }
 
 /// The input's albedo as the output's: when the mesh keeps its UVs and every triangle's
@@ -1085,7 +1250,8 @@ fn kept_albedo(mesh: &Mesh, same_uvs: bool, atlas: &UvAtlas, materials: &Materia
     let mut known = vec![false; atlas.len()];
     for (i, c) in base.iter().enumerate() {
         if let Some(c) = c {
-            img.pixels[i] = [0, 1, 2].map(|k| color::linear_to_srgb(c[k].clamp(0.0, 1.0))).into_iter().chain([1.0]).collect::<Vec<_>>().try_into().unwrap_or([1.0; 4]);
+            img.pixels[i] =
+                [0, 1, 2].map(|k| color::linear_to_srgb(c[k].clamp(0.0, 1.0))).into_iter().chain([1.0]).collect::<Vec<_>>().try_into().unwrap_or([1.0; 4]);
             known[i] = true;
         }
     }
@@ -1105,7 +1271,10 @@ fn kept_albedo_texture(mesh: &Mesh) -> Option<Image> {
     let first = mesh.materials.first()?.base_color_texture;
     let one_texture = mesh.colors.is_empty()
         && first.is_some_and(|r| r.tex_coord == 0)
-        && mesh.material_ids.iter().all(|&m| mesh.materials.get(m as usize).is_some_and(|mat| mat.base_color_texture == first && mat.base_color_factor[..3] == [1.0, 1.0, 1.0]));
+        && mesh
+            .material_ids
+            .iter()
+            .all(|&m| mesh.materials.get(m as usize).is_some_and(|mat| mat.base_color_texture == first && mat.base_color_factor[..3] == [1.0, 1.0, 1.0]));
     let r = first.filter(|_| one_texture)?;
     let rgba = mesh.textures.get(r.texture)?.image.to_rgba8();
     let mut img = Image::new(rgba.width(), rgba.height(), [0.0; 4]);
@@ -1158,7 +1327,11 @@ fn map_textures(rm: &Image, bump: &Image) -> (matany_mesh::Texture, Option<matan
 }
 
 fn rgb_texture(name: &str, img: image::RgbaImage) -> matany_mesh::Texture {
-    matany_mesh::Texture { name: name.into(), image: std::sync::Arc::new(image::DynamicImage::ImageRgb8(image::DynamicImage::ImageRgba8(img).to_rgb8())), source: None }
+    matany_mesh::Texture {
+        name: name.into(),
+        image: std::sync::Arc::new(image::DynamicImage::ImageRgb8(image::DynamicImage::ImageRgba8(img).to_rgb8())),
+        source: None,
+    }
 }
 
 /// An albedo input with estimated maps: the input's own materials and base colours — every
@@ -1254,7 +1427,10 @@ mod tests {
         assert!(mesh.material_ids.contains(&0) && mesh.material_ids.contains(&1));
         assert_eq!(out.materials.iter().map(|m| m.double_sided).collect::<Vec<_>>(), [false, true]);
         for m in &out.materials {
-            assert_eq!((m.base_color_texture.map(|t| t.texture), m.metallic_roughness_texture.map(|t| t.texture), m.normal_texture.map(|t| t.texture)), (Some(0), Some(1), Some(2)));
+            assert_eq!(
+                (m.base_color_texture.map(|t| t.texture), m.metallic_roughness_texture.map(|t| t.texture), m.normal_texture.map(|t| t.texture)),
+                (Some(0), Some(1), Some(2))
+            );
             assert_eq!((m.base_color_factor, m.metallic_factor, m.roughness_factor), ([1.0; 4], 1.0, 1.0));
         }
         assert_eq!(out.textures.len(), 3);

@@ -168,7 +168,11 @@ impl LatentEstimator {
     pub fn load(root: &Path, size: u32, dtype: DType, device: &Device) -> Result<Self, PipelineError> {
         let latent = Latent::load(root, dtype, device, false)?;
         if latent.model.unet.sample_channels() != 21 {
-            return Err(PipelineError::Model(format!("{}: the U-Net takes {} channels, an estimator takes 21 (12 noisy + image, normal, mask)", root.display(), latent.model.unet.sample_channels())));
+            return Err(PipelineError::Model(format!(
+                "{}: the U-Net takes {} channels, an estimator takes 21 (12 noisy + image, normal, mask)",
+                root.display(),
+                latent.model.unet.sample_channels()
+            )));
         }
         let f = latent.factor as u32;
         Ok(Self { size: size.div_ceil(f) * f, latent })
@@ -232,7 +236,11 @@ impl LatentRefiner {
     pub fn load(root: &Path, dtype: DType, device: &Device) -> Result<Self, PipelineError> {
         let latent = Latent::load(root, dtype, device, true)?;
         if latent.model.unet.sample_channels() != 28 {
-            return Err(PipelineError::Model(format!("{}: the U-Net takes {} channels, a refiner takes 28 (12 noisy + CCM and three maps)", root.display(), latent.model.unet.sample_channels())));
+            return Err(PipelineError::Model(format!(
+                "{}: the U-Net takes {} channels, a refiner takes 28 (12 noisy + CCM and three maps)",
+                root.display(),
+                latent.model.unet.sample_channels()
+            )));
         }
         Ok(Self { latent })
     }

@@ -155,7 +155,13 @@ const NAME_FILLERS: &[&str] = &["m", "mat", "mtl", "material", "materials", "par
 fn names_only_materials(name: &str) -> bool {
     let material_word = crate::procedural::library::is_material_word;
     let words = crate::procedural::parts::name_words(name);
-    words.iter().any(|w| material_word(w)) && words.iter().all(|w| material_word(w) || crate::procedural::CONDITION_WORDS.contains(&w.as_str()) || NAME_FILLERS.contains(&w.as_str()) || w.chars().all(|c| c.is_ascii_digit()))
+    words.iter().any(|w| material_word(w))
+        && words.iter().all(|w| {
+            material_word(w)
+                || crate::procedural::CONDITION_WORDS.contains(&w.as_str())
+                || NAME_FILLERS.contains(&w.as_str())
+                || w.chars().all(|c| c.is_ascii_digit())
+        })
 }
 
 impl Understood {
@@ -181,7 +187,6 @@ impl Understood {
         (rm, known)
     }
 }
-
 
 #[cfg(test)]
 mod tests {

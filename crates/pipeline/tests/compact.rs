@@ -65,7 +65,8 @@ fn albedo_views(mesh: &Mesh) -> Vec<(Vec<[f32; 4]>, Vec<f32>)> {
             let cam = Camera::orbit(azim, 15.0, REFERENCE_DISTANCE, reference_fov());
             let opts = ViewOptions { size: 128, supersample: 2, ..ViewOptions::default() };
             let passes = render_view(mesh, &materials, &cam, &[Pass::Albedo, Pass::Mask], &Lighting::default(), None, &opts);
-            let albedo = passes[0].1.pixels.iter().map(|p| [color::linear_to_srgb(p[0]), color::linear_to_srgb(p[1]), color::linear_to_srgb(p[2]), p[3]]).collect();
+            let albedo =
+                passes[0].1.pixels.iter().map(|p| [color::linear_to_srgb(p[0]), color::linear_to_srgb(p[1]), color::linear_to_srgb(p[2]), p[3]]).collect();
             (albedo, passes[1].1.pixels.iter().map(|p| p[3]).collect())
         })
         .collect()

@@ -194,9 +194,11 @@ fn albedo_sphere(overlapping: bool) -> (Mesh, image::RgbaImage) {
         m.triangles.extend(tris);
         m.material_ids = vec![0; m.triangles.len()];
     }
-    let img = image::RgbaImage::from_fn(64, 32, |x, y| if (x / 4 + y / 8) % 2 == 0 { image::Rgba([200, 40, 30, 255]) } else { image::Rgba([30, 90, 160, 255]) });
+    let img =
+        image::RgbaImage::from_fn(64, 32, |x, y| if (x / 4 + y / 8) % 2 == 0 { image::Rgba([200, 40, 30, 255]) } else { image::Rgba([30, 90, 160, 255]) });
     m.textures = vec![matany_mesh::Texture { name: "stripes".into(), image: std::sync::Arc::new(image::DynamicImage::ImageRgba8(img.clone())), source: None }];
-    m.materials = vec![matany_mesh::Material { name: "painted".into(), base_color_texture: Some(matany_mesh::TextureRef::uv0(0)), ..matany_mesh::Material::default() }];
+    m.materials =
+        vec![matany_mesh::Material { name: "painted".into(), base_color_texture: Some(matany_mesh::TextureRef::uv0(0)), ..matany_mesh::Material::default() }];
     m.normalize();
     (m, img)
 }
@@ -235,10 +237,19 @@ fn a_kept_estimator_leaves_an_albedo_the_atlas_would_resample_as_given() {
     let (mut mesh, first) = albedo_sphere(true);
     let second = image::RgbaImage::from_fn(32, 16, |x, y| image::Rgba([(x * 8) as u8, (y * 16) as u8, 77, 255]));
     mesh.textures.push(matany_mesh::Texture { name: "ramp".into(), image: std::sync::Arc::new(image::DynamicImage::ImageRgba8(second.clone())), source: None });
-    mesh.materials.push(matany_mesh::Material { name: "ramp".into(), base_color_texture: Some(matany_mesh::TextureRef::uv0(1)), ..matany_mesh::Material::default() });
+    mesh.materials.push(matany_mesh::Material {
+        name: "ramp".into(),
+        base_color_texture: Some(matany_mesh::TextureRef::uv0(1)),
+        ..matany_mesh::Material::default()
+    });
     let half = mesh.triangles.len() / 2;
     mesh.material_ids = (0..mesh.triangles.len()).map(|t| u32::from(t >= half)).collect();
-    let options = PaintOptions { kind: Some(InputKind::Albedo), uv_size: 64, views: vec![View { azim: 0.0, elev: 0.0 }, View { azim: 180.0, elev: 0.0 }], ..PaintOptions::default() };
+    let options = PaintOptions {
+        kind: Some(InputKind::Albedo),
+        uv_size: 64,
+        views: vec![View { azim: 0.0, elev: 0.0 }, View { azim: 180.0, elev: 0.0 }],
+        ..PaintOptions::default()
+    };
     let painted = paint(&mesh, &Echo::new(32), None, None, &options, &mut matany_pipeline::Silent).unwrap();
     assert!(painted.unwrapped.is_some(), "overlapping UVs take a new atlas");
     let out = &painted.mesh;
@@ -310,7 +321,10 @@ fn a_kept_estimator_keeps_an_albedo_s_alpha_and_its_mode() {
     assert!(painted.unwrapped.is_none());
     let m = &painted.mesh.materials[0];
     assert_eq!((m.alpha_mode, m.alpha_cutoff), (matany_mesh::AlphaMode::Mask, 0.4));
-    assert!(painted.mesh.textures[m.base_color_texture.unwrap().texture].image.to_rgba8().as_raw() == cutout.as_raw(), "the texture, alpha included, is the input's");
+    assert!(
+        painted.mesh.textures[m.base_color_texture.unwrap().texture].image.to_rgba8().as_raw() == cutout.as_raw(),
+        "the texture, alpha included, is the input's"
+    );
     // Without an unwrap the atlas is the input's UV0: one set, the estimated maps on it.
     assert_eq!((painted.mesh.uv_sets.len(), m.metallic_roughness_texture.unwrap().tex_coord), (1, 0));
     assert_eq!(painted.mesh.uv_sets[0], mesh.uv_sets[0]);

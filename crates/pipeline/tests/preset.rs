@@ -127,7 +127,8 @@ fn the_fast_preset_keeps_the_quick_settings_and_compact_runs_ignore_presets() {
 fn texture_less_meshes_without_an_image_model_are_recorded_as_a_fallback() {
     let mesh = barrel();
     let est = Recorder { calls: RefCell::new(Vec::new()) };
-    let options = PaintOptions { kind: Some(InputKind::TextureLess), uv_size: 128, prompt: "a wooden barrel".into(), ..PaintOptions::default() }.released(Preset::Reference);
+    let options = PaintOptions { kind: Some(InputKind::TextureLess), uv_size: 128, prompt: "a wooden barrel".into(), ..PaintOptions::default() }
+        .released(Preset::Reference);
     let painted = paint(&mesh, &est, None, None, &options, &mut matany_pipeline::Silent).unwrap();
     assert_eq!(painted.fallbacks.len(), 1);
     assert!(painted.fallbacks[0].contains("procedural"), "{:?}", painted.fallbacks);
@@ -138,7 +139,8 @@ fn texture_less_meshes_without_an_image_model_are_recorded_as_a_fallback() {
 
 #[test]
 fn reference_prompts_name_the_ten_objaverse_views() {
-    let names: Vec<String> = matany_render::ViewSet::Objaverse10.views().iter().map(|v| matany_pipeline::coarse::reference_view_prompt(v, "a barrel")).collect();
+    let names: Vec<String> =
+        matany_render::ViewSet::Objaverse10.views().iter().map(|v| matany_pipeline::coarse::reference_view_prompt(v, "a barrel")).collect();
     let sectors = ["front", "front right", "front left", "right", "left", "back right", "back left", "back", "top", "bottom"];
     for (got, s) in names.iter().zip(sectors) {
         assert_eq!(got, &format!("the {s} view of a barrel, best quality, high quality, extremely detailed, good geometry"));
@@ -172,7 +174,8 @@ fn texture_less_reference_runs_use_the_reference_prompts_steps_and_update_streng
     let mesh = barrel();
     let est = Recorder { calls: RefCell::new(Vec::new()) };
     let tex = RecordingTexturer { calls: RefCell::new(Vec::new()) };
-    let options = PaintOptions { kind: Some(InputKind::TextureLess), uv_size: 128, prompt: "a wooden barrel".into(), ..PaintOptions::default() }.released(Preset::Reference);
+    let options = PaintOptions { kind: Some(InputKind::TextureLess), uv_size: 128, prompt: "a wooden barrel".into(), ..PaintOptions::default() }
+        .released(Preset::Reference);
     let painted = paint(&mesh, &est, None, Some(&tex), &options, &mut matany_pipeline::Silent).unwrap();
     let calls = tex.calls.borrow();
     let updates: Vec<usize> = painted.views.iter().map(|v| v.updated_pixels).collect();
@@ -187,7 +190,11 @@ fn texture_less_reference_runs_use_the_reference_prompts_steps_and_update_streng
     for (k, view) in options.views.iter().enumerate() {
         let want = matany_pipeline::coarse::reference_view_prompt(view, "a wooden barrel");
         let (prompt, negative, sampling, steps) = c.next().unwrap();
-        assert_eq!((prompt, negative.as_str(), *sampling, *steps), (&want, matany_pipeline::preset::N_PROMPT, CoarseSampling::Reference { strength: 1.0 }, 50), "view {k}");
+        assert_eq!(
+            (prompt, negative.as_str(), *sampling, *steps),
+            (&want, matany_pipeline::preset::N_PROMPT, CoarseSampling::Reference { strength: 1.0 }, 50),
+            "view {k}"
+        );
         if updates[k] > 0 {
             let (prompt, _, sampling, steps) = c.next().unwrap();
             assert_eq!((prompt, *sampling, *steps), (&want, CoarseSampling::Reference { strength: 0.5 }, 50), "view {k} update");

@@ -6,10 +6,12 @@
 use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, Tensor};
-use matany_mesh::rng::Rng;
 use matany_mesh::Mesh;
+use matany_mesh::rng::Rng;
 use matany_pipeline::coarse::{CoarseSampling, NEGATIVE};
-use matany_pipeline::{CoarseTexturer, CoarseView, DepthControlTexturer, LatentEstimator, LatentRefiner, MaterialEstimator, MaterialMaps, UvRefiner, ViewCondition};
+use matany_pipeline::{
+    CoarseTexturer, CoarseView, DepthControlTexturer, LatentEstimator, LatentRefiner, MaterialEstimator, MaterialMaps, UvRefiner, ViewCondition,
+};
 use matany_render::{GBuffer, Image};
 
 fn fixtures() -> Option<PathBuf> {
@@ -156,7 +158,11 @@ fn the_released_adapters_put_each_latent_in_its_conditioning_channel() {
     assert!(max_diff(&cond.narrow(1, 0, 4).unwrap(), &latent_of(&fx, &image)) < 1e-5, "channels 0..4: the image");
     assert!(max_diff(&cond.narrow(1, 4, 4).unwrap(), &latent_of(&fx, &normal)) < 1e-5, "channels 4..8: the normal map");
     let want_mask: Vec<f32> = (0..ls * ls).map(|i| 2.0 * p(i % ls, i / ls) - 1.0).collect();
-    assert_eq!(cond.narrow(1, 8, 1).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap(), want_mask, "channel 8: the confidence, centre-sampled, in [−1, 1]");
+    assert_eq!(
+        cond.narrow(1, 8, 1).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+        want_mask,
+        "channel 8: the confidence, centre-sampled, in [−1, 1]"
+    );
     let (init, keep_latent) = blend.unwrap();
     for (k, map) in known.as_array().iter().enumerate() {
         assert!(max_diff(&init.narrow(1, 4 * k, 4).unwrap(), &latent_of(&fx, map)) < 1e-5, "known latents {}..{}: map {k}", 4 * k, 4 * k + 4);
@@ -246,7 +252,8 @@ fn the_coarse_texture_keeps_known_pixels_and_follows_seed_prompt_and_depth() {
     let dist = |img: &Image| img.pixels.iter().zip(&known.pixels).map(|(p, q)| (0..3).map(|c| (p[c] - q[c]).abs()).sum::<f32>()).sum::<f32>();
     let faint = tex.texture(&CoarseView { sampling: CoarseSampling::Reference { strength: 0.0 }, keep: &none, ..reference }, 4, &mut Rng::new(1)).unwrap();
     let full = tex.texture(&CoarseView { keep: &none, ..reference }, 4, &mut Rng::new(1)).unwrap();
-    let kept = |s: f32| tex.texture(&CoarseView { sampling: CoarseSampling::Reference { strength: s }, keep: &all, ..reference }, 4, &mut Rng::new(1)).unwrap().pixels;
+    let kept =
+        |s: f32| tex.texture(&CoarseView { sampling: CoarseSampling::Reference { strength: s }, keep: &all, ..reference }, 4, &mut Rng::new(1)).unwrap().pixels;
     assert_eq!(kept(0.0), kept(1.0));
     assert!(dist(&faint) < dist(&full), "strength 0: {} vs strength 1: {}", dist(&faint), dist(&full));
 }
@@ -277,7 +284,15 @@ fn texture_less_meshes_get_a_coarse_texture_and_are_estimated_as_generated_light
     let tex = texturer(&fx, d.path());
     let (mesh, _) = barrel_view(0.0, 32);
     let views: Vec<matany_render::camera::View> = [(0.0, 0.0), (90.0, 0.0)].iter().map(|&(azim, elev)| matany_render::camera::View { azim, elev }).collect();
-    let options = matany_pipeline::PaintOptions { kind: Some(matany_pipeline::InputKind::TextureLess), views, uv_size: 128, refine_size: 0, steps: Some(2), prompt: "a barrel".into(), ..Default::default() };
+    let options = matany_pipeline::PaintOptions {
+        kind: Some(matany_pipeline::InputKind::TextureLess),
+        views,
+        uv_size: 128,
+        refine_size: 0,
+        steps: Some(2),
+        prompt: "a barrel".into(),
+        ..Default::default()
+    };
     let rec = Recorder { seen: Default::default() };
     let painted = matany_pipeline::paint(&mesh, &rec, None, Some(&tex), &options, &mut matany_pipeline::Silent).unwrap();
     let seen = rec.seen.borrow();
@@ -329,8 +344,20 @@ fn half_precision_weights_give_the_f32_results_to_half_precision() {
     let (_, g) = barrel_view(0.0, 32);
     let blank = Image::new(32, 32, [1.0; 4]);
     let none = vec![0.0f32; 32 * 32];
-    let out = tex.texture(&CoarseView { gbuffer: &g, known: &blank, keep: &none, prompt: "a barrel", negative: NEGATIVE, sampling: CoarseSampling::Inpaint }, 2, &mut Rng::new(0)).unwrap();
-    let full = texturer(&fx, d.path()).texture(&CoarseView { gbuffer: &g, known: &blank, keep: &none, prompt: "a barrel", negative: NEGATIVE, sampling: CoarseSampling::Inpaint }, 2, &mut Rng::new(0)).unwrap();
+    let out = tex
+        .texture(
+            &CoarseView { gbuffer: &g, known: &blank, keep: &none, prompt: "a barrel", negative: NEGATIVE, sampling: CoarseSampling::Inpaint },
+            2,
+            &mut Rng::new(0),
+        )
+        .unwrap();
+    let full = texturer(&fx, d.path())
+        .texture(
+            &CoarseView { gbuffer: &g, known: &blank, keep: &none, prompt: "a barrel", negative: NEGATIVE, sampling: CoarseSampling::Inpaint },
+            2,
+            &mut Rng::new(0),
+        )
+        .unwrap();
     let err = out.pixels.iter().zip(&full.pixels).flat_map(|(p, q)| (0..3).map(move |c| (p[c] - q[c]).abs())).fold(0.0f32, f32::max);
     eprintln!("coarse texture f16 vs f32: max {err}");
     assert!(err > 0.0 && err < 0.05, "f16 coarse texture differs from f32 by {err}");
@@ -387,7 +414,14 @@ fn the_reference_preset_re_textures_and_re_estimates_update_regions() {
     let d = tempfile::tempdir().unwrap();
     let tex = texturer(&fx, d.path());
     let (mesh, _) = barrel_view(0.0, 32);
-    let options = matany_pipeline::PaintOptions { kind: Some(matany_pipeline::InputKind::TextureLess), uv_size: 128, steps: Some(2), prompt: "a barrel".into(), ..Default::default() }.released(matany_pipeline::Preset::Reference);
+    let options = matany_pipeline::PaintOptions {
+        kind: Some(matany_pipeline::InputKind::TextureLess),
+        uv_size: 128,
+        steps: Some(2),
+        prompt: "a barrel".into(),
+        ..Default::default()
+    }
+    .released(matany_pipeline::Preset::Reference);
     let rec = Recorder { seen: Default::default() };
     let painted = matany_pipeline::paint(&mesh, &rec, None, Some(&tex), &options, &mut matany_pipeline::Silent).unwrap();
     let updated: Vec<usize> = painted.views.iter().map(|v| v.updated_pixels).collect();

@@ -51,9 +51,13 @@ fn spheres(slots: &[&str], heights: &[f32], radii: &[f32]) -> (Mesh, image::Rgba
         let slot = if slots.len() == 1 { 0 } else { k as u32 };
         m.material_ids.extend(std::iter::repeat_n(slot, s.triangles.len()));
     }
-    let img = image::RgbaImage::from_fn(96, 64, |x, y| if (x / 6 + y / 6) % 2 == 0 { image::Rgba([180, 120, 60, 255]) } else { image::Rgba([70, 90, 140, 255]) });
+    let img =
+        image::RgbaImage::from_fn(96, 64, |x, y| if (x / 6 + y / 6) % 2 == 0 { image::Rgba([180, 120, 60, 255]) } else { image::Rgba([70, 90, 140, 255]) });
     m.textures = vec![matany_mesh::Texture { name: "checker".into(), image: std::sync::Arc::new(image::DynamicImage::ImageRgba8(img.clone())), source: None }];
-    m.materials = slots.iter().map(|&name| matany_mesh::Material { name: name.into(), base_color_texture: Some(matany_mesh::TextureRef::uv0(0)), ..matany_mesh::Material::default() }).collect();
+    m.materials = slots
+        .iter()
+        .map(|&name| matany_mesh::Material { name: name.into(), base_color_texture: Some(matany_mesh::TextureRef::uv0(0)), ..matany_mesh::Material::default() })
+        .collect();
     m.normalize();
     (m, img)
 }
@@ -155,7 +159,8 @@ fn part_material_overrides_apply_to_a_textured_input() {
     assert!(report.parts.iter().all(|p| p.cue == Cue::Override));
     assert!(albedo_bytes(&painted).iter().all(|b| b == img.as_raw()));
     // An override naming no part is refused, not dropped.
-    let options = PaintOptions { kind: Some(InputKind::Albedo), uv_size: 64, part_materials: vec![("handle".into(), "brass".into())], ..PaintOptions::default() };
+    let options =
+        PaintOptions { kind: Some(InputKind::Albedo), uv_size: 64, part_materials: vec![("handle".into(), "brass".into())], ..PaintOptions::default() };
     let err = paint(&mesh, &PriorOnly, None, None, &options, &mut matany_pipeline::Silent).err().unwrap();
     assert!(err.to_string().contains("no part \"handle\""), "{err}");
 }

@@ -51,12 +51,7 @@ fn textured_mesh() -> Mesh {
     m.material_ids = vec![0; m.triangles.len()];
     let tex = image::RgbaImage::from_fn(1024, 1024, |x, y| image::Rgba([(x / 4) as u8, (y / 4) as u8, ((x ^ y) & 0xff) as u8, 255]));
     m.textures.push(Texture { name: "pattern".into(), image: Arc::new(image::DynamicImage::ImageRgba8(tex)), source: None });
-    m.materials.push(Material {
-        base_color_texture: Some(TextureRef::uv0(0)),
-        metallic_factor: 0.0,
-        roughness_factor: 0.5,
-        ..Material::default()
-    });
+    m.materials.push(Material { base_color_texture: Some(TextureRef::uv0(0)), metallic_factor: 0.0, roughness_factor: 0.5, ..Material::default() });
     m.recompute_normals();
     m
 }
@@ -198,6 +193,9 @@ fn main() {
         peer.as_ref().and_then(|p| p["version"].as_str().map(|v| format!(", Blender {v}"))).unwrap_or_default()
     );
     if let Some((ours, theirs)) = agreement {
-        println!("Lit images agree with Cycles': mean sRGB value {ours:.1} (matany) vs {theirs:.1} (Cycles) over pixels both cover ({:+.1} %).", 100.0 * (ours / theirs - 1.0));
+        println!(
+            "Lit images agree with Cycles': mean sRGB value {ours:.1} (matany) vs {theirs:.1} (Cycles) over pixels both cover ({:+.1} %).",
+            100.0 * (ours / theirs - 1.0)
+        );
     }
 }

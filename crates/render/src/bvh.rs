@@ -98,9 +98,10 @@ impl Bvh {
             if node.count > 0 {
                 for t in &self.tris[node.start as usize..(node.start + node.count) as usize] {
                     if let Some(d) = intersect(origin, dir, t)
-                        && d < t_max {
-                            return true;
-                        }
+                        && d < t_max
+                    {
+                        return true;
+                    }
                 }
             } else if sp + 2 <= stack.len() {
                 // The left child follows its parent; `start` is the right child.
@@ -117,9 +118,10 @@ impl Bvh {
         let mut best: Option<f32> = None;
         for t in &self.tris {
             if let Some(d) = intersect(origin, dir, t)
-                && best.is_none_or(|b| d < b) {
-                    best = Some(d);
-                }
+                && best.is_none_or(|b| d < b)
+            {
+                best = Some(d);
+            }
         }
         best
     }
@@ -142,7 +144,13 @@ fn build(nodes: &mut Vec<Node>, order: &mut [u32], offset: u32, depth: u32, boun
     }
     // Binned SAH over the axis of largest centroid extent.
     let ext = sub(cb.max, cb.min);
-    let axis = if ext[0] >= ext[1] && ext[0] >= ext[2] { 0 } else if ext[1] >= ext[2] { 1 } else { 2 };
+    let axis = if ext[0] >= ext[1] && ext[0] >= ext[2] {
+        0
+    } else if ext[1] >= ext[2] {
+        1
+    } else {
+        2
+    };
     if !(ext[axis] > 0.0) {
         return index;
     }

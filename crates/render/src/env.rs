@@ -92,7 +92,9 @@ impl EquirectMap {
 fn describe_exr_error(msg: &str) -> String {
     let lower = msg.to_ascii_lowercase();
     if lower.contains("dwa") || lower.contains("compression") {
-        format!("unsupported OpenEXR compression ({msg}); DWAA/DWAB cannot be decoded here — re-save the map with ZIP, PIZ or no compression, or use a Radiance .hdr")
+        format!(
+            "unsupported OpenEXR compression ({msg}); DWAA/DWAB cannot be decoded here — re-save the map with ZIP, PIZ or no compression, or use a Radiance .hdr"
+        )
     } else {
         format!("unreadable HDR image: {msg}")
     }

@@ -61,11 +61,8 @@ impl GBuffer {
                 let corners = tri.map(|v| mesh.positions[v as usize]);
                 let p = bary3(corners, b);
                 let face = normalize(cross(sub(corners[1], corners[0]), sub(corners[2], corners[0])));
-                let normal = if mesh.normals.len() == mesh.positions.len() {
-                    normalize_or(bary3(tri.map(|v| mesh.normals[v as usize]), b), face)
-                } else {
-                    face
-                };
+                let normal =
+                    if mesh.normals.len() == mesh.positions.len() { normalize_or(bary3(tri.map(|v| mesh.normals[v as usize]), b), face) } else { face };
                 let uv = uv0.map_or([0.0; 2], |uv| {
                     let c = tri.map(|v| uv[v as usize]);
                     [0, 1].map(|k| c[0][k] * b[0] + c[1][k] * b[1] + c[2][k] * b[2])

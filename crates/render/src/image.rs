@@ -119,9 +119,7 @@ impl Image {
             Encoding::Exr => {
                 let mut buf = std::io::Cursor::new(Vec::new());
                 let img = image::Rgba32FImage::from_fn(self.width, self.height, |x, y| image::Rgba(self.get(x, y)));
-                image::DynamicImage::ImageRgba32F(img)
-                    .write_to(&mut buf, image::ImageFormat::OpenExr)
-                    .map_err(|e| RenderError::Encode(e.to_string()))?;
+                image::DynamicImage::ImageRgba32F(img).write_to(&mut buf, image::ImageFormat::OpenExr).map_err(|e| RenderError::Encode(e.to_string()))?;
                 return Ok(buf.into_inner());
             }
         };

@@ -294,10 +294,7 @@ impl<'a> Materials<'a> {
                 let d = crate::math::dot(t_xyz, n);
                 let t_o = normalize_or(crate::math::sub(t_xyz, scale(n, d)), [1.0, 0.0, 0.0]);
                 let b_o = scale(cross(n, t_o), sign);
-                normal = normalize_or(
-                    std::array::from_fn(|k| normal_ts[0] * t_o[k] + normal_ts[1] * b_o[k] + normal_ts[2] * n[k]),
-                    n,
-                );
+                normal = normalize_or(std::array::from_fn(|k| normal_ts[0] * t_o[k] + normal_ts[1] * b_o[k] + normal_ts[2] * n[k]), n);
             }
         }
         Surface {

@@ -40,18 +40,8 @@ pub enum Pass {
 
 impl Pass {
     /// Every pass, in a stable order.
-    pub const ALL: [Pass; 10] = [
-        Pass::Albedo,
-        Pass::RoughnessMetallic,
-        Pass::Bump,
-        Pass::Normal,
-        Pass::Position,
-        Pass::Depth,
-        Pass::Mask,
-        Pass::Similarity,
-        Pass::Uv,
-        Pass::Lit,
-    ];
+    pub const ALL: [Pass; 10] =
+        [Pass::Albedo, Pass::RoughnessMetallic, Pass::Bump, Pass::Normal, Pass::Position, Pass::Depth, Pass::Mask, Pass::Similarity, Pass::Uv, Pass::Lit];
 
     /// The pass's name in file names and on the command line.
     pub fn name(self) -> &'static str {

@@ -41,12 +41,7 @@ impl Default for Turntable {
 }
 
 /// Renders the lit frames. `progress(done, total)` may break to cancel.
-pub fn turntable(
-    mesh: &Mesh,
-    lighting: &Lighting,
-    options: &Turntable,
-    progress: &mut dyn FnMut(usize, usize) -> ControlFlow<()>,
-) -> Result<Vec<Image>> {
+pub fn turntable(mesh: &Mesh, lighting: &Lighting, options: &Turntable, progress: &mut dyn FnMut(usize, usize) -> ControlFlow<()>) -> Result<Vec<Image>> {
     // Filtered as a viewer filters: a turntable is for looking at.
     let materials = Materials::new(mesh).filtered();
     let bvh = (lighting.shadows && !lighting.lights.is_empty()).then(|| Bvh::new(&mesh.positions, &mesh.triangles));

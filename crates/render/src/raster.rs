@@ -76,10 +76,8 @@ fn setup(triangle: u32, verts: &[(Vec3, [f32; 3])], camera: &Camera, width: u32,
     if verts.len() < 3 {
         return out;
     }
-    let proj: Vec<Option<([f64; 2], f32)>> = verts
-        .iter()
-        .map(|(p, _)| camera.project_camera_space(*p, width, height).map(|s| ([s[0] as f64, s[1] as f64], 1.0 / -p[2])))
-        .collect();
+    let proj: Vec<Option<([f64; 2], f32)>> =
+        verts.iter().map(|(p, _)| camera.project_camera_space(*p, width, height).map(|s| ([s[0] as f64, s[1] as f64], 1.0 / -p[2]))).collect();
     for k in 1..verts.len() - 1 {
         let idx = [0, k, k + 1];
         let Some(pts) = idx.iter().map(|&i| proj[i]).collect::<Option<Vec<_>>>() else { continue };
@@ -209,13 +207,7 @@ pub fn rasterize(positions: &[Vec3], triangles: &[[u32; 3]], camera: &Camera, wi
         })
         .collect();
 
-    let mut vis = Visibility {
-        width,
-        height,
-        triangle: vec![NONE; w * h],
-        bary: vec![[0.0; 3]; w * h],
-        depth: vec![f32::INFINITY; w * h],
-    };
+    let mut vis = Visibility { width, height, triangle: vec![NONE; w * h], bary: vec![[0.0; 3]; w * h], depth: vec![f32::INFINITY; w * h] };
     for t in tiles {
         for row in 0..t.th {
             let dst = (t.y0 + row) * w + t.x0;

@@ -139,13 +139,19 @@ fn image_based_light_matches_the_brdf_integrated_over_a_sky() {
     // DFG table holds; here a wrong table is off by far more than the tolerance.
     let sky = |d: Vec3| 0.3 + 1.7 * d[1].max(0.0).powi(2);
     let (w, h) = (256u32, 128u32);
-    let texels = (0..w * h).map(|i| [sky(matany_render::env::uv_to_direction(((i % w) as f32 + 0.5) / w as f32, ((i / w) as f32 + 0.5) / h as f32)); 3]).collect();
+    let texels =
+        (0..w * h).map(|i| [sky(matany_render::env::uv_to_direction(((i % w) as f32 + 0.5) / w as f32, ((i / w) as f32 + 0.5) / h as f32)); 3]).collect();
     let env = Environment::from_map(matany_render::env::EquirectMap::new(w, h, texels).unwrap(), 1.0);
     let lighting = Lighting { environment: Some(env), ..Lighting::default() };
     // Seen from 30° above the horizon, so the pixel at the centre faces partly up.
     let cam = Camera::orbit(0.0, 30.0, 1.2, reference_fov());
     for (base, metallic, roughness) in [([0.5f32, 0.5, 0.5], 0.0f32, 0.6f32), ([0.9, 0.6, 0.3], 1.0, 0.5), ([0.2, 0.4, 0.7], 0.0, 0.9)] {
-        let mesh = sphere(0.4, 64, 128, Material { base_color_factor: [base[0], base[1], base[2], 1.0], metallic_factor: metallic, roughness_factor: roughness, ..Material::default() });
+        let mesh = sphere(
+            0.4,
+            64,
+            128,
+            Material { base_color_factor: [base[0], base[1], base[2], 1.0], metallic_factor: metallic, roughness_factor: roughness, ..Material::default() },
+        );
         let g = GBuffer::render(&mesh, &cam, 64, 64);
         let img = shade(&mesh, &Materials::new(&mesh), &g, &lighting, None, Background::Transparent, 0);
         for px in [(32u32, 32u32), (32, 22), (40, 38)] {
@@ -172,7 +178,12 @@ fn image_based_light_matches_the_brdf_integrated_over_a_sky() {
             let got = img.pixels[i];
             for k in 0..3 {
                 let rel = (got[k] as f64 - expect[k]).abs() / expect[k].max(1e-3);
-                assert!(rel < 0.08, "base {base:?} metallic {metallic} roughness {roughness} pixel {px:?} channel {k}: shaded {} vs integrated {:.4}", got[k], expect[k]);
+                assert!(
+                    rel < 0.08,
+                    "base {base:?} metallic {metallic} roughness {roughness} pixel {px:?} channel {k}: shaded {} vs integrated {:.4}",
+                    got[k],
+                    expect[k]
+                );
             }
         }
     }
@@ -286,7 +297,8 @@ fn a_shadowed_point_loses_exactly_the_direct_light() {
     let size = 64;
     let g = GBuffer::render(&mesh, &cam, size, size);
     let ambient = 0.2;
-    let lighting = Lighting { lights: vec![Light::point([0.0, 0.0, 2.0], 500.0)], environment: Some(Environment::uniform([1.0; 3], ambient)), ..Lighting::default() };
+    let lighting =
+        Lighting { lights: vec![Light::point([0.0, 0.0, 2.0], 500.0)], environment: Some(Environment::uniform([1.0; 3], ambient)), ..Lighting::default() };
     let img = shade(&mesh, &materials, &g, &lighting, Some(&bvh), Background::Transparent, 0);
     let unshadowed_lighting = Lighting { shadows: false, ..lighting.clone() };
     let free = shade(&mesh, &materials, &g, &unshadowed_lighting, Some(&bvh), Background::Transparent, 0);
@@ -364,7 +376,8 @@ fn albedo_pass_of_a_real_asset_matches_its_base_colour_texture() {
         let mut hi = [0u8; 3];
         for dy in -1i64..=1 {
             for dx in -1i64..=1 {
-                let p = texture.get_pixel((tx as i64 + dx).clamp(0, texture.width() as i64 - 1) as u32, (ty as i64 + dy).clamp(0, texture.height() as i64 - 1) as u32);
+                let p = texture
+                    .get_pixel((tx as i64 + dx).clamp(0, texture.width() as i64 - 1) as u32, (ty as i64 + dy).clamp(0, texture.height() as i64 - 1) as u32);
                 for k in 0..3 {
                     lo[k] = lo[k].min(p[k]);
                     hi[k] = hi[k].max(p[k]);
@@ -373,7 +386,13 @@ fn albedo_pass_of_a_real_asset_matches_its_base_colour_texture() {
         }
         let got = albedo.get_pixel(x, y);
         for k in 0..3 {
-            assert!(got[k].saturating_add(2) >= lo[k] && got[k] <= hi[k].saturating_add(2), "pixel ({x}, {y}) channel {k}: {} not in {}..{}", got[k], lo[k], hi[k]);
+            assert!(
+                got[k].saturating_add(2) >= lo[k] && got[k] <= hi[k].saturating_add(2),
+                "pixel ({x}, {y}) channel {k}: {} not in {}..{}",
+                got[k],
+                lo[k],
+                hi[k]
+            );
         }
         checked += 1;
     }
@@ -431,7 +450,9 @@ fn a_filtered_view_shows_a_checkerboard_finer_than_its_pixels_as_its_mean() {
     let mut mesh = plane_z(0.5, 0.0, Material { base_color_texture: Some(TextureRef::uv0(0)), ..matte(1.0) });
     mesh.textures.push(Texture { name: "checker".into(), image: Arc::new(image::DynamicImage::ImageRgba8(tex.clone())), source: None });
     let cam = Camera::orbit(0.0, 0.0, 1.0, reference_fov());
-    let albedo = |materials: &Materials<'_>, size: u32| render_view(&mesh, materials, &cam, &[Pass::Albedo], &Lighting::default(), None, &ViewOptions { size, ..ViewOptions::default() }).remove(0).1;
+    let albedo = |materials: &Materials<'_>, size: u32| {
+        render_view(&mesh, materials, &cam, &[Pass::Albedo], &Lighting::default(), None, &ViewOptions { size, ..ViewOptions::default() }).remove(0).1
+    };
     let spread = |img: &matany_render::Image| {
         let v: Vec<f32> = img.pixels.iter().map(|p| p[0]).collect();
         let m = v.iter().sum::<f32>() / v.len() as f32;

@@ -77,7 +77,8 @@ impl UvAtlas {
     /// lookups near seams stay on the surface's coordinates. Alpha is 1 inside charts.
     pub fn ccm(&self, dilations: u32) -> Image {
         let s = self.size;
-        let texels: Vec<Option<[f32; 4]>> = self.position.iter().enumerate().map(|(i, p)| self.in_chart(i).then_some([p[0] + 0.5, p[1] + 0.5, p[2] + 0.5, 1.0])).collect();
+        let texels: Vec<Option<[f32; 4]>> =
+            self.position.iter().enumerate().map(|(i, p)| self.in_chart(i).then_some([p[0] + 0.5, p[1] + 0.5, p[2] + 0.5, 1.0])).collect();
         let grown = matany_mesh::uv::dilate::dilate_owned(texels, s, s, dilations);
         let mut img = Image::new(s, s, [1.0, 1.0, 1.0, 0.0]);
         for (px, t) in img.pixels.iter_mut().zip(grown) {

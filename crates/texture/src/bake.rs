@@ -189,7 +189,8 @@ pub fn bake(atlas: &UvAtlas, views: &[BakeView<'_>], options: &BakeOptions) -> B
             let n = tw * th;
             let mut sums = vec![[0.0f32; 4]; n * n_images];
             let mut wsums = vec![0.0f32; n * n_images];
-            let mut out = TileOut { x0, y0, tw, th, values: vec![[0.0; 4]; n * n_images], weight: vec![0.0; n], best: vec![0.0; n], best_view: vec![u16::MAX; n] };
+            let mut out =
+                TileOut { x0, y0, tw, th, values: vec![[0.0; 4]; n * n_images], weight: vec![0.0; n], best: vec![0.0; n], best_view: vec![u16::MAX; n] };
             let texels: Vec<(usize, usize)> = (0..n)
                 .filter_map(|k| {
                     let i = (y0 + k / tw) * s + x0 + k % tw;
@@ -201,7 +202,9 @@ pub fn bake(atlas: &UvAtlas, views: &[BakeView<'_>], options: &BakeOptions) -> B
             }
             for (v, view) in views.iter().enumerate() {
                 for &(k, i) in &texels {
-                    let Some((px, sim)) = visibility_above(view.gbuffer, atlas.triangle[i], atlas.position[i], atlas.normal[i], options.depth_tolerance, options.min_similarity) else {
+                    let Some((px, sim)) =
+                        visibility_above(view.gbuffer, atlas.triangle[i], atlas.position[i], atlas.normal[i], options.depth_tolerance, options.min_similarity)
+                    else {
                         continue;
                     };
                     let mut any = false;

@@ -45,7 +45,11 @@ pub fn nearest_known(known: &[bool], width: u32, height: u32) -> (Vec<u32>, Vec<
                     (NO, n) => n,
                     (p, NO) => p,
                     (p, n) => {
-                        if (y as i64 - p as i64).abs() <= (n as i64 - y as i64).abs() { p } else { n }
+                        if (y as i64 - p as i64).abs() <= (n as i64 - y as i64).abs() {
+                            p
+                        } else {
+                            n
+                        }
                     }
                 };
                 row[y] = better;
@@ -59,7 +63,12 @@ pub fn nearest_known(known: &[bool], width: u32, height: u32) -> (Vec<u32>, Vec<
         .map(|y| {
             let g2 = |x: usize| -> f64 {
                 let r = columns[x][y];
-                if r == NO { f64::INFINITY } else { let d = y as f64 - r as f64; d * d }
+                if r == NO {
+                    f64::INFINITY
+                } else {
+                    let d = y as f64 - r as f64;
+                    d * d
+                }
             };
             // Lower envelope of the parabolas with finite height.
             let mut v: Vec<usize> = Vec::with_capacity(w);

@@ -207,8 +207,13 @@ mod tests {
     #[test]
     fn linear_texels_of_every_8_bit_layout_are_the_curve_s_values() {
         let rgba = image::RgbaImage::from_fn(7, 3, |x, y| image::Rgba([(x * 37) as u8, (y * 90) as u8, (x * y * 11) as u8, 200]));
-        let reference = |img: &image::DynamicImage| -> Vec<Vec3> { matany_mesh::color::decode_linear(img, true).as_raw().chunks(4).map(|p| [p[0], p[1], p[2]]).collect() };
-        for img in [image::DynamicImage::ImageRgba8(rgba.clone()), image::DynamicImage::ImageRgb8(image::DynamicImage::ImageRgba8(rgba.clone()).to_rgb8()), image::DynamicImage::ImageLuma8(image::DynamicImage::ImageRgba8(rgba).to_luma8())] {
+        let reference =
+            |img: &image::DynamicImage| -> Vec<Vec3> { matany_mesh::color::decode_linear(img, true).as_raw().chunks(4).map(|p| [p[0], p[1], p[2]]).collect() };
+        for img in [
+            image::DynamicImage::ImageRgba8(rgba.clone()),
+            image::DynamicImage::ImageRgb8(image::DynamicImage::ImageRgba8(rgba.clone()).to_rgb8()),
+            image::DynamicImage::ImageLuma8(image::DynamicImage::ImageRgba8(rgba).to_luma8()),
+        ] {
             assert_eq!(linear_texels(&img), reference(&img), "{:?}", img.color());
         }
     }

@@ -68,9 +68,10 @@ pub fn best_views(atlas: &UvAtlas, views: &[&GBuffer], depth_tolerance: f32) -> 
             let mut best = (0.0f32, u16::MAX);
             for (v, g) in views.iter().enumerate() {
                 if let Some((_, sim)) = visibility(g, atlas.triangle[i], atlas.position[i], atlas.normal[i], depth_tolerance)
-                    && sim > best.0 {
-                        best = (sim, v as u16);
-                    }
+                    && sim > best.0
+                {
+                    best = (sim, v as u16);
+                }
             }
             best.1
         })

@@ -135,7 +135,10 @@ mod tests {
             for y in 0..8 {
                 for x in 0..8 {
                     let p = map.points[y * 8 + x].as_ref().map(|p| p.position).unwrap_or([9.0; 3]);
-                    assert!((p[0] - (x as f32 + 0.5) / 8.0).abs() < 1e-4 && (p[1] - (y as f32 + 0.5) / 8.0).abs() < 1e-4, "tile {tile:?} texel ({x}, {y}) at {p:?}");
+                    assert!(
+                        (p[0] - (x as f32 + 0.5) / 8.0).abs() < 1e-4 && (p[1] - (y as f32 + 0.5) / 8.0).abs() < 1e-4,
+                        "tile {tile:?} texel ({x}, {y}) at {p:?}"
+                    );
                 }
             }
         }

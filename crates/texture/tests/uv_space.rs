@@ -181,10 +181,12 @@ fn three_d_filling_crosses_seams_where_uv_filling_cannot() {
     // A seam point: a chart texel with a non-chart 4-neighbour, near the equator.
     let seam = (0..atlas.len())
         .find(|&i| {
-            atlas.in_chart(i) && atlas.position[i][1].abs() < 0.05 && [1i64, -1, 256, -256].iter().any(|d| {
-                let j = i as i64 + d;
-                j >= 0 && (j as usize) < atlas.len() && !atlas.in_chart(j as usize)
-            })
+            atlas.in_chart(i)
+                && atlas.position[i][1].abs() < 0.05
+                && [1i64, -1, 256, -256].iter().any(|d| {
+                    let j = i as i64 + d;
+                    j >= 0 && (j as usize) < atlas.len() && !atlas.in_chart(j as usize)
+                })
         })
         .unwrap();
     let centre = atlas.position[seam];
@@ -199,7 +201,9 @@ fn three_d_filling_crosses_seams_where_uv_filling_cannot() {
     }
     let holes: Vec<usize> = (0..atlas.len()).filter(|&i| atlas.in_chart(i) && !known[i]).collect();
     assert!(holes.len() > 50);
-    let error = |img: &Image| holes.iter().map(|&i| (0..3).map(|k| (img.pixels[i][k] - truth(&mesh, &atlas, i)[k]).abs()).fold(0.0f32, f32::max)).sum::<f32>() / holes.len() as f32;
+    let error = |img: &Image| {
+        holes.iter().map(|&i| (0..3).map(|k| (img.pixels[i][k] - truth(&mesh, &atlas, i)[k]).abs()).fold(0.0f32, f32::max)).sum::<f32>() / holes.len() as f32
+    };
     let (mut a, mut ka) = (img.clone(), known.clone());
     fill_holes_3d(&mut a, &mut ka, &atlas);
     let (mut b, mut kb) = (img.clone(), known.clone());
@@ -235,7 +239,8 @@ fn ccm_texels_hold_their_triangle_s_interpolated_position() {
         // The rasterizer snaps vertices to 1/256 texel, so centres within that of an edge may
         // fall either way.
         assert!(l0 > -0.02 && l1 > -0.02 && l2 > -0.02, "texel centre outside its triangle: {l0} {l1} {l2}");
-        let p: [f32; 3] = std::array::from_fn(|k| l0 * mesh.positions[t[0] as usize][k] + l1 * mesh.positions[t[1] as usize][k] + l2 * mesh.positions[t[2] as usize][k]);
+        let p: [f32; 3] =
+            std::array::from_fn(|k| l0 * mesh.positions[t[0] as usize][k] + l1 * mesh.positions[t[1] as usize][k] + l2 * mesh.positions[t[2] as usize][k]);
         for k in 0..3 {
             assert!((ccm.pixels[i][k] - (p[k] + 0.5)).abs() < 1e-3, "texel {i}: {:?} vs {p:?}", ccm.pixels[i]);
         }
@@ -245,10 +250,12 @@ fn ccm_texels_hold_their_triangle_s_interpolated_position() {
     // Far from every chart the CCM is white.
     let far = (0..atlas.len()).filter(|&i| {
         let (x, y) = ((i % 128) as i64, (i / 128) as i64);
-        (-6i64..=6).all(|dy| (-6i64..=6).all(|dx| {
-            let (nx, ny) = (x + dx, y + dy);
-            nx < 0 || ny < 0 || nx >= 128 || ny >= 128 || !atlas.in_chart((ny * 128 + nx) as usize)
-        }))
+        (-6i64..=6).all(|dy| {
+            (-6i64..=6).all(|dx| {
+                let (nx, ny) = (x + dx, y + dy);
+                nx < 0 || ny < 0 || nx >= 128 || ny >= 128 || !atlas.in_chart((ny * 128 + nx) as usize)
+            })
+        })
     });
     for i in far {
         assert_eq!(&ccm.pixels[i][..3], &[1.0, 1.0, 1.0]);

@@ -20,7 +20,7 @@ use image::DynamicImage;
 use matany_mesh::uv::{UnwrapOptions, unwrap};
 use matany_mesh::{Mesh, Texture, TextureRef};
 use matany_render::camera::training_rig;
-use matany_render::env::{EquirectMap, Environment};
+use matany_render::env::{Environment, EquirectMap};
 use matany_render::math::{Vec3, normalize, scale};
 use matany_render::{Background, Image, Light, Lighting, Materials, Pass, ToneMap, ViewOptions, render_view};
 use matany_texture::UvAtlas;
@@ -58,7 +58,18 @@ pub struct DatasetOptions {
 
 impl Default for DatasetOptions {
     fn default() -> Self {
-        DatasetOptions { objects: 100, seed: 0, view_size: 64, uv_size: 128, shard_objects: 25, environments: Vec::new(), assets: Vec::new(), asset_repeats: 4, mix: KindMix::default(), albedo_jitter: 0.0 }
+        DatasetOptions {
+            objects: 100,
+            seed: 0,
+            view_size: 64,
+            uv_size: 128,
+            shard_objects: 25,
+            environments: Vec::new(),
+            assets: Vec::new(),
+            asset_repeats: 4,
+            mix: KindMix::default(),
+            albedo_jitter: 0.0,
+        }
     }
 }
 
@@ -90,7 +101,8 @@ impl KindMix {
         let mut m = KindMix { light_less: 0.0, de_lit: 0.0, texture_less: 0.0, realistic: 0.0, unrealistic: 0.0 };
         for part in s.split(',').filter(|p| !p.trim().is_empty()) {
             let (k, v) = part.split_once('=').ok_or_else(|| format!("'{part}' is not KIND=WEIGHT"))?;
-            let v: f32 = v.trim().parse().ok().filter(|v: &f32| v.is_finite() && *v >= 0.0).ok_or_else(|| format!("'{part}': the weight is not a number ≥ 0"))?;
+            let v: f32 =
+                v.trim().parse().ok().filter(|v: &f32| v.is_finite() && *v >= 0.0).ok_or_else(|| format!("'{part}': the weight is not a number ≥ 0"))?;
             match k.trim() {
                 "light-less" => m.light_less = v,
                 "de-lit" => m.de_lit = v,
@@ -188,7 +200,12 @@ impl DatasetError {
         match self {
             DatasetError::Io { source, .. } => matches!(
                 source.kind(),
-                std::io::ErrorKind::NotFound | std::io::ErrorKind::InvalidData | std::io::ErrorKind::UnexpectedEof | std::io::ErrorKind::PermissionDenied | std::io::ErrorKind::IsADirectory | std::io::ErrorKind::NotADirectory
+                std::io::ErrorKind::NotFound
+                    | std::io::ErrorKind::InvalidData
+                    | std::io::ErrorKind::UnexpectedEof
+                    | std::io::ErrorKind::PermissionDenied
+                    | std::io::ErrorKind::IsADirectory
+                    | std::io::ErrorKind::NotADirectory
             ),
             DatasetError::Invalid(_) => true,
             DatasetError::Render(e) => e.is_bad_input(),
@@ -244,7 +261,12 @@ fn texture_object(mesh: &Mesh, materials: &[crate::materials::ProceduralMaterial
     let to8 = |v: f32| (v.clamp(0.0, 1.0) * 255.0).round() as u8;
     let albedo_img = image::RgbaImage::from_fn(size, size, |x, y| {
         let p = albedo.get(x, y);
-        image::Rgba([to8(matany_mesh::color::linear_to_srgb(p[0])), to8(matany_mesh::color::linear_to_srgb(p[1])), to8(matany_mesh::color::linear_to_srgb(p[2])), 255])
+        image::Rgba([
+            to8(matany_mesh::color::linear_to_srgb(p[0])),
+            to8(matany_mesh::color::linear_to_srgb(p[1])),
+            to8(matany_mesh::color::linear_to_srgb(p[2])),
+            255,
+        ])
     });
     let mr_img = image::RgbImage::from_fn(size, size, |x, y| {
         let p = mr.get(x, y);
@@ -540,7 +562,15 @@ pub fn object_samples(opts: &DatasetOptions, index: u64, envs: &[Arc<Environment
     let white = [1.0f32; 3];
     let mut views = Vec::new();
     for cam in training_rig() {
-        let view_opts = ViewOptions { size: s, supersample: 2, background: [1.0, 1.0, 1.0, 0.0], lit_background: Background::Transparent, tone_map: ToneMap::Filmic, seed: rng.next_u64() as u32, exposure: 0.0 };
+        let view_opts = ViewOptions {
+            size: s,
+            supersample: 2,
+            background: [1.0, 1.0, 1.0, 0.0],
+            lit_background: Background::Transparent,
+            tone_map: ToneMap::Filmic,
+            seed: rng.next_u64() as u32,
+            exposure: 0.0,
+        };
         let passes = [Pass::Albedo, Pass::RoughnessMetallic, Pass::Bump, Pass::Normal, Pass::Mask];
         let unlit = render_view(&textured, &materials, &cam, &passes, &Lighting::default(), None, &view_opts);
         let get = |p: Pass| unlit.iter().find(|(q, _)| *q == p).map(|(_, i)| i.clone()).unwrap_or_else(|| Image::new(s, s, [0.0; 4]));
@@ -556,7 +586,10 @@ pub fn object_samples(opts: &DatasetOptions, index: u64, envs: &[Arc<Environment
             let kind = rng.below(4);
             let lighting = random_lighting(kind, camera_dir, rng, envs);
             let img = render_view(&textured, &materials, &cam, &[Pass::Lit], &lighting, Some(&bvh), &view_opts).remove(0).1;
-            img.pixels.iter().map(|p| std::array::from_fn::<f32, 3, _>(|k| matany_mesh::color::linear_to_srgb((p[k] * p[3] + (1.0 - p[3])).clamp(0.0, 1.0)))).collect::<Vec<[f32; 3]>>()
+            img.pixels
+                .iter()
+                .map(|p| std::array::from_fn::<f32, 3, _>(|k| matany_mesh::color::linear_to_srgb((p[k] * p[3] + (1.0 - p[3])).clamp(0.0, 1.0))))
+                .collect::<Vec<[f32; 3]>>()
         };
         let (image, confidence, kind) = match opts.mix.pick(rng.unit()) {
             InputKind::LightLess => (albedo.clone(), vec![0u8; n], InputKind::LightLess),
@@ -570,13 +603,13 @@ pub fn object_samples(opts: &DatasetOptions, index: u64, envs: &[Arc<Environment
                 (img.iter().map(|c| c.map(to_u8)).collect(), vec![255u8; n], InputKind::Realistic)
             }
             InputKind::Unrealistic => {
-            // Two lightings stitched; one part degraded; confidence marks the clean part.
-            let a = lit(&mut rng);
-            let mut b = lit(&mut rng);
-            degrade(&mut b, s as usize, &mut rng);
-            let region = blob_mask(s as usize, &mut rng);
-            let img: Vec<[u8; 3]> = (0..n).map(|i| if region[i] { b[i] } else { a[i] }.map(to_u8)).collect();
-            (img, region.iter().map(|&r| if r { 0 } else { 255 }).collect(), InputKind::Unrealistic)
+                // Two lightings stitched; one part degraded; confidence marks the clean part.
+                let a = lit(&mut rng);
+                let mut b = lit(&mut rng);
+                degrade(&mut b, s as usize, &mut rng);
+                let region = blob_mask(s as usize, &mut rng);
+                let img: Vec<[u8; 3]> = (0..n).map(|i| if region[i] { b[i] } else { a[i] }.map(to_u8)).collect();
+                (img, region.iter().map(|&r| if r { 0 } else { 255 }).collect(), InputKind::Unrealistic)
             }
         };
         views.push(ViewSample { image, normal, confidence, mask: mask.clone(), albedo, rm, bump, kind });
@@ -586,10 +619,8 @@ pub fn object_samples(opts: &DatasetOptions, index: u64, envs: &[Arc<Environment
     let atlas = UvAtlas::new(&textured, u);
     let un = atlas.len();
     // Ground truth per texel from the material itself (textures and factors alike).
-    let surf: Vec<Option<matany_render::material::Surface>> = (0..un)
-        .into_par_iter()
-        .map(|i| atlas.in_chart(i).then(|| materials.surface(atlas.triangle[i], atlas.bary[i], atlas.normal[i])))
-        .collect();
+    let surf: Vec<Option<matany_render::material::Surface>> =
+        (0..un).into_par_iter().map(|i| atlas.in_chart(i).then(|| materials.surface(atlas.triangle[i], atlas.bary[i], atlas.normal[i]))).collect();
     let mut truth: [Vec<[u8; 3]>; 3] = [vec![[255; 3]; un], vec![[255, 255, 0]; un], vec![[128, 128, 255]; un]];
     for (i, s) in surf.iter().enumerate() {
         if let Some(s) = s {
@@ -665,7 +696,11 @@ pub fn write_dataset(dir: &Path, opts: &DatasetOptions, progress: &(dyn Fn(usize
     // Without maps, the three built-in environments: the data never depends on the folder
     // the command runs in.
     let envs: Vec<Arc<Environment>> = if opts.environments.is_empty() {
-        matany_pipeline::output::builtin_environments().map_err(|e| DatasetError::Runtime(e.to_string()))?.into_iter().map(|e| Arc::new(e.environment)).collect()
+        matany_pipeline::output::builtin_environments()
+            .map_err(|e| DatasetError::Runtime(e.to_string()))?
+            .into_iter()
+            .map(|e| Arc::new(e.environment))
+            .collect()
     } else {
         opts.environments.iter().map(|p| EquirectMap::open(p, 1 << 24).map(|m| Arc::new(Environment::from_map(m, 1.0)))).collect::<Result<_, _>>()?
     };
@@ -716,14 +751,16 @@ pub fn write_dataset(dir: &Path, opts: &DatasetOptions, progress: &(dyn Fn(usize
         save_atomic(&t, &dir.join(format!("uv-{shard:05}.safetensors")))?;
         let captions: Vec<&str> = objects.iter().map(|o| o.caption.as_str()).collect();
         let cpath = dir.join(format!("captions-{shard:05}.json"));
-        matany_mesh::export::write_atomic(&cpath, serde_json::to_string_pretty(&captions).unwrap_or_default().as_bytes()).map_err(|e| DatasetError::Runtime(e.to_string()))?;
+        matany_mesh::export::write_atomic(&cpath, serde_json::to_string_pretty(&captions).unwrap_or_default().as_bytes())
+            .map_err(|e| DatasetError::Runtime(e.to_string()))?;
     }
     let meta = serde_json::json!({
         "objects": opts.objects, "assets": opts.assets, "asset_repeats": opts.asset_repeats, "mix": opts.mix, "albedo_jitter": opts.albedo_jitter, "total_objects": total, "seed": opts.seed, "view_size": opts.view_size, "uv_size": opts.uv_size,
         "views_per_object": 10, "shards": shards, "environments": if opts.environments.is_empty() { serde_json::json!(["built-in: studio", "built-in: sky", "built-in: sunset"]) } else { serde_json::json!(opts.environments) },
         "vocabulary": vocab.words(),
     });
-    matany_mesh::export::write_atomic(&dir.join("dataset.json"), serde_json::to_string_pretty(&meta).unwrap_or_default().as_bytes()).map_err(|e| DatasetError::Runtime(e.to_string()))?;
+    matany_mesh::export::write_atomic(&dir.join("dataset.json"), serde_json::to_string_pretty(&meta).unwrap_or_default().as_bytes())
+        .map_err(|e| DatasetError::Runtime(e.to_string()))?;
     Ok(())
 }
 

@@ -209,7 +209,12 @@ fn constant(means: &[f32; 9], n: usize) -> Vec<Vec<f32>> {
 /// The estimator on held-out views (one view at a time, no known regions), beside the
 /// baselines. `progress(done, total)` returns false to stop.
 /// `prompt_model`, when given, generates the texture-less examples (as `paint` does).
-pub fn evaluate_estimator(model: &CompactModel, prompt_model: Option<&CompactModel>, opts: &EvalOptions, progress: &mut dyn FnMut(usize, usize) -> bool) -> Result<Vec<Row>, DatasetError> {
+pub fn evaluate_estimator(
+    model: &CompactModel,
+    prompt_model: Option<&CompactModel>,
+    opts: &EvalOptions,
+    progress: &mut dyn FnMut(usize, usize) -> bool,
+) -> Result<Vec<Row>, DatasetError> {
     let dir = &opts.data;
     let t = load_all(dir, "views-")?;
     let truth = targets(&t, dir, ["albedo", "rm", "bump"])?;
@@ -288,7 +293,15 @@ pub fn evaluate_refiner(model: &CompactModel, opts: &EvalOptions, progress: &mut
         None => plane_means(&truth, &charts),
     };
     let procedural = procedural_objects(dir)?;
-    let cond_all = Tensor::cat(&[to_signed(get(&t, dir, "ccm")?)?, to_signed(get(&t, dir, "coarse_albedo")?)?, to_signed(get(&t, dir, "coarse_rm")?)?, to_signed(get(&t, dir, "coarse_bump")?)?], 1)?;
+    let cond_all = Tensor::cat(
+        &[
+            to_signed(get(&t, dir, "ccm")?)?,
+            to_signed(get(&t, dir, "coarse_albedo")?)?,
+            to_signed(get(&t, dir, "coarse_rm")?)?,
+            to_signed(get(&t, dir, "coarse_bump")?)?,
+        ],
+        1,
+    )?;
     let (n, _, h, w) = cond_all.dims4()?;
     let mut table = Table::new();
     let mut rng = Rng::new(opts.seed ^ 0x55);
@@ -327,7 +340,10 @@ pub fn evaluate_refiner(model: &CompactModel, opts: &EvalOptions, progress: &mut
 pub fn markdown(rows: &[Row]) -> String {
     let mut s = String::from("| space | split | method | samples | albedo | roughness | metallic | bump |\n|---|---|---|---:|---:|---:|---:|---:|\n");
     for r in rows {
-        s += &format!("| {} | {} | {} | {} | {:.4} | {:.4} | {:.4} | {:.4} |\n", r.space, r.split, r.method, r.samples, r.rmse[0], r.rmse[1], r.rmse[2], r.rmse[3]);
+        s += &format!(
+            "| {} | {} | {} | {} | {:.4} | {:.4} | {:.4} | {:.4} |\n",
+            r.space, r.split, r.method, r.samples, r.rmse[0], r.rmse[1], r.rmse[2], r.rmse[3]
+        );
     }
     s
 }

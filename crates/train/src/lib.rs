@@ -8,5 +8,5 @@ pub mod fidelity;
 pub mod init;
 pub mod materials;
 pub mod noise;
-pub mod train;
 pub mod shapes;
+pub mod train;

@@ -149,19 +149,47 @@ impl ProceduralMaterial {
             v.map(|c| c / l)
         };
         let (color, color2, roughness, freq, bump) = match class {
-            MaterialClass::Wood => (hsv(rng.range(0.05, 0.1), rng.range(0.45, 0.7), rng.range(0.45, 0.75)), hsv(rng.range(0.04, 0.08), rng.range(0.55, 0.8), rng.range(0.2, 0.4)), rng.range(0.55, 0.8), rng.range(6.0, 14.0), 0.4),
-            MaterialClass::PaintedWood => (hsv(rng.unit(), rng.range(0.3, 0.8), rng.range(0.4, 0.9)), [0.3, 0.2, 0.1], rng.range(0.4, 0.65), rng.range(6.0, 12.0), 0.25),
+            MaterialClass::Wood => (
+                hsv(rng.range(0.05, 0.1), rng.range(0.45, 0.7), rng.range(0.45, 0.75)),
+                hsv(rng.range(0.04, 0.08), rng.range(0.55, 0.8), rng.range(0.2, 0.4)),
+                rng.range(0.55, 0.8),
+                rng.range(6.0, 14.0),
+                0.4,
+            ),
+            MaterialClass::PaintedWood => {
+                (hsv(rng.unit(), rng.range(0.3, 0.8), rng.range(0.4, 0.9)), [0.3, 0.2, 0.1], rng.range(0.4, 0.65), rng.range(6.0, 12.0), 0.25)
+            }
             MaterialClass::Gold => ([1.0, 0.766, 0.336], [0.9, 0.7, 0.3], rng.range(0.15, 0.35), rng.range(3.0, 8.0), 0.05),
             MaterialClass::BrushedSteel => ([0.56, 0.57, 0.58], [0.5, 0.5, 0.52], rng.range(0.3, 0.45), rng.range(40.0, 80.0), 0.05),
             MaterialClass::RustyIron => ([0.33, 0.33, 0.35], [0.35, 0.13, 0.04], rng.range(0.45, 0.6), rng.range(3.0, 7.0), 0.5),
             MaterialClass::Copper => ([0.955, 0.638, 0.538], [0.3, 0.5, 0.4], rng.range(0.2, 0.4), rng.range(3.0, 8.0), 0.05),
-            MaterialClass::Stone => (hsv(rng.range(0.05, 0.15), rng.range(0.0, 0.2), rng.range(0.35, 0.7)), hsv(rng.range(0.0, 0.15), rng.range(0.0, 0.15), rng.range(0.2, 0.5)), rng.range(0.75, 0.95), rng.range(4.0, 10.0), 0.8),
+            MaterialClass::Stone => (
+                hsv(rng.range(0.05, 0.15), rng.range(0.0, 0.2), rng.range(0.35, 0.7)),
+                hsv(rng.range(0.0, 0.15), rng.range(0.0, 0.15), rng.range(0.2, 0.5)),
+                rng.range(0.75, 0.95),
+                rng.range(4.0, 10.0),
+                0.8,
+            ),
             MaterialClass::Ceramic => (hsv(rng.unit(), rng.range(0.0, 0.6), rng.range(0.6, 0.95)), [1.0; 3], rng.range(0.05, 0.2), rng.range(2.0, 5.0), 0.02),
             MaterialClass::Plastic => (hsv(rng.unit(), rng.range(0.5, 1.0), rng.range(0.4, 0.95)), [0.0; 3], rng.range(0.25, 0.5), rng.range(2.0, 5.0), 0.03),
             MaterialClass::Rubber => (hsv(rng.unit(), rng.range(0.0, 0.3), rng.range(0.05, 0.2)), [0.0; 3], rng.range(0.8, 0.95), rng.range(10.0, 25.0), 0.15),
-            MaterialClass::Fabric => (hsv(rng.unit(), rng.range(0.2, 0.8), rng.range(0.3, 0.85)), hsv(rng.unit(), rng.range(0.2, 0.8), rng.range(0.2, 0.7)), rng.range(0.85, 1.0), rng.range(30.0, 60.0), 0.3),
-            MaterialClass::Leather => (hsv(rng.range(0.03, 0.1), rng.range(0.4, 0.8), rng.range(0.15, 0.45)), [0.1, 0.05, 0.03], rng.range(0.5, 0.7), rng.range(15.0, 30.0), 0.4),
-            MaterialClass::Organic => (hsv(rng.range(0.0, 0.35), rng.range(0.5, 0.95), rng.range(0.4, 0.9)), hsv(rng.range(0.0, 0.35), rng.range(0.4, 0.9), rng.range(0.3, 0.7)), rng.range(0.3, 0.55), rng.range(2.0, 6.0), 0.15),
+            MaterialClass::Fabric => (
+                hsv(rng.unit(), rng.range(0.2, 0.8), rng.range(0.3, 0.85)),
+                hsv(rng.unit(), rng.range(0.2, 0.8), rng.range(0.2, 0.7)),
+                rng.range(0.85, 1.0),
+                rng.range(30.0, 60.0),
+                0.3,
+            ),
+            MaterialClass::Leather => {
+                (hsv(rng.range(0.03, 0.1), rng.range(0.4, 0.8), rng.range(0.15, 0.45)), [0.1, 0.05, 0.03], rng.range(0.5, 0.7), rng.range(15.0, 30.0), 0.4)
+            }
+            MaterialClass::Organic => (
+                hsv(rng.range(0.0, 0.35), rng.range(0.5, 0.95), rng.range(0.4, 0.9)),
+                hsv(rng.range(0.0, 0.35), rng.range(0.4, 0.9), rng.range(0.3, 0.7)),
+                rng.range(0.3, 0.55),
+                rng.range(2.0, 6.0),
+                0.15,
+            ),
         };
         ProceduralMaterial { class, seed: rng.next_u64() as u32, color, color2, roughness, freq, bump, axis }
     }
@@ -180,10 +208,20 @@ impl ProceduralMaterial {
                 let rings = ((radial * f + 2.0 * fbm(s, p.map(|c| c * 3.0), 3)) * std::f32::consts::TAU).sin() * 0.5 + 0.5;
                 let grain = value(s ^ 7, [along * 2.0, radial * f * 8.0, 0.0]);
                 if self.class == MaterialClass::Wood {
-                    Sample { albedo: mix(self.color, self.color2, rings * 0.7 + grain * 0.3), roughness: self.roughness + 0.1 * (grain - 0.5), metallic: 0.0, height: self.bump * (rings * 0.3 + grain * 0.7) }
+                    Sample {
+                        albedo: mix(self.color, self.color2, rings * 0.7 + grain * 0.3),
+                        roughness: self.roughness + 0.1 * (grain - 0.5),
+                        metallic: 0.0,
+                        height: self.bump * (rings * 0.3 + grain * 0.7),
+                    }
                 } else {
                     let chip = (fbm(s ^ 11, q.map(|c| c * 2.0), 3) > 0.72) as u8 as f32;
-                    Sample { albedo: mix(self.color, self.color2, chip), roughness: self.roughness + 0.25 * chip, metallic: 0.0, height: self.bump * (0.5 * grain + 0.5 * rings) - 0.2 * chip }
+                    Sample {
+                        albedo: mix(self.color, self.color2, chip),
+                        roughness: self.roughness + 0.25 * chip,
+                        metallic: 0.0,
+                        height: self.bump * (0.5 * grain + 0.5 * rings) - 0.2 * chip,
+                    }
                 }
             }
             MaterialClass::Gold | MaterialClass::Copper => {
@@ -199,30 +237,59 @@ impl ProceduralMaterial {
                 // Streaks: noise stretched along the brushing axis.
                 let along = dot(p, self.axis);
                 let streak = value(s, [p[0] * f - self.axis[0] * along * f, p[1] * f - self.axis[1] * along * f, p[2] * f - self.axis[2] * along * f]);
-                Sample { albedo: mix(self.color, self.color2, streak * 0.3), roughness: self.roughness + 0.2 * (streak - 0.5), metallic: 1.0, height: self.bump * streak }
+                Sample {
+                    albedo: mix(self.color, self.color2, streak * 0.3),
+                    roughness: self.roughness + 0.2 * (streak - 0.5),
+                    metallic: 1.0,
+                    height: self.bump * streak,
+                }
             }
             MaterialClass::RustyIron => {
                 let rust = ((fbm(s ^ 3, q, 5) - 0.45) * 5.0).clamp(0.0, 1.0);
-                Sample { albedo: mix(self.color, mix(self.color2, [0.5, 0.25, 0.08], n1), rust), roughness: self.roughness + 0.4 * rust, metallic: 1.0 - rust, height: self.bump * (0.3 * n1 + 0.7 * rust) }
+                Sample {
+                    albedo: mix(self.color, mix(self.color2, [0.5, 0.25, 0.08], n1), rust),
+                    roughness: self.roughness + 0.4 * rust,
+                    metallic: 1.0 - rust,
+                    height: self.bump * (0.3 * n1 + 0.7 * rust),
+                }
             }
             MaterialClass::Stone => {
                 let cell = cellular(s, q);
-                Sample { albedo: mix(self.color, self.color2, (n1 * 0.7 + cell * 0.3).clamp(0.0, 1.0)), roughness: self.roughness, metallic: 0.0, height: self.bump * (n1 * 0.6 + cell * 0.4) }
+                Sample {
+                    albedo: mix(self.color, self.color2, (n1 * 0.7 + cell * 0.3).clamp(0.0, 1.0)),
+                    roughness: self.roughness,
+                    metallic: 0.0,
+                    height: self.bump * (n1 * 0.6 + cell * 0.4),
+                }
             }
-            MaterialClass::Ceramic | MaterialClass::Plastic => Sample { albedo: mix(self.color, self.color2, 0.05 * n1), roughness: self.roughness + 0.05 * (n1 - 0.5), metallic: 0.0, height: self.bump * n1 },
+            MaterialClass::Ceramic | MaterialClass::Plastic => {
+                Sample { albedo: mix(self.color, self.color2, 0.05 * n1), roughness: self.roughness + 0.05 * (n1 - 0.5), metallic: 0.0, height: self.bump * n1 }
+            }
             MaterialClass::Rubber => Sample { albedo: self.color, roughness: self.roughness, metallic: 0.0, height: self.bump * n1 },
             MaterialClass::Fabric => {
                 // A weave: two perpendicular sine families.
                 let u = (q[0] + q[2]) * std::f32::consts::PI;
                 let v = (q[1] - q[2]) * std::f32::consts::PI;
                 let weave = 0.5 + 0.25 * (u.sin() + v.sin());
-                Sample { albedo: mix(self.color, self.color2, (weave * 0.4 + 0.2 * n1).clamp(0.0, 1.0)), roughness: self.roughness, metallic: 0.0, height: self.bump * weave }
+                Sample {
+                    albedo: mix(self.color, self.color2, (weave * 0.4 + 0.2 * n1).clamp(0.0, 1.0)),
+                    roughness: self.roughness,
+                    metallic: 0.0,
+                    height: self.bump * weave,
+                }
             }
             MaterialClass::Leather => {
                 let cell = cellular(s, q);
-                Sample { albedo: mix(self.color, self.color2, (1.0 - cell).clamp(0.0, 1.0) * 0.3), roughness: self.roughness + 0.1 * cell, metallic: 0.0, height: self.bump * cell }
+                Sample {
+                    albedo: mix(self.color, self.color2, (1.0 - cell).clamp(0.0, 1.0) * 0.3),
+                    roughness: self.roughness + 0.1 * cell,
+                    metallic: 0.0,
+                    height: self.bump * cell,
+                }
             }
-            MaterialClass::Organic => Sample { albedo: mix(self.color, self.color2, n1), roughness: self.roughness + 0.1 * n1, metallic: 0.0, height: self.bump * n1 },
+            MaterialClass::Organic => {
+                Sample { albedo: mix(self.color, self.color2, n1), roughness: self.roughness + 0.1 * n1, metallic: 0.0, height: self.bump * n1 }
+            }
         }
         .clamped()
     }
@@ -230,7 +297,12 @@ impl ProceduralMaterial {
 
 impl Sample {
     fn clamped(self) -> Sample {
-        Sample { albedo: self.albedo.map(|c| c.clamp(0.0, 1.0)), roughness: self.roughness.clamp(0.02, 1.0), metallic: self.metallic.clamp(0.0, 1.0), height: self.height }
+        Sample {
+            albedo: self.albedo.map(|c| c.clamp(0.0, 1.0)),
+            roughness: self.roughness.clamp(0.02, 1.0),
+            metallic: self.metallic.clamp(0.0, 1.0),
+            height: self.height,
+        }
     }
 }
 

@@ -63,10 +63,12 @@ impl Builder {
     }
 
     fn sphere(&mut self, c: [f32; 3], r: f32, part: u32) {
-        let profile: Vec<(f32, f32)> = (0..=16).map(|i| {
-            let t = PI * i as f32 / 16.0;
-            (r * t.sin(), -r * t.cos())
-        }).collect();
+        let profile: Vec<(f32, f32)> = (0..=16)
+            .map(|i| {
+                let t = PI * i as f32 / 16.0;
+                (r * t.sin(), -r * t.cos())
+            })
+            .collect();
         self.lathe(c, &profile, 32, part);
     }
 
@@ -120,11 +122,13 @@ impl Builder {
     /// A prism over a star polygon.
     fn star_prism(&mut self, c: [f32; 3], points: u32, r_out: f32, r_in: f32, h: f32, part: u32) {
         let n = points * 2;
-        let ring: Vec<[f32; 2]> = (0..n).map(|i| {
-            let a = TAU * i as f32 / n as f32;
-            let r = if i % 2 == 0 { r_out } else { r_in };
-            [r * a.cos(), r * a.sin()]
-        }).collect();
+        let ring: Vec<[f32; 2]> = (0..n)
+            .map(|i| {
+                let a = TAU * i as f32 / n as f32;
+                let r = if i % 2 == 0 { r_out } else { r_in };
+                [r * a.cos(), r * a.sin()]
+            })
+            .collect();
         let mut pos = Vec::new();
         let mut tri = Vec::new();
         for &y in &[-h / 2.0, h / 2.0] {
@@ -174,7 +178,17 @@ pub enum ObjectKind {
 
 impl ObjectKind {
     /// Every kind.
-    pub const ALL: [ObjectKind; 9] = [ObjectKind::Barrel, ObjectKind::Table, ObjectKind::Mug, ObjectKind::Lamp, ObjectKind::Bottle, ObjectKind::Vase, ObjectKind::Rock, ObjectKind::Star, ObjectKind::Assembly];
+    pub const ALL: [ObjectKind; 9] = [
+        ObjectKind::Barrel,
+        ObjectKind::Table,
+        ObjectKind::Mug,
+        ObjectKind::Lamp,
+        ObjectKind::Bottle,
+        ObjectKind::Vase,
+        ObjectKind::Rock,
+        ObjectKind::Star,
+        ObjectKind::Assembly,
+    ];
 
     fn name(self) -> &'static str {
         match self {
@@ -244,7 +258,13 @@ pub fn generate(seed: u64, index: u64) -> SyntheticObject {
             for (sx, sz) in [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)] {
                 b.cylinder([sx * (w / 2.0 - 0.06), h / 2.0, sz * (d / 2.0 - 0.06)], 0.03, h, 1);
             }
-            (vec![pick(&mut rng, &[MaterialClass::Wood, MaterialClass::PaintedWood, MaterialClass::Stone, MaterialClass::Plastic]), pick(&mut rng, &[MaterialClass::Wood, MaterialClass::BrushedSteel, MaterialClass::RustyIron])], "legs")
+            (
+                vec![
+                    pick(&mut rng, &[MaterialClass::Wood, MaterialClass::PaintedWood, MaterialClass::Stone, MaterialClass::Plastic]),
+                    pick(&mut rng, &[MaterialClass::Wood, MaterialClass::BrushedSteel, MaterialClass::RustyIron]),
+                ],
+                "legs",
+            )
         }
         ObjectKind::Mug => {
             let r = rng.range(0.25, 0.35);
@@ -257,19 +277,37 @@ pub fn generate(seed: u64, index: u64) -> SyntheticObject {
             b.cylinder([0.0, 0.03, 0.0], rng.range(0.15, 0.25), 0.06, 0);
             b.cylinder([0.0, 0.45, 0.0], 0.02, 0.8, 0);
             b.lathe([0.0, 0.7, 0.0], &[(0.28, 0.0), (0.14, 0.3)], 32, 1);
-            (vec![if rng.unit() < 0.5 { pick(&mut rng, &METALS) } else { pick(&mut rng, &[MaterialClass::Wood, MaterialClass::Plastic, MaterialClass::Ceramic]) }, pick(&mut rng, &[MaterialClass::Fabric, MaterialClass::Plastic, MaterialClass::Ceramic])], "shade")
+            (
+                vec![
+                    if rng.unit() < 0.5 {
+                        pick(&mut rng, &METALS)
+                    } else {
+                        pick(&mut rng, &[MaterialClass::Wood, MaterialClass::Plastic, MaterialClass::Ceramic])
+                    },
+                    pick(&mut rng, &[MaterialClass::Fabric, MaterialClass::Plastic, MaterialClass::Ceramic]),
+                ],
+                "shade",
+            )
         }
         ObjectKind::Bottle => {
             let r = rng.range(0.15, 0.25);
             b.lathe([0.0; 3], &[(0.0, 0.0), (r, 0.0), (r, 0.55), (r * 0.4, 0.75), (r * 0.35, 0.85), (0.0, 0.85)], 32, 0);
             b.cylinder([0.0, 0.9, 0.0], r * 0.4, 0.1, 1);
-            (vec![pick(&mut rng, &[MaterialClass::Ceramic, MaterialClass::Plastic, MaterialClass::Organic]), pick(&mut rng, &[MaterialClass::Gold, MaterialClass::BrushedSteel, MaterialClass::Plastic, MaterialClass::Rubber])], "cap")
+            (
+                vec![
+                    pick(&mut rng, &[MaterialClass::Ceramic, MaterialClass::Plastic, MaterialClass::Organic]),
+                    pick(&mut rng, &[MaterialClass::Gold, MaterialClass::BrushedSteel, MaterialClass::Plastic, MaterialClass::Rubber]),
+                ],
+                "cap",
+            )
         }
         ObjectKind::Vase => {
-            let profile: Vec<(f32, f32)> = (0..12).map(|i| {
-                let t = i as f32 / 11.0;
-                (0.12 + 0.18 * (PI * t * 1.3).sin().abs() + 0.04 * (6.0 * t).sin(), t)
-            }).collect();
+            let profile: Vec<(f32, f32)> = (0..12)
+                .map(|i| {
+                    let t = i as f32 / 11.0;
+                    (0.12 + 0.18 * (PI * t * 1.3).sin().abs() + 0.04 * (6.0 * t).sin(), t)
+                })
+                .collect();
             b.lathe([0.0; 3], &profile, 32, 0);
             (vec![pick(&mut rng, &[MaterialClass::Ceramic, MaterialClass::Ceramic, MaterialClass::Stone, MaterialClass::Organic, MaterialClass::Copper])], "")
         }

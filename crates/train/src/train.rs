@@ -12,9 +12,9 @@ use std::sync::Arc;
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::VarMap;
 
-use matany_models::compact::{CompactModel, Role};
 use crate::dataset::DatasetError;
 use crate::noise::Rng;
+use matany_models::compact::{CompactModel, Role};
 
 /// Settings for [`train`].
 #[derive(Clone, Debug)]
@@ -101,7 +101,11 @@ fn random_crops(ts: &[&Tensor], size: usize, rng: &mut Rng) -> candle_core::Resu
     let offsets: Vec<(usize, usize)> = (0..b).map(|_| (rng.below(h - size + 1), rng.below(w - size + 1))).collect();
     ts.iter()
         .map(|t| {
-            let parts = offsets.iter().enumerate().map(|(i, &(y, x))| t.narrow(0, i, 1)?.narrow(2, y, size)?.narrow(3, x, size)).collect::<candle_core::Result<Vec<_>>>()?;
+            let parts = offsets
+                .iter()
+                .enumerate()
+                .map(|(i, &(y, x))| t.narrow(0, i, 1)?.narrow(2, y, size)?.narrow(3, x, size))
+                .collect::<candle_core::Result<Vec<_>>>()?;
             Tensor::cat(&parts, 0)
         })
         .collect()
@@ -154,17 +158,32 @@ fn load_examples(role: Role, data: &Path) -> Result<Examples, DatasetError> {
             Role::Refiner => {
                 let target = Tensor::cat(&[to_signed(&get("truth_albedo")?)?, to_signed(&get("truth_rm")?)?, to_signed(&get("truth_bump")?)?], 1)?;
                 // Sample layout [noisy ×3 | ccm | albedo | rm | bump]: the condition is the last 4 groups.
-                let cond = Tensor::cat(&[to_signed(&get("ccm")?)?, to_signed(&get("coarse_albedo")?)?, to_signed(&get("coarse_rm")?)?, to_signed(&get("coarse_bump")?)?], 1)?;
+                let cond = Tensor::cat(
+                    &[to_signed(&get("ccm")?)?, to_signed(&get("coarse_albedo")?)?, to_signed(&get("coarse_rm")?)?, to_signed(&get("coarse_bump")?)?],
+                    1,
+                )?;
                 let weight = (u8_to_unit(&get("chart")?)? * 0.9)?.affine(1.0, 0.1)?;
                 let b = target.dim(0)?;
                 let (h, w) = (target.dim(2)?, target.dim(3)?);
-                Examples { target, cond, weight, normal: Tensor::zeros((b, 3, h, w), DType::F32, &Device::Cpu)?, tokens: Tensor::zeros((b, matany_models::compact::MAX_WORDS), DType::U32, &Device::Cpu)? }
+                Examples {
+                    target,
+                    cond,
+                    weight,
+                    normal: Tensor::zeros((b, 3, h, w), DType::F32, &Device::Cpu)?,
+                    tokens: Tensor::zeros((b, matany_models::compact::MAX_WORDS), DType::U32, &Device::Cpu)?,
+                }
             }
         };
         parts.push(ex);
     }
     let cat = |f: &dyn Fn(&Examples) -> &Tensor| -> candle_core::Result<Tensor> { Tensor::cat(&parts.iter().map(f).collect::<Vec<_>>(), 0) };
-    Ok(Examples { target: cat(&|e| &e.target)?, cond: cat(&|e| &e.cond)?, weight: cat(&|e| &e.weight)?, normal: cat(&|e| &e.normal)?, tokens: cat(&|e| &e.tokens)? })
+    Ok(Examples {
+        target: cat(&|e| &e.target)?,
+        cond: cat(&|e| &e.cond)?,
+        weight: cat(&|e| &e.weight)?,
+        normal: cat(&|e| &e.normal)?,
+        tokens: cat(&|e| &e.tokens)?,
+    })
 }
 
 /// Steps of linear learning-rate warm-up.
@@ -208,7 +227,15 @@ impl AdamW {
         }
         self.lr = lr;
         self.step += 1;
-        let update = matany_models::optim::AdamWStep { lr: self.lr, beta1: self.beta1, beta2: self.beta2, eps: self.eps, weight_decay: self.weight_decay, step: self.step, grad_scale: clip };
+        let update = matany_models::optim::AdamWStep {
+            lr: self.lr,
+            beta1: self.beta1,
+            beta2: self.beta2,
+            eps: self.eps,
+            weight_decay: self.weight_decay,
+            step: self.step,
+            grad_scale: clip,
+        };
         for (i, (_, var)) in self.vars.iter().enumerate() {
             let Some(g) = grads.get(var.as_tensor()) else { continue };
             update.update(var, &mut self.m[i], &mut self.v[i], g)?;
@@ -271,7 +298,13 @@ fn save_png(path: &Path, rows: &[Vec<Tensor>]) -> Result<(), DatasetError> {
 /// Saves every variable of `varmap`: with the optimizer moments in f32 for a checkpoint,
 /// alone in f16 for the model file.
 fn save_weights(varmap: &VarMap, opt: Option<&AdamW>, path: &Path) -> Result<(), DatasetError> {
-    let mut t: HashMap<String, Tensor> = varmap.data().lock().map_err(|_| DatasetError::Runtime("the variable map's lock is poisoned".into()))?.iter().map(|(k, v)| (k.clone(), v.as_tensor().clone())).collect();
+    let mut t: HashMap<String, Tensor> = varmap
+        .data()
+        .lock()
+        .map_err(|_| DatasetError::Runtime("the variable map's lock is poisoned".into()))?
+        .iter()
+        .map(|(k, v)| (k.clone(), v.as_tensor().clone()))
+        .collect();
     if let Some(o) = opt {
         for (i, (name, _)) in o.vars.iter().enumerate() {
             t.insert(format!("adam.m.{name}"), o.m[i].clone());
@@ -299,7 +332,6 @@ pub struct StepReport {
     /// Where they went.
     pub phases: Phases,
 }
-
 
 /// Mean over channels and pixels, weighted by coverage.
 fn weighted_mean(e: &Tensor, weight: &Tensor) -> candle_core::Result<Tensor> {
@@ -391,7 +423,8 @@ fn open_log(log_path: &Path, start: usize) -> Result<std::fs::File, DatasetError
     if start > 0
         && let Ok(text) = std::fs::read_to_string(log_path)
     {
-        let kept: String = text.lines().filter(|l| l.split(',').next().and_then(|s| s.parse::<usize>().ok()).is_none_or(|s| s <= start)).map(|l| format!("{l}\n")).collect();
+        let kept: String =
+            text.lines().filter(|l| l.split(',').next().and_then(|s| s.parse::<usize>().ok()).is_none_or(|s| s <= start)).map(|l| format!("{l}\n")).collect();
         std::fs::write(log_path, kept).map_err(log_err)?;
     }
     let mut log = std::fs::OpenOptions::new().create(true).append(true).open(log_path).map_err(log_err)?;
@@ -474,7 +507,13 @@ impl<'a> Run<'a> {
         let model = CompactModel::new(opts.role, crate::init::SeededVarMap::new(&varmap, opts.seed ^ 0x1417).builder(DType::F32, &dev))?;
         let ckpt = opts.out.join("checkpoint.safetensors");
         let state_path = opts.out.join("state.json");
-        let mut vars: Vec<(String, Var)> = varmap.data().lock().map_err(|_| DatasetError::Runtime("the variable map's lock is poisoned".into()))?.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+        let mut vars: Vec<(String, Var)> = varmap
+            .data()
+            .lock()
+            .map_err(|_| DatasetError::Runtime("the variable map's lock is poisoned".into()))?
+            .iter()
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect();
         vars.sort_by(|a, b| a.0.cmp(&b.0));
         let mut opt = AdamW::new(vars, opts.lr)?;
         let mut start = 0usize;
@@ -543,7 +582,14 @@ impl<'a> Run<'a> {
         let tok = self.data.tokens.index_select(&it, 0)?;
         // Sample from a frozen copy: the training model's Vars would record an autograd
         // graph through every denoising step (gigabytes per sample sheet).
-        let frozen: HashMap<String, Tensor> = self.varmap.data().lock().map_err(|_| DatasetError::Runtime("the variable map's lock is poisoned".into()))?.iter().map(|(k, v)| (k.clone(), v.as_tensor().detach())).collect();
+        let frozen: HashMap<String, Tensor> = self
+            .varmap
+            .data()
+            .lock()
+            .map_err(|_| DatasetError::Runtime("the variable map's lock is poisoned".into()))?
+            .iter()
+            .map(|(k, v)| (k.clone(), v.as_tensor().detach()))
+            .collect();
         let infer = CompactModel::new(opts.role, candle_nn::VarBuilder::from_tensors(frozen, DType::F32, dev))?;
         let ctx = infer.text.forward(&tok)?;
         let mut nrng = Rng::child(opts.seed ^ 0xFEED, 0);
@@ -560,7 +606,15 @@ impl<'a> Run<'a> {
         let rows: Vec<Vec<Tensor>> = (0..fixed.len())
             .map(|i| -> candle_core::Result<Vec<Tensor>> {
                 let first = c.get(i)?.narrow(0, if opts.role == Role::Refiner { 3 } else { 0 }, 3)?;
-                Ok(vec![first, gt.get(i)?.narrow(0, 0, 3)?, pred.get(i)?.narrow(0, 0, 3)?, gt.get(i)?.narrow(0, 3, 3)?, pred.get(i)?.narrow(0, 3, 3)?, gt.get(i)?.narrow(0, 6, 3)?, pred.get(i)?.narrow(0, 6, 3)?])
+                Ok(vec![
+                    first,
+                    gt.get(i)?.narrow(0, 0, 3)?,
+                    pred.get(i)?.narrow(0, 0, 3)?,
+                    gt.get(i)?.narrow(0, 3, 3)?,
+                    pred.get(i)?.narrow(0, 3, 3)?,
+                    gt.get(i)?.narrow(0, 6, 3)?,
+                    pred.get(i)?.narrow(0, 6, 3)?,
+                ])
             })
             .collect::<candle_core::Result<_>>()?;
         save_png(&opts.out.join(format!("samples-{done:06}.png")), &rows)

@@ -8,7 +8,15 @@ use matany_train::dataset::{DatasetOptions, KindMix, write_dataset};
 use matany_train::train::{Timesteps, TrainOptions, train};
 
 fn dataset(dir: &Path) {
-    let opts = DatasetOptions { objects: 2, seed: 3, view_size: 32, uv_size: 32, shard_objects: 2, mix: KindMix { light_less: 1.0, de_lit: 0.0, texture_less: 0.0, realistic: 0.0, unrealistic: 0.0 }, ..DatasetOptions::default() };
+    let opts = DatasetOptions {
+        objects: 2,
+        seed: 3,
+        view_size: 32,
+        uv_size: 32,
+        shard_objects: 2,
+        mix: KindMix { light_less: 1.0, de_lit: 0.0, texture_less: 0.0, realistic: 0.0, unrealistic: 0.0 },
+        ..DatasetOptions::default()
+    };
     write_dataset(dir, &opts, &|_, _| true).expect("dataset");
 }
 
@@ -34,7 +42,12 @@ fn options(data: &Path, out: &Path, steps: usize) -> TrainOptions {
 }
 
 fn losses(out: &Path) -> Vec<f32> {
-    std::fs::read_to_string(out.join("loss.csv")).expect("loss.csv").lines().skip(1).map(|l| l.split(',').nth(1).and_then(|v| v.parse().ok()).expect("a loss")).collect()
+    std::fs::read_to_string(out.join("loss.csv"))
+        .expect("loss.csv")
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(1).and_then(|v| v.parse().ok()).expect("a loss"))
+        .collect()
 }
 
 #[test]
@@ -109,7 +122,14 @@ fn a_run_starts_from_given_weights_and_refuses_a_mismatched_file() {
     assert!(warm < 0.8 * fresh, "started from trained weights: {warm:.4} vs a fresh start's {fresh:.4}");
     let mut o = options(&data, &dir.path().join("third"), 1);
     let refiner_like = dir.path().join("bad.safetensors");
-    candle_core::safetensors::save(&std::collections::HashMap::from([("unet.conv_in.weight".to_string(), candle_core::Tensor::zeros((1, 1), candle_core::DType::F32, &candle_core::Device::Cpu).unwrap())]), &refiner_like).unwrap();
+    candle_core::safetensors::save(
+        &std::collections::HashMap::from([(
+            "unet.conv_in.weight".to_string(),
+            candle_core::Tensor::zeros((1, 1), candle_core::DType::F32, &candle_core::Device::Cpu).unwrap(),
+        )]),
+        &refiner_like,
+    )
+    .unwrap();
     o.init = Some(refiner_like.clone());
     let e = train(&o, &mut |_| true).expect_err("refused").to_string();
     assert!(e.contains("bad.safetensors"), "{e}");

@@ -188,7 +188,10 @@ fn shard(spec: &str, shards: Option<usize>) -> Result<(usize, usize)> {
         }
     } else {
         let (a, b) = spec.split_once('/').ok_or_else(|| bad(format!("--shard {spec}: expected I/N or auto")))?;
-        (a.trim().parse().map_err(|_| bad(format!("--shard {spec}: I is not a number")))?, b.trim().parse().map_err(|_| bad(format!("--shard {spec}: N is not a number")))?)
+        (
+            a.trim().parse().map_err(|_| bad(format!("--shard {spec}: I is not a number")))?,
+            b.trim().parse().map_err(|_| bad(format!("--shard {spec}: N is not a number")))?,
+        )
     };
     if n == 0 || i >= n {
         return Err(bad(format!("shard {i}/{n}: needs 0 ≤ I < N")));
@@ -284,7 +287,12 @@ fn process(job: Job, item: &Item, extra: &[String], out: &Path, stop: Arc<Atomic
     // A panic is a bug, but it must fail this item only.
     // On a worker of rayon's pool, as `main` runs the other commands.
     let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| matany_models::pool::on_pool(|| run_item(job, item, extra, &staging, stop.clone()))))
-        .unwrap_or_else(|p| Err(anyhow::anyhow!("internal error: {}", p.downcast_ref::<String>().cloned().or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string())).unwrap_or_default())));
+        .unwrap_or_else(|p| {
+            Err(anyhow::anyhow!(
+                "internal error: {}",
+                p.downcast_ref::<String>().cloned().or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string())).unwrap_or_default()
+            ))
+        });
     done.store(true, Ordering::Relaxed);
     if let Some(w) = watchdog {
         let _ = w.join();
@@ -448,7 +456,12 @@ impl Workers<'_> {
         if let Ok(mut r) = self.running.lock() {
             r.retain(|s| !Arc::ptr_eq(s, &stop));
         }
-        if stop.load(Ordering::Relaxed) && status.state == "failed" && status.error.as_deref().is_some_and(|e| e.starts_with("stopped")) && args.max_memory_mib > 0 && !self.stop_all.load(Ordering::Relaxed) {
+        if stop.load(Ordering::Relaxed)
+            && status.state == "failed"
+            && status.error.as_deref().is_some_and(|e| e.starts_with("stopped"))
+            && args.max_memory_mib > 0
+            && !self.stop_all.load(Ordering::Relaxed)
+        {
             status.error = Some(format!("memory guard: resident memory passed {} MiB", args.max_memory_mib));
         }
         status
@@ -477,7 +490,14 @@ impl Workers<'_> {
 /// Writes summary-I-of-N.json and says how the shard went: an error when any item failed,
 /// now or in an earlier run, so that the job is marked failed.
 #[allow(clippy::print_stderr)]
-fn summarize(output: &Path, (index, count): (usize, usize), items: usize, done_before: usize, failed_before: usize, outcomes: &[(String, Status)]) -> Result<()> {
+fn summarize(
+    output: &Path,
+    (index, count): (usize, usize),
+    items: usize,
+    done_before: usize,
+    failed_before: usize,
+    outcomes: &[(String, Status)],
+) -> Result<()> {
     let failed: Vec<&(String, Status)> = outcomes.iter().filter(|(_, s)| s.state != "done").collect();
     let summary = serde_json::json!({
         "shard": [index, count],
@@ -490,8 +510,18 @@ fn summarize(output: &Path, (index, count): (usize, usize), items: usize, done_b
     });
     let summary_path = output.join(format!("summary-{index}-of-{count}.json"));
     matany_mesh::export::write_atomic(&summary_path, &serde_json::to_vec_pretty(&summary)?).map_err(|e| anyhow::anyhow!("{}: {e}", summary_path.display()))?;
-    eprintln!("shard {index}/{count}: {} done now, {} failed, {} done before; summary in {}", outcomes.len() - failed.len(), failed.len(), done_before, summary_path.display());
-    if failed.is_empty() && failed_before == 0 { Ok(()) } else { Err(anyhow::anyhow!("{} items failed (see {})", failed.len() + failed_before, summary_path.display())) }
+    eprintln!(
+        "shard {index}/{count}: {} done now, {} failed, {} done before; summary in {}",
+        outcomes.len() - failed.len(),
+        failed.len(),
+        done_before,
+        summary_path.display()
+    );
+    if failed.is_empty() && failed_before == 0 {
+        Ok(())
+    } else {
+        Err(anyhow::anyhow!("{} items failed (see {})", failed.len() + failed_before, summary_path.display()))
+    }
 }
 
 #[allow(clippy::print_stderr)]
@@ -501,7 +531,13 @@ pub fn run(args: Args) -> Result<()> {
     let mine: Vec<Item> = items.into_iter().enumerate().filter(|(i, _)| i % count == index).map(|(_, it)| it).collect();
     std::fs::create_dir_all(args.output.join(".matany-batch")).with_context(|| format!("creating {}", args.output.display()))?;
     let Pending { todo, done_before, failed_before } = pending(&mine, &args.output, args.retry_failed);
-    eprintln!("shard {index}/{count}: {} items — {} done already, {} failed before (--retry-failed), {} to run", mine.len(), done_before, failed_before, todo.len());
+    eprintln!(
+        "shard {index}/{count}: {} items — {} done already, {} failed before (--retry-failed), {} to run",
+        mine.len(),
+        done_before,
+        failed_before,
+        todo.len()
+    );
     let workers = Workers {
         args: &args,
         todo,

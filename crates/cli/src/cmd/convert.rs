@@ -5,9 +5,9 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
+use matany_mesh::LoadOptions;
 use matany_mesh::export::{ExportOptions, Placement};
 use matany_mesh::uv::{UnwrapOptions, UnwrapPolicy, UvPurpose, needs_unwrap, unwrap};
-use matany_mesh::LoadOptions;
 
 use crate::common::{LimitArgs, mesh_error, warn_all};
 
@@ -52,10 +52,7 @@ pub struct Args {
 pub fn run(args: Args) -> Result<()> {
     let ext = args.output.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
     if !matches!(ext.as_deref(), Some("glb") | Some("obj")) {
-        return Err(anyhow::Error::new(crate::common::BadInput(format!(
-            "{}: output must end in .glb or .obj",
-            args.output.display()
-        ))));
+        return Err(anyhow::Error::new(crate::common::BadInput(format!("{}: output must end in .glb or .obj", args.output.display()))));
     }
     // Writing over the input would lose it if anything failed halfway (and an OBJ's textures
     // are written beside it): a different path is asked for.
@@ -81,8 +78,7 @@ pub fn run(args: Args) -> Result<()> {
         eprintln!("unwrapping UVs: {reason}");
         let bar = indicatif::ProgressBar::new(0);
         bar.set_style(
-            indicatif::ProgressStyle::with_template("{spinner} {msg} {pos}/{len} [{elapsed}]")
-                .unwrap_or_else(|_| indicatif::ProgressStyle::default_spinner()),
+            indicatif::ProgressStyle::with_template("{spinner} {msg} {pos}/{len} [{elapsed}]").unwrap_or_else(|_| indicatif::ProgressStyle::default_spinner()),
         );
         let t = Instant::now();
         let (unwrapped, stats) = unwrap(&mesh, &UnwrapOptions::for_size(args.texture_size), &|stage, done, total| {

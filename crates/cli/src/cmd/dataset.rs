@@ -57,9 +57,23 @@ pub fn run_with(args: Args, stop: &std::sync::atomic::AtomicBool, quiet: bool) -
         Some(m) => matany_train::dataset::KindMix::parse(m).map_err(|e| anyhow::Error::new(crate::common::BadInput(format!("--mix: {e}"))))?,
         None => Default::default(),
     };
-    let opts = DatasetOptions { objects: args.objects, seed: args.seed, view_size: args.view_size, uv_size: args.uv_size, shard_objects: args.shard_objects.max(1), environments: envs, assets: args.assets, asset_repeats: args.asset_repeats, mix, albedo_jitter: args.albedo_jitter.clamp(0.0, 0.5) };
+    let opts = DatasetOptions {
+        objects: args.objects,
+        seed: args.seed,
+        view_size: args.view_size,
+        uv_size: args.uv_size,
+        shard_objects: args.shard_objects.max(1),
+        environments: envs,
+        assets: args.assets,
+        asset_repeats: args.asset_repeats,
+        mix,
+        albedo_jitter: args.albedo_jitter.clamp(0.0, 0.5),
+    };
     let bar = if quiet { indicatif::ProgressBar::hidden() } else { indicatif::ProgressBar::new(args.objects as u64).with_message("objects") };
-    bar.set_style(indicatif::ProgressStyle::with_template("{msg} {bar:30} {pos}/{len} [{elapsed} / ~{duration}]").unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()));
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{msg} {bar:30} {pos}/{len} [{elapsed} / ~{duration}]")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
     let start = Instant::now();
     write_dataset(&args.output, &opts, &|done, _| {
         bar.set_position(done as u64);

@@ -102,7 +102,8 @@ pub fn run(args: Args) -> Result<()> {
         (None, false) => {
             staged = tempfile::tempdir().context("creating a temporary folder")?;
             let envs = args.envs.clone();
-            let opts = DatasetOptions { objects: 0, seed: args.seed, environments: envs, assets: args.assets.clone(), asset_repeats: 1, ..DatasetOptions::default() };
+            let opts =
+                DatasetOptions { objects: 0, seed: args.seed, environments: envs, assets: args.assets.clone(), asset_repeats: 1, ..DatasetOptions::default() };
             eprintln!("rendering {} assets…", args.assets.len());
             write_dataset(staged.path(), &opts, &|_, _| true).map_err(crate::common::dataset_error)?;
             staged.path().to_path_buf()
@@ -159,7 +160,8 @@ fn read_prompts(path: &std::path::Path) -> Result<std::collections::HashMap<Stri
         if line.trim().is_empty() || line.starts_with('#') {
             continue;
         }
-        let (name, prompt) = line.split_once('\t').ok_or_else(|| anyhow::Error::new(BadInput(format!("{}:{}: expected NAME<TAB>PROMPT", path.display(), i + 1))))?;
+        let (name, prompt) =
+            line.split_once('\t').ok_or_else(|| anyhow::Error::new(BadInput(format!("{}:{}: expected NAME<TAB>PROMPT", path.display(), i + 1))))?;
         out.insert(name.trim().to_string(), prompt.trim().to_string());
     }
     Ok(out)
@@ -168,7 +170,17 @@ fn read_prompts(path: &std::path::Path) -> Result<std::collections::HashMap<Stri
 #[allow(clippy::print_stderr, clippy::print_stdout)]
 fn run_paint(args: &Args) -> Result<()> {
     use matany_train::fidelity::{Asset, FidelityOptions, Variant, evaluate_asset, markdown, side_by_side};
-    let variants = args.variants.iter().map(|v| Variant::parse(v).ok_or_else(|| anyhow::Error::new(BadInput(format!("--variants: unknown variant '{v}' (albedo-only, albedo-prompt, scan, vertex-scan, vertex-albedo, texture-less)"))))).collect::<Result<Vec<_>>>()?;
+    let variants = args
+        .variants
+        .iter()
+        .map(|v| {
+            Variant::parse(v).ok_or_else(|| {
+                anyhow::Error::new(BadInput(format!(
+                    "--variants: unknown variant '{v}' (albedo-only, albedo-prompt, scan, vertex-scan, vertex-albedo, texture-less)"
+                )))
+            })
+        })
+        .collect::<Result<Vec<_>>>()?;
     let prompts = match &args.prompts {
         Some(p) => read_prompts(p)?,
         None => Default::default(),
@@ -176,10 +188,13 @@ fn run_paint(args: &Args) -> Result<()> {
     let environments: Vec<matany_render::env::Environment> = if args.envs.is_empty() {
         matany_pipeline::output::builtin_environments().map_err(|e| anyhow::anyhow!("{e}"))?.into_iter().map(|e| e.environment).collect()
     } else {
-        args.envs.iter().map(|p| -> Result<_> {
-            let map = matany_render::env::EquirectMap::open(p, matany_mesh::Limits::default().max_texture_pixels).map_err(crate::common::render_error)?;
-            Ok(matany_render::env::Environment::from_map(map, 1.0))
-        }).collect::<Result<_>>()?
+        args.envs
+            .iter()
+            .map(|p| -> Result<_> {
+                let map = matany_render::env::EquirectMap::open(p, matany_mesh::Limits::default().max_texture_pixels).map_err(crate::common::render_error)?;
+                Ok(matany_render::env::Environment::from_map(map, 1.0))
+            })
+            .collect::<Result<_>>()?
     };
     let mut models = crate::cmd::paint::compact_models(&args.model)?;
     if args.raw {
@@ -187,7 +202,8 @@ fn run_paint(args: &Args) -> Result<()> {
     }
     let (estimator, (r, rid)) = models.paint_estimator().map_err(crate::common::pipeline_error)?;
     let refiner = matany_pipeline::CompactRefiner::new(r, rid).map_err(crate::common::pipeline_error)?;
-    let paint = matany_pipeline::PaintOptions { uv_size: args.uv_size, seed: args.seed, steps: args.steps, refine_steps: args.refine_steps, ..Default::default() };
+    let paint =
+        matany_pipeline::PaintOptions { uv_size: args.uv_size, seed: args.seed, steps: args.steps, refine_steps: args.refine_steps, ..Default::default() };
     let relit = match &args.relit_env {
         Some(p) => {
             let map = matany_render::env::EquirectMap::open(p, matany_mesh::Limits::default().max_texture_pixels).map_err(crate::common::render_error)?;
@@ -195,7 +211,15 @@ fn run_paint(args: &Args) -> Result<()> {
         }
         None => matany_train::fidelity::relit_environment().map_err(|e| anyhow::anyhow!("{e}"))?,
     };
-    let opts = FidelityOptions { views: matany_render::ViewSet::Objaverse10.views(), size: 256, paint, environments: environments.clone(), variants, seed: args.seed, relit: Some(relit) };
+    let opts = FidelityOptions {
+        views: matany_render::ViewSet::Objaverse10.views(),
+        size: 256,
+        paint,
+        environments: environments.clone(),
+        variants,
+        seed: args.seed,
+        relit: Some(relit),
+    };
     if let Some(dir) = &args.previews {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
@@ -212,7 +236,9 @@ fn run_paint(args: &Args) -> Result<()> {
         let mut on_painted = |variant: Variant, meshes: &matany_train::fidelity::Compared<'_>| {
             let Some(dir) = &args.previews else { return };
             let file = dir.join(format!("{name}-{}.png", variant.name()));
-            let r = side_by_side(meshes, &environments[0], 3, 160).map_err(|e| anyhow::anyhow!("{e}")).and_then(|img| img.save(&file, matany_render::Encoding::Srgb8).map_err(|e| anyhow::anyhow!("{}: {e}", file.display())));
+            let r = side_by_side(meshes, &environments[0], 3, 160)
+                .map_err(|e| anyhow::anyhow!("{e}"))
+                .and_then(|img| img.save(&file, matany_render::Encoding::Srgb8).map_err(|e| anyhow::anyhow!("{}: {e}", file.display())));
             if let Err(e) = r {
                 preview_err = Some(e);
             }
@@ -223,7 +249,10 @@ fn run_paint(args: &Args) -> Result<()> {
         }
         outcomes.extend(got);
     }
-    println!("estimator: {}\nRMSE over covered pixels of the 10 reference views at 256², display-encoded values in [0, 1] (lower is better)\n", matany_pipeline::MaterialEstimator::id(&estimator));
+    println!(
+        "estimator: {}\nRMSE over covered pixels of the 10 reference views at 256², display-encoded values in [0, 1] (lower is better)\n",
+        matany_pipeline::MaterialEstimator::id(&estimator)
+    );
     print!("{}", markdown(&outcomes));
     let by_material = matany_train::fidelity::material_markdown(&outcomes);
     if !by_material.is_empty() {

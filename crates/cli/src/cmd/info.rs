@@ -99,9 +99,7 @@ fn report(args: &Args, loaded: Loaded) -> Report {
         vertex_colors: !mesh.colors.is_empty(),
         tangents: !mesh.tangents.is_empty(),
         uv_sets: mesh.uv_sets.len(),
-        uv_problem_for_conversion: uv
-            .problem(if mesh.has_textures() { UvPurpose::KeepTextures } else { UvPurpose::Bake }, &th)
-            .map(|p| p.to_string()),
+        uv_problem_for_conversion: uv.problem(if mesh.has_textures() { UvPurpose::KeepTextures } else { UvPurpose::Bake }, &th).map(|p| p.to_string()),
         uv_problem_for_painting: uv.problem(UvPurpose::Bake, &th).map(|p| p.to_string()),
         uv,
         bounds_min: b.min,

@@ -7,11 +7,14 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use anyhow::{Context, Result};
+use candle_core::DType;
 use matany_mesh::LoadOptions;
 use matany_models::compact::{CompactModel, Role};
 use matany_pipeline::output::{OutputLock, PreviewEnvironment, builtin_environments, check_output_dir, preview_sheet, write_outputs};
-use candle_core::DType;
-use matany_pipeline::{Preset, CoarseTexturer, DepthControlTexturer, CompactEstimator, CompactRefiner, InputKind, LatentEstimator, LatentRefiner, MaterialEstimator, PaintOptions, Painted, PipelineError, Progress, UvRefiner, paint};
+use matany_pipeline::{
+    CoarseTexturer, CompactEstimator, CompactRefiner, DepthControlTexturer, InputKind, LatentEstimator, LatentRefiner, MaterialEstimator, PaintOptions,
+    Painted, PipelineError, Preset, Progress, UvRefiner, paint,
+};
 use matany_render::ViewSet;
 use matany_render::camera::View;
 
@@ -250,7 +253,8 @@ pub fn compact_models(spec: &str) -> Result<CompactModels> {
     if est.is_file() && refi.is_file() {
         let e = CompactModel::load(Role::Estimator, &est, &cpu).map_err(model_err)?;
         let r = CompactModel::load(Role::Refiner, &refi, &cpu).map_err(model_err)?;
-        let p = if prompt.is_file() { Some((CompactModel::load(Role::Estimator, &prompt, &cpu).map_err(model_err)?, prompt.display().to_string())) } else { None };
+        let p =
+            if prompt.is_file() { Some((CompactModel::load(Role::Estimator, &prompt, &cpu).map_err(model_err)?, prompt.display().to_string())) } else { None };
         let shrink_path = dir.join("shrinkage.json");
         let shrinkage = if shrink_path.is_file() {
             let text = std::fs::read_to_string(&shrink_path).map_err(|e| anyhow::Error::new(BadInput(format!("{}: {e}", shrink_path.display()))))?;
@@ -371,7 +375,15 @@ const SD15_IDS: [&str; 2] = ["stable-diffusion-v1-5/stable-diffusion-v1-5", "run
 
 /// The coarse texturer for a texture-less mesh, if one is asked for or found.
 #[allow(clippy::print_stderr)]
-fn load_texturer(spec: &str, controlnet: &str, released: bool, quiet: bool, dtype: DType, device: &candle_core::Device, finder: Finder) -> Result<Option<DepthControlTexturer>> {
+fn load_texturer(
+    spec: &str,
+    controlnet: &str,
+    released: bool,
+    quiet: bool,
+    dtype: DType,
+    device: &candle_core::Device,
+    finder: Finder,
+) -> Result<Option<DepthControlTexturer>> {
     let pe = |e: PipelineError| pipeline_error(e).context("--texture-model");
     let cache = matany_models::folder::hub_cache_dir();
     let resolve = |s: &str| matany_models::folder::resolve(s, cache.as_deref());
@@ -381,7 +393,8 @@ fn load_texturer(spec: &str, controlnet: &str, released: bool, quiet: bool, dtyp
         "auto" => {
             // Found in the cache, or (with --download) fetched; a download that fails leaves
             // the mesh to the fallback, as a missing model does, with the reason.
-            let found = SD15_IDS.iter().find_map(|id| resolve(id).ok()).map(Ok).or_else(|| finder.download.then(|| finder.folder("--texture-model", SD15_IDS[0])));
+            let found =
+                SD15_IDS.iter().find_map(|id| resolve(id).ok()).map(Ok).or_else(|| finder.download.then(|| finder.folder("--texture-model", SD15_IDS[0])));
             match found {
                 Some(Ok(dir)) => dir,
                 Some(Err(e)) => {
@@ -392,7 +405,10 @@ fn load_texturer(spec: &str, controlnet: &str, released: bool, quiet: bool, dtyp
                 }
                 None => {
                     if !quiet {
-                        eprintln!("note: SD-1.5 ({}) is not in the local cache; the texture-less mesh is estimated from clay shading (see --texture-model, --download)", SD15_IDS[0]);
+                        eprintln!(
+                            "note: SD-1.5 ({}) is not in the local cache; the texture-less mesh is estimated from clay shading (see --texture-model, --download)",
+                            SD15_IDS[0]
+                        );
                     }
                     return Ok(None);
                 }
@@ -421,7 +437,10 @@ impl Progress for Bars {
         }
         let bar = if total > 0 {
             let b = indicatif::ProgressBar::new(total as u64);
-            b.set_style(indicatif::ProgressStyle::with_template("{msg:14} {bar:30} {pos}/{len} [{elapsed}]").unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()));
+            b.set_style(
+                indicatif::ProgressStyle::with_template("{msg:14} {bar:30} {pos}/{len} [{elapsed}]")
+                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            );
             b
         } else {
             let b = indicatif::ProgressBar::new_spinner();
@@ -442,7 +461,6 @@ impl Progress for Bars {
         self.stop.load(Ordering::Relaxed)
     }
 }
-
 
 #[allow(clippy::print_stderr)]
 pub fn run(args: Args) -> Result<()> {
@@ -498,7 +516,12 @@ fn preview_environments(args: &Args) -> Result<Vec<PreviewEnvironment>> {
 fn part_materials(specs: &[String]) -> Result<Vec<(String, String)>> {
     specs
         .iter()
-        .map(|pm| pm.split_once('=').map(|(a, b)| (a.trim().to_string(), b.trim().to_string())).filter(|(a, b)| !a.is_empty() && !b.is_empty()).ok_or_else(|| anyhow::Error::new(BadInput(format!("--part-material {pm}: expected PART=MATERIAL")))))
+        .map(|pm| {
+            pm.split_once('=')
+                .map(|(a, b)| (a.trim().to_string(), b.trim().to_string()))
+                .filter(|(a, b)| !a.is_empty() && !b.is_empty())
+                .ok_or_else(|| anyhow::Error::new(BadInput(format!("--part-material {pm}: expected PART=MATERIAL"))))
+        })
         .collect()
 }
 
@@ -522,7 +545,9 @@ fn paint_options(args: &Args, views: Option<Vec<View>>, released: bool) -> Resul
         ..PaintOptions::default()
     };
     let preset = match (args.preset.as_deref().and_then(Preset::parse), released) {
-        (Some(_), false) => return Err(anyhow::Error::new(BadInput("--preset sets how the released weights run; the compact models keep their own measured settings".into()))),
+        (Some(_), false) => {
+            return Err(anyhow::Error::new(BadInput("--preset sets how the released weights run; the compact models keep their own measured settings".into())));
+        }
         (p, true) => Some(p.unwrap_or(Preset::Reference)),
         (None, false) => None,
     };
@@ -585,7 +610,14 @@ fn note_released_estimate(args: &Args, setup: &Setup) {
     let steps = options.steps.unwrap_or(preset.map_or(10, |p| p.estimator_steps()));
     let coarse = setup.texturer.as_ref().map(|_| options.coarse_steps());
     let update = coarse.is_some() && preset == Some(Preset::Reference);
-    let e = released_estimate(setup.models.estimator.view_size(), options.views.len(), steps, setup.models.refiner.as_ref().map(|_| (options.refine_size, options.refine_steps)), coarse, update);
+    let e = released_estimate(
+        setup.models.estimator.view_size(),
+        options.views.len(),
+        steps,
+        setup.models.refiner.as_ref().map(|_| (options.refine_size, options.refine_steps)),
+        coarse,
+        update,
+    );
     if args.device == "cpu" {
         eprintln!("{e}");
     }
@@ -594,10 +626,11 @@ fn note_released_estimate(args: &Args, setup: &Setup) {
 /// Runs the pipeline; its complaints about the input are the user's (exit 2).
 fn paint_mesh(args: &Args, setup: &Setup, bars: &mut Bars) -> Result<Painted> {
     let models = &setup.models;
-    paint(&setup.mesh, models.estimator.as_ref(), models.refiner.as_deref(), setup.texturer.as_ref().map(|t| t as &dyn CoarseTexturer), &setup.options, bars).map_err(|e| match e {
-        PipelineError::Invalid(m) => anyhow::Error::new(BadInput(format!("{}: {m}", args.mesh.display()))),
-        other => pipeline_error(other),
-    })
+    paint(&setup.mesh, models.estimator.as_ref(), models.refiner.as_deref(), setup.texturer.as_ref().map(|t| t as &dyn CoarseTexturer), &setup.options, bars)
+        .map_err(|e| match e {
+            PipelineError::Invalid(m) => anyhow::Error::new(BadInput(format!("{}: {m}", args.mesh.display()))),
+            other => pipeline_error(other),
+        })
 }
 
 /// What the pipeline found and chose, for the person at the terminal.
@@ -605,7 +638,9 @@ fn paint_mesh(args: &Args, setup: &Setup, bars: &mut Bars) -> Result<Painted> {
 fn print_findings(painted: &Painted) {
     eprintln!("input kind: {} — {}", painted.detection.kind.name(), painted.detection.reason);
     if let Some(f) = &painted.delit {
-        let key = f.toward_key.map_or("no key light".to_string(), |l| format!("key light toward ({:.2}, {:.2}, {:.2}), {:.0} % of the light", l[0], l[1], l[2], 100.0 * f.key_share));
+        let key = f.toward_key.map_or("no key light".to_string(), |l| {
+            format!("key light toward ({:.2}, {:.2}, {:.2}), {:.0} % of the light", l[0], l[1], l[2], 100.0 * f.key_share)
+        });
         eprintln!("de-lit the scan: {key}; the fitted light explains {:.0} % of its brightness variance", 100.0 * f.r2);
     }
     if let Some(p) = &painted.procedural {
@@ -621,7 +656,15 @@ fn print_findings(painted: &Painted) {
         eprintln!("parts ({}):", m.segmentation);
         for p in &m.parts {
             let class = p.material.as_deref().unwrap_or("constants");
-            eprintln!("  {:<12} {:>6} triangles, {:>4.1} % of the surface → {class}: roughness {:.2}, metallic {:.2} ({})", p.part, p.triangles, 100.0 * p.area_share, p.roughness, p.metallic, p.reason);
+            eprintln!(
+                "  {:<12} {:>6} triangles, {:>4.1} % of the surface → {class}: roughness {:.2}, metallic {:.2} ({})",
+                p.part,
+                p.triangles,
+                100.0 * p.area_share,
+                p.roughness,
+                p.metallic,
+                p.reason
+            );
         }
     }
     if painted.turned_inside_out > 0 {

@@ -66,7 +66,9 @@ pub fn run(args: Args) -> Result<()> {
     };
     let start = Instant::now();
     let bar = indicatif::ProgressBar::new(args.frames as u64).with_message("turntable");
-    bar.set_style(indicatif::ProgressStyle::with_template("{msg} {bar:30} {pos}/{len} [{elapsed}]").unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()));
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{msg} {bar:30} {pos}/{len} [{elapsed}]").unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
     let frames = turntable(&mesh, &lighting, &options, &mut |done, _| {
         bar.set_position(done as u64);
         ControlFlow::Continue(())

@@ -58,11 +58,7 @@ pub struct Args {
 #[allow(clippy::print_stderr)]
 pub fn run(args: Args) -> Result<()> {
     let bad = |m: String| anyhow::Error::new(BadInput(m));
-    let passes: Vec<Pass> = args
-        .passes
-        .split(',')
-        .map(|p| Pass::parse(p).ok_or_else(|| bad(format!("unknown pass {p:?}"))))
-        .collect::<Result<_>>()?;
+    let passes: Vec<Pass> = args.passes.split(',').map(|p| Pass::parse(p).ok_or_else(|| bad(format!("unknown pass {p:?}")))).collect::<Result<_>>()?;
     let cameras = parse_views(&args.views)?;
     let tone_map = ToneMap::parse(&args.tonemap).ok_or_else(|| bad(format!("unknown tone map {:?}", args.tonemap)))?;
     let lighting = if passes.contains(&Pass::Lit) { args.lights.lighting(args.limits.limits().max_texture_pixels)? } else { Default::default() };
@@ -76,9 +72,18 @@ pub fn run(args: Args) -> Result<()> {
     let start = Instant::now();
     let materials = Materials::new(&mesh);
     let bvh = (passes.contains(&Pass::Lit) && lighting.shadows && !lighting.lights.is_empty()).then(|| Bvh::new(&mesh.positions, &mesh.triangles));
-    let options = ViewOptions { size: args.size, supersample: args.supersample, exposure: args.exposure, tone_map, lit_background: Background::Transparent, ..ViewOptions::default() };
+    let options = ViewOptions {
+        size: args.size,
+        supersample: args.supersample,
+        exposure: args.exposure,
+        tone_map,
+        lit_background: Background::Transparent,
+        ..ViewOptions::default()
+    };
     let bar = indicatif::ProgressBar::new(cameras.len() as u64).with_message("rendering views");
-    bar.set_style(indicatif::ProgressStyle::with_template("{msg} {bar:30} {pos}/{len} [{elapsed}]").unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()));
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{msg} {bar:30} {pos}/{len} [{elapsed}]").unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
     for (i, cam) in cameras.iter().enumerate() {
         let images = render_view(&mesh, &materials, cam, &passes, &lighting, bvh.as_ref(), &ViewOptions { seed: i as u32, ..options.clone() });
         for (pass, img) in images {

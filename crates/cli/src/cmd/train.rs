@@ -87,14 +87,24 @@ pub fn run(args: Args) -> Result<()> {
         prefetch: !args.no_prefetch,
     };
     let bar = indicatif::ProgressBar::new(opts.steps as u64).with_message("training");
-    bar.set_style(indicatif::ProgressStyle::with_template("{msg} {bar:30} {pos}/{len} loss {prefix} [{elapsed} / ~{duration}]").unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()));
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{msg} {bar:30} {pos}/{len} loss {prefix} [{elapsed} / ~{duration}]")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
     let mut sum = Phases::default();
     let mut steps = 0usize;
     train(&opts, &mut |r| {
         bar.set_position(r.step as u64);
         bar.set_prefix(format!("{:.4} ({:.2} s/step)", r.loss, r.seconds));
         let p = &r.phases;
-        for (a, b) in [(&mut sum.data, p.data), (&mut sum.forward, p.forward), (&mut sum.render, p.render), (&mut sum.backward, p.backward), (&mut sum.optimizer, p.optimizer), (&mut sum.log, p.log)] {
+        for (a, b) in [
+            (&mut sum.data, p.data),
+            (&mut sum.forward, p.forward),
+            (&mut sum.render, p.render),
+            (&mut sum.backward, p.backward),
+            (&mut sum.optimizer, p.optimizer),
+            (&mut sum.log, p.log),
+        ] {
             *a += b;
         }
         steps += 1;

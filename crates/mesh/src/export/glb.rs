@@ -15,8 +15,8 @@ use serde_json::{Value, json};
 use super::{ExportOptions, ExportReport, Staged};
 use crate::error::{MeshError, Result};
 use crate::image_io::encode_png;
-use crate::mesh::{AlphaMode, Material, Mesh, TextureRef};
 use crate::math::normalized;
+use crate::mesh::{AlphaMode, Material, Mesh, TextureRef};
 use crate::scene::{Mat4, Trs, det3, inverse_affine, mul, normal_matrix, transform_point, transform_vector, world_matrices};
 
 const FLOAT: u32 = 5126;
@@ -131,9 +131,10 @@ fn used_textures(mesh: &Mesh, used_materials: &[usize], options: &ExportOptions)
     let mut used_textures: Vec<usize> = Vec::new();
     let mut slot = |r: Option<TextureRef>| {
         if let Some(r) = r
-            && !used_textures.contains(&r.texture) {
-                used_textures.push(r.texture);
-            }
+            && !used_textures.contains(&r.texture)
+        {
+            used_textures.push(r.texture);
+        }
     };
     for &m in used_materials {
         let mat = &mesh.materials[m];
@@ -166,10 +167,7 @@ impl Embedded {
 /// Stores the textures in `used` in the binary chunk as PNG (encoding is the slow part, so it
 /// runs in parallel).
 fn embed_textures(b: &mut Builder, mesh: &Mesh, used: &[usize], path_for_errors: &Path) -> Result<Embedded> {
-    let pngs: Vec<Vec<u8>> = used
-        .par_iter()
-        .map(|&t| encode_png(&mesh.textures[t].image, path_for_errors))
-        .collect::<Result<_>>()?;
+    let pngs: Vec<Vec<u8>> = used.par_iter().map(|&t| encode_png(&mesh.textures[t].image, path_for_errors)).collect::<Result<_>>()?;
     let mut e = Embedded { images: Vec::new(), textures: Vec::new(), texture_index: HashMap::new() };
     for (k, (&t, png)) in used.iter().zip(&pngs).enumerate() {
         let view = b.view(png, None);

@@ -140,11 +140,7 @@ pub fn write(mesh: &Mesh, dest: &Path, options: &ExportOptions) -> Result<Export
     match dest.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
         Some("glb") => write_glb(mesh, dest, options),
         Some("obj") => write_obj(mesh, dest, options),
-        _ => Err(MeshError::unsupported(
-            dest,
-            crate::error::Location::File,
-            "output format (write .glb or .obj)".to_string(),
-        )),
+        _ => Err(MeshError::unsupported(dest, crate::error::Location::File, "output format (write .glb or .obj)".to_string())),
     }
 }
 

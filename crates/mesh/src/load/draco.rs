@@ -62,19 +62,16 @@ pub(super) fn decode_primitive(
     let Some(ext) = prim.extensions().and_then(|e| e.get(EXTENSION)) else { return Ok(None) };
     let ext_loc = format!("{loc}.extensions.{EXTENSION}");
     let invalid = |at: &str, m: String| MeshError::invalid(path, Location::Json(at.to_string()), m);
-    let view_index = ext
-        .get("bufferView")
-        .and_then(serde_json::Value::as_u64)
-        .ok_or_else(|| invalid(&ext_loc, "has no bufferView".into()))? as usize;
+    let view_index = ext.get("bufferView").and_then(serde_json::Value::as_u64).ok_or_else(|| invalid(&ext_loc, "has no bufferView".into()))? as usize;
     let view_loc = format!("{ext_loc}.bufferView");
-    let view = doc
-        .views()
-        .nth(view_index)
-        .ok_or_else(|| invalid(&view_loc, format!("buffer view {view_index} does not exist ({} views)", doc.views().len())))?;
+    let view =
+        doc.views().nth(view_index).ok_or_else(|| invalid(&view_loc, format!("buffer view {view_index} does not exist ({} views)", doc.views().len())))?;
     let have_bytes = buffers.get(view.buffer().index()).map_or(0, Vec::len);
-    let end = view.offset().checked_add(view.length()).filter(|&e| e <= have_bytes).ok_or_else(|| {
-        invalid(&view_loc, format!("buffer view {view_index} ends past its buffer's {have_bytes} bytes"))
-    })?;
+    let end = view
+        .offset()
+        .checked_add(view.length())
+        .filter(|&e| e <= have_bytes)
+        .ok_or_else(|| invalid(&view_loc, format!("buffer view {view_index} ends past its buffer's {have_bytes} bytes")))?;
     let bytes = &buffers[view.buffer().index()][view.offset()..end];
 
     // The semantics the extension carries, each with its Draco attribute id.
@@ -113,16 +110,11 @@ pub(super) fn decode_primitive(
         return Err(MeshError::Limit { path: path.to_path_buf(), what: "vertex count", actual: n as u64 + have.0, limit: limits.max_vertices });
     }
     // The glTF accessor of each semantic says whether integer values are normalized.
-    let normalized = |name: &str| {
-        prim.attributes().find(|(s, _)| s.to_string() == name).is_some_and(|(_, a)| a.normalized())
-    };
+    let normalized = |name: &str| prim.attributes().find(|(s, _)| s.to_string() == name).is_some_and(|(_, a)| a.normalized());
     let read = |name: &str, want: &[usize]| -> Result<Option<(usize, Vec<f32>)>> {
         let Some(&(_, id)) = ids.iter().find(|(s, _)| s == name) else { return Ok(None) };
         let at = format!("{ext_loc}.attributes.{name}");
-        let attr = attrs
-            .iter()
-            .find(|a| a.get_id().as_usize() == id)
-            .ok_or_else(|| invalid(&at, format!("Draco attribute {id} is not in the stream")))?;
+        let attr = attrs.iter().find(|a| a.get_id().as_usize() == id).ok_or_else(|| invalid(&at, format!("Draco attribute {id} is not in the stream")))?;
         let comps = attr.get_num_components();
         if !want.contains(&comps) {
             return Err(invalid(&at, format!("Draco attribute {id} has {comps} components")));
@@ -142,9 +134,8 @@ pub(super) fn decode_primitive(
     }
     let normals = read("NORMAL", &[3])?.map(|(_, v)| chunks::<3>(&v));
     let tangents = read("TANGENT", &[4])?.map(|(_, v)| chunks::<4>(&v));
-    let colors = read("COLOR_0", &[3, 4])?.map(|(comps, v)| {
-        if comps == 4 { chunks::<4>(&v) } else { chunks::<3>(&v).into_iter().map(|[r, g, b]| [r, g, b, 1.0]).collect() }
-    });
+    let colors = read("COLOR_0", &[3, 4])?
+        .map(|(comps, v)| if comps == 4 { chunks::<4>(&v) } else { chunks::<3>(&v).into_iter().map(|[r, g, b]| [r, g, b, 1.0]).collect() });
     let mut uv_sets = Vec::new();
     while let Some((_, v)) = read(&format!("TEXCOORD_{}", uv_sets.len()), &[2])? {
         uv_sets.push(chunks::<2>(&v));

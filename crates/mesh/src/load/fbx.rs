@@ -66,10 +66,7 @@ impl<'a> Props<'a> {
 
     /// The values of property `name` (after its name, type, label and flags).
     fn values(&self, name: &str) -> Option<&'a [AttributeValue]> {
-        self.direct
-            .and_then(|d| d.get_property(name))
-            .or_else(|| self.templates.iter().find_map(|t| t.get_property(name)))
-            .map(|p| p.value_part())
+        self.direct.and_then(|d| d.get_property(name)).or_else(|| self.templates.iter().find_map(|t| t.get_property(name))).map(|p| p.value_part())
     }
 
     pub(super) fn number(&self, name: &str) -> Option<f64> {
@@ -165,7 +162,15 @@ fn axis_system(doc: &Document, path: &Path, warnings: &mut Vec<String>) -> AxisS
     let int = |name: &str| props.get_property(name).and_then(|p| p.value_part().first().and_then(number));
     let axis = |index: &str, sign: &str, default: Axis| Axis {
         index: int(index).map_or(default.index, |i| if (0.0..3.0).contains(&i) { i as usize } else { usize::MAX }),
-        sign: int(sign).map_or(default.sign, |s| if s < 0.0 { -1.0 } else if s > 0.0 { 1.0 } else { 0.0 }),
+        sign: int(sign).map_or(default.sign, |s| {
+            if s < 0.0 {
+                -1.0
+            } else if s > 0.0 {
+                1.0
+            } else {
+                0.0
+            }
+        }),
     };
     let system = AxisSystem {
         up: axis("UpAxis", "UpAxisSign", d.up),

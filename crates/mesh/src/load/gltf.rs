@@ -65,14 +65,16 @@ fn validation_error(path: &Path, err: gltf::Error) -> MeshError {
             let p = json_path.to_string();
             if matches!(first, gltf::json::validation::Error::Unsupported) {
                 // The only unsupported-value check in the crate is a required extension.
-                return MeshError::unsupported(path, json_loc(p), "required extension (matany reads core glTF 2.0; decompress or re-export the asset without it)".to_string());
+                return MeshError::unsupported(
+                    path,
+                    json_loc(p),
+                    "required extension (matany reads core glTF 2.0; decompress or re-export the asset without it)".to_string(),
+                );
             }
             let more = if errors.len() > 1 { format!(" (and {} more problems)", errors.len() - 1) } else { String::new() };
             MeshError::invalid(path, json_loc(p), format!("{first}{more}"))
         }
-        gltf::Error::Deserialize(e) => {
-            MeshError::invalid(path, Location::File, format!("not valid glTF JSON (line {}, column {}): {e}", e.line(), e.column()))
-        }
+        gltf::Error::Deserialize(e) => MeshError::invalid(path, Location::File, format!("not valid glTF JSON (line {}, column {}): {e}", e.line(), e.column())),
         gltf::Error::Binary(e) => MeshError::invalid(path, Location::File, format!("malformed GLB container: {e}")),
         gltf::Error::Io(e) => MeshError::io(path, e),
     }
@@ -93,7 +95,13 @@ fn validate(doc: &gltf::Document) -> std::result::Result<(), gltf::Error> {
     let root = doc.as_json();
     let mut errors = Vec::new();
     root.validate(root, gltf::json::Path::new, &mut |p, e| errors.push((p(), e)));
-    let handled: Vec<String> = root.extensions_required.iter().enumerate().filter(|(_, e)| HANDLED_EXTENSIONS.contains(&e.as_str())).map(|(i, _)| format!("extensionsRequired[{i}]")).collect();
+    let handled: Vec<String> = root
+        .extensions_required
+        .iter()
+        .enumerate()
+        .filter(|(_, e)| HANDLED_EXTENSIONS.contains(&e.as_str()))
+        .map(|(i, _)| format!("extensionsRequired[{i}]"))
+        .collect();
     errors.retain(|(p, e)| {
         let p = p.to_string();
         !(matches!(e, gltf::json::validation::Error::Unsupported) && handled.iter().any(|h| p == *h || p.starts_with(&format!("{h} "))))
@@ -134,11 +142,7 @@ fn check_accessor(accessor: &gltf::Accessor<'_>, buffers: &[Vec<u8>]) -> std::re
             (sparse.indices().view(), sparse.indices().offset(), sparse.indices().index_type().size()),
             (sparse.values().view(), sparse.values().offset(), elem),
         ] {
-            let end = sparse
-                .count()
-                .checked_mul(size)
-                .and_then(|x| x.checked_add(offset))
-                .ok_or("sparse extent overflows")?;
+            let end = sparse.count().checked_mul(size).and_then(|x| x.checked_add(offset)).ok_or("sparse extent overflows")?;
             if end > view.length() {
                 return Err(format!("sparse data needs {end} bytes but its buffer view has {}", view.length()));
             }
@@ -211,9 +215,7 @@ impl Loader<'_> {
             })
             .unwrap_or_else(|| format!("image{image_index}"));
         let (bytes, source) = if let Some(view) = json.buffer_view {
-            let view = self.doc.views().nth(view.value()).ok_or_else(|| {
-                MeshError::invalid(self.path, loc.clone(), "bufferView does not exist")
-            })?;
+            let view = self.doc.views().nth(view.value()).ok_or_else(|| MeshError::invalid(self.path, loc.clone(), "bufferView does not exist"))?;
             check_view(&view, &self.buffers).map_err(|m| MeshError::invalid(self.path, loc.clone(), m))?;
             let data = &self.buffers[view.buffer().index()][view.offset()..view.offset() + view.length()];
             (Some(data.to_vec()), None)
@@ -221,10 +223,7 @@ impl Loader<'_> {
             let uri_loc = json_loc(format!("images[{image_index}].uri"));
             let bytes = read_uri(uri, self.path, &uri_loc, self.limits)?;
             if bytes.is_none() {
-                warnings.push(format!(
-                    "{} at images[{image_index}].uri: image {uri:?} not found; using the material's factors instead",
-                    self.path.display()
-                ));
+                warnings.push(format!("{} at images[{image_index}].uri: image {uri:?} not found; using the material's factors instead", self.path.display()));
             }
             let source = (!uri.starts_with("data:")).then(|| {
                 let decoded = percent_encoding::percent_decode_str(uri).decode_utf8_lossy().into_owned();
@@ -316,14 +315,7 @@ impl Loader<'_> {
         Ok((out, transforms))
     }
 
-    fn read_primitive(
-        &mut self,
-        mesh_index: usize,
-        prim: gltf::Primitive<'_>,
-        world: &Mat4,
-        material: u32,
-        warnings: &mut Vec<String>,
-    ) -> Result<()> {
+    fn read_primitive(&mut self, mesh_index: usize, prim: gltf::Primitive<'_>, world: &Mat4, material: u32, warnings: &mut Vec<String>) -> Result<()> {
         let loc = format!("meshes[{mesh_index}].primitives[{}]", prim.index());
         use gltf::mesh::Mode;
         let mode = prim.mode();
@@ -357,13 +349,18 @@ impl Loader<'_> {
         }
         let quantized = self.doc.extensions_used().any(|e| e == QUANTIZATION);
         for (semantic, accessor) in prim.attributes() {
-            allowed_layout(&semantic, &accessor, quantized).map_err(|m| MeshError::invalid(self.path, json_loc(format!("{loc}.attributes.{}", semantic.to_string())), m))?;
+            allowed_layout(&semantic, &accessor, quantized)
+                .map_err(|m| MeshError::invalid(self.path, json_loc(format!("{loc}.attributes.{}", semantic.to_string())), m))?;
         }
         if let Some(acc) = prim.indices() {
             check_accessor(&acc, &self.buffers).map_err(|m| MeshError::invalid(self.path, json_loc(format!("{loc}.indices")), m))?;
             use gltf::accessor::{DataType as D, Dimensions};
             if !matches!(acc.data_type(), D::U8 | D::U16 | D::U32) || acc.dimensions() != Dimensions::Scalar {
-                return Err(MeshError::invalid(self.path, json_loc(format!("{loc}.indices")), format!("indices must be unsigned scalars, not {:?} {:?}", acc.data_type(), acc.dimensions())));
+                return Err(MeshError::invalid(
+                    self.path,
+                    json_loc(format!("{loc}.indices")),
+                    format!("indices must be unsigned scalars, not {:?} {:?}", acc.data_type(), acc.dimensions()),
+                ));
             }
         }
         Ok(())
@@ -391,15 +388,14 @@ impl Loader<'_> {
         while let Some(set) = attribute(gltf::Semantic::TexCoords(uv_sets.len() as u32)).and_then(|a| dequantized(&a, buffers)) {
             uv_sets.push(set);
         }
-        for (name, len) in [
-            ("NORMAL", normals.as_ref().map(Vec::len)),
-            ("TANGENT", tangents.as_ref().map(Vec::len)),
-            ("COLOR_0", colors.as_ref().map(Vec::len)),
-        ] {
+        for (name, len) in
+            [("NORMAL", normals.as_ref().map(Vec::len)), ("TANGENT", tangents.as_ref().map(Vec::len)), ("COLOR_0", colors.as_ref().map(Vec::len))]
+        {
             if let Some(len) = len
-                && len != n {
-                    return Err(bad_len(name, len));
-                }
+                && len != n
+            {
+                return Err(bad_len(name, len));
+            }
         }
         for (i, set) in uv_sets.iter().enumerate() {
             if set.len() != n {
@@ -448,7 +444,11 @@ fn check_container(path: &Path, bytes: &[u8]) -> Result<()> {
     let json = bytes.iter().find(|b| !b.is_ascii_whitespace() && **b != 0xEF && **b != 0xBB && **b != 0xBF) == Some(&b'{');
     if !glb && !json {
         let head: Vec<String> = bytes.iter().take(4).map(|b| format!("{b:02x}")).collect();
-        return Err(MeshError::invalid(path, Location::File, format!("not a glTF file: it starts with bytes {} (a GLB starts with \"glTF\", a .gltf with a JSON object)", head.join(" "))));
+        return Err(MeshError::invalid(
+            path,
+            Location::File,
+            format!("not a glTF file: it starts with bytes {} (a GLB starts with \"glTF\", a .gltf with a JSON object)", head.join(" ")),
+        ));
     }
     Ok(())
 }
@@ -645,7 +645,11 @@ fn precheck_positions(path: &Path, bytes: &[u8]) -> Result<()> {
             if let Some(a) = prim.attributes.get(&gltf::json::validation::Checked::Valid(gltf::Semantic::Positions))
                 && a.value() >= root.accessors.len()
             {
-                return Err(MeshError::invalid(path, json_loc(format!("meshes[{m}].primitives[{p}].attributes.POSITION")), format!("accessor {} does not exist ({} accessors)", a.value(), root.accessors.len())));
+                return Err(MeshError::invalid(
+                    path,
+                    json_loc(format!("meshes[{m}].primitives[{p}].attributes.POSITION")),
+                    format!("accessor {} does not exist ({} accessors)", a.value(), root.accessors.len()),
+                ));
             }
         }
     }
@@ -668,7 +672,11 @@ pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> 
     drop(bytes);
     let version = &doc.as_json().asset.version;
     if !version.starts_with("2.") {
-        return Err(MeshError::unsupported(path, json_loc("asset.version"), format!("glTF version {version:?} (matany reads glTF 2.0; re-export the asset as glTF 2.0)")));
+        return Err(MeshError::unsupported(
+            path,
+            json_loc("asset.version"),
+            format!("glTF version {version:?} (matany reads glTF 2.0; re-export the asset as glTF 2.0)"),
+        ));
     }
 
     for ext in doc.extensions_used() {
@@ -683,7 +691,13 @@ pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> 
     for buffer in doc.buffers() {
         let loc = json_loc(format!("buffers[{}]", buffer.index()));
         // A meshopt file's fallback buffer holds nothing: its views are decoded into it.
-        let fallback = doc.as_json().buffers[buffer.index()].extensions.as_ref().and_then(|e| e.others.get("EXT_meshopt_compression")).and_then(|m| m.get("fallback")).and_then(|f| f.as_bool()).unwrap_or(false);
+        let fallback = doc.as_json().buffers[buffer.index()]
+            .extensions
+            .as_ref()
+            .and_then(|e| e.others.get("EXT_meshopt_compression"))
+            .and_then(|m| m.get("fallback"))
+            .and_then(|f| f.as_bool())
+            .unwrap_or(false);
         if fallback {
             decompressed = decompressed.saturating_add(buffer.length() as u64);
             let limit = limits.max_file_bytes.min(limits.max_decoded_bytes());
@@ -694,12 +708,12 @@ pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> 
             continue;
         }
         let data = match buffer.source() {
-            gltf::buffer::Source::Bin => blob.clone().ok_or_else(|| MeshError::invalid(path, loc.clone(), "refers to the GLB binary chunk, which is missing"))?,
+            gltf::buffer::Source::Bin => {
+                blob.clone().ok_or_else(|| MeshError::invalid(path, loc.clone(), "refers to the GLB binary chunk, which is missing"))?
+            }
             gltf::buffer::Source::Uri(uri) => {
                 let uri_loc = json_loc(format!("buffers[{}].uri", buffer.index()));
-                read_uri(uri, path, &uri_loc, limits)?.ok_or_else(|| {
-                    MeshError::invalid(path, uri_loc.clone(), format!("buffer file {uri:?} not found"))
-                })?
+                read_uri(uri, path, &uri_loc, limits)?.ok_or_else(|| MeshError::invalid(path, uri_loc.clone(), format!("buffer file {uri:?} not found")))?
             }
         };
         if data.len() < buffer.length() {
@@ -734,7 +748,11 @@ pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> 
     let mut stack: Vec<(gltf::Node<'_>, Mat4, Option<u32>)> = roots.into_iter().rev().map(|n| (n, IDENTITY, None)).collect();
     while let Some((node, parent, parent_index)) = stack.pop() {
         if std::mem::replace(&mut visited[node.index()], true) {
-            return Err(MeshError::invalid(path, json_loc(format!("nodes[{}]", node.index())), "node is reached twice: the node graph has a cycle or a shared child"));
+            return Err(MeshError::invalid(
+                path,
+                json_loc(format!("nodes[{}]", node.index())),
+                "node is reached twice: the node graph has a cycle or a shared child",
+            ));
         }
         let world = mul(&parent, &node.transform().matrix());
         if world.iter().flatten().any(|v| !v.is_finite()) {

@@ -42,13 +42,9 @@ pub(crate) fn decode(bytes: &[u8], path: &Path, location: &Location, limits: &Li
     let result = std::panic::catch_unwind(|| decode_inner(bytes, limits.max_texture_pixels))
         .unwrap_or_else(|_| Err(Failure::Corrupt("the decoder stopped on an inconsistency".into())));
     result.map_err(|f| match f {
-        Failure::Unsupported(what) => {
-            MeshError::unsupported(path, location.clone(), format!("{what}; convert it to PNG first (e.g. with `ktx extract`)"))
-        }
+        Failure::Unsupported(what) => MeshError::unsupported(path, location.clone(), format!("{what}; convert it to PNG first (e.g. with `ktx extract`)")),
         Failure::Corrupt(m) => MeshError::invalid(path, location.clone(), format!("corrupt KTX2 image: {m}")),
-        Failure::TooManyPixels(actual) => {
-            MeshError::Limit { path: path.to_path_buf(), what: "texture pixel count", actual, limit: limits.max_texture_pixels }
-        }
+        Failure::TooManyPixels(actual) => MeshError::Limit { path: path.to_path_buf(), what: "texture pixel count", actual, limit: limits.max_texture_pixels },
     })
 }
 
@@ -129,9 +125,7 @@ fn decode_inner(bytes: &[u8], max_pixels: u64) -> std::result::Result<DynamicIma
             let data: std::borrow::Cow<'_, [u8]> = match header.supercompression_scheme {
                 None if base.data.len() as u64 >= want => std::borrow::Cow::Borrowed(&base.data[..want as usize]),
                 None => return Err(Failure::Corrupt(format!("base level has {} bytes where {w}×{h} {format:?} takes {want}", base.data.len()))),
-                Some(SupercompressionScheme::Zstandard) if base.uncompressed_byte_length == want => {
-                    std::borrow::Cow::Owned(zstd(base.data, want as usize)?)
-                }
+                Some(SupercompressionScheme::Zstandard) if base.uncompressed_byte_length == want => std::borrow::Cow::Owned(zstd(base.data, want as usize)?),
                 Some(SupercompressionScheme::Zstandard) => {
                     return Err(Failure::Corrupt(format!(
                         "base level decompresses to {} bytes where {w}×{h} {format:?} takes {want}",

@@ -29,10 +29,7 @@ fn parse(v: &serde_json::Value) -> Option<Compressed> {
         stride: num("byteStride")?,
         count: num("count")?,
         mode: field(v, "mode")?.as_str()?.to_string(),
-        filter: field(v, "filter")
-            .and_then(|f| f.as_str())
-            .unwrap_or("NONE")
-            .to_string(),
+        filter: field(v, "filter").and_then(|f| f.as_str()).unwrap_or("NONE").to_string(),
     })
 }
 
@@ -71,33 +68,19 @@ fn unfilter(bytes: &mut [u8], stride: usize, filter: &str) -> std::result::Resul
     match filter {
         "NONE" => Ok(()),
         "OCTAHEDRAL" if stride == 4 => {
-            let mut v: Vec<[i8; 4]> = bytes
-                .chunks_exact(4)
-                .map(|c| [c[0] as i8, c[1] as i8, c[2] as i8, c[3] as i8])
-                .collect();
+            let mut v: Vec<[i8; 4]> = bytes.chunks_exact(4).map(|c| [c[0] as i8, c[1] as i8, c[2] as i8, c[3] as i8]).collect();
             meshopt::decode_filter_oct(&mut v);
-            bytes.copy_from_slice(
-                &v.iter()
-                    .flat_map(|c| c.map(|x| x as u8))
-                    .collect::<Vec<u8>>(),
-            );
+            bytes.copy_from_slice(&v.iter().flat_map(|c| c.map(|x| x as u8)).collect::<Vec<u8>>());
             Ok(())
         }
         "OCTAHEDRAL" | "QUATERNION" if stride == 8 => {
-            let mut v: Vec<[i16; 4]> = bytes
-                .chunks_exact(8)
-                .map(|c| std::array::from_fn(|k| i16::from_le_bytes([c[2 * k], c[2 * k + 1]])))
-                .collect();
+            let mut v: Vec<[i16; 4]> = bytes.chunks_exact(8).map(|c| std::array::from_fn(|k| i16::from_le_bytes([c[2 * k], c[2 * k + 1]]))).collect();
             if filter == "OCTAHEDRAL" {
                 meshopt::decode_filter_oct(&mut v);
             } else {
                 meshopt::decode_filter_quat(&mut v);
             }
-            bytes.copy_from_slice(
-                &v.iter()
-                    .flat_map(|c| c.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>())
-                    .collect::<Vec<u8>>(),
-            );
+            bytes.copy_from_slice(&v.iter().flat_map(|c| c.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>()).collect::<Vec<u8>>());
             Ok(())
         }
         "EXPONENTIAL" => {
@@ -122,29 +105,16 @@ fn unfilter(bytes: &mut [u8], stride: usize, filter: &str) -> std::result::Resul
 
 /// Indices (TRIANGLES: an encoded index buffer; INDICES: an index sequence) as `stride`-byte
 /// little-endian integers.
-fn indices(
-    encoded: &[u8],
-    count: usize,
-    stride: usize,
-    mode: &str,
-) -> std::result::Result<Vec<u8>, String> {
+fn indices(encoded: &[u8], count: usize, stride: usize, mode: &str) -> std::result::Result<Vec<u8>, String> {
     // meshoptimizer's C decoder asserts this (an abort, not an error): check it first.
     if mode == "TRIANGLES" && !count.is_multiple_of(3) {
         return Err(format!("TRIANGLES mode with count {count}, not a multiple of 3"));
     }
     let out: std::result::Result<Vec<u8>, String> = match (stride, mode) {
-        (2, "TRIANGLES") => meshopt::decode_index_buffer::<u16>(encoded, count)
-            .map(|v| v.iter().flat_map(|x| x.to_le_bytes()).collect())
-            .map_err(corrupt),
-        (4, "TRIANGLES") => meshopt::decode_index_buffer::<u32>(encoded, count)
-            .map(|v| v.iter().flat_map(|x| x.to_le_bytes()).collect())
-            .map_err(corrupt),
-        (2, _) => meshopt::decode_index_sequence::<u16>(encoded, count)
-            .map(|v| v.iter().flat_map(|x| x.to_le_bytes()).collect())
-            .map_err(corrupt),
-        (4, _) => meshopt::decode_index_sequence::<u32>(encoded, count)
-            .map(|v| v.iter().flat_map(|x| x.to_le_bytes()).collect())
-            .map_err(corrupt),
+        (2, "TRIANGLES") => meshopt::decode_index_buffer::<u16>(encoded, count).map(|v| v.iter().flat_map(|x| x.to_le_bytes()).collect()).map_err(corrupt),
+        (4, "TRIANGLES") => meshopt::decode_index_buffer::<u32>(encoded, count).map(|v| v.iter().flat_map(|x| x.to_le_bytes()).collect()).map_err(corrupt),
+        (2, _) => meshopt::decode_index_sequence::<u16>(encoded, count).map(|v| v.iter().flat_map(|x| x.to_le_bytes()).collect()).map_err(corrupt),
+        (4, _) => meshopt::decode_index_sequence::<u32>(encoded, count).map(|v| v.iter().flat_map(|x| x.to_le_bytes()).collect()).map_err(corrupt),
         _ => Err(format!("index byteStride {stride} (2 or 4)")),
     };
     out
@@ -153,37 +123,15 @@ fn indices(
 /// Decodes every compressed view of `doc` into `buffers` (the views' own buffers, which a
 /// compressed file leaves empty: they are sized here). `lengths` gives each buffer's
 /// declared byteLength.
-pub(super) fn decode_views(
-    path: &std::path::Path,
-    doc: &gltf::Document,
-    buffers: &mut [Vec<u8>],
-) -> Result<()> {
+pub(super) fn decode_views(path: &std::path::Path, doc: &gltf::Document, buffers: &mut [Vec<u8>]) -> Result<()> {
     let root = doc.as_json();
     for (i, view) in root.buffer_views.iter().enumerate() {
-        let Some(ext) = view
-            .extensions
-            .as_ref()
-            .and_then(|e| e.others.get("EXT_meshopt_compression"))
-        else {
+        let Some(ext) = view.extensions.as_ref().and_then(|e| e.others.get("EXT_meshopt_compression")) else {
             continue;
         };
-        let loc = Location::Json(format!(
-            "bufferViews[{i}].extensions.EXT_meshopt_compression"
-        ));
-        let c = parse(ext).ok_or_else(|| {
-            MeshError::invalid(
-                path,
-                loc.clone(),
-                "needs buffer, byteLength, byteStride, count and mode",
-            )
-        })?;
-        let src = buffers.get(c.buffer).ok_or_else(|| {
-            MeshError::invalid(
-                path,
-                loc.clone(),
-                format!("buffer {} does not exist", c.buffer),
-            )
-        })?;
+        let loc = Location::Json(format!("bufferViews[{i}].extensions.EXT_meshopt_compression"));
+        let c = parse(ext).ok_or_else(|| MeshError::invalid(path, loc.clone(), "needs buffer, byteLength, byteStride, count and mode"))?;
+        let src = buffers.get(c.buffer).ok_or_else(|| MeshError::invalid(path, loc.clone(), format!("buffer {} does not exist", c.buffer)))?;
         // The decoded bytes fill the view (the extension's rule), so the view's declared
         // length, already inside its bounded buffer, bounds what decoding allocates: a count
         // of 2³¹ in a small file is refused here, not attempted.
@@ -192,10 +140,7 @@ pub(super) fn decode_views(
             return Err(MeshError::invalid(
                 path,
                 loc,
-                format!(
-                    "count {} × byteStride {} is more than the view's byteLength {}",
-                    c.count, c.stride, view.byte_length.0
-                ),
+                format!("count {} × byteStride {} is more than the view's byteLength {}", c.count, c.stride, view.byte_length.0),
             ));
         }
         let target = view.buffer.value();
@@ -205,52 +150,23 @@ pub(super) fn decode_views(
         }
         let encoded = src
             .get(c.offset..c.offset.saturating_add(c.length))
-            .ok_or_else(|| {
-                MeshError::invalid(
-                    path,
-                    loc.clone(),
-                    "the compressed bytes lie outside their buffer",
-                )
-            })?
+            .ok_or_else(|| MeshError::invalid(path, loc.clone(), "the compressed bytes lie outside their buffer"))?
             .to_vec();
         let decoded = match c.mode.as_str() {
             "ATTRIBUTES" => {
-                let mut v = vertices(&encoded, c.count, c.stride)
-                    .map_err(|m| MeshError::invalid(path, loc.clone(), m))?;
-                unfilter(&mut v, c.stride, &c.filter)
-                    .map_err(|m| MeshError::invalid(path, loc.clone(), m))?;
+                let mut v = vertices(&encoded, c.count, c.stride).map_err(|m| MeshError::invalid(path, loc.clone(), m))?;
+                unfilter(&mut v, c.stride, &c.filter).map_err(|m| MeshError::invalid(path, loc.clone(), m))?;
                 v
             }
-            "TRIANGLES" | "INDICES" => indices(&encoded, c.count, c.stride, &c.mode)
-                .map_err(|m| MeshError::invalid(path, loc.clone(), m))?,
+            "TRIANGLES" | "INDICES" => indices(&encoded, c.count, c.stride, &c.mode).map_err(|m| MeshError::invalid(path, loc.clone(), m))?,
             other => {
-                return Err(MeshError::invalid(
-                    path,
-                    loc,
-                    format!("unknown mode {other}"),
-                ));
+                return Err(MeshError::invalid(path, loc, format!("unknown mode {other}")));
             }
         };
-        let dst = buffers.get_mut(target).ok_or_else(|| {
-            MeshError::invalid(
-                path,
-                loc.clone(),
-                format!("the view's buffer {target} does not exist"),
-            )
-        })?;
-        let end = start
-            .checked_add(decoded.len())
-            .ok_or_else(|| MeshError::invalid(path, loc.clone(), "size overflow"))?;
+        let dst = buffers.get_mut(target).ok_or_else(|| MeshError::invalid(path, loc.clone(), format!("the view's buffer {target} does not exist")))?;
+        let end = start.checked_add(decoded.len()).ok_or_else(|| MeshError::invalid(path, loc.clone(), "size overflow"))?;
         if end > dst.len() {
-            return Err(MeshError::invalid(
-                path,
-                loc,
-                format!(
-                    "decoded {} bytes do not fit the view at {start} in a buffer of {}",
-                    decoded.len(),
-                    dst.len()
-                ),
-            ));
+            return Err(MeshError::invalid(path, loc, format!("decoded {} bytes do not fit the view at {start} in a buffer of {}", decoded.len(), dst.len())));
         }
         dst[start..end].copy_from_slice(&decoded);
     }

@@ -11,8 +11,8 @@ pub(crate) mod ktx2;
 mod meshopt;
 mod mtl;
 mod obj;
-mod polygon;
 mod ply;
+mod polygon;
 mod texture_transform;
 
 use std::path::{Component, Path, PathBuf};
@@ -52,18 +52,12 @@ impl Format {
         }
         let mut head = Vec::with_capacity(fbx::MAGIC.len());
         use std::io::Read;
-        std::fs::File::open(path)
-            .and_then(|f| f.take(fbx::MAGIC.len() as u64).read_to_end(&mut head))
-            .map_err(|e| MeshError::io(path, e))?;
+        std::fs::File::open(path).and_then(|f| f.take(fbx::MAGIC.len() as u64).read_to_end(&mut head)).map_err(|e| MeshError::io(path, e))?;
         match head.as_slice() {
             h if h.starts_with(b"glTF") => Ok(Format::Glb),
             [b'p', b'l', b'y', _, ..] => Ok(Format::Ply),
             h if h.starts_with(fbx::MAGIC) => Ok(Format::Fbx),
-            _ => Err(MeshError::unsupported(
-                path,
-                Location::File,
-                "mesh format (expected .obj, .gltf, .glb, .ply or binary .fbx)".to_string(),
-            )),
+            _ => Err(MeshError::unsupported(path, Location::File, "mesh format (expected .obj, .gltf, .glb, .ply or binary .fbx)".to_string())),
         }
     }
 }
@@ -117,23 +111,20 @@ fn finish(mesh: &mut Mesh, path: &Path, warnings: &mut Vec<String>) -> Result<()
     // A texture sampled through a UV set the geometry lacks cannot be applied.
     let sets = mesh.uv_sets.len() as u32;
     for mat in &mut mesh.materials {
-        for slot in [
-            &mut mat.base_color_texture,
-            &mut mat.metallic_roughness_texture,
-            &mut mat.normal_texture,
-            &mut mat.occlusion_texture,
-            &mut mat.emissive_texture,
-        ] {
+        for slot in
+            [&mut mat.base_color_texture, &mut mat.metallic_roughness_texture, &mut mat.normal_texture, &mut mat.occlusion_texture, &mut mat.emissive_texture]
+        {
             if let Some(t) = *slot
-                && t.tex_coord >= sets {
-                    warnings.push(format!(
-                        "{}: material {:?} samples a texture with TEXCOORD_{}, which the mesh lacks; texture ignored",
-                        path.display(),
-                        mat.name,
-                        t.tex_coord
-                    ));
-                    *slot = None;
-                }
+                && t.tex_coord >= sets
+            {
+                warnings.push(format!(
+                    "{}: material {:?} samples a texture with TEXCOORD_{}, which the mesh lacks; texture ignored",
+                    path.display(),
+                    mat.name,
+                    t.tex_coord
+                ));
+                *slot = None;
+            }
         }
     }
     mesh.check().map_err(|m| MeshError::invalid(path, Location::File, m))?;
@@ -142,7 +133,10 @@ fn finish(mesh: &mut Mesh, path: &Path, warnings: &mut Vec<String>) -> Result<()
     if mesh.normals.is_empty() || mesh.normals_computed {
         let turned = mesh.orient_closed_pieces_outward();
         if turned > 0 {
-            warnings.push(format!("{}: {turned} closed piece(s) wound inside out (faces toward the inside); their triangles were reversed so that normals face out", path.display()));
+            warnings.push(format!(
+                "{}: {turned} closed piece(s) wound inside out (faces toward the inside); their triangles were reversed so that normals face out",
+                path.display()
+            ));
             mesh.normals.clear();
         }
     }
@@ -191,12 +185,7 @@ pub(crate) fn read_file(path: &Path, limits: &Limits) -> Result<Vec<u8>> {
 /// network or another scheme, an absolute path, or — after `..` and symbolic links are
 /// followed — anything outside that folder.
 pub fn resolve_resource(file: &Path, reference: &str, location: &Location) -> Result<PathBuf> {
-    let refuse = |reason: &'static str| MeshError::RefusedUri {
-        path: file.to_path_buf(),
-        location: location.clone(),
-        uri: reference.to_string(),
-        reason,
-    };
+    let refuse = |reason: &'static str| MeshError::RefusedUri { path: file.to_path_buf(), location: location.clone(), uri: reference.to_string(), reason };
     if reference.is_empty() {
         return Err(MeshError::invalid(file, location.clone(), "empty file reference"));
     }
@@ -245,9 +234,10 @@ pub fn resolve_resource(file: &Path, reference: &str, location: &Location) -> Re
     let candidate = base.join(&clean);
     // Symbolic links may still lead out; compare canonical forms when the target exists.
     if let (Ok(real_base), Ok(real)) = (base.canonicalize(), candidate.canonicalize())
-        && !real.starts_with(&real_base) {
-            return Err(refuse("it resolves (through a link) outside the asset's folder"));
-        }
+        && !real.starts_with(&real_base)
+    {
+        return Err(refuse("it resolves (through a link) outside the asset's folder"));
+    }
     Ok(candidate)
 }
 

@@ -70,9 +70,8 @@ fn parse_map(rest: &str, mtl: &Path, line: usize) -> Result<MapSpec> {
         let mut taken = 0;
         while taken < max && i < toks.len() && (taken < min || toks[i].parse::<f32>().is_ok()) {
             if opt == "-bm" {
-                bump_multiplier = toks[i].parse().map_err(|_| {
-                    MeshError::invalid(mtl, Location::Line(line), format!("-bm expects a number, found {:?}", toks[i]))
-                })?;
+                bump_multiplier =
+                    toks[i].parse().map_err(|_| MeshError::invalid(mtl, Location::Line(line), format!("-bm expects a number, found {:?}", toks[i])))?;
             }
             i += 1;
             taken += 1;
@@ -95,9 +94,7 @@ fn parse_floats<const N: usize>(rest: &str, mtl: &Path, line: usize, key: &str) 
     let mut out = [0.0; N];
     for (k, o) in out.iter_mut().enumerate() {
         let tok = if vals.len() == 1 { vals[0] } else { vals[k] };
-        let v: f32 = tok
-            .parse()
-            .map_err(|_| MeshError::invalid(mtl, Location::Line(line), format!("{key}: expected a number, found {tok:?}")))?;
+        let v: f32 = tok.parse().map_err(|_| MeshError::invalid(mtl, Location::Line(line), format!("{key}: expected a number, found {tok:?}")))?;
         if !v.is_finite() {
             return Err(MeshError::invalid(mtl, Location::Line(line), format!("{key}: {tok} is not finite")));
         }
@@ -109,32 +106,18 @@ fn parse_floats<const N: usize>(rest: &str, mtl: &Path, line: usize, key: &str) 
 impl Library {
     /// Loads the MTL file(s) named by an `mtllib` statement at `line` of `obj`. A missing
     /// library is a warning (the geometry is still useful); a malformed one is an error.
-    pub(super) fn load_reference(
-        &mut self,
-        obj: &Path,
-        names: &str,
-        line: usize,
-        limits: &Limits,
-        warnings: &mut Vec<String>,
-    ) -> Result<()> {
+    pub(super) fn load_reference(&mut self, obj: &Path, names: &str, line: usize, limits: &Limits, warnings: &mut Vec<String>) -> Result<()> {
         let location = Location::Line(line);
         // A name with spaces is one file if it exists, otherwise a list of files.
         let whole = super::resolve_resource(obj, names, &location)?;
         let files: Vec<PathBuf> = if whole.is_file() || !names.contains(' ') {
             vec![whole]
         } else {
-            names
-                .split_ascii_whitespace()
-                .map(|n| super::resolve_resource(obj, n, &location))
-                .collect::<Result<_>>()?
+            names.split_ascii_whitespace().map(|n| super::resolve_resource(obj, n, &location)).collect::<Result<_>>()?
         };
         for file in files {
             if !file.is_file() {
-                warnings.push(format!(
-                    "{}:{line}: material library {} not found; materials fall back to grey",
-                    obj.display(),
-                    file.display()
-                ));
+                warnings.push(format!("{}:{line}: material library {} not found; materials fall back to grey", obj.display(), file.display()));
                 continue;
             }
             let bytes = super::read_file(&file, limits)?;
@@ -193,11 +176,7 @@ impl Library {
         unsupported.sort_unstable();
         unsupported.dedup();
         if !unsupported.is_empty() {
-            warnings.push(format!(
-                "{}: ignored texture statements with no metallic-roughness equivalent: {}",
-                mtl.display(),
-                unsupported.join(", ")
-            ));
+            warnings.push(format!("{}: ignored texture statements with no metallic-roughness equivalent: {}", mtl.display(), unsupported.join(", ")));
         }
         Ok(())
     }
@@ -235,12 +214,7 @@ impl TextureCache {
 fn read_map(spec: &MapSpec, role: &str, limits: &Limits, warnings: &mut Vec<String>) -> Result<Option<(PathBuf, DynamicImage)>> {
     let path = super::resolve_resource(&spec.mtl, &spec.file, &Location::Line(spec.line))?;
     if !path.is_file() {
-        warnings.push(format!(
-            "{}:{}: {role} texture {} not found; using the material's factor instead",
-            spec.mtl.display(),
-            spec.line,
-            path.display()
-        ));
+        warnings.push(format!("{}:{}: {role} texture {} not found; using the material's factor instead", spec.mtl.display(), spec.line, path.display()));
         return Ok(None);
     }
     Ok(Some((path.clone(), read_image_file(&path, limits)?)))
@@ -270,11 +244,7 @@ fn height_to_normal_map(height: &DynamicImage, strength: f32) -> DynamicImage {
 
 /// First channel of an image as 8-bit grey (what a roughness or metallic map means).
 fn first_channel(img: &DynamicImage, w: u32, h: u32) -> image::GrayImage {
-    let img = if img.dimensions() != (w, h) {
-        img.resize_exact(w, h, image::imageops::FilterType::Triangle)
-    } else {
-        img.clone()
-    };
+    let img = if img.dimensions() != (w, h) { img.resize_exact(w, h, image::imageops::FilterType::Triangle) } else { img.clone() };
     let rgba = img.to_rgba8();
     image::GrayImage::from_fn(w, h, |x, y| image::Luma([rgba.get_pixel(x, y)[0]]))
 }
@@ -291,26 +261,25 @@ impl MaterialDef {
             metallic_factor: self.pm.unwrap_or(0.0),
             // No Pr: derive roughness from the Phong exponent as 1 − √(Ns/1000) (Ns 1000 is a
             // mirror, 0 fully rough); with neither, a fairly rough dielectric.
-            roughness_factor: self
-                .pr
-                .or(self.ns.map(|ns| 1.0 - (ns / 1000.0).min(1.0).sqrt()))
-                .unwrap_or(0.9),
+            roughness_factor: self.pr.or(self.ns.map(|ns| 1.0 - (ns / 1000.0).min(1.0).sqrt())).unwrap_or(0.9),
             emissive_factor: self.ke.unwrap_or([0.0; 3]),
             alpha_mode: if alpha < 1.0 { AlphaMode::Blend } else { AlphaMode::Opaque },
             ..Material::default()
         };
         if let Some(spec) = &self.map_kd
-            && let Some(i) = self.simple_texture(spec, "map_Kd", cache, limits, warnings)? {
-                m.base_color_texture = Some(TextureRef::uv0(i));
-                m.base_color_factor = [1.0, 1.0, 1.0, alpha];
-            }
+            && let Some(i) = self.simple_texture(spec, "map_Kd", cache, limits, warnings)?
+        {
+            m.base_color_texture = Some(TextureRef::uv0(i));
+            m.base_color_factor = [1.0, 1.0, 1.0, alpha];
+        }
         if let Some(spec) = &self.map_ke
-            && let Some(i) = self.simple_texture(spec, "map_Ke", cache, limits, warnings)? {
-                m.emissive_texture = Some(TextureRef::uv0(i));
-                if self.ke.is_none() {
-                    m.emissive_factor = [1.0; 3];
-                }
+            && let Some(i) = self.simple_texture(spec, "map_Ke", cache, limits, warnings)?
+        {
+            m.emissive_texture = Some(TextureRef::uv0(i));
+            if self.ke.is_none() {
+                m.emissive_factor = [1.0; 3];
             }
+        }
         if let Some(spec) = &self.normal {
             let key = format!("normal:{}:{}:{}", spec.mtl.display(), spec.file, spec.bump_multiplier);
             let index = match cache.index.get(&key) {
@@ -320,12 +289,7 @@ impl MaterialDef {
                         // A grey image under map_Bump is a height map in the classic MTL sense.
                         let is_height = matches!(img.color(), image::ColorType::L8 | image::ColorType::L16 | image::ColorType::La8 | image::ColorType::La16);
                         let image = if is_height {
-                            warnings.push(format!(
-                                "{}:{}: {} is a grey height map; converted to a normal map",
-                                spec.mtl.display(),
-                                spec.line,
-                                path.display()
-                            ));
+                            warnings.push(format!("{}:{}: {} is a grey height map; converted to a normal map", spec.mtl.display(), spec.line, path.display()));
                             height_to_normal_map(&img, 4.0 * spec.bump_multiplier)
                         } else {
                             img
@@ -347,11 +311,7 @@ impl MaterialDef {
             }
         }
         if self.map_pr.is_some() || self.map_pm.is_some() {
-            let key = format!(
-                "mr:{:?}:{:?}",
-                self.map_pr.as_ref().map(|s| (&s.mtl, &s.file)),
-                self.map_pm.as_ref().map(|s| (&s.mtl, &s.file))
-            );
+            let key = format!("mr:{:?}:{:?}", self.map_pr.as_ref().map(|s| (&s.mtl, &s.file)), self.map_pm.as_ref().map(|s| (&s.mtl, &s.file)));
             let index = match cache.index.get(&key) {
                 Some(&i) => Some(i),
                 None => {
@@ -363,10 +323,8 @@ impl MaterialDef {
                         Some(s) => read_map(s, "map_Pm", limits, warnings)?,
                         None => None,
                     };
-                    let (w, h) = [&rough, &metal]
-                        .iter()
-                        .filter_map(|t| t.as_ref().map(|(_, img)| img.dimensions()))
-                        .fold((0, 0), |a, b| (a.0.max(b.0), a.1.max(b.1)));
+                    let (w, h) =
+                        [&rough, &metal].iter().filter_map(|t| t.as_ref().map(|(_, img)| img.dimensions())).fold((0, 0), |a, b| (a.0.max(b.0), a.1.max(b.1)));
                     if w == 0 {
                         None
                     } else {
@@ -375,11 +333,7 @@ impl MaterialDef {
                         // A map replaces its scalar; a channel without a map holds 255 so that
                         // the factor alone decides it.
                         let packed = image::RgbImage::from_fn(w, h, |x, y| {
-                            image::Rgb([
-                                255,
-                                g.as_ref().map_or(255, |g| g.get_pixel(x, y)[0]),
-                                b.as_ref().map_or(255, |b| b.get_pixel(x, y)[0]),
-                            ])
+                            image::Rgb([255, g.as_ref().map_or(255, |g| g.get_pixel(x, y)[0]), b.as_ref().map_or(255, |b| b.get_pixel(x, y)[0])])
                         });
                         let name = rough.as_ref().or(metal.as_ref()).map(|(p, _)| texture_name(p)).unwrap_or_default();
                         let source = rough.as_ref().or(metal.as_ref()).map(|(p, _)| p.clone());
@@ -400,21 +354,13 @@ impl MaterialDef {
         Ok(m)
     }
 
-    fn simple_texture(
-        &self,
-        spec: &MapSpec,
-        role: &str,
-        cache: &mut TextureCache,
-        limits: &Limits,
-        warnings: &mut Vec<String>,
-    ) -> Result<Option<usize>> {
+    fn simple_texture(&self, spec: &MapSpec, role: &str, cache: &mut TextureCache, limits: &Limits, warnings: &mut Vec<String>) -> Result<Option<usize>> {
         let key = format!("file:{}:{}", spec.mtl.display(), spec.file);
         if let Some(&i) = cache.index.get(&key) {
             return Ok(Some(i));
         }
-        Ok(read_map(spec, role, limits, warnings)?.map(|(path, img)| {
-            cache.insert(key, Texture { name: texture_name(&path), image: Arc::new(img), source: Some(path) })
-        }))
+        Ok(read_map(spec, role, limits, warnings)?
+            .map(|(path, img)| cache.insert(key, Texture { name: texture_name(&path), image: Arc::new(img), source: Some(path) })))
     }
 }
 

@@ -11,10 +11,10 @@ use std::path::Path;
 use super::mtl;
 use crate::error::{Location, MeshError, Result};
 use crate::limits::Limits;
-use crate::mesh::{Material, Mesh};
-use crate::scene::Node;
 use crate::math::{cross, dot, normalized, sub};
+use crate::mesh::{Material, Mesh};
 use crate::normals::compute_vertex_normals;
+use crate::scene::Node;
 
 /// One corner of a face as written: 1-based position, texcoord and normal indices after
 /// negative indices were made absolute (0 = absent).
@@ -51,9 +51,7 @@ struct Parsed {
 /// Parses a number as f32 (what the mesh stores: parsing straight to f32 makes a written
 /// shortest-form float come back bit for bit), widened for the triangulation's arithmetic.
 fn parse_f64(tok: &str, path: &Path, line: usize, what: &str) -> Result<f64> {
-    let v: f32 = tok
-        .parse()
-        .map_err(|_| MeshError::invalid(path, Location::Line(line), format!("{what}: expected a number, found {tok:?}")))?;
+    let v: f32 = tok.parse().map_err(|_| MeshError::invalid(path, Location::Line(line), format!("{what}: expected a number, found {tok:?}")))?;
     if !v.is_finite() {
         return Err(MeshError::invalid(path, Location::Line(line), format!("{what}: {tok} is not a finite number")));
     }
@@ -62,9 +60,7 @@ fn parse_f64(tok: &str, path: &Path, line: usize, what: &str) -> Result<f64> {
 
 /// Makes a 1-based or negative (relative) OBJ index absolute; 0 is not a valid index.
 fn absolute_index(tok: &str, defined: usize, path: &Path, line: usize, what: &str) -> Result<u64> {
-    let i: i64 = tok
-        .parse()
-        .map_err(|_| MeshError::invalid(path, Location::Line(line), format!("face {what} index {tok:?} is not an integer")))?;
+    let i: i64 = tok.parse().map_err(|_| MeshError::invalid(path, Location::Line(line), format!("face {what} index {tok:?} is not an integer")))?;
     if i > 0 {
         Ok(i as u64)
     } else if i < 0 && (i.unsigned_abs() as usize) <= defined {
@@ -72,11 +68,7 @@ fn absolute_index(tok: &str, defined: usize, path: &Path, line: usize, what: &st
     } else if i == 0 {
         Err(MeshError::invalid(path, Location::Line(line), format!("face {what} index 0 (OBJ indices start at 1)")))
     } else {
-        Err(MeshError::invalid(
-            path,
-            Location::Line(line),
-            format!("relative face {what} index {i} reaches before the first of the {defined} defined so far"),
-        ))
+        Err(MeshError::invalid(path, Location::Line(line), format!("relative face {what} index {i} reaches before the first of the {defined} defined so far")))
     }
 }
 
@@ -237,17 +229,10 @@ impl Parser<'_> {
         }
         self.triangles += n as u64 - 2;
         if self.triangles > self.limits.max_triangles {
-            return Err(MeshError::Limit {
-                path: self.path.to_path_buf(),
-                what: "triangle count",
-                actual: self.triangles,
-                limit: self.limits.max_triangles,
-            });
+            return Err(MeshError::Limit { path: self.path.to_path_buf(), what: "triangle count", actual: self.triangles, limit: self.limits.max_triangles });
         }
         let p = &mut self.parsed;
-        let material = *self.current_material.get_or_insert_with(|| {
-            intern(&mut self.material_index, &mut p.material_names, "default")
-        });
+        let material = *self.current_material.get_or_insert_with(|| intern(&mut self.material_index, &mut p.material_names, "default"));
         p.faces.push(Face { corners: start..p.corners.len(), material, part: self.current_part, line });
         Ok(())
     }
@@ -287,11 +272,7 @@ fn vertex_values(vals: &[&str], path: &Path, line: usize) -> Result<([f64; 3], O
             ([num(0)?, num(1)?, num(2)?], Some([num(3)? as f32, num(4)? as f32, num(5)? as f32, a]))
         }
         n => {
-            return Err(MeshError::invalid(
-                path,
-                Location::Line(line),
-                format!("vertex has {n} values; expected x y z, x y z w, or x y z r g b"),
-            ));
+            return Err(MeshError::invalid(path, Location::Line(line), format!("vertex has {n} values; expected x y z, x y z w, or x y z r g b")));
         }
     })
 }
@@ -311,7 +292,13 @@ pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> 
     // OBJ is text: NUL bytes near the start mean another format under the wrong name (a GLB,
     // an FBX), which would otherwise parse to "no triangles".
     if bytes.iter().take(4096).any(|&b| b == 0) {
-        let kind = if bytes.starts_with(b"glTF") { " (it is a GLB; name it .glb)" } else if bytes.starts_with(b"Kaydara FBX Binary") { " (it is a binary FBX; name it .fbx)" } else { "" };
+        let kind = if bytes.starts_with(b"glTF") {
+            " (it is a GLB; name it .glb)"
+        } else if bytes.starts_with(b"Kaydara FBX Binary") {
+            " (it is a binary FBX; name it .fbx)"
+        } else {
+            ""
+        };
         return Err(MeshError::invalid(path, Location::File, format!("not an OBJ text file: it holds binary data{kind}")));
     }
     let text = String::from_utf8_lossy(&bytes);
@@ -334,10 +321,7 @@ pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> 
             Some(def) => def.to_material(&mut textures, limits, warnings)?,
             None => {
                 if name != "default" || !parsed.mtllibs.is_empty() {
-                    warnings.push(format!(
-                        "{}: material {name:?} is not defined in any MTL library; using a plain grey material",
-                        path.display()
-                    ));
+                    warnings.push(format!("{}: material {name:?} is not defined in any MTL library; using a plain grey material", path.display()));
                 }
                 Material { name: name.clone(), base_color_factor: [0.8, 0.8, 0.8, 1.0], metallic_factor: 0.0, roughness_factor: 0.8, ..Material::default() }
             }
@@ -350,9 +334,7 @@ pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> 
     let any_uv = parsed.corners.iter().any(|c| c.vt != 0);
     let any_normal = parsed.corners.iter().any(|c| c.vn != 0);
     let check = |c: &Corner, line: usize| -> Result<()> {
-        let bad = |what: &str, i: u64, n: usize| {
-            MeshError::invalid(path, Location::Line(line), format!("face refers to {what} {i}, but the file defines {n}"))
-        };
+        let bad = |what: &str, i: u64, n: usize| MeshError::invalid(path, Location::Line(line), format!("face refers to {what} {i}, but the file defines {n}"));
         if c.v as usize > parsed.positions.len() {
             return Err(bad("vertex", c.v, parsed.positions.len()));
         }
@@ -437,10 +419,7 @@ pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> 
             })
             .count();
         if flipped * 2 > mesh.triangles.len() {
-            warnings.push(format!(
-                "{}: most faces are wound clockwise relative to their normals",
-                path.display()
-            ));
+            warnings.push(format!("{}: most faces are wound clockwise relative to their normals", path.display()));
         }
     }
     Ok(mesh)

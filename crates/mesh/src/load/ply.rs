@@ -159,17 +159,13 @@ pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> 
         }
         match name.as_str() {
             "vertex" => {
-                vertices = vertex_parser
-                    .read_payload_for_element(&mut reader, def, &header)
-                    .map_err(|e| invalid(format!("bad vertex data: {e}")))?;
+                vertices = vertex_parser.read_payload_for_element(&mut reader, def, &header).map_err(|e| invalid(format!("bad vertex data: {e}")))?;
             }
             "face" => {
                 if def.count as u64 > limits.max_triangles {
                     return Err(MeshError::Limit { path: path.to_path_buf(), what: "face count", actual: def.count as u64, limit: limits.max_triangles });
                 }
-                faces = Parser::<Face>::new()
-                    .read_payload_for_element(&mut reader, def, &header)
-                    .map_err(|e| invalid(format!("bad face data: {e}")))?;
+                faces = Parser::<Face>::new().read_payload_for_element(&mut reader, def, &header).map_err(|e| invalid(format!("bad face data: {e}")))?;
                 face_def = Some(def.clone());
             }
             other => {

@@ -44,10 +44,7 @@ pub(crate) fn triangulate(pts: &[[f64; 3]]) -> Vec<[usize; 3]> {
         return fan();
     }
     let cross = |a: [f64; 2], b: [f64; 2], c: [f64; 2]| (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
-    indices
-        .chunks_exact(3)
-        .map(|t| if cross(flat[t[0]], flat[t[1]], flat[t[2]]) < 0.0 { [t[0], t[2], t[1]] } else { [t[0], t[1], t[2]] })
-        .collect()
+    indices.chunks_exact(3).map(|t| if cross(flat[t[0]], flat[t[1]], flat[t[2]]) < 0.0 { [t[0], t[2], t[1]] } else { [t[0], t[1], t[2]] }).collect()
 }
 
 #[cfg(test)]
@@ -91,10 +88,12 @@ mod tests {
                 [r * t.cos(), r * t.sin(), 0.0]
             })
             .collect();
-        let shoelace: f64 = (0..n).map(|i| {
-            let (a, b) = (pts[i], pts[(i + 1) % n]);
-            0.5 * (a[0] * b[1] - b[0] * a[1])
-        }).sum();
+        let shoelace: f64 = (0..n)
+            .map(|i| {
+                let (a, b) = (pts[i], pts[(i + 1) % n]);
+                0.5 * (a[0] * b[1] - b[0] * a[1])
+            })
+            .sum();
         let start = std::time::Instant::now();
         let tris = triangulate(&pts);
         let took = start.elapsed();

@@ -58,10 +58,7 @@ fn prepare(uv: [[f32; 2]; 3], w: u32, h: u32) -> Option<Prepared> {
         return None;
     }
     let snap = |p: [f32; 2]| {
-        [
-            (p[0] as f64 * w as f64 * SUBPIXEL).round().clamp(-4e15, 4e15) as i64,
-            (p[1] as f64 * h as f64 * SUBPIXEL).round().clamp(-4e15, 4e15) as i64,
-        ]
+        [(p[0] as f64 * w as f64 * SUBPIXEL).round().clamp(-4e15, 4e15) as i64, (p[1] as f64 * h as f64 * SUBPIXEL).round().clamp(-4e15, 4e15) as i64]
     };
     let mut v = uv.map(snap);
     let mut order = [0, 1, 2];
@@ -190,8 +187,7 @@ pub fn rasterize(uvs: &[[f32; 2]], triangles: &[[u32; 3]], groups: Option<&[u32]
             (overlapping, within, covered)
         })
         .collect();
-    let (overlapping, overlapping_within_group, covered) =
-        counts.iter().fold((0, 0, 0), |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2));
+    let (overlapping, overlapping_within_group, covered) = counts.iter().fold((0, 0, 0), |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2));
     UvRaster { width, height, triangle, bary, overlapping, overlapping_within_group, covered }
 }
 

@@ -11,8 +11,8 @@ use rayon::prelude::*;
 
 use crate::color::{Srgb8Encoder, decode_linear, linear_to_srgb};
 use crate::error::{MeshError, Result};
-use crate::mesh::{Mesh, Texture, TextureRef, TextureRole};
 use crate::math::{dot, normalized, sub};
+use crate::mesh::{Mesh, Texture, TextureRef, TextureRole};
 use crate::uv::analysis::{UvProblem, UvPurpose, UvReport, UvThresholds};
 use crate::uv::raster::{EMPTY, rasterize};
 
@@ -109,17 +109,10 @@ const PACK_SIZE: u32 = 2048;
 /// all materials: charts of different materials never overlap), so the mesh looks the same.
 /// Tangents are dropped (they belong to the old UVs). `progress` receives (stage, done, total)
 /// and may return false to cancel.
-pub fn unwrap(
-    mesh: &Mesh,
-    options: &UnwrapOptions,
-    progress: &(dyn Fn(&str, usize, Option<usize>) -> bool + Sync),
-) -> Result<(Mesh, UnwrapStats)> {
+pub fn unwrap(mesh: &Mesh, options: &UnwrapOptions, progress: &(dyn Fn(&str, usize, Option<usize>) -> bool + Sync)) -> Result<(Mesh, UnwrapStats)> {
     let size = options.texture_size.max(8);
     let indices: Vec<u32> = mesh.triangles.iter().flatten().copied().collect();
-    let input = uvunwrap::MeshInput {
-        face_materials: Some(&mesh.material_ids),
-        ..uvunwrap::MeshInput::new(&mesh.positions, &indices)
-    };
+    let input = uvunwrap::MeshInput { face_materials: Some(&mesh.material_ids), ..uvunwrap::MeshInput::new(&mesh.positions, &indices) };
     // Charts are packed at most at 2048²: the layout is the same at any resolution (UVs are
     // in [0, 1]), packing time grows with the page, and the gutter scales up with the atlas.
     let pack = size.min(PACK_SIZE);
@@ -230,15 +223,10 @@ fn sample_bilinear(img: &image::Rgba32FImage, uv: [f32; 2]) -> [f32; 4] {
 
 /// Re-bakes every texture role into the atlas; returns how many atlas textures were made.
 fn rebake_textures(old: &Mesh, new: &mut Mesh, old_sets: &[Vec<[f32; 2]>], size: u32, padding: u32, base_color_only: bool) -> Result<usize> {
-    let roles = [
-        TextureRole::BaseColor,
-        TextureRole::MetallicRoughness,
-        TextureRole::Normal,
-        TextureRole::Occlusion,
-        TextureRole::Emissive,
-    ];
+    let roles = [TextureRole::BaseColor, TextureRole::MetallicRoughness, TextureRole::Normal, TextureRole::Occlusion, TextureRole::Emissive];
     let slot = |m: &crate::mesh::Material, role: TextureRole| m.texture_slots().find(|(r, _)| *r == role).map(|(_, t)| t);
-    let used: Vec<TextureRole> = roles.into_iter().filter(|&r| (!base_color_only || r == TextureRole::BaseColor) && old.materials.iter().any(|m| slot(m, r).is_some())).collect();
+    let used: Vec<TextureRole> =
+        roles.into_iter().filter(|&r| (!base_color_only || r == TextureRole::BaseColor) && old.materials.iter().any(|m| slot(m, r).is_some())).collect();
     if base_color_only {
         // The other maps are replaced by the caller: drop them rather than point at textures
         // that belong to the old UVs.
@@ -264,17 +252,16 @@ fn rebake_textures(old: &Mesh, new: &mut Mesh, old_sets: &[Vec<[f32; 2]>], size:
             .iter()
             .map(|m| {
                 slot(m, role).map(|TextureRef { texture, tex_coord }| {
-                    let img = linear_cache
-                        .entry((texture, srgb))
-                        .or_insert_with(|| Arc::new(decode_linear(&old.textures[texture].image, srgb)))
-                        .clone();
+                    let img = linear_cache.entry((texture, srgb)).or_insert_with(|| Arc::new(decode_linear(&old.textures[texture].image, srgb))).clone();
                     (img, tex_coord as usize)
                 })
             })
             .collect();
-        let sixteen = old.materials.iter().filter_map(|m| slot(m, role)).any(|t| {
-            matches!(old.textures[t.texture].image.color().bytes_per_pixel() / old.textures[t.texture].image.color().channel_count(), 2 | 4)
-        });
+        let sixteen = old
+            .materials
+            .iter()
+            .filter_map(|m| slot(m, role))
+            .any(|t| matches!(old.textures[t.texture].image.color().bytes_per_pixel() / old.textures[t.texture].image.color().channel_count(), 2 | 4));
         let is_normal = role == TextureRole::Normal;
         let texels: Vec<Option<[f32; 4]>> = (0..(size * size) as usize)
             .into_par_iter()
@@ -376,4 +363,3 @@ fn attach(mat: &mut crate::mesh::Material, role: TextureRole, index: usize) {
         TextureRole::Emissive => mat.emissive_texture = r,
     }
 }
-

@@ -90,7 +90,16 @@ pub fn uv_sphere(r: f32, rings: u32, segments: u32) -> Mesh {
     // Drop the pole vertices no triangle uses (exporters drop them too).
     let mut used = vec![false; m.positions.len()];
     m.triangles.iter().flatten().for_each(|&v| used[v as usize] = true);
-    let remap: Vec<u32> = used.iter().scan(0u32, |n, &u| { let i = *n; if u { *n += 1; } Some(i) }).collect();
+    let remap: Vec<u32> = used
+        .iter()
+        .scan(0u32, |n, &u| {
+            let i = *n;
+            if u {
+                *n += 1;
+            }
+            Some(i)
+        })
+        .collect();
     let keep = |v: &mut Vec<[f32; 3]>| *v = v.iter().zip(&used).filter(|(_, u)| **u).map(|(p, _)| *p).collect();
     keep(&mut m.positions);
     keep(&mut m.normals);

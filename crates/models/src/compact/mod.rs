@@ -3,12 +3,12 @@
 
 use std::path::Path;
 
+use crate::TripleHeadUNet;
+use crate::config::UNetConfig;
+use crate::nn::norm::{LayerNorm, layer_norm};
+use crate::scheduler::{self, Ddim, Denoiser, Known, Sampler, SchedulerConfig};
 use candle_core::{DType, Device, Module, Result, Tensor};
 use candle_nn::{Embedding, VarBuilder, embedding};
-use crate::TripleHeadUNet;
-use crate::nn::norm::{LayerNorm, layer_norm};
-use crate::config::UNetConfig;
-use crate::scheduler::{self, Ddim, Denoiser, Known, Sampler, SchedulerConfig};
 
 pub mod vocab;
 

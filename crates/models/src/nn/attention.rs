@@ -95,7 +95,10 @@ impl CustomOp2 for GegluGrad {
         }
         let mut dx = crate::nn::zeros(xs.len());
         let rows = rows_per_task(n);
-        dx.par_chunks_mut(rows * two).zip(xs.par_chunks(rows * two)).zip(gs.par_chunks(rows * n)).for_each(|((dst, src), gr)| simd::geglu_grad_rows(src, gr, dst, n));
+        dx.par_chunks_mut(rows * two)
+            .zip(xs.par_chunks(rows * two))
+            .zip(gs.par_chunks(rows * n))
+            .for_each(|((dst, src), gr)| simd::geglu_grad_rows(src, gr, dst, n));
         Ok((CpuStorage::F32(dx), l1.shape().clone()))
     }
 }
@@ -208,7 +211,11 @@ impl Attention {
 pub fn scaled_dot_product_attention(q: &Tensor, k: &Tensor, v: &Tensor, scale: f64, max_score_elements: usize) -> Result<Tensor> {
     let in_dtype = q.dtype();
     let (q, k, v) = (q.to_dtype(DType::F32)?, k.to_dtype(DType::F32)?, v.to_dtype(DType::F32)?);
-    let out = if q.device().is_cpu() { fused_attention::attention(&q, &k, &v, scale, max_score_elements)? } else { chunked_attention(&q, &k, &v, scale, max_score_elements)? };
+    let out = if q.device().is_cpu() {
+        fused_attention::attention(&q, &k, &v, scale, max_score_elements)?
+    } else {
+        chunked_attention(&q, &k, &v, scale, max_score_elements)?
+    };
     out.to_dtype(in_dtype)
 }
 

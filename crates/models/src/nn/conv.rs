@@ -14,10 +14,10 @@ use candle_core::{CpuStorage, CustomOp3, DType, Layout, Module, Result, Shape, T
 use candle_nn::VarBuilder;
 use rayon::prelude::*;
 
-use crate::nn::{bias_gradient, contiguous_f32, transpose_window_into, transpose_window_par, unpack_gradients};
 use crate::nn::matmul::{Mat, MatMut, matmul_into};
 use crate::nn::shifted::Shifted;
 use crate::nn::winograd;
+use crate::nn::{bias_gradient, contiguous_f32, transpose_window_into, transpose_window_par, unpack_gradients};
 
 /// Geometry of one convolution.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -305,7 +305,17 @@ impl Geometry {
     /// ∂Wᵀ += (∂y · colsᵀ)ᵀ into `dwt` [kk, co], and where `dxb` is given ∂x from
     /// ∂cols = Wᵀ · ∂y folded back onto the input; products on `threads` threads.
     #[allow(clippy::too_many_arguments)]
-    fn band_backward(&self, xb: &[f32], dyb: &[f32], oys: std::ops::Range<usize>, wt: Mat<'_>, dxb: Option<&mut [f32]>, dwt: &mut [f32], scratch: &mut BandScratch, threads: usize) {
+    fn band_backward(
+        &self,
+        xb: &[f32],
+        dyb: &[f32],
+        oys: std::ops::Range<usize>,
+        wt: Mat<'_>,
+        dxb: Option<&mut [f32]>,
+        dwt: &mut [f32],
+        scratch: &mut BandScratch,
+        threads: usize,
+    ) {
         let (plane, kk, co) = (self.out_h() * self.out_w(), self.c * self.k * self.k, wt.cols);
         let pixels = oys.len() * self.out_w();
         let start = oys.start * self.out_w();
@@ -403,7 +413,8 @@ impl CustomOp3 for Convolution {
     fn bwd(&self, x: &Tensor, w: &Tensor, b: &Tensor, _y: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         // An input no gradient flows to (the network's input image) needs no ∂x.
         let input_gradient = x.track_op();
-        let packed = grad.contiguous()?.apply_op3_no_bwd(&x.contiguous()?, &w.contiguous()?, &ConvolutionGrad { g: self.g, input_gradient, biases: b.elem_count() })?;
+        let packed =
+            grad.contiguous()?.apply_op3_no_bwd(&x.contiguous()?, &w.contiguous()?, &ConvolutionGrad { g: self.g, input_gradient, biases: b.elem_count() })?;
         unpack_gradients(&packed, [input_gradient.then_some(x), Some(w), Some(b)])
     }
 }
@@ -549,7 +560,8 @@ mod tests {
             let b = Var::from_tensor(&crate::seeded::randn(0f32, 1.0, 4, &dev).unwrap()).unwrap();
             let ours = Conv2d::from_weights(w.as_tensor().clone(), Some(b.as_tensor().clone()), ConvConfig { padding: pad, stride }).unwrap();
             let y = ours.forward(x.as_tensor()).unwrap();
-            let reference = x.as_tensor().conv2d(w.as_tensor(), pad, stride, 1, 1).unwrap().broadcast_add(&b.as_tensor().reshape((1, 4, 1, 1)).unwrap()).unwrap();
+            let reference =
+                x.as_tensor().conv2d(w.as_tensor(), pad, stride, 1, 1).unwrap().broadcast_add(&b.as_tensor().reshape((1, 4, 1, 1)).unwrap()).unwrap();
             assert!(max_diff(&y, &reference) < 1e-4, "forward k{k} s{stride} p{pad}");
             // candle's own conv2d backward mis-sizes the input gradient for strided
             // convolutions of odd-sized inputs; strided gradients are checked against finite
@@ -574,7 +586,17 @@ mod tests {
         // Plain tensors. The last four take the direct kernel: 64 channels and no bias, and
         // at stride 2 rows a whole number of vectors wide (32 outputs), odd sizes, and no
         // padding.
-        for (b, c, h, w, co, k, stride, pad, bias) in [(2, 3, 9, 8, 4, 3, 1, 1, true), (1, 3, 9, 8, 4, 3, 2, 1, true), (2, 5, 7, 6, 3, 1, 1, 0, true), (1, 3, 9, 8, 4, 3, 2, 0, true), (1, 2, 6, 7, 3, 5, 1, 2, true), (1, 64, 64, 64, 8, 3, 1, 1, false), (1, 16, 64, 64, 8, 3, 2, 1, true), (3, 12, 45, 39, 5, 3, 2, 1, true), (2, 8, 50, 47, 4, 3, 2, 0, true)] {
+        for (b, c, h, w, co, k, stride, pad, bias) in [
+            (2, 3, 9, 8, 4, 3, 1, 1, true),
+            (1, 3, 9, 8, 4, 3, 2, 1, true),
+            (2, 5, 7, 6, 3, 1, 1, 0, true),
+            (1, 3, 9, 8, 4, 3, 2, 0, true),
+            (1, 2, 6, 7, 3, 5, 1, 2, true),
+            (1, 64, 64, 64, 8, 3, 1, 1, false),
+            (1, 16, 64, 64, 8, 3, 2, 1, true),
+            (3, 12, 45, 39, 5, 3, 2, 1, true),
+            (2, 8, 50, 47, 4, 3, 2, 0, true),
+        ] {
             let g = Geometry { c, h, w, k, stride, pad };
             assert_eq!(g.shifted(b, co).is_some(), c >= 8, "b{b} c{c} {h}×{w} s{stride}: direct kernel or not");
             let x = crate::seeded::randn(0f32, 1.0, (b, c, h, w), &dev).unwrap();
@@ -663,7 +685,8 @@ mod tests {
             for (name, a, e) in [("x", &per_image.1, &banded.1), ("w", &per_image.2, &banded.2), ("b", &per_image.3, &banded.3)] {
                 assert!(max_diff(a, e) < 1e-3, "∂{name} c{c} k{k} s{stride}: {}", max_diff(a, e));
             }
-            let reference = x.as_tensor().conv2d(w.as_tensor(), pad, stride, 1, 1).unwrap().broadcast_add(&b.as_tensor().reshape((1, co, 1, 1)).unwrap()).unwrap();
+            let reference =
+                x.as_tensor().conv2d(w.as_tensor(), pad, stride, 1, 1).unwrap().broadcast_add(&b.as_tensor().reshape((1, co, 1, 1)).unwrap()).unwrap();
             assert!(max_diff(&per_image.0, &reference) < 1e-4, "candle's forward c{c} k{k} s{stride}");
         }
     }
@@ -758,7 +781,18 @@ mod tests {
         let b = Var::from_tensor(&crate::seeded::randn(0f32, 1.0, 4, &dev).unwrap()).unwrap();
         let conv = Conv2d::from_weights(w.as_tensor().clone(), Some(b.as_tensor().clone()), ConvConfig { padding: 1, stride: 1 }).unwrap();
         let grads = conv.forward(x.as_tensor()).unwrap().sqr().unwrap().sum_all().unwrap().backward().unwrap();
-        let reference = x.as_tensor().conv2d(w.as_tensor(), 1, 1, 1, 1).unwrap().broadcast_add(&b.as_tensor().reshape((1, 4, 1, 1)).unwrap()).unwrap().sqr().unwrap().sum_all().unwrap().backward().unwrap();
+        let reference = x
+            .as_tensor()
+            .conv2d(w.as_tensor(), 1, 1, 1, 1)
+            .unwrap()
+            .broadcast_add(&b.as_tensor().reshape((1, 4, 1, 1)).unwrap())
+            .unwrap()
+            .sqr()
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap();
         for v in [&w, &b] {
             let g = grads.get(v.as_tensor()).unwrap();
             let (storage, _) = g.storage_and_layout();

@@ -274,7 +274,13 @@ impl CustomOp3 for AttentionGrad {
                     simd::softmax_in_place(p, keys);
                     // ∂P = ∂out · vᵀ.
                     let vt = Mat { data: v, rows: dim, cols: keys, row_stride: 1, col_stride: dim };
-                    matmul_into(MatMut { data: dp, rows, cols: keys, row_stride: keys, col_stride: 1 }, Mat::row_major(&g[span.clone()], rows, dim), vt, false, 1);
+                    matmul_into(
+                        MatMut { data: dp, rows, cols: keys, row_stride: keys, col_stride: 1 },
+                        Mat::row_major(&g[span.clone()], rows, dim),
+                        vt,
+                        false,
+                        1,
+                    );
                     // ∂S, over ∂P.
                     for (dpr, pr) in dp.chunks_mut(keys).zip(p.chunks(keys)) {
                         let dot: f32 = dpr.iter().zip(pr).map(|(a, b)| a * b).sum();
@@ -283,7 +289,13 @@ impl CustomOp3 for AttentionGrad {
                         }
                     }
                     let k = Mat { data: kt, rows: keys, cols: dim, row_stride: 1, col_stride: keys };
-                    matmul_into(MatMut { data: &mut dq[span.clone()], rows, cols: dim, row_stride: dim, col_stride: 1 }, Mat::row_major(dp, rows, keys), k, false, 1);
+                    matmul_into(
+                        MatMut { data: &mut dq[span.clone()], rows, cols: dim, row_stride: dim, col_stride: 1 },
+                        Mat::row_major(dp, rows, keys),
+                        k,
+                        false,
+                        1,
+                    );
                     let qt = Mat { data: &q[span.clone()], rows: dim, cols: rows, row_stride: 1, col_stride: dim };
                     matmul_into(MatMut { data: dkt, rows: dim, cols: keys, row_stride: keys, col_stride: 1 }, qt, Mat::row_major(dp, rows, keys), true, 1);
                     let pt = Mat { data: p, rows: keys, cols: rows, row_stride: 1, col_stride: keys };
@@ -324,7 +336,17 @@ mod tests {
         // text tokens; 4,100 = SD 512²'s 4,096 tokens and a few), head widths of the compact
         // (16, 24) and SD (64) models, two 4-vector blocks (128) and odd ones (40 = 32 + 8
         // takes the half-vector tile too).
-        for &(n, l, keys, dim) in &[(2, 37, 77, 16), (3, 130, 200, 64), (1, 8, 128, 40), (2, 5, 3, 7), (1, 1100, 300, 16), (2, 70, 90, 24), (1, 16, 33, 28), (2, 75, 4100, 64), (1, 19, 61, 128)] {
+        for &(n, l, keys, dim) in &[
+            (2, 37, 77, 16),
+            (3, 130, 200, 64),
+            (1, 8, 128, 40),
+            (2, 5, 3, 7),
+            (1, 1100, 300, 16),
+            (2, 70, 90, 24),
+            (1, 16, 33, 28),
+            (2, 75, 4100, 64),
+            (1, 19, 61, 128),
+        ] {
             let q = (crate::seeded::randn(0f32, 1.0, (n, l, dim), &dev).unwrap() * 2.0).unwrap();
             let k = crate::seeded::randn(0f32, 1.0, (n, keys, dim), &dev).unwrap();
             let v = crate::seeded::randn(0f32, 1.0, (n, keys, dim), &dev).unwrap();

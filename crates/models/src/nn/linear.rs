@@ -59,7 +59,13 @@ impl Dims {
             });
         }
         let wt = Mat { data: w, rows: i, cols: o, row_stride: 1, col_stride: i };
-        matmul_into(MatMut { data: &mut y, rows, cols: o, row_stride: o, col_stride: 1 }, Mat::row_major(x, rows, i), wt, bias.is_some(), rayon::current_num_threads());
+        matmul_into(
+            MatMut { data: &mut y, rows, cols: o, row_stride: o, col_stride: 1 },
+            Mat::row_major(x, rows, i),
+            wt,
+            bias.is_some(),
+            rayon::current_num_threads(),
+        );
         y
     }
 

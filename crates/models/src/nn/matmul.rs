@@ -62,7 +62,16 @@ fn distinct(rows: usize, cols: usize, rs: usize, cs: usize) -> bool {
 /// strides send two elements to one place (each a bug in the caller, never a property of user
 /// input).
 pub fn matmul_into(dst: MatMut<'_>, a: Mat<'_>, b: Mat<'_>, accumulate: bool, threads: usize) {
-    assert!(a.rows == dst.rows && b.cols == dst.cols && a.cols == b.rows, "matmul_into: {}×{} · {}×{} → {}×{}", a.rows, a.cols, b.rows, b.cols, dst.rows, dst.cols);
+    assert!(
+        a.rows == dst.rows && b.cols == dst.cols && a.cols == b.rows,
+        "matmul_into: {}×{} · {}×{} → {}×{}",
+        a.rows,
+        a.cols,
+        b.rows,
+        b.cols,
+        dst.rows,
+        dst.cols
+    );
     assert!(fits(a.data.len(), a.rows, a.cols, a.row_stride, a.col_stride), "matmul_into: lhs outside its storage");
     assert!(fits(b.data.len(), b.rows, b.cols, b.row_stride, b.col_stride), "matmul_into: rhs outside its storage");
     assert!(fits(dst.data.len(), dst.rows, dst.cols, dst.row_stride, dst.col_stride), "matmul_into: dst outside its storage");
@@ -136,7 +145,13 @@ mod tests {
         let (a, b) = (vec![1f32; 4], vec![1f32; 4]);
         let mut d = vec![0f32; 2];
         // Row stride 0: both rows of the product would land on the same two floats.
-        matmul_into(MatMut { data: &mut d, rows: 2, cols: 2, row_stride: 0, col_stride: 1 }, Mat { data: &a, rows: 2, cols: 2, row_stride: 2, col_stride: 1 }, Mat { data: &b, rows: 2, cols: 2, row_stride: 2, col_stride: 1 }, false, 2);
+        matmul_into(
+            MatMut { data: &mut d, rows: 2, cols: 2, row_stride: 0, col_stride: 1 },
+            Mat { data: &a, rows: 2, cols: 2, row_stride: 2, col_stride: 1 },
+            Mat { data: &b, rows: 2, cols: 2, row_stride: 2, col_stride: 1 },
+            false,
+            2,
+        );
     }
 
     #[test]

@@ -109,7 +109,9 @@ pub(crate) fn unpack_gradients(packed: &Tensor, inputs: [Option<&Tensor>; 3]) ->
 fn copied_part(packed: &Tensor, start: usize, n: usize, t: &Tensor) -> Result<Tensor> {
     let (storage, layout) = packed.storage_and_layout();
     match (&*storage, layout.contiguous_offsets()) {
-        (candle_core::Storage::Cpu(CpuStorage::F32(data)), Some((offset, _))) => Tensor::from_slice(&data[offset + start..offset + start + n], t.shape(), t.device()),
+        (candle_core::Storage::Cpu(CpuStorage::F32(data)), Some((offset, _))) => {
+            Tensor::from_slice(&data[offset + start..offset + start + n], t.shape(), t.device())
+        }
         _ => candle_core::bail!("unpack_gradients: the packed gradients must be a contiguous f32 CPU tensor"),
     }
 }
@@ -137,7 +139,15 @@ pub(crate) fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
 /// and its gradients for the output gradient `dy`, summed by their definitions in f64 (for
 /// the kernels' tests): (y, ∂x, ∂W, ∂b).
 #[cfg(test)]
-pub(crate) fn direct_convolution(x: &[f32], w: &[f32], bias: &[f32], (c, h, wd): (usize, usize, usize), co: usize, (k, pad): (usize, usize), dy: &[f32]) -> (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>) {
+pub(crate) fn direct_convolution(
+    x: &[f32],
+    w: &[f32],
+    bias: &[f32],
+    (c, h, wd): (usize, usize, usize),
+    co: usize,
+    (k, pad): (usize, usize),
+    dy: &[f32],
+) -> (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>) {
     let images = x.len() / (c * h * wd);
     let (oh, ow) = (h + 2 * pad + 1 - k, wd + 2 * pad + 1 - k);
     let mut y = vec![0f64; images * co * oh * ow];

@@ -226,7 +226,15 @@ mod tests {
         // right factor wider than the columns computed (ldb > n), with and without bias;
         // and through packed panels, split by rows (600 rows, or three panels) and by groups of
         // panels.
-        for (rows, k, n, ldb, bias) in [(13, 7, 61, 61, true), (8, 20, 48, 50, false), (3, 5, 9, 9, true), (130, 33, 200, 200, true), (40, 64, 300, 300, false), (300, 16, 100, 100, true), (600, 9, 300, 300, false)] {
+        for (rows, k, n, ldb, bias) in [
+            (13, 7, 61, 61, true),
+            (8, 20, 48, 50, false),
+            (3, 5, 9, 9, true),
+            (130, 33, 200, 200, true),
+            (40, 64, 300, 300, false),
+            (300, 16, 100, 100, true),
+            (600, 9, 300, 300, false),
+        ] {
             let (a, b) = (signal(rows * k, 0.1), signal(k * ldb, 0.7));
             let bv = signal(n, 1.9);
             let bias_of = |j: usize| if bias { bv[j] as f64 } else { 0.0 };

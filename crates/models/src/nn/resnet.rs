@@ -50,11 +50,8 @@ impl ResnetBlock2D {
         let norm2 = group_norm(cfg.groups, out_channels, cfg.eps, vb.pp("norm2"))?;
         let conv2 = conv2d(out_channels, out_channels, 3, PAD1, vb.pp("conv2"))?;
         // diffusers: use_in_shortcut = in_channels != out_channels, a 1×1 convolution.
-        let conv_shortcut = if in_channels != out_channels {
-            Some(conv2d(in_channels, out_channels, 1, ConvConfig::default(), vb.pp("conv_shortcut"))?)
-        } else {
-            None
-        };
+        let conv_shortcut =
+            if in_channels != out_channels { Some(conv2d(in_channels, out_channels, 1, ConvConfig::default(), vb.pp("conv_shortcut"))?) } else { None };
         Ok(Self { norm1, conv1, time_emb_proj, norm2, conv2, conv_shortcut, output_scale_factor: cfg.output_scale_factor })
     }
 
@@ -111,7 +108,8 @@ impl Upsample2D {
     pub fn forward(&self, xs: &Tensor, size: Option<(usize, usize)>) -> Result<Tensor> {
         let (_, _, h, w) = xs.dims4()?;
         let (th, tw) = size.unwrap_or((2 * h, 2 * w));
-        let up = if (th, tw) == (2 * h, 2 * w) && xs.device().is_cpu() && xs.dtype() == DType::F32 { xs.apply_op1(Double)? } else { xs.upsample_nearest2d(th, tw)? };
+        let up =
+            if (th, tw) == (2 * h, 2 * w) && xs.device().is_cpu() && xs.dtype() == DType::F32 { xs.apply_op1(Double)? } else { xs.upsample_nearest2d(th, tw)? };
         self.conv.forward(&up)
     }
 }

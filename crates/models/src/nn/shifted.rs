@@ -37,8 +37,8 @@
 
 use rayon::prelude::*;
 
-use crate::nn::{bias_gradient, transpose_window_into};
 use crate::nn::simd::{lanes, lanes_of};
+use crate::nn::{bias_gradient, transpose_window_into};
 
 /// One convolution of `images` images [C, H, W] with a k×k kernel, padding p ≤ k − 1 and
 /// stride 1 or 2.
@@ -243,7 +243,21 @@ impl Shifted {
             blocks.par_iter().zip(dst).for_each(|(b, out)| {
                 let image = &xp[b.image * c * plane..];
                 let vectors = b.rows.len() * ow / lanes;
-                pulp::Arch::new().dispatch(DirectConv { x: image, w: &packed, bias: &bias[(b.image * co) % bias.len()..], offsets: &offsets, c, tiles: &tiles, groups: b.groups.clone(), plane, wp, row0: b.rows.start, width: ow, vectors, out });
+                pulp::Arch::new().dispatch(DirectConv {
+                    x: image,
+                    w: &packed,
+                    bias: &bias[(b.image * co) % bias.len()..],
+                    offsets: &offsets,
+                    c,
+                    tiles: &tiles,
+                    groups: b.groups.clone(),
+                    plane,
+                    wp,
+                    row0: b.rows.start,
+                    width: ow,
+                    vectors,
+                    out,
+                });
             });
             return out;
         }
@@ -257,7 +271,21 @@ impl Shifted {
                 let mut yb = vec![0f32; b.channels.len() * len];
                 let image = &xp[b.image * c * plane..];
                 let out = yb.chunks_mut(len).collect();
-                pulp::Arch::new().dispatch(DirectConv { x: image, w: &packed, bias: &bias[(b.image * co) % bias.len()..], offsets: &offsets, c, tiles: &tiles, groups: b.groups.clone(), plane, wp, row0: b.rows.start, width: wp, vectors: len / lanes, out });
+                pulp::Arch::new().dispatch(DirectConv {
+                    x: image,
+                    w: &packed,
+                    bias: &bias[(b.image * co) % bias.len()..],
+                    offsets: &offsets,
+                    c,
+                    tiles: &tiles,
+                    groups: b.groups.clone(),
+                    plane,
+                    wp,
+                    row0: b.rows.start,
+                    width: wp,
+                    vectors: len / lanes,
+                    out,
+                });
                 (len, yb)
             })
             .collect();
@@ -321,7 +349,18 @@ impl Shifted {
                     }
                     // ∂W channels-last, [C, 9, co_pad], as the kernel's vectors hold it.
                     let mut dwt = vec![0f32; c * kk * co_pad];
-                    pulp::Arch::new().dispatch(OuterWeightGrad { x: &xp, dyt: &dyt, c, co_pad, images: self.images, plane, wp, start: rows.start * wp, len, dwt: &mut dwt });
+                    pulp::Arch::new().dispatch(OuterWeightGrad {
+                        x: &xp,
+                        dyt: &dyt,
+                        c,
+                        co_pad,
+                        images: self.images,
+                        plane,
+                        wp,
+                        start: rows.start * wp,
+                        len,
+                        dwt: &mut dwt,
+                    });
                     let mut dw = vec![0f32; co * c * kk];
                     transpose_window_into(&dwt, c * kk, co, co_pad, &mut dw, c * kk);
                     dw
@@ -355,8 +394,7 @@ impl Shifted {
         // Tasks of output rows (or channels) of every image at once: the sums then run over
         // all the images' positions before their one horizontal reduction.
         let all = Shifted { images: 1, ..*self };
-        all
-            .blocks(&(0..=co).collect::<Vec<_>>())
+        all.blocks(&(0..=co).collect::<Vec<_>>())
             .par_iter()
             .map(|b| {
                 // The task's ∂y on the padded grid, [images, channels, len], zero in the
@@ -371,7 +409,18 @@ impl Shifted {
                     }
                 }
                 let mut dw = vec![0f32; co * c * kk];
-                pulp::Arch::new().dispatch(WeightGrad { x: xp, dy: &dyp, offsets: &offsets, c, images: self.images, channels: b.channels.clone(), plane, start: b.rows.start * wp, len, dw: &mut dw });
+                pulp::Arch::new().dispatch(WeightGrad {
+                    x: xp,
+                    dy: &dyp,
+                    offsets: &offsets,
+                    c,
+                    images: self.images,
+                    channels: b.channels.clone(),
+                    plane,
+                    start: b.rows.start * wp,
+                    len,
+                    dw: &mut dw,
+                });
                 dw
             })
             .collect()
@@ -813,7 +862,9 @@ mod tests {
     fn the_padded_copy_is_the_image_framed_by_zeros() {
         // Stride 1 and 2, pads 0–2, odd and even sizes, several images and channels: every
         // value of the copy is the input value the layout puts there or zero.
-        for (images, c, h, w, k, pad, stride) in [(2, 3, 5, 7, 3, 1, 1), (1, 2, 4, 4, 3, 0, 1), (3, 1, 6, 5, 5, 2, 1), (1, 1, 1, 1, 3, 2, 1), (2, 2, 7, 6, 3, 1, 2), (1, 3, 8, 8, 3, 1, 2)] {
+        for (images, c, h, w, k, pad, stride) in
+            [(2, 3, 5, 7, 3, 1, 1), (1, 2, 4, 4, 3, 0, 1), (3, 1, 6, 5, 5, 2, 1), (1, 1, 1, 1, 3, 2, 1), (2, 2, 7, 6, 3, 1, 2), (1, 3, 8, 8, 3, 1, 2)]
+        {
             let s = Shifted { images, c, h, w, k, pad, stride };
             let x: Vec<f32> = (0..images * c * h * w).map(|i| i as f32 + 1.0).collect();
             let (ph, pw) = s.phase_size();
@@ -843,7 +894,21 @@ mod tests {
         // output channels (16, 17, 32, 48) the weight gradient takes the channels-last kernel:
         // one and two vectors of them, a part-filled last vector, input channels past whole
         // groups of four (10, 5), and "valid" padding.
-        for (images, c, h, w, co, k, pad) in [(1, 3, 5, 7, 4, 3, 1), (3, 5, 6, 4, 2, 3, 1), (2, 2, 7, 6, 3, 5, 2), (2, 4, 6, 5, 3, 3, 0), (1, 1, 1, 1, 2, 3, 1), (2, 17, 9, 10, 11, 3, 1), (1, 20, 12, 13, 16, 3, 1), (1, 40, 40, 40, 9, 3, 1), (2, 24, 11, 32, 11, 3, 1), (1, 48, 40, 16, 8, 3, 1), (2, 10, 12, 13, 48, 3, 1), (3, 6, 7, 9, 17, 3, 1), (2, 5, 9, 8, 32, 3, 0)] {
+        for (images, c, h, w, co, k, pad) in [
+            (1, 3, 5, 7, 4, 3, 1),
+            (3, 5, 6, 4, 2, 3, 1),
+            (2, 2, 7, 6, 3, 5, 2),
+            (2, 4, 6, 5, 3, 3, 0),
+            (1, 1, 1, 1, 2, 3, 1),
+            (2, 17, 9, 10, 11, 3, 1),
+            (1, 20, 12, 13, 16, 3, 1),
+            (1, 40, 40, 40, 9, 3, 1),
+            (2, 24, 11, 32, 11, 3, 1),
+            (1, 48, 40, 16, 8, 3, 1),
+            (2, 10, 12, 13, 48, 3, 1),
+            (3, 6, 7, 9, 17, 3, 1),
+            (2, 5, 9, 8, 32, 3, 0),
+        ] {
             let s = Shifted { images, c, h, w, k, pad, stride: 1 };
             let x = signal(images * c * h * w, 0.1);
             let wt = signal(co * c * k * k, 0.2);

@@ -12,7 +12,6 @@
 //! an absolute error below 5e-7 (Abramowitz & Stegun 7.1.26 evaluated in f32) — both far below the 1e-4 the
 //! fixture parity tests allow.
 
-
 /// e^x for x in [-87.3, 88.3] (clamped outside, so the result stays finite and normal).
 #[inline(always)]
 pub fn exp(x: f32) -> f32 {

@@ -196,7 +196,9 @@ mod tests {
         let val = |i: usize, f: f32| ((i as f32 * f).sin() * 1.7) + 0.1;
         // (images, ci, h, w, co, band floats): even and odd sizes, one pixel wide, a band per
         // tile row and one band for all.
-        for (b, ci, h, wd, co, band) in [(2, 3, 6, 8, 4, 1 << 22), (1, 5, 7, 9, 3, 1 << 22), (1, 4, 9, 5, 2, 1), (2, 2, 1, 1, 3, 1), (1, 6, 11, 13, 5, 16 * 6 * 7 * 2)] {
+        for (b, ci, h, wd, co, band) in
+            [(2, 3, 6, 8, 4, 1 << 22), (1, 5, 7, 9, 3, 1 << 22), (1, 4, 9, 5, 2, 1), (2, 2, 1, 1, 3, 1), (1, 6, 11, 13, 5, 16 * 6 * 7 * 2)]
+        {
             let x: Vec<f32> = (0..b * ci * h * wd).map(|i| val(i, 0.37)).collect();
             let w: Vec<f32> = (0..co * ci * 9).map(|i| val(i, 0.91) * 0.3).collect();
             let bias: Vec<f32> = (0..co).map(|i| val(i, 2.3)).collect();

@@ -30,7 +30,16 @@ impl Ddim {
         let err = |m: String| ModelsError::Invalid(m);
         let alphas_cumprod = config.alphas_cumprod().map_err(err)?;
         let final_alpha_cumprod = if config.set_alpha_to_one { 1.0 } else { alphas_cumprod[0] };
-        Ok(Self { timesteps: config.timesteps(steps).map_err(err)?, prediction: config.prediction_type, config: config.clone(), alphas_cumprod, final_alpha_cumprod, steps, listed_prev: false, clipped_model_output: false })
+        Ok(Self {
+            timesteps: config.timesteps(steps).map_err(err)?,
+            prediction: config.prediction_type,
+            config: config.clone(),
+            alphas_cumprod,
+            final_alpha_cumprod,
+            steps,
+            listed_prev: false,
+            clipped_model_output: false,
+        })
     }
 
     /// The sampler of the reference's ControlNet code (ldm's DDIMSampler as patched there,
@@ -54,7 +63,16 @@ impl Ddim {
         let alphas_cumprod = config.alphas_cumprod().map_err(err)?;
         let final_alpha_cumprod = alphas_cumprod[0];
         let config = SchedulerConfig { clip_sample: false, ..config.clone() };
-        Ok(Self { timesteps: ascending.into_iter().rev().collect(), prediction: config.prediction_type, config, alphas_cumprod, final_alpha_cumprod, steps, listed_prev: true, clipped_model_output: false })
+        Ok(Self {
+            timesteps: ascending.into_iter().rev().collect(),
+            prediction: config.prediction_type,
+            config,
+            alphas_cumprod,
+            final_alpha_cumprod,
+            steps,
+            listed_prev: true,
+            clipped_model_output: false,
+        })
     }
 
     /// The compact models' sampler: x₀ clamped to [−1, 1] (their data range, whatever the

@@ -211,7 +211,9 @@ impl SchedulerConfig {
         match self.class_name.as_deref().or(fallback) {
             Some("DDPMScheduler") | None => Ok(SamplerKind::Ddpm),
             Some("DDIMScheduler") => Ok(SamplerKind::Ddim),
-            Some(c) => Err(format!("scheduler class {c:?} is not supported (matany runs DDPMScheduler and DDIMScheduler); change scheduler/scheduler_config.json's _class_name to one of them")),
+            Some(c) => Err(format!(
+                "scheduler class {c:?} is not supported (matany runs DDPMScheduler and DDIMScheduler); change scheduler/scheduler_config.json's _class_name to one of them"
+            )),
         }
     }
 
@@ -221,7 +223,6 @@ impl SchedulerConfig {
     pub fn with_pipeline_rewrites(&self) -> Self {
         SchedulerConfig { steps_offset: 1, clip_sample: false, ..self.clone() }
     }
-
 
     /// ᾱ_t for every training timestep, computed in f32 as diffusers does.
     pub fn alphas_cumprod(&self) -> std::result::Result<Vec<f64>, String> {
@@ -338,7 +339,8 @@ mod ldm_tests {
 
     #[test]
     fn the_reference_controlnet_runs_51_timesteps_from_999_and_strength_truncates_them() {
-        let cfg: SchedulerConfig = serde_json::from_str(r#"{"beta_schedule": "scaled_linear", "beta_start": 0.00085, "beta_end": 0.012, "clip_sample": true}"#).unwrap();
+        let cfg: SchedulerConfig =
+            serde_json::from_str(r#"{"beta_schedule": "scaled_linear", "beta_start": 0.00085, "beta_end": 0.012, "clip_sample": true}"#).unwrap();
         let full = Ddim::ldm(&cfg, 50, 1.0).unwrap();
         assert_eq!(full.timesteps.len(), 51);
         assert_eq!((full.timesteps[0], full.timesteps[1], full.timesteps[49], full.timesteps[50]), (999, 979, 19, 1));

@@ -69,7 +69,13 @@ pub enum Known<'a> {
 /// Runs `sampler` from `x` (the initial sample): each step one `denoiser` call; `noise` draws
 /// every random tensor (DDPM's per-step noise, RePaint's re-noising) in a fixed order from the
 /// caller's seeded generator. Returns the final sample (for DDIM with ᾱ_final = 1, x₀).
-pub fn sample(denoiser: &dyn Denoiser, sampler: &Sampler, mut x: Tensor, known: Option<Known<'_>>, noise: &mut dyn FnMut() -> Result<Tensor>) -> Result<Tensor> {
+pub fn sample(
+    denoiser: &dyn Denoiser,
+    sampler: &Sampler,
+    mut x: Tensor,
+    known: Option<Known<'_>>,
+    noise: &mut dyn FnMut() -> Result<Tensor>,
+) -> Result<Tensor> {
     let blend = match known {
         Some(Known::X0 { init, mask }) => Some((init, mask)),
         _ => None,
@@ -155,7 +161,14 @@ mod tests {
             if steps == 1 {
                 continue;
             }
-            let plain = sample(&Affine, &Sampler::Ddim(Ddim::new(&cfg, steps).unwrap()), x_init.clone(), Some(Known::X0 { init: &init, mask: &mask }), &mut || unreachable!()).unwrap();
+            let plain = sample(
+                &Affine,
+                &Sampler::Ddim(Ddim::new(&cfg, steps).unwrap()),
+                x_init.clone(),
+                Some(Known::X0 { init: &init, mask: &mask }),
+                &mut || unreachable!(),
+            )
+            .unwrap();
             assert!((plain - &x0).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap() > 1e-3);
         }
     }

@@ -65,7 +65,10 @@ impl ConditionUNet {
     pub fn load(dir: &Path, dtype: DType, device: &Device) -> Result<Self> {
         let path = dir.join("config.json");
         let cfg = UNetConfig::from_file(&path)?;
-        if cfg.block_out_channels.is_empty() || cfg.down_block_types.len() != cfg.block_out_channels.len() || cfg.up_block_types.len() != cfg.block_out_channels.len() {
+        if cfg.block_out_channels.is_empty()
+            || cfg.down_block_types.len() != cfg.block_out_channels.len()
+            || cfg.up_block_types.len() != cfg.block_out_channels.len()
+        {
             return Err(ModelsError::Config { path, message: "block lists of different lengths".into() });
         }
         let weights = crate::weights::find_weights(dir)?;

@@ -72,13 +72,16 @@ impl TripleHeadUNet {
         let hc = cfg.out_channels;
         let layout = if cfg.in_channels == 3 * hc { InputLayout::Refiner } else { InputLayout::Estimator };
         let down_cfg = |level: usize| layout::down_block(cfg, level);
-        let heads3 = |name: &str, f: &dyn Fn(VarBuilder) -> CResult<Conv2d>| -> CResult<Vec<Conv2d>> { (0..3).map(|i| f(vb.pp(name).pp(i.to_string()))).collect() };
+        let heads3 =
+            |name: &str, f: &dyn Fn(VarBuilder) -> CResult<Conv2d>| -> CResult<Vec<Conv2d>> { (0..3).map(|i| f(vb.pp(name).pp(i.to_string()))).collect() };
         let conv_in = heads3("conv_in", &|v| conv2d(cfg.in_channels, c0, 3, PAD1, v))?;
-        let down_blocks_outer = (0..3).map(|i| DownBlock::new(vb.pp("down_blocks_outer").pp(i.to_string()), c0, c0, down_cfg(0))).collect::<CResult<Vec<_>>>()?;
+        let down_blocks_outer =
+            (0..3).map(|i| DownBlock::new(vb.pp("down_blocks_outer").pp(i.to_string()), c0, c0, down_cfg(0))).collect::<CResult<Vec<_>>>()?;
         let conv_down = conv2d(3 * c0, c0, 3, PAD1, vb.pp("conv_down"))?;
         let conv_down_res = conv2d(3 * c0, c0, 3, PAD1, vb.pp("conv_down_res"))?;
         // Shared down blocks are SD's levels 1..n, stored as down_blocks.0..n−1.
-        let down_blocks = (1..n).map(|l| DownBlock::new(vb.pp("down_blocks").pp((l - 1).to_string()), ch[l - 1], ch[l], down_cfg(l))).collect::<CResult<Vec<_>>>()?;
+        let down_blocks =
+            (1..n).map(|l| DownBlock::new(vb.pp("down_blocks").pp((l - 1).to_string()), ch[l - 1], ch[l], down_cfg(l))).collect::<CResult<Vec<_>>>()?;
         let mid_block = MidBlock::new(vb.pp("mid_block"), ch[n - 1], layout::mid_resnet(cfg), layout::transformer(cfg, n - 1))?;
         // Up blocks follow diffusers' reversed bookkeeping; SD's up block i (level n−1−i).
         let up_cfg = |i: usize| layout::up_block(cfg, i);
@@ -95,7 +98,8 @@ impl TripleHeadUNet {
                 UpBlock::new(vb.pp("up_blocks_outer").pp(h.to_string()), input, prev, out, up_cfg(n - 1))
             })
             .collect::<CResult<Vec<_>>>()?;
-        let conv_norm_out = (0..3).map(|i| group_norm(cfg.norm_num_groups, c0, cfg.norm_eps, vb.pp("conv_norm_out").pp(i.to_string()))).collect::<CResult<Vec<_>>>()?;
+        let conv_norm_out =
+            (0..3).map(|i| group_norm(cfg.norm_num_groups, c0, cfg.norm_eps, vb.pp("conv_norm_out").pp(i.to_string()))).collect::<CResult<Vec<_>>>()?;
         let conv_out = heads3("conv_out", &|v| conv2d(c0, hc, 3, PAD1, v))?;
         Ok(Self {
             conv_in,

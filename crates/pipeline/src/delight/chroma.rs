@@ -264,10 +264,12 @@ fn running_sums(line: &[Vec3], r: usize) -> Vec<Vec3> {
     for (i, v) in line.iter().enumerate() {
         prefix[i + 1] = std::array::from_fn(|k| prefix[i][k] + v[k] as f64);
     }
-    (0..n).map(|i| {
-        let (lo, hi) = (i.saturating_sub(r), (i + r + 1).min(n));
-        std::array::from_fn(|k| (prefix[hi][k] - prefix[lo][k]) as f32)
-    }).collect()
+    (0..n)
+        .map(|i| {
+            let (lo, hi) = (i.saturating_sub(r), (i + r + 1).min(n));
+            std::array::from_fn(|k| (prefix[hi][k] - prefix[lo][k]) as f32)
+        })
+        .collect()
 }
 
 #[cfg(test)]
@@ -313,7 +315,11 @@ mod tests {
         let divided: Vec<Option<Vec3>> = (0..w * h).map(|i| Some(albedo(i % w, i / w))).collect();
         let kept = keep_chroma_detail(&lit, &divided);
         let lab_of = |v: &[Option<Vec3>]| v.iter().map(|c| linear_to_lab(c.unwrap())).collect::<Vec<_>>();
-        let (kept, divided, scan) = (lab_of(&kept), lab_of(&divided), lab_of(&lit.to_rgba32f().pixels().map(|p| Some([p.0[0], p.0[1], p.0[2]].map(srgb_to_linear))).collect::<Vec<_>>()));
+        let (kept, divided, scan) = (
+            lab_of(&kept),
+            lab_of(&divided),
+            lab_of(&lit.to_rgba32f().pixels().map(|p| Some([p.0[0], p.0[1], p.0[2]].map(srgb_to_linear))).collect::<Vec<_>>()),
+        );
         let mean = |v: &[Vec3], k: usize| v.iter().map(|c| c[k] as f64).sum::<f64>() / v.len() as f64;
         let spread = |v: &[Vec3], k: usize| {
             let m = mean(v, k);
@@ -326,7 +332,12 @@ mod tests {
             // The broad colour is the de-lit one, the speckle's strength the scan's.
             assert!((mean(&kept, k) - mean(&divided, k)).abs() < 0.1, "mean of channel {k}");
             assert!(spread(&divided, k) > 1.2 * spread(&scan, k), "the division strengthens the speckle in channel {k}");
-            assert!((spread(&kept, k) - spread(&scan, k)).abs() < 0.02 * spread(&scan, k) + 0.02, "channel {k}: {} vs the scan's {}", spread(&kept, k), spread(&scan, k));
+            assert!(
+                (spread(&kept, k) - spread(&scan, k)).abs() < 0.02 * spread(&scan, k) + 0.02,
+                "channel {k}: {} vs the scan's {}",
+                spread(&kept, k),
+                spread(&scan, k)
+            );
         }
     }
 

@@ -148,10 +148,14 @@ fn a_coloured_light_is_fitted_per_channel() {
 /// The sphere's vertices coloured by `colour(normal)`, with no texture: a scanner's export.
 fn vertex_coloured_sphere(colour: impl Fn([f32; 3]) -> [f32; 3]) -> Mesh {
     let mut m = matany_mesh::procedural::uv_sphere(48, 96, 0.45);
-    m.colors = m.normals.iter().map(|&n| {
-        let c = colour(n);
-        [c[0], c[1], c[2], 1.0]
-    }).collect();
+    m.colors = m
+        .normals
+        .iter()
+        .map(|&n| {
+            let c = colour(n);
+            [c[0], c[1], c[2], 1.0]
+        })
+        .collect();
     m.textures.clear();
     m.materials = vec![Material::default()];
     m
@@ -168,9 +172,14 @@ fn banded(n: [f32; 3]) -> [f32; 3] {
 /// least-squares scale: de-lighting keeps the lit side's brightness, not the albedo's).
 fn vertex_rmse(mesh: &Mesh) -> f64 {
     let pairs: Vec<([f32; 3], [f32; 3])> = mesh.colors.iter().zip(&mesh.normals).map(|(c, &n)| ([c[0], c[1], c[2]], banded(n))).collect();
-    let (num, den) = pairs.iter().fold((0.0f64, 0.0f64), |(a, b), (c, t)| (a + (0..3).map(|k| (c[k] * t[k]) as f64).sum::<f64>(), b + (0..3).map(|k| (t[k] * t[k]) as f64).sum::<f64>()));
+    let (num, den) = pairs.iter().fold((0.0f64, 0.0f64), |(a, b), (c, t)| {
+        (a + (0..3).map(|k| (c[k] * t[k]) as f64).sum::<f64>(), b + (0..3).map(|k| (t[k] * t[k]) as f64).sum::<f64>())
+    });
     let s = (num / den) as f32;
-    let sum: f64 = pairs.iter().map(|(c, t)| (0..3).map(|k| (linear_to_srgb(c[k].clamp(0.0, 1.0)) - linear_to_srgb((s * t[k]).clamp(0.0, 1.0))).powi(2) as f64).sum::<f64>()).sum();
+    let sum: f64 = pairs
+        .iter()
+        .map(|(c, t)| (0..3).map(|k| (linear_to_srgb(c[k].clamp(0.0, 1.0)) - linear_to_srgb((s * t[k]).clamp(0.0, 1.0))).powi(2) as f64).sum::<f64>())
+        .sum();
     (sum / (3 * pairs.len()) as f64).sqrt()
 }
 

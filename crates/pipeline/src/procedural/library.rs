@@ -61,7 +61,17 @@ pub struct MaterialDef {
 }
 
 #[allow(clippy::too_many_arguments)] // one row of the table below
-const fn def(name: &'static str, words: &'static [&'static str], color: [f32; 3], color2: [f32; 3], roughness: (f32, f32), metallic: f32, pattern: Pattern, frequency: f32, bump: f32) -> MaterialDef {
+const fn def(
+    name: &'static str,
+    words: &'static [&'static str],
+    color: [f32; 3],
+    color2: [f32; 3],
+    roughness: (f32, f32),
+    metallic: f32,
+    pattern: Pattern,
+    frequency: f32,
+    bump: f32,
+) -> MaterialDef {
     MaterialDef { name, words, color, color2, roughness, metallic, pattern, frequency, bump }
 }
 
@@ -81,17 +91,57 @@ use Pattern::*;
 /// (plastic, paint, fabric, rubber) take whatever colour the object has, so their mean over
 /// a few assets says little about the next one.
 pub const LIBRARY: &[MaterialDef] = &[
-    def("rusty iron", &["rusty iron", "rusty metal", "rusted iron", "rusted metal", "rusty steel"], [0.6, 0.6, 0.61], [0.5, 0.5, 0.51], (0.45, 0.6), 1.0, Smooth, 5.0, 0.004),
-    def("brushed metal", &["brushed metal", "brushed steel", "brushed aluminium", "brushed aluminum"], [0.86, 0.86, 0.87], [0.8, 0.8, 0.81], (0.3, 0.42), 1.0, Brushed, 60.0, 0.002),
+    def(
+        "rusty iron",
+        &["rusty iron", "rusty metal", "rusted iron", "rusted metal", "rusty steel"],
+        [0.6, 0.6, 0.61],
+        [0.5, 0.5, 0.51],
+        (0.45, 0.6),
+        1.0,
+        Smooth,
+        5.0,
+        0.004,
+    ),
+    def(
+        "brushed metal",
+        &["brushed metal", "brushed steel", "brushed aluminium", "brushed aluminum"],
+        [0.86, 0.86, 0.87],
+        [0.8, 0.8, 0.81],
+        (0.3, 0.42),
+        1.0,
+        Brushed,
+        60.0,
+        0.002,
+    ),
     def("polished metal", &["polished metal", "polished steel", "mirror"], [0.88, 0.88, 0.89], [0.86, 0.86, 0.87], (0.05, 0.12), 1.0, Smooth, 4.0, 0.0),
     def("stainless steel", &["stainless steel", "stainless"], [0.77, 0.77, 0.78], [0.74, 0.74, 0.75], (0.2, 0.32), 1.0, Brushed, 40.0, 0.001),
     // Plain "metal" (and "tin") is read as painted or coated metal: on the training assets a
     // prompt or slot that says only "metal" (a toy car, a spray can, an oil can, a flashlight,
     // a lamp) had a metallic map of mostly paint — 12–50 % metal by area — so bare metal cost
     // more than paint on nearly every one. Named metals (steel, iron, chrome, …) stay bare.
-    def("painted metal", &["painted metal", "painted steel", "sci-fi metal", "scifi metal", "metal", "tin"], [0.35, 0.38, 0.4], [0.55, 0.56, 0.58], (0.43, 0.58), 0.0, Smooth, 6.0, 0.004),
+    def(
+        "painted metal",
+        &["painted metal", "painted steel", "sci-fi metal", "scifi metal", "metal", "tin"],
+        [0.35, 0.38, 0.4],
+        [0.55, 0.56, 0.58],
+        (0.43, 0.58),
+        0.0,
+        Smooth,
+        6.0,
+        0.004,
+    ),
     def("painted wood", &["painted wood", "painted wooden"], [0.78, 0.76, 0.7], [0.74, 0.72, 0.66], (0.45, 0.6), 0.0, PaintedWood, 10.0, 0.004),
-    def("weathered wood", &["weathered wood", "driftwood", "old wood", "barn wood"], [0.55, 0.52, 0.47], [0.38, 0.35, 0.31], (0.7, 0.85), 0.0, Wood, 9.0, 0.012),
+    def(
+        "weathered wood",
+        &["weathered wood", "driftwood", "old wood", "barn wood"],
+        [0.55, 0.52, 0.47],
+        [0.38, 0.35, 0.31],
+        (0.7, 0.85),
+        0.0,
+        Wood,
+        9.0,
+        0.012,
+    ),
     def("terracotta", &["terracotta", "terra cotta", "clay", "earthenware"], [0.7, 0.4, 0.26], [0.6, 0.33, 0.22], (0.7, 0.88), 0.0, Stone, 9.0, 0.006),
     def("porcelain", &["porcelain", "china"], [0.93, 0.92, 0.9], [0.86, 0.87, 0.9], (0.04, 0.1), 0.0, Smooth, 3.0, 0.0),
     def("ceramic", &["ceramic", "glazed", "pottery", "stoneware"], [0.86, 0.84, 0.8], [0.78, 0.76, 0.72], (0.06, 0.16), 0.0, Smooth, 3.0, 0.001),
@@ -118,13 +168,33 @@ pub const LIBRARY: &[MaterialDef] = &[
     def("plastic", &["plastic", "glossy plastic", "vinyl", "acrylic", "toy"], [0.5, 0.5, 0.5], [0.47, 0.47, 0.47], (0.25, 0.45), 0.0, Smooth, 5.0, 0.0005),
     def("leather", &["leather", "suede"], [0.42, 0.25, 0.15], [0.3, 0.18, 0.1], (0.45, 0.65), 0.0, Leather, 30.0, 0.004),
     def("velvet", &["velvet", "plush"], [0.5, 0.12, 0.14], [0.35, 0.08, 0.1], (0.7, 0.9), 0.0, Weave, 80.0, 0.002),
-    def("fabric", &["fabric", "cloth", "cotton", "linen", "canvas", "textile", "wool", "denim", "upholstery", "fur", "felt"], [0.62, 0.58, 0.52], [0.5, 0.46, 0.41], (0.5, 0.7), 0.0, Weave, 70.0, 0.003),
+    def(
+        "fabric",
+        &["fabric", "cloth", "cotton", "linen", "canvas", "textile", "wool", "denim", "upholstery", "fur", "felt"],
+        [0.62, 0.58, 0.52],
+        [0.5, 0.46, 0.41],
+        (0.5, 0.7),
+        0.0,
+        Weave,
+        70.0,
+        0.003,
+    ),
     def("paper", &["paper", "cardboard", "carton"], [0.72, 0.6, 0.44], [0.65, 0.53, 0.38], (0.7, 0.88), 0.0, Fibre, 30.0, 0.002),
     // Carbon fibre under its clear coat: a fine black twill, glossy (no training asset has it,
     // so the range is the measured one).
     def("carbon fibre", &["carbon fiber", "carbon fibre", "carbon"], [0.04, 0.04, 0.045], [0.1, 0.1, 0.11], (0.2, 0.35), 0.0, Weave, 120.0, 0.001),
     def("glass", &["glass", "crystal", "lens", "lenses"], [0.06, 0.07, 0.07], [0.05, 0.05, 0.05], (0.02, 0.06), 0.0, Smooth, 3.0, 0.0),
-    def("fruit", &["fruit", "apple", "pear", "peach", "tomato", "cherry fruit", "orange fruit", "plum", "lemon", "lime", "grape", "pepper", "vegetable"], [0.68, 0.1, 0.08], [0.85, 0.6, 0.2], (0.3, 0.45), 0.0, Organic, 4.0, 0.002),
+    def(
+        "fruit",
+        &["fruit", "apple", "pear", "peach", "tomato", "cherry fruit", "orange fruit", "plum", "lemon", "lime", "grape", "pepper", "vegetable"],
+        [0.68, 0.1, 0.08],
+        [0.85, 0.6, 0.2],
+        (0.3, 0.45),
+        0.0,
+        Organic,
+        4.0,
+        0.002,
+    ),
     def("leaf", &["leaf", "leaves", "plant", "grass", "moss"], [0.25, 0.42, 0.15], [0.35, 0.5, 0.2], (0.5, 0.7), 0.0, Organic, 8.0, 0.003),
     def("bread", &["bread", "cake", "cookie", "pastry"], [0.72, 0.46, 0.24], [0.85, 0.7, 0.45], (0.7, 0.85), 0.0, Organic, 10.0, 0.006),
 ];
@@ -340,7 +410,8 @@ impl Instance {
                 let v = ((dot(p, self.swirl) * f + 3.5 * turb + 0.6 * warp) * std::f32::consts::PI).sin().abs();
                 let strength = smoothstep(0.35, 0.7, fbm(s ^ 17, p.map(|c| c * 1.7), 3));
                 let vein = (1.0 - v).powi(14) * strength;
-                let fine = (1.0 - ((dot(p, [self.swirl[2], self.swirl[0], self.swirl[1]]) * f * 3.0 + 4.0 * warp) * std::f32::consts::PI).sin().abs()).powi(30) * 0.5;
+                let fine =
+                    (1.0 - ((dot(p, [self.swirl[2], self.swirl[0], self.swirl[1]]) * f * 3.0 + 4.0 * warp) * std::f32::consts::PI).sin().abs()).powi(30) * 0.5;
                 let soft = fbm(s ^ 3, p.map(|c| c * 6.0), 3);
                 let t = (vein + fine).min(1.0);
                 (mix(mix(self.color, self.color2, 0.12 * soft), self.color2, t), r + 0.08 * t, d.bump * t)
@@ -354,18 +425,20 @@ impl Instance {
             Brick => {
                 // Project on the plane the normal faces most (tri-planar by the dominant axis).
                 let a = pt.normal.map(f32::abs);
-                let (u, v) = if a[0] >= a[1] && a[0] >= a[2] { (p[2], p[1]) } else if a[1] >= a[2] { (p[0], p[2]) } else { (p[0], p[1]) };
+                let (u, v) = if a[0] >= a[1] && a[0] >= a[2] {
+                    (p[2], p[1])
+                } else if a[1] >= a[2] {
+                    (p[0], p[2])
+                } else {
+                    (p[0], p[1])
+                };
                 let (bu, bv) = (u * f, v * f * 2.0);
                 let row = bv.floor();
                 let bu = bu + 0.5 * (row as i32).rem_euclid(2) as f32;
                 let (fu, fv) = (bu - bu.floor(), bv - row);
                 let joint = fu.min(1.0 - fu) * 2.0 < 0.08 || fv.min(1.0 - fv) < 0.08;
                 let brick = value(s, [bu.floor(), row, 0.0]);
-                if joint {
-                    (self.color2, 0.95, 0.0)
-                } else {
-                    (mix(self.color, self.color.map(|c| c * 0.7), 0.6 * brick + 0.4 * n1), r, d.bump)
-                }
+                if joint { (self.color2, 0.95, 0.0) } else { (mix(self.color, self.color.map(|c| c * 0.7), 0.6 * brick + 0.4 * n1), r, d.bump) }
             }
             Weave => {
                 let u = (q[0] + q[2]) * std::f32::consts::PI;
@@ -422,7 +495,16 @@ impl Instance {
             let chip = smoothstep(0.55, 0.62, fbm_band(s ^ 0xc4, p, 14.0, 4, fp) + 0.35 * pt.convexity.max(0.0) + 0.25 * m.wear - 0.2);
             if chip > 0.0 {
                 let under = find(if self.def.name == "painted metal" { "steel" } else { "wood" }).copied().unwrap_or(NEUTRAL);
-                let inner = Instance { def: under, modifiers: Modifiers::default(), seed: s ^ 0xc5, color: lin(under.color), color2: lin(under.color2), roughness: under.roughness.0, swirl: self.swirl }.base(pt);
+                let inner = Instance {
+                    def: under,
+                    modifiers: Modifiers::default(),
+                    seed: s ^ 0xc5,
+                    color: lin(under.color),
+                    color2: lin(under.color2),
+                    roughness: under.roughness.0,
+                    swirl: self.swirl,
+                }
+                .base(pt);
                 out.albedo = mix(out.albedo, inner.albedo, chip);
                 out.metallic = out.metallic + (inner.metallic - out.metallic) * chip;
                 out.roughness = out.roughness + (inner.roughness - out.roughness) * chip;
@@ -511,7 +593,9 @@ mod tests {
         // map. Filtered by the footprint, that difference is at most half as large; the
         // detail the map can hold (the mean of the surface under each texel) stays; a map
         // fine enough for every detail is unchanged.
-        for (name, across) in [("wood", 128.0), ("fabric", 16.0), ("velvet", 16.0), ("carbon fibre", 16.0), ("paper", 16.0), ("brushed metal", 16.0), ("granite", 16.0)] {
+        for (name, across) in
+            [("wood", 128.0), ("fabric", 16.0), ("velvet", 16.0), ("carbon fibre", 16.0), ("paper", 16.0), ("brushed metal", 16.0), ("granite", 16.0)]
+        {
             let inst = Instance::new(find(name).unwrap_or(&NEUTRAL), Modifiers::default(), &mut Rng::new(9));
             let h = |x: f32, y: f32, footprint: f32| inst.sample(&Point { footprint, ..point([x, y, 0.31]) }).height as f64;
             let fp = 1.0 / across;

@@ -74,19 +74,44 @@ pub struct ProceduralMaps {
 
 /// Words that say how a material looks, not what it is: a slot called "iron" is the
 /// prompt's "rusty iron".
-pub(crate) const CONDITION_WORDS: &[&str] = &["rusty", "rusted", "brushed", "polished", "painted", "stainless", "weathered", "old", "light", "dark", "matte", "glossy", "cast", "wrought", "sci-fi", "scifi", "terra"];
+pub(crate) const CONDITION_WORDS: &[&str] = &[
+    "rusty",
+    "rusted",
+    "brushed",
+    "polished",
+    "painted",
+    "stainless",
+    "weathered",
+    "old",
+    "light",
+    "dark",
+    "matte",
+    "glossy",
+    "cast",
+    "wrought",
+    "sci-fi",
+    "scifi",
+    "terra",
+];
 
 /// Whether a slot name names `def`: a word of its name or of one of its phrases, other than
 /// a condition word, is a word of the slot's name ("iron" in "iron_bands").
 fn slot_names(slot: &str, def: &MaterialDef) -> bool {
     let words = name_words(slot);
-    std::iter::once(def.name).chain(def.words.iter().copied()).flat_map(|w| w.split(' ')).filter(|w| w.len() >= 3 && !CONDITION_WORDS.contains(w)).any(|w| words.iter().any(|s| s == w))
+    std::iter::once(def.name)
+        .chain(def.words.iter().copied())
+        .flat_map(|w| w.split(' '))
+        .filter(|w| w.len() >= 3 && !CONDITION_WORDS.contains(w))
+        .any(|w| words.iter().any(|s| s == w))
 }
 
 /// The library material a slot or node name names (the longest library word it contains).
 fn named_material(name: &str, what: &str) -> Option<(MaterialDef, Modifiers, String)> {
     let lower = name.to_ascii_lowercase();
-    let named = library::LIBRARY.iter().filter(|d| slot_names(name, d)).max_by_key(|d| std::iter::once(d.name).chain(d.words.iter().copied()).filter(|w| lower.contains(w)).map(str::len).max().unwrap_or(0))?;
+    let named = library::LIBRARY
+        .iter()
+        .filter(|d| slot_names(name, d))
+        .max_by_key(|d| std::iter::once(d.name).chain(d.words.iter().copied()).filter(|w| lower.contains(w)).map(str::len).max().unwrap_or(0))?;
     Some((*named, Modifiers::default(), format!("{what} name \"{name}\"")))
 }
 
@@ -124,7 +149,14 @@ fn assign(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(Stri
 /// `--part-material` override names one; None where nothing does (a texture-less part then
 /// goes by its slot's factors; a textured one keeps the constants).
 pub fn cues(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(String, String)]) -> Result<Vec<Option<Choice>>, PipelineError> {
-    let lookup = |name: &str| find(name).copied().ok_or_else(|| PipelineError::Invalid(format!("--part-material: unknown material \"{name}\" (one of: {})", library::LIBRARY.iter().map(|d| d.name).collect::<Vec<_>>().join(", "))));
+    let lookup = |name: &str| {
+        find(name).copied().ok_or_else(|| {
+            PipelineError::Invalid(format!(
+                "--part-material: unknown material \"{name}\" (one of: {})",
+                library::LIBRARY.iter().map(|d| d.name).collect::<Vec<_>>().join(", ")
+            ))
+        })
+    };
     let slot_of = |p: &parts::Part| p.pieces.first().and_then(|&i| seg.pieces.get(i)).and_then(|pc| mesh.materials.get(pc.slot as usize));
     // Parts named by the file (slots, nodes) may name their material.
     let named_parts = seg.method == "material slots" || seg.method == "nodes";
@@ -153,10 +185,13 @@ pub fn cues(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(St
                 // as steel still names "MetalPartsMat"; "chair" in "a wicker chair" is the
                 // object, and "WickerChair" names no material).
                 let material_word = |x: &str| x.len() >= 3 && !CONDITION_WORDS.contains(&x) && library::is_material_word(x);
-                let prompt_words: Vec<Vec<String>> = wanted.iter().map(|(_, w)| name_words(&w.words).into_iter().filter(|x| material_word(x)).collect()).collect();
+                let prompt_words: Vec<Vec<String>> =
+                    wanted.iter().map(|(_, w)| name_words(&w.words).into_iter().filter(|x| material_word(x)).collect()).collect();
                 for (k, p) in seg.parts.iter().enumerate() {
                     let part_words = name_words(&p.name);
-                    if let Some(((d, w), _)) = wanted.iter().zip(&prompt_words).find(|((d, _), pw)| slot_names(&p.name, d) || pw.iter().any(|x| part_words.contains(x))) {
+                    if let Some(((d, w), _)) =
+                        wanted.iter().zip(&prompt_words).find(|((d, _), pw)| slot_names(&p.name, d) || pw.iter().any(|x| part_words.contains(x)))
+                    {
                         out[k] = Some((*d, w.modifiers, format!("{what} name \"{}\" matches \"{}\"", p.name, w.words)));
                     }
                 }
@@ -164,7 +199,8 @@ pub fn cues(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(St
             // A part the file names after a material the prompt does not mention
             // ("RubberWoodMat" under "a leather helmet with metal parts") keeps it: the file
             // says more about that part than the prompt's fill does.
-            let kept: Vec<bool> = seg.parts.iter().enumerate().map(|(k, p)| named_parts && out[k].is_none() && named_material(&p.name, what).is_some()).collect();
+            let kept: Vec<bool> =
+                seg.parts.iter().enumerate().map(|(k, p)| named_parts && out[k].is_none() && named_material(&p.name, what).is_some()).collect();
             // Then each secondary material to the parts its part word fits best, among those
             // still free (all parts but the largest may take one).
             for (d, w) in rest {
@@ -182,7 +218,8 @@ pub fn cues(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(St
                 // part; a barrel's lids and hoops are not alike).
                 for (k, f) in fits {
                     if f >= 0.9 * best {
-                        let why = if role.is_empty() { format!("\"{}\" goes to the smaller parts", w.words) } else { format!("\"{}\" fits its {role}", w.words) };
+                        let why =
+                            if role.is_empty() { format!("\"{}\" goes to the smaller parts", w.words) } else { format!("\"{}\" fits its {role}", w.words) };
                         out[k] = Some((*d, w.modifiers, why));
                     }
                 }
@@ -197,7 +234,11 @@ pub fn cues(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(St
                 None if out.iter().all(Option::is_none) && !kept.contains(&true) => {
                     let (d, w) = &all[0];
                     for o in &mut out {
-                        *o = Some((*d, w.modifiers, format!("the prompt's only material (\"{}\"; no part fits \"{}\")", w.words, w.role.as_deref().unwrap_or(""))));
+                        *o = Some((
+                            *d,
+                            w.modifiers,
+                            format!("the prompt's only material (\"{}\"; no part fits \"{}\")", w.words, w.role.as_deref().unwrap_or("")),
+                        ));
                     }
                 }
                 None => {}
@@ -213,7 +254,12 @@ pub fn cues(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(St
         })
         .collect();
     for (part, material) in overrides {
-        let k = seg.parts.iter().position(|p| p.name.eq_ignore_ascii_case(part)).ok_or_else(|| PipelineError::Invalid(format!("--part-material: no part \"{part}\" (parts: {})", seg.parts.iter().map(|p| p.name.as_str()).collect::<Vec<_>>().join(", "))))?;
+        let k = seg.parts.iter().position(|p| p.name.eq_ignore_ascii_case(part)).ok_or_else(|| {
+            PipelineError::Invalid(format!(
+                "--part-material: no part \"{part}\" (parts: {})",
+                seg.parts.iter().map(|p| p.name.as_str()).collect::<Vec<_>>().join(", ")
+            ))
+        })?;
         done[k] = Some((lookup(material)?, Modifiers::default(), "chosen with --part-material".into()));
     }
     Ok(done)
@@ -224,10 +270,14 @@ pub fn cues(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(St
 fn vertex_terms(mesh: &Mesh) -> (Vec<f32>, Vec<f32>) {
     let key = |p: Vec3| p.map(|c| (c * 1e5).round() as i64);
     let mut weld: HashMap<[i64; 3], u32> = HashMap::new();
-    let ids: Vec<u32> = mesh.positions.iter().map(|&p| {
-        let n = weld.len() as u32;
-        *weld.entry(key(p)).or_insert(n)
-    }).collect();
+    let ids: Vec<u32> = mesh
+        .positions
+        .iter()
+        .map(|&p| {
+            let n = weld.len() as u32;
+            *weld.entry(key(p)).or_insert(n)
+        })
+        .collect();
     let w = weld.len();
     let mut pos = vec![[0.0f32; 3]; w];
     let mut nrm = vec![[0.0f32; 3]; w];
@@ -258,7 +308,8 @@ fn vertex_terms(mesh: &Mesh) -> (Vec<f32>, Vec<f32>) {
     let convexity: Vec<f32> = (0..w).map(|i| if count[i] > 0 { (4.0 * sum[i] / count[i] as f32).clamp(-1.0, 1.0) } else { 0.0 }).collect();
     let bvh = Bvh::new(&mesh.positions, &mesh.triangles);
     let eps = mesh.bounds().map_or(1e-4, |b| length(b.extent()) * 2e-4);
-    let points: Vec<Option<SurfacePoint>> = (0..w).map(|i| Some(SurfacePoint { triangle: 0, bary: [1.0, 0.0, 0.0], position: pos[i], normal: nrm[i], face_normal: nrm[i] })).collect();
+    let points: Vec<Option<SurfacePoint>> =
+        (0..w).map(|i| Some(SurfacePoint { triangle: 0, bary: [1.0, 0.0, 0.0], position: pos[i], normal: nrm[i], face_normal: nrm[i] })).collect();
     // Cavities are local: occluders within a fifth of the object's size.
     let open = sky_visibility_within(&bvh, &points, 16, eps, 0.2);
     (ids.iter().map(|&i| open[i as usize]).collect(), ids.iter().map(|&i| convexity[i as usize]).collect())
@@ -325,7 +376,10 @@ pub fn texture(mesh: &Mesh, atlas: &UvAtlas, options: &ProceduralOptions) -> Res
     let reading = read(&options.prompt);
     let mut notes = Vec::new();
     if !reading.unknown.is_empty() {
-        notes.push(format!("no material in the prompt is known ({}); using the mesh's material slots, else a neutral grey dielectric", reading.unknown.join(", ")));
+        notes.push(format!(
+            "no material in the prompt is known ({}); using the mesh's material slots, else a neutral grey dielectric",
+            reading.unknown.join(", ")
+        ));
     }
     let seg = segment(mesh);
     let chosen = assign(mesh, &seg, &reading, &options.part_materials)?;
@@ -334,7 +388,14 @@ pub fn texture(mesh: &Mesh, atlas: &UvAtlas, options: &ProceduralOptions) -> Res
         .parts
         .iter()
         .zip(&chosen)
-        .map(|(p, (d, m, why))| Assignment { part: p.name.clone(), triangles: p.triangles, area_share: p.area_share, material: d.name.to_string(), modifiers: *m, reason: why.clone() })
+        .map(|(p, (d, m, why))| Assignment {
+            part: p.name.clone(),
+            triangles: p.triangles,
+            area_share: p.area_share,
+            material: d.name.to_string(),
+            modifiers: *m,
+            reason: why.clone(),
+        })
         .collect();
     let (openness, convexity) = vertex_terms(mesh);
     let size = atlas.size;
@@ -351,7 +412,15 @@ pub fn texture(mesh: &Mesh, atlas: &UvAtlas, options: &ProceduralOptions) -> Res
             let b = atlas.bary[i];
             let interp = |v: &[f32]| tri.iter().zip(b).map(|(&k, w)| v[k as usize] * w).sum::<f32>();
             let piece = &seg.pieces[seg.piece_of[t] as usize];
-            let pt = Point { position: atlas.position[i], normal: atlas.normal[i], axis: piece.axis, centre: piece.centre, openness: interp(&openness), convexity: interp(&convexity), footprint: footprint[i] };
+            let pt = Point {
+                position: atlas.position[i],
+                normal: atlas.normal[i],
+                axis: piece.axis,
+                centre: piece.centre,
+                openness: interp(&openness),
+                convexity: interp(&convexity),
+                footprint: footprint[i],
+            };
             Some(instances[seg.part_of[t] as usize].sample(&pt))
         })
         .collect();

@@ -325,7 +325,8 @@ pub fn segment(mesh: &Mesh) -> Segmentation {
         }
     } else if method == "nodes" {
         for name in &named_nodes {
-            let ps: Vec<usize> = (0..components.len()).filter(|&i| components[i].triangles.first().and_then(|&t| node_name(t)).as_ref() == Some(name)).collect();
+            let ps: Vec<usize> =
+                (0..components.len()).filter(|&i| components[i].triangles.first().and_then(|&t| node_name(t)).as_ref() == Some(name)).collect();
             // A node whose triangles all went to pieces led by another node's is no part.
             if !ps.is_empty() {
                 part_pieces.push((name.clone(), ps));
@@ -440,7 +441,11 @@ pub fn role_fit(part: &Part, role: &str) -> f32 {
     }
     match stem {
         "band" | "hoop" | "ring" | "strap" => {
-            if part.band_like { 2.0 + small } else { 0.0 }
+            if part.band_like {
+                2.0 + small
+            } else {
+                0.0
+            }
         }
         "leg" | "feet" | "foot" | "base" | "stand" => (1.0 - part.height) * small,
         "lid" | "cap" | "top" | "knob" => part.height * small,

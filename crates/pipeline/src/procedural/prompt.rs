@@ -167,7 +167,9 @@ const OBJECTS: &[(&str, &str)] = &[
 
 /// Words that name parts, for "X with Y <part>".
 pub const PART_WORDS: &[&str] = &[
-    "band", "bands", "hoop", "hoops", "ring", "rings", "strap", "straps", "handle", "handles", "leg", "legs", "feet", "foot", "base", "trim", "trims", "edge", "edges", "rim", "frame", "frames", "lid", "lids", "cap", "caps", "top", "knob", "knobs", "hinge", "hinges", "rivet", "rivets", "details", "accents", "parts", "stand", "seat", "blade", "spout", "buttons", "wheels", "cushions", "grip", "grips", "sole", "soles", "strings", "sails",
+    "band", "bands", "hoop", "hoops", "ring", "rings", "strap", "straps", "handle", "handles", "leg", "legs", "feet", "foot", "base", "trim", "trims", "edge",
+    "edges", "rim", "frame", "frames", "lid", "lids", "cap", "caps", "top", "knob", "knobs", "hinge", "hinges", "rivet", "rivets", "details", "accents",
+    "parts", "stand", "seat", "blade", "spout", "buttons", "wheels", "cushions", "grip", "grips", "sole", "soles", "strings", "sails",
 ];
 
 fn tokens(prompt: &str) -> Vec<String> {
@@ -266,7 +268,10 @@ pub fn read(prompt: &str) -> Reading {
         // "an orange" is the fruit; "an orange cat" or "an orange plastic toy" the colour.
         let names_what_follows = |k: usize| k < words.len() && (material_at(&words, k).is_some() || object_at(&words, k).is_some());
         let colour_is_the_object = object_at(&words, i).is_some() && !names_what_follows(i + 1);
-        if !used && !colour_is_the_object && let Some((_, c)) = COLOURS.iter().find(|(n, _)| *n == w) {
+        if !used
+            && !colour_is_the_object
+            && let Some((_, c)) = COLOURS.iter().find(|(n, _)| *n == w)
+        {
             pending.color = Some(*c);
             used = true;
         }

@@ -51,12 +51,28 @@ fn check_wood_and_rusty_iron(merged: bool) {
     // Bands: iron, with rust where the metal is gone; rust is rougher.
     let band: Vec<usize> = texels(true);
     let metal: Vec<usize> = band.iter().copied().filter(|&i| maps.rm.pixels[i][2] > 0.7).collect();
-    let rust: Vec<usize> = band.iter().copied().filter(|&i| {
-        let a = maps.albedo.pixels[i];
-        maps.rm.pixels[i][2] <= 0.7 && a[0] > a[2] + 0.1
-    }).collect();
-    assert!(metal.len() as f32 >= 0.5 * band.len() as f32, "merged {merged}: {} of {} band texels are metal; {:?}", metal.len(), band.len(), maps.report.assignments);
-    assert!((metal.len() + rust.len()) as f32 >= 0.9 * band.len() as f32, "merged {merged}: band texels are metal or rust ({} + {} of {})", metal.len(), rust.len(), band.len());
+    let rust: Vec<usize> = band
+        .iter()
+        .copied()
+        .filter(|&i| {
+            let a = maps.albedo.pixels[i];
+            maps.rm.pixels[i][2] <= 0.7 && a[0] > a[2] + 0.1
+        })
+        .collect();
+    assert!(
+        metal.len() as f32 >= 0.5 * band.len() as f32,
+        "merged {merged}: {} of {} band texels are metal; {:?}",
+        metal.len(),
+        band.len(),
+        maps.report.assignments
+    );
+    assert!(
+        (metal.len() + rust.len()) as f32 >= 0.9 * band.len() as f32,
+        "merged {merged}: band texels are metal or rust ({} + {} of {})",
+        metal.len(),
+        rust.len(),
+        band.len()
+    );
     assert!(!rust.is_empty(), "merged {merged}: the iron is rusty somewhere");
     let mean_r = |v: &[usize]| v.iter().map(|&i| maps.rm.pixels[i][1]).sum::<f32>() / v.len().max(1) as f32;
     assert!(mean_r(&rust) > mean_r(&metal) + 0.15, "merged {merged}: rust roughness {} vs metal {}", mean_r(&rust), mean_r(&metal));
@@ -90,7 +106,18 @@ fn grain_runs_along_the_planks() {
     // On a stave (a piece whose axis runs up through its own centre line), wood changes more
     // across its length than along it.
     let wood = Instance::new(find("wood").unwrap_or(&NEUTRAL), Modifiers::default(), &mut Rng::new(4));
-    let at = |x: f32, y: f32| wood.sample(&Point { position: [0.38, y, x], normal: [1.0, 0.0, 0.0], axis: [0.0, 1.0, 0.0], centre: [0.38, 0.5, 0.0], openness: 1.0, convexity: 0.0, footprint: 0.0 }).albedo[0];
+    let at = |x: f32, y: f32| {
+        wood.sample(&Point {
+            position: [0.38, y, x],
+            normal: [1.0, 0.0, 0.0],
+            axis: [0.0, 1.0, 0.0],
+            centre: [0.38, 0.5, 0.0],
+            openness: 1.0,
+            convexity: 0.0,
+            footprint: 0.0,
+        })
+        .albedo[0]
+    };
     let (mut along, mut across) = (0.0, 0.0);
     for k in 0..200 {
         let (x, y) = (-0.05 + 0.0005 * k as f32, 0.1 + 0.004 * k as f32);
@@ -113,7 +140,9 @@ fn an_unknown_word_gives_a_neutral_material_and_a_note() {
 #[test]
 fn the_seed_changes_the_variation_not_the_assignment_and_is_repeatable() {
     let (mesh, atlas) = barrel(false, 64);
-    let run = |seed: u64| texture(&mesh, &atlas, &ProceduralOptions { prompt: "a wooden barrel with rusty iron bands".into(), seed, ..Default::default() }).expect("texture");
+    let run = |seed: u64| {
+        texture(&mesh, &atlas, &ProceduralOptions { prompt: "a wooden barrel with rusty iron bands".into(), seed, ..Default::default() }).expect("texture")
+    };
     let (a, b, c) = (run(1), run(1), run(2));
     assert_eq!(a.albedo.pixels, b.albedo.pixels);
     assert_eq!(a.rm.pixels, b.rm.pixels);
@@ -125,7 +154,8 @@ fn the_seed_changes_the_variation_not_the_assignment_and_is_repeatable() {
 #[test]
 fn part_materials_override_the_rules_and_bad_names_are_refused() {
     let (mesh, atlas) = barrel(false, 64);
-    let opts = |pm: Vec<(String, String)>| ProceduralOptions { prompt: "a wooden barrel with rusty iron bands".into(), part_materials: pm, ..Default::default() };
+    let opts =
+        |pm: Vec<(String, String)>| ProceduralOptions { prompt: "a wooden barrel with rusty iron bands".into(), part_materials: pm, ..Default::default() };
     let maps = texture(&mesh, &atlas, &opts(vec![("iron".into(), "gold".into())])).expect("texture");
     assert!(maps.report.assignments.iter().any(|a| a.part == "iron" && a.material == "gold"));
     let e = texture(&mesh, &atlas, &opts(vec![("lid".into(), "gold".into())])).err().map(|e| e.to_string()).unwrap_or_default();
@@ -142,10 +172,13 @@ fn a_marble_statue_is_pale_veined_stone_without_metal() {
     let maps = texture(&mesh, &atlas, &ProceduralOptions { prompt: "a marble statue".into(), ..Default::default() }).expect("texture");
     let chart: Vec<usize> = (0..atlas.len()).filter(|&i| atlas.in_chart(i)).collect();
     assert!(chart.iter().all(|&i| maps.rm.pixels[i][2] < 0.05), "marble has no metal");
-    let lum: Vec<f32> = chart.iter().map(|&i| {
-        let a = maps.albedo.pixels[i];
-        0.2126 * a[0] + 0.7152 * a[1] + 0.0722 * a[2]
-    }).collect();
+    let lum: Vec<f32> = chart
+        .iter()
+        .map(|&i| {
+            let a = maps.albedo.pixels[i];
+            0.2126 * a[0] + 0.7152 * a[1] + 0.0722 * a[2]
+        })
+        .collect();
     let mean = lum.iter().sum::<f32>() / lum.len() as f32;
     // Pale stone with dark veins: bright on average, a few texels much darker.
     let veins = lum.iter().filter(|&&l| l < mean - 0.15).count() as f32 / lum.len() as f32;
@@ -164,7 +197,13 @@ fn barrel_with_nodes(names: [&str; 3], size: u32) -> (Mesh, UvAtlas, Vec<u8>) {
         .map(|t| {
             let [a, b, c] = m.corners(t);
             let n = matany_render::math::normalize(matany_render::math::cross(matany_render::math::sub(b, a), matany_render::math::sub(c, a)));
-            if m.material_ids[t] == 1 { 1 } else if n[1].abs() > 0.9 { 2 } else { 0 }
+            if m.material_ids[t] == 1 {
+                1
+            } else if n[1].abs() > 0.9 {
+                2
+            } else {
+                0
+            }
         })
         .collect();
     m.nodes = names.iter().map(|n| matany_mesh::Node { name: n.to_string(), ..Default::default() }).collect();
@@ -238,7 +277,12 @@ fn camel_case_names_are_read_and_a_part_named_after_another_material_keeps_it() 
     let (mesh, atlas, label) = barrel_with_nodes(["LeatherStaves", "CopperHoops", "LidMat"], 128);
     let maps = texture(&mesh, &atlas, &ProceduralOptions { prompt: "a leather drum with steel parts".into(), ..Default::default() }).expect("texture");
     let part = |name: &str| maps.report.assignments.iter().find(|a| a.part == name).map(|a| a.material.clone()).unwrap_or_default();
-    assert_eq!((part("LeatherStaves").as_str(), part("CopperHoops").as_str(), part("LidMat").as_str()), ("leather", "copper", "steel"), "{:?}", maps.report.assignments);
+    assert_eq!(
+        (part("LeatherStaves").as_str(), part("CopperHoops").as_str(), part("LidMat").as_str()),
+        ("leather", "copper", "steel"),
+        "{:?}",
+        maps.report.assignments
+    );
     let lab = texel_labels(&atlas, &label);
     let metal = |l: u8| fraction((0..atlas.len()).filter(|&i| lab[i] == Some(l)).map(|i| maps.rm.pixels[i][2] > 0.7));
     assert!(metal(0) < 0.05 && metal(1) > 0.9 && metal(2) > 0.9, "staves {} hoops {} lids {}", metal(0), metal(1), metal(2));
@@ -251,7 +295,12 @@ fn metal_named_for_parts_is_bare_and_finds_the_part_the_file_calls_metal() {
     let (mesh, atlas, label) = barrel_with_nodes(["LeatherStaves", "MetalHoops", "LidMat"], 128);
     let maps = texture(&mesh, &atlas, &ProceduralOptions { prompt: "a leather drum with metal parts".into(), ..Default::default() }).expect("texture");
     let part = |name: &str| maps.report.assignments.iter().find(|a| a.part == name).map(|a| a.material.clone()).unwrap_or_default();
-    assert_eq!((part("LeatherStaves").as_str(), part("MetalHoops").as_str(), part("LidMat").as_str()), ("leather", "steel", "leather"), "{:?}", maps.report.assignments);
+    assert_eq!(
+        (part("LeatherStaves").as_str(), part("MetalHoops").as_str(), part("LidMat").as_str()),
+        ("leather", "steel", "leather"),
+        "{:?}",
+        maps.report.assignments
+    );
     let lab = texel_labels(&atlas, &label);
     let metal = |l: u8| fraction((0..atlas.len()).filter(|&i| lab[i] == Some(l)).map(|i| maps.rm.pixels[i][2] > 0.7));
     assert!(metal(1) > 0.9 && metal(0) < 0.05 && metal(2) < 0.05, "staves {} hoops {} lids {}", metal(0), metal(1), metal(2));

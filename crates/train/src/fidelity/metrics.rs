@@ -3,8 +3,8 @@
 
 use matany_mesh::Mesh;
 use matany_mesh::color::linear_to_srgb;
-use matany_render::math::Vec3;
 use matany_render::env::Environment;
+use matany_render::math::Vec3;
 use matany_render::passes::surfaces;
 use matany_render::shade::shade;
 use matany_render::{Background, Camera, GBuffer, Lighting, Materials};
@@ -45,7 +45,13 @@ impl MapView {
             .enumerate()
             .map(|(i, s)| {
                 let s = s.as_ref().filter(|_| g.mask[i] >= 1.0)?;
-                Some(Sample { albedo: s.base_color.map(|c| linear_to_srgb(c.clamp(0.0, 1.0))), roughness: s.roughness, metallic: s.metallic, normal: s.normal, geometric_normal: g.normal[i] })
+                Some(Sample {
+                    albedo: s.base_color.map(|c| linear_to_srgb(c.clamp(0.0, 1.0))),
+                    roughness: s.roughness,
+                    metallic: s.metallic,
+                    normal: s.normal,
+                    geometric_normal: g.normal[i],
+                })
             })
             .collect();
         MapView { pixels, triangle: g.triangle, size }
@@ -102,10 +108,16 @@ impl ChromaNoise {
     /// Adds one view's albedo.
     pub fn add(&mut self, view: &MapView) {
         let s = view.size as usize;
-        let ab: Vec<Option<[f32; 2]>> = view.pixels.iter().map(|p| p.map(|p| {
-            let l = lab(p.albedo);
-            [l[1], l[2]]
-        })).collect();
+        let ab: Vec<Option<[f32; 2]>> = view
+            .pixels
+            .iter()
+            .map(|p| {
+                p.map(|p| {
+                    let l = lab(p.albedo);
+                    [l[1], l[2]]
+                })
+            })
+            .collect();
         const R: usize = 4;
         for y in R..s.saturating_sub(R) {
             for x in R..s.saturating_sub(R) {
@@ -150,7 +162,9 @@ mod tests {
 
     fn view_of(size: u32, albedo: impl Fn(usize, usize) -> Vec3) -> MapView {
         let s = size as usize;
-        let pixels = (0..s * s).map(|i| Some(Sample { albedo: albedo(i % s, i / s), roughness: 0.5, metallic: 0.0, normal: [0.0, 0.0, 1.0], geometric_normal: [0.0, 0.0, 1.0] })).collect();
+        let pixels = (0..s * s)
+            .map(|i| Some(Sample { albedo: albedo(i % s, i / s), roughness: 0.5, metallic: 0.0, normal: [0.0, 0.0, 1.0], geometric_normal: [0.0, 0.0, 1.0] }))
+            .collect();
         MapView { pixels, triangle: vec![0; s * s], size }
     }
 

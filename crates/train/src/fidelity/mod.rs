@@ -169,7 +169,13 @@ pub fn traced_light(asset: &str, environments: &[Environment], seed: u64) -> Opt
     let mut rng = Rng::child(seed ^ 0x7261_6365_6421, name_hash(asset));
     let (environment, toward_sun) = environment_and_direction(&mut rng, environments, (10.0, 70.0))?;
     let warm = rng.range(-0.15, 0.15);
-    Some(variants::TracedLight { environment, toward_sun, sun_share: rng.range(0.3, 0.8), cast: [1.0 + warm, 1.0, 1.0 - warm], exposure: 2f32.powf(rng.range(-1.0, 1.0)) })
+    Some(variants::TracedLight {
+        environment,
+        toward_sun,
+        sun_share: rng.range(0.3, 0.8),
+        cast: [1.0 + warm, 1.0, 1.0 - warm],
+        exposure: 2f32.powf(rng.range(-1.0, 1.0)),
+    })
 }
 
 /// The default environment of the relit error: an overcast sky (brighter toward the zenith,
@@ -198,12 +204,14 @@ pub fn make_variant(asset: &Asset, variant: Variant, opts: &FidelityOptions) -> 
     Ok(match variant {
         Variant::AlbedoOnly | Variant::AlbedoPrompt => (variants::albedo_only(&asset.mesh), InputKind::Albedo),
         Variant::Scan | Variant::VertexScan => {
-            let light = scan_light(&asset.name, &opts.environments, opts.seed).ok_or_else(|| FidelityError::Invalid("scan variants need at least one environment".into()))?;
+            let light = scan_light(&asset.name, &opts.environments, opts.seed)
+                .ok_or_else(|| FidelityError::Invalid("scan variants need at least one environment".into()))?;
             let scan = variants::scan(&asset.mesh, &light);
             (if variant == Variant::VertexScan { variants::into_vertex_colours(&scan) } else { scan }, InputKind::Scanned)
         }
         Variant::ScanTraced | Variant::VertexScanTraced => {
-            let light = traced_light(&asset.name, &opts.environments, opts.seed).ok_or_else(|| FidelityError::Invalid("scan variants need at least one environment".into()))?;
+            let light = traced_light(&asset.name, &opts.environments, opts.seed)
+                .ok_or_else(|| FidelityError::Invalid("scan variants need at least one environment".into()))?;
             let scan = variants::traced_scan(&asset.mesh, &light);
             (if variant == Variant::VertexScanTraced { variants::into_vertex_colours(&scan) } else { scan }, InputKind::Scanned)
         }
@@ -279,7 +287,14 @@ pub fn fit_shrinkage(outcomes: &[Outcome]) -> matany_pipeline::Shrinkage {
     let _ = m;
     let (lambda_m, tau) = fit_metal_threshold(outcomes);
     let lambda_b = if b[0] > 1e-9 { (b[1] / b[0]).clamp(0.0, 1.0) } else { 0.0 };
-    matany_pipeline::Shrinkage { prior_roughness: prior_r.clamp(0.0, 1.0) as f32, prior_metallic: 0.0, roughness: lambda_r as f32, metallic: lambda_m, metallic_threshold: tau, bump: lambda_b as f32 }
+    matany_pipeline::Shrinkage {
+        prior_roughness: prior_r.clamp(0.0, 1.0) as f32,
+        prior_metallic: 0.0,
+        roughness: lambda_r as f32,
+        metallic: lambda_m,
+        metallic_threshold: tau,
+        bump: lambda_b as f32,
+    }
 }
 
 /// (λ, τ) of metallic m = λ·max(0, p − τ)/(1 − τ) with the least squared error over the
@@ -395,7 +410,14 @@ pub struct MaterialStats {
 /// grey 0.5 instead of the input's (texture-less input has no colour of its own).
 /// `labels`: a material name per label and a label per triangle of the truth mesh, for
 /// per-material statistics.
-pub fn compare(meshes: &Compared<'_>, views: &[View], size: u32, grey_input: bool, labels: Option<(&[String], &[u32])>, relit: Option<&Environment>) -> Comparison {
+pub fn compare(
+    meshes: &Compared<'_>,
+    views: &[View],
+    size: u32,
+    grey_input: bool,
+    labels: Option<(&[String], &[u32])>,
+    relit: Option<&Environment>,
+) -> Comparison {
     let (mt, mi, mp) = (Materials::new(meshes.truth), Materials::new(meshes.input), Materials::new(meshes.painted));
     // Relit, the truth shows its materials without its emission (no input keeps it), and the
     // constants are the input as it is: its albedo (grey when texture-less), 0.5, 0, flat.
@@ -426,7 +448,11 @@ pub fn compare(meshes: &Compared<'_>, views: &[View], size: u32, grey_input: boo
         chroma_out.add(&painted);
         chroma_truth.add(&truth);
         if let (Some((env, lit_truth, lit_constants)), Some((mlt, mlc))) = (&lit, &lit_materials) {
-            let (t, p, c) = (relit_view(lit_truth, mlt, &cam, size, env), relit_view(meshes.painted, &mp, &cam, size, env), relit_view(lit_constants, mlc, &cam, size, env));
+            let (t, p, c) = (
+                relit_view(lit_truth, mlt, &cam, size, env),
+                relit_view(meshes.painted, &mp, &cam, size, env),
+                relit_view(lit_constants, mlc, &cam, size, env),
+            );
             for i in 0..t.len() {
                 let (Some(t), Some(p), Some(c)) = (t[i], p[i], c[i]) else { continue };
                 let d2 = |a: [f32; 3]| (0..3).map(|k| ((a[k] - t[k]) as f64).powi(2)).sum::<f64>();
@@ -448,7 +474,9 @@ pub fn compare(meshes: &Compared<'_>, views: &[View], size: u32, grey_input: boo
                     lab_sum[k][ch] += l[ch] as f64;
                 }
             }
-            if let Some(s) = labels.and_then(|(_, of)| of.get(truth.triangle[i] as usize)).and_then(|&k| entry_of_label.get(k as usize)).and_then(|&k| materials.get_mut(k)) {
+            if let Some(s) =
+                labels.and_then(|(_, of)| of.get(truth.triangle[i] as usize)).and_then(|&k| entry_of_label.get(k as usize)).and_then(|&k| materials.get_mut(k))
+            {
                 s.pixels += 1;
                 for ch in 0..3 {
                     s.truth_lab[ch] += labs[0][ch] as f64;
@@ -496,7 +524,10 @@ pub fn compare(meshes: &Compared<'_>, views: &[View], size: u32, grey_input: boo
 /// frames at `size`².
 pub fn side_by_side(meshes: &Compared<'_>, environment: &Environment, frames: u32, size: u32) -> Result<Image, PipelineError> {
     let env = [matany_pipeline::output::PreviewEnvironment { name: String::new(), environment: environment.clone() }];
-    let rows = [meshes.input, meshes.painted, meshes.truth].iter().map(|m| matany_pipeline::output::preview_sheet(m, &env, frames, size)).collect::<Result<Vec<_>, _>>()?;
+    let rows = [meshes.input, meshes.painted, meshes.truth]
+        .iter()
+        .map(|m| matany_pipeline::output::preview_sheet(m, &env, frames, size))
+        .collect::<Result<Vec<_>, _>>()?;
     Ok(contact_sheet(&rows, 1, [0.18, 0.18, 0.18, 1.0]))
 }
 
@@ -518,7 +549,11 @@ pub fn evaluate_asset(
             options.prompt = asset.prompt.clone();
         }
         let t0 = Instant::now();
-        let painted = paint(&input, estimator, refiner, None, &options, &mut Silent).map_err(|source| FidelityError::Paint { asset: asset.name.clone(), variant: variant.name(), source: Box::new(source) })?;
+        let painted = paint(&input, estimator, refiner, None, &options, &mut Silent).map_err(|source| FidelityError::Paint {
+            asset: asset.name.clone(),
+            variant: variant.name(),
+            source: Box::new(source),
+        })?;
         let mut timings = painted.timings.clone();
         timings.push(("total".into(), t0.elapsed().as_secs_f64()));
         let meshes = Compared { truth: &asset.mesh, input: &input, painted: &painted.mesh };
@@ -529,7 +564,14 @@ pub fn evaluate_asset(
         } else {
             None
         };
-        let c = compare(&meshes, &opts.views, opts.size, variant == Variant::TextureLess, labels.as_ref().map(|(n, of)| (n.as_slice(), of.as_slice())), opts.relit.as_ref());
+        let c = compare(
+            &meshes,
+            &opts.views,
+            opts.size,
+            variant == Variant::TextureLess,
+            labels.as_ref().map(|(n, of)| (n.as_slice(), of.as_slice())),
+            opts.relit.as_ref(),
+        );
         on_painted(variant, &meshes);
         out.push(Outcome {
             asset: asset.name.clone(),
@@ -559,11 +601,24 @@ pub fn evaluate_asset(
 /// The outcomes as Markdown: one row per asset and variant, then per variant the mean over
 /// assets (of each asset's RMSE, as every asset counts the same) and the detection score.
 pub fn markdown(outcomes: &[Outcome]) -> String {
-    let mut s = String::from("| asset | input | method | albedo | roughness | metallic | bump | relit | detected | chroma in / out / truth |\n|---|---|---|---:|---:|---:|---:|---:|---|---|\n");
+    let mut s = String::from(
+        "| asset | input | method | albedo | roughness | metallic | bump | relit | detected | chroma in / out / truth |\n|---|---|---|---:|---:|---:|---:|---:|---|---|\n",
+    );
     let fmt = |v: &[f64; 4]| v.iter().map(|x| format!("{x:.4}")).collect::<Vec<_>>().join(" | ");
     for o in outcomes {
         let ok = if o.detected_kind == o.expected_kind { "✓" } else { "✗" };
-        s += &format!("| {} | {} | matany | {} | {:.4} | {} {} | {:.2} / {:.2} / {:.2} |\n", o.asset, o.variant.name(), fmt(&o.painted), o.relit[0], o.detected_kind.name(), ok, o.chroma_input, o.chroma_painted, o.chroma_truth);
+        s += &format!(
+            "| {} | {} | matany | {} | {:.4} | {} {} | {:.2} / {:.2} / {:.2} |\n",
+            o.asset,
+            o.variant.name(),
+            fmt(&o.painted),
+            o.relit[0],
+            o.detected_kind.name(),
+            ok,
+            o.chroma_input,
+            o.chroma_painted,
+            o.chroma_truth
+        );
         s += &format!("| {} | {} | constants | {} | {:.4} | | |\n", o.asset, o.variant.name(), fmt(&o.constants), o.relit[1]);
     }
     let mut variants: Vec<Variant> = outcomes.iter().map(|o| o.variant).collect();
@@ -593,7 +648,9 @@ pub fn material_markdown(outcomes: &[Outcome]) -> String {
     if names.is_empty() {
         return String::new();
     }
-    let mut s = String::from("| material | assets | truth roughness | its spread | painted roughness | truth metallic | painted metallic | ΔE of mean colour | truth relief | painted relief |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+    let mut s = String::from(
+        "| material | assets | truth roughness | its spread | painted roughness | truth metallic | painted metallic | ΔE of mean colour | truth relief | painted relief |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
+    );
     for name in names {
         let of: Vec<&MaterialStats> = outcomes.iter().flat_map(|o| o.materials.iter().filter(|m| m.material == name)).collect();
         let n = of.len() as f64;

@@ -4,8 +4,8 @@ use matany_mesh::color::linear_to_srgb;
 use matany_mesh::{Material, Texture, TextureRef};
 use matany_render::ViewSet;
 
-use super::*;
 use super::JOINT_BINS;
+use super::*;
 
 /// A UV sphere of radius 0.45 with equirectangular UVs and one material.
 fn sphere(material: Material) -> Mesh {
@@ -25,7 +25,11 @@ fn the_rmse_of_known_constant_maps_is_their_difference() {
     // A painted mesh with other factors and a constant tilted normal map.
     let texel = [204u8, 128, 230, 255];
     let mut painted = sphere(flat(0.5, 0.4, 0.25));
-    painted.textures = vec![Texture { name: "n".into(), image: Arc::new(image::DynamicImage::ImageRgba8(image::RgbaImage::from_pixel(4, 4, image::Rgba(texel)))), source: None }];
+    painted.textures = vec![Texture {
+        name: "n".into(),
+        image: Arc::new(image::DynamicImage::ImageRgba8(image::RgbaImage::from_pixel(4, 4, image::Rgba(texel)))),
+        source: None,
+    }];
     painted.materials[0].normal_texture = Some(TextureRef::uv0(0));
     let views = ViewSet::Objaverse10.views();
     let meshes = Compared { truth: &truth, input: &input, painted: &painted };
@@ -45,7 +49,10 @@ fn the_rmse_of_known_constant_maps_is_their_difference() {
         assert!((c[m] - expected_c[m]).abs() < 1e-5, "constants map {m}: {} vs {}", c[m], expected_c[m]);
     }
     // Truth roughness 0.7 against estimate 0.4: mean p = 0.4, t = 0.7, p t = 0.28.
-    assert!((moments.roughness[0] - 0.4).abs() < 1e-4 && (moments.roughness[1] - 0.7).abs() < 1e-4 && (moments.roughness[3] - 0.28).abs() < 1e-4, "{moments:?}");
+    assert!(
+        (moments.roughness[0] - 0.4).abs() < 1e-4 && (moments.roughness[1] - 0.7).abs() < 1e-4 && (moments.roughness[3] - 0.28).abs() < 1e-4,
+        "{moments:?}"
+    );
     assert!(chroma.iter().all(|&c| c < 1e-3), "grey spheres have no chroma: {chroma:?}");
     // Grey 0.2 vs 0.5 linear: ΔE is the L* difference.
     let l = |v: f32| metrics::lab([linear_to_srgb(v); 3])[0] as f64;
@@ -54,8 +61,17 @@ fn the_rmse_of_known_constant_maps_is_their_difference() {
 
 #[test]
 fn variants_keep_only_what_the_user_would_have() {
-    let mut m = sphere(Material { metallic_roughness_texture: Some(TextureRef::uv0(0)), normal_texture: Some(TextureRef::uv0(0)), base_color_texture: Some(TextureRef::uv0(0)), ..flat(0.8, 0.3, 1.0) });
-    m.textures = vec![Texture { name: "t".into(), image: Arc::new(image::DynamicImage::ImageRgba8(image::RgbaImage::from_pixel(4, 4, image::Rgba([100, 150, 200, 255])))), source: None }];
+    let mut m = sphere(Material {
+        metallic_roughness_texture: Some(TextureRef::uv0(0)),
+        normal_texture: Some(TextureRef::uv0(0)),
+        base_color_texture: Some(TextureRef::uv0(0)),
+        ..flat(0.8, 0.3, 1.0)
+    });
+    m.textures = vec![Texture {
+        name: "t".into(),
+        image: Arc::new(image::DynamicImage::ImageRgba8(image::RgbaImage::from_pixel(4, 4, image::Rgba([100, 150, 200, 255])))),
+        source: None,
+    }];
     let a = variants::albedo_only(&m);
     let mat = &a.materials[0];
     assert_eq!((mat.metallic_roughness_texture, mat.normal_texture, mat.base_color_texture), (None, None, Some(TextureRef::uv0(0))));
@@ -68,7 +84,11 @@ fn variants_keep_only_what_the_user_would_have() {
 fn a_scan_darkens_what_faces_away_from_the_light_and_keeps_the_albedo_where_lit() {
     // A white-textured sphere under a uniform environment and a key light from +Y.
     let mut m = sphere(Material { base_color_texture: Some(TextureRef::uv0(0)), ..flat(1.0, 0.5, 0.0) });
-    m.textures = vec![Texture { name: "t".into(), image: Arc::new(image::DynamicImage::ImageRgba8(image::RgbaImage::from_pixel(64, 32, image::Rgba([128, 128, 128, 255])))), source: None }];
+    m.textures = vec![Texture {
+        name: "t".into(),
+        image: Arc::new(image::DynamicImage::ImageRgba8(image::RgbaImage::from_pixel(64, 32, image::Rgba([128, 128, 128, 255])))),
+        source: None,
+    }];
     let light = ScanLight { environment: Environment::uniform([1.0; 3], 1.0), toward_key: [0.0, 1.0, 0.0], key_share: 0.5, exposure: 1.0 };
     let lit = variants::scan(&m, &light);
     let img = lit.textures[0].image.to_rgba8();
@@ -107,7 +127,27 @@ fn the_fitted_shrinkage_recovers_a_known_linear_relation() {
             let bin = |v: f64| ((v * JOINT_BINS as f64) as usize).min(JOINT_BINS - 1);
             m.metallic_joint[bin(0.2) * JOINT_BINS + bin(0.0)] = 0.9;
             m.metallic_joint[bin(0.9) * JOINT_BINS + bin(1.0)] = 0.1;
-            Outcome { asset: format!("a{k}"), variant: Variant::AlbedoOnly, expected_kind: InputKind::Albedo, detected_kind: InputKind::Albedo, detection_reason: String::new(), lighting_r2: None, directional_r2: None, beyond_even_r2: None, painted: [0.0; 4], constants: [0.0; 4], relit: [0.0; 2], chroma_input: 0.0, chroma_painted: 0.0, chroma_truth: 0.0, mean_color_delta_e: [0.0; 2], pixels: 100, moments: m, materials: Vec::new(), timings: Vec::new() }
+            Outcome {
+                asset: format!("a{k}"),
+                variant: Variant::AlbedoOnly,
+                expected_kind: InputKind::Albedo,
+                detected_kind: InputKind::Albedo,
+                detection_reason: String::new(),
+                lighting_r2: None,
+                directional_r2: None,
+                beyond_even_r2: None,
+                painted: [0.0; 4],
+                constants: [0.0; 4],
+                relit: [0.0; 2],
+                chroma_input: 0.0,
+                chroma_painted: 0.0,
+                chroma_truth: 0.0,
+                mean_color_delta_e: [0.0; 2],
+                pixels: 100,
+                moments: m,
+                materials: Vec::new(),
+                timings: Vec::new(),
+            }
         })
         .collect();
     let s = fit_shrinkage(&outcomes);
@@ -129,7 +169,11 @@ fn per_material_statistics_follow_the_triangles_labels() {
     // The painted sphere has a constant tilted normal map: its relief is the tilt's.
     let texel = [204u8, 128, 230, 255];
     let mut painted = sphere(flat(0.5, 0.4, 0.0));
-    painted.textures = vec![Texture { name: "n".into(), image: Arc::new(image::DynamicImage::ImageRgba8(image::RgbaImage::from_pixel(4, 4, image::Rgba(texel)))), source: None }];
+    painted.textures = vec![Texture {
+        name: "n".into(),
+        image: Arc::new(image::DynamicImage::ImageRgba8(image::RgbaImage::from_pixel(4, 4, image::Rgba(texel)))),
+        source: None,
+    }];
     painted.materials[0].normal_texture = Some(TextureRef::uv0(0));
     // Labels 1 and 2 are two parts of one material: they count as one.
     let labels: Vec<u32> = upper.iter().enumerate().map(|(t, &u)| if u { 1 + (t % 2) as u32 } else { 0 }).collect();
@@ -152,6 +196,26 @@ fn per_material_statistics_follow_the_triangles_labels() {
         assert!(m.truth_bump.abs() < 1e-9, "{m:?}");
         assert!((m.painted_bump - tilt).abs() < 2e-3 * tilt.max(1e-3) + 1e-4, "{} vs {tilt}", m.painted_bump);
     }
-    let table = material_markdown(&[Outcome { asset: "s".into(), variant: Variant::TextureLess, expected_kind: InputKind::TextureLess, detected_kind: InputKind::TextureLess, detection_reason: String::new(), lighting_r2: None, directional_r2: None, beyond_even_r2: None, painted: [0.0; 4], constants: [0.0; 4], relit: [0.0; 2], chroma_input: 0.0, chroma_painted: 0.0, chroma_truth: 0.0, mean_color_delta_e: [0.0; 2], pixels: c.pixels, moments: c.moments.clone(), materials: c.materials.clone(), timings: Vec::new() }]);
+    let table = material_markdown(&[Outcome {
+        asset: "s".into(),
+        variant: Variant::TextureLess,
+        expected_kind: InputKind::TextureLess,
+        detected_kind: InputKind::TextureLess,
+        detection_reason: String::new(),
+        lighting_r2: None,
+        directional_r2: None,
+        beyond_even_r2: None,
+        painted: [0.0; 4],
+        constants: [0.0; 4],
+        relit: [0.0; 2],
+        chroma_input: 0.0,
+        chroma_painted: 0.0,
+        chroma_truth: 0.0,
+        mean_color_delta_e: [0.0; 2],
+        pixels: c.pixels,
+        moments: c.moments.clone(),
+        materials: c.materials.clone(),
+        timings: Vec::new(),
+    }]);
     assert!(table.contains("| upper | 1 | 0.200 | 0.000 | 0.400 | 0.000 | 0.000 |"), "{table}");
 }

@@ -58,7 +58,18 @@ impl Variant {
 
     /// Parses [`Variant::name`].
     pub fn parse(s: &str) -> Option<Variant> {
-        [Variant::AlbedoOnly, Variant::AlbedoPrompt, Variant::Scan, Variant::ScanTraced, Variant::VertexScanTraced, Variant::VertexScan, Variant::VertexAlbedo, Variant::TextureLess].into_iter().find(|v| v.name() == s)
+        [
+            Variant::AlbedoOnly,
+            Variant::AlbedoPrompt,
+            Variant::Scan,
+            Variant::ScanTraced,
+            Variant::VertexScanTraced,
+            Variant::VertexScan,
+            Variant::VertexAlbedo,
+            Variant::TextureLess,
+        ]
+        .into_iter()
+        .find(|v| v.name() == s)
     }
 }
 
@@ -289,7 +300,8 @@ pub fn into_vertex_colours(lit: &Mesh) -> Mesh {
     // Stored as 8-bit sRGB, as PLY and OBJ files carry vertex colours.
     let encoder = Srgb8Encoder::default();
     let eight_bit = |c: f64| srgb_to_linear(encoder.encode(c as f32) as f32 / 255.0);
-    out.colors = sums.iter().map(|s| if s[3] > 0.0 { [eight_bit(s[0] / s[3]), eight_bit(s[1] / s[3]), eight_bit(s[2] / s[3]), 1.0] } else { [1.0; 4] }).collect();
+    out.colors =
+        sums.iter().map(|s| if s[3] > 0.0 { [eight_bit(s[0] / s[3]), eight_bit(s[1] / s[3]), eight_bit(s[2] / s[3]), 1.0] } else { [1.0; 4] }).collect();
     for m in &mut out.materials {
         m.base_color_texture = None;
         m.base_color_factor = [1.0, 1.0, 1.0, m.base_color_factor[3]];
@@ -306,7 +318,8 @@ mod tests {
 
     #[test]
     fn the_shading_factor_peaks_at_the_exposure_over_open_orientations() {
-        let light = ScanLight { environment: Environment::uniform([0.3, 0.5, 0.9], 2.0), toward_key: normalize([0.3, 0.8, 0.2]), key_share: 0.6, exposure: 0.9 };
+        let light =
+            ScanLight { environment: Environment::uniform([0.3, 0.5, 0.9], 2.0), toward_key: normalize([0.3, 0.8, 0.2]), key_share: 0.6, exposure: 0.9 };
         let norm = light.normalisation();
         let peak = sphere(20_000).map(|n| luminance(light.factor(n, 1.0, 1.0, norm))).fold(0.0f32, f32::max);
         assert!((peak - 0.9).abs() < 0.005, "peak {peak}");
@@ -326,7 +339,13 @@ mod tests {
         mesh.materials = vec![matany_mesh::Material { base_color_texture: Some(matany_mesh::TextureRef::uv0(0)), ..Default::default() }];
         let albedo = srgb_to_linear(128.0 / 255.0);
         let texel = |m: &Mesh, x: u32, y: u32| srgb_to_linear(m.textures[0].image.to_rgba8().get_pixel(x, y).0[0] as f32 / 255.0);
-        let sky = |sun_share: f32| TracedLight { environment: Environment::uniform([0.4, 0.4, 0.4], 1.0), toward_sun: [0.0, 1.0, 0.0], sun_share, cast: [1.0; 3], exposure: 1.5 };
+        let sky = |sun_share: f32| TracedLight {
+            environment: Environment::uniform([0.4, 0.4, 0.4], 1.0),
+            toward_sun: [0.0, 1.0, 0.0],
+            sun_share,
+            cast: [1.0; 3],
+            exposure: 1.5,
+        };
         let lit = traced_scan(&mesh, &sky(0.0));
         for (x, y) in [(5, 16), (40, 10), (20, 25)] {
             assert!((texel(&lit, x, y) - albedo * 1.5).abs() < 0.01, "texel ({x}, {y}): {} vs {}", texel(&lit, x, y), albedo * 1.5);
@@ -344,7 +363,12 @@ mod tests {
         let barrel = matany_mesh::procedural::barrel();
         let options = matany_mesh::uv::UnwrapOptions::for_mesh(256, barrel.triangle_count());
         let mut mesh = matany_mesh::uv::unwrap(&barrel, &options, &|_, _, _| true).unwrap().0;
-        let img = image::RgbaImage::from_fn(128, 128, |x, y| if (x / 16 + y / 16) % 2 == 0 { image::Rgba([190, 120, 70, 255]) } else { image::Rgba([90, 110, 150, 255]) });
+        let img =
+            image::RgbaImage::from_fn(
+                128,
+                128,
+                |x, y| if (x / 16 + y / 16) % 2 == 0 { image::Rgba([190, 120, 70, 255]) } else { image::Rgba([90, 110, 150, 255]) },
+            );
         mesh.textures = vec![Texture { name: "checker".into(), image: Arc::new(image::DynamicImage::ImageRgba8(img)), source: None }];
         for m in &mut mesh.materials {
             m.base_color_texture = Some(matany_mesh::TextureRef::uv0(0));
@@ -365,7 +389,8 @@ mod tests {
         // Linear-light RMSE against the true albedo over the texels the mesh maps, the de-lit
         // texture's overall scale divided out (a scan's exposure is not knowable).
         let map = TexelMap::base_color(&mesh, 0, 128, 128);
-        let texels = |m: &Mesh| m.textures[0].image.to_rgba8().pixels().map(|p| [0, 1, 2].map(|k| srgb_to_linear(p.0[k] as f32 / 255.0))).collect::<Vec<Vec3>>();
+        let texels =
+            |m: &Mesh| m.textures[0].image.to_rgba8().pixels().map(|p| [0, 1, 2].map(|k| srgb_to_linear(p.0[k] as f32 / 255.0))).collect::<Vec<Vec3>>();
         let (truth, lit_t, delit_t) = (texels(&mesh), texels(&lit), texels(&delit));
         let mapped: Vec<usize> = (0..map.points.len()).filter(|&i| map.points[i].is_some()).collect();
         let rmse = |est: &[Vec3]| {
@@ -397,7 +422,11 @@ mod tests {
         };
         let img = image::RgbaImage::from_fn(64, 64, |x, _| if x < 32 { image::Rgba([200, 40, 40, 255]) } else { image::Rgba([40, 40, 200, 255]) });
         mesh.textures = vec![Texture { name: "t".into(), image: Arc::new(image::DynamicImage::ImageRgba8(img)), source: None }];
-        mesh.materials = vec![matany_mesh::Material { base_color_texture: Some(matany_mesh::TextureRef::uv0(0)), base_color_factor: [0.5, 1.0, 1.0, 1.0], ..Default::default() }];
+        mesh.materials = vec![matany_mesh::Material {
+            base_color_texture: Some(matany_mesh::TextureRef::uv0(0)),
+            base_color_factor: [0.5, 1.0, 1.0, 1.0],
+            ..Default::default()
+        }];
         let out = into_vertex_colours(&mesh);
         assert!(out.textures.is_empty() && out.materials[0].base_color_texture.is_none() && out.materials[0].base_color_factor == [1.0; 4]);
         let eight_bit = |srgb: f32| (0..=255).any(|q| (srgb - q as f32 / 255.0).abs() < 1e-4);

@@ -280,7 +280,13 @@ pub(super) fn decode(node: &NodeHandle<'_>, at: &str, path: &Path, budget: &Budg
                     match ids.get(i) {
                         Some(&m) if m >= 0 => Some(m as u32),
                         Some(_) => None,
-                        None => return Err(MeshError::invalid(path, loc(&format!("{m_at}.Materials")), format!("has {} entries, but polygon {polygon} needs one", ids.len()))),
+                        None => {
+                            return Err(MeshError::invalid(
+                                path,
+                                loc(&format!("{m_at}.Materials")),
+                                format!("has {} entries, but polygon {polygon} needs one", ids.len()),
+                            ));
+                        }
                     }
                 }
             };

@@ -70,7 +70,12 @@ impl<'a> Textures<'a> {
 
     fn push(&mut self, texture: Texture) -> Result<usize> {
         if self.list.len() as u64 >= self.limits.max_textures {
-            return Err(MeshError::Limit { path: self.path.to_path_buf(), what: "texture count", actual: self.list.len() as u64 + 1, limit: self.limits.max_textures });
+            return Err(MeshError::Limit {
+                path: self.path.to_path_buf(),
+                what: "texture count",
+                actual: self.list.len() as u64 + 1,
+                limit: self.limits.max_textures,
+            });
         }
         self.list.push(texture);
         Ok(self.list.len() - 1)
@@ -110,7 +115,10 @@ impl<'a> Textures<'a> {
             absolute.extend(Props::of(video, &[]).string("Path").filter(|s| !s.is_empty()).map(str::to_string));
         }
         let Some(shown) = relative.first().or(absolute.first()).cloned() else {
-            warnings.push(format!("{} at Texture {name:?}: material {material:?} has a texture with no file name and no embedded image; using the material's factors instead", self.path.display()));
+            warnings.push(format!(
+                "{} at Texture {name:?}: material {material:?} has a texture with no file name and no embedded image; using the material's factors instead",
+                self.path.display()
+            ));
             return Ok(None);
         };
         let mut tried = Vec::new();
@@ -183,7 +191,9 @@ pub(super) fn material(obj: &ObjectHandle<'_>, ctx: &Context, textures: &mut Tex
         let (Some(label), Some(o)) = (c.label(), c.object_handle()) else { continue };
         match o.class() {
             "Texture" => slots.push((label.to_string(), o)),
-            "LayeredTexture" => warnings.push(format!("{}: material {name:?}: layered texture on {label} ignored (re-export with single textures)", textures.path.display())),
+            "LayeredTexture" => {
+                warnings.push(format!("{}: material {name:?}: layered texture on {label} ignored (re-export with single textures)", textures.path.display()))
+            }
             _ => {}
         }
     }
@@ -264,7 +274,10 @@ pub(super) fn material(obj: &ObjectHandle<'_>, ctx: &Context, textures: &mut Tex
             let packed = pack_metallic_roughness(image(r).as_deref(), image(m).as_deref());
             let set = r.or(m).map_or(0, |t| t.tex_coord);
             if r.is_some() && m.is_some() && r.map(|t| t.tex_coord) != m.map(|t| t.tex_coord) {
-                warnings.push(format!("{}: material {name:?}: roughness and metallic maps use different UV sets; both are sampled with TEXCOORD_{set}", textures.path.display()));
+                warnings.push(format!(
+                    "{}: material {name:?}: roughness and metallic maps use different UV sets; both are sampled with TEXCOORD_{set}",
+                    textures.path.display()
+                ));
             }
             let t = textures.push(Texture { name: format!("{name}_metallicRoughness"), image: Arc::new(packed), source: None })?;
             out.metallic_roughness_texture = Some(TextureRef { texture: t, tex_coord: set });

@@ -154,12 +154,7 @@ pub(super) fn check(bytes: &[u8], path: &Path, limits: &Limits) -> Result<u32> {
                             inflated = inflated.saturating_add(raw);
                             let limit = limits.max_file_bytes.min(limits.max_decoded_bytes());
                             if inflated > limit {
-                                return Err(MeshError::Limit {
-                                    path: path.to_path_buf(),
-                                    what: "decompressed FBX array bytes",
-                                    actual: inflated,
-                                    limit,
-                                });
+                                return Err(MeshError::Limit { path: path.to_path_buf(), what: "decompressed FBX array bytes", actual: inflated, limit });
                             }
                         }
                         e => return Err(r.fail(p, format_args!("array encoding {e} (only 0, raw, and 1, zlib, exist)"))),

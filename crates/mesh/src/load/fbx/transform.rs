@@ -171,8 +171,7 @@ pub(super) fn transform_point(m: &Mat, p: [f64; 3]) -> [f64; 3] {
 
 /// The upper-left 3×3 block's determinant (negative: the transform mirrors).
 pub(super) fn det3(m: &Mat) -> f64 {
-    m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
-        + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+    m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0]) + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
 }
 
 /// The matrix that carries normals: the inverse transpose of the upper 3×3, up to a positive
@@ -222,12 +221,7 @@ pub(super) struct AxisSystem {
 impl Default for AxisSystem {
     /// What the FBX SDK assumes without `GlobalSettings`: Y up, +Z front, +X right, centimetres.
     fn default() -> Self {
-        AxisSystem {
-            up: Axis { index: 1, sign: 1.0 },
-            front: Axis { index: 2, sign: 1.0 },
-            right: Axis { index: 0, sign: 1.0 },
-            unit_cm: 1.0,
-        }
+        AxisSystem { up: Axis { index: 1, sign: 1.0 }, front: Axis { index: 2, sign: 1.0 }, right: Axis { index: 0, sign: 1.0 }, unit_cm: 1.0 }
     }
 }
 
@@ -298,12 +292,7 @@ mod tests {
     #[test]
     fn z_up_centimetres_become_y_up_metres() {
         // Blender's native frame as its exporter writes it: up +Z, front −Y, right +X.
-        let z_up = AxisSystem {
-            up: Axis { index: 2, sign: 1.0 },
-            front: Axis { index: 1, sign: -1.0 },
-            right: Axis { index: 0, sign: 1.0 },
-            unit_cm: 100.0,
-        };
+        let z_up = AxisSystem { up: Axis { index: 2, sign: 1.0 }, front: Axis { index: 1, sign: -1.0 }, right: Axis { index: 0, sign: 1.0 }, unit_cm: 100.0 };
         assert!(z_up.is_valid());
         let m = z_up.to_matany();
         assert!(close(transform_point(&m, [0.0, 0.0, 1.0]), [0.0, 1.0, 0.0]), "up");

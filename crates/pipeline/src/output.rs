@@ -154,6 +154,14 @@ impl OutputLock {
                                 path.display()
                             )));
                         }
+                        // Made a moment ago and its process id not yet written: a run
+                        // that is starting.
+                        None if std::fs::metadata(&path).and_then(|m| m.modified()).is_ok_and(|t| t.elapsed().is_ok_and(|e| e.as_secs() < 10)) => {
+                            return Err(PipelineError::Invalid(format!(
+                                "{}: another matany run is starting to write this output folder; choose another -o",
+                                dir.display()
+                            )));
+                        }
                         // The run that made it is gone: the claim is stale.
                         _ => {
                             let _ = std::fs::remove_file(&path);

@@ -12,41 +12,11 @@ use matany_render::Image;
 use matany_texture::UvAtlas;
 
 use crate::PipelineError;
+pub use crate::procedural::Cue;
 use crate::procedural::library::{MaterialDef, Modifiers};
 use crate::procedural::parts::segment;
 use crate::procedural::prompt::{Reading, read};
 use crate::procedural::{Choice, cues};
-
-/// Where a part's material came from.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Cue {
-    /// A word of the prompt.
-    Prompt,
-    /// The part's material slot name.
-    SlotName,
-    /// The part's node (or OBJ object) name.
-    NodeName,
-    /// `--part-material`.
-    Override,
-    /// Nothing: the constants.
-    Default,
-}
-
-impl Cue {
-    /// The cue behind a [`Choice`]'s reason.
-    fn of(reason: &str) -> Cue {
-        if reason.starts_with("chosen with --part-material") {
-            Cue::Override
-        } else if reason.starts_with("slot") {
-            Cue::SlotName
-        } else if reason.starts_with("node") {
-            Cue::NodeName
-        } else {
-            Cue::Prompt
-        }
-    }
-}
 
 /// One part's material as a textured input gets it.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
@@ -118,7 +88,7 @@ pub fn understand(mesh: &Mesh, prompt: &str, overrides: &[(String, String)], pri
     if reading.wanted.is_empty() {
         for (k, c) in chosen.iter_mut().enumerate() {
             let name = &seg.parts[k].name;
-            if c.as_ref().is_some_and(|(_, _, why)| Cue::of(why) != Cue::Override) && !names_only_materials(name) {
+            if c.as_ref().is_some_and(|c| c.cue != Cue::Override) && !names_only_materials(name) {
                 *c = None;
                 notes[k] = Some(format!("\"{name}\" names an object, not its material, and no prompt says more: the constants"));
             }
@@ -134,7 +104,7 @@ pub fn understand(mesh: &Mesh, prompt: &str, overrides: &[(String, String)], pri
         .zip(notes)
         .map(|((p, c), note)| {
             let (material, (roughness, metallic), cue, reason) = match c {
-                Some((d, m, why)) => (Some(d.name.to_string()), class_values(d, m, prior.0), Cue::of(why), why.clone()),
+                Some(c) => (Some(c.def.name.to_string()), class_values(&c.def, &c.modifiers, prior.0), c.cue, c.reason.clone()),
                 None => (None, prior, Cue::Default, note.unwrap_or_else(|| "nothing names its material: the constants".to_string())),
             };
             PartMaterial { part: p.name.clone(), triangles: p.triangles, area_share: p.area_share, material, roughness, metallic, cue, reason }

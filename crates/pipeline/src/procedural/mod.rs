@@ -106,20 +106,20 @@ fn slot_names(slot: &str, def: &MaterialDef) -> bool {
 }
 
 /// The library material a slot or node name names (the longest library word it contains).
-fn named_material(name: &str, what: &str) -> Option<(MaterialDef, Modifiers, String)> {
+fn named_material(name: &str, what: &str) -> Option<Choice> {
     let lower = name.to_ascii_lowercase();
     let named = library::LIBRARY
         .iter()
         .filter(|d| slot_names(name, d))
         .max_by_key(|d| std::iter::once(d.name).chain(d.words.iter().copied()).filter(|w| lower.contains(w)).map(str::len).max().unwrap_or(0))?;
-    Some((*named, Modifiers::default(), format!("{what} name \"{name}\"")))
+    Some(Choice::new(*named, Modifiers::default(), Cue::of_name(what), format!("{what} name \"{name}\"")))
 }
 
 /// A material for a part from its slot alone (no prompt material for it): the slot's name
 /// when it names one, else its factors (metallic → steel, otherwise a neutral dielectric in
 /// its colour and roughness).
-fn from_slot(slot: Option<&matany_mesh::Material>) -> (MaterialDef, Modifiers, String) {
-    let Some(m) = slot else { return (NEUTRAL, Modifiers::default(), "no prompt material and no slot: neutral".into()) };
+fn from_slot(slot: Option<&matany_mesh::Material>) -> Choice {
+    let Some(m) = slot else { return Choice::new(NEUTRAL, Modifiers::default(), Cue::Default, "no prompt material and no slot: neutral".into()) };
     if let Some(named) = named_material(&m.name, "slot") {
         return named;
     }
@@ -127,16 +127,56 @@ fn from_slot(slot: Option<&matany_mesh::Material>) -> (MaterialDef, Modifiers, S
     // Pure white is glTF's default factor (and what a file without colours has): no colour.
     let srgb = (c[..3] != [1.0; 3]).then(|| [c[0], c[1], c[2]].map(|v| linear_to_srgb(v.clamp(0.0, 1.0))));
     if m.metallic_factor >= 0.5 {
-        (find("steel").copied().unwrap_or(NEUTRAL), Modifiers::default(), format!("slot \"{}\" is metallic", m.name))
+        Choice::new(find("steel").copied().unwrap_or(NEUTRAL), Modifiers::default(), Cue::Default, format!("slot \"{}\" is metallic", m.name))
     } else {
         let shift = m.roughness_factor.clamp(0.0, 1.0) - 0.55;
         let what = if srgb.is_some() { "colour and roughness" } else { "roughness" };
-        (NEUTRAL, Modifiers { color: srgb, roughness_shift: shift, ..Modifiers::default() }, format!("slot \"{}\"'s {what}", m.name))
+        Choice::new(NEUTRAL, Modifiers { color: srgb, roughness_shift: shift, ..Modifiers::default() }, Cue::Default, format!("slot \"{}\"'s {what}", m.name))
     }
 }
 
-/// A part's material, its modifiers and why.
-pub type Choice = (MaterialDef, Modifiers, String);
+/// A part's material: its class, the prompt's modifiers for it, what named it and why.
+#[derive(Clone, Debug)]
+pub struct Choice {
+    /// The library class.
+    pub def: MaterialDef,
+    /// Colour, condition and finish from the prompt.
+    pub modifiers: Modifiers,
+    /// What named it.
+    pub cue: Cue,
+    /// Why, in words.
+    pub reason: String,
+}
+
+impl Choice {
+    fn new(def: MaterialDef, modifiers: Modifiers, cue: Cue, reason: String) -> Choice {
+        Choice { def, modifiers, cue, reason }
+    }
+}
+
+/// Where a part's material came from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Cue {
+    /// A word of the prompt.
+    Prompt,
+    /// The part's material slot name (alone, or matching a word of the prompt).
+    SlotName,
+    /// The part's node (or OBJ object) name (alone, or matching a word of the prompt).
+    NodeName,
+    /// `--part-material`.
+    Override,
+    /// Nothing named one: the slot's factors for a texture-less part, the constants for a
+    /// textured one.
+    Default,
+}
+
+impl Cue {
+    /// The cue of a part name of kind `what` ("slot" or "node").
+    fn of_name(what: &str) -> Cue {
+        if what == "node" { Cue::NodeName } else { Cue::SlotName }
+    }
+}
 
 /// Decides each part's material: what the prompt, the names and the overrides say
 /// ([`cues`]), else what its slot's factors say.
@@ -174,7 +214,7 @@ pub fn cues(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(St
             let implied = !slot_names(&w.words, d);
             for (k, o) in out.iter_mut().enumerate() {
                 let named = (implied && named_parts).then(|| named_material(&seg.parts[k].name, what)).flatten();
-                *o = Some(named.unwrap_or_else(|| (*d, w.modifiers, format!("the prompt's only material (\"{}\")", w.words))));
+                *o = Some(named.unwrap_or_else(|| Choice::new(*d, w.modifiers, Cue::Prompt, format!("the prompt's only material (\"{}\")", w.words))));
             }
         }
         all => {
@@ -192,7 +232,7 @@ pub fn cues(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(St
                     if let Some(((d, w), _)) =
                         wanted.iter().zip(&prompt_words).find(|((d, _), pw)| slot_names(&p.name, d) || pw.iter().any(|x| part_words.contains(x)))
                     {
-                        out[k] = Some((*d, w.modifiers, format!("{what} name \"{}\" matches \"{}\"", p.name, w.words)));
+                        out[k] = Some(Choice::new(*d, w.modifiers, Cue::of_name(what), format!("{what} name \"{}\" matches \"{}\"", p.name, w.words)));
                     }
                 }
             }
@@ -204,7 +244,7 @@ pub fn cues(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(St
             // Then each secondary material to the parts its part word fits best, among those
             // still free (all parts but the largest may take one).
             for (d, w) in rest {
-                if out.iter().any(|o| o.as_ref().is_some_and(|(od, om, _)| od.name == d.name && *om == w.modifiers)) {
+                if out.iter().any(|o| o.as_ref().is_some_and(|c| c.def.name == d.name && c.modifiers == w.modifiers)) {
                     continue;
                 }
                 let role = w.role.clone().unwrap_or_default();
@@ -220,23 +260,24 @@ pub fn cues(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(St
                     if f >= 0.9 * best {
                         let why =
                             if role.is_empty() { format!("\"{}\" goes to the smaller parts", w.words) } else { format!("\"{}\" fits its {role}", w.words) };
-                        out[k] = Some((*d, w.modifiers, why));
+                        out[k] = Some(Choice::new(*d, w.modifiers, Cue::Prompt, why));
                     }
                 }
             }
             match main {
                 Some((main, mw)) => {
                     for (_, o) in out.iter_mut().enumerate().filter(|(k, o)| o.is_none() && !kept[*k]) {
-                        *o = Some((*main, mw.modifiers, format!("the prompt's main material (\"{}\")", mw.words)));
+                        *o = Some(Choice::new(*main, mw.modifiers, Cue::Prompt, format!("the prompt's main material (\"{}\")", mw.words)));
                     }
                 }
                 // Nothing fitted: the one material the prompt names is better than none.
                 None if out.iter().all(Option::is_none) && !kept.contains(&true) => {
                     let (d, w) = &all[0];
                     for o in &mut out {
-                        *o = Some((
+                        *o = Some(Choice::new(
                             *d,
                             w.modifiers,
+                            Cue::Prompt,
                             format!("the prompt's only material (\"{}\"; no part fits \"{}\")", w.words, w.role.as_deref().unwrap_or("")),
                         ));
                     }
@@ -260,7 +301,7 @@ pub fn cues(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(St
                 seg.parts.iter().map(|p| p.name.as_str()).collect::<Vec<_>>().join(", ")
             ))
         })?;
-        done[k] = Some((lookup(material)?, Modifiers::default(), "chosen with --part-material".into()));
+        done[k] = Some(Choice::new(lookup(material)?, Modifiers::default(), Cue::Override, "chosen with --part-material".into()));
     }
     Ok(done)
 }
@@ -333,7 +374,7 @@ pub struct ProceduralOptions {
 pub fn triangle_materials(mesh: &Mesh, options: &ProceduralOptions) -> Result<(Vec<String>, Vec<u32>), PipelineError> {
     let seg = segment(mesh);
     let chosen = assign(mesh, &seg, &read(&options.prompt), &options.part_materials)?;
-    let names = chosen.iter().map(|(d, m, _)| if m.color.is_some() { format!("{} (given colour)", d.name) } else { d.name.to_string() }).collect();
+    let names = chosen.iter().map(|c| if c.modifiers.color.is_some() { format!("{} (given colour)", c.def.name) } else { c.def.name.to_string() }).collect();
     Ok((names, seg.part_of))
 }
 
@@ -383,18 +424,19 @@ pub fn texture(mesh: &Mesh, atlas: &UvAtlas, options: &ProceduralOptions) -> Res
     }
     let seg = segment(mesh);
     let chosen = assign(mesh, &seg, &reading, &options.part_materials)?;
-    let instances: Vec<Instance> = chosen.iter().enumerate().map(|(k, (d, m, _))| Instance::new(d, *m, &mut Rng::child(options.seed, k as u64))).collect();
+    let instances: Vec<Instance> =
+        chosen.iter().enumerate().map(|(k, c)| Instance::new(&c.def, c.modifiers, &mut Rng::child(options.seed, k as u64))).collect();
     let assignments = seg
         .parts
         .iter()
         .zip(&chosen)
-        .map(|(p, (d, m, why))| Assignment {
+        .map(|(p, c)| Assignment {
             part: p.name.clone(),
             triangles: p.triangles,
             area_share: p.area_share,
-            material: d.name.to_string(),
-            modifiers: *m,
-            reason: why.clone(),
+            material: c.def.name.to_string(),
+            modifiers: c.modifiers,
+            reason: c.reason.clone(),
         })
         .collect();
     let (openness, convexity) = vertex_terms(mesh);

@@ -11,6 +11,13 @@ pub fn linear_to_srgb(c: f32) -> f32 {
     if c <= 0.003_130_8 { c * 12.92 } else { 1.055 * c.powf(1.0 / 2.4) - 0.055 }
 }
 
+/// The linear value of each 8-bit sRGB code: the curve per code, computed once, for decoding
+/// 8-bit textures without a `powf` per channel per texel.
+pub fn srgb8_to_linear_table() -> &'static [f32; 256] {
+    static TABLE: std::sync::OnceLock<[f32; 256]> = std::sync::OnceLock::new();
+    TABLE.get_or_init(|| std::array::from_fn(|v| srgb_to_linear(v as f32 / 255.0)))
+}
+
 /// A texture in linear float RGBA (the colour channels decoded from sRGB for colour roles).
 ///
 /// 8-bit textures, nearly all of them, decode through a 256-entry table: the same values as
@@ -19,7 +26,7 @@ pub fn linear_to_srgb(c: f32) -> f32 {
 pub fn decode_linear(img: &image::DynamicImage, srgb: bool) -> image::Rgba32FImage {
     let color = img.color();
     if srgb && color.bytes_per_pixel() == color.channel_count() {
-        let table: [f32; 256] = std::array::from_fn(|v| srgb_to_linear(v as f32 / 255.0));
+        let table = srgb8_to_linear_table();
         let rgba8 = img.to_rgba8();
         let (w, h) = rgba8.dimensions();
         let mut out = vec![0.0f32; rgba8.as_raw().len()];

@@ -307,6 +307,11 @@ impl Mesh {
         self.materials.iter().any(Material::has_textures)
     }
 
+    /// The indices of the textures some material uses, in order.
+    pub fn used_textures(&self) -> std::collections::BTreeSet<usize> {
+        self.materials.iter().flat_map(|m| m.texture_slots().map(|(_, r)| r.texture)).collect()
+    }
+
     /// The three corner positions of triangle `t`.
     pub fn corners(&self, t: usize) -> [[f32; 3]; 3] {
         self.triangles[t].map(|i| self.positions[i as usize])

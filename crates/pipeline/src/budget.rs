@@ -54,7 +54,7 @@ impl std::fmt::Display for MemoryEstimate {
 
 /// What painting `mesh` with `options` is estimated to need.
 pub fn paint_memory(mesh: &Mesh, options: &PaintOptions) -> MemoryEstimate {
-    let used: std::collections::BTreeSet<usize> = mesh.materials.iter().flat_map(|m| m.texture_slots().map(|(_, r)| r.texture)).collect();
+    let used = mesh.used_textures();
     let texels: u64 = used.iter().filter_map(|&t| mesh.textures.get(t)).map(|t| t.image.width() as u64 * t.image.height() as u64).sum();
     let atlas = options.uv_size as u64 * options.uv_size as u64;
     MemoryEstimate {

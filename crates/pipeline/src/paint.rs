@@ -547,7 +547,7 @@ fn paint_prepared(
         }
     }
     // The prior's constant maps need no atlas when the albedo is the atlas texture itself.
-    if p.prior_only && kept_albedo_texture(&p.mesh).is_some() {
+    if p.prior_only && kept_albedo_source(&p.mesh).is_some() {
         return Ok(paint_prior(p, None, options, progress, watch));
     }
     let atlas = UvAtlas::new(&p.mesh, options.uv_size.max(16));
@@ -1266,8 +1266,8 @@ fn kept_albedo(mesh: &Mesh, same_uvs: bool, atlas: &UvAtlas, materials: &Materia
 }
 
 /// The one base-colour texture every triangle uses on UV0 with a white factor and no vertex
-/// colours, as an image (every texel exact); None when the base colour is anything else.
-fn kept_albedo_texture(mesh: &Mesh) -> Option<Image> {
+/// colours; None when the base colour is anything else.
+fn kept_albedo_source(mesh: &Mesh) -> Option<&matany_mesh::Texture> {
     let first = mesh.materials.first()?.base_color_texture;
     let one_texture = mesh.colors.is_empty()
         && first.is_some_and(|r| r.tex_coord == 0)
@@ -1275,8 +1275,12 @@ fn kept_albedo_texture(mesh: &Mesh) -> Option<Image> {
             .material_ids
             .iter()
             .all(|&m| mesh.materials.get(m as usize).is_some_and(|mat| mat.base_color_texture == first && mat.base_color_factor[..3] == [1.0, 1.0, 1.0]));
-    let r = first.filter(|_| one_texture)?;
-    let rgba = mesh.textures.get(r.texture)?.image.to_rgba8();
+    mesh.textures.get(first.filter(|_| one_texture)?.texture)
+}
+
+/// [`kept_albedo_source`]'s texture as an image (every texel exact).
+fn kept_albedo_texture(mesh: &Mesh) -> Option<Image> {
+    let rgba = kept_albedo_source(mesh)?.image.to_rgba8();
     let mut img = Image::new(rgba.width(), rgba.height(), [0.0; 4]);
     img.pixels.par_iter_mut().zip(rgba.as_raw().par_chunks(4)).for_each(|(p, q)| *p = [q[0] as f32 / 255.0, q[1] as f32 / 255.0, q[2] as f32 / 255.0, 1.0]);
     Some(img)
@@ -1304,7 +1308,7 @@ fn without_replaced_maps(mesh: &mut Mesh) {
         m.occlusion_texture = None;
     }
     mesh.tangents.clear();
-    let used: std::collections::BTreeSet<usize> = mesh.materials.iter().flat_map(|m| m.texture_slots().map(|(_, r)| r.texture)).collect();
+    let used = mesh.used_textures();
     let remap: std::collections::HashMap<usize, usize> = used.iter().enumerate().map(|(new, &old)| (old, new)).collect();
     mesh.textures = used.iter().map(|&t| mesh.textures[t].clone()).collect();
     for m in &mut mesh.materials {

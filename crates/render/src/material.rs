@@ -6,7 +6,6 @@
 use std::collections::HashMap;
 use std::sync::{Arc, OnceLock};
 
-use matany_mesh::color::srgb_to_linear;
 use matany_mesh::{Mesh, TextureRef};
 
 use crate::math::{Vec3, bary3, cross, normalize_or, scale};
@@ -35,10 +34,10 @@ enum Texels {
     Float(Vec<[f32; 4]>),
 }
 
-/// Linear value of each 8-bit code: `[plain, sRGB-decoded]`.
-fn code_tables() -> &'static [[f32; 256]; 2] {
-    static TABLES: OnceLock<[[f32; 256]; 2]> = OnceLock::new();
-    TABLES.get_or_init(|| [std::array::from_fn(|v| v as f32 / 255.0), std::array::from_fn(|v| srgb_to_linear(v as f32 / 255.0))])
+/// Linear value of each 8-bit code without a transfer curve (code / 255).
+fn plain_table() -> &'static [f32; 256] {
+    static TABLE: OnceLock<[f32; 256]> = OnceLock::new();
+    TABLE.get_or_init(|| std::array::from_fn(|v| v as f32 / 255.0))
 }
 
 impl Texels {
@@ -46,8 +45,8 @@ impl Texels {
     fn get(&self, i: usize) -> [f32; 4] {
         match self {
             Texels::Bytes { rgba, srgb } => {
-                let [plain, curve] = code_tables();
-                let colour = if *srgb { curve } else { plain };
+                let plain = plain_table();
+                let colour = if *srgb { matany_mesh::color::srgb8_to_linear_table() } else { plain };
                 let p = &rgba[4 * i..4 * i + 4];
                 [colour[p[0] as usize], colour[p[1] as usize], colour[p[2] as usize], plain[p[3] as usize]]
             }
@@ -314,6 +313,7 @@ impl<'a> Materials<'a> {
 mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
+    use matany_mesh::color::srgb_to_linear;
 
     #[test]
     fn an_8_bit_texture_is_held_in_bytes_and_reads_back_each_code_s_linear_value() {

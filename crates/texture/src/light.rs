@@ -92,7 +92,7 @@ pub fn linear_texels(image: &image::DynamicImage) -> Vec<Vec3> {
     // 8-bit sources (nearly all) go straight from their bytes through the curve's table:
     // no float RGBA copy of the whole texture on the way (16 bytes a texel).
     let from_codes = |raw: &[u8], channels: usize| {
-        let table: [f32; 256] = std::array::from_fn(|v| matany_mesh::color::srgb_to_linear(v as f32 / 255.0));
+        let table = matany_mesh::color::srgb8_to_linear_table();
         raw.par_chunks(channels).map(|p| [table[p[0] as usize], table[p[1] as usize], table[p[2] as usize]]).collect()
     };
     if let Some(rgb) = image.as_rgb8() {

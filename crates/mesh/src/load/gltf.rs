@@ -441,7 +441,8 @@ impl Loader<'_> {
 /// JSON syntax error at line 1. Files of the other container under the wrong extension load.
 fn check_container(path: &Path, bytes: &[u8]) -> Result<()> {
     let glb = bytes.starts_with(b"glTF");
-    let json = bytes.iter().find(|b| !b.is_ascii_whitespace() && **b != 0xEF && **b != 0xBB && **b != 0xBF) == Some(&b'{');
+    let text = bytes.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(bytes);
+    let json = text.iter().find(|b| !b.is_ascii_whitespace()) == Some(&b'{');
     if !glb && !json {
         let head: Vec<String> = bytes.iter().take(4).map(|b| format!("{b:02x}")).collect();
         return Err(MeshError::invalid(

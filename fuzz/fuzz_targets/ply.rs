@@ -14,7 +14,7 @@ fuzz_target!(|data: &[u8]| {
     }
     PATH.with(|p| {
         if std::fs::write(p, data).is_ok() {
-            let _ = matany_mesh::load(p, &matany_mesh::LoadOptions::default());
+            let _ = matany_formats::load(p, &matany_formats::LoadOptions::default());
         }
     });
 });

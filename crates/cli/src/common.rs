@@ -1,6 +1,10 @@
 //! What every subcommand shares: resource-limit flags, warnings, exit codes.
 
 use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicI32, Ordering};
+
+use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
 
 use matany_mesh::{Limits, MeshError};
 
@@ -83,7 +87,7 @@ pub fn dataset_error(e: matany_train::dataset::DatasetError) -> anyhow::Error {
 }
 
 /// Converts a real-asset evaluation error, keeping the bad-input classification.
-pub fn fidelity_error(e: matany_train::fidelity::FidelityError) -> anyhow::Error {
+pub fn fidelity_error(e: matany_eval::fidelity::FidelityError) -> anyhow::Error {
     classified(e.is_bad_input(), e)
 }
 
@@ -98,6 +102,33 @@ pub fn warn_all(warnings: &[String]) {
     for w in warnings {
         eprintln!("warning: {w}");
     }
+}
+
+/// What [`load_mesh`] does to a mesh after reading it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Prepare {
+    /// Open pieces wound inside out turned outward (closed ones the loader turns), and the
+    /// mesh normalized to the unit box: what `render`, `preview` and `convert` show.
+    Turned,
+    /// Only normalized: `paint`'s pipeline turns open pieces itself and reports them, and
+    /// `eval` paints as `paint` does.
+    Normalized,
+}
+
+/// Reads `path` within `limits`, prints its load warnings, and prepares it as `how` says.
+/// The one way every command reads a mesh (`info` reports the file as it is instead).
+pub fn load_mesh(path: &std::path::Path, limits: &LimitArgs, how: Prepare) -> anyhow::Result<matany_mesh::Mesh> {
+    let loaded = matany_formats::load(path, &matany_formats::LoadOptions { limits: limits.limits() }).map_err(mesh_error)?;
+    warn_all(&loaded.warnings);
+    let mut mesh = loaded.mesh;
+    if how == Prepare::Turned
+        && let Some((turned, pieces)) = matany_pipeline::orient::turn_open_pieces_outward(&mesh)
+    {
+        warn_all(&[format!("{}: {pieces} open piece(s) wound inside out (every normal pointing in) were turned outward", path.display())]);
+        mesh = turned;
+    }
+    mesh.normalize();
+    Ok(mesh)
 }
 
 /// Writes `text` to standard output; a reader that has gone (a closed pipe: `| head`) is
@@ -128,14 +159,77 @@ pub fn message(e: &anyhow::Error) -> String {
     out
 }
 
-/// Ends the process: 0 on success, 2 for bad input, 1 for anything else.
+/// The signal that asked this process to stop (0: none yet).
+static STOPPED_BY: AtomicI32 = AtomicI32::new(0);
+
+/// A run ended early because a signal asked it to; nothing was written.
+#[derive(Debug, thiserror::Error)]
+#[error("cancelled ({}); nothing was written", signal_name(*.0))]
+pub struct Interrupted(pub i32);
+
+fn signal_name(signal: i32) -> &'static str {
+    match signal {
+        SIGTERM => "SIGTERM",
+        SIGHUP => "SIGHUP",
+        _ => "Ctrl-C",
+    }
+}
+
+/// The error of a run that stopped because it was asked to (by a signal, or Ctrl-C when the
+/// flag was set some other way).
+pub fn interrupted() -> anyhow::Error {
+    anyhow::Error::new(Interrupted(interrupted_signal()))
+}
+
+fn interrupted_signal() -> i32 {
+    match STOPPED_BY.load(Ordering::Relaxed) {
+        0 => SIGINT,
+        s => s,
+    }
+}
+
+/// A flag that SIGINT (Ctrl-C), SIGTERM (a job scheduler, `kill`, a container stopping) and
+/// SIGHUP (a closed terminal) set, for the run to stop at its next check and write nothing;
+/// the same signal a second time ends the process at once with 128 + its number. The
+/// signals are taken on a thread of their own, where stopping needs no signal-safe code.
+pub fn stop_on_signals() -> Arc<AtomicBool> {
+    let stop = Arc::new(AtomicBool::new(false));
+    if let Ok(mut signals) = signal_hook::iterator::Signals::new([SIGINT, SIGTERM, SIGHUP]) {
+        let flag = stop.clone();
+        std::thread::spawn(move || {
+            for signal in signals.forever() {
+                if flag.swap(true, Ordering::Relaxed) {
+                    std::process::exit(128 + signal);
+                }
+                STOPPED_BY.store(signal, Ordering::Relaxed);
+            }
+        });
+    }
+    stop
+}
+
+/// The exit code and message of a failed run: 2 for bad input, 128 + the signal's number
+/// when a signal stopped it (130 Ctrl-C, 143 SIGTERM), 1 for anything else.
+pub fn outcome(e: &anyhow::Error) -> (u8, String) {
+    let signalled = e.chain().find_map(|c| c.downcast_ref::<Interrupted>().map(|i| i.0));
+    // The pipeline's own "cancelled" is the same stop, seen from inside.
+    let cancelled = e.chain().any(|c| matches!(c.downcast_ref::<matany_pipeline::PipelineError>(), Some(matany_pipeline::PipelineError::Cancelled)));
+    match signalled.or_else(|| cancelled.then(interrupted_signal)) {
+        // Any context (a batch's "the rest run next time") comes with it.
+        Some(signal) => ((128 + signal) as u8, if signalled.is_some() { message(e) } else { Interrupted(signal).to_string() }),
+        None => (if is_bad_input(e) { 2 } else { 1 }, message(e)),
+    }
+}
+
+/// Ends the process: 0 on success, else [`outcome`]'s code with its message.
 #[allow(clippy::print_stderr)]
 pub fn exit(result: anyhow::Result<()>) -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {}", message(&e));
-            if is_bad_input(&e) { ExitCode::from(2) } else { ExitCode::from(1) }
+            let (code, message) = outcome(&e);
+            eprintln!("error: {message}");
+            ExitCode::from(code)
         }
     }
 }
@@ -178,7 +272,7 @@ mod tests {
         assert!(is_bad_input(&dataset_error(DatasetError::Io { path: "data/".into(), source: io(std::io::ErrorKind::NotFound) })));
         assert!(!is_bad_input(&dataset_error(DatasetError::Candle(tensor()))));
         assert!(!is_bad_input(&dataset_error(DatasetError::Runtime("lock poisoned".into()))));
-        let paint = |e| matany_train::fidelity::FidelityError::Paint { asset: "a".into(), variant: "scan", source: Box::new(e) };
+        let paint = |e| matany_eval::fidelity::FidelityError::Paint { asset: "a".into(), variant: "scan", source: Box::new(e) };
         assert!(is_bad_input(&fidelity_error(paint(PipelineError::Invalid("x".into())))));
         assert!(!is_bad_input(&fidelity_error(paint(PipelineError::from(tensor())))));
         // Context added on the way up keeps the classification.

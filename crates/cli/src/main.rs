@@ -48,6 +48,8 @@ enum Command {
     Example(cmd::example::Args),
     /// Download a model from the Hugging Face hub into the local cache, for `--model ORG/NAME`.
     Download(cmd::download::Args),
+    /// Write the Blender add-on (paint the selected objects from Blender's sidebar) as a zip.
+    BlenderAddon(cmd::blender_addon::Args),
 }
 
 #[allow(unsafe_code)]
@@ -55,8 +57,8 @@ fn configure_runtime() {
     // SAFETY: sets a documented mimalloc option; called before any other thread exists.
     unsafe { libmimalloc_sys::mi_option_set(MI_OPTION_PURGE_DELAY, -1) };
     // SAFETY: still single-threaded; nothing reads the environment concurrently.
-    unsafe { matany_models::pool::set_thread_defaults() };
-    matany_models::pool::init_global_pool();
+    unsafe { matany_kernels::pool::set_thread_defaults() };
+    matany_kernels::pool::init_global_pool();
 }
 
 fn run(command: Command) -> anyhow::Result<()> {
@@ -72,6 +74,7 @@ fn run(command: Command) -> anyhow::Result<()> {
         Command::Render(args) => cmd::render::run(args),
         Command::Preview(args) => cmd::preview::run(args),
         Command::Download(args) => cmd::download::run(args),
+        Command::BlenderAddon(args) => cmd::blender_addon::run(args),
     }
 }
 
@@ -79,8 +82,8 @@ fn main() -> std::process::ExitCode {
     configure_runtime();
     let cli = Cli::parse();
     // Every command runs on a worker of rayon's pool, so that its kernels split work without
-    // waking and waiting on the main thread each time (`matany_models::pool`) — except batch,
+    // waking and waiting on the main thread each time (`matany_kernels::pool`) — except batch,
     // whose own threads wait on its items and which sends each item to the pool itself.
-    let result = if matches!(cli.command, Command::Batch(_)) { run(cli.command) } else { matany_models::pool::on_pool(|| run(cli.command)) };
+    let result = if matches!(cli.command, Command::Batch(_)) { run(cli.command) } else { matany_kernels::pool::on_pool(|| run(cli.command)) };
     common::exit(result)
 }

@@ -103,6 +103,62 @@ fn bad_input_exits_with_2_and_writes_nothing() {
     assert_eq!(names, ["broken.obj", "net.gltf", "octa.obj"]);
 }
 
+/// The faces of an OBJ (1-based corners), with its vertices.
+fn obj_faces(text: &str) -> (Vec<[f32; 3]>, Vec<Vec<usize>>) {
+    let mut v = Vec::new();
+    let mut f = Vec::new();
+    for line in text.lines() {
+        let mut w = line.split_whitespace();
+        match w.next() {
+            Some("v") => v.push(std::array::from_fn(|_| w.next().unwrap().parse().unwrap())),
+            Some("f") => f.push(w.map(|c| c.split('/').next().unwrap().parse().unwrap()).collect()),
+            _ => {}
+        }
+    }
+    (v, f)
+}
+
+#[test]
+fn convert_turns_an_open_box_wound_inside_out_as_paint_does() {
+    // A box without its top (an open surface: no volume says which side is out), every face
+    // wound so that its normal points into the box, and no normals in the file.
+    let d = tempfile::tempdir().unwrap();
+    let input = d.path().join("open-box.obj");
+    let mut obj = String::new();
+    let quads: [[[f32; 3]; 4]; 5] = [
+        [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 0.0, 1.0], [0.0, 0.0, 1.0]],
+        [[0.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 0.0], [1.0, 0.0, 0.0]],
+        [[1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [1.0, 1.0, 1.0], [1.0, 0.0, 1.0]],
+        [[1.0, 0.0, 1.0], [1.0, 1.0, 1.0], [0.0, 1.0, 1.0], [0.0, 0.0, 1.0]],
+        [[0.0, 0.0, 1.0], [0.0, 1.0, 1.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.0]],
+    ];
+    for (k, q) in quads.iter().enumerate() {
+        for p in q {
+            obj += &format!("v {} {} {}\n", p[0], p[1], p[2]);
+        }
+        let b = 4 * k + 1;
+        obj += &format!("f {} {} {}\nf {} {} {}\n", b, b + 2, b + 1, b, b + 3, b + 2);
+    }
+    std::fs::write(&input, obj).unwrap();
+    let out = d.path().join("out.obj");
+    let o = matany(&["convert", input.to_str().unwrap(), out.to_str().unwrap(), "--unwrap", "never"]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("turned outward"), "{}", text(&o));
+    let (v, faces) = obj_faces(&std::fs::read_to_string(&out).unwrap());
+    assert_eq!(faces.len(), 10);
+    // Every face of the output faces away from the box's centre (in the user's placement).
+    for f in &faces {
+        let [a, b, c] = [f[0], f[1], f[2]].map(|i| v[i - 1]);
+        let n = [
+            (b[1] - a[1]) * (c[2] - a[2]) - (b[2] - a[2]) * (c[1] - a[1]),
+            (b[2] - a[2]) * (c[0] - a[0]) - (b[0] - a[0]) * (c[2] - a[2]),
+            (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]),
+        ];
+        let centre = [(a[0] + b[0] + c[0]) / 3.0 - 0.5, (a[1] + b[1] + c[1]) / 3.0 - 0.5, (a[2] + b[2] + c[2]) / 3.0 - 0.5];
+        assert!(n[0] * centre[0] + n[1] * centre[1] + n[2] * centre[2] > 0.0, "face {f:?} faces in");
+    }
+}
+
 #[test]
 fn render_writes_every_pass_of_every_view_and_preview_writes_a_turntable() {
     let d = tempfile::tempdir().unwrap();
@@ -846,4 +902,101 @@ fn dataset_then_eval_reports_every_map_for_the_model_and_both_baselines() {
     };
     assert!(row("input-as-albedo")["rmse"][0].as_f64().unwrap() < 1e-6, "{}", row("input-as-albedo"));
     assert!(row("train-mean")["rmse"][0].as_f64().unwrap() > 0.01, "{}", row("train-mean"));
+}
+
+#[test]
+fn a_signal_stops_paint_with_128_plus_its_number_and_nothing_written() {
+    // SIGTERM is how job schedulers, `kill` and containers stop a run; SIGINT is Ctrl-C.
+    for (signal, code) in [("TERM", 143), ("INT", 130)] {
+        let d = tempfile::tempdir().unwrap();
+        let obj = d.path().join("barrel.obj");
+        assert!(matany(&["example", "barrel", obj.to_str().unwrap()]).status.success());
+        let out = d.path().join("out");
+        // The estimator's path, many steps: long enough to be stopped halfway.
+        let child = Command::new(env!("CARGO_BIN_EXE_matany"))
+            .args(["paint", obj.to_str().unwrap(), "-o", out.to_str().unwrap(), "--texture-less", "estimator", "--steps", "50", "--views", "10"])
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        // Once the run has claimed its output folder, it is painting.
+        let lock = d.path().join(".out.lock");
+        let t0 = std::time::Instant::now();
+        while !lock.exists() {
+            assert!(t0.elapsed().as_secs() < 120, "the run never started");
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
+        std::thread::sleep(std::time::Duration::from_millis(300));
+        assert!(Command::new("kill").args([format!("-{signal}"), child.id().to_string()]).status().unwrap().success());
+        let o = child.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(code), "SIG{signal}: {err}");
+        assert!(err.contains("nothing was written"), "SIG{signal}: {err}");
+        assert!(!out.exists(), "SIG{signal}: the output folder was written");
+        let mut names: Vec<String> = std::fs::read_dir(d.path()).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+        names.sort();
+        assert_eq!(names, ["barrel.mtl", "barrel.obj"], "SIG{signal}: nothing but the input is left");
+    }
+}
+
+/// The lines of `paint --progress json`'s standard output, each parsed.
+fn progress_lines(o: &Output) -> Vec<serde_json::Value> {
+    String::from_utf8_lossy(&o.stdout).lines().map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("not JSON ({e}): {l}"))).collect()
+}
+
+#[test]
+fn paint_progress_json_reports_every_stage_in_order_and_a_last_line() {
+    let d = tempfile::tempdir().unwrap();
+    let obj = d.path().join("barrel.obj");
+    assert!(matany(&["example", "barrel", obj.to_str().unwrap()]).status.success());
+    let out = d.path().join("out");
+    let o = matany(&["paint", obj.to_str().unwrap(), "-o", out.to_str().unwrap(), "--uv-size", "256", "--progress", "json"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let lines = progress_lines(&o);
+    let stages: Vec<&str> = lines.iter().filter(|l| l["event"] == "stage").map(|l| l["stage"].as_str().unwrap()).collect();
+    assert_eq!(stages.first(), Some(&"load"), "{stages:?}");
+    assert!(stages.ends_with(&["preview", "write"]), "{stages:?}");
+    assert!(stages.len() >= 4, "the pipeline's own stages are reported: {stages:?}");
+    // Time and each stage's steps only go forward; a step count never passes its total.
+    let mut last_elapsed = 0.0;
+    let mut done_in_stage = 0;
+    for l in &lines {
+        let elapsed = l["elapsed"].as_f64().unwrap();
+        assert!(elapsed >= last_elapsed, "{l}");
+        last_elapsed = elapsed;
+        match l["event"].as_str().unwrap() {
+            "stage" => done_in_stage = 0,
+            "progress" => {
+                let (done, total) = (l["done"].as_u64().unwrap(), l["total"].as_u64().unwrap());
+                assert!(done >= done_in_stage && (total == 0 || done <= total), "{l}");
+                done_in_stage = done;
+            }
+            "done" => {}
+            other => panic!("unknown event {other}: {l}"),
+        }
+    }
+    let last = lines.last().unwrap();
+    assert_eq!(last["event"], "done", "{last}");
+    let files: Vec<PathBuf> = last["files"].as_array().unwrap().iter().map(|f| PathBuf::from(f.as_str().unwrap())).collect();
+    assert!(files.iter().any(|f| f.ends_with("model.glb")) && files.iter().all(|f| f.is_file()), "{files:?}");
+    assert!(Path::new(last["report"].as_str().unwrap()).is_file());
+
+    // A failure ends the stream with its exit code and the message naming the file.
+    let flat = d.path().join("no-faces.obj");
+    std::fs::write(&flat, "v 0 0 0\nv 1 0 0\nv 0 1 0\n").unwrap();
+    let o = matany(&["paint", flat.to_str().unwrap(), "-o", d.path().join("out2").to_str().unwrap(), "--progress", "json"]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    let lines = progress_lines(&o);
+    let last = lines.last().unwrap();
+    assert_eq!((last["event"].as_str(), last["exit_code"].as_u64()), (Some("error"), Some(2)), "{last}");
+    assert!(last["message"].as_str().unwrap().contains("no-faces.obj"), "{last}");
+}
+
+#[test]
+fn eval_reads_its_meshes_within_the_limit_flags() {
+    let d = tempfile::tempdir().unwrap();
+    let obj = d.path().join("barrel.obj");
+    assert!(matany(&["example", "barrel", obj.to_str().unwrap()]).status.success());
+    let o = matany(&["eval", "--paint", obj.to_str().unwrap(), "--variants", "albedo-only", "--max-triangles", "100"]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("barrel.obj") && text(&o).contains("--max-triangles"), "{}", text(&o));
 }

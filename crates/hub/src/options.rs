@@ -94,9 +94,8 @@ fn hf_home() -> Option<PathBuf> {
         .or_else(|| env("HOME").map(|h| Path::new(&h).join(".cache/huggingface")))
 }
 
-/// The hub cache folder, found as huggingface_hub finds it — and as
-/// `matany_models::folder::hub_cache_dir` does, which must agree (that crate is too heavy
-/// to depend on here): `$HF_HUB_CACHE`, `$HUGGINGFACE_HUB_CACHE`, `$HF_HOME/hub`,
+/// The hub cache folder, found as huggingface_hub finds it (the one place matany looks it up:
+/// the CLI hands it to `matany_models::folder::resolve` too): `$HF_HUB_CACHE`, `$HUGGINGFACE_HUB_CACHE`, `$HF_HOME/hub`,
 /// `$XDG_CACHE_HOME/huggingface/hub`, `~/.cache/huggingface/hub`.
 pub fn default_cache_dir() -> Option<PathBuf> {
     env("HF_HUB_CACHE").or_else(|| env("HUGGINGFACE_HUB_CACHE")).map(PathBuf::from).or_else(|| hf_home().map(|h| h.join("hub")))

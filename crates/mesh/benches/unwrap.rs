@@ -12,9 +12,10 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use matany_mesh::export::{ExportOptions, write_obj};
+use matany_formats::export::{ExportOptions, write_obj};
+use matany_formats::{LoadOptions, load};
 use matany_mesh::uv::{UnwrapOptions, unwrap};
-use matany_mesh::{LoadOptions, Material, Mesh, load};
+use matany_mesh::{Material, Mesh};
 
 const SIZE: u32 = 1024;
 const PADDING: u32 = 4;

@@ -7,9 +7,10 @@
 
 use std::time::Instant;
 
+use matany_formats::{LoadOptions, load};
+use matany_mesh::Mesh;
 use matany_mesh::uv::raster::{EMPTY, rasterize};
 use matany_mesh::uv::{UnwrapOptions, dilate::dilate_owned, unwrap};
-use matany_mesh::{LoadOptions, Mesh, load};
 
 /// The dilation `unwrap` runs (32 passes at 4096²) on the atlas of `m`, timed alone.
 fn time_dilation(m: &Mesh, size: u32, passes: u32) {

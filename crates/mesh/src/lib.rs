@@ -1,17 +1,15 @@
-//! Meshes and their PBR materials: one [`Mesh`] type, loaders for OBJ/MTL, glTF/GLB and PLY,
-//! normalization, UV analysis and unwrapping, and GLB/OBJ export.
+//! Meshes and their PBR materials: one [`Mesh`] type, normals and tangents, normalization,
+//! orientation, UV analysis and unwrapping. Reading and writing files is `matany-formats`.
 //!
-//! Conventions (DESIGN.md): right-handed, +Y up; UVs with origin at the image's top-left and
+//! Conventions (ARCHITECTURE.md): right-handed, +Y up; UVs with origin at the image's top-left and
 //! v down (glTF), flipped on OBJ/PLY input and output; colour factors linear, base-colour and
 //! emissive textures sRGB, everything else linear; metallic-roughness textures pack
 //! G = roughness, B = metallic.
 
 pub mod color;
 mod error;
-pub mod export;
-pub mod image_io;
+pub mod files;
 mod limits;
-pub mod load;
 pub mod math;
 mod mesh;
 mod normalize;
@@ -25,6 +23,5 @@ pub mod uv;
 
 pub use error::{Location, MeshError, Result};
 pub use limits::Limits;
-pub use load::{Format, LoadOptions, Loaded, load};
 pub use mesh::{Aabb, AlphaMode, Material, Mesh, Similarity, Texture, TextureRef, TextureRole};
 pub use scene::{Node, Trs};

@@ -96,6 +96,18 @@ pub(crate) fn union_root(parent: &mut [u32], mut x: u32) -> u32 {
     x
 }
 
+/// `n` directions spread evenly over the unit sphere (a Fibonacci lattice), deterministic:
+/// for searching and sampling over all orientations.
+pub fn fibonacci_sphere(n: usize) -> impl Iterator<Item = Vec3> {
+    let golden = std::f32::consts::PI * (3.0 - 5f32.sqrt());
+    (0..n).map(move |i| {
+        let y = 1.0 - 2.0 * (i as f32 + 0.5) / n as f32;
+        let r = (1.0 - y * y).max(0.0).sqrt();
+        let phi = golden * i as f32;
+        [r * phi.cos(), y, r * phi.sin()]
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

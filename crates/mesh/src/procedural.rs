@@ -123,6 +123,58 @@ pub fn uv_sphere(rings: u32, segments: u32, radius: f32) -> Mesh {
     m
 }
 
+/// A UV sphere of radius `r` with a seam (duplicated vertices), UVs in [0, 1] and no
+/// degenerate triangles at the poles (the pole vertices no triangle uses are dropped, as
+/// exporters drop them): what a modelling tool exports, for tests of unwrapping and export.
+pub fn seamed_sphere(r: f32, rings: u32, segments: u32) -> Mesh {
+    let mut m = Mesh::default();
+    let mut uv = Vec::new();
+    for i in 0..=rings {
+        let theta = std::f32::consts::PI * i as f32 / rings as f32;
+        for j in 0..=segments {
+            let phi = 2.0 * std::f32::consts::PI * j as f32 / segments as f32;
+            let n = [theta.sin() * phi.cos(), theta.cos(), -theta.sin() * phi.sin()];
+            m.positions.push(n.map(|c| c * r));
+            m.normals.push(n);
+            uv.push([j as f32 / segments as f32, i as f32 / rings as f32]);
+        }
+    }
+    let row = segments + 1;
+    for i in 0..rings {
+        for j in 0..segments {
+            let (a, b, c, d) = (i * row + j, i * row + j + 1, (i + 1) * row + j, (i + 1) * row + j + 1);
+            if i != 0 {
+                m.triangles.push([a, c, b]);
+            }
+            if i != rings - 1 {
+                m.triangles.push([b, c, d]);
+            }
+        }
+    }
+    m.uv_sets.push(uv);
+    // Drop the pole vertices no triangle uses (exporters drop them too).
+    let mut used = vec![false; m.positions.len()];
+    m.triangles.iter().flatten().for_each(|&v| used[v as usize] = true);
+    let remap: Vec<u32> = used
+        .iter()
+        .scan(0u32, |n, &u| {
+            let i = *n;
+            if u {
+                *n += 1;
+            }
+            Some(i)
+        })
+        .collect();
+    let keep = |v: &mut Vec<[f32; 3]>| *v = v.iter().zip(&used).filter(|(_, u)| **u).map(|(p, _)| *p).collect();
+    keep(&mut m.positions);
+    keep(&mut m.normals);
+    m.uv_sets[0] = m.uv_sets[0].iter().zip(&used).filter(|(_, u)| **u).map(|(p, _)| *p).collect();
+    m.triangles.iter_mut().for_each(|t| *t = t.map(|v| remap[v as usize]));
+    m.material_ids = vec![0; m.triangles.len()];
+    m.materials.push(Material { name: "sphere".into(), ..Material::default() });
+    m
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -2,13 +2,13 @@
 //! surface point keeps its colour and its object-space normal.
 #![allow(clippy::unwrap_used, missing_docs)]
 
-mod common;
-
 use std::sync::Arc;
 
 use image::DynamicImage;
+use matany_formats::{LoadOptions, load};
+use matany_mesh::procedural::seamed_sphere;
 use matany_mesh::uv::{UnwrapOptions, UvPurpose, UvReport, UvThresholds, unwrap};
-use matany_mesh::{LoadOptions, Material, Mesh, Texture, TextureRef, load};
+use matany_mesh::{Material, Mesh, Texture, TextureRef};
 
 fn quiet(_: &str, _: usize, _: Option<usize>) -> bool {
     true
@@ -23,7 +23,7 @@ fn assert_bakeable(m: &Mesh) {
 
 #[test]
 fn a_mesh_without_uvs_gets_a_valid_atlas_that_keeps_its_geometry() {
-    let mut m = common::uv_sphere(0.5, 24, 48);
+    let mut m = seamed_sphere(0.5, 24, 48);
     m.uv_sets.clear();
     m.colors = m.positions.iter().map(|p| [p[0] + 0.5, 0.5, 0.5, 1.0]).collect();
     let (u, stats) = unwrap(&m, &UnwrapOptions::default(), &quiet).unwrap();
@@ -43,7 +43,7 @@ fn a_mesh_without_uvs_gets_a_valid_atlas_that_keeps_its_geometry() {
 
 #[test]
 fn unwrapping_is_deterministic() {
-    let mut m = common::uv_sphere(0.5, 20, 40);
+    let mut m = seamed_sphere(0.5, 20, 40);
     m.uv_sets.clear();
     let (a, _) = unwrap(&m, &UnwrapOptions::default(), &quiet).unwrap();
     let (b, _) = unwrap(&m, &UnwrapOptions::default(), &quiet).unwrap();
@@ -53,7 +53,7 @@ fn unwrapping_is_deterministic() {
 
 #[test]
 fn the_bunny_unwraps_into_a_bakeable_atlas() {
-    let Some(dir) = common::assets() else { return };
+    let Some(dir) = matany_testdata::shared(env!("CARGO_MANIFEST_DIR"), "assets", "MATANY_ASSETS", "matany-mesh unwrap tests") else { return };
     let m = load(&dir.join("untextured-stanford-bunny/stanford-bunny.obj"), &LoadOptions::default()).unwrap().mesh;
     let (u, stats) = unwrap(&m, &UnwrapOptions::for_size(1024), &quiet).unwrap();
     assert_bakeable(&u);
@@ -87,7 +87,7 @@ fn textures_are_rebaked_so_surface_colours_stay_put() {
         let (u, v) = (x as f32 / 127.0, y as f32 / 127.0);
         image::Rgba([(u * 255.0) as u8, (v * 255.0) as u8, (((u * std::f32::consts::TAU).sin() * 0.5 + 0.5) * 255.0) as u8, 255])
     });
-    let mut m = common::uv_sphere(0.5, 16, 32);
+    let mut m = seamed_sphere(0.5, 16, 32);
     m.textures.push(Texture { name: "smooth".into(), image: Arc::new(DynamicImage::ImageRgba8(smooth.clone())), source: None });
     m.materials[0].base_color_texture = Some(TextureRef::uv0(0));
     let (u, stats) = unwrap(&m, &UnwrapOptions::for_size(512), &quiet).unwrap();

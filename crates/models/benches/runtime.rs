@@ -35,8 +35,8 @@ fn configure_runtime() {
     // SAFETY: mimalloc's documented `purge_delay` option (15), set before other threads exist.
     unsafe { libmimalloc_sys::mi_option_set(15, -1) };
     // SAFETY: still single-threaded.
-    unsafe { matany_models::pool::set_thread_defaults() };
-    matany_models::pool::init_global_pool();
+    unsafe { matany_kernels::pool::set_thread_defaults() };
+    matany_kernels::pool::init_global_pool();
 }
 
 fn peak_rss_gb() -> f64 {
@@ -109,7 +109,7 @@ fn run(job: &Job) -> Measured {
             let params = varmap.all_vars().iter().map(|v| v.elem_count()).sum();
             let (x, t, ctx) = unet_inputs(&model, &cfg, job.size, job.batch, &dev);
             let target = Tensor::randn(0f32, 1.0, (job.batch, 3 * cfg.out_channels, job.size, job.size), &dev).unwrap();
-            let mut opt = matany_models::optim::AdamW::new(varmap.all_vars(), 1e-4, (0.9, 0.999), 1e-8, 0.01).unwrap();
+            let mut opt = matany_kernels::optim::AdamW::new(varmap.all_vars(), 1e-4, (0.9, 0.999), 1e-8, 0.01).unwrap();
             let seconds = best_of(job.reps, || {
                 let loss = (model.forward(&x, &t, &ctx).unwrap() - &target).unwrap().sqr().unwrap().mean_all().unwrap();
                 opt.backward_step(&loss).unwrap();
@@ -241,7 +241,7 @@ fn main() {
             job.reps = reps;
         }
         // On a pool worker, as the `matany` binary runs its commands.
-        let m = matany_models::pool::on_pool(|| run(&job));
+        let m = matany_kernels::pool::on_pool(|| run(&job));
         println!("MATANY_JOB {}", serde_json::json!({"seconds": m.seconds, "params": m.params, "peak_gb": m.peak_gb}));
         return;
     }

@@ -7,7 +7,7 @@
 use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor, Var};
-use matany_models::nn::conv::{Conv2d, ConvConfig};
+use matany_kernels::conv::{Conv2d, ConvConfig};
 
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
@@ -29,13 +29,13 @@ fn best(reps: usize, mut forward: impl FnMut() -> Tensor) -> (f64, f64) {
 #[allow(unsafe_code)]
 fn main() {
     // SAFETY: single-threaded still (the CLI's settings).
-    unsafe { matany_models::pool::set_thread_defaults() };
-    matany_models::pool::init_global_pool();
+    unsafe { matany_kernels::pool::set_thread_defaults() };
+    matany_kernels::pool::init_global_pool();
     let dev = Device::Cpu;
     println!("| layer (batch 4) | forward ms | backward ms |\n|---|---:|---:|");
     let (mut fwd_all, mut bwd_all) = (0.0, 0.0);
     for (c, co, size) in [(32, 32, 64), (64, 64, 32), (96, 96, 16), (128, 128, 8), (64, 32, 64), (160, 64, 32)] {
-        let (f, b) = matany_models::pool::on_pool(|| {
+        let (f, b) = matany_kernels::pool::on_pool(|| {
             let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (4, c, size, size), &dev).unwrap()).unwrap();
             let w = Var::from_tensor(&Tensor::randn(0f32, 0.05, (co, c, 3, 3), &dev).unwrap()).unwrap();
             let bias = Var::from_tensor(&Tensor::zeros(co, DType::F32, &dev).unwrap()).unwrap();

@@ -19,11 +19,11 @@ fn main() {
     // SAFETY: mimalloc's documented `purge_delay` option (15) and the CLI's thread settings,
     // set while single-threaded.
     unsafe { libmimalloc_sys::mi_option_set(15, -1) };
-    unsafe { matany_models::pool::set_thread_defaults() };
-    matany_models::pool::init_global_pool();
+    unsafe { matany_kernels::pool::set_thread_defaults() };
+    matany_kernels::pool::init_global_pool();
     let reps: usize = std::env::args().nth(1).and_then(|s| s.parse().ok()).unwrap_or(12);
     let dev = Device::Cpu;
-    matany_models::pool::on_pool(|| {
+    matany_kernels::pool::on_pool(|| {
         let json = compact::unet_config(compact::Role::Estimator);
         let cfg: matany_models::config::UNetConfig = serde_json::from_value(json.clone()).unwrap();
         let varmap = VarMap::new();
@@ -33,7 +33,7 @@ fn main() {
         let t = Tensor::new(vec![981f32; b], &dev).unwrap();
         let ctx = Tensor::randn(0f32, 1.0, (b, 77, cfg.cross_attention_dim), &dev).unwrap();
         let target = Tensor::randn(0f32, 1.0, (b, 3 * cfg.out_channels, s, s), &dev).unwrap();
-        let mut opt = matany_models::optim::AdamW::new(varmap.all_vars(), 1e-4, (0.9, 0.999), 1e-8, 0.01).unwrap();
+        let mut opt = matany_kernels::optim::AdamW::new(varmap.all_vars(), 1e-4, (0.9, 0.999), 1e-8, 0.01).unwrap();
         let (mut f, mut bw, mut step) = (f64::INFINITY, f64::INFINITY, f64::INFINITY);
         for i in 0..=reps {
             let t0 = Instant::now();

@@ -7,7 +7,7 @@ use std::path::Path;
 use candle_core::{DType, Device, Module, Result as CResult, Tensor};
 use candle_nn::VarBuilder;
 
-use crate::nn::conv::{Conv2d, ConvConfig, conv2d};
+use matany_kernels::conv::{Conv2d, ConvConfig, conv2d};
 use serde::Deserialize;
 
 use crate::error::{ModelsError, Result};

@@ -15,18 +15,9 @@ use crate::tokenizer::ClipTokenizer;
 use crate::unet::TripleHeadUNet;
 use crate::vae::Vae;
 
-/// The hub cache folder, from the environment as `huggingface_hub` finds it.
-pub fn hub_cache_dir() -> Option<PathBuf> {
-    let env = |k: &str| std::env::var_os(k).filter(|v| !v.is_empty()).map(PathBuf::from);
-    env("HF_HUB_CACHE")
-        .or_else(|| env("HUGGINGFACE_HUB_CACHE"))
-        .or_else(|| env("HF_HOME").map(|h| h.join("hub")))
-        .or_else(|| env("XDG_CACHE_HOME").map(|c| c.join("huggingface/hub")))
-        .or_else(|| env("HOME").map(|h| h.join(".cache/huggingface/hub")))
-}
-
 /// Resolves `spec` — a folder, or a hub id `ORG/NAME` (optionally `ORG/NAME@REVISION`) in the
-/// cache at `cache` — to a model folder.
+/// cache at `cache` (where `matany_hub::default_cache_dir` finds it; the CLI passes it) — to
+/// a model folder.
 pub fn resolve(spec: &str, cache: Option<&Path>) -> Result<PathBuf> {
     let p = Path::new(spec);
     if p.is_dir() {

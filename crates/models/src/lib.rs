@@ -11,8 +11,6 @@ pub mod controlnet;
 mod error;
 pub mod folder;
 pub mod nn;
-pub mod optim;
-pub mod pool;
 pub mod scheduler;
 #[cfg(test)]
 mod seeded;

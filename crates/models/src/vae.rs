@@ -8,9 +8,9 @@ use std::path::Path;
 use candle_core::{DType, Device, Module, Result as CResult, Tensor};
 use candle_nn::{Linear, VarBuilder, linear};
 
-use crate::nn::norm::{GroupNorm, group_norm};
+use matany_kernels::norm::{GroupNorm, group_norm};
 
-use crate::nn::conv::{Conv2d, ConvConfig, conv2d};
+use matany_kernels::conv::{Conv2d, ConvConfig, conv2d};
 use serde::Deserialize;
 
 use crate::error::{ModelsError, Result};

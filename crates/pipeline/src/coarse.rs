@@ -16,7 +16,7 @@ use matany_models::{ConditionUNet, ControlNet, Vae};
 use matany_render::camera::View;
 use matany_render::{GBuffer, Image};
 
-use crate::PipelineError;
+use crate::error::PipelineError;
 use crate::model::{normals, signed_planes};
 use crate::preset::{A_PROMPT, OBJAVERSE_SECTORS};
 

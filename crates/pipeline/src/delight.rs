@@ -22,7 +22,7 @@ use std::sync::Arc;
 
 use image::imageops::FilterType;
 use matany_mesh::color::srgb_to_linear;
-use matany_mesh::math::normalized;
+use matany_mesh::math::{fibonacci_sphere, normalized};
 use matany_mesh::{Mesh, Texture};
 use matany_render::bvh::Bvh;
 use matany_render::env::sh9;
@@ -77,6 +77,9 @@ pub struct LightFit {
     pub key_share: f32,
     /// Texels the fit used.
     pub texels: usize,
+    /// For several textures, the same shares of variance with each texture as it is rather
+    /// than at a common brightness: the kind test asks both to call it lit.
+    pub as_given: Option<LightStats>,
     /// Coefficients: nine environment terms (times sky visibility), then the key light's.
     #[serde(skip)]
     coefficients: Vec<f64>,
@@ -88,6 +91,17 @@ pub struct LightFit {
     /// fails (the light is then grey).
     #[serde(skip)]
     channels: Option<[Vec<f64>; 3]>,
+}
+
+/// The shares of luminance variance the kind test reads (as in [`LightFit`]).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct LightStats {
+    /// Explained by the fitted light.
+    pub r2: f32,
+    /// By sky visibility alone.
+    pub r2_sky: f32,
+    /// By the environment's even part alone.
+    pub r2_even: f32,
 }
 
 /// Where a set of lit samples lives.
@@ -117,6 +131,20 @@ struct TextureLight {
 impl TextureLight {
     fn weight(&self, i: usize) -> f64 {
         self.area.as_ref().map_or(1.0, |a| a[i] as f64)
+    }
+
+    /// Scales the samples to a mean luminance of 1. One light lights every texture, but each
+    /// texture holds its own material (a helmet's leather, glass and brass): fitted as they
+    /// are, the difference between their albedos reads as variance that no light explains.
+    /// The shading's scale cancels in the division (it is taken relative to its peak), so
+    /// only the fit sees the scaled values.
+    fn normalize_brightness(&mut self) {
+        let (sum, n) = self.map.points.iter().zip(&self.luminance).filter(|(p, _)| p.is_some()).fold((0.0f64, 0usize), |(s, n), (_, &y)| (s + y as f64, n + 1));
+        let mean = (sum / n.max(1) as f64) as f32;
+        if mean > 1e-6 {
+            self.luminance.iter_mut().for_each(|y| *y /= mean);
+            self.colour.iter_mut().for_each(|c| c.iter_mut().for_each(|x| *x /= mean));
+        }
     }
 }
 
@@ -238,17 +266,6 @@ fn visibilities(lights: &[TextureLight], picked: &[(usize, usize)], bvh: &Bvh, l
     light_visibility(bvh, &points, l, eps)
 }
 
-/// `n` directions spread evenly over the sphere (a Fibonacci lattice).
-fn sphere(n: usize) -> impl Iterator<Item = Vec3> {
-    let golden = std::f32::consts::PI * (3.0 - 5f32.sqrt());
-    (0..n).map(move |i| {
-        let y = 1.0 - 2.0 * (i as f32 + 0.5) / n as f32;
-        let r = (1.0 - y * y).max(0.0).sqrt();
-        let phi = golden * i as f32;
-        [r * phi.cos(), y, r * phi.sin()]
-    })
-}
-
 /// Directions within `angle` radians of `d`: a ring of `count` at that angle and one at half.
 fn around(d: Vec3, angle: f32, count: usize) -> Vec<Vec3> {
     let (t, b) = matany_render::math::basis(d);
@@ -273,8 +290,23 @@ fn open_shading(coefficients: &[f64], n: Vec3, l: Option<Vec3>) -> f64 {
 /// too few mapped texels to fit ten terms).
 pub fn fit_light(mesh: &Mesh) -> Option<LightFit> {
     let bvh = Bvh::new(&mesh.positions, &mesh.triangles);
-    let lights = gather(mesh, &bvh);
-    fit_gathered(mesh, &bvh, &lights)
+    fit_scaled(mesh, &bvh, gather(mesh, &bvh)).map(|(fit, _)| fit)
+}
+
+/// The fit over every texture brought to a mean luminance of 1 (one light over several
+/// materials: [`TextureLight::normalize_brightness`]), with the kind test's numbers of the
+/// textures as they are beside it when there are several; and the scaled samples.
+fn fit_scaled(mesh: &Mesh, bvh: &Bvh, mut lights: Vec<TextureLight>) -> Option<(LightFit, Vec<TextureLight>)> {
+    let textures = lights.iter().filter(|t| matches!(t.source, Source::Texture(_))).count();
+    // One texture scaled is the same fit (R² and the shading relative to its peak do not see
+    // a scale), so only several need the second.
+    let as_given = if textures > 1 { fit_gathered(mesh, bvh, &lights).map(|f| LightStats { r2: f.r2, r2_sky: f.r2_sky, r2_even: f.r2_even }) } else { None };
+    for t in lights.iter_mut().filter(|t| matches!(t.source, Source::Texture(_))) {
+        t.normalize_brightness();
+    }
+    let mut fit = fit_gathered(mesh, bvh, &lights)?;
+    fit.as_given = as_given;
+    Some((fit, lights))
 }
 
 fn fit_gathered(mesh: &Mesh, bvh: &Bvh, lights: &[TextureLight]) -> Option<LightFit> {
@@ -295,7 +327,7 @@ fn fit_gathered(mesh: &Mesh, bvh: &Bvh, lights: &[TextureLight]) -> Option<Light
             _ => (ambient.r2, l),
         }
     };
-    let mut best = sphere(SEARCH_DIRECTIONS).map(score).fold((f64::NEG_INFINITY, [0.0, 1.0, 0.0]), |a, b| if b.0 > a.0 { b } else { a });
+    let mut best = fibonacci_sphere(SEARCH_DIRECTIONS).map(score).fold((f64::NEG_INFINITY, [0.0, 1.0, 0.0]), |a, b| if b.0 > a.0 { b } else { a });
     for angle in [12f32, 5.0, 2.0] {
         for d in around(best.1, angle.to_radians(), 12) {
             let s = score(d);
@@ -335,7 +367,7 @@ fn fit_gathered(mesh: &Mesh, bvh: &Bvh, lights: &[TextureLight]) -> Option<Light
     let mut coefficients = f.beta.clone();
     coefficients.resize(10, 0.0);
     let (peak, peak_normal) =
-        sphere(2048).map(|n| (open_shading(&coefficients, n, key), n)).fold((0.0f64, [0.0, 1.0, 0.0]), |a, b| if b.0 > a.0 { b } else { a });
+        fibonacci_sphere(2048).map(|n| (open_shading(&coefficients, n, key), n)).fold((0.0f64, [0.0, 1.0, 0.0]), |a, b| if b.0 > a.0 { b } else { a });
     if !(peak > 0.0) {
         return None;
     }
@@ -390,6 +422,7 @@ fn fit_gathered(mesh: &Mesh, bvh: &Bvh, lights: &[TextureLight]) -> Option<Light
         coefficients,
         peak,
         channels,
+        as_given: None,
     })
 }
 
@@ -489,8 +522,7 @@ fn delit_vertex_colours(mesh: &Mesh, bvh: &Bvh, fit: &LightFit, eps: f32) -> Vec
 /// once; vertex colours are fitted on a subset and divided at every vertex).
 pub fn fit_and_delight(mesh: &Mesh) -> Option<(Mesh, LightFit)> {
     let bvh = Bvh::new(&mesh.positions, &mesh.triangles);
-    let lights = gather(mesh, &bvh);
-    let fit = fit_gathered(mesh, &bvh, &lights)?;
+    let (fit, lights) = fit_scaled(mesh, &bvh, gather(mesh, &bvh))?;
     Some((delight_gathered(mesh, &bvh, &lights, &fit), fit))
 }
 

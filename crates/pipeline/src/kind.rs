@@ -69,13 +69,12 @@ pub const LIT_R2: f32 = 0.33;
 
 /// [`LIT_R2`] for vertex colours, which a scanner averages over the surface around each
 /// vertex: smoother than texels, so light explains more of them, lit or not. Chosen on the
-/// training assets' vertex-scan and vertex-albedo variants (`matany eval --paint
+/// training assets' vertex-scan and vertex-albedo variants alone (`matany eval --paint
 /// --variants vertex-scan,vertex-albedo`; mean albedo RMSE over those 58): 0.1013 at 0.15
-/// and 0.2, 0.1028 at 0.22–0.25, 0.1068 at 0.28–0.3, 0.1034 at 0.33. The upper end of the
-/// near-flat low: below 0.25 one more scan is caught on the training assets, and on the
-/// validation assets an albedo (the Fox's) loses its exact colours (0.1070 at 0.2, 0.0973
-/// at 0.25, 0.1153 at 0.33).
-pub const LIT_R2_VERTICES: f32 = 0.25;
+/// and 0.2, 0.1028 at 0.22–0.25, 0.1068 at 0.28–0.3, 0.1034 at 0.33 — the upper end of the
+/// low. (It was 0.25 once, partly for a validation asset's sake; the validation numbers in
+/// docs/real-assets.md are measured with this value, which nothing validated chose.)
+pub const LIT_R2_VERTICES: f32 = 0.2;
 
 /// How much more of a texture's luminance its light must explain than the light's even part
 /// (f(n) = f(−n)) explains, for the texture to be taken as lit: an albedo made from
@@ -128,7 +127,14 @@ pub fn detect(mesh: &Mesh) -> (Detection, Option<LightFit>) {
     // … and beyond shading alike on opposite sides: painted-in darkening toward an object's
     // silhouette all round, as albedos made from photographs carry, is even.
     let beyond_even = fit.as_ref().map_or(0.0, |f| (f.r2 - f.r2_even).max(0.0));
-    let lit = directional >= threshold && (!textured || beyond_even >= EVEN_MARGIN);
+    let passes = |directional: f32, beyond_even: f32| directional >= threshold && (!textured || beyond_even >= EVEN_MARGIN);
+    // Several textures are fitted at one brightness each (one light over several materials);
+    // the same textures as they are must call it lit too. A plain albedo untouched is worth
+    // more than one more scan caught: on the training assets' albedo-only and scan variants
+    // (mean albedo RMSE over 58) 0.0730 fitted as given, 0.0757 at one brightness (a
+    // picture frame's painted albedo taken for lit, 0.25 of error), 0.0728 asking both.
+    let as_given = fit.as_ref().and_then(|f| f.as_given).map(|g| ((g.r2 - g.r2_sky).max(0.0), (g.r2 - g.r2_even).max(0.0)));
+    let lit = passes(directional, beyond_even) && as_given.is_none_or(|(d, e)| passes(d, e));
     let d = if lit {
         Detection {
             kind: InputKind::Scanned,
@@ -138,6 +144,16 @@ pub fn detect(mesh: &Mesh) -> (Detection, Option<LightFit>) {
             lighting_r2: Some(r2),
             directional_r2: Some(directional),
             beyond_even_r2: fit.as_ref().map(|_| beyond_even),
+        }
+    } else if let Some((given, given_even)) = as_given.filter(|_| passes(directional, beyond_even)) {
+        Detection {
+            kind: InputKind::Albedo,
+            reason: format!(
+                "light explains its textures at one brightness (R² = {r2:.2}, {directional:.2} from where surfaces face) but not as they are ({given:.2} beyond sky visibility, {given_even:.2} beyond the even part): {appearance}, kept as given"
+            ),
+            lighting_r2: Some(r2),
+            directional_r2: Some(directional),
+            beyond_even_r2: Some(beyond_even),
         }
     } else if directional >= threshold {
         Detection {

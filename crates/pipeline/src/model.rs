@@ -10,7 +10,7 @@ use matany_mesh::rng::Rng;
 use matany_models::compact::{CompactModel, Role};
 use matany_render::Image;
 
-use crate::PipelineError;
+use crate::error::PipelineError;
 
 /// The three material maps of one view (or one UV atlas).
 #[derive(Clone, Debug)]

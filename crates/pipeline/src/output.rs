@@ -1,82 +1,13 @@
 //! The output folder: `model.glb`, the maps as PNGs, `preview.png` and `report.json`, written
 //! together or not at all (staged in a hidden sibling folder, then renamed into place).
 
-use std::f32::consts::PI;
-use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 
-use matany_mesh::Mesh;
-use matany_mesh::export::{ExportOptions, write_glb};
-use matany_render::env::{Environment, EquirectMap, uv_to_direction};
-use matany_render::image::contact_sheet;
-use matany_render::math::{Vec3, dot, normalize};
-use matany_render::preview::{Turntable, turntable};
-use matany_render::{Background, Encoding, Image, Lighting, ViewOptions};
+use matany_formats::export::{ExportOptions, write_glb};
+use matany_render::{Encoding, Image};
 
-use crate::{Painted, PipelineError};
-
-/// A named lighting environment for previews.
-pub struct PreviewEnvironment {
-    /// Name shown in reports.
-    pub name: String,
-    /// The prefiltered environment.
-    pub environment: Environment,
-}
-
-/// Angular falloff of a soft disc light of angular radius `radius` (radians) around `dir`.
-fn disc(d: Vec3, dir: Vec3, radius: f32) -> f32 {
-    let angle = dot(d, normalize(dir)).clamp(-1.0, 1.0).acos();
-    (1.0 - ((angle - radius) / (0.35 * radius)).max(0.0)).clamp(0.0, 1.0)
-}
-
-fn procedural(name: &str, radiance: impl Fn(Vec3) -> Vec3) -> Result<PreviewEnvironment, PipelineError> {
-    let (w, h) = (256u32, 128u32);
-    let texels = (0..w * h).map(|i| radiance(uv_to_direction(((i % w) as f32 + 0.5) / w as f32, ((i / w) as f32 + 0.5) / h as f32))).collect();
-    Ok(PreviewEnvironment { name: name.into(), environment: Environment::from_map(EquirectMap::new(w, h, texels)?, 1.0) })
-}
-
-/// Three built-in HDR environments — a studio with a key and a fill soft box, a clear sky
-/// with a sun, and a low warm sunset — so previews need no downloads.
-pub fn builtin_environments() -> Result<Vec<PreviewEnvironment>, PipelineError> {
-    let studio = procedural("studio", |d| {
-        let key = 9.0 * disc(d, [0.6, 0.6, 0.55], 0.35);
-        let fill = 2.5 * disc(d, [-0.8, 0.25, 0.45], 0.45);
-        let rim = 4.0 * disc(d, [0.0, 0.5, -0.9], 0.25);
-        let base = if d[1] < 0.0 { 0.06 } else { 0.12 };
-        [base + key + fill + rim; 3]
-    })?;
-    let sky = procedural("sky", |d| {
-        let up = d[1].max(0.0);
-        let sky = [0.85 - 0.5 * up, 0.9 - 0.35 * up, 1.0 - 0.1 * up];
-        let sun = 60.0 * disc(d, [0.4, 0.75, 0.5], 0.05);
-        if d[1] < 0.0 { [0.22, 0.2, 0.17] } else { [sky[0] + sun, sky[1] + sun * 0.95, sky[2] + sun * 0.85] }
-    })?;
-    let sunset = procedural("sunset", |d| {
-        let h = (1.0 - d[1].abs()).powi(4);
-        let sun = 40.0 * disc(d, [-0.9, 0.12, 0.3], 0.06);
-        if d[1] < 0.0 { [0.12, 0.08, 0.06] } else { [0.15 + 1.2 * h + sun, 0.18 + 0.55 * h + 0.55 * sun, 0.35 + 0.2 * h + 0.25 * sun] }
-    })?;
-    let _ = PI;
-    Ok(vec![studio, sky, sunset])
-}
-
-/// A contact sheet of `mesh` turning under each environment: one row per environment,
-/// `frames` azimuths per row, `size`² frames.
-pub fn preview_sheet(mesh: &Mesh, environments: &[PreviewEnvironment], frames: u32, size: u32) -> Result<Image, PipelineError> {
-    let grey = [0.18, 0.18, 0.18, 1.0];
-    let options = Turntable {
-        frames,
-        elevation: 20.0,
-        view: ViewOptions { size, supersample: 2, lit_background: Background::Color(grey), ..ViewOptions::default() },
-        ..Turntable::default()
-    };
-    let mut all = Vec::new();
-    for env in environments {
-        let lighting = Lighting { environment: Some(env.environment.clone()), ..Lighting::default() };
-        all.extend(turntable(mesh, &lighting, &options, &mut |_, _| ControlFlow::Continue(()))?);
-    }
-    Ok(contact_sheet(&all, frames, grey))
-}
+use crate::error::PipelineError;
+use crate::paint::Painted;
 
 /// One channel of `img` as a grey image.
 fn channel(img: &Image, c: usize) -> Image {

@@ -11,7 +11,7 @@ use matany_models::folder::{DiffusionModel, ModelFolder};
 use matany_models::scheduler::{self, Ddim, Ddpm, Denoiser, Known, Sampler, SamplerKind, SchedulerConfig};
 use matany_render::Image;
 
-use crate::PipelineError;
+use crate::error::PipelineError;
 use crate::model::{MaterialEstimator, MaterialMaps, UvRefiner, ViewCondition, maps_from, normals, signed_planes};
 
 /// How a pipeline samples, as the reference loads each one.

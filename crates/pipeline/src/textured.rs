@@ -11,7 +11,7 @@ use matany_mesh::Mesh;
 use matany_render::Image;
 use matany_texture::UvAtlas;
 
-use crate::PipelineError;
+use crate::error::PipelineError;
 pub use crate::procedural::Cue;
 use crate::procedural::library::{MaterialDef, Modifiers};
 use crate::procedural::parts::segment;

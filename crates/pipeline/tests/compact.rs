@@ -6,8 +6,9 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use candle_core::Device;
+use matany_formats::LoadOptions;
 use matany_mesh::uv::{UnwrapOptions, unwrap};
-use matany_mesh::{LoadOptions, Material, Mesh, Texture, TextureRef, color, procedural};
+use matany_mesh::{Material, Mesh, Texture, TextureRef, color, procedural};
 use matany_models::compact::{CompactModel, Role};
 use matany_pipeline::{CompactEstimator, CompactRefiner, InputKind, PaintOptions, Silent, paint};
 use matany_render::camera::{REFERENCE_DISTANCE, reference_fov};
@@ -90,7 +91,7 @@ fn albedo_rmse(a: &[(Vec<[f32; 4]>, Vec<f32>)], b: &[(Vec<[f32; 4]>, Vec<f32>)])
 #[test]
 fn painting_a_scanned_style_texture_brings_the_albedo_closer_to_the_truth() {
     let Some(path) = shared_asset("WaterBottle/WaterBottle.gltf") else { return };
-    let mut truth = matany_mesh::load(&path, &LoadOptions::default()).unwrap().mesh;
+    let mut truth = matany_formats::load(&path, &LoadOptions::default()).unwrap().mesh;
     truth.normalize();
     // The "scan": the true albedo with strong directional light baked into one colour
     // texture, as a photogrammetry capture would carry it.

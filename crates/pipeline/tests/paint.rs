@@ -276,10 +276,10 @@ fn a_kept_estimator_leaves_an_albedo_the_atlas_would_resample_as_given() {
     let covered: std::collections::BTreeSet<u32> = raster.triangle.iter().copied().filter(|&t| t != matany_mesh::uv::raster::EMPTY).collect();
     assert!(covered.len() > out.triangles.len() * 9 / 10, "{} of {} triangles in the atlas", covered.len(), out.triangles.len());
     // And it goes through the GLB writer and back as it is.
-    let (bytes, _) = matany_mesh::export::glb_bytes(out, &matany_mesh::export::ExportOptions::default(), std::path::Path::new("out.glb")).unwrap();
+    let (bytes, _) = matany_formats::export::glb_bytes(out, &matany_formats::export::ExportOptions::default(), std::path::Path::new("out.glb")).unwrap();
     let dir = tempfile::tempdir().unwrap();
     std::fs::write(dir.path().join("out.glb"), &bytes).unwrap();
-    let back = matany_mesh::load(&dir.path().join("out.glb"), &matany_mesh::LoadOptions::default()).unwrap().mesh;
+    let back = matany_formats::load(&dir.path().join("out.glb"), &matany_formats::LoadOptions::default()).unwrap().mesh;
     for (m, img) in back.materials.iter().zip([&first, &second]) {
         assert!(back.textures[m.base_color_texture.unwrap().texture].image.to_rgba8().as_raw() == img.as_raw(), "{}: the GLB's albedo changed", m.name);
         assert_eq!(m.metallic_roughness_texture.unwrap().tex_coord, 1);

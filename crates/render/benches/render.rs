@@ -10,7 +10,7 @@ use std::process::Command;
 use std::sync::Arc;
 use std::time::Instant;
 
-use matany_mesh::export::{ExportOptions, Placement, write_glb};
+use matany_formats::export::{ExportOptions, Placement, write_glb};
 use matany_mesh::{Material, Mesh, Texture, TextureRef};
 use matany_render::bvh::Bvh;
 use matany_render::env::Environment;

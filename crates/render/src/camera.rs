@@ -1,6 +1,6 @@
 //! Perspective cameras and the reference view sets (official-pipeline.md §4, §5).
 //!
-//! Camera space (DESIGN.md): +x right, +y up, +z toward the camera (the camera looks down −z).
+//! Camera space (ARCHITECTURE.md, Conventions): +x right, +y up, +z toward the camera (the camera looks down −z).
 //! Images have row 0 at the top.
 
 use crate::math::{Vec3, cross, dot, normalize, normalize_or, scale, sub};

@@ -104,8 +104,8 @@ impl Image {
     /// Writes the image as an 8-bit PNG with every alpha set to 1 (atomically).
     pub fn save_opaque(&self, path: &Path, srgb: bool) -> Result<()> {
         let dynamic = image::DynamicImage::ImageRgba8(self.to_rgba8_with(srgb, Some(1.0)));
-        let bytes = matany_mesh::image_io::encode_png(&dynamic, path).map_err(|e| RenderError::Encode(e.to_string()))?;
-        matany_mesh::export::write_atomic(path, &bytes).map_err(RenderError::Mesh)
+        let bytes = matany_mesh::files::encode_png(&dynamic, path).map_err(|e| RenderError::Encode(e.to_string()))?;
+        matany_mesh::files::write_atomic(path, &bytes).map_err(RenderError::Mesh)
     }
 
     /// Encodes the image in memory.
@@ -123,13 +123,13 @@ impl Image {
                 return Ok(buf.into_inner());
             }
         };
-        matany_mesh::image_io::encode_png(&dynamic, Path::new("image.png")).map_err(|e| RenderError::Encode(e.to_string()))
+        matany_mesh::files::encode_png(&dynamic, Path::new("image.png")).map_err(|e| RenderError::Encode(e.to_string()))
     }
 
     /// Writes the image to `path` atomically.
     pub fn save(&self, path: &Path, encoding: Encoding) -> Result<()> {
         let bytes = self.encode(encoding)?;
-        matany_mesh::export::write_atomic(path, &bytes).map_err(RenderError::Mesh)
+        matany_mesh::files::write_atomic(path, &bytes).map_err(RenderError::Mesh)
     }
 }
 

@@ -1,5 +1,6 @@
 //! Turntable previews: the object relit while the camera circles it, as frames, a contact
-//! sheet, or an animated GIF.
+//! sheet, or an animated GIF; and the built-in environments previews are lit by, so that
+//! they need no downloads.
 
 use std::ops::ControlFlow;
 
@@ -7,11 +8,15 @@ use matany_mesh::Mesh;
 
 use crate::bvh::Bvh;
 use crate::camera::Camera;
+use crate::env::{Environment, EquirectMap, uv_to_direction};
 use crate::error::{RenderError, Result};
 use crate::image::Image;
+use crate::image::contact_sheet;
 use crate::light::Lighting;
 use crate::material::Materials;
+use crate::math::{Vec3, dot, normalize};
 use crate::passes::{Pass, ViewOptions, render_view};
+use crate::shade::Background;
 
 /// How to film the turntable.
 #[derive(Clone, Debug)]
@@ -88,4 +93,66 @@ pub fn encode_gif(frames: &[Image], frame_ms: u32, background: [f32; 4]) -> Resu
         }
     }
     Ok(out)
+}
+
+/// A named lighting environment for previews.
+pub struct PreviewEnvironment {
+    /// Name shown in reports.
+    pub name: String,
+    /// The prefiltered environment.
+    pub environment: Environment,
+}
+
+/// Angular falloff of a soft disc light of angular radius `radius` (radians) around `dir`.
+fn disc(d: Vec3, dir: Vec3, radius: f32) -> f32 {
+    let angle = dot(d, normalize(dir)).clamp(-1.0, 1.0).acos();
+    (1.0 - ((angle - radius) / (0.35 * radius)).max(0.0)).clamp(0.0, 1.0)
+}
+
+fn procedural(name: &str, radiance: impl Fn(Vec3) -> Vec3) -> Result<PreviewEnvironment> {
+    let (w, h) = (256u32, 128u32);
+    let texels = (0..w * h).map(|i| radiance(uv_to_direction(((i % w) as f32 + 0.5) / w as f32, ((i / w) as f32 + 0.5) / h as f32))).collect();
+    Ok(PreviewEnvironment { name: name.into(), environment: Environment::from_map(EquirectMap::new(w, h, texels)?, 1.0) })
+}
+
+/// Three built-in HDR environments — a studio with a key and a fill soft box, a clear sky
+/// with a sun, and a low warm sunset — so previews need no downloads.
+pub fn builtin_environments() -> Result<Vec<PreviewEnvironment>> {
+    let studio = procedural("studio", |d| {
+        let key = 9.0 * disc(d, [0.6, 0.6, 0.55], 0.35);
+        let fill = 2.5 * disc(d, [-0.8, 0.25, 0.45], 0.45);
+        let rim = 4.0 * disc(d, [0.0, 0.5, -0.9], 0.25);
+        let base = if d[1] < 0.0 { 0.06 } else { 0.12 };
+        [base + key + fill + rim; 3]
+    })?;
+    let sky = procedural("sky", |d| {
+        let up = d[1].max(0.0);
+        let sky = [0.85 - 0.5 * up, 0.9 - 0.35 * up, 1.0 - 0.1 * up];
+        let sun = 60.0 * disc(d, [0.4, 0.75, 0.5], 0.05);
+        if d[1] < 0.0 { [0.22, 0.2, 0.17] } else { [sky[0] + sun, sky[1] + sun * 0.95, sky[2] + sun * 0.85] }
+    })?;
+    let sunset = procedural("sunset", |d| {
+        let h = (1.0 - d[1].abs()).powi(4);
+        let sun = 40.0 * disc(d, [-0.9, 0.12, 0.3], 0.06);
+        if d[1] < 0.0 { [0.12, 0.08, 0.06] } else { [0.15 + 1.2 * h + sun, 0.18 + 0.55 * h + 0.55 * sun, 0.35 + 0.2 * h + 0.25 * sun] }
+    })?;
+    Ok(vec![studio, sky, sunset])
+}
+
+/// A contact sheet of `mesh` turning under each environment: one row per environment,
+/// `frames` azimuths per row, `size`² frames.
+pub fn preview_sheet(mesh: &Mesh, environments: &[PreviewEnvironment], frames: u32, size: u32) -> Result<Image> {
+    let grey = [0.18, 0.18, 0.18, 1.0];
+    let options = Turntable {
+        frames,
+        elevation: 20.0,
+        view: ViewOptions { size, supersample: 2, lit_background: Background::Color(grey), ..ViewOptions::default() },
+        ..Turntable::default()
+    };
+    let mut all = Vec::new();
+    for env in environments {
+        let lighting = Lighting { environment: Some(env.environment.clone()), ..Lighting::default() };
+        all.extend(turntable(mesh, &lighting, &options, &mut |_, _| ControlFlow::Continue(()))?);
+    }
+    Ok(contact_sheet(&all, frames, grey))
 }

@@ -17,27 +17,11 @@ use matany_render::raster::NONE;
 use matany_render::shade::{Background, shade};
 use matany_render::{Light, Lighting, Materials, Pass, ViewOptions, render_view};
 
+/// The procedural UV sphere (analytic normals) with one material.
 fn sphere(r: f32, rings: u32, segments: u32, material: Material) -> Mesh {
-    let mut m = Mesh::default();
-    for i in 0..=rings {
-        let theta = PI * i as f32 / rings as f32;
-        for j in 0..=segments {
-            let phi = 2.0 * PI * j as f32 / segments as f32;
-            let n = [theta.sin() * phi.cos(), theta.cos(), -theta.sin() * phi.sin()];
-            m.positions.push(n.map(|c| c * r));
-            m.normals.push(n);
-        }
-    }
-    let row = segments + 1;
-    for i in 0..rings {
-        for j in 0..segments {
-            let (a, b, c, d) = (i * row + j, i * row + j + 1, (i + 1) * row + j, (i + 1) * row + j + 1);
-            m.triangles.push([a, c, b]);
-            m.triangles.push([b, c, d]);
-        }
-    }
+    let mut m = matany_mesh::procedural::uv_sphere(rings, segments, r);
     m.material_ids = vec![0; m.triangles.len()];
-    m.materials.push(material);
+    m.materials = vec![material];
     m
 }
 
@@ -354,7 +338,7 @@ fn brute_force_hit(mesh: &Mesh, o: Vec3, d: Vec3) -> Option<(usize, [f32; 3])> {
 #[test]
 fn albedo_pass_of_a_real_asset_matches_its_base_colour_texture() {
     let Some(dir) = assets() else { return };
-    let mut mesh = matany_mesh::load(&dir.join("BoomBox/BoomBox.gltf"), &Default::default()).unwrap().mesh;
+    let mut mesh = matany_formats::load(&dir.join("BoomBox/BoomBox.gltf"), &Default::default()).unwrap().mesh;
     mesh.normalize();
     let texture = image::open(dir.join("BoomBox/BoomBox_baseColor.png")).unwrap().to_rgba8();
     let cam = Camera::orbit(20.0, 10.0, 1.2, reference_fov());

@@ -320,7 +320,7 @@ pub fn load_assets(paths: &[PathBuf]) -> Result<Vec<(String, Mesh)>, DatasetErro
     paths
         .iter()
         .map(|p| {
-            let mut m = matany_mesh::load(p, &Default::default()).map_err(|e| DatasetError::Invalid(e.to_string()))?.mesh;
+            let mut m = matany_formats::load(p, &Default::default()).map_err(|e| DatasetError::Invalid(e.to_string()))?.mesh;
             m.normalize();
             if matany_mesh::uv::needs_unwrap(&m, matany_mesh::uv::UnwrapPolicy::Auto, matany_mesh::uv::UvPurpose::Bake).is_some() {
                 m = unwrap(&m, &UnwrapOptions::for_size(512), &|_, _, _| true).map_err(|e| DatasetError::Runtime(e.to_string()))?.0;
@@ -696,11 +696,7 @@ pub fn write_dataset(dir: &Path, opts: &DatasetOptions, progress: &(dyn Fn(usize
     // Without maps, the three built-in environments: the data never depends on the folder
     // the command runs in.
     let envs: Vec<Arc<Environment>> = if opts.environments.is_empty() {
-        matany_pipeline::output::builtin_environments()
-            .map_err(|e| DatasetError::Runtime(e.to_string()))?
-            .into_iter()
-            .map(|e| Arc::new(e.environment))
-            .collect()
+        matany_render::preview::builtin_environments().map_err(|e| DatasetError::Runtime(e.to_string()))?.into_iter().map(|e| Arc::new(e.environment)).collect()
     } else {
         opts.environments.iter().map(|p| EquirectMap::open(p, 1 << 24).map(|m| Arc::new(Environment::from_map(m, 1.0)))).collect::<Result<_, _>>()?
     };
@@ -751,7 +747,7 @@ pub fn write_dataset(dir: &Path, opts: &DatasetOptions, progress: &(dyn Fn(usize
         save_atomic(&t, &dir.join(format!("uv-{shard:05}.safetensors")))?;
         let captions: Vec<&str> = objects.iter().map(|o| o.caption.as_str()).collect();
         let cpath = dir.join(format!("captions-{shard:05}.json"));
-        matany_mesh::export::write_atomic(&cpath, serde_json::to_string_pretty(&captions).unwrap_or_default().as_bytes())
+        matany_mesh::files::write_atomic(&cpath, serde_json::to_string_pretty(&captions).unwrap_or_default().as_bytes())
             .map_err(|e| DatasetError::Runtime(e.to_string()))?;
     }
     let meta = serde_json::json!({
@@ -759,7 +755,7 @@ pub fn write_dataset(dir: &Path, opts: &DatasetOptions, progress: &(dyn Fn(usize
         "views_per_object": 10, "shards": shards, "environments": if opts.environments.is_empty() { serde_json::json!(["built-in: studio", "built-in: sky", "built-in: sunset"]) } else { serde_json::json!(opts.environments) },
         "vocabulary": vocab.words(),
     });
-    matany_mesh::export::write_atomic(&dir.join("dataset.json"), serde_json::to_string_pretty(&meta).unwrap_or_default().as_bytes())
+    matany_mesh::files::write_atomic(&dir.join("dataset.json"), serde_json::to_string_pretty(&meta).unwrap_or_default().as_bytes())
         .map_err(|e| DatasetError::Runtime(e.to_string()))?;
     Ok(())
 }

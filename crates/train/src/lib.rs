@@ -1,10 +1,8 @@
-//! Synthetic training data like the paper's Material3D, training of matany's compact
-//! estimator and refiner, and their evaluation against ground truth: on held-out data, and
-//! end to end on real assets (`fidelity`).
+//! Synthetic training data like the paper's Material3D (`dataset`, from procedural `shapes`
+//! and `materials` or real assets) and the training of matany's compact estimator and
+//! refiner (`train`). Their evaluation is `matany-eval`.
 
 pub mod dataset;
-pub mod eval;
-pub mod fidelity;
 pub mod init;
 pub mod materials;
 pub mod noise;

@@ -130,7 +130,7 @@ fn u8_to_unit(t: &Tensor) -> candle_core::Result<Tensor> {
 }
 
 /// u8 planes → [−1, 1].
-pub(crate) fn to_signed(t: &Tensor) -> candle_core::Result<Tensor> {
+pub fn to_signed(t: &Tensor) -> candle_core::Result<Tensor> {
     t.to_dtype(DType::F32)?.affine(2.0 / 255.0, -1.0)
 }
 
@@ -227,7 +227,7 @@ impl AdamW {
         }
         self.lr = lr;
         self.step += 1;
-        let update = matany_models::optim::AdamWStep {
+        let update = matany_kernels::optim::AdamWStep {
             lr: self.lr,
             beta1: self.beta1,
             beta2: self.beta2,
@@ -570,7 +570,7 @@ impl<'a> Run<'a> {
         save_weights(&self.varmap, Some(&self.opt), &self.ckpt)?;
         save_weights(&self.varmap, None, &opts.out.join("model.safetensors"))?;
         let state = serde_json::json!({ "step": done, "seed": opts.seed, "batch": opts.batch, "lr": opts.lr, "role": opts.role, "examples": self.n, "timesteps": opts.timesteps });
-        matany_mesh::export::write_atomic(&self.state_path, state.to_string().as_bytes()).map_err(|e| DatasetError::Runtime(e.to_string()))
+        matany_mesh::files::write_atomic(&self.state_path, state.to_string().as_bytes()).map_err(|e| DatasetError::Runtime(e.to_string()))
     }
 
     /// Writes samples-NNNNNN.png after `done` steps: per fixed example the condition, then

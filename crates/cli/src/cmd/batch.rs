@@ -210,7 +210,7 @@ fn read_status(out: &Path, id: &str) -> Option<Status> {
 fn write_status(out: &Path, id: &str, s: &Status) -> Result<()> {
     let p = status_path(out, id);
     let bytes = serde_json::to_vec_pretty(s)?;
-    matany_mesh::export::write_atomic(&p, &bytes).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))
+    matany_mesh::files::write_atomic(&p, &bytes).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))
 }
 
 /// This process's resident memory in bytes (Linux).
@@ -286,13 +286,14 @@ fn process(job: Job, item: &Item, extra: &[String], out: &Path, stop: Arc<Atomic
     });
     // A panic is a bug, but it must fail this item only.
     // On a worker of rayon's pool, as `main` runs the other commands.
-    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| matany_models::pool::on_pool(|| run_item(job, item, extra, &staging, stop.clone()))))
-        .unwrap_or_else(|p| {
-            Err(anyhow::anyhow!(
-                "internal error: {}",
-                p.downcast_ref::<String>().cloned().or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string())).unwrap_or_default()
-            ))
-        });
+    let result =
+        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| matany_kernels::pool::on_pool(|| run_item(job, item, extra, &staging, stop.clone()))))
+            .unwrap_or_else(|p| {
+                Err(anyhow::anyhow!(
+                    "internal error: {}",
+                    p.downcast_ref::<String>().cloned().or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string())).unwrap_or_default()
+                ))
+            });
     done.store(true, Ordering::Relaxed);
     if let Some(w) = watchdog {
         let _ = w.join();
@@ -355,20 +356,6 @@ fn pending(mine: &[Item], output: &Path, retry_failed: bool) -> Pending {
         }
     }
     Pending { todo, done_before, failed_before }
-}
-
-/// A flag Ctrl-C sets; a second Ctrl-C ends the process at once.
-fn stop_on_ctrl_c() -> Arc<AtomicBool> {
-    let stop_all = Arc::new(AtomicBool::new(false));
-    {
-        let stop = stop_all.clone();
-        let _ = ctrlc::set_handler(move || {
-            if stop.swap(true, Ordering::Relaxed) {
-                std::process::exit(130);
-            }
-        });
-    }
-    stop_all
 }
 
 /// Sets the stop flag of every running item while resident memory is over `limit` bytes,
@@ -509,7 +496,7 @@ fn summarize(
         "failed": failed.iter().map(|(id, s)| serde_json::json!({ "id": id, "error": s.error })).collect::<Vec<_>>(),
     });
     let summary_path = output.join(format!("summary-{index}-of-{count}.json"));
-    matany_mesh::export::write_atomic(&summary_path, &serde_json::to_vec_pretty(&summary)?).map_err(|e| anyhow::anyhow!("{}: {e}", summary_path.display()))?;
+    matany_mesh::files::write_atomic(&summary_path, &serde_json::to_vec_pretty(&summary)?).map_err(|e| anyhow::anyhow!("{}: {e}", summary_path.display()))?;
     eprintln!(
         "shard {index}/{count}: {} done now, {} failed, {} done before; summary in {}",
         outcomes.len() - failed.len(),
@@ -542,7 +529,7 @@ pub fn run(args: Args) -> Result<()> {
         args: &args,
         todo,
         timeout: (args.timeout_s > 0).then(|| Duration::from_secs(args.timeout_s)),
-        stop_all: stop_on_ctrl_c(),
+        stop_all: crate::common::stop_on_signals(),
         next: AtomicUsize::new(0),
         finished: AtomicUsize::new(0),
         running: Mutex::new(Vec::new()),
@@ -550,7 +537,7 @@ pub fn run(args: Args) -> Result<()> {
     };
     workers.run_all();
     if workers.stop_all.load(Ordering::Relaxed) {
-        return Err(anyhow::anyhow!("interrupted; finished items are kept, the rest run next time"));
+        return Err(crate::common::interrupted().context("finished items are kept, the rest run next time"));
     }
     let outcomes = workers.outcomes.into_inner().unwrap_or_default();
     summarize(&args.output, (index, count), mine.len(), done_before, failed_before, &outcomes)

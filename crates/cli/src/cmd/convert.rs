@@ -5,8 +5,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use matany_mesh::LoadOptions;
-use matany_mesh::export::{ExportOptions, Placement};
+use matany_formats::export::{ExportOptions, Placement};
 use matany_mesh::uv::{UnwrapOptions, UnwrapPolicy, UvPurpose, needs_unwrap, unwrap};
 
 use crate::common::{LimitArgs, mesh_error, warn_all};
@@ -62,10 +61,7 @@ pub fn run(args: Args) -> Result<()> {
         return Err(anyhow::Error::new(crate::common::BadInput(format!("{}: the output is the input; choose another output path", args.output.display()))));
     }
     let start = Instant::now();
-    let loaded = matany_mesh::load(&args.input, &LoadOptions { limits: args.limits.limits() }).map_err(mesh_error)?;
-    warn_all(&loaded.warnings);
-    let mut mesh = loaded.mesh;
-    mesh.normalize();
+    let mut mesh = crate::common::load_mesh(&args.input, &args.limits, crate::common::Prepare::Turned)?;
     let policy = match args.unwrap {
         Unwrap::Auto => UnwrapPolicy::Auto,
         Unwrap::Always => UnwrapPolicy::Always,
@@ -107,7 +103,7 @@ pub fn run(args: Args) -> Result<()> {
         hierarchy: !args.single_mesh,
         ..ExportOptions::default()
     };
-    let report = matany_mesh::export::write(&mesh, &args.output, &options).map_err(mesh_error)?;
+    let report = matany_formats::export::write(&mesh, &args.output, &options).map_err(mesh_error)?;
     warn_all(&report.warnings);
     eprintln!(
         "wrote {} ({} triangles, {} file(s), {:.1} MB) in {:.2} s",

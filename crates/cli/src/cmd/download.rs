@@ -72,7 +72,7 @@ pub fn fetch(spec: &RepoSpec, include: Vec<String>, quiet: bool) -> Result<Snaps
     }
     let mut options = Options::from_env().map_err(hub_error)?;
     // The folder `--model` reads, whatever this crate's own lookup would say.
-    options.cache_dir = matany_models::folder::hub_cache_dir().ok_or_else(|| bad("no Hugging Face cache folder is known: set HF_HOME".into()))?;
+    options.cache_dir = matany_hub::default_cache_dir().ok_or_else(|| bad("no Hugging Face cache folder is known: set HF_HOME".into()))?;
     options.include = include;
     let bars = Bars::new(quiet);
     let result = matany_hub::download(spec, &options, &bars);

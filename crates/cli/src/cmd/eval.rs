@@ -4,8 +4,8 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
+use matany_eval::heldout::{EvalOptions, evaluate_estimator, evaluate_refiner, markdown};
 use matany_train::dataset::{DatasetOptions, write_dataset};
-use matany_train::eval::{EvalOptions, evaluate_estimator, evaluate_refiner, markdown};
 
 use crate::common::BadInput;
 
@@ -83,6 +83,8 @@ pub struct Args {
     /// Also write the rows as JSON here.
     #[arg(long)]
     json: Option<PathBuf>,
+    #[command(flatten)]
+    limits: crate::common::LimitArgs,
 }
 
 #[allow(clippy::print_stderr, clippy::print_stdout)]
@@ -169,7 +171,7 @@ fn read_prompts(path: &std::path::Path) -> Result<std::collections::HashMap<Stri
 
 #[allow(clippy::print_stderr, clippy::print_stdout)]
 fn run_paint(args: &Args) -> Result<()> {
-    use matany_train::fidelity::{Asset, FidelityOptions, Variant, evaluate_asset, markdown, side_by_side};
+    use matany_eval::fidelity::{Asset, FidelityOptions, Variant, evaluate_asset, markdown, side_by_side};
     let variants = args
         .variants
         .iter()
@@ -186,7 +188,7 @@ fn run_paint(args: &Args) -> Result<()> {
         None => Default::default(),
     };
     let environments: Vec<matany_render::env::Environment> = if args.envs.is_empty() {
-        matany_pipeline::output::builtin_environments().map_err(|e| anyhow::anyhow!("{e}"))?.into_iter().map(|e| e.environment).collect()
+        matany_render::preview::builtin_environments().map_err(|e| anyhow::anyhow!("{e}"))?.into_iter().map(|e| e.environment).collect()
     } else {
         args.envs
             .iter()
@@ -209,7 +211,7 @@ fn run_paint(args: &Args) -> Result<()> {
             let map = matany_render::env::EquirectMap::open(p, matany_mesh::Limits::default().max_texture_pixels).map_err(crate::common::render_error)?;
             matany_render::env::Environment::from_map(map, 1.0)
         }
-        None => matany_train::fidelity::relit_environment().map_err(|e| anyhow::anyhow!("{e}"))?,
+        None => matany_eval::fidelity::relit_environment().map_err(|e| anyhow::anyhow!("{e}"))?,
     };
     let opts = FidelityOptions {
         views: matany_render::ViewSet::Objaverse10.views(),
@@ -225,15 +227,13 @@ fn run_paint(args: &Args) -> Result<()> {
     }
     let mut outcomes = Vec::new();
     for path in &args.paint {
-        let loaded = matany_mesh::load(path, &matany_mesh::LoadOptions::default()).map_err(crate::common::mesh_error)?;
-        let mut mesh = loaded.mesh;
-        mesh.normalize();
+        let mesh = crate::common::load_mesh(path, &args.limits, crate::common::Prepare::Normalized)?;
         let name = asset_name(path);
         let prompt = prompts.get(&name).cloned().unwrap_or_else(|| name.replace(['_', '-'], " "));
         eprintln!("painting {name}…");
         let asset = Asset { name: name.clone(), mesh, prompt };
         let mut preview_err = None;
-        let mut on_painted = |variant: Variant, meshes: &matany_train::fidelity::Compared<'_>| {
+        let mut on_painted = |variant: Variant, meshes: &matany_eval::fidelity::Compared<'_>| {
             let Some(dir) = &args.previews else { return };
             let file = dir.join(format!("{name}-{}.png", variant.name()));
             let r = side_by_side(meshes, &environments[0], 3, 160)
@@ -254,19 +254,19 @@ fn run_paint(args: &Args) -> Result<()> {
         matany_pipeline::MaterialEstimator::id(&estimator)
     );
     print!("{}", markdown(&outcomes));
-    let by_material = matany_train::fidelity::material_markdown(&outcomes);
+    let by_material = matany_eval::fidelity::material_markdown(&outcomes);
     if !by_material.is_empty() {
         print!("\nTexture-less: each library material against the truth under it\n\n{by_material}");
     }
     if let Some(path) = &args.fit_shrinkage {
-        let fitted = matany_train::fidelity::fit_shrinkage(&outcomes);
+        let fitted = matany_eval::fidelity::fit_shrinkage(&outcomes);
         let v = serde_json::to_vec_pretty(&fitted)?;
-        matany_mesh::export::write_atomic(path, &v).with_context(|| format!("writing {}", path.display()))?;
+        matany_mesh::files::write_atomic(path, &v).with_context(|| format!("writing {}", path.display()))?;
         println!("\nfitted shrinkage: {fitted:?}");
     }
     if let Some(path) = &args.json {
         let v = serde_json::json!({ "estimator": matany_pipeline::MaterialEstimator::id(&estimator), "seed": args.seed, "outcomes": outcomes });
-        matany_mesh::export::write_atomic(path, &serde_json::to_vec_pretty(&v)?).with_context(|| format!("writing {}", path.display()))?;
+        matany_mesh::files::write_atomic(path, &serde_json::to_vec_pretty(&v)?).with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
 }

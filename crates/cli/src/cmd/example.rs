@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use matany_mesh::export::{ExportOptions, write};
+use matany_formats::export::{ExportOptions, write};
 
 use crate::common::mesh_error;
 

@@ -3,8 +3,9 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
+use matany_formats::{LoadOptions, Loaded};
 use matany_mesh::uv::{UvPurpose, UvReport, UvThresholds};
-use matany_mesh::{LoadOptions, Loaded, Material, Mesh};
+use matany_mesh::{Material, Mesh};
 use serde::Serialize;
 
 use crate::common::{LimitArgs, mesh_error, warn_all};
@@ -23,7 +24,7 @@ pub struct Args {
 #[derive(Serialize)]
 struct Report {
     file: PathBuf,
-    format: matany_mesh::Format,
+    format: matany_formats::Format,
     vertices: usize,
     triangles: usize,
     normals: &'static str,
@@ -133,7 +134,7 @@ fn report(args: &Args, loaded: Loaded) -> Report {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let loaded = matany_mesh::load(&args.mesh, &LoadOptions { limits: args.limits.limits() }).map_err(mesh_error)?;
+    let loaded = matany_formats::load(&args.mesh, &LoadOptions { limits: args.limits.limits() }).map_err(mesh_error)?;
     let r = report(&args, loaded);
     if args.json {
         return crate::common::print_out(&format!("{}\n", serde_json::to_string_pretty(&r)?));

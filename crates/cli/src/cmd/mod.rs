@@ -1,6 +1,7 @@
 //! One module per subcommand.
 
 pub mod batch;
+pub mod blender_addon;
 pub mod convert;
 pub mod dataset;
 pub mod download;

@@ -5,12 +5,11 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use matany_mesh::LoadOptions;
 use matany_render::image::contact_sheet;
 use matany_render::preview::{Turntable, encode_gif, turntable};
 use matany_render::{Background, Encoding, ViewOptions};
 
-use crate::common::{BadInput, LimitArgs, mesh_error, render_error, warn_all};
+use crate::common::{BadInput, LimitArgs, mesh_error, render_error};
 use crate::lighting::LightArgs;
 
 #[derive(clap::Args)]
@@ -47,10 +46,7 @@ pub fn run(args: Args) -> Result<()> {
         return Err(anyhow::Error::new(BadInput(format!("{}: the contact sheet must be a .png", args.output.display()))));
     }
     let lighting = args.lights.lighting(args.limits.limits().max_texture_pixels)?;
-    let loaded = matany_mesh::load(&args.mesh, &LoadOptions { limits: args.limits.limits() }).map_err(mesh_error)?;
-    warn_all(&loaded.warnings);
-    let mut mesh = loaded.mesh;
-    mesh.normalize();
+    let mesh = crate::common::load_mesh(&args.mesh, &args.limits, crate::common::Prepare::Turned)?;
     let grey = [0.18, 0.18, 0.18, 1.0];
     let options = Turntable {
         frames: args.frames,
@@ -82,7 +78,7 @@ pub fn run(args: Args) -> Result<()> {
     contact_sheet(&frames, columns, grey).save(&args.output, Encoding::Srgb8).map_err(render_error)?;
     let gif = args.output.with_extension("gif");
     let bytes = encode_gif(&frames, 1000 / 12, grey).map_err(render_error)?;
-    matany_mesh::export::write_atomic(&gif, &bytes).map_err(mesh_error)?;
+    matany_mesh::files::write_atomic(&gif, &bytes).map_err(mesh_error)?;
     eprintln!("wrote {} and {} ({} frames, {:.2} s)", args.output.display(), gif.display(), frames.len(), start.elapsed().as_secs_f64());
     Ok(())
 }

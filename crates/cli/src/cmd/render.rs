@@ -4,11 +4,10 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use matany_mesh::LoadOptions;
 use matany_render::bvh::Bvh;
 use matany_render::{Background, Encoding, Materials, Pass, ToneMap, ViewOptions, render_view};
 
-use crate::common::{BadInput, LimitArgs, mesh_error, render_error, warn_all};
+use crate::common::{BadInput, LimitArgs, render_error};
 use crate::lighting::{LightArgs, parse_views};
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
@@ -63,10 +62,7 @@ pub fn run(args: Args) -> Result<()> {
     let tone_map = ToneMap::parse(&args.tonemap).ok_or_else(|| bad(format!("unknown tone map {:?}", args.tonemap)))?;
     let lighting = if passes.contains(&Pass::Lit) { args.lights.lighting(args.limits.limits().max_texture_pixels)? } else { Default::default() };
 
-    let loaded = matany_mesh::load(&args.mesh, &LoadOptions { limits: args.limits.limits() }).map_err(mesh_error)?;
-    warn_all(&loaded.warnings);
-    let mut mesh = loaded.mesh;
-    mesh.normalize();
+    let mesh = crate::common::load_mesh(&args.mesh, &args.limits, crate::common::Prepare::Turned)?;
     std::fs::create_dir_all(&args.output).with_context(|| format!("creating {}", args.output.display()))?;
 
     let start = Instant::now();

@@ -5,10 +5,10 @@ use std::path::Path;
 
 use crate::TripleHeadUNet;
 use crate::config::UNetConfig;
-use crate::nn::norm::{LayerNorm, layer_norm};
 use crate::scheduler::{self, Ddim, Denoiser, Known, Sampler, SchedulerConfig};
 use candle_core::{DType, Device, Module, Result, Tensor};
 use candle_nn::{Embedding, VarBuilder, embedding};
+use matany_kernels::norm::{LayerNorm, layer_norm};
 
 pub mod vocab;
 

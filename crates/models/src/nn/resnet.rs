@@ -7,9 +7,9 @@ use candle_core::{CpuStorage, CustomOp1, DType, Layout, Module, Result, Shape, T
 use candle_nn::{Linear, VarBuilder, linear};
 use rayon::prelude::*;
 
-use crate::nn::contiguous_f32;
-use crate::nn::conv::{Conv2d, ConvConfig, conv2d};
-use crate::nn::norm::{GroupNorm, group_norm};
+use matany_kernels::contiguous_f32;
+use matany_kernels::conv::{Conv2d, ConvConfig, conv2d};
+use matany_kernels::norm::{GroupNorm, group_norm};
 
 /// `h = conv2(silu(norm2(conv1(silu(norm1(x))) + proj(silu(temb))))); out = (shortcut(x) + h) / s`.
 #[derive(Debug, Clone)]
@@ -148,7 +148,7 @@ impl CustomOp1 for BlockSum {
         let g = contiguous_f32(self.name(), s, l)?;
         let (b, c, h2, w2) = l.shape().dims4()?;
         let (h, w) = (h2 / 2, w2 / 2);
-        let mut out = crate::nn::zeros(b * c * h * w);
+        let mut out = matany_kernels::zeros(b * c * h * w);
         out.par_chunks_mut(h * w).zip(g.par_chunks(h2 * w2)).for_each(|(dst, src)| {
             for (row, pair) in dst.chunks_exact_mut(w).zip(src.chunks_exact(2 * w2)) {
                 let (top, bottom) = pair.split_at(w2);
@@ -164,8 +164,8 @@ impl CustomOp1 for BlockSum {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::nn::max_diff;
     use candle_core::{Device, Var};
+    use matany_kernels::max_diff;
 
     #[test]
     fn doubling_and_its_gradient_match_candle_s_upsampling() {

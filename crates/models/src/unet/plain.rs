@@ -11,9 +11,9 @@ use crate::config::UNetConfig;
 use crate::controlnet::ControlResiduals;
 use crate::error::{ModelsError, Result};
 use crate::nn::blocks::{DownBlock, MidBlock, TimestepEmbedding, Timesteps, UpBlock};
-use crate::nn::conv::{Conv2d, ConvConfig, conv2d};
-use crate::nn::norm::{GroupNorm, group_norm};
 use crate::unet::layout;
+use matany_kernels::conv::{Conv2d, ConvConfig, conv2d};
+use matany_kernels::norm::{GroupNorm, group_norm};
 
 const PAD1: ConvConfig = ConvConfig { padding: 1, stride: 1 };
 

@@ -7,9 +7,9 @@ use std::path::Path;
 use candle_core::{DType, Device, Module, Result as CResult, Tensor};
 use candle_nn::VarBuilder;
 
-use crate::nn::norm::{GroupNorm, group_norm};
+use matany_kernels::norm::{GroupNorm, group_norm};
 
-use crate::nn::conv::{Conv2d, ConvConfig, conv2d};
+use matany_kernels::conv::{Conv2d, ConvConfig, conv2d};
 
 use crate::config::UNetConfig;
 use crate::error::{ModelsError, Result};

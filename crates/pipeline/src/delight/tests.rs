@@ -200,3 +200,70 @@ fn lit_vertex_colours_are_detected_and_divided_out() {
     assert_eq!(detection.kind, crate::kind::InputKind::Albedo, "{}", detection.reason);
     assert!(detection.reason.contains("vertex colours"), "{}", detection.reason);
 }
+
+#[test]
+fn one_light_over_textures_of_different_materials_is_fitted_as_one() {
+    // The sphere's two halves (x < 0 and x > 0) hold materials of their own textures, one
+    // dark and one light (a helmet's leather beside its brass), lit by one key light from
+    // above. Fitted on the raw texels, the step between the halves reads as light from +x,
+    // which de-lighting would then divide out: the dark half brightened, the light one
+    // darkened.
+    let l = normalize([0.1, 0.9, 0.2]);
+    let scale = [0.25f32, 1.6];
+    let mut mesh = textured_sphere(|x, y| albedo(x, y).map(|a| a * scale[0] * shading(normal_at(x, y), l)));
+    let light = textured_sphere(|x, y| albedo(x, y).map(|a| a * scale[1] * shading(normal_at(x, y), l)));
+    mesh.textures.push(light.textures[0].clone());
+    mesh.materials.push(Material { base_color_texture: Some(TextureRef::uv0(1)), ..Material::default() });
+    mesh.material_ids = (0..mesh.triangles.len()).map(|t| if mesh.corners(t).iter().map(|p| p[0]).sum::<f32>() > 0.0 { 1 } else { 0 }).collect();
+    let (delit, fit) = fit_and_delight(&mesh).expect("a textured mesh has a fit");
+    assert!(fit.r2 > 0.8, "one light explains both textures: R² {}", fit.r2);
+    // Each texture against its own albedo, over the texels its half maps (x < 0: azimuth in
+    // the second and third quarters of the equirectangular texture).
+    for (k, s) in scale.iter().enumerate() {
+        let (mut before, mut after, mut n) = (0.0f64, 0.0f64, 0.0f64);
+        let lit_img = mesh.textures[k].image.to_rgba8();
+        let out_img = delit.textures[k].image.to_rgba8();
+        for y in 8..H - 8 {
+            for x in 0..W {
+                let nx = normal_at(x, y)[0];
+                if (k == 0 && nx > -0.2) || (k == 1 && nx < 0.2) {
+                    continue;
+                }
+                // The de-lit albedo keeps the texture's own scale; compare in linear light.
+                let truth = albedo(x, y).map(|a| (a * s).min(1.0));
+                for c in 0..3 {
+                    let lit = srgb_to_linear(lit_img.get_pixel(x, y).0[c] as f32 / 255.0);
+                    let out = srgb_to_linear(out_img.get_pixel(x, y).0[c] as f32 / 255.0);
+                    before += ((lit - truth[c]) as f64).powi(2);
+                    after += ((out - truth[c]) as f64).powi(2);
+                    n += 1.0;
+                }
+            }
+        }
+        let (before, after) = ((before / n).sqrt(), (after / n).sqrt());
+        assert!(after < 0.5 * before, "texture {k}: albedo RMSE {after:.4} de-lit vs {before:.4} lit");
+    }
+}
+
+#[test]
+fn one_light_over_a_dark_and_a_light_texture_is_detected_as_a_scan() {
+    // The mesh of the test above: two materials of very different brightness, one light.
+    // Fitted at one brightness each and as they are, both must call it lit, and do.
+    let l = normalize([0.1, 0.9, 0.2]);
+    let mut mesh = textured_sphere(|x, y| albedo(x, y).map(|a| a * 0.25 * shading(normal_at(x, y), l)));
+    let light = textured_sphere(|x, y| albedo(x, y).map(|a| a * 1.6 * shading(normal_at(x, y), l)));
+    mesh.textures.push(light.textures[0].clone());
+    mesh.materials.push(Material { base_color_texture: Some(TextureRef::uv0(1)), ..Material::default() });
+    mesh.material_ids = (0..mesh.triangles.len()).map(|t| if mesh.corners(t).iter().map(|p| p[0]).sum::<f32>() > 0.0 { 1 } else { 0 }).collect();
+    let (detection, fit) = crate::kind::detect(&mesh);
+    let fit = fit.expect("a fit");
+    assert!(fit.as_given.is_some(), "two textures are also fitted as they are");
+    assert_eq!(detection.kind, crate::kind::InputKind::Scanned, "{}", detection.reason);
+    // The same two textures without light stay albedo.
+    let mut plain = textured_sphere(|x, y| albedo(x, y).map(|a| a * 0.25));
+    plain.textures.push(textured_sphere(|x, y| albedo(x, y).map(|a| a * 1.6)).textures[0].clone());
+    plain.materials = mesh.materials.clone();
+    plain.material_ids = mesh.material_ids.clone();
+    let (detection, _) = crate::kind::detect(&plain);
+    assert_eq!(detection.kind, crate::kind::InputKind::Albedo, "{}", detection.reason);
+}

@@ -23,7 +23,7 @@ use matany_render::math::{Vec3, dot, length, normalize_or, sub};
 use matany_texture::light::sky_visibility_within;
 use matany_texture::{SurfacePoint, UvAtlas};
 
-use crate::PipelineError;
+use crate::error::PipelineError;
 use library::{Instance, MaterialDef, Modifiers, NEUTRAL, Point, find};
 use parts::{Segmentation, name_words, role_fit, segment};
 use prompt::{Reading, read};

@@ -37,6 +37,11 @@ pub struct PartMaterial {
     pub cue: Cue,
     /// Why, in words.
     pub reason: String,
+    /// For a metal class: the share of the part's texels whose albedo can be bare metal
+    /// ([`bare_metal`]) and so are painted metal; the rest are dielectric (paint, dirt,
+    /// rubber). None for other classes.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub bare_metal_share: Option<f32>,
 }
 
 /// What the textured path decided.
@@ -56,6 +61,44 @@ pub struct Understood {
     pub part_of: Vec<u32>,
     /// What was decided, and why.
     pub report: TexturedReport,
+    /// Per part: its class, None where the constants stay.
+    classes: Vec<Option<MaterialDef>>,
+    /// The constants' (roughness, metallic).
+    prior: (f32, f32),
+}
+
+/// Below this linear luminance an albedo is too dark to be a bare metal's. Measured metals
+/// reflect at least half the light at normal incidence (iron 0.56, titanium 0.54, gold and
+/// copper more), and artists paint worn and dirty metal darker than that, but on the
+/// training assets (`train-*`, the 21 base-colour textures whose metallic map holds metal)
+/// the metal texels' median luminance is 0.05–0.60 while the paint, rubber and dirt beside
+/// them sit at 0.01–0.07 on 16 of 21. Chosen there, with [`METAL_MAX_SATURATION`], from
+/// 0, 0.02, 0.04, 0.06, 0.1, 0.15: metallic RMSE over those textures when all of a texture
+/// is called metal falls from 0.752 to 0.448 at 0.06 (0.532 with this test alone). Painted
+/// end to end (`matany eval --paint`, the training assets with their prompts) metallic RMSE
+/// went from 0.3400 to 0.3175: the clock's black "brass" parts and the barrel's rusty
+/// "iron" bands are no longer metal. Plain "metal" (painted metal) is not gated into bare
+/// metal where its albedo allows: that cost metallic there (0.3175 → 0.3249: the red
+/// barrel and the ceiling lamp's grey paint read as bare).
+pub const METAL_MIN_LUMINANCE: f32 = 0.06;
+
+/// Above this saturation (beyond the class's own colour's) an albedo is too coloured to be a
+/// grey metal's: red, blue and green paint, rust. Chosen on the same textures from 0.6, 0.8
+/// and none (0.448, 0.457, 0.532 with [`METAL_MIN_LUMINANCE`] at 0.06).
+pub const METAL_MAX_SATURATION: f32 = 0.6;
+
+/// Whether `albedo` (linear RGB) can be a bare metal of class `def`: not too dark, and no
+/// more coloured than the class's own colour allows (gold, brass and copper are coloured).
+pub fn bare_metal(albedo: [f32; 3], def: &MaterialDef) -> bool {
+    let luminance = 0.2126 * albedo[0] + 0.7152 * albedo[1] + 0.0722 * albedo[2];
+    let own = saturation(def.color.map(matany_mesh::color::srgb_to_linear));
+    luminance >= METAL_MIN_LUMINANCE && saturation(albedo) <= METAL_MAX_SATURATION + own
+}
+
+/// HSV saturation: (max − min) / max.
+fn saturation(c: [f32; 3]) -> f32 {
+    let (hi, lo) = (c[0].max(c[1]).max(c[2]), c[0].min(c[1]).min(c[2]));
+    if hi <= 1e-4 { 0.0 } else { (hi - lo) / hi }
 }
 
 /// How far a textured part's roughness moves from the constants' toward its class's.
@@ -107,10 +150,21 @@ pub fn understand(mesh: &Mesh, prompt: &str, overrides: &[(String, String)], pri
                 Some(c) => (Some(c.def.name.to_string()), class_values(&c.def, &c.modifiers, prior.0), c.cue, c.reason.clone()),
                 None => (None, prior, Cue::Default, note.unwrap_or_else(|| "nothing names its material: the constants".to_string())),
             };
-            PartMaterial { part: p.name.clone(), triangles: p.triangles, area_share: p.area_share, material, roughness, metallic, cue, reason }
+            PartMaterial {
+                part: p.name.clone(),
+                triangles: p.triangles,
+                area_share: p.area_share,
+                material,
+                roughness,
+                metallic,
+                cue,
+                reason,
+                bare_metal_share: None,
+            }
         })
         .collect();
-    Ok(Some(Understood { part_of: seg.part_of, report: TexturedReport { segmentation: seg.method.to_string(), parts, reading } }))
+    let classes = chosen.iter().map(|c| c.as_ref().map(|c| c.def)).collect();
+    Ok(Some(Understood { part_of: seg.part_of, classes, prior, report: TexturedReport { segmentation: seg.method.to_string(), parts, reading } }))
 }
 
 /// Words of material slot names that say nothing about the part: tools' suffixes and the
@@ -136,22 +190,39 @@ fn names_only_materials(name: &str) -> bool {
 
 impl Understood {
     /// The roughness-metallic map (R = 1, G roughness, B metallic) over `atlas`'s charts, and
-    /// which texels it wrote.
-    pub fn rm_map(&self, atlas: &UvAtlas) -> (Image, Vec<bool>) {
+    /// which texels it wrote. `albedo` is each texel's linear base colour (None outside the
+    /// charts): a metal part is metal only where its albedo can be bare metal ([`bare_metal`]),
+    /// and each metal part's share of such texels goes into the report.
+    pub fn rm_map(&mut self, atlas: &UvAtlas, albedo: &[Option<[f32; 3]>]) -> (Image, Vec<bool>) {
         let size = atlas.size;
         let mut rm = Image::new(size, size, [1.0, 0.5, 0.0, 1.0]);
-        let values: Vec<Option<[f32; 4]>> = (0..atlas.len())
+        let values: Vec<Option<(usize, [f32; 4], bool)>> = (0..atlas.len())
             .into_par_iter()
             .map(|i| {
-                let part = &self.report.parts[*self.part_of.get(atlas.triangle[i] as usize)? as usize];
-                atlas.in_chart(i).then_some([1.0, part.roughness, part.metallic, 1.0])
+                let k = *self.part_of.get(atlas.triangle[i] as usize)? as usize;
+                let part = &self.report.parts[k];
+                let metal =
+                    part.metallic > 0.5 && self.classes[k].as_ref().is_some_and(|def| albedo.get(i).copied().flatten().is_some_and(|c| bare_metal(c, def)));
+                // What is not bare metal on a metal part (paint, dirt, rubber) is a dielectric
+                // nothing names: the constants' roughness. On the training assets with their
+                // prompts that took roughness from 0.2091 to 0.2072 against the class's own.
+                let (roughness, metallic) = if part.metallic > 0.5 && !metal { (self.prior.0, 0.0) } else { (part.roughness, part.metallic) };
+                atlas.in_chart(i).then_some((k, [1.0, roughness, metallic, 1.0], metal))
             })
             .collect();
         let mut known = vec![false; values.len()];
+        let mut counts = vec![(0usize, 0usize); self.report.parts.len()];
         for (i, v) in values.into_iter().enumerate() {
-            if let Some(v) = v {
+            if let Some((k, v, metal)) = v {
                 rm.pixels[i] = v;
                 known[i] = true;
+                counts[k].0 += 1;
+                counts[k].1 += usize::from(metal);
+            }
+        }
+        for (part, (texels, metal)) in self.report.parts.iter_mut().zip(counts) {
+            if part.metallic > 0.5 && texels > 0 {
+                part.bare_metal_share = Some(metal as f32 / texels as f32);
             }
         }
         (rm, known)

@@ -5,7 +5,7 @@
 use matany_mesh::rng::Rng;
 use matany_mesh::{Mesh, procedural};
 use matany_pipeline::procedural::library::find;
-use matany_pipeline::textured::{Cue, ROUGHNESS_WEIGHT};
+use matany_pipeline::textured::{Cue, ROUGHNESS_WEIGHT, bare_metal};
 use matany_pipeline::{InputKind, MaterialEstimator, MaterialMaps, PaintOptions, Painted, PipelineError, ViewCondition, paint};
 use matany_texture::UvAtlas;
 
@@ -33,9 +33,14 @@ impl MaterialEstimator for PriorOnly {
 
 /// Spheres side by side, sphere k at height `heights[k]` with radius `radii[k]`, each in its
 /// own cell of a 3×2 UV grid (no overlap: the input's UVs are the atlas), all reading one
-/// checker texture. `slots` gives each sphere's material slot name; one name for all puts
-/// every sphere in that one slot.
+/// checker texture of two greys a bare metal could have. `slots` gives each sphere's material
+/// slot name; one name for all puts every sphere in that one slot.
 fn spheres(slots: &[&str], heights: &[f32], radii: &[f32]) -> (Mesh, image::RgbaImage) {
+    spheres_with(slots, heights, radii, |x, y| if (x / 6 + y / 6) % 2 == 0 { [190, 190, 195] } else { [120, 120, 125] })
+}
+
+/// [`spheres`] with the texel colour (sRGB) `color` gives at each texel of the 96×64 texture.
+fn spheres_with(slots: &[&str], heights: &[f32], radii: &[f32], color: impl Fn(u32, u32) -> [u8; 3]) -> (Mesh, image::RgbaImage) {
     let mut m = Mesh::default();
     for (k, (&y, &r)) in heights.iter().zip(radii).enumerate() {
         let s = procedural::uv_sphere(12, 24, r);
@@ -51,8 +56,10 @@ fn spheres(slots: &[&str], heights: &[f32], radii: &[f32]) -> (Mesh, image::Rgba
         let slot = if slots.len() == 1 { 0 } else { k as u32 };
         m.material_ids.extend(std::iter::repeat_n(slot, s.triangles.len()));
     }
-    let img =
-        image::RgbaImage::from_fn(96, 64, |x, y| if (x / 6 + y / 6) % 2 == 0 { image::Rgba([180, 120, 60, 255]) } else { image::Rgba([70, 90, 140, 255]) });
+    let img = image::RgbaImage::from_fn(96, 64, |x, y| {
+        let [r, g, b] = color(x, y);
+        image::Rgba([r, g, b, 255])
+    });
     m.textures = vec![matany_mesh::Texture { name: "checker".into(), image: std::sync::Arc::new(image::DynamicImage::ImageRgba8(img.clone())), source: None }];
     m.materials = slots
         .iter()
@@ -123,6 +130,47 @@ fn slots_named_for_materials_get_their_class_values_with_the_albedo_kept() {
     for (part, name) in report.parts.iter().zip(names) {
         assert_eq!((part.part.as_str(), part.material.as_deref(), part.cue), (name, Some(find(name).unwrap().name), Cue::SlotName));
     }
+}
+
+#[test]
+fn a_metal_part_is_metal_only_where_its_albedo_can_be_bare_metal() {
+    // A steel part whose texture is bare grey steel on its left third, red paint in the
+    // middle and black rubber on the right: only the grey is metal, as the gate says.
+    let band = |x: u32| (x % 32) / 11;
+    let (mesh, img) = spheres_with(&["steel"], &[0.0], &[0.3], |x, _| match band(x) {
+        0 => [170, 172, 176],
+        1 => [170, 30, 25],
+        _ => [22, 22, 22],
+    });
+    let steel = find("steel").unwrap();
+    let gate = |[r, g, b]: [u8; 3]| bare_metal([r, g, b].map(|c| matany_mesh::color::srgb_to_linear(c as f32 / 255.0)), steel);
+    assert!(gate([170, 172, 176]) && !gate([170, 30, 25]) && !gate([22, 22, 22]));
+    let painted = run(&mesh, "a steel bottle", &[]);
+    let atlas = UvAtlas::new(&mesh, painted.rm.width);
+    // Each band's texels, away from the band edges (the texture is sampled bilinearly).
+    let mut bands = [(0.0f32, 0.0f32, 0usize); 3];
+    for i in 0..atlas.len() {
+        let x = ((i as u32 % atlas.size) as f32 + 0.5) / atlas.size as f32 * 96.0 % 32.0;
+        let k = (x / 11.0) as usize;
+        let inside = [0.0, 11.0, 22.0, 32.0].iter().all(|edge| (x - edge).abs() > 2.0);
+        if atlas.in_chart(i) && inside {
+            let [_, r, m, _] = painted.rm.pixels[i];
+            bands[k] = (bands[k].0 + r, bands[k].1 + m, bands[k].2 + 1);
+        }
+    }
+    let [(r0, m0), (r1, m1), (r2, m2)] = bands.map(|(r, m, n)| {
+        assert!(n > 20, "{n} texels");
+        (r / n as f32, m / n as f32)
+    });
+    assert!(m0 > 0.98 && m1 < 0.02 && m2 < 0.02, "metallic per band (grey, red, black): {m0} {m1} {m2}");
+    // The steel has its class's roughness; the paint and rubber are dielectrics nothing
+    // names, with the constants' 0.61.
+    let toward = 0.61 + ROUGHNESS_WEIGHT * ((steel.roughness.0 + steel.roughness.1) / 2.0 - 0.61);
+    assert!((r0 - toward).abs() < 0.01 && (r1 - 0.61).abs() < 0.01 && (r2 - 0.61).abs() < 0.01, "roughness per band: {r0} {r1} {r2}");
+    // The report says how much of the part is bare metal: about a third.
+    let share = painted.materials.as_ref().unwrap().parts[0].bare_metal_share.unwrap();
+    assert!((share - 1.0 / 3.0).abs() < 0.08, "bare metal share {share}");
+    assert!(albedo_bytes(&painted).iter().all(|b| b == img.as_raw()));
 }
 
 #[test]

@@ -454,7 +454,7 @@ fn paint_prior(p: Prepared, atlas: Option<&UvAtlas>, options: &PaintOptions, pro
 /// given, each part's roughness and metalness from its class (`textured.rs`), a flat normal.
 fn paint_understood(
     p: Prepared,
-    understood: crate::textured::Understood,
+    mut understood: crate::textured::Understood,
     atlas: &UvAtlas,
     options: &PaintOptions,
     progress: &mut dyn Progress,
@@ -462,15 +462,15 @@ fn paint_understood(
 ) -> Painted {
     progress.stage("materials", 0);
     let uv_size = atlas.size;
-    let (mut rm, mut known) = understood.rm_map(atlas);
+    let materials = Materials::new(&p.mesh);
+    let (mut rm, mut known) = understood.rm_map(atlas, &base_colors(atlas, &materials));
     let seen = known.clone();
     let bump = Image::new(uv_size, uv_size, [0.5, 0.5, 1.0, 1.0]);
     fill_all_maps(&mut [&mut rm], &mut known, atlas, options.padding);
     for px in &mut rm.pixels {
         (px[0], px[3]) = (1.0, 1.0);
     }
-    let albedo =
-        kept_albedo(&p.mesh, p.unwrapped.is_none(), atlas, &Materials::new(&p.mesh), options.padding).unwrap_or_else(|| Image::new(uv_size, uv_size, [1.0; 4]));
+    let albedo = kept_albedo(&p.mesh, p.unwrapped.is_none(), atlas, &materials, options.padding).unwrap_or_else(|| Image::new(uv_size, uv_size, [1.0; 4]));
     watch.lap("materials");
     let out = if p.keeps_textures() {
         with_maps_beside_given(&p.given, &p.mesh, p.vertex_sources.as_deref(), &rm, &bump)

@@ -455,8 +455,9 @@ fn print_findings(painted: &Painted) {
         eprintln!("parts ({}):", m.segmentation);
         for p in &m.parts {
             let class = p.material.as_deref().unwrap_or("constants");
+            let bare = p.bare_metal_share.map_or(String::new(), |s| format!(" on the {:.0} % whose albedo can be bare metal", 100.0 * s));
             eprintln!(
-                "  {:<12} {:>6} triangles, {:>4.1} % of the surface → {class}: roughness {:.2}, metallic {:.2} ({})",
+                "  {:<12} {:>6} triangles, {:>4.1} % of the surface → {class}: roughness {:.2}, metallic {:.2}{bare} ({})",
                 p.part,
                 p.triangles,
                 100.0 * p.area_share,

@@ -745,29 +745,39 @@ fn fixtures() -> Option<PathBuf> {
     matany_testdata::shared(env!("CARGO_MANIFEST_DIR"), "fixtures/official", "MATANY_FIXTURES", "matany cli")
 }
 
+/// A folder laid out like xanderhuang/material_estimator and material_refiner under `dir`:
+/// the fixtures' tiny VAE and text encoder beside `unet`, with `scheduler`'s config.
+fn released_folder(dir: &Path, fx: &Path, name: &str, unet: PathBuf, scheduler: PathBuf) -> PathBuf {
+    let root = dir.join(name);
+    for sub in ["tokenizer", "scheduler"] {
+        std::fs::create_dir_all(root.join(sub)).unwrap();
+    }
+    for (name, src) in [("unet", unet), ("vae", fx.join("tiny_vae")), ("text_encoder", fx.join("tiny_text_encoder"))] {
+        std::os::unix::fs::symlink(src, root.join(name)).unwrap();
+    }
+    std::fs::copy(scheduler, root.join("scheduler/scheduler_config.json")).unwrap();
+    std::fs::write(root.join("tokenizer/vocab.json"), r#"{"<|startoftext|>": 998, "<|endoftext|>": 999}"#).unwrap();
+    std::fs::write(root.join("tokenizer/merges.txt"), "#version: 0.2\n").unwrap();
+    std::fs::write(root.join("model_index.json"), r#"{"unet": ["diffusers", "UNet2DConditionModel"], "vae": ["diffusers", "AutoencoderKL"]}"#).unwrap();
+    root
+}
+
+/// The tiny estimator's released-layout folder in `dir`, and the example barrel beside it.
+fn released_estimator_and_barrel(dir: &Path, fx: &Path) -> (PathBuf, PathBuf) {
+    let unet = "tiny_estimator_unet";
+    let est = released_folder(dir, fx, unet, fx.join(unet), fx.join("ddpm_x0_blend.scheduler_config.json"));
+    let obj = dir.join("barrel.obj");
+    assert!(matany(&["example", "barrel", obj.to_str().unwrap()]).status.success());
+    (est, obj)
+}
+
 #[test]
 fn paint_runs_the_released_pipeline_layout_from_diffusers_folders() {
     let Some(fx) = fixtures() else { return };
     let d = tempfile::tempdir().unwrap();
-    // Folders laid out like xanderhuang/material_estimator and material_refiner.
-    let folder_around = |name: &str, unet: PathBuf, scheduler: PathBuf| {
-        let root = d.path().join(name);
-        for sub in ["tokenizer", "scheduler"] {
-            std::fs::create_dir_all(root.join(sub)).unwrap();
-        }
-        for (name, src) in [("unet", unet), ("vae", fx.join("tiny_vae")), ("text_encoder", fx.join("tiny_text_encoder"))] {
-            std::os::unix::fs::symlink(src, root.join(name)).unwrap();
-        }
-        std::fs::copy(scheduler, root.join("scheduler/scheduler_config.json")).unwrap();
-        std::fs::write(root.join("tokenizer/vocab.json"), r#"{"<|startoftext|>": 998, "<|endoftext|>": 999}"#).unwrap();
-        std::fs::write(root.join("tokenizer/merges.txt"), "#version: 0.2\n").unwrap();
-        std::fs::write(root.join("model_index.json"), r#"{"unet": ["diffusers", "UNet2DConditionModel"], "vae": ["diffusers", "AutoencoderKL"]}"#).unwrap();
-        root
-    };
-    let folder = |unet: &str| folder_around(unet, fx.join(unet), fx.join("ddpm_x0_blend.scheduler_config.json"));
-    let (est, refi) = (folder("tiny_estimator_unet"), folder("tiny_refiner_unet"));
-    let obj = d.path().join("barrel.obj");
-    assert!(matany(&["example", "barrel", obj.to_str().unwrap()]).status.success());
+    let (est, obj) = released_estimator_and_barrel(d.path(), &fx);
+    let unet = "tiny_refiner_unet";
+    let refi = released_folder(d.path(), &fx, unet, fx.join(unet), fx.join("ddpm_x0_blend.scheduler_config.json"));
     let out = d.path().join("out");
     let o = matany(&[
         "paint",
@@ -815,11 +825,17 @@ fn paint_runs_the_released_pipeline_layout_from_diffusers_folders() {
     let o = matany(&["paint", obj.to_str().unwrap(), "-o", d.path().join("bad").to_str().unwrap(), "--model", refi.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     assert!(text(&o).contains("an estimator takes 21"), "{}", text(&o));
+}
 
+#[test]
+fn paint_takes_a_coarse_texture_from_an_sd15_layout_and_refuses_bad_ones() {
+    let Some(fx) = fixtures() else { return };
+    let d = tempfile::tempdir().unwrap();
+    let (est, obj) = released_estimator_and_barrel(d.path(), &fx);
     // The texture-less barrel with a coarse texture from the tiny SD-1.5 layout and depth
     // ControlNet (crates/models/tests/fixtures), in half precision.
     let sd15 = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../models/tests/fixtures/sd15_tiny");
-    let sd = folder_around("sd15", sd15.join("unet"), fx.join("ddim_vpred.scheduler_config.json"));
+    let sd = released_folder(d.path(), &fx, "sd15", sd15.join("unet"), fx.join("ddim_vpred.scheduler_config.json"));
     let base = |out: &Path| -> Vec<String> {
         [
             "paint",

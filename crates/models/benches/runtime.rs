@@ -183,6 +183,32 @@ fn peak_flops(threads: usize) -> (f64, String) {
 fn main() {
     configure_runtime();
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let rows: Option<Vec<String>> = std::env::var("MATANY_BENCH_ROWS").ok().map(|s| s.split_whitespace().map(String::from).collect());
+    let jobs: Vec<Job> = all_jobs().into_iter().filter(|j| rows.as_ref().is_none_or(|r| r.iter().any(|id| id == j.id))).collect();
+    // A job given by MATANY_BENCH_JOB runs in this process and reports one line; otherwise
+    // every job runs in a child process of its own, so each peak RSS is that job's alone.
+    if let Ok(id) = std::env::var("MATANY_BENCH_JOB") {
+        run_here(jobs, &id);
+        return;
+    }
+    // Each row on both sides before the next: this VM's speed drifts over minutes, and a ratio
+    // is only meaningful between runs made close together.
+    let exe = std::env::current_exe().unwrap();
+    let mut measured = Vec::new();
+    let mut peer = Vec::new();
+    // Each side's best over `rounds` alternations (A B A B …), so that a slow minute of the VM
+    // falls on both sides rather than on one.
+    let rounds: usize = std::env::var("MATANY_BENCH_ROUNDS").ok().and_then(|r| r.parse().ok()).unwrap_or(1).max(1);
+    for job in &jobs {
+        let (m, p) = measure_row(&exe, job, rounds, threads);
+        measured.push(m);
+        peer.push(p);
+    }
+    print_table(&jobs, &measured, &peer, threads);
+}
+
+/// Every row the benchmark has, in the table's order.
+fn all_jobs() -> Vec<Job> {
     let sd21 = serde_json::json!({
         "_class_name": "UNet2DConditionModelPBR", "in_channels": 13, "out_channels": 4,
         "block_out_channels": [320, 640, 1280, 1280], "layers_per_block": 2, "attention_head_dim": [5, 10, 20, 20],
@@ -192,7 +218,7 @@ fn main() {
     });
     let estimator = compact::unet_config(compact::Role::Estimator);
     let vae = serde_json::json!({ "block_out_channels": [128, 256, 512, 512], "layers_per_block": 2, "latent_channels": 4, "norm_num_groups": 32 });
-    let all = vec![
+    vec![
         Job {
             id: "sd256",
             label: "SD-2.1-size U-Net forward, 256² image (32² latents), batch 1".into(),
@@ -230,68 +256,68 @@ fn main() {
             reps: 8,
         },
         Job { id: "vae", label: "SD VAE decode, 512² image (64² latents), batch 1".into(), kind: "vae", config: vae, size: 64, batch: 1, reps: 2 },
-    ];
-    let rows: Option<Vec<String>> = std::env::var("MATANY_BENCH_ROWS").ok().map(|s| s.split_whitespace().map(String::from).collect());
-    let jobs: Vec<Job> = all.into_iter().filter(|j| rows.as_ref().is_none_or(|r| r.iter().any(|id| id == j.id))).collect();
-    // A job given by MATANY_BENCH_JOB runs in this process and reports one line; otherwise
-    // every job runs in a child process of its own, so each peak RSS is that job's alone.
-    if let Ok(id) = std::env::var("MATANY_BENCH_JOB") {
-        let mut job = jobs.into_iter().find(|j| j.id == id).unwrap();
-        if let Some(reps) = std::env::var("MATANY_BENCH_REPS").ok().and_then(|r| r.parse().ok()) {
-            job.reps = reps;
-        }
-        // On a pool worker, as the `matany` binary runs its commands.
-        let m = matany_kernels::pool::on_pool(|| run(&job));
-        println!("MATANY_JOB {}", serde_json::json!({"seconds": m.seconds, "params": m.params, "peak_gb": m.peak_gb}));
-        return;
+    ]
+}
+
+/// The job `id` of `jobs` run in this process (MATANY_BENCH_REPS times, when given), its
+/// measurement printed as one line for the parent.
+fn run_here(jobs: Vec<Job>, id: &str) {
+    let mut job = jobs.into_iter().find(|j| j.id == id).unwrap();
+    if let Some(reps) = std::env::var("MATANY_BENCH_REPS").ok().and_then(|r| r.parse().ok()) {
+        job.reps = reps;
     }
-    // Each row on both sides before the next: this VM's speed drifts over minutes, and a ratio
-    // is only meaningful between runs made close together.
-    let exe = std::env::current_exe().unwrap();
-    let mut measured = Vec::new();
-    let mut peer = Vec::new();
-    // Each side's best over `rounds` alternations (A B A B …), so that a slow minute of the VM
-    // falls on both sides rather than on one.
-    let rounds: usize = std::env::var("MATANY_BENCH_ROUNDS").ok().and_then(|r| r.parse().ok()).unwrap_or(1).max(1);
-    for job in &jobs {
-        let (mut best, mut peak_gb): (Option<Measured>, f64) = (None, 0.0);
-        let mut p: Option<(f64, f64)> = None;
-        for _ in 0..rounds {
-            let out = Command::new(&exe).env("MATANY_BENCH_JOB", job.id).output().unwrap();
-            let text = String::from_utf8_lossy(&out.stdout);
-            let v: serde_json::Value = text
-                .lines()
-                .find_map(|l| l.strip_prefix("MATANY_JOB "))
-                .and_then(|j| serde_json::from_str(j).ok())
-                .unwrap_or_else(|| panic!("job {} failed: {}", job.id, String::from_utf8_lossy(&out.stderr)));
-            let this =
-                Measured { seconds: v["seconds"].as_f64().unwrap(), params: v["params"].as_u64().unwrap() as usize, peak_gb: v["peak_gb"].as_f64().unwrap() };
-            peak_gb = peak_gb.max(this.peak_gb);
-            if best.as_ref().is_none_or(|b| this.seconds < b.seconds) {
-                best = Some(this);
-            }
-            if let Some(q) = run_peer(std::slice::from_ref(job), threads).pop().flatten() {
-                p = Some(p.map_or(q, |b| if q.0 < b.0 { q } else { b }));
-            }
+    // On a pool worker, as the `matany` binary runs its commands.
+    let m = matany_kernels::pool::on_pool(|| run(&job));
+    println!("MATANY_JOB {}", serde_json::json!({"seconds": m.seconds, "params": m.params, "peak_gb": m.peak_gb}));
+}
+
+/// One row on both sides, `rounds` times alternated: matany's best time with the highest peak
+/// RSS of any round, and the peer's best (seconds, operations), when it runs.
+fn measure_row(exe: &std::path::Path, job: &Job, rounds: usize, threads: usize) -> (Measured, Option<(f64, f64)>) {
+    let (mut best, mut peak_gb): (Option<Measured>, f64) = (None, 0.0);
+    let mut p: Option<(f64, f64)> = None;
+    for _ in 0..rounds {
+        let this = run_in_child(exe, job);
+        peak_gb = peak_gb.max(this.peak_gb);
+        if best.as_ref().is_none_or(|b| this.seconds < b.seconds) {
+            best = Some(this);
         }
-        // The best time, and the highest peak RSS of any round.
-        let m = Measured { peak_gb, ..best.unwrap() };
-        eprintln!(
-            "{}: {:.3} s ({:.1} M parameters, peak RSS {:.2} GB); PyTorch {}",
-            job.label,
-            m.seconds,
-            m.params as f64 / 1e6,
-            m.peak_gb,
-            p.map_or("—".into(), |(s, _)| format!("{s:.3} s"))
-        );
-        measured.push(m);
-        peer.push(p);
+        if let Some(q) = run_peer(std::slice::from_ref(job), threads).pop().flatten() {
+            p = Some(p.map_or(q, |b| if q.0 < b.0 { q } else { b }));
+        }
     }
+    // The best time, and the highest peak RSS of any round.
+    let m = Measured { peak_gb, ..best.unwrap() };
+    eprintln!(
+        "{}: {:.3} s ({:.1} M parameters, peak RSS {:.2} GB); PyTorch {}",
+        job.label,
+        m.seconds,
+        m.params as f64 / 1e6,
+        m.peak_gb,
+        p.map_or("—".into(), |(s, _)| format!("{s:.3} s"))
+    );
+    (m, p)
+}
+
+/// `job` run once by this benchmark (`exe`) in a child process of its own.
+fn run_in_child(exe: &std::path::Path, job: &Job) -> Measured {
+    let out = Command::new(exe).env("MATANY_BENCH_JOB", job.id).output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    let v: serde_json::Value = text
+        .lines()
+        .find_map(|l| l.strip_prefix("MATANY_JOB "))
+        .and_then(|j| serde_json::from_str(j).ok())
+        .unwrap_or_else(|| panic!("job {} failed: {}", job.id, String::from_utf8_lossy(&out.stderr)));
+    Measured { seconds: v["seconds"].as_f64().unwrap(), params: v["params"].as_u64().unwrap() as usize, peak_gb: v["peak_gb"].as_f64().unwrap() }
+}
+
+/// The Markdown table for BENCHMARKS.md, with the note on the peak under it.
+fn print_table(jobs: &[Job], measured: &[Measured], peer: &[Option<(f64, f64)>], threads: usize) {
     let (peak, peak_how) = peak_flops(threads);
     println!("Neural runtime on the CPU, f32, random weights, {threads} threads, best of several runs each side\n");
     println!("| row | parameters | GFLOP | matany s | PyTorch s | speed (PyTorch / matany) | matany % of peak | PyTorch % of peak | matany peak RSS |");
     println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|");
-    for ((job, m), p) in jobs.iter().zip(&measured).zip(&peer) {
+    for ((job, m), p) in jobs.iter().zip(measured).zip(peer) {
         let (ps, ratio, gflop, ours_pct, peer_pct) = match p {
             Some((s, f)) => (
                 format!("{s:.3}"),

@@ -1,5 +1,10 @@
 //! Procedural PBR materials by class, as solid textures: every material is a function of the
 //! object-space position, so the same definition gives view images and UV maps that agree.
+//!
+//! A library apart from paint's (`matany_pipeline::procedural::library`) on purpose: this one
+//! draws a random instance of a class per sample and defines the data the shipped compact
+//! models were trained on, so it changes only with a retraining; paint's holds one calibrated
+//! answer per class and moves with each calibration against real assets (ARCHITECTURE.md).
 
 use crate::noise::{Rng, cellular, fbm, value};
 

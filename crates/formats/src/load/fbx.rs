@@ -301,16 +301,38 @@ pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> 
     drop(bytes);
     let blender = creator(&doc).is_some_and(|c| c.starts_with("Blender"));
     let to_matany = axis_system(&doc, path, warnings).to_matany();
+    let objects = objects_in_file_order(&doc);
+    let (pieces, instances) = place_geometries(&objects, &to_matany, path, limits, warnings)?;
+    let ctx = material::Context { blender, uv_sets: uv_set_indices(&pieces, &instances) };
+    let mut textures = material::Textures::new(path, limits);
+    let mut mesh = assemble(path, &pieces, &instances, &ctx, &mut textures, warnings)?;
+    if !mesh.normals.is_empty() {
+        mesh.normals.resize(mesh.positions.len(), [0.0; 3]);
+    }
+    mesh.textures = textures.list;
+    Ok(mesh)
+}
 
-    // Objects in file order (fbxcel-dom keeps them in a hash map).
+/// The document's objects in file order (fbxcel-dom keeps them in a hash map).
+fn objects_in_file_order(doc: &Document) -> Vec<ObjectHandle<'_>> {
     let by_node: HashMap<_, ObjectHandle<'_>> = doc.objects().map(|o| (o.node().node_id(), o)).collect();
-    let objects: Vec<ObjectHandle<'_>> = doc
-        .tree()
+    doc.tree()
         .root()
         .first_child_by_name("Objects")
         .map(|objs| objs.children().filter_map(|n| by_node.get(&n.node_id()).copied()).collect())
-        .unwrap_or_default();
+        .unwrap_or_default()
+}
 
+/// Every model's mesh geometries, each decoded once (by object id) and placed by the
+/// model's world and geometric transforms in matany's frame, within the vertex and triangle
+/// limits counted over all placements.
+fn place_geometries<'a>(
+    objects: &[ObjectHandle<'a>],
+    to_matany: &Mat,
+    path: &Path,
+    limits: &Limits,
+    warnings: &mut Vec<String>,
+) -> Result<(HashMap<i64, geometry::Piece>, Vec<Instance<'a>>)> {
     let mut worlds = Worlds { by_id: HashMap::new(), inherit_warned: false };
     let mut pieces: HashMap<i64, geometry::Piece> = HashMap::new();
     let mut instances: Vec<Instance<'_>> = Vec::new();
@@ -322,7 +344,7 @@ pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> 
             continue;
         }
         let (t, _) = node_transform(model);
-        let world = transform::mul(&to_matany, &transform::mul(&worlds.world(model, path, warnings)?, &t.geometric()));
+        let world = transform::mul(to_matany, &transform::mul(&worlds.world(model, path, warnings)?, &t.geometric()));
         if world.iter().flatten().any(|v| !v.is_finite()) {
             return Err(MeshError::invalid(path, model_loc(model), "the model's geometric transform is not finite"));
         }
@@ -353,62 +375,48 @@ pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> 
             instances.push(Instance { piece: id, world, materials: materials.clone(), model: *model });
         }
     }
+    Ok((pieces, instances))
+}
 
-    // UV set names → matany set indices (a texture's `UVSet` names one).
+/// UV set names → matany set indices (a texture's `UVSet` names one).
+fn uv_set_indices(pieces: &HashMap<i64, geometry::Piece>, instances: &[Instance<'_>]) -> HashMap<String, u32> {
     let mut uv_sets: HashMap<String, u32> = HashMap::new();
-    for inst in &instances {
+    for inst in instances {
         for (k, (name, _)) in pieces[&inst.piece].uv_sets.iter().enumerate() {
             uv_sets.entry(name.clone()).or_insert(k as u32);
         }
     }
-    let ctx = material::Context { blender, uv_sets };
-    let mut textures = material::Textures::new(path, limits);
+    uv_sets
+}
+
+/// The merged mesh: every placed piece with its triangles' materials, each material read
+/// once, and each model kept as a node.
+fn assemble(
+    path: &Path,
+    pieces: &HashMap<i64, geometry::Piece>,
+    instances: &[Instance<'_>],
+    ctx: &material::Context,
+    textures: &mut material::Textures<'_>,
+    warnings: &mut Vec<String>,
+) -> Result<Mesh> {
     let mut mesh = Mesh::default();
     let mut material_ids: HashMap<i64, u32> = HashMap::new();
     let mut default_material: Option<u32> = None;
     let mut nodes: HashMap<i64, u32> = HashMap::new();
-    for inst in &instances {
+    for inst in instances {
         let piece = &pieces[&inst.piece];
         if piece.triangles.is_empty() {
             continue;
         }
-        // The model's materials, as mesh material indices.
-        let mut ids = Vec::with_capacity(inst.materials.len());
-        for m in &inst.materials {
-            let raw = m.object_id().raw();
-            let id = match material_ids.get(&raw) {
-                Some(&id) => id,
-                None => {
-                    let mat = material::material(m, &ctx, &mut textures, warnings)?;
-                    mesh.materials.push(mat);
-                    let id = mesh.materials.len() as u32 - 1;
-                    material_ids.insert(raw, id);
-                    id
-                }
-            };
-            ids.push(id);
-        }
-        let mut fallback = || match ids.first() {
+        let ids = model_materials(&inst.materials, &mut mesh, &mut material_ids, ctx, textures, warnings)?;
+        let fallback = || match ids.first() {
             Some(&id) => id,
             None => *default_material.get_or_insert_with(|| {
                 mesh.materials.push(Material { name: "default".into(), ..Material::default() });
                 mesh.materials.len() as u32 - 1
             }),
         };
-        let mut out_of_range = 0usize;
-        let per_triangle: Vec<u32> = piece
-            .materials
-            .iter()
-            .map(|m| match m.and_then(|i| ids.get(i as usize)) {
-                Some(&id) => id,
-                None => {
-                    if m.is_some() {
-                        out_of_range += 1;
-                    }
-                    fallback()
-                }
-            })
-            .collect();
+        let (per_triangle, out_of_range) = triangle_materials(piece, &ids, fallback);
         if out_of_range > 0 {
             warnings.push(format!(
                 "{} at {}: {out_of_range} triangles use a material index beyond the model's {} materials; they get its first material (or a default one)",
@@ -427,11 +435,55 @@ pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> 
         }
         mesh.node_ids.resize(mesh.triangles.len(), node);
     }
-    if !mesh.normals.is_empty() {
-        mesh.normals.resize(mesh.positions.len(), [0.0; 3]);
-    }
-    mesh.textures = textures.list;
     Ok(mesh)
+}
+
+/// The model's materials, as mesh material indices; a material not yet in the mesh
+/// (`material_ids`, by object id) is read and added.
+fn model_materials(
+    materials: &[ObjectHandle<'_>],
+    mesh: &mut Mesh,
+    material_ids: &mut HashMap<i64, u32>,
+    ctx: &material::Context,
+    textures: &mut material::Textures<'_>,
+    warnings: &mut Vec<String>,
+) -> Result<Vec<u32>> {
+    let mut ids = Vec::with_capacity(materials.len());
+    for m in materials {
+        let raw = m.object_id().raw();
+        let id = match material_ids.get(&raw) {
+            Some(&id) => id,
+            None => {
+                let mat = material::material(m, ctx, textures, warnings)?;
+                mesh.materials.push(mat);
+                let id = mesh.materials.len() as u32 - 1;
+                material_ids.insert(raw, id);
+                id
+            }
+        };
+        ids.push(id);
+    }
+    Ok(ids)
+}
+
+/// Each triangle's mesh material: the model's material its index names (`ids`), or
+/// `fallback()` for none or one out of range; and how many were out of range.
+fn triangle_materials(piece: &geometry::Piece, ids: &[u32], mut fallback: impl FnMut() -> u32) -> (Vec<u32>, usize) {
+    let mut out_of_range = 0usize;
+    let per_triangle: Vec<u32> = piece
+        .materials
+        .iter()
+        .map(|m| match m.and_then(|i| ids.get(i as usize)) {
+            Some(&id) => id,
+            None => {
+                if m.is_some() {
+                    out_of_range += 1;
+                }
+                fallback()
+            }
+        })
+        .collect();
+    (per_triangle, out_of_range)
 }
 
 /// Adds a placed piece to the mesh, in matany's frame.

@@ -5,23 +5,20 @@
 //! come from strangers) and accessor byte ranges must be checked before the crate's reader
 //! indexes into them.
 
+mod material;
+
 use std::collections::HashMap;
 use std::path::Path;
-use std::sync::Arc;
 
 use base64::Engine as _;
 use gltf::Gltf;
 
-use crate::image_io::decode_image;
 use matany_mesh::Limits;
 use matany_mesh::scene::{Node, Trs};
-use matany_mesh::{AlphaMode, Material, Mesh, Texture, TextureRef, TextureRole};
 use matany_mesh::{Location, MeshError, Result};
+use matany_mesh::{Material, Mesh};
 
-use super::texture_transform::{SlotTransform, UvTransform};
-
-/// A texture slot's transform and the UV set it reads.
-type SlotUv = (TextureRole, u32, UvTransform);
+use super::texture_transform::SlotTransform;
 
 use matany_mesh::scene::{IDENTITY, Mat4, det3, mul, normal_matrix, transform_point, transform_vector};
 
@@ -169,150 +166,75 @@ struct Loader<'a> {
     /// glTF image index → matany texture index (None: missing, warned about once).
     image_textures: HashMap<usize, Option<usize>>,
     mesh: Mesh,
+    /// glTF material index → matany material index, once read.
+    materials: Vec<Option<u32>>,
+    /// The material of primitives without one, once needed.
+    default_material: Option<u32>,
+    /// The texture transforms of the materials' slots, baked once the mesh is complete.
+    slot_transforms: Vec<SlotTransform>,
 }
 
-impl Loader<'_> {
-    /// The image a texture shows: as glTF asks of a loader that supports them, an
-    /// extension's source (EXT_texture_webp, then KHR_texture_basisu's KTX2) before the core
-    /// source, which such files keep as a fallback.
-    fn texture_image(&self, texture: &gltf::Texture<'_>) -> Result<usize> {
-        let loc = || json_loc(format!("textures[{}]", texture.index()));
-        let ext_source = |name: &str| texture.extensions().and_then(|e| e.get(name)).and_then(|v| v.get("source")).and_then(|v| v.as_u64()).map(|v| v as usize);
-        let index = match (ext_source("EXT_texture_webp"), ext_source("KHR_texture_basisu"), texture.source().map(|s| s.index())) {
-            (Some(webp), _, _) => webp,
-            (None, Some(ktx2), _) => ktx2,
-            (None, None, Some(core)) => core,
-            (None, None, None) => return Err(MeshError::invalid(self.path, loc(), "texture has no image source")),
-        };
-        if index >= self.doc.images().len() {
-            return Err(MeshError::invalid(self.path, loc(), format!("image {index} does not exist ({} images)", self.doc.images().len())));
+impl<'a> Loader<'a> {
+    /// Walks the scene from `roots` with world transforms, keeping every node and adding the
+    /// primitives of its mesh.
+    fn walk(&mut self, roots: Vec<gltf::Node<'a>>, warnings: &mut Vec<String>) -> Result<()> {
+        let path = self.path;
+        let mut visited = vec![false; self.doc.nodes().len()];
+        // Each entry: the node, its parent's world transform, and its parent's index in the kept
+        // node list (nodes are kept in the order visited, so parents come first).
+        let mut stack: Vec<(gltf::Node<'_>, Mat4, Option<u32>)> = roots.into_iter().rev().map(|n| (n, IDENTITY, None)).collect();
+        while let Some((node, parent, parent_index)) = stack.pop() {
+            if std::mem::replace(&mut visited[node.index()], true) {
+                return Err(MeshError::invalid(
+                    path,
+                    json_loc(format!("nodes[{}]", node.index())),
+                    "node is reached twice: the node graph has a cycle or a shared child",
+                ));
+            }
+            let world = mul(&parent, &node.transform().matrix());
+            if world.iter().flatten().any(|v| !v.is_finite()) {
+                return Err(MeshError::invalid(path, json_loc(format!("nodes[{}]", node.index())), "node transform is not finite"));
+            }
+            let index = self.mesh.nodes.len() as u32;
+            self.mesh.nodes.push(kept_node(&node, parent_index));
+            if let Some(mesh) = node.mesh() {
+                // Skinned meshes are taken in bind pose: glTF ignores the skinned node's own
+                // transform, and with joints at rest the skin matrices cancel out.
+                let transform = if node.skin().is_some() { IDENTITY } else { world };
+                for prim in mesh.primitives() {
+                    let material = self.material_id(prim.material(), warnings)?;
+                    self.read_primitive(mesh.index(), prim, &transform, material, warnings)?;
+                    let triangles = self.mesh.triangles.len();
+                    self.mesh.node_ids.resize(triangles, index);
+                }
+            }
+            for child in node.children().collect::<Vec<_>>().into_iter().rev() {
+                stack.push((child, world, Some(index)));
+            }
         }
-        Ok(index)
+        Ok(())
     }
 
-    fn texture(&mut self, texture: gltf::Texture<'_>, warnings: &mut Vec<String>) -> Result<Option<usize>> {
-        let image_index = self.texture_image(&texture)?;
-        if let Some(&t) = self.image_textures.get(&image_index) {
-            return Ok(t);
-        }
-        if self.mesh.textures.len() as u64 >= self.limits.max_textures {
-            return Err(MeshError::Limit {
-                path: self.path.to_path_buf(),
-                what: "texture count",
-                actual: self.mesh.textures.len() as u64 + 1,
-                limit: self.limits.max_textures,
-            });
-        }
-        let json = &self.doc.as_json().images[image_index];
-        let loc = json_loc(format!("images[{image_index}]"));
-        let name = json
-            .name
-            .clone()
-            .or_else(|| {
-                let uri = json.uri.as_deref().filter(|u| !u.starts_with("data:"))?;
-                let stem = Path::new(uri).file_stem()?.to_string_lossy();
-                Some(percent_encoding::percent_decode_str(&stem).decode_utf8_lossy().into_owned())
-            })
-            .unwrap_or_else(|| format!("image{image_index}"));
-        let (bytes, source) = if let Some(view) = json.buffer_view {
-            let view = self.doc.views().nth(view.value()).ok_or_else(|| MeshError::invalid(self.path, loc.clone(), "bufferView does not exist"))?;
-            check_view(&view, &self.buffers).map_err(|m| MeshError::invalid(self.path, loc.clone(), m))?;
-            let data = &self.buffers[view.buffer().index()][view.offset()..view.offset() + view.length()];
-            (Some(data.to_vec()), None)
-        } else if let Some(uri) = &json.uri {
-            let uri_loc = json_loc(format!("images[{image_index}].uri"));
-            let bytes = read_uri(uri, self.path, &uri_loc, self.limits)?;
-            if bytes.is_none() {
-                warnings.push(format!("{} at images[{image_index}].uri: image {uri:?} not found; using the material's factors instead", self.path.display()));
-            }
-            let source = (!uri.starts_with("data:")).then(|| {
-                let decoded = percent_encoding::percent_decode_str(uri).decode_utf8_lossy().into_owned();
-                self.path.parent().unwrap_or(Path::new(".")).join(decoded)
-            });
-            (bytes, source)
-        } else {
-            return Err(MeshError::invalid(self.path, loc, "image has neither a uri nor a bufferView"));
-        };
-        let result = match bytes {
-            Some(bytes) => {
-                // KHR_texture_basisu's KTX2 too: decode_image tells it by its identifier.
-                let image = decode_image(&bytes, self.path, &loc, self.limits)?;
-                let i = self.mesh.textures.len();
-                self.mesh.textures.push(Texture { name, image: Arc::new(image), source });
-                Some(i)
-            }
-            None => None,
-        };
-        self.image_textures.insert(image_index, result);
-        Ok(result)
-    }
-
-    /// The material, and the texture transforms (KHR_texture_transform) of its slots.
-    fn material(&mut self, m: gltf::Material<'_>, warnings: &mut Vec<String>) -> Result<(Material, Vec<SlotUv>)> {
-        let pbr = m.pbr_metallic_roughness();
-        let mut transforms = Vec::new();
-        let mut of_info = |role: TextureRole, info: &gltf::texture::Info<'_>| {
-            if let Some(t) = info.texture_transform() {
-                let t = UvTransform::new(t.offset(), t.rotation(), t.scale(), t.tex_coord());
-                transforms.push((role, t.set(info.tex_coord()), t));
-            }
-        };
-        if let Some(i) = pbr.base_color_texture() {
-            of_info(TextureRole::BaseColor, &i);
-        }
-        if let Some(i) = pbr.metallic_roughness_texture() {
-            of_info(TextureRole::MetallicRoughness, &i);
-        }
-        if let Some(i) = m.emissive_texture() {
-            of_info(TextureRole::Emissive, &i);
-        }
-        // The crate exposes the normal and occlusion textures' extensions only as JSON.
-        let json = m.index().and_then(|i| self.doc.as_json().materials.get(i));
-        let raw = |others: Option<&gltf::json::extensions::material::NormalTexture>| others.and_then(|e| e.others.get("KHR_texture_transform").cloned());
-        let raw_occ = |others: Option<&gltf::json::extensions::material::OcclusionTexture>| others.and_then(|e| e.others.get("KHR_texture_transform").cloned());
-        let parsed = |v: Option<serde_json::Value>| v.and_then(|v| serde_json::from_value::<gltf::json::extensions::texture::TextureTransform>(v).ok());
-        if let Some((n, t)) = json.and_then(|j| j.normal_texture.as_ref()).and_then(|n| parsed(raw(n.extensions.as_ref())).map(|t| (n, t))) {
-            let t = UvTransform::new(t.offset.0, t.rotation.0, t.scale.0, t.tex_coord);
-            transforms.push((TextureRole::Normal, t.set(n.tex_coord), t));
-        }
-        if let Some((o, t)) = json.and_then(|j| j.occlusion_texture.as_ref()).and_then(|o| parsed(raw_occ(o.extensions.as_ref())).map(|t| (o, t))) {
-            let t = UvTransform::new(t.offset.0, t.rotation.0, t.scale.0, t.tex_coord);
-            transforms.push((TextureRole::Occlusion, t.set(o.tex_coord), t));
-        }
-        let mut out = Material {
-            name: m.name().unwrap_or("").to_string(),
-            base_color_factor: pbr.base_color_factor(),
-            metallic_factor: pbr.metallic_factor(),
-            roughness_factor: pbr.roughness_factor(),
-            emissive_factor: m.emissive_factor().map(|c| c * m.emissive_strength().unwrap_or(1.0)),
-            alpha_mode: match m.alpha_mode() {
-                gltf::material::AlphaMode::Opaque => AlphaMode::Opaque,
-                gltf::material::AlphaMode::Mask => AlphaMode::Mask,
-                gltf::material::AlphaMode::Blend => AlphaMode::Blend,
+    /// The mesh material of a primitive's material: read at its first use, with its slots'
+    /// texture transforms; primitives without one share a default material.
+    fn material_id(&mut self, material: gltf::Material<'_>, warnings: &mut Vec<String>) -> Result<u32> {
+        Ok(match material.index() {
+            Some(i) => match self.materials[i] {
+                Some(m) => m,
+                None => {
+                    let (m, transforms) = self.material(material, warnings)?;
+                    let id = self.mesh.materials.len() as u32;
+                    self.mesh.materials.push(m);
+                    self.slot_transforms.extend(transforms.into_iter().map(|(role, set, transform)| SlotTransform { material: id, role, set, transform }));
+                    self.materials[i] = Some(id);
+                    id
+                }
             },
-            alpha_cutoff: m.alpha_cutoff().unwrap_or(0.5),
-            double_sided: m.double_sided(),
-            ..Material::default()
-        };
-        let reference = |t: Option<usize>, tex_coord: u32| t.map(|texture| TextureRef { texture, tex_coord });
-        if let Some(info) = pbr.base_color_texture() {
-            out.base_color_texture = reference(self.texture(info.texture(), warnings)?, info.tex_coord());
-        }
-        if let Some(info) = pbr.metallic_roughness_texture() {
-            out.metallic_roughness_texture = reference(self.texture(info.texture(), warnings)?, info.tex_coord());
-        }
-        if let Some(info) = m.normal_texture() {
-            out.normal_texture = reference(self.texture(info.texture(), warnings)?, info.tex_coord());
-            out.normal_scale = info.scale();
-        }
-        if let Some(info) = m.occlusion_texture() {
-            out.occlusion_texture = reference(self.texture(info.texture(), warnings)?, info.tex_coord());
-            out.occlusion_strength = info.strength();
-        }
-        if let Some(info) = m.emissive_texture() {
-            out.emissive_texture = reference(self.texture(info.texture(), warnings)?, info.tex_coord());
-        }
-        Ok((out, transforms))
+            None => *self.default_material.get_or_insert_with(|| {
+                self.mesh.materials.push(Material { name: "default".into(), ..Material::default() });
+                self.mesh.materials.len() as u32 - 1
+            }),
+        })
     }
 
     fn read_primitive(&mut self, mesh_index: usize, prim: gltf::Primitive<'_>, world: &Mat4, material: u32, warnings: &mut Vec<String>) -> Result<()> {
@@ -658,6 +580,38 @@ fn precheck_positions(path: &Path, bytes: &[u8]) -> Result<()> {
 }
 
 pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> Result<Mesh> {
+    let (doc, blob) = parse(path, limits)?;
+    for ext in doc.extensions_used() {
+        if ext.starts_with("KHR_materials_") && ext != "KHR_materials_emissive_strength" {
+            warnings.push(format!("{}: material extension {ext} ignored (matany uses core metallic-roughness)", path.display()));
+        }
+    }
+    let mut buffers = read_buffers(&doc, blob, path, limits)?;
+    super::meshopt::decode_views(path, &doc, &mut buffers)?;
+    let mut loader = Loader {
+        path,
+        limits,
+        doc: &doc,
+        buffers,
+        image_textures: HashMap::new(),
+        mesh: Mesh::default(),
+        materials: vec![None; doc.materials().len()],
+        default_material: None,
+        slot_transforms: Vec::new(),
+    };
+    let roots = scene_roots(&doc);
+    check_planned_geometry(path, &roots, limits)?;
+    loader.walk(roots, warnings)?;
+    let Loader { mut mesh, slot_transforms, .. } = loader;
+    for w in super::texture_transform::bake(&mut mesh, &slot_transforms) {
+        warnings.push(format!("{}: KHR_texture_transform: {w}", path.display()));
+    }
+    complete_attributes(&mut mesh);
+    Ok(mesh)
+}
+
+/// The file's document and GLB binary chunk, parsed and validated, refused unless glTF 2.x.
+fn parse(path: &Path, limits: &Limits) -> Result<(gltf::Document, Option<Vec<u8>>)> {
     let bytes = super::read_file(path, limits)?;
     check_container(path, &bytes)?;
     precheck_positions(path, &bytes)?;
@@ -679,14 +633,12 @@ pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> 
             format!("glTF version {version:?} (matany reads glTF 2.0; re-export the asset as glTF 2.0)"),
         ));
     }
+    Ok((doc, blob))
+}
 
-    for ext in doc.extensions_used() {
-        if ext.starts_with("KHR_materials_") && ext != "KHR_materials_emissive_strength" {
-            warnings.push(format!("{}: material extension {ext} ignored (matany uses core metallic-roughness)", path.display()));
-        }
-    }
-
-    // Buffers, in index order.
+/// The buffers, in index order: the GLB binary chunk, files and data URIs, and zeroed space
+/// for EXT_meshopt_compression's fallback buffers.
+fn read_buffers(doc: &gltf::Document, blob: Option<Vec<u8>>, path: &Path, limits: &Limits) -> Result<Vec<Vec<u8>>> {
     let mut buffers = Vec::new();
     let mut decompressed = 0u64;
     for buffer in doc.buffers() {
@@ -722,15 +674,13 @@ pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> 
         }
         buffers.push(data);
     }
+    Ok(buffers)
+}
 
-    super::meshopt::decode_views(path, &doc, &mut buffers)?;
-    let mut loader = Loader { path, limits, doc: &doc, buffers, image_textures: HashMap::new(), mesh: Mesh::default() };
-    let mut materials: Vec<Option<u32>> = vec![None; doc.materials().len()];
-    let mut default_material: Option<u32> = None;
-    let mut slot_transforms: Vec<SlotTransform> = Vec::new();
-
-    // Walk the default scene (or, without scenes, every root node) with world transforms.
-    let roots: Vec<gltf::Node<'_>> = match doc.default_scene().or_else(|| doc.scenes().next()) {
+/// The nodes the walk starts from: the default scene's (or the first scene's), or, without
+/// scenes, every root node.
+fn scene_roots(doc: &gltf::Document) -> Vec<gltf::Node<'_>> {
+    match doc.default_scene().or_else(|| doc.scenes().next()) {
         Some(scene) => scene.nodes().collect(),
         None => {
             let mut is_child = vec![false; doc.nodes().len()];
@@ -741,61 +691,13 @@ pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> 
             }
             doc.nodes().filter(|n| !is_child[n.index()]).collect()
         }
-    };
-    check_planned_geometry(path, &roots, limits)?;
-    let mut visited = vec![false; doc.nodes().len()];
-    // Each entry: the node, its parent's world transform, and its parent's index in the kept
-    // node list (nodes are kept in the order visited, so parents come first).
-    let mut stack: Vec<(gltf::Node<'_>, Mat4, Option<u32>)> = roots.into_iter().rev().map(|n| (n, IDENTITY, None)).collect();
-    while let Some((node, parent, parent_index)) = stack.pop() {
-        if std::mem::replace(&mut visited[node.index()], true) {
-            return Err(MeshError::invalid(
-                path,
-                json_loc(format!("nodes[{}]", node.index())),
-                "node is reached twice: the node graph has a cycle or a shared child",
-            ));
-        }
-        let world = mul(&parent, &node.transform().matrix());
-        if world.iter().flatten().any(|v| !v.is_finite()) {
-            return Err(MeshError::invalid(path, json_loc(format!("nodes[{}]", node.index())), "node transform is not finite"));
-        }
-        let index = loader.mesh.nodes.len() as u32;
-        loader.mesh.nodes.push(kept_node(&node, parent_index));
-        if let Some(mesh) = node.mesh() {
-            // Skinned meshes are taken in bind pose: glTF ignores the skinned node's own
-            // transform, and with joints at rest the skin matrices cancel out.
-            let transform = if node.skin().is_some() { IDENTITY } else { world };
-            for prim in mesh.primitives() {
-                let material = match prim.material().index() {
-                    Some(i) => match materials[i] {
-                        Some(m) => m,
-                        None => {
-                            let (m, transforms) = loader.material(prim.material(), warnings)?;
-                            let id = loader.mesh.materials.len() as u32;
-                            loader.mesh.materials.push(m);
-                            slot_transforms.extend(transforms.into_iter().map(|(role, set, transform)| SlotTransform { material: id, role, set, transform }));
-                            materials[i] = Some(id);
-                            id
-                        }
-                    },
-                    None => *default_material.get_or_insert_with(|| {
-                        loader.mesh.materials.push(Material { name: "default".into(), ..Material::default() });
-                        loader.mesh.materials.len() as u32 - 1
-                    }),
-                };
-                loader.read_primitive(mesh.index(), prim, &transform, material, warnings)?;
-                let triangles = loader.mesh.triangles.len();
-                loader.mesh.node_ids.resize(triangles, index);
-            }
-        }
-        for child in node.children().collect::<Vec<_>>().into_iter().rev() {
-            stack.push((child, world, Some(index)));
-        }
     }
-    let mut mesh = loader.mesh;
-    for w in super::texture_transform::bake(&mut mesh, &slot_transforms) {
-        warnings.push(format!("{}: KHR_texture_transform: {w}", path.display()));
-    }
+}
+
+/// Fills what primitives left out so that every attribute keeps one entry per vertex (or
+/// none): missing normals as zeros, missing colours as white; tangents that not every
+/// vertex has are dropped.
+fn complete_attributes(mesh: &mut Mesh) {
     // Normals for primitives that had none are computed per missing vertex.
     if !mesh.normals.is_empty() && mesh.normals.len() < mesh.positions.len() {
         mesh.normals.resize(mesh.positions.len(), [0.0; 3]);
@@ -806,7 +708,6 @@ pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> 
     if !mesh.tangents.is_empty() && mesh.tangents.len() != mesh.positions.len() {
         mesh.tangents.clear();
     }
-    Ok(mesh)
 }
 
 #[cfg(test)]

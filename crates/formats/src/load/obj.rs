@@ -289,8 +289,31 @@ fn intern(index: &mut HashMap<String, u32>, names: &mut Vec<String>, name: &str)
 
 pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> Result<Mesh> {
     let bytes = super::read_file(path, limits)?;
-    // OBJ is text: NUL bytes near the start mean another format under the wrong name (a GLB,
-    // an FBX), which would otherwise parse to "no triangles".
+    check_text(path, &bytes)?;
+    let text = String::from_utf8_lossy(&bytes);
+    let parsed = parse(&text, path, limits)?;
+    let mut mesh = Mesh::default();
+    read_materials(&mut mesh, &parsed, path, limits, warnings)?;
+    let faces = add_faces(&mut mesh, &parsed, path)?;
+    keep_parts(&mut mesh, &parsed.part_names, &faces.triangle_parts);
+    if faces.any_uv {
+        if faces.missing_uv > 0 {
+            warnings.push(format!("{}: {} face corners have no texture coordinate", path.display(), faces.missing_uv));
+        }
+        mesh.uv_sets.push(faces.uv);
+    }
+    complete_normals(&mut mesh, faces.any_normal, &faces.has_normal);
+    // Faces wound against their own normals would render inside out; OBJ's convention is
+    // counter-clockwise, so only report it.
+    if faces.any_normal && mostly_clockwise(&mesh) {
+        warnings.push(format!("{}: most faces are wound clockwise relative to their normals", path.display()));
+    }
+    Ok(mesh)
+}
+
+/// OBJ is text: NUL bytes near the start mean another format under the wrong name (a GLB,
+/// an FBX), which would otherwise parse to "no triangles".
+fn check_text(path: &Path, bytes: &[u8]) -> Result<()> {
     if bytes.iter().take(4096).any(|&b| b == 0) {
         let kind = if bytes.starts_with(b"glTF") {
             " (it is a GLB; name it .glb)"
@@ -301,12 +324,15 @@ pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> 
         };
         return Err(MeshError::invalid(path, Location::File, format!("not an OBJ text file: it holds binary data{kind}")));
     }
-    let text = String::from_utf8_lossy(&bytes);
-    let parsed = parse(&text, path, limits)?;
+    Ok(())
+}
 
-    // Materials: every MTL library in order; later definitions of a name win. A library
-    // named again changes only which of its definitions win, so each is read once, at its
-    // last mention (20,000 `mtllib` lines naming one file read it once, not 20,000 times).
+/// The mesh's materials (one per `usemtl` name, in first-use order) and their textures.
+///
+/// Every MTL library is read in order; later definitions of a name win. A library named
+/// again changes only which of its definitions win, so each is read once, at its last
+/// mention (20,000 `mtllib` lines naming one file read it once, not 20,000 times).
+fn read_materials(mesh: &mut Mesh, parsed: &Parsed, path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> Result<()> {
     let mut library = mtl::Library::default();
     let last_mention: HashMap<&str, usize> = parsed.mtllibs.iter().enumerate().map(|(i, (name, _))| (name.as_str(), i)).collect();
     for (i, (name, line)) in parsed.mtllibs.iter().enumerate() {
@@ -314,7 +340,6 @@ pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> 
             library.load_reference(path, name, *line, limits, warnings)?;
         }
     }
-    let mut mesh = Mesh::default();
     let mut textures = mtl::TextureCache::default();
     for name in &parsed.material_names {
         let material = match library.get(name) {
@@ -329,35 +354,53 @@ pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> 
         mesh.materials.push(material);
     }
     mesh.textures = textures.into_textures();
+    Ok(())
+}
 
+/// What [`add_faces`] gathers besides the mesh's positions, colours, normals and triangles.
+struct FaceExtras {
+    /// Whether any corner has a texture coordinate, or a normal.
+    any_uv: bool,
+    any_normal: bool,
+    /// Each vertex's texture coordinate (when `any_uv`; [0, 0] where its corner has none).
+    uv: Vec<[f32; 2]>,
+    /// Corners without a texture coordinate (when `any_uv`).
+    missing_uv: usize,
+    /// Whether each vertex's normal came from the file (when `any_normal`).
+    has_normal: Vec<bool>,
+    /// Each triangle's object or group.
+    triangle_parts: Vec<Option<u32>>,
+}
+
+/// Checks a corner's indices against what the whole file defines.
+fn check_corner(parsed: &Parsed, c: &Corner, path: &Path, line: usize) -> Result<()> {
+    let bad = |what: &str, i: u64, n: usize| MeshError::invalid(path, Location::Line(line), format!("face refers to {what} {i}, but the file defines {n}"));
+    if c.v as usize > parsed.positions.len() {
+        return Err(bad("vertex", c.v, parsed.positions.len()));
+    }
+    if c.vt as usize > parsed.texcoords.len() {
+        return Err(bad("texture coordinate", c.vt, parsed.texcoords.len()));
+    }
+    if c.vn as usize > parsed.normals.len() {
+        return Err(bad("normal", c.vn, parsed.normals.len()));
+    }
+    Ok(())
+}
+
+/// The faces as triangles of the mesh, one vertex per distinct corner, each polygon
+/// triangulated by ear clipping.
+fn add_faces(mesh: &mut Mesh, parsed: &Parsed, path: &Path) -> Result<FaceExtras> {
     // Positive indices may point forward, so they are checked once everything is read.
     let any_uv = parsed.corners.iter().any(|c| c.vt != 0);
     let any_normal = parsed.corners.iter().any(|c| c.vn != 0);
-    let check = |c: &Corner, line: usize| -> Result<()> {
-        let bad = |what: &str, i: u64, n: usize| MeshError::invalid(path, Location::Line(line), format!("face refers to {what} {i}, but the file defines {n}"));
-        if c.v as usize > parsed.positions.len() {
-            return Err(bad("vertex", c.v, parsed.positions.len()));
-        }
-        if c.vt as usize > parsed.texcoords.len() {
-            return Err(bad("texture coordinate", c.vt, parsed.texcoords.len()));
-        }
-        if c.vn as usize > parsed.normals.len() {
-            return Err(bad("normal", c.vn, parsed.normals.len()));
-        }
-        Ok(())
-    };
-
+    let mut faces = FaceExtras { any_uv, any_normal, uv: Vec::new(), missing_uv: 0, has_normal: Vec::new(), triangle_parts: Vec::new() };
     let mut vertex_of: HashMap<Corner, u32> = HashMap::with_capacity(parsed.positions.len());
-    let mut uv = Vec::new();
-    let mut has_normal = Vec::new();
-    let mut missing_uv = 0usize;
     let mut polygon = Vec::new();
-    let mut triangle_parts: Vec<Option<u32>> = Vec::new();
     for face in &parsed.faces {
         let corners = &parsed.corners[face.corners.clone()];
         polygon.clear();
         for c in corners {
-            check(c, face.line)?;
+            check_corner(parsed, c, path, face.line)?;
             let next = mesh.positions.len() as u32;
             let id = *vertex_of.entry(*c).or_insert_with(|| {
                 let p = parsed.positions[c.v as usize - 1];
@@ -367,13 +410,13 @@ pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> 
                 }
                 if any_uv {
                     if c.vt == 0 {
-                        missing_uv += 1;
+                        faces.missing_uv += 1;
                     }
-                    uv.push(if c.vt == 0 { [0.0, 0.0] } else { parsed.texcoords[c.vt as usize - 1] });
+                    faces.uv.push(if c.vt == 0 { [0.0, 0.0] } else { parsed.texcoords[c.vt as usize - 1] });
                 }
                 if any_normal {
                     mesh.normals.push(if c.vn == 0 { [0.0; 3] } else { parsed.normals[c.vn as usize - 1] });
-                    has_normal.push(c.vn != 0);
+                    faces.has_normal.push(c.vn != 0);
                 }
                 next
             });
@@ -383,16 +426,15 @@ pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> 
         for [a, b, c] in super::polygon::triangulate(&pts) {
             mesh.triangles.push([polygon[a], polygon[b], polygon[c]]);
             mesh.material_ids.push(face.material);
-            triangle_parts.push(face.part);
+            faces.triangle_parts.push(face.part);
         }
     }
-    keep_parts(&mut mesh, &parsed.part_names, &triangle_parts);
-    if any_uv {
-        if missing_uv > 0 {
-            warnings.push(format!("{}: {missing_uv} face corners have no texture coordinate", path.display()));
-        }
-        mesh.uv_sets.push(uv);
-    }
+    Ok(faces)
+}
+
+/// Normals where the file gave none: computed for the vertices it left without one, or for
+/// all when no corner has one.
+fn complete_normals(mesh: &mut Mesh, any_normal: bool, has_normal: &[bool]) {
     if any_normal && has_normal.iter().any(|h| !h) {
         // Fill only the corners the file left without a normal.
         let computed = compute_vertex_normals(&mesh.positions, &mesh.triangles);
@@ -405,24 +447,21 @@ pub(super) fn load(path: &Path, limits: &Limits, warnings: &mut Vec<String>) -> 
     if !any_normal {
         mesh.recompute_normals();
     }
-    // Faces wound against their own normals would render inside out; OBJ's convention is
-    // counter-clockwise, so only report it.
-    if any_normal {
-        let flipped = mesh
-            .triangles
-            .iter()
-            .filter(|t| {
-                let [a, b, c] = t.map(|i| mesh.positions[i as usize]);
-                let n = cross(sub(b, a), sub(c, a));
-                let vn = mesh.normals[t[0] as usize];
-                normalized(n).is_some() && dot(n, vn) < 0.0
-            })
-            .count();
-        if flipped * 2 > mesh.triangles.len() {
-            warnings.push(format!("{}: most faces are wound clockwise relative to their normals", path.display()));
-        }
-    }
-    Ok(mesh)
+}
+
+/// Whether most triangles are wound clockwise relative to their first vertex's normal.
+fn mostly_clockwise(mesh: &Mesh) -> bool {
+    let flipped = mesh
+        .triangles
+        .iter()
+        .filter(|t| {
+            let [a, b, c] = t.map(|i| mesh.positions[i as usize]);
+            let n = cross(sub(b, a), sub(c, a));
+            let vn = mesh.normals[t[0] as usize];
+            normalized(n).is_some() && dot(n, vn) < 0.0
+        })
+        .count();
+    flipped * 2 > mesh.triangles.len()
 }
 
 /// The file's objects and groups as root nodes (faces before the first are "default"), and

@@ -11,7 +11,7 @@
 //! smallest parts when none does, and X to the rest; slot names that name a material
 //! ("iron", "wood") take it first.
 
-use std::collections::HashMap;
+use std::collections::{BTreeSet, HashMap};
 
 use matany_mesh::Mesh;
 use matany_render::math::{Vec3, cross, dot, length, normalize_or, sub};
@@ -266,13 +266,37 @@ fn band_like(mesh: &Mesh, pieces: &[&Piece], centre: Vec3) -> bool {
 /// Splits `mesh` into pieces and parts.
 pub fn segment(mesh: &Mesh) -> Segmentation {
     let n = mesh.triangles.len();
+    let (raw, slots, named_nodes, method) = find_components(mesh);
+    let components: Vec<Piece> = raw.into_iter().map(|t| describe(mesh, t)).collect();
+    let part_pieces = group_parts(mesh, &components, &slots, &named_nodes, method);
+    let mut parts = describe_parts(mesh, &components, &part_pieces);
+    let mut part_of = vec![0u32; n];
+    for (pi, part) in parts.iter().enumerate() {
+        for &k in &part.pieces {
+            for &t in &components[k].triangles {
+                part_of[t as usize] = pi as u32;
+            }
+        }
+    }
+    let (pieces, piece_of) = pieces_of_parts(mesh, &mut parts, &part_of);
+    Segmentation { pieces, parts, piece_of, part_of, method }
+}
+
+/// The name of triangle `t`'s node, when the input had nodes.
+fn node_name(mesh: &Mesh, t: u32) -> Option<String> {
+    mesh.node_ids.get(t as usize).map(|&n| mesh.nodes[n as usize].display_name(n as usize))
+}
+
+/// The components parts are made of (their triangles), the mesh's material slots and named
+/// nodes, and how the parts will be found: by slots, nodes, creases or connected pieces.
+fn find_components(mesh: &Mesh) -> (Vec<Vec<u32>>, BTreeSet<u32>, BTreeSet<String>, &'static str) {
+    let n = mesh.triangles.len();
     // Components (what parts are made of) join across split vertices; pieces (what
     // patterns follow: a stave, a plank) do not.
     let mut raw = connected(mesh, true);
-    let slots: std::collections::BTreeSet<u32> = mesh.material_ids.iter().copied().collect();
+    let slots: BTreeSet<u32> = mesh.material_ids.iter().copied().collect();
     // Nodes count by name: an artist's two "handle" nodes are one part.
-    let node_name = |t: u32| mesh.node_ids.get(t as usize).map(|&n| mesh.nodes[n as usize].display_name(n as usize));
-    let named_nodes: std::collections::BTreeSet<String> = (0..n as u32).filter_map(node_name).collect();
+    let named_nodes: BTreeSet<String> = (0..n as u32).filter_map(|t| node_name(mesh, t)).collect();
     let mut method = if slots.len() > 1 {
         "material slots"
     } else if named_nodes.len() > 1 {
@@ -293,30 +317,41 @@ pub fn segment(mesh: &Mesh) -> Segmentation {
             })
             .collect();
     }
-    if raw.len() == 1 && slots.len() <= 1 && method != "nodes" {
-        let split = split_at_creases(mesh, &raw[0], 40.0);
-        let total = n.max(1);
-        // Keep a crease split only when it gives real parts (each at least 2 % of triangles).
-        let big: Vec<Vec<u32>> = split.iter().filter(|g| g.len() * 50 >= total).cloned().collect();
-        if big.len() >= 2 {
-            let mut rest: Vec<u32> = split.into_iter().filter(|g| g.len() * 50 < total).flatten().collect();
-            let mut kept = big;
-            // Slivers between the big regions go to the largest one.
-            kept.sort_by_key(|g| std::cmp::Reverse(g.len()));
-            kept[0].append(&mut rest);
-            raw = kept;
-            method = "creases";
-        }
+    if raw.len() == 1
+        && slots.len() <= 1
+        && method != "nodes"
+        && let Some(kept) = crease_parts(mesh, &raw[0])
+    {
+        raw = kept;
+        method = "creases";
     }
-    let components: Vec<Piece> = raw.into_iter().map(|t| describe(mesh, t)).collect();
-    let total_area: f32 = components.iter().map(|p| p.area).sum::<f32>().max(1e-12);
-    let bounds = mesh.bounds();
-    let (ylo, yhi) = bounds.map_or((0.0, 1.0), |b| (b.min[1], b.max[1]));
-    let centre = bounds.map_or([0.0; 3], |b| std::array::from_fn(|k| 0.5 * (b.min[k] + b.max[k])));
-    // Parts: slots when there are several; else named nodes; else pieces grouped by likeness.
+    (raw, slots, named_nodes, method)
+}
+
+/// The one component `tris` of a mesh split where its surface folds sharply, when that gives
+/// at least two real parts.
+fn crease_parts(mesh: &Mesh, tris: &[u32]) -> Option<Vec<Vec<u32>>> {
+    let split = split_at_creases(mesh, tris, 40.0);
+    let total = mesh.triangles.len().max(1);
+    // Keep a crease split only when it gives real parts (each at least 2 % of triangles).
+    let big: Vec<Vec<u32>> = split.iter().filter(|g| g.len() * 50 >= total).cloned().collect();
+    if big.len() < 2 {
+        return None;
+    }
+    let mut rest: Vec<u32> = split.into_iter().filter(|g| g.len() * 50 < total).flatten().collect();
+    let mut kept = big;
+    // Slivers between the big regions go to the largest one.
+    kept.sort_by_key(|g| std::cmp::Reverse(g.len()));
+    kept[0].append(&mut rest);
+    Some(kept)
+}
+
+/// The components of each part, with its name (empty for parts grouped by likeness): slots
+/// when there are several; else named nodes; else pieces grouped by likeness.
+fn group_parts(mesh: &Mesh, components: &[Piece], slots: &BTreeSet<u32>, named_nodes: &BTreeSet<String>, method: &str) -> Vec<(String, Vec<usize>)> {
     let mut part_pieces: Vec<(String, Vec<usize>)> = Vec::new();
     if slots.len() > 1 {
-        for &s in &slots {
+        for &s in slots {
             let ps: Vec<usize> = (0..components.len()).filter(|&i| components[i].slot == s).collect();
             if !ps.is_empty() {
                 let name = mesh.materials.get(s as usize).map(|m| m.name.clone()).unwrap_or_default();
@@ -324,9 +359,9 @@ pub fn segment(mesh: &Mesh) -> Segmentation {
             }
         }
     } else if method == "nodes" {
-        for name in &named_nodes {
+        for name in named_nodes {
             let ps: Vec<usize> =
-                (0..components.len()).filter(|&i| components[i].triangles.first().and_then(|&t| node_name(t)).as_ref() == Some(name)).collect();
+                (0..components.len()).filter(|&i| components[i].triangles.first().and_then(|&t| node_name(mesh, t)).as_ref() == Some(name)).collect();
             // A node whose triangles all went to pieces led by another node's is no part.
             if !ps.is_empty() {
                 part_pieces.push((name.clone(), ps));
@@ -342,6 +377,16 @@ pub fn segment(mesh: &Mesh) -> Segmentation {
             }
         }
     }
+    part_pieces
+}
+
+/// The parts of `part_pieces` (indices into `components`), largest first, the unnamed ones
+/// named "part1", "part2", … by that order.
+fn describe_parts(mesh: &Mesh, components: &[Piece], part_pieces: &[(String, Vec<usize>)]) -> Vec<Part> {
+    let total_area: f32 = components.iter().map(|p| p.area).sum::<f32>().max(1e-12);
+    let bounds = mesh.bounds();
+    let (ylo, yhi) = bounds.map_or((0.0, 1.0), |b| (b.min[1], b.max[1]));
+    let centre = bounds.map_or([0.0; 3], |b| std::array::from_fn(|k| 0.5 * (b.min[k] + b.max[k])));
     let mut parts: Vec<Part> = part_pieces
         .iter()
         .filter(|(_, ps)| !ps.is_empty())
@@ -366,18 +411,16 @@ pub fn segment(mesh: &Mesh) -> Segmentation {
             p.name = format!("part{}", k + 1);
         }
     }
-    let mut part_of = vec![0u32; n];
-    for (pi, part) in parts.iter().enumerate() {
-        for &k in &part.pieces {
-            for &t in &components[k].triangles {
-                part_of[t as usize] = pi as u32;
-            }
-        }
-    }
+    parts
+}
+
+/// The mesh's pieces and each triangle's piece, with the parts' piece lists (until now
+/// indices of components) renamed to them.
+fn pieces_of_parts(mesh: &Mesh, parts: &mut [Part], part_of: &[u32]) -> (Vec<Piece>, Vec<u32>) {
     // Pieces: index-connected surfaces, each inside one component; the parts' piece lists
     // name them from here on.
     let pieces: Vec<Piece> = connected(mesh, false).into_iter().map(|t| describe(mesh, t)).collect();
-    let mut piece_of = vec![0u32; n];
+    let mut piece_of = vec![0u32; mesh.triangles.len()];
     for (k, p) in pieces.iter().enumerate() {
         for &t in &p.triangles {
             piece_of[t as usize] = k as u32;
@@ -391,7 +434,7 @@ pub fn segment(mesh: &Mesh) -> Segmentation {
             parts[part_of[t as usize] as usize].pieces.push(k);
         }
     }
-    Segmentation { pieces, parts, piece_of, part_of, method }
+    (pieces, piece_of)
 }
 
 /// The words of a name as files spell them: split at anything not a letter or digit and at

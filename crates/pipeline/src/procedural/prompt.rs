@@ -215,98 +215,24 @@ fn object_at(words: &[String], i: usize) -> Option<(&'static str, &'static str, 
 /// Reads `prompt`.
 pub fn read(prompt: &str) -> Reading {
     let words = tokens(prompt);
-    let mut out = Reading::default();
-    let mut pending = Modifiers::default();
-    let mut pending_words: Vec<String> = Vec::new();
-    let mut object_material: Option<(&'static str, Modifiers, String)> = None;
-    let mut seen_with = false;
+    let mut reader = Reader::new(&words);
     let mut i = 0;
     while i < words.len() {
-        let w = words[i].as_str();
-        seen_with |= w == "with";
-        if let Some((d, n)) = material_at(&words, i) {
-            // A colour word before a metal means paint over it ("a red metal box").
-            let mut material = d.name;
-            if d.metallic > 0.5 && pending.color.is_some() && !matches!(d.name, "gold" | "silver" | "copper" | "brass" | "bronze") {
-                material = "painted metal";
-            }
-            // Plain "metal" for parts ("with metal details", "and metal legs") is bare: small
-            // metal parts are plated or bare far more often than painted, while a body said
-            // to be metal is mostly paint (the library's note on "painted metal").
-            if d.name == "painted metal" && seen_with && n == 1 && w == "metal" && pending.color.is_none() {
-                material = "steel";
-            }
-            // Rust asked for on iron or steel is the rusty iron entry.
-            if pending.rust > 0.0 && (matches!(d.name, "iron" | "steel") || w == "metal") {
-                material = "rusty iron";
-            }
-            if material == "rusty iron" {
-                pending.rust = pending.rust.max(0.6);
-            }
-            if pending.color.is_none() {
-                pending.color = noun_colour(&words[i..i + n].join(" "));
-            }
-            pending_words.extend(words[i..i + n].iter().cloned());
-            // A part word right after the material names where it goes.
-            let role = words.get(i + n).filter(|r| PART_WORDS.contains(&r.as_str())).cloned();
-            out.wanted.push(Wanted { material, modifiers: pending, role: role.clone(), words: pending_words.join(" "), secondary: seen_with });
-            pending = Modifiers::default();
-            pending_words.clear();
-            i += n + role.is_some() as usize;
-            continue;
-        }
-        let mut used = true;
-        match w {
-            "rusty" | "rusted" | "corroded" => pending.rust = pending.rust.max(0.7),
-            "worn" | "weathered" | "old" | "used" | "aged" | "antique" | "battered" | "scratched" => pending.wear = pending.wear.max(0.6),
-            "battle" => pending.wear = pending.wear.max(0.8),
-            "dirty" | "grimy" | "dusty" => pending.dirt = pending.dirt.max(0.7),
-            "polished" | "shiny" | "glossy" | "lacquered" | "varnished" => pending.roughness_shift -= 0.15,
-            "matte" | "rough" | "raw" => pending.roughness_shift += 0.15,
-            _ => used = false,
-        }
-        // "an orange" is the fruit; "an orange cat" or "an orange plastic toy" the colour.
-        let names_what_follows = |k: usize| k < words.len() && (material_at(&words, k).is_some() || object_at(&words, k).is_some());
-        let colour_is_the_object = object_at(&words, i).is_some() && !names_what_follows(i + 1);
-        if !used
-            && !colour_is_the_object
-            && let Some((_, c)) = COLOURS.iter().find(|(n, _)| *n == w)
-        {
-            pending.color = Some(*c);
-            used = true;
-        }
-        if used {
-            pending_words.push(w.to_string());
-            i += 1;
-            continue;
-        }
-        if let Some((mat, noun, n)) = object_at(&words, i) {
-            if object_material.is_none() {
-                if pending.color.is_none() {
-                    pending.color = noun_colour(noun);
-                }
-                let mut words_used = pending_words.clone();
-                words_used.extend(words[i..i + n].iter().cloned());
-                object_material = Some((mat, pending, words_used.join(" ")));
-            }
-            // Modifiers before an object noun stay with it, not with a later material.
-            pending = Modifiers::default();
-            pending_words.clear();
-            i += n;
-            continue;
-        }
-        i += 1;
+        reader.seen_with |= words[i] == "with";
+        i = if let Some(next) = reader.material(i) {
+            next
+        } else if reader.modifier(i) {
+            i + 1
+        } else if let Some(next) = reader.object(i) {
+            next
+        } else {
+            i + 1
+        };
     }
+    let Reader { mut out, pending, object_material, .. } = reader;
     // Modifiers left over apply to the main material ("a wooden barrel, worn").
     if let Some(first) = out.wanted.first_mut() {
-        let m = &mut first.modifiers;
-        m.rust = m.rust.max(pending.rust);
-        m.wear = m.wear.max(pending.wear);
-        m.dirt = m.dirt.max(pending.dirt);
-        m.roughness_shift += pending.roughness_shift;
-        if m.color.is_none() {
-            m.color = pending.color;
-        }
+        add_modifiers(&mut first.modifiers, &pending);
     }
     match object_material {
         // No material named for the body: the object's usual one, with the object's
@@ -319,14 +245,7 @@ pub fn read(prompt: &str) -> Reading {
         // those adjectives belong to the main material.
         Some((_, m, _)) => {
             if let Some(first) = out.wanted.first_mut() {
-                let f = &mut first.modifiers;
-                f.rust = f.rust.max(m.rust);
-                f.wear = f.wear.max(m.wear);
-                f.dirt = f.dirt.max(m.dirt);
-                f.roughness_shift += m.roughness_shift;
-                if f.color.is_none() {
-                    f.color = m.color;
-                }
+                add_modifiers(&mut first.modifiers, &m);
             }
         }
         None => {}
@@ -335,6 +254,130 @@ pub fn read(prompt: &str) -> Reading {
         out.unknown = words.into_iter().filter(|w| w.len() > 2 && !matches!(w.as_str(), "the" | "and" | "with" | "made" | "for" | "from")).collect();
     }
     out
+}
+
+/// `m` added to `into`: the stronger rust, wear and dirt, the roughness shifts summed, and
+/// `m`'s colour where `into` has none.
+fn add_modifiers(into: &mut Modifiers, m: &Modifiers) {
+    into.rust = into.rust.max(m.rust);
+    into.wear = into.wear.max(m.wear);
+    into.dirt = into.dirt.max(m.dirt);
+    into.roughness_shift += m.roughness_shift;
+    if into.color.is_none() {
+        into.color = m.color;
+    }
+}
+
+/// A prompt read word by word: the materials so far, and the modifiers (with their words)
+/// waiting for the material or object noun they precede.
+struct Reader<'a> {
+    words: &'a [String],
+    out: Reading,
+    pending: Modifiers,
+    pending_words: Vec<String>,
+    /// The first object noun's material, modifiers and words.
+    object_material: Option<(&'static str, Modifiers, String)>,
+    /// Whether "with" came before: materials from here on are for parts.
+    seen_with: bool,
+}
+
+impl<'a> Reader<'a> {
+    fn new(words: &'a [String]) -> Self {
+        Reader { words, out: Reading::default(), pending: Modifiers::default(), pending_words: Vec::new(), object_material: None, seen_with: false }
+    }
+
+    /// The material (and a part word right after it) at `i`, taken with the pending
+    /// modifiers: where the next word is, if there is one.
+    fn material(&mut self, i: usize) -> Option<usize> {
+        let (d, n) = material_at(self.words, i)?;
+        let w = self.words[i].as_str();
+        let material = self.material_name(d, n, w);
+        let pending = &mut self.pending;
+        if material == "rusty iron" {
+            pending.rust = pending.rust.max(0.6);
+        }
+        if pending.color.is_none() {
+            pending.color = noun_colour(&self.words[i..i + n].join(" "));
+        }
+        self.pending_words.extend(self.words[i..i + n].iter().cloned());
+        // A part word right after the material names where it goes.
+        let role = self.words.get(i + n).filter(|r| PART_WORDS.contains(&r.as_str())).cloned();
+        self.out.wanted.push(Wanted { material, modifiers: self.pending, role: role.clone(), words: self.pending_words.join(" "), secondary: self.seen_with });
+        self.pending = Modifiers::default();
+        self.pending_words.clear();
+        Some(i + n + role.is_some() as usize)
+    }
+
+    /// The library entry a material phrase (`d`, `n` words from the word `w`) stands for
+    /// after the pending modifiers.
+    fn material_name(&self, d: &'static MaterialDef, n: usize, w: &str) -> &'static str {
+        let pending = &self.pending;
+        // A colour word before a metal means paint over it ("a red metal box").
+        let mut material = d.name;
+        if d.metallic > 0.5 && pending.color.is_some() && !matches!(d.name, "gold" | "silver" | "copper" | "brass" | "bronze") {
+            material = "painted metal";
+        }
+        // Plain "metal" for parts ("with metal details", "and metal legs") is bare: small
+        // metal parts are plated or bare far more often than painted, while a body said
+        // to be metal is mostly paint (the library's note on "painted metal").
+        if d.name == "painted metal" && self.seen_with && n == 1 && w == "metal" && pending.color.is_none() {
+            material = "steel";
+        }
+        // Rust asked for on iron or steel is the rusty iron entry.
+        if pending.rust > 0.0 && (matches!(d.name, "iron" | "steel") || w == "metal") {
+            material = "rusty iron";
+        }
+        material
+    }
+
+    /// A condition or colour word at `i`, taken into the pending modifiers: whether it was one.
+    fn modifier(&mut self, i: usize) -> bool {
+        let w = self.words[i].as_str();
+        let pending = &mut self.pending;
+        let mut used = true;
+        match w {
+            "rusty" | "rusted" | "corroded" => pending.rust = pending.rust.max(0.7),
+            "worn" | "weathered" | "old" | "used" | "aged" | "antique" | "battered" | "scratched" => pending.wear = pending.wear.max(0.6),
+            "battle" => pending.wear = pending.wear.max(0.8),
+            "dirty" | "grimy" | "dusty" => pending.dirt = pending.dirt.max(0.7),
+            "polished" | "shiny" | "glossy" | "lacquered" | "varnished" => pending.roughness_shift -= 0.15,
+            "matte" | "rough" | "raw" => pending.roughness_shift += 0.15,
+            _ => used = false,
+        }
+        // "an orange" is the fruit; "an orange cat" or "an orange plastic toy" the colour.
+        let words = self.words;
+        let names_what_follows = |k: usize| k < words.len() && (material_at(words, k).is_some() || object_at(words, k).is_some());
+        let colour_is_the_object = object_at(words, i).is_some() && !names_what_follows(i + 1);
+        if !used
+            && !colour_is_the_object
+            && let Some((_, c)) = COLOURS.iter().find(|(n, _)| *n == w)
+        {
+            self.pending.color = Some(*c);
+            used = true;
+        }
+        if used {
+            self.pending_words.push(w.to_string());
+        }
+        used
+    }
+
+    /// The object noun at `i`, taking the pending modifiers (kept with the first object's
+    /// material): where the next word is, if there is one.
+    fn object(&mut self, i: usize) -> Option<usize> {
+        let (mat, noun, n) = object_at(self.words, i)?;
+        if self.object_material.is_none() {
+            if self.pending.color.is_none() {
+                self.pending.color = noun_colour(noun);
+            }
+            let mut words_used = self.pending_words.clone();
+            words_used.extend(self.words[i..i + n].iter().cloned());
+            self.object_material = Some((mat, self.pending, words_used.join(" ")));
+        }
+        // Modifiers before an object noun stay with it, not with a later material.
+        self.pending = Modifiers::default();
+        self.pending_words.clear();
+        Some(i + n)
+    }
 }
 
 #[cfg(test)]

@@ -175,24 +175,41 @@ impl<'a> Textures<'a> {
         }
         Ok(Some(TextureRef { texture: t, tex_coord: set }))
     }
+
+    /// [`Self::reference`] for a slot that may have no texture.
+    fn slot_reference(&mut self, slot: Option<ObjectHandle<'_>>, material: &str, ctx: &Context, warnings: &mut Vec<String>) -> Result<Option<TextureRef>> {
+        match slot {
+            Some(t) => self.reference(&t, material, ctx, warnings),
+            None => Ok(None),
+        }
+    }
 }
 
 fn finite_or(v: Option<f64>, default: f64) -> f64 {
     v.filter(|v| v.is_finite()).unwrap_or(default)
 }
 
-/// An FBX material as a metallic-roughness material.
-pub(super) fn material(obj: &ObjectHandle<'_>, ctx: &Context, textures: &mut Textures<'_>, warnings: &mut Vec<String>) -> Result<Material> {
-    let name = obj.name().unwrap_or_default().to_string();
-    let props = Props::of(obj, MATERIAL_TYPES);
+/// The textures a material connects, by the metallic-roughness slot that reads them.
+struct Slots<'a> {
+    base: Option<ObjectHandle<'a>>,
+    normal: Option<ObjectHandle<'a>>,
+    rough: Option<ObjectHandle<'a>>,
+    metal: Option<ObjectHandle<'a>>,
+    emissive: Option<ObjectHandle<'a>>,
+    alpha: Option<ObjectHandle<'a>>,
+}
+
+/// A material's textures by the property they are connected to; layered textures and
+/// textures on properties without a metallic-roughness equivalent are warned about.
+fn slots<'a>(obj: &ObjectHandle<'a>, name: &str, path: &Path, warnings: &mut Vec<String>) -> Slots<'a> {
     // Textures by the property they are connected to, in connection order.
-    let mut slots: Vec<(String, ObjectHandle<'_>)> = Vec::new();
+    let mut slots: Vec<(String, ObjectHandle<'a>)> = Vec::new();
     for c in obj.source_objects() {
         let (Some(label), Some(o)) = (c.label(), c.object_handle()) else { continue };
         match o.class() {
             "Texture" => slots.push((label.to_string(), o)),
             "LayeredTexture" => {
-                warnings.push(format!("{}: material {name:?}: layered texture on {label} ignored (re-export with single textures)", textures.path.display()))
+                warnings.push(format!("{}: material {name:?}: layered texture on {label} ignored (re-export with single textures)", path.display()))
             }
             _ => {}
         }
@@ -203,19 +220,47 @@ pub(super) fn material(obj: &ObjectHandle<'_>, ctx: &Context, textures: &mut Tex
         used.extend_from_slice(names);
         slot(names)
     };
-    let base_slot = take(&["DiffuseColor", "Diffuse", "3dsMax|maps|texmap_diffuse"]);
-    let normal_slot = take(&["NormalMap", "3dsMax|maps|texmap_normal"]).or_else(|| take(&["Bump", "3dsMax|maps|texmap_bump"]));
-    let rough_slot = take(&["ShininessExponent", "Shininess"]);
-    let metal_slot = take(&["ReflectionFactor", "ReflectionColor", "3dsMax|maps|texmap_reflection"]);
-    let emissive_slot = take(&["EmissiveColor"]);
-    let alpha_slot = take(&["TransparentColor", "TransparencyFactor", "TransparentFactor"]);
+    let found = Slots {
+        base: take(&["DiffuseColor", "Diffuse", "3dsMax|maps|texmap_diffuse"]),
+        normal: take(&["NormalMap", "3dsMax|maps|texmap_normal"]).or_else(|| take(&["Bump", "3dsMax|maps|texmap_bump"])),
+        rough: take(&["ShininessExponent", "Shininess"]),
+        metal: take(&["ReflectionFactor", "ReflectionColor", "3dsMax|maps|texmap_reflection"]),
+        emissive: take(&["EmissiveColor"]),
+        alpha: take(&["TransparentColor", "TransparencyFactor", "TransparentFactor"]),
+    };
     for (label, _) in &slots {
         if !used.contains(&label.as_str()) {
-            warnings.push(format!("{}: material {name:?}: texture on {label} ignored (no metallic-roughness equivalent)", textures.path.display()));
+            warnings.push(format!("{}: material {name:?}: texture on {label} ignored (no metallic-roughness equivalent)", path.display()));
         }
     }
+    found
+}
 
+/// An FBX material as a metallic-roughness material.
+pub(super) fn material(obj: &ObjectHandle<'_>, ctx: &Context, textures: &mut Textures<'_>, warnings: &mut Vec<String>) -> Result<Material> {
+    let name = obj.name().unwrap_or_default().to_string();
+    let props = Props::of(obj, MATERIAL_TYPES);
+    let slots = slots(obj, &name, textures.path, warnings);
     let mut out = Material { name: name.clone(), ..Material::default() };
+    base_color(&mut out, &props, &slots, ctx, textures, warnings)?;
+    metallic_roughness(&mut out, &props, &slots, ctx, textures, warnings)?;
+
+    if let Some(t) = slots.normal {
+        out.normal_texture = textures.reference(&t, &name, ctx, warnings)?;
+        out.normal_scale = finite_or(props.number("BumpFactor"), 1.0) as f32;
+    }
+
+    let emissive_strength = finite_or(props.number("EmissiveFactor"), 1.0).max(0.0);
+    out.emissive_texture = textures.slot_reference(slots.emissive, &name, ctx, warnings)?;
+    let emissive = if out.emissive_texture.is_some() { [1.0; 3] } else { props.vec3("EmissiveColor").unwrap_or([0.0; 3]) };
+    out.emissive_factor = emissive.map(|c| if c.is_finite() { (c.max(0.0) * emissive_strength) as f32 } else { 0.0 });
+    Ok(out)
+}
+
+/// The base colour, its texture and the alpha mode: `DiffuseColor` and the transparency
+/// properties, and a transparency texture only when it is the base colour's own.
+fn base_color(out: &mut Material, props: &Props<'_>, slots: &Slots<'_>, ctx: &Context, textures: &mut Textures<'_>, warnings: &mut Vec<String>) -> Result<()> {
+    let name = &out.name;
     let diffuse = props.vec3("DiffuseColor").or_else(|| props.vec3("Diffuse")).unwrap_or([1.0; 3]);
     // Blender's reading of FBX transparency (see its import_fbx.py), which its exporter matches.
     let mut alpha = 1.0 - finite_or(props.number("TransparencyFactor"), 0.0);
@@ -226,19 +271,16 @@ pub(super) fn material(obj: &ObjectHandle<'_>, ctx: &Context, textures: &mut Tex
         };
     }
     let alpha = if alpha.is_finite() { alpha.clamp(0.0, 1.0) } else { 1.0 };
-    out.base_color_texture = match base_slot {
-        Some(t) => textures.reference(&t, &name, ctx, warnings)?,
-        None => None,
-    };
+    out.base_color_texture = textures.slot_reference(slots.base, name, ctx, warnings)?;
     let rgb = if out.base_color_texture.is_some() { [1.0; 3] } else { diffuse.map(|c| if c.is_finite() { c.clamp(0.0, 1.0) } else { 1.0 }) };
     out.base_color_factor = [rgb[0] as f32, rgb[1] as f32, rgb[2] as f32, alpha as f32];
     if alpha < 1.0 {
         out.alpha_mode = AlphaMode::Blend;
     }
-    if let Some(a) = alpha_slot {
+    if let Some(a) = slots.alpha {
         // The same texture object, or another one showing the same image file.
-        let same = base_slot.is_some_and(|b| b.object_id() == a.object_id()) || {
-            let r = textures.reference(&a, &name, ctx, warnings)?;
+        let same = slots.base.is_some_and(|b| b.object_id() == a.object_id()) || {
+            let r = textures.reference(&a, name, ctx, warnings)?;
             r.is_some() && r.map(|r| r.texture) == out.base_color_texture.map(|b| b.texture)
         };
         if same {
@@ -247,20 +289,27 @@ pub(super) fn material(obj: &ObjectHandle<'_>, ctx: &Context, textures: &mut Tex
             warnings.push(format!("{}: material {name:?}: a transparency texture other than the base colour's alpha is ignored", textures.path.display()));
         }
     }
+    Ok(())
+}
 
+/// Roughness from `Shininess`, metallic from `ReflectionFactor` (files Blender wrote only),
+/// and their maps packed into one texture.
+fn metallic_roughness(
+    out: &mut Material,
+    props: &Props<'_>,
+    slots: &Slots<'_>,
+    ctx: &Context,
+    textures: &mut Textures<'_>,
+    warnings: &mut Vec<String>,
+) -> Result<()> {
+    let name = &out.name;
     let shininess = props.number("Shininess").or_else(|| props.number("ShininessExponent")).filter(|s| s.is_finite());
     let roughness = shininess.map_or(1.0, |s| (1.0 - s.max(0.0).sqrt() / 10.0).clamp(0.0, 1.0));
     let metallic = if ctx.blender { finite_or(props.number("ReflectionFactor"), 0.0).clamp(0.0, 1.0) } else { 0.0 };
     out.roughness_factor = roughness as f32;
     out.metallic_factor = metallic as f32;
-    let rough = match rough_slot {
-        Some(t) => textures.reference(&t, &name, ctx, warnings)?,
-        None => None,
-    };
-    let metal = match metal_slot {
-        Some(t) => textures.reference(&t, &name, ctx, warnings)?,
-        None => None,
-    };
+    let rough = textures.slot_reference(slots.rough, name, ctx, warnings)?;
+    let metal = textures.slot_reference(slots.metal, name, ctx, warnings)?;
     match (rough, metal) {
         (None, None) => {}
         (Some(r), Some(m)) if r == m => {
@@ -289,20 +338,7 @@ pub(super) fn material(obj: &ObjectHandle<'_>, ctx: &Context, textures: &mut Tex
             }
         }
     }
-
-    if let Some(t) = normal_slot {
-        out.normal_texture = textures.reference(&t, &name, ctx, warnings)?;
-        out.normal_scale = finite_or(props.number("BumpFactor"), 1.0) as f32;
-    }
-
-    let emissive_strength = finite_or(props.number("EmissiveFactor"), 1.0).max(0.0);
-    out.emissive_texture = match emissive_slot {
-        Some(t) => textures.reference(&t, &name, ctx, warnings)?,
-        None => None,
-    };
-    let emissive = if out.emissive_texture.is_some() { [1.0; 3] } else { props.vec3("EmissiveColor").unwrap_or([0.0; 3]) };
-    out.emissive_factor = emissive.map(|c| if c.is_finite() { (c.max(0.0) * emissive_strength) as f32 } else { 0.0 });
-    Ok(out)
+    Ok(())
 }
 
 /// One glTF-packed texture from separate roughness and metallic maps (their first channel

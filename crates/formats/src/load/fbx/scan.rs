@@ -29,6 +29,7 @@ pub(super) const FIRST_RECORD: usize = 27;
 struct Reader<'a> {
     bytes: &'a [u8],
     path: &'a Path,
+    limits: &'a Limits,
 }
 
 impl Reader<'_> {
@@ -62,18 +63,8 @@ impl Reader<'_> {
 /// and lengths and the inflated size of compressed arrays against `limits.max_file_bytes`.
 /// Returns the FBX version (7400 for 7.4).
 pub(super) fn check(bytes: &[u8], path: &Path, limits: &Limits) -> Result<u32> {
-    let r = Reader { bytes, path };
-    if bytes.len() < FIRST_RECORD {
-        return Err(r.truncated(bytes.len(), "the 27-byte header"));
-    }
-    let version = r.u32_at(23, "the header")?;
-    if !(7000..8000).contains(&version) {
-        return Err(MeshError::unsupported(
-            path,
-            Location::File,
-            format!("FBX version {}.{} (matany reads binary FBX 7.x; re-export as FBX 7.4 or 7.5)", version / 1000, version % 1000 / 100),
-        ));
-    }
+    let r = Reader { bytes, path, limits };
+    let version = r.version()?;
     let wide = version >= 7500;
     let header_len = if wide { 25 } else { 13 };
     let mut inflated: u64 = 0;
@@ -118,60 +109,7 @@ pub(super) fn check(bytes: &[u8], path: &Path, limits: &Limits) -> Result<u32> {
         if props_end > end {
             return Err(r.fail(pos, format_args!("node's properties end at byte {props_end}, past the node's end at byte {end}")));
         }
-        let mut p = name_end;
-        for i in 0..count {
-            if p >= props_end {
-                return Err(r.fail(p, format_args!("node declares {count} properties, but its property bytes hold only {i}")));
-            }
-            let code = bytes[p];
-            p += 1;
-            let fixed = match code {
-                b'C' => Some(1),
-                b'Y' => Some(2),
-                b'I' | b'F' => Some(4),
-                b'D' | b'L' => Some(8),
-                _ => None,
-            };
-            let size = match (fixed, code) {
-                (Some(n), _) => n,
-                (None, b'S' | b'R') => r.u32_at(p, "a string property")? as u64 + 4,
-                (None, b'b' | b'i' | b'f' | b'd' | b'l') => {
-                    let elem: u64 = match code {
-                        b'b' => 1,
-                        b'i' | b'f' => 4,
-                        _ => 8,
-                    };
-                    let n = r.u32_at(p, "an array header")? as u64;
-                    let encoding = r.u32_at(p + 4, "an array header")?;
-                    let stored = r.u32_at(p + 8, "an array header")? as u64;
-                    let raw = n * elem;
-                    match encoding {
-                        0 if stored != raw => {
-                            return Err(r.fail(p, format_args!("array of {n} elements stores {stored} bytes, not {raw}")));
-                        }
-                        0 => {}
-                        1 => {
-                            inflated = inflated.saturating_add(raw);
-                            let limit = limits.max_file_bytes.min(limits.max_decoded_bytes());
-                            if inflated > limit {
-                                return Err(MeshError::Limit { path: path.to_path_buf(), what: "decompressed FBX array bytes", actual: inflated, limit });
-                            }
-                        }
-                        e => return Err(r.fail(p, format_args!("array encoding {e} (only 0, raw, and 1, zlib, exist)"))),
-                    }
-                    stored + 12
-                }
-                _ => return Err(r.fail(p - 1, format_args!("unknown property type code {:?}", code as char))),
-            };
-            let next = (p as u64).checked_add(size).filter(|&e| e <= props_end as u64);
-            let Some(next) = next else {
-                return Err(r.fail(p - 1, format_args!("property of {size} bytes runs past the node's property bytes, which end at byte {props_end}")));
-            };
-            p = next as usize;
-        }
-        if p != props_end {
-            return Err(r.fail(p, format_args!("node's properties end at byte {p}, but its header says byte {props_end}")));
-        }
+        r.properties(name_end..props_end, count, &mut inflated)?;
         if props_end == end {
             // No children.
             pos = end;
@@ -184,6 +122,92 @@ pub(super) fn check(bytes: &[u8], path: &Path, limits: &Limits) -> Result<u32> {
         pos = props_end;
     }
     Ok(version)
+}
+
+impl Reader<'_> {
+    /// The version in the 27-byte header, refused unless it is 7.x.
+    fn version(&self) -> Result<u32> {
+        if self.bytes.len() < FIRST_RECORD {
+            return Err(self.truncated(self.bytes.len(), "the 27-byte header"));
+        }
+        let version = self.u32_at(23, "the header")?;
+        if !(7000..8000).contains(&version) {
+            return Err(MeshError::unsupported(
+                self.path,
+                Location::File,
+                format!("FBX version {}.{} (matany reads binary FBX 7.x; re-export as FBX 7.4 or 7.5)", version / 1000, version % 1000 / 100),
+            ));
+        }
+        Ok(version)
+    }
+
+    /// A node's `count` properties, which must fill the bytes `range` exactly.
+    fn properties(&self, range: std::ops::Range<usize>, count: u64, inflated: &mut u64) -> Result<()> {
+        let (mut p, props_end) = (range.start, range.end);
+        for i in 0..count {
+            if p >= props_end {
+                return Err(self.fail(p, format_args!("node declares {count} properties, but its property bytes hold only {i}")));
+            }
+            let code = self.bytes[p];
+            p += 1;
+            let size = self.property_size(code, p, inflated)?;
+            let next = (p as u64).checked_add(size).filter(|&e| e <= props_end as u64);
+            let Some(next) = next else {
+                return Err(self.fail(p - 1, format_args!("property of {size} bytes runs past the node's property bytes, which end at byte {props_end}")));
+            };
+            p = next as usize;
+        }
+        if p != props_end {
+            return Err(self.fail(p, format_args!("node's properties end at byte {p}, but its header says byte {props_end}")));
+        }
+        Ok(())
+    }
+
+    /// The bytes after its type code that a property of type `code`, its value at `p`, takes.
+    fn property_size(&self, code: u8, p: usize, inflated: &mut u64) -> Result<u64> {
+        let fixed = match code {
+            b'C' => Some(1),
+            b'Y' => Some(2),
+            b'I' | b'F' => Some(4),
+            b'D' | b'L' => Some(8),
+            _ => None,
+        };
+        Ok(match (fixed, code) {
+            (Some(n), _) => n,
+            (None, b'S' | b'R') => self.u32_at(p, "a string property")? as u64 + 4,
+            (None, b'b' | b'i' | b'f' | b'd' | b'l') => self.array_size(code, p, inflated)?,
+            _ => return Err(self.fail(p - 1, format_args!("unknown property type code {:?}", code as char))),
+        })
+    }
+
+    /// An array property's size (its 12-byte header and stored bytes), adding what a zlib
+    /// array inflates to to `inflated`, the total so far.
+    fn array_size(&self, code: u8, p: usize, inflated: &mut u64) -> Result<u64> {
+        let elem: u64 = match code {
+            b'b' => 1,
+            b'i' | b'f' => 4,
+            _ => 8,
+        };
+        let n = self.u32_at(p, "an array header")? as u64;
+        let encoding = self.u32_at(p + 4, "an array header")?;
+        let stored = self.u32_at(p + 8, "an array header")? as u64;
+        let raw = n * elem;
+        match encoding {
+            0 if stored != raw => {
+                return Err(self.fail(p, format_args!("array of {n} elements stores {stored} bytes, not {raw}")));
+            }
+            0 => {}
+            1 => {
+                *inflated = inflated.saturating_add(raw);
+                let limit = self.limits.max_file_bytes.min(self.limits.max_decoded_bytes());
+                if *inflated > limit {
+                    return Err(MeshError::Limit { path: self.path.to_path_buf(), what: "decompressed FBX array bytes", actual: *inflated, limit });
+                }
+            }
+            e => return Err(self.fail(p, format_args!("array encoding {e} (only 0, raw, and 1, zlib, exist)"))),
+        }
+        Ok(stored + 12)
+    }
 }
 
 #[cfg(test)]

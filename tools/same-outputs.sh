@@ -8,21 +8,28 @@
 # run the same commands: the README's quickstart (the generated barrel painted with its
 # prompt), `convert` and `info`, and, when ../shared is beside the checkout, a real textured
 # asset painted as albedo-only and as a scan. Every output file is compared byte for byte
-# except report.json, which is compared with its timings taken out (they are wall-clock).
+# except report.json, which is compared without its timings and peak memory (they are measured,
+# not computed).
 # Exit 0 when all match, 1 with the files that differ.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 root=$PWD
 before=${1:?usage: tools/same-outputs.sh BEFORE [AFTER]}
 after=${2:-}
-work=$(mktemp -d)
-trap 'git -C "$root" worktree remove --force "$work/src-before" >/dev/null 2>&1 || true; git -C "$root" worktree remove --force "$work/src-after" >/dev/null 2>&1 || true; rm -rf "$work"' EXIT
 export CARGO_TARGET_DIR=${CARGO_TARGET_DIR:-$root/target}
+# The revisions' sources sit at fixed paths under the target directory, so that a second run
+# finds their crates built (cargo keys a crate's build by its path).
+work=$CARGO_TARGET_DIR/same-outputs
+rm -rf "$work/out-before" "$work/out-after"
+mkdir -p "$work"
+trap 'git -C "$root" worktree remove --force "$work/src-before" >/dev/null 2>&1 || true; git -C "$root" worktree remove --force "$work/src-after" >/dev/null 2>&1 || true' EXIT
 
 build() { # revision ("" = the working tree) → binary at $work/matany-$2
   local rev=$1 name=$2 src=$root
   if [ -n "$rev" ]; then
     src=$work/src-$name
+    git -C "$root" worktree remove --force "$src" >/dev/null 2>&1 || rm -rf "$src"
+    git -C "$root" worktree prune
     git -C "$root" worktree add --detach -q "$src" "$rev"
   fi
   (cd "$src" && cargo build -q --release -p matany)
@@ -48,7 +55,7 @@ strip_timings() { # report.json without wall-clock fields
   python3 -c 'import json,sys
 def drop(v):
     if isinstance(v, dict):
-        return {k: drop(x) for k, x in v.items() if k not in ("timings", "elapsed", "seconds", "elapsed_s")}
+        return {k: drop(x) for k, x in v.items() if k not in ("timings", "elapsed", "seconds", "elapsed_s", "peak_memory_bytes")}
     if isinstance(v, list):
         return [drop(x) for x in v]
     return v
@@ -68,7 +75,11 @@ while IFS= read -r f; do
     echo "only before: $f"; differ=1; continue
   fi
   if [ "$(basename "$f")" = report.json ]; then
-    [ "$(strip_timings "$a")" = "$(strip_timings "$b")" ] || { echo "differs: $f"; differ=1; }
+    if [ "$(strip_timings "$a")" != "$(strip_timings "$b")" ]; then
+      echo "differs: $f"
+      diff <(strip_timings "$a" | python3 -m json.tool) <(strip_timings "$b" | python3 -m json.tool) | head -20 || true
+      differ=1
+    fi
   else
     cmp -s "$a" "$b" || { echo "differs: $f"; differ=1; }
   fi

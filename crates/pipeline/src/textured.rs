@@ -189,6 +189,11 @@ fn names_only_materials(name: &str) -> bool {
 }
 
 impl Understood {
+    /// Whether a part has a metal class (and so [`Understood::rm_map`] reads the albedo).
+    pub fn has_metal(&self) -> bool {
+        self.report.parts.iter().any(|p| p.metallic > 0.5)
+    }
+
     /// The roughness-metallic map (R = 1, G roughness, B metallic) over `atlas`'s charts, and
     /// which texels it wrote. `albedo` is each texel's linear base colour (None outside the
     /// charts): a metal part is metal only where its albedo can be bare metal ([`bare_metal`]),

@@ -463,7 +463,10 @@ fn paint_understood(
     progress.stage("materials", 0);
     let uv_size = atlas.size;
     let materials = Materials::new(&p.mesh);
-    let (mut rm, mut known) = understood.rm_map(atlas, &base_colors(atlas, &materials));
+    // Each texel's base colour decides where a metal part is bare metal; without a metal
+    // part nothing reads it.
+    let base = if understood.has_metal() { base_colors(atlas, &materials) } else { Vec::new() };
+    let (mut rm, mut known) = understood.rm_map(atlas, &base);
     let seen = known.clone();
     let bump = Image::new(uv_size, uv_size, [0.5, 0.5, 1.0, 1.0]);
     fill_all_maps(&mut [&mut rm], &mut known, atlas, options.padding);

@@ -10,7 +10,10 @@
 //! G = roughness, B = metallic.
 
 pub mod export;
+#[cfg(feature = "load")]
 pub mod image_io;
+#[cfg(feature = "load")]
 pub mod load;
 
+#[cfg(feature = "load")]
 pub use load::{Format, LoadOptions, Loaded, load};

@@ -59,6 +59,11 @@ const WHITE: [f32; 3] = [0.950_47, 1.0, 1.088_83];
 const LAB_EPSILON: f32 = 216.0 / 24_389.0;
 const LAB_KAPPA: f32 = 24_389.0 / 27.0;
 
+/// Relative luminance of a linear sRGB (Rec. 709) colour.
+pub fn luminance(c: [f32; 3]) -> f32 {
+    0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2]
+}
+
 /// CIELAB (D65) of a linear sRGB colour.
 pub fn linear_to_lab(lin: [f32; 3]) -> [f32; 3] {
     let x = (0.412_456_4 * lin[0] + 0.357_576_1 * lin[1] + 0.180_437_5 * lin[2]) / WHITE[0];

@@ -21,6 +21,7 @@ use std::collections::BTreeSet;
 use std::sync::Arc;
 
 use image::imageops::FilterType;
+use matany_mesh::color::luminance;
 use matany_mesh::color::srgb_to_linear;
 use matany_mesh::math::{fibonacci_sphere, normalized};
 use matany_mesh::{Mesh, Texture};
@@ -146,10 +147,6 @@ impl TextureLight {
             self.colour.iter_mut().for_each(|c| c.iter_mut().for_each(|x| *x /= mean));
         }
     }
-}
-
-fn luminance(c: [f32; 3]) -> f32 {
-    0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2]
 }
 
 fn raster_size(w: u32, h: u32) -> (u32, u32) {

@@ -61,8 +61,8 @@ pub struct Understood {
     pub part_of: Vec<u32>,
     /// What was decided, and why.
     pub report: TexturedReport,
-    /// Per part: its class, None where the constants stay.
-    classes: Vec<Option<MaterialDef>>,
+    /// Per part with a metal class: the most saturated albedo its bare metal can have.
+    metal_saturation: Vec<Option<f32>>,
     /// The constants' (roughness, metallic).
     prior: (f32, f32),
 }
@@ -90,9 +90,17 @@ pub const METAL_MAX_SATURATION: f32 = 0.6;
 /// Whether `albedo` (linear RGB) can be a bare metal of class `def`: not too dark, and no
 /// more coloured than the class's own colour allows (gold, brass and copper are coloured).
 pub fn bare_metal(albedo: [f32; 3], def: &MaterialDef) -> bool {
-    let luminance = 0.2126 * albedo[0] + 0.7152 * albedo[1] + 0.0722 * albedo[2];
-    let own = saturation(def.color.map(matany_mesh::color::srgb_to_linear));
-    luminance >= METAL_MIN_LUMINANCE && saturation(albedo) <= METAL_MAX_SATURATION + own
+    within_metal(albedo, metal_saturation(def))
+}
+
+/// The most saturated albedo that can be a bare metal of class `def`.
+fn metal_saturation(def: &MaterialDef) -> f32 {
+    METAL_MAX_SATURATION + saturation(def.color.map(matany_mesh::color::srgb_to_linear))
+}
+
+/// [`bare_metal`] with the class's saturation bound worked out once.
+fn within_metal(albedo: [f32; 3], max_saturation: f32) -> bool {
+    matany_mesh::color::luminance(albedo) >= METAL_MIN_LUMINANCE && saturation(albedo) <= max_saturation
 }
 
 /// HSV saturation: (max − min) / max.
@@ -163,8 +171,8 @@ pub fn understand(mesh: &Mesh, prompt: &str, overrides: &[(String, String)], pri
             }
         })
         .collect();
-    let classes = chosen.iter().map(|c| c.as_ref().map(|c| c.def)).collect();
-    Ok(Some(Understood { part_of: seg.part_of, classes, prior, report: TexturedReport { segmentation: seg.method.to_string(), parts, reading } }))
+    let metal_saturation = chosen.iter().map(|c| c.as_ref().filter(|c| c.def.metallic > 0.5).map(|c| metal_saturation(&c.def))).collect();
+    Ok(Some(Understood { part_of: seg.part_of, metal_saturation, prior, report: TexturedReport { segmentation: seg.method.to_string(), parts, reading } }))
 }
 
 /// Words of material slot names that say nothing about the part: tools' suffixes and the
@@ -206,8 +214,8 @@ impl Understood {
             .map(|i| {
                 let k = *self.part_of.get(atlas.triangle[i] as usize)? as usize;
                 let part = &self.report.parts[k];
-                let metal =
-                    part.metallic > 0.5 && self.classes[k].as_ref().is_some_and(|def| albedo.get(i).copied().flatten().is_some_and(|c| bare_metal(c, def)));
+                let metal = part.metallic > 0.5
+                    && self.metal_saturation[k].is_some_and(|bound| albedo.get(i).copied().flatten().is_some_and(|c| within_metal(c, bound)));
                 // What is not bare metal on a metal part (paint, dirt, rubber) is a dielectric
                 // nothing names: the constants' roughness. On the training assets with their
                 // prompts that took roughness from 0.2091 to 0.2072 against the class's own.

@@ -5,6 +5,7 @@
 
 use std::sync::Arc;
 
+use matany_mesh::color::luminance;
 use matany_mesh::color::{Srgb8Encoder, srgb_to_linear};
 use matany_mesh::math::fibonacci_sphere;
 use matany_mesh::{Mesh, Texture};
@@ -166,10 +167,6 @@ impl ScanLight {
     fn factor(&self, n: Vec3, sky: f32, key: f32, (env_mean, peak): (f32, f32)) -> Vec3 {
         self.raw(n, sky, key, env_mean).map(|c| c * self.exposure / peak)
     }
-}
-
-fn luminance(c: Vec3) -> f32 {
-    0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2]
 }
 
 /// Mean luminance of `env`'s irradiance over the sphere of normals.

@@ -31,15 +31,15 @@ pub struct PartMaterial {
     pub material: Option<String>,
     /// Its roughness.
     pub roughness: f32,
-    /// Its metalness.
+    /// Its metalness (for a part that may be bare metal: on its bare-metal texels).
     pub metallic: f32,
     /// Where the class came from.
     pub cue: Cue,
     /// Why, in words.
     pub reason: String,
-    /// For a metal class: the share of the part's texels whose albedo can be bare metal
-    /// ([`bare_metal`]) and so are painted metal; the rest are dielectric (paint, dirt,
-    /// rubber). None for other classes.
+    /// For a part that may be bare metal (a named metal, or plain "metal"): the share of its
+    /// texels whose albedo can be bare metal ([`bare_metal`]) and so get `metallic`; the
+    /// rest are dielectric (paint, dirt, rubber). None for other classes.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub bare_metal_share: Option<f32>,
 }
@@ -61,8 +61,8 @@ pub struct Understood {
     pub part_of: Vec<u32>,
     /// What was decided, and why.
     pub report: TexturedReport,
-    /// Per part with a metal class: the most saturated albedo its bare metal can have.
-    metal_saturation: Vec<Option<f32>>,
+    /// Per part that may be bare metal: how its bare metal is told and painted.
+    metal: Vec<Option<MetalGate>>,
     /// The constants' (roughness, metallic).
     prior: (f32, f32),
 }
@@ -86,6 +86,45 @@ pub const METAL_MIN_LUMINANCE: f32 = 0.06;
 /// grey metal's: red, blue and green paint, rust. Chosen on the same textures from 0.6, 0.8
 /// and none (0.448, 0.457, 0.532 with [`METAL_MIN_LUMINANCE`] at 0.06).
 pub const METAL_MAX_SATURATION: f32 = 0.6;
+
+/// How a part that may be bare metal is painted: metal where its albedo can be bare metal
+/// ([`bare_metal`]), a dielectric elsewhere.
+#[derive(Clone, Copy, Debug)]
+struct MetalGate {
+    /// The most saturated albedo its bare metal can have.
+    max_saturation: f32,
+    /// The metalness given where the albedo can be bare metal.
+    metallic: f32,
+    /// A named metal (steel, gold, …): what is not bare metal on it is a dielectric nothing
+    /// names, with the constants' roughness. Plain "metal" keeps its class's (paint's)
+    /// roughness there.
+    named: bool,
+}
+
+/// The metalness of plain "metal" (a "metal spray can", a slot called "MetalParts") where
+/// its albedo can be bare metal. The words leave the finish open, and the albedo cannot
+/// tell bare metal from grey paint, so the map carries the share of metal that such texels
+/// had on the training assets, the least-squares estimate: chosen there by
+/// leave-one-asset-out cross-validation over 0, 0.05, …, 1 (`matany eval --paint`, the
+/// albedo-prompt variants; every fold picked 0.75–0.9), metallic RMSE with the prompt
+/// 0.2924 at 0 (paint everywhere) against the constants' 0.2871, 0.2412 held out
+/// (−16 %), relit 0.0487 → 0.0451. At 1 it was 0.2366 in sample but the ceiling lamp's
+/// grey paint and the flashlight's read as bare. Named metals (steel, chrome, gold, …) and
+/// metal the words call painted are not hedged: steel is metal, "painted metal" is paint.
+pub const PLAIN_METAL_METALLIC: f32 = 0.85;
+
+/// The gate for a part of class `def` read with `modifiers`: named metals, and plain
+/// "metal" whose finish the words left open; None for dielectrics and for paint.
+fn metal_gate(def: &MaterialDef, modifiers: &Modifiers) -> Option<MetalGate> {
+    let max_saturation = metal_saturation(def);
+    if def.metallic > 0.5 {
+        Some(MetalGate { max_saturation, metallic: def.metallic, named: true })
+    } else if def.name == "painted metal" && !modifiers.painted {
+        Some(MetalGate { max_saturation, metallic: PLAIN_METAL_METALLIC, named: false })
+    } else {
+        None
+    }
+}
 
 /// Whether `albedo` (linear RGB) can be a bare metal of class `def`: not too dark, and no
 /// more coloured than the class's own colour allows (gold, brass and copper are coloured).
@@ -155,7 +194,12 @@ pub fn understand(mesh: &Mesh, prompt: &str, overrides: &[(String, String)], pri
         .zip(notes)
         .map(|((p, c), note)| {
             let (material, (roughness, metallic), cue, reason) = match c {
-                Some(c) => (Some(c.def.name.to_string()), class_values(&c.def, &c.modifiers, prior.0), c.cue, c.reason.clone()),
+                Some(c) => {
+                    let (roughness, metallic) = class_values(&c.def, &c.modifiers, prior.0);
+                    // A part that may be bare metal reports the metalness of its bare texels.
+                    let metallic = metal_gate(&c.def, &c.modifiers).map_or(metallic, |g| g.metallic);
+                    (Some(c.def.name.to_string()), (roughness, metallic), c.cue, c.reason.clone())
+                }
                 None => (None, prior, Cue::Default, note.unwrap_or_else(|| "nothing names its material: the constants".to_string())),
             };
             PartMaterial {
@@ -171,8 +215,8 @@ pub fn understand(mesh: &Mesh, prompt: &str, overrides: &[(String, String)], pri
             }
         })
         .collect();
-    let metal_saturation = chosen.iter().map(|c| c.as_ref().filter(|c| c.def.metallic > 0.5).map(|c| metal_saturation(&c.def))).collect();
-    Ok(Some(Understood { part_of: seg.part_of, metal_saturation, prior, report: TexturedReport { segmentation: seg.method.to_string(), parts, reading } }))
+    let metal = chosen.iter().map(|c| c.as_ref().and_then(|c| metal_gate(&c.def, &c.modifiers))).collect();
+    Ok(Some(Understood { part_of: seg.part_of, metal, prior, report: TexturedReport { segmentation: seg.method.to_string(), parts, reading } }))
 }
 
 /// Words of material slot names that say nothing about the part: tools' suffixes and the
@@ -197,9 +241,9 @@ fn names_only_materials(name: &str) -> bool {
 }
 
 impl Understood {
-    /// Whether a part has a metal class (and so [`Understood::rm_map`] reads the albedo).
+    /// Whether a part may be bare metal (and so [`Understood::rm_map`] reads the albedo).
     pub fn has_metal(&self) -> bool {
-        self.report.parts.iter().any(|p| p.metallic > 0.5)
+        self.metal.iter().any(Option::is_some)
     }
 
     /// The roughness-metallic map (R = 1, G roughness, B metallic) over `atlas`'s charts, and
@@ -214,12 +258,18 @@ impl Understood {
             .map(|i| {
                 let k = *self.part_of.get(atlas.triangle[i] as usize)? as usize;
                 let part = &self.report.parts[k];
-                let metal = part.metallic > 0.5
-                    && self.metal_saturation[k].is_some_and(|bound| albedo.get(i).copied().flatten().is_some_and(|c| within_metal(c, bound)));
-                // What is not bare metal on a metal part (paint, dirt, rubber) is a dielectric
-                // nothing names: the constants' roughness. On the training assets with their
-                // prompts that took roughness from 0.2091 to 0.2072 against the class's own.
-                let (roughness, metallic) = if part.metallic > 0.5 && !metal { (self.prior.0, 0.0) } else { (part.roughness, part.metallic) };
+                let gate = self.metal[k];
+                let metal = gate.is_some_and(|g| albedo.get(i).copied().flatten().is_some_and(|c| within_metal(c, g.max_saturation)));
+                // What is not bare metal on a named metal part (paint, dirt, rubber) is a
+                // dielectric nothing names: the constants' roughness. On the training assets
+                // with their prompts that took roughness from 0.2091 to 0.2072 against the
+                // class's own.
+                let (roughness, metallic) = match gate {
+                    Some(g) if metal => (part.roughness, g.metallic),
+                    Some(g) if g.named => (self.prior.0, 0.0),
+                    Some(_) => (part.roughness, 0.0),
+                    None => (part.roughness, part.metallic),
+                };
                 atlas.in_chart(i).then_some((k, [1.0, roughness, metallic, 1.0], metal))
             })
             .collect();
@@ -233,8 +283,8 @@ impl Understood {
                 counts[k].1 += usize::from(metal);
             }
         }
-        for (part, (texels, metal)) in self.report.parts.iter_mut().zip(counts) {
-            if part.metallic > 0.5 && texels > 0 {
+        for ((part, gate), (texels, metal)) in self.report.parts.iter_mut().zip(&self.metal).zip(counts) {
+            if gate.is_some() && texels > 0 {
                 part.bare_metal_share = Some(metal as f32 / texels as f32);
             }
         }

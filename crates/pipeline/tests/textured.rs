@@ -5,7 +5,7 @@
 use matany_mesh::rng::Rng;
 use matany_mesh::{Mesh, procedural};
 use matany_pipeline::procedural::library::find;
-use matany_pipeline::textured::{Cue, ROUGHNESS_WEIGHT, bare_metal};
+use matany_pipeline::textured::{Cue, PLAIN_METAL_METALLIC, ROUGHNESS_WEIGHT, bare_metal};
 use matany_pipeline::{InputKind, MaterialEstimator, MaterialMaps, PaintOptions, Painted, PipelineError, ViewCondition, paint};
 use matany_texture::UvAtlas;
 
@@ -132,22 +132,20 @@ fn slots_named_for_materials_get_their_class_values_with_the_albedo_kept() {
     }
 }
 
-#[test]
-fn a_metal_part_is_metal_only_where_its_albedo_can_be_bare_metal() {
-    // A steel part whose texture is bare grey steel on its left third, red paint in the
-    // middle and black rubber on the right: only the grey is metal, as the gate says.
-    let band = |x: u32| (x % 32) / 11;
-    let (mesh, img) = spheres_with(&["steel"], &[0.0], &[0.3], |x, _| match band(x) {
+/// One steel-coloured sphere in slot `slot` whose texture is bare grey metal on its left
+/// third, red paint in the middle and black rubber on the right.
+fn banded(slot: &str) -> (Mesh, image::RgbaImage) {
+    spheres_with(&[slot], &[0.0], &[0.3], |x, _| match (x % 32) / 11 {
         0 => [170, 172, 176],
         1 => [170, 30, 25],
         _ => [22, 22, 22],
-    });
-    let steel = find("steel").unwrap();
-    let gate = |[r, g, b]: [u8; 3]| bare_metal([r, g, b].map(|c| matany_mesh::color::srgb_to_linear(c as f32 / 255.0)), steel);
-    assert!(gate([170, 172, 176]) && !gate([170, 30, 25]) && !gate([22, 22, 22]));
-    let painted = run(&mesh, "a steel bottle", &[]);
-    let atlas = UvAtlas::new(&mesh, painted.rm.width);
-    // Each band's texels, away from the band edges (the texture is sampled bilinearly).
+    })
+}
+
+/// [`banded`]'s mean (roughness, metallic) per band (grey, red, black), away from the band
+/// edges (the texture is sampled bilinearly).
+fn bands(painted: &Painted, mesh: &Mesh) -> [(f32, f32); 3] {
+    let atlas = UvAtlas::new(mesh, painted.rm.width);
     let mut bands = [(0.0f32, 0.0f32, 0usize); 3];
     for i in 0..atlas.len() {
         let x = ((i as u32 % atlas.size) as f32 + 0.5) / atlas.size as f32 * 96.0 % 32.0;
@@ -158,10 +156,22 @@ fn a_metal_part_is_metal_only_where_its_albedo_can_be_bare_metal() {
             bands[k] = (bands[k].0 + r, bands[k].1 + m, bands[k].2 + 1);
         }
     }
-    let [(r0, m0), (r1, m1), (r2, m2)] = bands.map(|(r, m, n)| {
+    bands.map(|(r, m, n)| {
         assert!(n > 20, "{n} texels");
         (r / n as f32, m / n as f32)
-    });
+    })
+}
+
+#[test]
+fn a_metal_part_is_metal_only_where_its_albedo_can_be_bare_metal() {
+    // A steel part textured bare grey, red paint and black rubber: only the grey is metal,
+    // as the gate says.
+    let (mesh, img) = banded("steel");
+    let steel = find("steel").unwrap();
+    let gate = |[r, g, b]: [u8; 3]| bare_metal([r, g, b].map(|c| matany_mesh::color::srgb_to_linear(c as f32 / 255.0)), steel);
+    assert!(gate([170, 172, 176]) && !gate([170, 30, 25]) && !gate([22, 22, 22]));
+    let painted = run(&mesh, "a steel bottle", &[]);
+    let [(r0, m0), (r1, m1), (r2, m2)] = bands(&painted, &mesh);
     assert!(m0 > 0.98 && m1 < 0.02 && m2 < 0.02, "metallic per band (grey, red, black): {m0} {m1} {m2}");
     // The steel has its class's roughness; the paint and rubber are dielectrics nothing
     // names, with the constants' 0.61.
@@ -171,6 +181,50 @@ fn a_metal_part_is_metal_only_where_its_albedo_can_be_bare_metal() {
     let share = painted.materials.as_ref().unwrap().parts[0].bare_metal_share.unwrap();
     assert!((share - 1.0 / 3.0).abs() < 0.08, "bare metal share {share}");
     assert!(albedo_bytes(&painted).iter().all(|b| b == img.as_raw()));
+}
+
+#[test]
+fn plain_metal_is_mostly_metal_where_bare_and_painted_metal_is_paint() {
+    let (mesh, img) = banded("body");
+    let paint_roughness = {
+        let d = find("painted metal").unwrap();
+        0.61 + ROUGHNESS_WEIGHT * ((d.roughness.0 + d.roughness.1) / 2.0 - 0.61)
+    };
+    // "metal" leaves the finish open: the grey that can be bare metal gets the hedged
+    // metalness, the red paint and black rubber none, and all of it paint's roughness.
+    let painted = run(&mesh, "a metal bottle", &[]);
+    let [(r0, m0), (r1, m1), (r2, m2)] = bands(&painted, &mesh);
+    assert!((m0 - PLAIN_METAL_METALLIC).abs() < 0.02 && m1 < 0.02 && m2 < 0.02, "metallic per band (grey, red, black): {m0} {m1} {m2}");
+    assert!([r0, r1, r2].iter().all(|r| (r - paint_roughness).abs() < 0.01), "roughness per band: {r0} {r1} {r2}");
+    let part = &painted.materials.as_ref().unwrap().parts[0];
+    assert_eq!((part.material.as_deref(), part.metallic), (Some("painted metal"), PLAIN_METAL_METALLIC));
+    assert!(part.bare_metal_share.is_some_and(|s| (s - 1.0 / 3.0).abs() < 0.08), "{part:?}");
+    assert!(albedo_bytes(&painted).iter().all(|b| b == img.as_raw()));
+    // Words that say paint ("painted", a colour over the metal) leave no metal at all.
+    for prompt in ["a painted metal bottle", "a red metal bottle"] {
+        let painted = run(&mesh, prompt, &[]);
+        let metallic = bands(&painted, &mesh).map(|(_, m)| m);
+        assert!(metallic.iter().all(|&m| m < 0.02), "{prompt}: metallic per band {metallic:?}");
+        assert!(painted.materials.as_ref().unwrap().parts[0].bare_metal_share.is_none(), "{prompt}");
+    }
+}
+
+#[test]
+fn a_one_material_prompt_leaves_the_parts_the_file_names_after_other_materials() {
+    // "a metal security light" speaks of its body: the slot the file calls glass stays glass,
+    // and a slot whose name repeats the prompt's material takes the prompt's reading.
+    let (mesh, _) = spheres(&["security_light", "security_light_glass", "metal_bracket"], &[0.0; 3], &[0.35, 0.3, 0.25]);
+    let painted = run(&mesh, "a metal security light", &[]);
+    let report = painted.materials.as_ref().unwrap();
+    let classes: Vec<_> = report.parts.iter().map(|p| (p.part.as_str(), p.material.as_deref(), p.cue)).collect();
+    let expected = [
+        ("security_light", Some("painted metal"), Cue::Prompt),
+        ("security_light_glass", Some("glass"), Cue::SlotName),
+        ("metal_bracket", Some("painted metal"), Cue::Prompt),
+    ];
+    assert_eq!(classes, expected, "{report:?}");
+    let (_, glass_metallic) = values(&painted, &mesh, |t| mesh.material_ids[t] == 1);
+    assert!(glass_metallic < 0.02, "glass metallic {glass_metallic}");
 }
 
 #[test]

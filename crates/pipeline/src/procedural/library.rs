@@ -165,7 +165,7 @@ pub const LIBRARY: &[MaterialDef] = &[
     def("wood", &["wood", "wooden", "oak", "timber", "plank", "planks"], [0.47, 0.35, 0.27], [0.27, 0.19, 0.155], (0.5, 0.7), 0.0, Wood, 11.0, 0.008),
     def("rubber", &["rubber", "tyre", "tire", "silicone", "hose"], [0.12, 0.12, 0.12], [0.1, 0.1, 0.1], (0.55, 0.73), 0.0, Smooth, 20.0, 0.003),
     def("matte plastic", &["matte plastic", "abs"], [0.45, 0.45, 0.45], [0.42, 0.42, 0.42], (0.55, 0.7), 0.0, Smooth, 8.0, 0.001),
-    def("plastic", &["plastic", "glossy plastic", "vinyl", "acrylic", "toy"], [0.5, 0.5, 0.5], [0.47, 0.47, 0.47], (0.25, 0.45), 0.0, Smooth, 5.0, 0.0005),
+    def("plastic", &["plastic", "glossy plastic", "vinyl", "acrylic"], [0.5, 0.5, 0.5], [0.47, 0.47, 0.47], (0.25, 0.45), 0.0, Smooth, 5.0, 0.0005),
     def("leather", &["leather", "suede"], [0.42, 0.25, 0.15], [0.3, 0.18, 0.1], (0.45, 0.65), 0.0, Leather, 30.0, 0.004),
     def("velvet", &["velvet", "plush"], [0.5, 0.12, 0.14], [0.35, 0.08, 0.1], (0.7, 0.9), 0.0, Weave, 80.0, 0.002),
     def(
@@ -227,6 +227,9 @@ pub struct Modifiers {
     pub dirt: f32,
     /// Added to roughness ("polished" −, "matte" +).
     pub roughness_shift: f32,
+    /// The words said paint ("painted metal", "a red metal box"): a metal under it is not
+    /// bare. Plain "metal" leaves the finish open, and a textured part's albedo decides.
+    pub painted: bool,
 }
 
 /// One part's material: a definition, its modifiers and the random draws of this instance.

@@ -112,7 +112,8 @@ fn named_material(name: &str, what: &str) -> Option<Choice> {
         .iter()
         .filter(|d| slot_names(name, d))
         .max_by_key(|d| std::iter::once(d.name).chain(d.words.iter().copied()).filter(|w| lower.contains(w)).map(str::len).max().unwrap_or(0))?;
-    Some(Choice::new(*named, Modifiers::default(), Cue::of_name(what), format!("{what} name \"{name}\"")))
+    let painted = named.name == "painted metal" && lower.contains("paint");
+    Some(Choice::new(*named, Modifiers { painted, ..Modifiers::default() }, Cue::of_name(what), format!("{what} name \"{name}\"")))
 }
 
 /// A material for a part from its slot alone (no prompt material for it): the slot's name
@@ -209,12 +210,26 @@ pub fn cues(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(St
     match wanted.as_slice() {
         [] => {}
         [(d, w)] if !all_secondary => {
-            // "a barrel" only implies wood: parts the file names after a material ("iron_bands")
-            // keep theirs. "a wooden barrel" says wood, for everything.
+            // Parts the file names after another material ("iron_bands",
+            // "security_light_glass", a toy car's "Fabric") keep theirs: "a barrel" only
+            // implies wood, and "a metal security light" speaks of its body, not of the glass
+            // the file names. A prompt that names its material ("a gold barrel") has it
+            // somewhere: on the largest part when the file names every part after another.
+            // A name that repeats the prompt's material ("painted_wooden_cabinet_door" under
+            // "a painted wooden cabinet") takes the prompt's reading (its colour, its
+            // condition).
+            let repeats = |p: &parts::Part, n: &Choice| n.def.name == d.name || slot_names(&p.name, d);
+            let named: Vec<Option<Choice>> =
+                seg.parts.iter().map(|p| named_parts.then(|| named_material(&p.name, what)).flatten().filter(|n| !repeats(p, n))).collect();
             let implied = !slot_names(&w.words, d);
-            for (k, o) in out.iter_mut().enumerate() {
-                let named = (implied && named_parts).then(|| named_material(&seg.parts[k].name, what)).flatten();
-                *o = Some(named.unwrap_or_else(|| Choice::new(*d, w.modifiers, Cue::Prompt, format!("the prompt's only material (\"{}\")", w.words))));
+            let nowhere = named.iter().all(Option::is_some);
+            for (k, (o, named)) in out.iter_mut().zip(named).enumerate() {
+                let body = k == 0 && nowhere && !implied;
+                *o = Some(
+                    named
+                        .filter(|_| !body)
+                        .unwrap_or_else(|| Choice::new(*d, w.modifiers, Cue::Prompt, format!("the prompt's only material (\"{}\")", w.words))),
+                );
             }
         }
         all => {
@@ -301,7 +316,10 @@ pub fn cues(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(St
                 seg.parts.iter().map(|p| p.name.as_str()).collect::<Vec<_>>().join(", ")
             ))
         })?;
-        done[k] = Some(Choice::new(lookup(material)?, Modifiers::default(), Cue::Override, "chosen with --part-material".into()));
+        // A class the user picks by name is what it says: "painted metal" is paint.
+        let def = lookup(material)?;
+        let painted = def.name == "painted metal";
+        done[k] = Some(Choice::new(def, Modifiers { painted, ..Modifiers::default() }, Cue::Override, "chosen with --part-material".into()));
     }
     Ok(done)
 }

@@ -293,6 +293,7 @@ impl<'a> Reader<'a> {
         let w = self.words[i].as_str();
         let material = self.material_name(d, n, w);
         let pending = &mut self.pending;
+        pending.painted = material == "painted metal" && (pending.color.is_some() || self.words[i..i + n].iter().any(|x| x == "painted"));
         if material == "rusty iron" {
             pending.rust = pending.rust.max(0.6);
         }
@@ -429,7 +430,12 @@ mod tests {
 
     #[test]
     fn plain_metal_is_paint_and_named_metals_are_bare() {
-        assert_eq!(read("a metal toy car").wanted[0].material, "painted metal");
+        // "toy" is the object, not a second material: the car's body is the metal.
+        assert_eq!(read("a metal toy car").wanted.iter().map(|w| w.material).collect::<Vec<_>>(), ["painted metal"]);
+        assert_eq!(read("a toy car").wanted.iter().map(|w| w.material).collect::<Vec<_>>(), ["plastic"]);
+        // Words that say paint are told from plain "metal", whose finish the albedo decides.
+        let painted = |p: &str| read(p).wanted[0].modifiers.painted;
+        assert!(painted("a painted metal box") && painted("a red metal box") && !painted("a metal box") && !painted("a tin can"));
         assert_eq!(read("a small tin oil can").wanted[0].material, "painted metal");
         assert_eq!(read("a rusty old metal bucket").wanted[0].material, "rusty iron");
         assert_eq!(read("a steel knife").wanted[0].material, "steel");

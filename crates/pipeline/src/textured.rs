@@ -16,7 +16,7 @@ pub use crate::procedural::Cue;
 use crate::procedural::library::{MaterialDef, Modifiers};
 use crate::procedural::parts::segment;
 use crate::procedural::prompt::{Reading, read};
-use crate::procedural::{Choice, cues};
+use crate::procedural::{Albedo, Choice, cues};
 
 /// One part's material as a textured input gets it.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
@@ -172,7 +172,7 @@ pub fn class_values(def: &MaterialDef, modifiers: &Modifiers, prior: f32) -> (f3
 pub fn understand(mesh: &Mesh, prompt: &str, overrides: &[(String, String)], prior: (f32, f32)) -> Result<Option<Understood>, PipelineError> {
     let reading = read(prompt);
     let seg = segment(mesh);
-    let mut chosen: Vec<Option<Choice>> = cues(mesh, &seg, &reading, overrides)?;
+    let mut chosen: Vec<Option<Choice>> = cues(mesh, &seg, &reading, overrides, Albedo::Kept)?;
     // Without a prompt, a name speaks for its part only when it names nothing but materials.
     let mut notes: Vec<Option<String>> = vec![None; chosen.len()];
     if reading.wanted.is_empty() {

@@ -225,6 +225,12 @@ fn a_one_material_prompt_leaves_the_parts_the_file_names_after_other_materials()
     assert_eq!(classes, expected, "{report:?}");
     let (_, glass_metallic) = values(&painted, &mesh, |t| mesh.material_ids[t] == 1);
     assert!(glass_metallic < 0.02, "glass metallic {glass_metallic}");
+    // Where the file names every part after another material, the prompt's own still lands
+    // on the largest: "a gold barrel" on slots called wood and iron has gold staves.
+    let (mesh, _) = spheres(&["wood", "iron"], &[0.0; 2], &[0.35, 0.25]);
+    let painted = run(&mesh, "a gold barrel", &[]);
+    let classes: Vec<_> = painted.materials.as_ref().unwrap().parts.iter().map(|p| (p.part.clone(), p.material.clone())).collect();
+    assert_eq!(classes, [("wood".to_string(), Some("gold".to_string())), ("iron".to_string(), Some("iron".to_string()))]);
 }
 
 #[test]

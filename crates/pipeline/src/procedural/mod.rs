@@ -183,13 +183,33 @@ impl Cue {
 /// ([`cues`]), else what its slot's factors say.
 fn assign(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(String, String)]) -> Result<Vec<Choice>, PipelineError> {
     let slot_of = |p: &parts::Part| p.pieces.first().and_then(|&i| seg.pieces.get(i)).and_then(|pc| mesh.materials.get(pc.slot as usize));
-    Ok(cues(mesh, seg, reading, overrides)?.into_iter().enumerate().map(|(k, o)| o.unwrap_or_else(|| from_slot(slot_of(&seg.parts[k])))).collect())
+    Ok(cues(mesh, seg, reading, overrides, Albedo::Painted)?
+        .into_iter()
+        .enumerate()
+        .map(|(k, o)| o.unwrap_or_else(|| from_slot(slot_of(&seg.parts[k]))))
+        .collect())
+}
+
+/// Whose albedo a part shows, which decides how far the file's material names beat a
+/// prompt that names one material.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Albedo {
+    /// The input's own (a textured input): a class changes only roughness and metalness, and
+    /// the parts the file names after another material ("…_glass", "Fabric") keep theirs.
+    /// On the training assets with their prompts that took roughness from 0.2031 to 0.2013
+    /// (the ceiling lamp's glass slots 0.220 → 0.076).
+    Kept,
+    /// The class's (texture-less): a prompt that names its material ("a metal security
+    /// light") paints every part with it. Letting the file's glass slots be glass there
+    /// painted them in glass's colour against the assets' white globes: training albedo
+    /// 0.2698 → 0.2839, relit 0.1675 → 0.1732.
+    Painted,
 }
 
 /// Each part's material where the prompt, the part's slot or node name, or a
 /// `--part-material` override names one; None where nothing does (a texture-less part then
 /// goes by its slot's factors; a textured one keeps the constants).
-pub fn cues(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(String, String)]) -> Result<Vec<Option<Choice>>, PipelineError> {
+pub fn cues(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(String, String)], albedo: Albedo) -> Result<Vec<Option<Choice>>, PipelineError> {
     let lookup = |name: &str| {
         find(name).copied().ok_or_else(|| {
             PipelineError::Invalid(format!(
@@ -211,10 +231,11 @@ pub fn cues(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(St
         [] => {}
         [(d, w)] if !all_secondary => {
             // Parts the file names after another material ("iron_bands",
-            // "security_light_glass", a toy car's "Fabric") keep theirs: "a barrel" only
-            // implies wood, and "a metal security light" speaks of its body, not of the glass
-            // the file names. A prompt that names its material ("a gold barrel") has it
-            // somewhere: on the largest part when the file names every part after another.
+            // "security_light_glass", a toy car's "Fabric") keep theirs where the prompt only
+            // implies its material ("a barrel": wood) and, on a textured input, where it
+            // names it too ("a metal security light" speaks of its body: [`Albedo`]). A
+            // prompt that names its material ("a gold barrel") has it somewhere: on the
+            // largest part when the file names every part after another.
             // A name that repeats the prompt's material ("painted_wooden_cabinet_door" under
             // "a painted wooden cabinet") takes the prompt's reading (its colour, its
             // condition).
@@ -222,6 +243,7 @@ pub fn cues(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(St
             let named: Vec<Option<Choice>> =
                 seg.parts.iter().map(|p| named_parts.then(|| named_material(&p.name, what)).flatten().filter(|n| !repeats(p, n))).collect();
             let implied = !slot_names(&w.words, d);
+            let named = if implied || albedo == Albedo::Kept { named } else { vec![None; named.len()] };
             let nowhere = named.iter().all(Option::is_some);
             for (k, (o, named)) in out.iter_mut().zip(named).enumerate() {
                 let body = k == 0 && nowhere && !implied;

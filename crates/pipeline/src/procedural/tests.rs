@@ -89,31 +89,16 @@ fn segmentation_alone_finds_the_bands_when_the_slots_are_merged() {
 }
 
 #[test]
-fn a_gold_barrel_is_gold_on_its_body_and_the_iron_its_file_names_stays_iron() {
-    let golden = |maps: &ProceduralMaps, atlas: &UvAtlas, of: &dyn Fn(usize) -> bool| {
-        let texels: Vec<usize> = (0..atlas.len()).filter(|&i| atlas.in_chart(i) && of(i)).collect();
-        let metal = fraction(texels.iter().map(|&i| maps.rm.pixels[i][2] > 0.9));
-        let gold = fraction(texels.iter().map(|&i| {
-            let a = maps.albedo.pixels[i];
-            a[0] > 0.8 && a[2] < 0.8 * a[0]
-        }));
-        (metal, gold)
-    };
-    let prompt = ProceduralOptions { prompt: "a gold barrel".into(), ..Default::default() };
-    // One slot: gold everywhere.
-    let (mesh, atlas) = barrel(true, 128);
-    let maps = texture(&mesh, &atlas, &prompt).expect("texture");
-    let (metal, gold) = golden(&maps, &atlas, &|_| true);
-    assert!(metal >= 0.9 && gold >= 0.9, "one slot: metal {metal}, golden {gold}");
-    // The example's slots ("wood" staves, "iron" hoops): the body is gold, the hoops the
-    // file calls iron stay iron (metal, not golden).
+fn a_gold_barrel_is_gold_everywhere() {
     let (mesh, atlas) = barrel(false, 128);
-    let maps = texture(&mesh, &atlas, &prompt).expect("texture");
-    let slot = |i: usize| mesh.material_ids[atlas.triangle[i] as usize];
-    let (metal, gold) = golden(&maps, &atlas, &|i| slot(i) == 0);
-    assert!(metal >= 0.9 && gold >= 0.9, "staves: metal {metal}, golden {gold}");
-    let (metal, gold) = golden(&maps, &atlas, &|i| slot(i) == 1);
-    assert!(metal >= 0.9 && gold <= 0.1, "hoops: metal {metal}, golden {gold}");
+    let maps = texture(&mesh, &atlas, &ProceduralOptions { prompt: "a gold barrel".into(), ..Default::default() }).expect("texture");
+    let chart: Vec<usize> = (0..atlas.len()).filter(|&i| atlas.in_chart(i)).collect();
+    let metal = fraction(chart.iter().map(|&i| maps.rm.pixels[i][2] > 0.9));
+    let golden = fraction(chart.iter().map(|&i| {
+        let a = maps.albedo.pixels[i];
+        a[0] > 0.8 && a[2] < 0.8 * a[0]
+    }));
+    assert!(metal >= 0.9 && golden >= 0.9, "metal {metal}, golden {golden}");
 }
 
 #[test]

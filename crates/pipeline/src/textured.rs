@@ -108,8 +108,8 @@ struct MetalGate {
 /// leave-one-asset-out cross-validation over 0, 0.05, …, 1 (`matany eval --paint`, the
 /// albedo-prompt variants; every fold picked 0.75–0.9), metallic RMSE with the prompt
 /// 0.2924 at 0 (paint everywhere) against the constants' 0.2871, 0.2412 held out
-/// (−16 %), relit 0.0487 → 0.0451. At 1 it was 0.2366 in sample but the ceiling lamp's
-/// grey paint and the flashlight's read as bare. Named metals (steel, chrome, gold, …) and
+/// (−16 %), relit 0.0487 → 0.0451. In sample 0.2384 at 0.85 and 0.2419 at 1: the
+/// mixer's and the spray can's grey paint read as bare. Named metals (steel, chrome, gold, …) and
 /// metal the words call painted are not hedged: steel is metal, "painted metal" is paint.
 pub const PLAIN_METAL_METALLIC: f32 = 0.85;
 

@@ -229,31 +229,7 @@ pub fn cues(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(St
     let all_secondary = wanted.first().is_some_and(|(_, w)| w.secondary) && seg.parts.len() >= 2;
     match wanted.as_slice() {
         [] => {}
-        [(d, w)] if !all_secondary => {
-            // Parts the file names after another material ("iron_bands",
-            // "security_light_glass", a toy car's "Fabric") keep theirs where the prompt only
-            // implies its material ("a barrel": wood) and, on a textured input, where it
-            // names it too ("a metal security light" speaks of its body: [`Albedo`]). A
-            // prompt that names its material ("a gold barrel") has it somewhere: on the
-            // largest part when the file names every part after another.
-            // A name that repeats the prompt's material ("painted_wooden_cabinet_door" under
-            // "a painted wooden cabinet") takes the prompt's reading (its colour, its
-            // condition).
-            let repeats = |p: &parts::Part, n: &Choice| n.def.name == d.name || slot_names(&p.name, d);
-            let named: Vec<Option<Choice>> =
-                seg.parts.iter().map(|p| named_parts.then(|| named_material(&p.name, what)).flatten().filter(|n| !repeats(p, n))).collect();
-            let implied = !slot_names(&w.words, d);
-            let named = if implied || albedo == Albedo::Kept { named } else { vec![None; named.len()] };
-            let nowhere = named.iter().all(Option::is_some);
-            for (k, (o, named)) in out.iter_mut().zip(named).enumerate() {
-                let body = k == 0 && nowhere && !implied;
-                *o = Some(
-                    named
-                        .filter(|_| !body)
-                        .unwrap_or_else(|| Choice::new(*d, w.modifiers, Cue::Prompt, format!("the prompt's only material (\"{}\")", w.words))),
-                );
-            }
-        }
+        [(d, w)] if !all_secondary => out = only_material(seg, named_parts.then_some(what), d, w, albedo),
         all => {
             let (main, rest) = if all_secondary { (None, all) } else { (all.first(), &all[1..]) };
             // Part names first: a slot or node called "iron" takes the prompt's iron.
@@ -344,6 +320,35 @@ pub fn cues(mesh: &Mesh, seg: &Segmentation, reading: &Reading, overrides: &[(St
         done[k] = Some(Choice::new(def, Modifiers { painted, ..Modifiers::default() }, Cue::Override, "chosen with --part-material".into()));
     }
     Ok(done)
+}
+
+/// Each part's material when the prompt names one material (`d`, read from `w`). `names`:
+/// the word for the parts' names ("slot", "node") when the file names the parts.
+///
+/// Parts the file names after another material ("iron_bands", "security_light_glass", a toy
+/// car's "Fabric") keep theirs where the prompt only implies its material ("a barrel": wood)
+/// and, on a textured input, where it names it too ("a metal security light" speaks of its
+/// body: [`Albedo`]). A prompt that names its material ("a gold barrel") has it somewhere: on
+/// the largest part when the file names every part after another. A name that repeats the
+/// prompt's material ("painted_wooden_cabinet_door" under "a painted wooden cabinet") takes
+/// the prompt's reading (its colour, its condition).
+fn only_material(seg: &Segmentation, names: Option<&str>, d: &MaterialDef, w: &prompt::Wanted, albedo: Albedo) -> Vec<Option<Choice>> {
+    let repeats = |p: &parts::Part, n: &Choice| n.def.name == d.name || slot_names(&p.name, d);
+    let implied = !slot_names(&w.words, d);
+    let named: Vec<Option<Choice>> = seg
+        .parts
+        .iter()
+        .map(|p| names.filter(|_| implied || albedo == Albedo::Kept).and_then(|what| named_material(&p.name, what)).filter(|n| !repeats(p, n)))
+        .collect();
+    let nowhere = named.iter().all(Option::is_some);
+    named
+        .into_iter()
+        .enumerate()
+        .map(|(k, named)| {
+            let body = k == 0 && nowhere && !implied;
+            Some(named.filter(|_| !body).unwrap_or_else(|| Choice::new(*d, w.modifiers, Cue::Prompt, format!("the prompt's only material (\"{}\")", w.words))))
+        })
+        .collect()
 }
 
 /// Per vertex: sky visibility (16 rays) and convexity, on positions welded so that split

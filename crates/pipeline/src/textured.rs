@@ -77,9 +77,9 @@ pub struct Understood {
 /// is called metal falls from 0.752 to 0.448 at 0.06 (0.532 with this test alone). Painted
 /// end to end (`matany eval --paint`, the training assets with their prompts) metallic RMSE
 /// went from 0.3400 to 0.3175: the clock's black "brass" parts and the barrel's rusty
-/// "iron" bands are no longer metal. Plain "metal" (painted metal) is not gated into bare
-/// metal where its albedo allows: that cost metallic there (0.3175 → 0.3249: the red
-/// barrel and the ceiling lamp's grey paint read as bare).
+/// "iron" bands are no longer metal. Plain "metal" gated into bare metal at 1 cost metallic
+/// there (0.3175 → 0.3249: the red barrel and the ceiling lamp's grey paint read as bare);
+/// it is gated at [`PLAIN_METAL_METALLIC`] instead.
 pub const METAL_MIN_LUMINANCE: f32 = 0.06;
 
 /// Above this saturation (beyond the class's own colour's) an albedo is too coloured to be a
@@ -187,17 +187,19 @@ pub fn understand(mesh: &Mesh, prompt: &str, overrides: &[(String, String)], pri
     if chosen.iter().all(Option::is_none) {
         return Ok(None);
     }
+    let metal: Vec<Option<MetalGate>> = chosen.iter().map(|c| c.as_ref().and_then(|c| metal_gate(&c.def, &c.modifiers))).collect();
     let parts = seg
         .parts
         .iter()
         .zip(&chosen)
+        .zip(&metal)
         .zip(notes)
-        .map(|((p, c), note)| {
+        .map(|(((p, c), gate), note)| {
             let (material, (roughness, metallic), cue, reason) = match c {
                 Some(c) => {
                     let (roughness, metallic) = class_values(&c.def, &c.modifiers, prior.0);
                     // A part that may be bare metal reports the metalness of its bare texels.
-                    let metallic = metal_gate(&c.def, &c.modifiers).map_or(metallic, |g| g.metallic);
+                    let metallic = gate.map_or(metallic, |g| g.metallic);
                     (Some(c.def.name.to_string()), (roughness, metallic), c.cue, c.reason.clone())
                 }
                 None => (None, prior, Cue::Default, note.unwrap_or_else(|| "nothing names its material: the constants".to_string())),
@@ -215,7 +217,6 @@ pub fn understand(mesh: &Mesh, prompt: &str, overrides: &[(String, String)], pri
             }
         })
         .collect();
-    let metal = chosen.iter().map(|c| c.as_ref().and_then(|c| metal_gate(&c.def, &c.modifiers))).collect();
     Ok(Some(Understood { part_of: seg.part_of, metal, prior, report: TexturedReport { segmentation: seg.method.to_string(), parts, reading } }))
 }
 

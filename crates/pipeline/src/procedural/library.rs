@@ -119,6 +119,8 @@ pub const LIBRARY: &[MaterialDef] = &[
     // prompt or slot that says only "metal" (a toy car, a spray can, an oil can, a flashlight,
     // a lamp) had a metallic map of mostly paint — 12–50 % metal by area — so bare metal cost
     // more than paint on nearly every one. Named metals (steel, iron, chrome, …) stay bare.
+    // A textured input's albedo says more: there plain "metal" is mostly metal where the
+    // albedo can be bare (`textured::PLAIN_METAL_METALLIC`), unless the words say paint.
     def(
         "painted metal",
         &["painted metal", "painted steel", "sci-fi metal", "scifi metal", "metal", "tin"],
